@@ -1,0 +1,463 @@
+"""The demonstration bundle: the studio's input contract.
+
+A bundle is a folder::
+
+    meta.json            fps, width, height, K (3x3), depth_scale (m per unit), T_world_camera (4x4),
+                         object_prompt, optional task, distortion, tag_size (m)
+    color/000000.png     RGB frames (PNG or JPG), or a single color.mp4
+    depth/000000.png     uint16 depth aligned to colour, 0 = no reading
+    ground_truth.json    optional (synthetic demonstrations)
+
+``T_world_camera`` maps OpenCV optical-frame camera coordinates (x right, y down, z forward) to the
+world frame (z up). Frames load lazily: nothing but the file list is read until a frame is asked for.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import shutil
+import tempfile
+from dataclasses import dataclass, field
+from functools import lru_cache
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+
+from studio.errors import BundleError
+from studio.transforms import is_rigid
+
+IMAGE_EXTS = (".png", ".jpg", ".jpeg")
+_FRAME_RE = re.compile(r"^(\d+)\.(png|jpg|jpeg)$", re.IGNORECASE)
+
+
+@dataclass(frozen=True)
+class BundleMeta:
+    """Everything in ``meta.json``.
+
+    K: (3, 3) colour intrinsics in pixels. depth_scale: metres per depth unit (0.001 for mm).
+    T_world_camera: (4, 4) camera optical frame -> world (z up), metres.
+    """
+
+    fps: float
+    width: int
+    height: int
+    K: np.ndarray
+    depth_scale: float
+    T_world_camera: np.ndarray
+    object_prompt: str
+    task: str | None = None
+    distortion: list[float] | None = None
+    tag_size: float | None = None
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    def to_json(self) -> dict[str, Any]:
+        """The ``meta.json`` dictionary (plain lists, no numpy)."""
+        out: dict[str, Any] = {
+            "fps": float(self.fps),
+            "width": int(self.width),
+            "height": int(self.height),
+            "K": np.asarray(self.K, dtype=float).tolist(),
+            "depth_scale": float(self.depth_scale),
+            "T_world_camera": np.asarray(self.T_world_camera, dtype=float).tolist(),
+            "object_prompt": self.object_prompt,
+        }
+        if self.task is not None:
+            out["task"] = self.task
+        if self.distortion is not None:
+            out["distortion"] = list(self.distortion)
+        if self.tag_size is not None:
+            out["tag_size"] = float(self.tag_size)
+        out.update(self.extra)
+        return out
+
+
+def _number(d: dict, key: str, problems: list[str], kind=float) -> Any:
+    v = d.get(key)
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        problems.append(f"meta.json: '{key}' must be a number, got {v!r}; set it, e.g. \"{key}\": 30")
+        return None
+    if kind is int and float(v) != int(v):
+        problems.append(f"meta.json: '{key}' must be a whole number of pixels, got {v!r}")
+        return None
+    return kind(v)
+
+
+def parse_meta(d: Any) -> tuple[BundleMeta | None, list[str]]:
+    """Validate a ``meta.json`` dictionary. Returns (meta or None, problems)."""
+    problems: list[str] = []
+    if not isinstance(d, dict):
+        return None, ["meta.json: must hold a JSON object {\"fps\": ..., \"K\": ..., ...}"]
+    for key in ("fps", "width", "height", "K", "depth_scale", "T_world_camera", "object_prompt"):
+        if key not in d:
+            problems.append(f"meta.json: '{key}' is missing; add it (see README, 'Demonstration bundle')")
+    if problems:
+        return None, problems
+    fps = _number(d, "fps", problems)
+    if fps is not None and not (fps > 0 and np.isfinite(fps)):
+        problems.append(f"meta.json: 'fps' must be > 0, got {fps}; set the camera's frame rate, e.g. 30")
+    width = _number(d, "width", problems, int)
+    height = _number(d, "height", problems, int)
+    for name, v in (("width", width), ("height", height)):
+        if v is not None and v <= 0:
+            problems.append(f"meta.json: '{name}' must be > 0 pixels, got {v}")
+    depth_scale = _number(d, "depth_scale", problems)
+    if depth_scale is not None and not (depth_scale > 0 and np.isfinite(depth_scale)):
+        problems.append(f"meta.json: 'depth_scale' must be > 0 metres per unit, got {depth_scale}; use 0.001 for millimetres")
+    try:
+        K = np.asarray(d["K"], dtype=float)
+    except (TypeError, ValueError):
+        K = np.zeros(0)
+    if K.shape != (3, 3) or not np.all(np.isfinite(K)):
+        problems.append(f"meta.json: 'K' must be a 3x3 matrix [[fx,0,cx],[0,fy,cy],[0,0,1]], got shape {K.shape}")
+    elif K[0, 0] <= 0 or K[1, 1] <= 0:
+        problems.append(f"meta.json: 'K' focal lengths must be positive, got fx={K[0, 0]}, fy={K[1, 1]}; check the calibration")
+    elif not np.allclose(K[2], [0, 0, 1]):
+        problems.append("meta.json: 'K' last row must be [0, 0, 1]")
+    try:
+        T = np.asarray(d["T_world_camera"], dtype=float)
+    except (TypeError, ValueError):
+        T = np.zeros(0)
+    if T.shape != (4, 4):
+        problems.append(f"meta.json: 'T_world_camera' must be a 4x4 matrix, got shape {T.shape}")
+    elif not is_rigid(T, tol=1e-3):
+        problems.append(
+            "meta.json: 'T_world_camera' is not a rigid transform (rotation not orthonormal with det +1, "
+            "or last row not [0,0,0,1]); re-export the extrinsic calibration"
+        )
+    prompt = d.get("object_prompt")
+    if not isinstance(prompt, str) or not prompt.strip():
+        problems.append("meta.json: 'object_prompt' must be a non-empty text such as \"green stuffed toy\"")
+    distortion = d.get("distortion")
+    if distortion is not None:
+        try:
+            distortion = [float(x) for x in distortion]
+        except (TypeError, ValueError):
+            problems.append("meta.json: 'distortion' must be a list of numbers (OpenCV k1 k2 p1 p2 [k3 ...])")
+    tag_size = d.get("tag_size")
+    if tag_size is not None and (isinstance(tag_size, bool) or not isinstance(tag_size, (int, float)) or tag_size <= 0):
+        problems.append(f"meta.json: 'tag_size' must be a positive length in metres, got {tag_size!r}")
+    task = d.get("task")
+    if task is not None and not isinstance(task, str):
+        problems.append("meta.json: 'task' must be a text such as \"pick_place\"")
+    if problems:
+        return None, problems
+    known = {"fps", "width", "height", "K", "depth_scale", "T_world_camera", "object_prompt", "task", "distortion", "tag_size"}
+    meta = BundleMeta(
+        fps=fps, width=width, height=height, K=K, depth_scale=depth_scale, T_world_camera=T,
+        object_prompt=prompt.strip(), task=task, distortion=distortion,
+        tag_size=float(tag_size) if tag_size is not None else None,
+        extra={k: v for k, v in d.items() if k not in known},
+    )
+    return meta, []
+
+
+def _list_frames(folder: Path, problems: list[str], label: str) -> list[Path]:
+    """Numbered image files in ``folder``, sorted; gaps and stray names become problems."""
+    if not folder.is_dir():
+        return []
+    numbered: dict[int, Path] = {}
+    for p in folder.iterdir():
+        m = _FRAME_RE.match(p.name)
+        if m:
+            idx = int(m.group(1))
+            if idx in numbered:
+                problems.append(f"{label}/: two files for frame {idx} ({numbered[idx].name}, {p.name}); keep one")
+            numbered[idx] = p
+    if not numbered:
+        return []
+    idxs = sorted(numbered)
+    expected = list(range(idxs[0], idxs[0] + len(idxs)))
+    if idxs != expected or idxs[0] != 0:
+        missing = sorted(set(range(0, idxs[-1] + 1)) - set(idxs))
+        shown = ", ".join(f"{m:06d}" for m in missing[:5]) + (" ..." if len(missing) > 5 else "")
+        problems.append(
+            f"{label}/: frame numbering has gaps (missing {shown}); number frames 000000, 000001, ... without holes"
+        )
+    return [numbered[i] for i in idxs]
+
+
+class Bundle:
+    """A loaded, validated demonstration bundle. Frames are read on demand.
+
+    Use :func:`open_bundle` to create one. ``color(i)`` is RGB uint8 (H, W, 3); ``depth(i)`` is float32
+    metres (H, W) with NaN where the sensor gave no reading.
+    """
+
+    def __init__(self, root: Path, meta: BundleMeta, color_files: list[Path] | None, video: Path | None,
+                 depth_files: list[Path]):
+        self.root = root
+        self.meta = meta
+        self._color_files = color_files
+        self._video = video
+        self._depth_files = depth_files
+        self._cap = None
+        self._cap_next = 0
+        self._n_video = 0
+        if video is not None:
+            cap = cv2.VideoCapture(str(video))
+            self._n_video = int(cap.get(cv2.CAP_PROP_FRAME_COUNT)) if cap.isOpened() else 0
+            cap.release()
+        self._color_cache = lru_cache(maxsize=64)(self._read_color)
+        self._depth_cache = lru_cache(maxsize=64)(self._read_depth_raw)
+
+    # -- sizes -------------------------------------------------------------------------------
+    def __len__(self) -> int:
+        return len(self._color_files) if self._color_files is not None else self._n_video
+
+    @property
+    def n_frames(self) -> int:
+        """Number of frames."""
+        return len(self)
+
+    @property
+    def duration(self) -> float:
+        """Length of the demonstration in seconds."""
+        return len(self) / self.meta.fps
+
+    @property
+    def has_depth(self) -> bool:
+        return bool(self._depth_files)
+
+    @property
+    def ground_truth_path(self) -> Path:
+        return self.root / "ground_truth.json"
+
+    def ground_truth(self) -> dict | None:
+        """The parsed ``ground_truth.json``, or None when the bundle has none."""
+        p = self.ground_truth_path
+        if not p.exists():
+            return None
+        try:
+            return json.loads(p.read_text())
+        except (OSError, ValueError) as e:
+            raise BundleError(f"ground_truth.json: cannot be parsed ({e}); regenerate it with 'studio synth'") from None
+
+    # -- frames ------------------------------------------------------------------------------
+    def _check_index(self, i: int) -> int:
+        if not 0 <= i < len(self):
+            raise IndexError(f"frame {i} is outside 0..{len(self) - 1}")
+        return int(i)
+
+    def _read_color(self, i: int) -> np.ndarray:
+        if self._color_files is not None:
+            path = self._color_files[i]
+            img = cv2.imread(str(path), cv2.IMREAD_COLOR)
+            if img is None:
+                raise BundleError(f"{path.relative_to(self.root)}: cannot be read (truncated or not an image); replace it")
+            return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
+        if self._cap is None or i != self._cap_next:
+            if self._cap is None:
+                self._cap = cv2.VideoCapture(str(self._video))
+            self._cap.set(cv2.CAP_PROP_POS_FRAMES, i)
+        ok, img = self._cap.read()
+        self._cap_next = i + 1
+        if not ok:
+            raise BundleError(f"color.mp4: frame {i} cannot be decoded; re-encode the video")
+        return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
+
+    def color(self, i: int) -> np.ndarray:
+        """RGB frame ``i`` as uint8 (H, W, 3)."""
+        return self._color_cache(self._check_index(i))
+
+    def _read_depth_raw(self, i: int) -> np.ndarray:
+        path = self._depth_files[i]
+        img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+        if img is None:
+            raise BundleError(f"{path.relative_to(self.root)}: cannot be read (truncated or not an image); replace it")
+        if img.dtype != np.uint16 or img.ndim != 2:
+            raise BundleError(f"{path.relative_to(self.root)}: depth must be single-channel uint16, got {img.dtype} x{img.shape[2] if img.ndim == 3 else 1}")
+        return img
+
+    def depth_raw(self, i: int) -> np.ndarray | None:
+        """Depth frame ``i`` as stored (uint16 units, 0 = no reading), or None without depth."""
+        if not self._depth_files:
+            return None
+        return self._depth_cache(self._check_index(i))
+
+    def depth(self, i: int) -> np.ndarray | None:
+        """Depth frame ``i`` in metres, float32 (H, W), NaN = no reading; None when the bundle has no depth."""
+        raw = self.depth_raw(i)
+        if raw is None:
+            return None
+        d = raw.astype(np.float32) * np.float32(self.meta.depth_scale)
+        d[raw == 0] = np.nan
+        return d
+
+    def close(self) -> None:
+        if self._cap is not None:
+            self._cap.release()
+            self._cap = None
+
+    def summary(self, sample: int = 10) -> dict[str, Any]:
+        """Facts for ``studio info``: frames, size, fps, duration, depth coverage, camera position."""
+        n = len(self)
+        cover = None
+        if self.has_depth and n:
+            idx = np.unique(np.linspace(0, n - 1, min(sample, n)).astype(int))
+            cover = float(np.mean([np.count_nonzero(self.depth_raw(int(i))) / self.depth_raw(int(i)).size for i in idx]))
+        T = self.meta.T_world_camera
+        view = T[:3, 2]
+        return {
+            "path": str(self.root),
+            "frames": n,
+            "width": self.meta.width,
+            "height": self.meta.height,
+            "fps": self.meta.fps,
+            "duration_s": round(n / self.meta.fps, 3),
+            "color": "color.mp4" if self._video is not None else "color/",
+            "depth": "depth/" if self.has_depth else None,
+            "depth_coverage": None if cover is None else round(cover, 4),
+            "camera_position_m": np.round(T[:3, 3], 4).tolist(),
+            "camera_pitch_deg": round(float(np.degrees(np.arcsin(-view[2]))), 2),
+            "object_prompt": self.meta.object_prompt,
+            "task": self.meta.task,
+            "ground_truth": self.ground_truth_path.exists(),
+        }
+
+
+def _check_image(path: Path, root: Path, shape: tuple[int, int], depth: bool, problems: list[str]) -> None:
+    rel = path.relative_to(root)
+    data = path.read_bytes() if path.exists() else b""
+    img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED) if data else None
+    if img is None:
+        problems.append(f"{rel}: cannot be read (empty, truncated or not an image); replace or re-export it")
+        return
+    if path.suffix.lower() == ".png" and not data.rstrip(b"\x00").endswith(b"IEND\xaeB`\x82"):
+        problems.append(f"{rel}: PNG is truncated (no end marker); re-export it")
+        return
+    if depth:
+        if img.dtype != np.uint16 or img.ndim != 2:
+            kind = f"{img.dtype}, {img.shape[2] if img.ndim == 3 else 1} channel(s)"
+            problems.append(f"{rel}: depth must be a single-channel uint16 PNG (got {kind}); save depth in depth units, e.g. mm")
+            return
+    if img.shape[:2] != shape:
+        problems.append(
+            f"{rel}: size {img.shape[1]}x{img.shape[0]} differs from meta.json's {shape[1]}x{shape[0]}; "
+            "fix meta.json's width/height or resize the frames"
+        )
+
+
+def open_bundle(path: str | os.PathLike, deep: bool = False) -> Bundle:
+    """Open and validate the bundle at ``path``.
+
+    ``deep`` decodes every frame to find truncated files and size mismatches (slow on long videos);
+    otherwise only the first and last frames are decoded. Raises :class:`BundleError` listing every
+    problem found.
+    """
+    root = Path(path)
+    if not root.exists():
+        raise BundleError(f"{root}: no such folder; give the path of a bundle folder (see 'studio synth' to make one)")
+    if not root.is_dir():
+        raise BundleError(f"{root}: is a file, not a bundle folder; import recordings with 'studio import'")
+    meta_path = root / "meta.json"
+    if not meta_path.exists():
+        raise BundleError(f"{root}/meta.json: missing; every bundle needs one (see README, 'Demonstration bundle')")
+    try:
+        raw = json.loads(meta_path.read_text())
+    except (OSError, UnicodeDecodeError, ValueError) as e:
+        raise BundleError(f"meta.json: not valid JSON ({e}); fix the file") from None
+    meta, problems = parse_meta(raw)
+    color_files = _list_frames(root / "color", problems, "color")
+    video = root / "color.mp4" if (root / "color.mp4").is_file() else None
+    depth_files = _list_frames(root / "depth", problems, "depth")
+    if color_files and video is not None:
+        problems.append("color/ and color.mp4 both exist; keep one of them")
+    if not color_files and video is None:
+        problems.append("bundle is empty: no color/000000.png ... frames and no color.mp4; add the colour frames")
+    if meta is None:
+        raise BundleError(problems)
+    shape = (meta.height, meta.width)
+    n_color = len(color_files)
+    if video is not None and not color_files:
+        cap = cv2.VideoCapture(str(video))
+        if not cap.isOpened():
+            problems.append("color.mp4: cannot be opened; re-encode it as H.264 or MJPEG, or export PNG frames")
+        else:
+            n_color = int(cap.get(cv2.CAP_PROP_FRAME_COUNT))
+            w, h = int(cap.get(cv2.CAP_PROP_FRAME_WIDTH)), int(cap.get(cv2.CAP_PROP_FRAME_HEIGHT))
+            if (h, w) != shape:
+                problems.append(f"color.mp4: size {w}x{h} differs from meta.json's {shape[1]}x{shape[0]}")
+            if n_color <= 0:
+                problems.append("color.mp4: holds no frames")
+        cap.release()
+    if depth_files and n_color and len(depth_files) != n_color:
+        problems.append(
+            f"depth/ has {len(depth_files)} frames but colour has {n_color}; depth must be aligned one-to-one with colour"
+        )
+    for files, is_depth in ((color_files, False), (depth_files, True)):
+        if not files:
+            continue
+        check = files if deep else sorted({files[0], files[-1]})
+        for p in check:
+            _check_image(p, root, shape, is_depth, problems)
+    if problems:
+        raise BundleError(problems)
+    return Bundle(root, meta, color_files or None, video if not color_files else None, depth_files)
+
+
+class BundleWriter:
+    """Writes a bundle atomically: frames go to a hidden sibling folder that is renamed at :meth:`close`.
+
+    A crash before ``close`` leaves no half-written bundle at ``path``; an existing bundle there is
+    replaced only when the new one is complete.
+    """
+
+    def __init__(self, path: str | os.PathLike, meta: BundleMeta, jpeg: bool = False):
+        self.path = Path(path)
+        self.meta = meta
+        self.jpeg = jpeg
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._tmp = Path(tempfile.mkdtemp(prefix=f".{self.path.name}.", dir=self.path.parent))
+        (self._tmp / "color").mkdir()
+        (self._tmp / "depth").mkdir()
+        self.count = 0
+
+    def add(self, color_rgb: np.ndarray, depth: np.ndarray | None) -> int:
+        """Append one frame. ``color_rgb``: uint8 (H, W, 3); ``depth``: uint16 (H, W) in depth units or None."""
+        h, w = self.meta.height, self.meta.width
+        if color_rgb.shape != (h, w, 3) or color_rgb.dtype != np.uint8:
+            raise BundleError(f"frame {self.count}: colour must be uint8 {h}x{w}x3, got {color_rgb.dtype} {color_rgb.shape}")
+        name = f"{self.count:06d}"
+        bgr = cv2.cvtColor(color_rgb, cv2.COLOR_RGB2BGR)
+        if self.jpeg:
+            cv2.imwrite(str(self._tmp / "color" / f"{name}.jpg"), bgr, [cv2.IMWRITE_JPEG_QUALITY, 92])
+        else:
+            cv2.imwrite(str(self._tmp / "color" / f"{name}.png"), bgr, [cv2.IMWRITE_PNG_COMPRESSION, 1])
+        if depth is not None:
+            if depth.shape != (h, w) or depth.dtype != np.uint16:
+                raise BundleError(f"frame {self.count}: depth must be uint16 {h}x{w}, got {depth.dtype} {depth.shape}")
+            cv2.imwrite(str(self._tmp / "depth" / f"{name}.png"), depth, [cv2.IMWRITE_PNG_COMPRESSION, 1])
+        self.count += 1
+        return self.count - 1
+
+    def close(self, ground_truth: dict | None = None) -> Path:
+        """Write meta.json (and ground_truth.json), then move the bundle into place. Returns its path."""
+        if not any((self._tmp / "depth").iterdir()):
+            (self._tmp / "depth").rmdir()
+        (self._tmp / "meta.json").write_text(json.dumps(self.meta.to_json(), indent=2))
+        if ground_truth is not None:
+            (self._tmp / "ground_truth.json").write_text(json.dumps(ground_truth))
+        if self.path.exists():
+            old = self.path.with_name(f".{self.path.name}.old")
+            shutil.rmtree(old, ignore_errors=True)
+            self.path.rename(old)
+            self._tmp.rename(self.path)
+            shutil.rmtree(old, ignore_errors=True)
+        else:
+            self._tmp.rename(self.path)
+        return self.path
+
+    def abort(self) -> None:
+        """Drop everything written so far."""
+        shutil.rmtree(self._tmp, ignore_errors=True)
+
+    def __enter__(self) -> "BundleWriter":
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        if exc_type is not None:
+            self.abort()
