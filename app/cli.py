@@ -1,0 +1,151 @@
+"""The ``studio`` command. A thin layer: parse arguments, call the library, print results.
+
+Errors a user can cause (:class:`studio.errors.StudioError`) print one line and exit 2; nothing here
+computes anything itself.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+from pathlib import Path
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+
+def _print_json(obj) -> None:
+    print(json.dumps(obj, indent=2))
+
+
+def cmd_info(args) -> int:
+    from studio.io import open_bundle
+
+    bundle = open_bundle(args.bundle, deep=not args.quick)
+    s = bundle.summary()
+    if args.json:
+        _print_json(s)
+        return 0
+    from rich.console import Console
+    from rich.table import Table
+
+    t = Table(title=f"bundle {s['path']}", show_header=False)
+    for k, v in s.items():
+        if k != "path":
+            t.add_row(k, str(v))
+    Console().print(t)
+    return 0
+
+
+def cmd_synth(args) -> int:
+    from studio.synth import TASKS, generate
+
+    if args.task not in TASKS:
+        raise SystemExit(f"studio synth: unknown task {args.task!r}; choose one of {', '.join(TASKS)}")
+    from app.progress import progress_bar
+
+    with progress_bar(f"rendering {args.task}", total=args.frames) as advance:
+        path = generate(args.task, args.out, seed=args.seed, frames=args.frames, width=args.width,
+                        height=args.height, on_frame=advance)
+    print(f"wrote {path}")
+    return 0
+
+
+def cmd_import(args) -> int:
+    from studio.io.recordings import import_recording
+    from app.progress import progress_bar
+
+    with progress_bar("importing", total=None) as advance:
+        report = import_recording(args.recording, args.out, color_topic=args.color_topic,
+                                  depth_topic=args.depth_topic, info_topic=args.info_topic, on_frame=advance)
+    for line in report.messages:
+        print(line)
+    print(f"wrote {report.path} ({report.frames} frames)")
+    return 0
+
+
+def cmd_serve(args) -> int:
+    from app.serve import serve
+
+    serve(sessions_dir=Path(args.sessions), host=args.host, port=args.port, viser_port=args.viser_port,
+          sample=not args.no_sample)
+    return 0
+
+
+def cmd_bench(args) -> int:
+    from studio.bench import run_bench
+
+    run_bench(args.what, args)
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="studio", description="Turn one human RGB-D demonstration into a robot plan.")
+    sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    s = sub.add_parser("info", help="summarise and validate a demonstration bundle",
+                       description="Print a bundle's frames, size, fps, depth coverage and camera pose, or its problems (exit 2).")
+    s.add_argument("bundle", help="bundle folder")
+    s.add_argument("--quick", action="store_true", help="decode only the first and last frames")
+    s.add_argument("--json", action="store_true", help="print JSON")
+    s.set_defaults(func=cmd_info)
+
+    s = sub.add_parser("synth", help="render a synthetic demonstration with ground truth",
+                       description="Render RGB-D frames of a human-like hand doing TASK with MuJoCo, plus ground_truth.json.")
+    s.add_argument("task", help="pick_place, box_open or tongs")
+    s.add_argument("--out", required=True, help="bundle folder to write")
+    s.add_argument("--seed", type=int, default=0, help="varies poses, speed, hand, lighting, camera, noise")
+    s.add_argument("--frames", type=int, default=150, help="number of frames (at 30 fps)")
+    s.add_argument("--width", type=int, default=640)
+    s.add_argument("--height", type=int, default=480)
+    s.set_defaults(func=cmd_synth)
+
+    s = sub.add_parser("import", help="convert a ROS 1/2 bag or MCAP file into a bundle",
+                       description="Convert sensor_msgs Image/CompressedImage/CameraInfo topics into a bundle.")
+    s.add_argument("recording", help=".bag file, ROS 2 bag folder or .mcap file")
+    s.add_argument("--out", required=True, help="bundle folder to write")
+    s.add_argument("--color-topic", default=None)
+    s.add_argument("--depth-topic", default=None)
+    s.add_argument("--info-topic", default=None)
+    s.set_defaults(func=cmd_import)
+
+    s = sub.add_parser("serve", help="serve the studio in the browser",
+                       description="Start the FastAPI app (landing page, /api) and the viser studio.")
+    s.add_argument("--sessions", default="sessions", help="session store folder")
+    s.add_argument("--host", default="127.0.0.1")
+    s.add_argument("--port", type=int, default=8080)
+    s.add_argument("--viser-port", type=int, default=8081)
+    s.add_argument("--no-sample", action="store_true", help="do not create the sample demonstration session")
+    s.set_defaults(func=cmd_serve)
+
+    s = sub.add_parser("bench", help="benchmarks that print figures",
+                       description="Run a benchmark and print its figures (medians over repeats).")
+    s.add_argument("what", choices=["synth"], help="what to measure")
+    s.add_argument("--repeats", type=int, default=3)
+    s.add_argument("--frames", type=int, default=60)
+    s.set_defaults(func=cmd_bench)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    from studio.errors import BundleError, StudioError
+
+    args = build_parser().parse_args(argv)
+    try:
+        return args.func(args) or 0
+    except BundleError as e:
+        print(f"studio {args.command}: {len(e.problems)} problem(s):", file=sys.stderr)
+        for prob in e.problems:
+            print(f"  - {prob}", file=sys.stderr)
+        return 2
+    except StudioError as e:
+        print(f"studio {args.command}: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"studio {args.command}: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())
