@@ -369,6 +369,9 @@ def open_bundle(path: str | os.PathLike, deep: bool = False) -> Bundle:
     if not color_files and video is None:
         problems.append("bundle is empty: no color/000000.png ... frames and no color.mp4; add the colour frames")
     if meta is None:
+        if color_files and depth_files and len(color_files) != len(depth_files):
+            problems.append(f"depth/ has {len(depth_files)} frames but colour has {len(color_files)}; "
+                            "depth must be aligned one-to-one with colour")
         raise BundleError(problems)
     shape = (meta.height, meta.width)
     n_color = len(color_files)

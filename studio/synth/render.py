@@ -133,7 +133,7 @@ def generate(task: str, out: str | os.PathLike, seed: int = 0, frames: int = 150
                                                                    if k not in ("T_tool_hand",)},
                 "hand_box": [], "object_box": [], "grasp_point_world": [], "T_world_hand": [], "T_world_object": [],
                 "lid_angle": [] if lid_q is not None else None, "tags": [], "phase": [], "contact": [],
-                "hand_object_distance": [],
+                "hand_object_distance": [], "grasp_pixel_sees": [],
                 "tongs": {"T_world_tcp": [], "opening_width": [], "d1": [], "d2": [], "d3": [],
                           "end_tag_center_world": []} if tongs else None}
     if "T_tool_hand" in sc.info:
@@ -176,7 +176,8 @@ def generate(task: str, out: str | os.PathLike, seed: int = 0, frames: int = 150
                 if np.any(pc[:, 2] <= 0.01):
                     continue
                 uv = project(K, pc)
-                area = 0.5 * abs(np.cross(uv[2] - uv[0], uv[3] - uv[1]))
+                a, c = uv[2] - uv[0], uv[3] - uv[1]
+                area = 0.5 * abs(a[0] * c[1] - a[1] * c[0])
                 visible = float(np.count_nonzero(seg == tag_geoms[t["id"]])) / max(area * (10 / 8) ** 2, 1.0)
                 tags_k.append({"id": t["id"], "size": t["size"], "corners": np.round(uv, 3).tolist(),
                                "T_camera_tag": np.round(T_camera_tag, 6).tolist(),
@@ -201,7 +202,13 @@ def generate(task: str, out: str | os.PathLike, seed: int = 0, frames: int = 150
                 else:
                     for key in ("d1", "d2", "d3", "end_tag_center_world"):
                         gt["tongs"][key].append(None)
-            gt["grasp_point_world"].append(np.round(data.site_xpos[grasp_site], 6).tolist())
+            gp = data.site_xpos[grasp_site].copy()
+            gt["grasp_point_world"].append(np.round(gp, 6).tolist())
+            u, v = np.round(project(K, apply(T_camera_world, gp))).astype(int)
+            seen = seg_idx[v, u] if 0 <= u < width and 0 <= v < height else model.ngeom
+            gt["grasp_pixel_sees"].append("hand" if is_hand[seen] else "object" if is_obj[seen] else
+                                          "outside" if seen == model.ngeom and not (0 <= u < width and 0 <= v < height)
+                                          else "other")
             if on_frame is not None:
                 on_frame()
         gt["contact_windows"] = contact_windows(np.array(gt["contact"]))

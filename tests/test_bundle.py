@@ -1,0 +1,178 @@
+"""Bundle loading and validation: every defect gives one clear message naming the file and the fix."""
+
+from __future__ import annotations
+
+import json
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from app.cli import main
+from studio.errors import BundleError
+from studio.io import BundleMeta, BundleWriter, open_bundle
+from studio.transforms import look_at
+
+H, W, N = 48, 64, 5
+
+
+def _meta(**over) -> BundleMeta:
+    K = np.array([[60.0, 0, 31.5], [0, 60.0, 23.5], [0, 0, 1]])
+    base = dict(fps=30.0, width=W, height=H, K=K, depth_scale=0.001,
+                T_world_camera=look_at([0, -0.6, 1.3], [0, 0, 0.75]), object_prompt="green stuffed toy")
+    base.update(over)
+    return BundleMeta(**base)
+
+
+@pytest.fixture()
+def bundle(tmp_path: Path) -> Path:
+    w = BundleWriter(tmp_path / "b", _meta())
+    for k in range(N):
+        rgb = np.full((H, W, 3), 40 * k, np.uint8)
+        rgb[:, :, 1] = np.arange(W, dtype=np.uint8)[None, :]
+        depth = np.full((H, W), 800 + k, np.uint16)
+        depth[:4, :4] = 0
+        w.add(rgb, depth)
+    return w.close({"contact_windows": [[1, 3]]})
+
+
+def _problems(path: Path) -> list[str]:
+    with pytest.raises(BundleError) as e:
+        open_bundle(path, deep=True)
+    return e.value.problems
+
+
+def _edit_meta(path: Path, **changes) -> None:
+    meta = json.loads((path / "meta.json").read_text())
+    for k, v in changes.items():
+        if v is None:
+            meta.pop(k)
+        else:
+            meta[k] = v
+    (path / "meta.json").write_text(json.dumps(meta))
+
+
+def test_valid_bundle_loads_lazily_and_reads_frames(bundle: Path):
+    b = open_bundle(bundle, deep=True)
+    assert len(b) == N and b.has_depth and b.meta.object_prompt == "green stuffed toy"
+    assert b.color(2).shape == (H, W, 3) and b.color(2)[0, 0, 0] == 80
+    d = b.depth(3)
+    assert d.dtype == np.float32 and np.isnan(d[0, 0]) and d[10, 10] == pytest.approx(0.803)
+    assert b.ground_truth() == {"contact_windows": [[1, 3]]}
+    s = b.summary()
+    assert s["frames"] == N and 0.98 < s["depth_coverage"] < 1.0
+    with pytest.raises(IndexError):
+        b.color(N)
+
+
+def test_writer_is_atomic(tmp_path: Path):
+    w = BundleWriter(tmp_path / "x", _meta())
+    w.add(np.zeros((H, W, 3), np.uint8), None)
+    w.abort()
+    assert not (tmp_path / "x").exists() and list(tmp_path.iterdir()) == []
+    with pytest.raises(BundleError, match="colour must be uint8"):
+        BundleWriter(tmp_path / "y", _meta()).add(np.zeros((H, W), np.uint8), None)
+
+
+@pytest.mark.parametrize("change, expect", [
+    ({"K": [[1, 0], [0, 1]]}, "'K' must be a 3x3"),
+    ({"K": [[-5, 0, 3], [0, 60, 2], [0, 0, 1]]}, "focal lengths must be positive"),
+    ({"T_world_camera": [[2, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]]}, "not a rigid transform"),
+    ({"T_world_camera": [[1, 0, 0], [0, 1, 0], [0, 0, 1]]}, "must be a 4x4"),
+    ({"fps": 0}, "'fps' must be > 0"),
+    ({"fps": -30}, "'fps' must be > 0"),
+    ({"fps": None}, "'fps' is missing"),
+    ({"depth_scale": 0}, "'depth_scale' must be > 0"),
+    ({"object_prompt": ""}, "'object_prompt' must be a non-empty"),
+    ({"width": 65}, "differs from meta.json's 65x48"),
+])
+def test_meta_defects(bundle: Path, change, expect):
+    _edit_meta(bundle, **change)
+    assert any(expect in p for p in _problems(bundle)), _problems(bundle)
+
+
+def test_missing_and_malformed_meta(bundle: Path):
+    (bundle / "meta.json").write_text("{not json")
+    assert "not valid JSON" in _problems(bundle)[0]
+    (bundle / "meta.json").unlink()
+    assert "meta.json: missing" in _problems(bundle)[0]
+
+
+def test_missing_folder_and_file(tmp_path: Path, bundle: Path):
+    assert "no such folder" in _problems(tmp_path / "nope")[0]
+    assert "is a file" in _problems(bundle / "meta.json")[0]
+
+
+def test_count_mismatch(bundle: Path):
+    (bundle / "depth" / f"{N - 1:06d}.png").unlink()
+    assert any("depth/ has 4 frames but colour has 5" in p for p in _problems(bundle))
+
+
+def test_numbering_gap(bundle: Path):
+    (bundle / "color" / "000002.png").rename(bundle / "color" / "000009.png")
+    probs = _problems(bundle)
+    assert any("color/: frame numbering has gaps (missing 000002" in p for p in probs)
+
+
+def test_truncated_image(bundle: Path):
+    p = bundle / "color" / "000001.png"
+    p.write_bytes(p.read_bytes()[: len(p.read_bytes()) // 2])
+    assert any("color/000001.png" in q and ("truncated" in q or "cannot be read" in q) for q in _problems(bundle))
+
+
+def test_wrong_depth_dtype(bundle: Path):
+    cv2.imwrite(str(bundle / "depth" / "000000.png"), np.zeros((H, W), np.uint8))
+    assert any("depth/000000.png: depth must be a single-channel uint16" in p for p in _problems(bundle))
+
+
+def test_size_mismatch_of_one_frame(bundle: Path):
+    cv2.imwrite(str(bundle / "color" / "000002.png"), np.zeros((H, W + 2, 3), np.uint8))
+    assert any("color/000002.png: size 66x48 differs" in p for p in _problems(bundle))
+
+
+def test_empty_bundle(bundle: Path):
+    shutil.rmtree(bundle / "color")
+    assert any("bundle is empty" in p for p in _problems(bundle))
+
+
+def test_several_defects_are_all_listed(bundle: Path):
+    _edit_meta(bundle, fps=0)
+    (bundle / "depth" / "000004.png").unlink()
+    probs = _problems(bundle)
+    assert len(probs) >= 2
+
+
+def test_cli_info_prints_summary_and_problems(bundle: Path, capsys):
+    assert main(["info", str(bundle), "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["frames"] == N and out["fps"] == 30.0
+    _edit_meta(bundle, K=[[1, 2]])
+    assert main(["info", str(bundle)]) == 2
+    err = capsys.readouterr().err
+    assert "'K' must be a 3x3" in err and "Traceback" not in err
+
+
+def test_cli_info_subprocess_has_no_traceback(bundle: Path):
+    (bundle / "meta.json").write_text("[1, 2")
+    r = subprocess.run([sys.executable, "-m", "app.cli", "info", str(bundle)], capture_output=True, text=True)
+    assert r.returncode == 2
+    assert "meta.json: not valid JSON" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_mp4_colour(tmp_path: Path, bundle: Path):
+    frames = [open_bundle(bundle).color(k) for k in range(N)]
+    shutil.rmtree(bundle / "color")
+    vw = cv2.VideoWriter(str(bundle / "color.mp4"), cv2.VideoWriter_fourcc(*"MJPG"), 30, (W, H))
+    if not vw.isOpened():
+        pytest.skip("this OpenCV build writes no MJPG mp4")
+    for f in frames:
+        vw.write(cv2.cvtColor(f, cv2.COLOR_RGB2BGR))
+    vw.release()
+    b = open_bundle(bundle)
+    assert len(b) == N
+    assert np.abs(b.color(3).astype(int) - frames[3].astype(int)).mean() < 8
+    assert np.abs(b.color(1).astype(int) - frames[1].astype(int)).mean() < 8   # seeking backwards
