@@ -1,0 +1,29 @@
+# Two set-up commands on a fresh machine: `make serve` (install, then serve the studio on a generated
+# sample demonstration) and `make test` (install, then run every test, browser tests included).
+VENV ?= .venv
+PYTHON ?= python3
+STAMP := $(VENV)/.installed-$(shell cat pyproject.toml constraints.txt | cksum | cut -d' ' -f1)
+export MUJOCO_GL ?= egl
+
+.PHONY: install serve test bench browser
+
+$(STAMP): pyproject.toml constraints.txt
+	$(PYTHON) -m venv $(VENV)
+	$(VENV)/bin/pip install -q --upgrade pip
+	$(VENV)/bin/pip install -q -c constraints.txt -e '.[test]'
+	rm -f $(VENV)/.installed-*; touch $@
+
+install: $(STAMP)
+
+# Debian's Chromium for the browser tests (Playwright's own browser download is not used).
+browser:
+	@command -v chromium >/dev/null 2>&1 || { apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium >/dev/null; }
+
+serve: install
+	$(VENV)/bin/studio serve
+
+test: install browser
+	$(VENV)/bin/pytest -q
+
+bench: install
+	$(VENV)/bin/studio bench synth
