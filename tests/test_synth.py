@@ -126,6 +126,25 @@ def test_tongs_tags_width_and_tcp(bundles):
     assert np.linalg.norm(tcp[:3, 3] - (obj[:3, 3] + [0, 0, cube / 2])) < 0.02
 
 
+def test_tag_corners_match_the_apriltag_library(bundles):
+    """The reference AprilTag 3 library reads the rendered tags with the ground truth's ids and corner order."""
+    import cv2
+    from pupil_apriltags import Detector
+
+    b = open_bundle(bundles["tongs"])
+    gt = b.ground_truth()
+    det = Detector(families="tag36h11")
+    errs = []
+    for k in range(0, FRAMES, 10):
+        for d in det.detect(cv2.cvtColor(b.color(k), cv2.COLOR_RGB2GRAY)):
+            truth = {t["id"]: np.array(t["corners"]) for t in gt["tags"][k]}
+            assert d.tag_id in truth
+            # pupil-apriltags: corners BL, BR, TR, TL (counter-clockwise from bottom-left), pixel centres at 0.5
+            ours = d.corners[[3, 2, 1, 0]] - 0.5
+            errs.append(np.abs(ours - truth[d.tag_id]).max())
+    assert len(errs) > 10 and np.median(errs) < 1.0
+
+
 def test_tag_corners_match_an_independent_detector(bundles):
     import cv2
 
@@ -135,7 +154,8 @@ def test_tag_corners_match_an_independent_detector(bundles):
     errs = []
     for k in range(0, FRAMES, 10):
         corners, ids, _ = det.detectMarkers(cv2.cvtColor(b.color(k), cv2.COLOR_RGB2GRAY))
-        found = {int(i): c.reshape(4, 2) for i, c in zip(ids.ravel(), corners)} if ids is not None else {}
+        # cv2.aruco's 36h11 codes are the printed tags turned by 180 deg: its first corner is the tag's BR
+        found = {int(i): np.roll(c.reshape(4, 2), 2, axis=0) for i, c in zip(ids.ravel(), corners)} if ids is not None else {}
         for t in gt["tags"][k]:
             if t["id"] in found:
                 errs.append(np.abs(found[t["id"]] - np.array(t["corners"])).max())

@@ -56,10 +56,12 @@ def apriltag_image(tag_id: int, px_per_bit: int = 16, margin_bits: int = 1) -> n
     """An AprilTag 36h11 marker as RGB uint8 with a white quiet zone of ``margin_bits`` bits.
 
     The black square (8 x 8 bits for 36h11 with its border) is the tag's size; the image is
-    (8 + 2 margin) bits wide. Row 0 is the tag's top edge.
+    (8 + 2 margin) bits wide. Row 0 is the tag's top edge as the AprilTag project prints it (the frame
+    of the AprilTag library and ViSP). OpenCV's aruco dictionary holds these codes turned by 180
+    degrees, so its drawing is turned back here.
     """
     dictionary = cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_APRILTAG_36h11)
-    marker = cv2.aruco.generateImageMarker(dictionary, tag_id, 8 * px_per_bit, borderBits=1)
+    marker = np.ascontiguousarray(np.rot90(cv2.aruco.generateImageMarker(dictionary, tag_id, 8 * px_per_bit, borderBits=1), 2))
     pad = margin_bits * px_per_bit
     img = cv2.copyMakeBorder(marker, pad, pad, pad, pad, cv2.BORDER_CONSTANT, value=255)
     return np.repeat(img[..., None], 3, axis=2)
