@@ -1,0 +1,143 @@
+"""``studio serve``: the FastAPI app (landing page, REST) and the viser studio, side by side.
+
+viser cannot be mounted inside FastAPI, so it gets its own port; uvicorn runs in a thread. Both bind
+``host`` (127.0.0.1 by default: the studio is a local tool). :func:`start` brings everything up and returns
+a handle (used by tests); :func:`serve` also prints the URLs and blocks until Ctrl-C.
+"""
+
+from __future__ import annotations
+
+import signal
+import socket
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+from studio.errors import StudioError
+from studio.session import SessionStore
+
+SAMPLE_ID = "sample-pick-place"
+
+
+class ServeError(StudioError):
+    """The studio server cannot start (port in use, ...)."""
+
+
+def ensure_sample(store: SessionStore, frames: int = 150, on_frame=None) -> str | None:
+    """Create the sample session (a synthetic pick-and-place) when the store has no session at all.
+
+    Returns the sample's id when it was created, else None.
+    """
+    if store.ids():
+        return None
+    store.create_generated(SAMPLE_ID, "pick_place", seed=0, frames=frames, on_frame=on_frame)
+    return SAMPLE_ID
+
+
+@dataclass
+class Running:
+    """A started studio: the store, the viser server and page, and uvicorn in its thread."""
+
+    store: SessionStore
+    viser_server: object
+    page: object
+    app: object
+    uvicorn_server: object
+    thread: threading.Thread
+    host: str
+    port: int
+    viser_port: int
+
+    @property
+    def url(self) -> str:
+        return f"http://{self.host}:{self.port}/"
+
+    @property
+    def viser_url(self) -> str:
+        return f"http://{self.host}:{self.viser_port}/"
+
+    def stop(self) -> None:
+        """Shut down uvicorn, the page's threads and viser (idempotent)."""
+        self.uvicorn_server.should_exit = True
+        if self.thread.is_alive() and threading.current_thread() is not self.thread:
+            self.thread.join(10.0)
+        self.page.close()
+        self.viser_server.stop()
+
+
+def _port_free(host: str, port: int) -> bool:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        try:
+            s.bind((host, port))
+        except OSError:
+            return False
+    return True
+
+
+def start(sessions_dir: Path, host: str = "127.0.0.1", port: int = 8080, viser_port: int = 8081,
+          sample: bool = True, session_id: str | None = None, startup_timeout: float = 15.0) -> Running:
+    """Start viser and the FastAPI app; return once both accept connections.
+
+    Raises :class:`ServeError` when ``port`` is taken (uvicorn exits silently on a busy port; its thread is
+    watched). viser moves to the next free port by itself: read :attr:`Running.viser_port`.
+    """
+    import uvicorn
+    import viser
+
+    from app.api import create_app
+    from app.ui.studio_page import StudioPage
+
+    if not _port_free(host, port):
+        raise ServeError(f"port {port} on {host} is in use (another 'studio serve'?); stop it or pass --port")
+    store = SessionStore(sessions_dir)
+    if sample and not store.ids():
+        from app.progress import progress_bar
+
+        with progress_bar("rendering the sample demonstration", total=150) as advance:
+            ensure_sample(store, on_frame=advance)
+    server = viser.ViserServer(host=host, port=viser_port, label="studio", verbose=False)
+    real_viser_port = int(server.get_port())
+    page = StudioPage(server, store, session_id=session_id)
+    app = create_app(store, page, viser_port=real_viser_port)
+    config = uvicorn.Config(app, host=host, port=port, log_level="warning", access_log=False, lifespan="off")
+    userver = uvicorn.Server(config)
+    thread = threading.Thread(target=userver.run, name="studio-uvicorn", daemon=True)
+    thread.start()
+    end = time.monotonic() + startup_timeout
+    while not userver.started:
+        if not thread.is_alive() or time.monotonic() > end:
+            page.close()
+            server.stop()
+            userver.should_exit = True
+            raise ServeError(f"the web server could not start on {host}:{port} (port in use or not allowed); "
+                             "pass another --port")
+        time.sleep(0.02)
+    return Running(store=store, viser_server=server, page=page, app=app, uvicorn_server=userver, thread=thread,
+                   host=host, port=port, viser_port=real_viser_port)
+
+
+def serve(sessions_dir: Path, host: str = "127.0.0.1", port: int = 8080, viser_port: int = 8081,
+          sample: bool = True) -> None:
+    """Serve the studio until Ctrl-C (or SIGTERM), then shut both servers down."""
+    run = start(Path(sessions_dir), host=host, port=port, viser_port=viser_port, sample=sample)
+    if run.viser_port != viser_port:
+        print(f"note: viser port {viser_port} was taken; the studio uses {run.viser_port}")
+    print(f"studio:   {run.url}  (sessions, REST API at {run.url}api/sessions)")
+    print(f"3D view:  {run.viser_url}")
+    print("Ctrl-C to stop.", flush=True)
+
+    def _term(_sig, _frame):
+        raise KeyboardInterrupt
+
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGTERM, _term)
+    try:
+        while run.thread.is_alive():
+            time.sleep(0.25)
+        print("studio serve: the web server stopped unexpectedly")
+    except KeyboardInterrupt:
+        print("\nstopping…", flush=True)
+    finally:
+        run.stop()
