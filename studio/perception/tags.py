@@ -22,11 +22,11 @@ Detectors
 ---------
 ``"apriltag"`` (default) is the AprilTag 3 library (pupil-apriltags) at full resolution
 (``quad_decimate=1``) with edge refinement; ``"opencv"`` is ``cv2.aruco.ArucoDetector`` with SUBPIX
-corners. Measured (``studio.bench.tags``, tests/test_tags.py): on the real photos in ``../shared/data``
-the AprilTag library finds every tag OpenCV finds and more (OpenCV misses 2 of 52 tags on the dt photos
-and 24 of 47 reference tags on the umich photos are not matched within 2 px), its corners are ~5x more
-accurate on rendered tags (0.07 vs 0.35 px worst corner, median) and its poses 1.5 mm from ViSP's
-versus 7.7 mm for OpenCV's. OpenCV is ~2x faster.
+corners. Measured with ``studio.bench.tags.bench_tags_real`` on the real photos in ``../shared/data``:
+the AprilTag library finds 60/60 tags of the dt photos (OpenCV 58), matches 45/47 reference corners of
+the umich photos within 1.5 px (OpenCV 24), and its poses on the ViSP sequence are 1.5 mm / 0.005 rad
+from ViSP's (OpenCV 7.7 mm / 0.009 rad); on rendered tags its worst corner is 0.07 px off (median;
+OpenCV 0.35 px). OpenCV is ~2-3x faster (8 vs 26 ms per 640x480 frame, on a loaded 2-core machine).
 
 Depth refinement
 ----------------
@@ -34,17 +34,22 @@ ViSP-style, when a depth image is given: the depth pixels inside the tag quad (s
 centre, keeping the tag's blurred edge out) are back-projected, ``P_c = Z K^-1 [u v 1]``; a plane is
 fitted (RANSAC, then least squares on its inliers); the tag centre goes where the ray through the image
 of the tag centre meets that plane. The orientation stays IPPE's, but the depth plane picks which of
-IPPE's two solutions is right (the one whose normal is closer to the plane's): a single tag's depth
-normal is 5x noisier than IPPE's on a real RealSense-like sequence (median 6.8 vs 1.4 deg from the
-board's normal), yet it removes the pose flips of small tags. ``depth_normal=True`` sets z to the
-plane's normal instead (in-plane rotation kept from IPPE). When the depth is missing, too sparse, not
+IPPE's two solutions is right (the one whose normal is closer to the plane's): on the real RGB-D
+sequence a single tag's depth normal is 5x noisier than IPPE's (median 6.8 vs 1.4 deg from the board's
+normal), yet it removes the pose flips (worst normal error 48 -> 13 deg). ``depth_normal=True`` sets z to
+the plane's normal instead (in-plane rotation kept from IPPE). When the depth is missing, too sparse, not
 planar, or disagrees with the image (an occluder in front of the tag), the image-only pose is kept and
-``depth_status`` says why.
+``depth_status`` says why. The position then has the depth sensor's scale: on the ViSP sequence the
+depth puts the tags 1.8 % further than the image does with the nominal tag size. It pays off where the
+image-only range is weak (small tags, OpenCV corners: 28.6 -> 19.3 mm from ViSP with ~17 px tags;
+synthetic 17 px tag at 1.7 m: ~70 mm -> <2 mm) and keeps tag positions consistent with the rest of the
+depth-based geometry; pass ``refine_depth=False`` for image-only poses.
 """
 
 from __future__ import annotations
 
 import functools
+import threading
 from dataclasses import dataclass
 from typing import Literal, Sequence
 
@@ -106,7 +111,8 @@ class TagDetection:
         ambiguity: ratio of the reprojection errors of IPPE's best and second solutions (0..1); near
             1 the image cannot tell the tag's tilt (small or fronto-parallel tag).
         decision_margin: decoding confidence. AprilTag library: its decision margin (grey levels,
-            higher is better; under ~20 is doubtful). OpenCV reports none: NaN.
+            higher is better; lower than the detector's ``min_decision_margin`` is dropped). OpenCV reports
+            none: NaN.
         hamming: number of corrected bits (AprilTag library; OpenCV does not report it: 0).
         refined_with_depth: True when the depth image set the pose (``depth_status == "ok"``).
         depth_status: "ok", "no depth", "no pose", "refinement off", or why the depth was not used.
@@ -317,9 +323,12 @@ def estimate_tag_pose(corners: np.ndarray, K: np.ndarray, tag_size: float,
     return sols[0][0], sols[0][1], float(amb)
 
 
-def fit_plane_ransac(points: np.ndarray, threshold: float, iterations: int = 100,
-                     seed: int = 0) -> tuple[np.ndarray, float, np.ndarray] | None:
+def _fit_plane_ransac(points: np.ndarray, threshold: float, iterations: int = 100,
+                      seed: int = 0) -> tuple[np.ndarray, float, np.ndarray] | None:
     """Robust plane through camera-frame points (N, 3), metres: RANSAC on 3-point samples, then least squares.
+
+    Like ``studio.perception.geometry.fit_plane_ransac`` but with the hypotheses scored all at once
+    (0.7 vs 4.9 ms for 1000 points and 100 hypotheses), as it runs for every tag of every frame.
 
     Returns ``(unit normal (3,), offset, inlier mask (N,))`` with ``normal . p + offset = 0`` on the
     plane and the normal pointing towards the origin (the camera), or None for fewer than 3 points or a
@@ -347,7 +356,8 @@ def fit_plane_ransac(points: np.ndarray, threshold: float, iterations: int = 100
             return None
         Q = P[mask]
         centroid = Q.mean(axis=0)
-        n = np.linalg.svd(Q - centroid, full_matrices=False)[2][2]
+        Q = Q - centroid
+        n = np.linalg.eigh(Q.T @ Q)[1][:, 0]  # direction of least spread
         o = -float(n @ centroid)
     mask = np.abs(P @ n + o) < threshold
     if o < 0:  # the origin on the positive side: the normal points towards the camera
@@ -361,7 +371,7 @@ def _angle_deg(a: np.ndarray, b: np.ndarray) -> float:
 
 def refine_pose_with_depth(solutions: Sequence[np.ndarray], corners: np.ndarray, K: np.ndarray, depth: np.ndarray,
                            dist: np.ndarray | None = None, *, depth_normal: bool = False, shrink: float = 0.8,
-                           max_points: int = 1500, max_range_change: float = 0.15,
+                           max_points: int = 1000, max_range_change: float = 0.15,
                            max_tilt_deg: float = 40.0) -> DepthFit:
     """Place an image-only tag pose on the depth plane (ViSP-style RGB-D tag pose; module docstring).
 
@@ -403,10 +413,11 @@ def refine_pose_with_depth(solutions: Sequence[np.ndarray], corners: np.ndarray,
     if n_valid > max_points:
         keep = np.linspace(0, n_valid - 1, max_points).astype(int)
         rows, cols, z = rows[keep], cols[keep], z[keep]
-    xy = _normalized(np.stack([cols + x0, rows + y0], axis=1), K, dist)
-    P = np.column_stack([xy * z[:, None], z])
+    P = np.empty((len(z), 3))
+    P[:, :2] = _normalized(np.stack([cols + x0, rows + y0], axis=1), K, dist) * z[:, None]
+    P[:, 2] = z
     # inlier band: D4xx-class depth is within ~1 % of range on a flat patch
-    fit = fit_plane_ransac(P, threshold=max(0.004, 0.01 * float(np.median(z))))
+    fit = _fit_plane_ransac(P, threshold=max(0.004, 0.01 * float(np.median(z))))
     if fit is None:
         return DepthFit(None, "the depth pixels on the tag do not span a plane", valid=n_valid)
     n, o, inl = fit
@@ -448,10 +459,39 @@ def refine_pose_with_depth(solutions: Sequence[np.ndarray], corners: np.ndarray,
 # detection
 
 
-class TagDetector:
-    """A configured tag detector that keeps its (expensive to create) library detector object.
+@functools.cache
+def _pupil_detector(family: str, nthreads: int, quad_decimate: float, quad_sigma: float, refine_edges: bool,
+                    decode_sharpening: float) -> tuple[object, threading.Lock]:
+    """A process-wide AprilTag library detector per configuration, with a lock for its ``detect``.
 
-    Not thread-safe: give each thread its own.
+    Kept for the life of the process, and destroyed safely: pupil-apriltags 1.0.4's ``Detector.__del__``
+    frees the tag families before the detector, whose destructor then writes into them (use after free,
+    found with valgrind; it aborted the test run with "malloc(): mismatching next->prev_size"). The
+    subclass detaches the families first. It also sets ``decode_sharpening`` itself, which the binding
+    truncates to an int (0.25 -> 0; the true value finds a few more tags on the photos in shared/data).
+    """
+    try:
+        import pupil_apriltags
+    except ImportError as e:  # pragma: no cover - a declared dependency
+        raise TagError("the 'apriltag' detector needs pupil-apriltags (pip install pupil-apriltags); "
+                       "or pass detector='opencv'") from e
+
+    class _SafeDetector(pupil_apriltags.Detector):
+        def __del__(self):
+            ptr = getattr(self, "tag_detector_ptr", None)
+            if ptr is not None:
+                self.libc.apriltag_detector_clear_families(ptr)
+            super().__del__()
+
+    det = _SafeDetector(families=family, nthreads=nthreads, quad_decimate=quad_decimate, quad_sigma=quad_sigma,
+                        refine_edges=int(refine_edges))
+    det.tag_detector_ptr.contents.decode_sharpening = float(decode_sharpening)
+    return det, threading.Lock()
+
+
+class TagDetector:
+    """A configured tag detector. Cheap to make: the (expensive) AprilTag library detector of each
+    configuration is created once per process and shared, its calls serialised by a lock.
 
     Args:
         detector: "apriltag" (AprilTag 3 library via pupil-apriltags; the default) or "opencv"
@@ -492,15 +532,8 @@ class TagDetector:
         self.min_decision_margin = float(min_decision_margin)
         self.depth_normal = bool(depth_normal)
         if detector == "apriltag":
-            try:
-                import pupil_apriltags
-            except ImportError as e:  # pragma: no cover - a declared dependency
-                raise TagError("the 'apriltag' detector needs pupil-apriltags (pip install pupil-apriltags); "
-                               "or pass detector='opencv'") from e
-            self._impl = pupil_apriltags.Detector(families=family, nthreads=nthreads,
-                                                  quad_decimate=self.quad_decimate, quad_sigma=float(quad_sigma),
-                                                  refine_edges=int(self.refine_edges),
-                                                  decode_sharpening=float(decode_sharpening))
+            self._impl, self._lock = _pupil_detector(family, nthreads, self.quad_decimate, float(quad_sigma),
+                                                     self.refine_edges, float(decode_sharpening))
             self._offset = _APRILTAG_PIXEL_OFFSET
             self._corner_sigma = _CORNER_SIGMA_PX["apriltag"]
         else:
@@ -520,7 +553,9 @@ class TagDetector:
         gray = _as_gray(image)
         out: list[TagDetection] = []
         if self.detector == "apriltag":
-            for d in self._impl.detect(gray):
+            with self._lock:
+                raw = self._impl.detect(gray)
+            for d in raw:
                 if d.hamming > self.max_hamming or d.decision_margin < self.min_decision_margin:
                     continue
                 corners = np.asarray(d.corners, dtype=float)[_FROM_APRILTAG] - self._offset
@@ -584,8 +619,7 @@ def detect_tags(image: np.ndarray, K: np.ndarray | None, tag_size: float, dist: 
                 refine_depth: bool = True, subpix: bool = True, family: str = "tag36h11") -> list[TagDetection]:
     """Detect AprilTags and estimate their poses in one image.
 
-    Uses a module-wide :class:`TagDetector` per (detector, family, subpix): call it from one thread,
-    or make a :class:`TagDetector` per thread.
+    Uses a module-wide :class:`TagDetector` per (detector, family, subpix).
 
     Args:
         image: (H, W) grey or (H, W, 3) RGB uint8.
