@@ -128,20 +128,17 @@ def test_tongs_tags_width_and_tcp(bundles):
 
 def test_tag_corners_match_the_apriltag_library(bundles):
     """The reference AprilTag 3 library reads the rendered tags with the ground truth's ids and corner order."""
-    import cv2
-    from pupil_apriltags import Detector
+    from studio.perception.tags import TagDetector
 
     b = open_bundle(bundles["tongs"])
     gt = b.ground_truth()
-    det = Detector(families="tag36h11")
+    det = TagDetector("apriltag")
     errs = []
     for k in range(0, FRAMES, 10):
-        for d in det.detect(cv2.cvtColor(b.color(k), cv2.COLOR_RGB2GRAY)):
-            truth = {t["id"]: np.array(t["corners"]) for t in gt["tags"][k]}
-            assert d.tag_id in truth
-            # pupil-apriltags: corners BL, BR, TR, TL (counter-clockwise from bottom-left), pixel centres at 0.5
-            ours = d.corners[[3, 2, 1, 0]] - 0.5
-            errs.append(np.abs(ours - truth[d.tag_id]).max())
+        truth = {t["id"]: np.array(t["corners"]) for t in gt["tags"][k]}
+        for d in det.detect_corners(b.color(k)):
+            assert d.id in truth
+            errs.append(np.abs(d.corners - truth[d.id]).max())
     assert len(errs) > 10 and np.median(errs) < 1.0
 
 

@@ -119,6 +119,34 @@ def _close_to_contact(model, data, base: FrameState, hand, obj_geoms, fingers) -
     return out
 
 
+def _grasp_phases(rng: np.random.Generator, move: str) -> list[Phase]:
+    """Phases of a reach-to-grasp: the fingers close during the last part of the descent (as people
+    preshape and close while arriving), a short grip build-up, the move, and a release in which the
+    fingers open as the hand starts to lift away."""
+    return [Phase("rest", rng.uniform(0.2, 0.45)), Phase("reach", rng.uniform(0.9, 1.3)),
+            Phase("descend", rng.uniform(0.45, 0.65)), Phase("settle", rng.uniform(0.12, 0.25)),
+            Phase(move, rng.uniform(1.3, 1.9)), Phase("settle2", rng.uniform(0.1, 0.2)),
+            Phase("release", rng.uniform(0.35, 0.5)), Phase("withdraw", rng.uniform(0.6, 0.9)),
+            Phase("rest2", rng.uniform(0.2, 0.4))]
+
+
+CLOSE_START = 0.45    # fraction of the descent at which the fingers start closing
+OPEN_END = 0.45       # fraction of the release by which the fingers are open
+LIFT_START = 0.15     # fraction of the release at which the hand starts moving away
+
+
+def _blend(a: dict[str, float], b: dict[str, float], m: float) -> dict[str, float]:
+    """Joint angles a fraction ``m`` of the way from ``a`` to ``b``."""
+    return {j: (1 - m) * a[j] + m * b[j] for j in b}
+
+
+def _away(T: np.ndarray, dist: float) -> np.ndarray:
+    """``T`` moved ``dist`` m along its own +z (out of the back of the hand) and a little back along -x."""
+    out = T.copy()
+    out[:3, 3] += T[:3, :3] @ np.array([-0.25 * dist, 0.0, dist])
+    return out
+
+
 def _hold_script(sc: SceneSpec, model, data, n_frames: int, fps: float, T_obj0, T_obj1, T_obj_hand,
                  extra_joints_open: dict, extra_joints_closed, hand_start: np.ndarray, hold_body: str,
                  tool_body: str | None = None) -> list[FrameState]:
@@ -126,19 +154,16 @@ def _hold_script(sc: SceneSpec, model, data, n_frames: int, fps: float, T_obj0, 
     rng = sc.rng
     hand = sc.hand
     lift = float(rng.uniform(0.10, 0.16))
-    phases = [Phase("rest", rng.uniform(0.2, 0.45)), Phase("reach", rng.uniform(0.9, 1.3)),
-              Phase("descend", rng.uniform(0.3, 0.45)), Phase("close", rng.uniform(0.25, 0.4)),
-              Phase("settle", 0.12), Phase("carry", rng.uniform(1.3, 1.9)), Phase("settle2", 0.1),
-              Phase("open", rng.uniform(0.25, 0.4)), Phase("withdraw", rng.uniform(0.7, 1.0)),
-              Phase("rest2", rng.uniform(0.2, 0.4))]
+    phases = _grasp_phases(rng, "carry")
     tl = Timeline(phases, n_frames, fps)
     carrier = tool_body or hand.body
     T_grasp = T_obj0 @ T_obj_hand               # pose of the carrier (hand or tongs) at the grasp
     T_place = T_obj1 @ T_obj_hand
     T_pre = T_grasp.copy()
     T_pre[2, 3] += float(rng.uniform(0.05, 0.08))
+    T_release = _away(T_place, float(rng.uniform(0.03, 0.045)))
     T_after = T_place.copy()
-    T_after[2, 3] += float(rng.uniform(0.06, 0.1))
+    T_after[2, 3] += float(rng.uniform(0.08, 0.12))
     T_end = hand_start.copy()
     T_end[:3, 3] += rng.uniform([-0.05, -0.05, -0.03], [0.05, 0.05, 0.03])
     grasp_state = FrameState({carrier: T_grasp, hold_body: T_obj0}, dict(extra_joints_open))
@@ -162,9 +187,7 @@ def _hold_script(sc: SceneSpec, model, data, n_frames: int, fps: float, T_obj0, 
             T = interp_pose(hand_start, T_pre, m)
         elif name == "descend":
             T = interp_pose(T_pre, T_grasp, m)
-        elif name == "close":
-            T = T_grasp
-            joints = {j: (1 - m) * open_joints[j] + m * closed_joints[j] for j in closed_joints}
+            joints = _blend(open_joints, closed_joints, float(min_jerk((s - CLOSE_START) / (1 - CLOSE_START))))
         elif name == "settle":
             T, joints = T_grasp, closed_joints
         elif name == "carry":
@@ -174,12 +197,13 @@ def _hold_script(sc: SceneSpec, model, data, n_frames: int, fps: float, T_obj0, 
             joints = closed_joints
         elif name == "settle2":
             T, T_obj, joints = T_place, T_obj1, closed_joints
-        elif name == "open":
-            T, T_obj = T_place, T_obj1
-            joints = {j: m * open_joints[j] + (1 - m) * closed_joints[j] for j in closed_joints}
+        elif name == "release":
+            T_obj = T_obj1
+            T = interp_pose(T_place, T_release, float(min_jerk((s - LIFT_START) / (1 - LIFT_START))))
+            joints = _blend(closed_joints, open_joints, float(min_jerk(s / OPEN_END)))
         elif name == "withdraw":
             T_obj = T_obj1
-            T = interp_pose(T_place, T_after, min_jerk(min(1.0, 2 * s))) if s < 0.5 else \
+            T = interp_pose(T_release, T_after, min_jerk(min(1.0, 2 * s))) if s < 0.5 else \
                 interp_pose(T_after, T_end, min_jerk(2 * s - 1))
         else:
             T, T_obj = T_end, T_obj1
@@ -294,11 +318,7 @@ def script_box_open(sc: SceneSpec, model, data, n_frames: int, fps: float) -> li
     R_lid_hand = rot_z(np.pi) @ rot_y(rng.uniform(-0.2, 0.0))
     T_lid_hand = make_T(R_lid_hand, handle - R_lid_hand @ hand.aperture_H)
     angle_max = float(np.radians(rng.uniform(100, 118)))
-    phases = [Phase("rest", rng.uniform(0.2, 0.4)), Phase("reach", rng.uniform(0.9, 1.3)),
-              Phase("descend", rng.uniform(0.3, 0.45)), Phase("close", rng.uniform(0.25, 0.4)),
-              Phase("settle", 0.12), Phase("open_lid", rng.uniform(1.3, 1.9)), Phase("settle2", 0.1),
-              Phase("release", rng.uniform(0.25, 0.4)), Phase("withdraw", rng.uniform(0.7, 1.0)),
-              Phase("rest2", rng.uniform(0.2, 0.4))]
+    phases = _grasp_phases(rng, "open_lid")
     tl = Timeline(phases, n_frames, fps)
     T_grasp = T_world_lid(0.0) @ T_lid_hand
     T_pre = T_grasp.copy()
@@ -309,8 +329,10 @@ def script_box_open(sc: SceneSpec, model, data, n_frames: int, fps: float) -> li
                               ["index", "middle", "ring", "little", "thumb"])
     closed, opened = hand.finger_angles(curls), hand.finger_angles({})
     T_open = T_world_lid(angle_max) @ T_lid_hand
-    T_away = T_open.copy()
-    T_away[:3, 3] += [0.08, 0, 0.05]
+    T_release = _away(T_open, float(rng.uniform(0.03, 0.045)))
+    # Withdraw over the top of the opened lid, turning the palm back down on the way up.
+    L, H = sc.info["object"]["size"][0], sc.info["object"]["size"][2]
+    T_away = make_T(start[:3, :3], [T_release[0, 3] - 0.04, T_release[1, 3], h + H + L + 0.16])
     states = []
     for k in range(n_frames):
         name, s = tl.at(k)
@@ -322,9 +344,7 @@ def script_box_open(sc: SceneSpec, model, data, n_frames: int, fps: float) -> li
             T = interp_pose(start, T_pre, m)
         elif name == "descend":
             T = interp_pose(T_pre, T_grasp, m)
-        elif name == "close":
-            T = T_grasp
-            joints = {j: (1 - m) * opened[j] + m * closed[j] for j in closed}
+            joints = _blend(opened, closed, float(min_jerk((s - CLOSE_START) / (1 - CLOSE_START))))
         elif name == "settle":
             T, joints = T_grasp, closed
         elif name == "open_lid":
@@ -333,11 +353,12 @@ def script_box_open(sc: SceneSpec, model, data, n_frames: int, fps: float) -> li
         elif name == "settle2":
             a, T, joints = angle_max, T_open, closed
         elif name == "release":
-            a, T = angle_max, T_open
-            joints = {j: m * opened[j] + (1 - m) * closed[j] for j in closed}
+            a = angle_max
+            T = interp_pose(T_open, T_release, float(min_jerk((s - LIFT_START) / (1 - LIFT_START))))
+            joints = _blend(closed, opened, float(min_jerk(s / OPEN_END)))
         elif name == "withdraw":
             a = angle_max
-            T = interp_pose(T_open, T_away, min_jerk(min(1.0, 2 * s))) if s < 0.5 else \
+            T = interp_pose(T_release, T_away, min_jerk(min(1.0, 2 * s))) if s < 0.5 else \
                 interp_pose(T_away, start, min_jerk(2 * s - 1))
         else:
             a, T = angle_max, start
