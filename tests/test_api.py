@@ -235,3 +235,50 @@ def test_draw_box_leaves_input_alone():
     assert img.sum() == 0 and out.sum() > 0
     assert tuple(out[25, 10]) == HAND_COLOR
     assert draw_box(img, None, HAND_COLOR).sum() == 0 and draw_box(img, [5, 5, 5, 9], HAND_COLOR).sum() == 0
+
+
+# -- app.serve ----------------------------------------------------------------------------------------
+def _listening_socket():
+    import socket
+
+    s = socket.socket()
+    s.bind(("127.0.0.1", 0))
+    s.listen()
+    return s
+
+
+def test_start_refuses_a_busy_port(store):
+    from app.serve import ServeError, start
+
+    with _listening_socket() as busy:
+        with pytest.raises(ServeError, match="in use"):
+            start(store.root, port=busy.getsockname()[1], viser_port=0, sample=False)
+
+
+def test_cli_serve_busy_port_exits_2(store, capsys):
+    from app.cli import main
+
+    with _listening_socket() as busy:
+        rc = main(["serve", "--sessions", str(store.root), "--port", str(busy.getsockname()[1]), "--no-sample"])
+    assert rc == 2
+    assert "in use" in capsys.readouterr().err
+
+
+def test_start_serves_and_reports_the_real_viser_port(store):
+    import httpx
+
+    from app.serve import start
+
+    with _listening_socket() as taken, _listening_socket() as web:
+        viser_port = taken.getsockname()[1]
+        port = web.getsockname()[1]
+        web.close()  # free again: uvicorn takes it
+        run = start(store.root, port=port, viser_port=viser_port, sample=False)
+        try:
+            assert run.viser_port != viser_port  # viser moved on by itself; we report where
+            r = httpx.get(f"{run.url}api/info", timeout=5)
+            assert r.json()["viser_port"] == run.viser_port and r.json()["current_session"] == "demo"
+            assert httpx.get(run.viser_url, timeout=5).status_code == 200
+        finally:
+            run.stop()
+    assert not run.thread.is_alive()

@@ -22,11 +22,11 @@ Box = Sequence[float]  # [x0, y0, x1, y1] pixels, x right, y down
 
 
 def draw_box(img: np.ndarray, box: Box | None, color: tuple[int, int, int], label: str | None = None,
-             thickness: int | None = None) -> np.ndarray:
+             thickness: int | None = None, label_below: bool = False) -> np.ndarray:
     """Return a copy of ``img`` (H, W, 3) uint8 RGB with ``box`` [x0, y0, x1, y1] (pixels) outlined.
 
-    ``None`` or a degenerate box draws nothing. The label sits on a filled tab above the box (below it
-    when the box touches the top edge).
+    ``None`` or a degenerate box draws nothing. The label sits on a filled tab above the box, or below it
+    with ``label_below`` (or when there is no room above), so two nearby boxes keep readable labels.
     """
     out = np.array(img, dtype=np.uint8, copy=True)
     if box is None:
@@ -40,18 +40,22 @@ def draw_box(img: np.ndarray, box: Box | None, color: tuple[int, int, int], labe
     if label:
         scale = max(0.35, min(h, w) / 900)
         (tw, th), base = cv2.getTextSize(label, cv2.FONT_HERSHEY_SIMPLEX, scale, 1)
-        ty = y0 - 2 if y0 - th - base - 2 >= 0 else min(h - 1, y1 + th + base + 2)
+        above = not label_below and y0 - th - base - 2 >= 0
+        if not above and y1 + th + base + 2 > h - 1:  # no room below either: inside the top edge
+            ty = max(th + base, y0 + th + base + 2)
+        else:
+            ty = y0 - 2 if above else y1 + th + base + 2
         tx = min(max(0, x0), max(0, w - tw - 2))
         cv2.rectangle(out, (tx, ty - th - base), (tx + tw + 2, ty + 1), color, -1)
         cv2.putText(out, label, (tx + 1, ty - base + 1), cv2.FONT_HERSHEY_SIMPLEX, scale, (0, 0, 0), 1, cv2.LINE_AA)
     return out
 
 
-def draw_boxes(img: np.ndarray, boxes: Sequence[tuple[Box | None, tuple[int, int, int], str | None]]) -> np.ndarray:
-    """``img`` with every (box, colour, label) drawn, in order (a copy)."""
+def draw_boxes(img: np.ndarray, boxes: Sequence[tuple]) -> np.ndarray:
+    """``img`` with every (box, colour, label[, label_below]) drawn, in order (a copy)."""
     out = np.array(img, dtype=np.uint8, copy=True)
-    for box, color, label in boxes:
-        out = draw_box(out, box, color, label)
+    for box, color, label, *below in boxes:
+        out = draw_box(out, box, color, label, label_below=bool(below and below[0]))
     return out
 
 

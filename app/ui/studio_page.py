@@ -29,6 +29,8 @@ from studio.session import SessionStore
 SPEEDS = {"0.25x": 0.25, "0.5x": 0.5, "1x": 1.0, "2x": 2.0, "4x": 4.0}
 CLOUD_STRIDE = 4
 FRUSTUM_IMAGE_WIDTH = 320
+PANEL_WIDTH = 500  # px: the control panel (docked right) holds the video, so make it wide
+VIEW_AZIMUTH_DEG, VIEW_ELEVATION_DEG = 40.0, 50.0  # initial viewer camera, relative to the recording camera
 SAVE_QUIET_S = 0.3  # a dragged contact window is saved once its slider rests this long (one version per drag)
 
 
@@ -145,6 +147,8 @@ class StudioPage:
     def _build_gui(self) -> None:
         gui, scene = self.server.gui, self.server.scene
         gui.configure_theme(control_width="large", show_share_button=False, brand_color=(200, 60, 50))
+        gui.main_panel.dock_right()
+        gui.main_panel.set_width(PANEL_WIDTH)
         scene.set_up_direction("+z")
         scene.add_frame("/world", axes_length=0.1, axes_radius=0.003)
 
@@ -426,16 +430,17 @@ class StudioPage:
         return T[:3, 3] + 0.5 * T[:3, 2]
 
     def _reset_view(self) -> None:
-        """Viewer camera behind, above and a little to the side of the recording camera."""
+        """Viewer camera beside and above the recording camera, so both the frustum and the scene show."""
         if self.bundle is None:
             return
         T = self.bundle.meta.T_world_camera
         center = self._scene_center()
-        cam = T[:3, 3]
-        d = cam - center
-        c, s = np.cos(np.radians(35)), np.sin(np.radians(35))
-        d = np.array([c * d[0] - s * d[1], s * d[0] + c * d[1], d[2]])
-        eye = center + 1.5 * d + np.array([0.0, 0.0, 0.15])
+        d = T[:3, 3] - center
+        horiz = np.hypot(d[0], d[1])
+        dist = 1.5 * float(np.linalg.norm(d))
+        az = np.arctan2(d[1], d[0]) + np.radians(VIEW_AZIMUTH_DEG) if horiz > 1e-6 else 0.0
+        el = np.radians(VIEW_ELEVATION_DEG)
+        eye = center + dist * np.array([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)])
         self.server.initial_camera.position = tuple(eye)
         self.server.initial_camera.look_at = tuple(center)
         for client in self.server.get_clients().values():
@@ -523,7 +528,7 @@ class StudioPage:
         boxes = []
         if self.show_boxes.value and self.gt:
             boxes = [(self._gt_at("hand_box", i), HAND_COLOR, "hand (ground truth)"),
-                     (self._gt_at("object_box", i), OBJECT_COLOR, "object (ground truth)")]
+                     (self._gt_at("object_box", i), OBJECT_COLOR, "object (ground truth)", True)]
         img = draw_contact_bar(draw_boxes(rgb, boxes), contact, i, self.n_frames)
         depth = b.depth(i) if b.has_depth else None
         pts = cols = None
