@@ -7,6 +7,8 @@ a handle (used by tests); :func:`serve` also prints the URLs and blocks until Ct
 
 from __future__ import annotations
 
+import contextlib
+import io
 import signal
 import socket
 import threading
@@ -97,7 +99,8 @@ def start(sessions_dir: Path, host: str = "127.0.0.1", port: int = 8080, viser_p
 
         with progress_bar("rendering the sample demonstration", total=150) as advance:
             ensure_sample(store, on_frame=advance)
-    server = viser.ViserServer(host=host, port=viser_port, label="studio", verbose=False)
+    with contextlib.redirect_stdout(io.StringIO()):  # viser prints its own URL banner; we print ours
+        server = viser.ViserServer(host=host, port=viser_port, label="studio", verbose=False)
     real_viser_port = int(server.get_port())
     page = StudioPage(server, store, session_id=session_id)
     app = create_app(store, page, viser_port=real_viser_port)

@@ -133,7 +133,6 @@ class StudioPage:
 
         self._build_gui()
         self._unsubscribe = store.subscribe(self._on_store_event)
-        server.on_client_connect(self._on_connect)
         self._player = threading.Thread(target=self._play_loop, name="studio-player", daemon=True)
         self._player.start()
         ids = store.ids()
@@ -214,9 +213,6 @@ class StudioPage:
             self.bundle.close()
 
     # -- callbacks (fast: record and hand over) -----------------------------------------------
-    def _on_connect(self, client: viser.ClientHandle) -> None:
-        self.timings.setdefault("first_client_connect_s", time.time())
-
     def _on_session_dropdown(self, event) -> None:
         if event.client is None:
             return
