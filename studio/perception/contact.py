@@ -1,0 +1,203 @@
+"""Contact windows from hand and object boxes: overlap per frame, threshold, rolling median, refinement.
+
+The thesis' rule: a frame is in contact when the hand box and the object box overlap by more than a
+threshold (0.3); a rolling median keeps only sustained contact. Box overlap starts before the fingers
+touch (the hand's box covers the object while it descends) and lasts after they let go, so the studio
+refines each window's ends with the hand's shape: fingers close onto the object (the hand's metric size
+shrinks to its holding size) and open again at release. Pixels for boxes; metres for sizes.
+"""
+
+from __future__ import annotations
+
+from typing import Literal, Sequence
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field
+
+Box = Sequence[float]
+
+OverlapMode = Literal["hand", "iou", "min"]
+
+
+class ContactSettings(BaseModel):
+    """How contact windows are found. Frames are indices of the bundle's frames."""
+
+    model_config = ConfigDict(extra="forbid")
+    overlap: OverlapMode = Field("hand", description="overlap measure: 'hand' = intersection over the hand box's "
+                                 "area (default), 'iou' = intersection over union, 'min' = over the smaller box")
+    threshold: float = Field(0.3, ge=0.01, le=1.0, description="overlap above which a frame is in contact")
+    median_window: int = Field(5, ge=1, le=61, description="rolling-median window in frames (odd; even is rounded up)")
+    min_window: int = Field(3, ge=1, le=300, description="windows shorter than this many frames are dropped")
+    refine: Literal["none", "hand_shape"] = Field("hand_shape", description="refine window ends with the hand's "
+                                                  "closing and opening ('none' = the thesis' rule alone)")
+    shape_level: float = Field(0.3, ge=0.0, le=1.0, description="fraction of the way from the holding size to "
+                               "the open-hand size at which the fingers count as touching")
+    search: int = Field(20, ge=0, le=120, description="frames around each end searched by the refinement")
+    gap_fill: int = Field(8, ge=0, le=120, description="frames without an object box (hidden by the hand) "
+                          "bridged when the overlap before and after is above threshold")
+
+
+def box_area(b: Box) -> float:
+    return max(0.0, b[2] - b[0]) * max(0.0, b[3] - b[1])
+
+
+def overlap(hand: Box | None, obj: Box | None, mode: OverlapMode = "hand") -> float:
+    """Overlap of two [x0, y0, x1, y1] boxes in [0, 1]; NaN when either is missing."""
+    if hand is None or obj is None:
+        return float("nan")
+    iw = min(hand[2], obj[2]) - max(hand[0], obj[0])
+    ih = min(hand[3], obj[3]) - max(hand[1], obj[1])
+    inter = max(0.0, iw) * max(0.0, ih)
+    a_h, a_o = box_area(hand), box_area(obj)
+    if mode == "hand":
+        den = a_h
+    elif mode == "iou":
+        den = a_h + a_o - inter
+    elif mode == "min":
+        den = min(a_h, a_o)
+    else:
+        raise ValueError(f"unknown overlap mode {mode!r}")
+    return inter / den if den > 0 else 0.0
+
+
+def overlap_signal(hand_boxes: Sequence[Box | None], object_boxes: Sequence[Box | None],
+                   mode: OverlapMode = "hand", gap_fill: int = 8) -> np.ndarray:
+    """Overlap per frame (NaN where the hand is missing). A run of at most ``gap_fill`` frames where only
+    the object box is missing (the hand hides it) takes the smaller of the overlaps on either side."""
+    o = np.array([overlap(h, b, mode) for h, b in zip(hand_boxes, object_boxes)], dtype=float)
+    hand_ok = np.array([h is not None for h in hand_boxes])
+    missing = np.isnan(o) & hand_ok
+    k = 0
+    n = len(o)
+    while k < n:
+        if missing[k]:
+            j = k
+            while j < n and missing[j]:
+                j += 1
+            if j - k <= gap_fill and k > 0 and j < n and np.isfinite(o[k - 1]) and np.isfinite(o[j]):
+                o[k:j] = min(o[k - 1], o[j])
+            k = j
+        else:
+            k += 1
+    return o
+
+
+def rolling_median(x: np.ndarray, window: int) -> np.ndarray:
+    """Centred rolling median of a 1-D array; the window shrinks at the ends; NaN entries are skipped."""
+    window = max(1, int(window) | 1)
+    h = window // 2
+    n = len(x)
+    out = np.empty(n, dtype=float)
+    for k in range(n):
+        seg = x[max(0, k - h):min(n, k + h + 1)]
+        seg = seg[np.isfinite(seg)]
+        out[k] = np.median(seg) if seg.size else np.nan
+    return out
+
+
+def windows_from_flags(flags: np.ndarray, min_length: int = 1) -> list[list[int]]:
+    """Inclusive [start, end] runs of True at least ``min_length`` long."""
+    out: list[list[int]] = []
+    start = None
+    for k, f in enumerate(list(flags) + [False]):
+        if f and start is None:
+            start = k
+        elif not f and start is not None:
+            if k - start >= min_length:
+                out.append([start, k - 1])
+            start = None
+    return out
+
+
+def metric_hand_size(hand_boxes: Sequence[Box | None], depths_m: Sequence[float | None], focal_px: float) -> np.ndarray:
+    """Hand box size in metres (geometric mean of width and height, scaled by depth / focal); NaN if unknown."""
+    out = np.full(len(hand_boxes), np.nan)
+    for k, (b, z) in enumerate(zip(hand_boxes, depths_m)):
+        if b is not None and z is not None and np.isfinite(z):
+            out[k] = np.sqrt(max(box_area(b), 0.0)) * z / focal_px
+    return out
+
+
+def _refine_end(size: np.ndarray, edge: int, inside: int, search: int, level: float, forward: bool) -> int:
+    """Where the hand's size crosses ``level`` of the way from its holding size to its open size.
+
+    ``edge`` is the window's end from the overlap rule, ``inside`` a frame well inside the window (the
+    hold), ``forward`` True for the window's start (search towards the hold from before the edge).
+    """
+    n = len(size)
+    if forward:
+        lo, hi = max(0, edge - search), min(n - 1, inside)
+        hold = size[min(inside, hi):min(n, inside + 5)]
+    else:
+        lo, hi = max(0, inside), min(n - 1, edge + search)
+        hold = size[max(0, inside - 4):inside + 1]
+    outside = size[lo:hi + 1]      # the open hand: the largest size met while searching
+    hold, outside = hold[np.isfinite(hold)], outside[np.isfinite(outside)]
+    if not hold.size or not outside.size:
+        return edge
+    s_hold, s_open = float(np.median(hold)), float(np.max(outside))
+    if s_open - s_hold < 0.01:       # the hand does not visibly open (less than 1 cm): keep the rule's end
+        return edge
+    thr = s_hold + level * (s_open - s_hold)
+    seg = size[lo:hi + 1]
+    if forward:
+        # first frame from which the hand stays below the threshold until the hold
+        ok = np.isfinite(seg) & (seg <= thr)
+        for k in range(len(seg) - 1, -1, -1):
+            if not ok[k]:
+                return lo + k + 1 if k + 1 < len(seg) else edge
+        return lo
+    ok = np.isfinite(seg) & (seg <= thr)
+    for k in range(len(seg)):
+        if not ok[k]:
+            return lo + k - 1 if k > 0 else edge
+    return hi
+
+
+def contact_windows(hand_boxes: Sequence[Box | None], object_boxes: Sequence[Box | None],
+                    settings: ContactSettings, hand_depths_m: Sequence[float | None] | None = None,
+                    focal_px: float | None = None) -> tuple[list[list[int]], dict, list[str]]:
+    """Contact windows ``[[start, end], ...]`` (inclusive frames), the per-frame signals, and warnings.
+
+    ``hand_depths_m`` (camera z of the hand per frame, m) and ``focal_px`` enable the hand-shape refinement.
+    """
+    warnings: list[str] = []
+    sig = overlap_signal(hand_boxes, object_boxes, settings.overlap, settings.gap_fill)
+    raw = np.where(np.isfinite(sig), sig > settings.threshold, False).astype(float)
+    filt = rolling_median(raw, settings.median_window) > 0.5
+    wins = windows_from_flags(filt, settings.min_window)
+    n_raw = len(windows_from_flags(raw > 0.5))
+    if n_raw and not wins:
+        warnings.append(f"overlap passed {settings.threshold} only briefly (shorter than the median window "
+                        f"{settings.median_window} / min window {settings.min_window}); no contact window kept: "
+                        "lower median_window or the threshold, or add the window by hand")
+    elif not n_raw:
+        warnings.append(f"hand and object boxes never overlap by more than {settings.threshold}: no contact found; "
+                        "check the boxes, lower the threshold, or add the window by hand")
+    size = None
+    refined = [list(w) for w in wins]
+    if settings.refine == "hand_shape" and hand_depths_m is not None and focal_px:
+        size = metric_hand_size(hand_boxes, hand_depths_m, focal_px)
+        smooth = rolling_median(size, 3)
+        refined = []
+        for s, e in wins:
+            mid = (s + e) // 2      # the hold: the window's middle third
+            inside_s = min(mid, s + max(3, (e - s) // 3))
+            inside_e = max(mid, e - max(3, (e - s) // 3))
+            s2 = _refine_end(smooth, s, inside_s, settings.search, settings.shape_level, True)
+            e2 = _refine_end(smooth, e, inside_e, settings.search, settings.shape_level, False)
+            if e2 - s2 + 1 >= settings.min_window:
+                refined.append([int(s2), int(e2)])
+            else:
+                refined.append([s, e])
+        # refinement may make neighbours touch: merge
+        merged: list[list[int]] = []
+        for w in sorted(refined):
+            if merged and w[0] <= merged[-1][1] + 1:
+                merged[-1][1] = max(merged[-1][1], w[1])
+            else:
+                merged.append(w)
+        refined = merged
+    signals = {"overlap": sig.tolist(), "raw": raw.astype(bool).tolist(), "filtered": filt.tolist(),
+               "overlap_windows": wins, "hand_size_m": None if size is None else size.tolist()}
+    return refined, signals, warnings
