@@ -33,6 +33,8 @@ class ContactSettings(BaseModel):
     shape_level: float = Field(0.3, ge=0.0, le=1.0, description="fraction of the way from the holding size to "
                                "the open-hand size at which the fingers count as touching")
     search: int = Field(20, ge=0, le=120, description="frames around each end searched by the refinement")
+    max_gap_m: float = Field(0.08, ge=0.0, le=2.0, description="a window is kept only if, in some frame, the hand's "
+                             "3D point comes this close to the object's visible 3D points (0 = no check)")
     gap_fill: int = Field(8, ge=0, le=120, description="frames without an object box (hidden by the hand) "
                           "bridged when the overlap before and after is above threshold")
 
@@ -118,40 +120,61 @@ def metric_hand_size(hand_boxes: Sequence[Box | None], depths_m: Sequence[float 
     return out
 
 
-def _refine_end(size: np.ndarray, edge: int, inside: int, search: int, level: float, forward: bool) -> int:
-    """Where the hand's size crosses ``level`` of the way from its holding size to its open size.
+def _refine_end(size: np.ndarray, lo: int, hi: int, level: float, closing: bool, min_change: float = 0.01) -> int | None:
+    """The frame where the hand finishes closing (``closing``) or starts opening, searched in [lo, hi].
 
-    ``edge`` is the window's end from the overlap rule, ``inside`` a frame well inside the window (the
-    hold), ``forward`` True for the window's start (search towards the hold from before the edge).
+    The event is the largest size change over 3 frames in the range (a shrink when closing, a growth
+    when opening), at least ``min_change`` metres. Returns the first frame at or below ``level`` of the
+    way from the closed size to the open size after a closing, or the last such frame before an
+    opening; None when the hand does not visibly close or open there.
     """
     n = len(size)
-    if forward:
-        lo, hi = max(0, edge - search), min(n - 1, inside)
-        hold = size[min(inside, hi):min(n, inside + 5)]
-    else:
-        lo, hi = max(0, inside), min(n - 1, edge + search)
-        hold = size[max(0, inside - 4):inside + 1]
-    outside = size[lo:hi + 1]      # the open hand: the largest size met while searching
-    hold, outside = hold[np.isfinite(hold)], outside[np.isfinite(outside)]
-    if not hold.size or not outside.size:
-        return edge
-    s_hold, s_open = float(np.median(hold)), float(np.max(outside))
-    if s_open - s_hold < 0.01:       # the hand does not visibly open (less than 1 cm): keep the rule's end
-        return edge
-    thr = s_hold + level * (s_open - s_hold)
+    lo, hi = max(0, lo), min(n - 1, hi)
+    if hi - lo < 4:
+        return None
     seg = size[lo:hi + 1]
-    if forward:
-        # first frame from which the hand stays below the threshold until the hold
-        ok = np.isfinite(seg) & (seg <= thr)
-        for k in range(len(seg) - 1, -1, -1):
-            if not ok[k]:
-                return lo + k + 1 if k + 1 < len(seg) else edge
-        return lo
-    ok = np.isfinite(seg) & (seg <= thr)
-    for k in range(len(seg)):
-        if not ok[k]:
-            return lo + k - 1 if k > 0 else edge
-    return hi
+    diff = seg[3:] - seg[:-3]                  # change from frame j to j + 3
+    diff = np.where(np.isfinite(diff), diff, 0.0)
+    j = int(np.argmin(diff)) if closing else int(np.argmax(diff))
+    change = -diff[j] if closing else diff[j]
+    if change < min_change:
+        return None
+    before = seg[max(0, j - 3):j + 1]
+    after = seg[j + 3:j + 8]
+    before, after = before[np.isfinite(before)], after[np.isfinite(after)]
+    if not before.size or not after.size:
+        return None
+    if closing:
+        s_open, s_closed = float(np.max(before)), float(np.median(after))
+        thr = s_closed + level * (s_open - s_closed)
+        for k in range(j, len(seg)):
+            if np.isfinite(seg[k]) and seg[k] <= thr:
+                return lo + k
+        return None
+    s_closed, s_open = float(np.median(before)), float(np.max(after))
+    thr = s_closed + level * (s_open - s_closed)
+    for k in range(j + 3, -1, -1):
+        if np.isfinite(seg[k]) and seg[k] <= thr:
+            return lo + k
+    return None
+
+
+def filter_by_proximity(windows: list[list[int]], gap_m: np.ndarray, max_gap_m: float) -> tuple[list[list[int]], list[str]]:
+    """Drop windows in which the hand never comes within ``max_gap_m`` of the object in 3D.
+
+    ``gap_m``: per frame, the distance (m) from the hand's 3D point to the nearest visible object point
+    (NaN = unknown). Windows with no known distance are kept.
+    """
+    kept, warnings = [], []
+    for s, e in windows:
+        seg = gap_m[s:e + 1]
+        seg = seg[np.isfinite(seg)]
+        if seg.size and max_gap_m > 0 and seg.min() > max_gap_m:
+            warnings.append(f"overlap window [{s}, {e}] dropped: the hand stays {seg.min():.2f} m or more from the "
+                            f"object in 3D (boxes overlap in the image only); add it by hand if it is a contact")
+        else:
+            kept.append([s, e])
+    return kept, warnings
 
 
 def contact_windows(hand_boxes: Sequence[Box | None], object_boxes: Sequence[Box | None],
@@ -181,15 +204,12 @@ def contact_windows(hand_boxes: Sequence[Box | None], object_boxes: Sequence[Box
         smooth = rolling_median(size, 3)
         refined = []
         for s, e in wins:
-            mid = (s + e) // 2      # the hold: the window's middle third
-            inside_s = min(mid, s + max(3, (e - s) // 3))
-            inside_e = max(mid, e - max(3, (e - s) // 3))
-            s2 = _refine_end(smooth, s, inside_s, settings.search, settings.shape_level, True)
-            e2 = _refine_end(smooth, e, inside_e, settings.search, settings.shape_level, False)
-            if e2 - s2 + 1 >= settings.min_window:
-                refined.append([int(s2), int(e2)])
-            else:
-                refined.append([s, e])
+            third = max(3, (e - s) // 3)
+            s2 = _refine_end(smooth, s - settings.search, s + third, settings.shape_level, True)
+            e2 = _refine_end(smooth, e - max(third, settings.search), e + 5, settings.shape_level, False)
+            s2 = s if s2 is None else s2
+            e2 = e if e2 is None else e2
+            refined.append([int(s2), int(e2)] if e2 - s2 + 1 >= settings.min_window else [s, e])
         # refinement may make neighbours touch: merge
         merged: list[list[int]] = []
         for w in sorted(refined):

@@ -1,0 +1,326 @@
+"""The extraction pipeline: cached stages from a bundle, settings and the user's edits to a result.
+
+Stages (each a pure function of its inputs; its cache key is a hash of exactly those inputs)::
+
+    hands(bundle, hand settings)                         -> hand detections
+    tags(bundle, tag settings)                           -> AprilTags per frame (tongs bundles)
+    objects(bundle, object settings, hand boxes, tags, object box keyframes) -> object detections
+    contact(hand boxes + overrides, object boxes, contact settings)           -> contact windows
+    trajectory(hands, windows, trajectory settings)       -> grasp-point trajectory (world, m)
+
+User edits (``annotations``: ``contact_windows``, ``box_overrides``) are inputs, never written into
+detector output: a hand box override replaces that frame's box; object box overrides are keyframes for
+the object tracker; user contact windows replace the detected ones (which are still reported).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import pickle
+import time
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+from studio.io.bundle import Bundle
+from studio.perception.contact import contact_windows, filter_by_proximity
+from studio.perception.geometry import robust_depth, table_plane
+from studio.perception.hands import HandDetection, detect_hands
+from studio.perception.objects import detect_objects
+from studio.perception.trajectory import build_trajectory
+from studio.perception.trajectory import lift as lift_hands
+from studio.settings import PerceptionSettings
+from studio.transforms import invert
+
+RESULT_VERSION = 1
+
+
+def _key(*parts: Any) -> str:
+    h = hashlib.sha256()
+    for p in parts:
+        h.update(json.dumps(p, sort_keys=True, default=str).encode())
+    return h.hexdigest()[:20]
+
+
+def bundle_fingerprint(bundle: Bundle) -> dict:
+    """What identifies a bundle's content cheaply: its meta, frame count and first/last file stats."""
+    files = (bundle._color_files or []) + (bundle._depth_files or [])
+    stats = [(p.name, p.stat().st_size, int(p.stat().st_mtime)) for p in (files[:1] + files[-1:])] if files else []
+    return {"path": str(bundle.root.resolve()), "meta": bundle.meta.to_json(), "n": len(bundle), "files": stats}
+
+
+class StageCache:
+    """Results of pipeline stages by key: in memory, and pickled under ``folder`` when given."""
+
+    def __init__(self, folder: str | Path | None = None, max_items: int = 64):
+        self.folder = Path(folder) if folder else None
+        self.mem: dict[str, Any] = {}
+        self.max_items = max_items
+        self.hits: list[str] = []
+        self.misses: list[str] = []
+
+    def get_or_run(self, stage: str, key: str, fn: Callable[[], Any]) -> Any:
+        k = f"{stage}-{key}"
+        if k in self.mem:
+            self.hits.append(stage)
+            return self.mem[k]
+        if self.folder is not None and (self.folder / f"{k}.pkl").exists():
+            try:
+                value = pickle.loads((self.folder / f"{k}.pkl").read_bytes())
+                self.mem[k] = value
+                self.hits.append(stage)
+                return value
+            except Exception:   # a corrupt cache file is recomputed, never fatal
+                pass
+        self.misses.append(stage)
+        value = fn()
+        self.mem[k] = value
+        while len(self.mem) > self.max_items:
+            self.mem.pop(next(iter(self.mem)))
+        if self.folder is not None:
+            self.folder.mkdir(parents=True, exist_ok=True)
+            tmp = self.folder / f".{k}.tmp"
+            tmp.write_bytes(pickle.dumps(value))
+            tmp.replace(self.folder / f"{k}.pkl")
+        return value
+
+
+def preload(bundle: Bundle, threads: int = 2) -> None:
+    """Decode every colour and depth frame into the bundle's frame cache with a thread pool (cv2 drops
+    the GIL while decoding). Frames decoded once are then read from memory by every stage."""
+    n = len(bundle)
+    bundle._color_cache.cache_clear()
+    from functools import lru_cache
+
+    bundle._color_cache = lru_cache(maxsize=max(64, n))(bundle._read_color)
+    bundle._depth_cache = lru_cache(maxsize=max(64, n))(bundle._read_depth_raw)
+    if bundle._video is not None:       # a video decodes sequentially
+        for k in range(n):
+            bundle.color(k)
+        threads = 1
+    with ThreadPoolExecutor(max_workers=threads) as ex:
+        list(ex.map(lambda k: (bundle.color(k) if bundle._video is None else None, bundle.depth_raw(k)), range(n)))
+
+
+@dataclass
+class Extraction:
+    """The result of :func:`extract`; ``to_json()`` is what ``studio extract`` writes."""
+
+    n_frames: int
+    fps: float
+    hand: list[HandDetection | None]
+    hand_boxes: list[list[float] | None]
+    object_boxes: list[list[float] | None]
+    object_sources: list[str | None]
+    tags: list[list[dict]] | None
+    contact_windows: list[list[int]]
+    detected_contact_windows: list[list[int]]
+    signals: dict
+    trajectory_world: np.ndarray
+    phase: list[str]
+    table_height: float | None
+    warnings: list[str]
+    timing: dict = field(default_factory=dict)
+    tongs: dict | None = None
+
+    def to_json(self) -> dict:
+        traj_frames = [k for k in range(self.n_frames) if np.all(np.isfinite(self.trajectory_world[k]))]
+        return {
+            "version": RESULT_VERSION,
+            "frames": self.n_frames,
+            "fps": self.fps,
+            "contact_windows": self.contact_windows,
+            "detected_contact_windows": self.detected_contact_windows,
+            "trajectory": {"frames": traj_frames,
+                           "world": [np.round(self.trajectory_world[k], 5).tolist() for k in traj_frames],
+                           "phase": [self.phase[k] for k in traj_frames]},
+            "hand_boxes": self.hand_boxes,
+            "object_boxes": self.object_boxes,
+            "object_sources": self.object_sources,
+            "tags": self.tags,
+            "tongs": self.tongs,
+            "signals": self.signals,
+            "table_height": self.table_height,
+            "warnings": self.warnings,
+            "timing": self.timing,
+        }
+
+
+def _box_list(b) -> list[float] | None:
+    return None if b is None else [round(float(x), 2) for x in b]
+
+
+def _wants_tags(bundle: Bundle, st: PerceptionSettings) -> bool:
+    if st.tags is not None:
+        return st.tags
+    return bundle.meta.tag_size is not None or st.tag_size is not None or bundle.meta.task == "tongs"
+
+
+def _detect_tags(bundle: Bundle, st: PerceptionSettings, on_frame) -> tuple[list[list[dict]], list[str]]:
+    from studio.perception.tags import TagDetector
+
+    size = st.tag_size or bundle.meta.tag_size
+    if size is None:
+        return [[] for _ in range(len(bundle))], ["tags requested but no tag size: set meta.json's tag_size or "
+                                                  "the tag_size setting"]
+    det = TagDetector(st.tag_detector)
+    out = []
+    for k in range(len(bundle)):
+        found = det.detect(bundle.color(k), bundle.meta.K, size, depth=bundle.depth(k))
+        out.append([{"id": t.id, "corners": np.round(t.corners, 3).tolist(),
+                     "T_camera_tag": None if t.T_camera_tag is None else np.round(t.T_camera_tag, 6).tolist(),
+                     "refined_with_depth": bool(t.refined_with_depth)} for t in found])
+        if on_frame:
+            on_frame()
+    return out, []
+
+
+def hand_object_gaps(bundle: Bundle, hand_world: np.ndarray, hand_boxes, object_boxes, windows, step: int = 2,
+                     every: int = 1) -> np.ndarray:
+    """Per frame (every ``every``-th inside ``windows``; NaN elsewhere): distance (m) from the hand's world
+    point to the nearest depth point inside the object box but outside the hand box."""
+    gaps = np.full(len(hand_boxes), np.nan)
+    for s, e in windows:
+        for k in range(s, e + 1, every):
+            p, ob, hb = hand_world[k], object_boxes[k], hand_boxes[k]
+            d = bundle.depth(k)
+            if ob is None or d is None or not np.all(np.isfinite(p)):
+                continue
+            x0, y0, x1, y1 = (int(v) for v in ob)
+            sub = d[y0:y1:step, x0:x1:step].copy()
+            if hb is not None:
+                vs, us = np.mgrid[y0:y1:step, x0:x1:step]
+                sub[(us >= hb[0]) & (us < hb[2]) & (vs >= hb[1]) & (vs < hb[3])] = np.nan
+            v, u = np.mgrid[y0:y1:step, x0:x1:step]
+            ok = np.isfinite(sub)
+            if not ok.any():
+                continue
+            z = sub[ok]
+            K = bundle.meta.K
+            pc = np.stack([(u[ok] - K[0, 2]) / K[0, 0] * z, (v[ok] - K[1, 2]) / K[1, 1] * z, z], axis=1)
+            pw = pc @ bundle.meta.T_world_camera[:3, :3].T + bundle.meta.T_world_camera[:3, 3]
+            gaps[k] = float(np.min(np.linalg.norm(pw - p, axis=1)))
+    return gaps
+
+
+def extract(bundle: Bundle, settings: PerceptionSettings | None = None, annotations: dict | None = None,
+            cache: StageCache | None = None, on_progress: Callable[[str, int], None] | None = None,
+            preload_frames: bool = True) -> Extraction:
+    """Run perception on ``bundle``. Deterministic for the same bundle, settings and annotations.
+
+    ``annotations``: ``{"contact_windows": [[s, e], ...] | None, "box_overrides": {"hand": {frame: box},
+    "object": {frame: box}}}``. ``on_progress(stage, frames_done)`` reports long stages.
+    """
+    st = settings or PerceptionSettings()
+    ann = annotations or {}
+    cache = cache or StageCache()
+    fp = bundle_fingerprint(bundle)
+    n = len(bundle)
+    timing: dict[str, float] = {}
+    warnings: list[str] = []
+    t_all = time.perf_counter()
+
+    def progress(stage):
+        count = [0]
+
+        def tick(*_a, **_k):
+            count[0] += 1
+            if on_progress:
+                on_progress(stage, count[0])
+        return tick
+
+    if preload_frames:
+        t0 = time.perf_counter()
+        preload(bundle)
+        timing["decode_s"] = round(time.perf_counter() - t0, 4)
+
+    hand_settings = st.hands.model_copy(update={"keep_masks": False})
+    t0 = time.perf_counter()
+    hands, hand_warn = cache.get_or_run("hands", _key(fp, hand_settings.model_dump()),
+                                        lambda: detect_hands(bundle, hand_settings, on_frame=progress("hands")))
+    timing["hands_s"] = round(time.perf_counter() - t0, 4)
+    warnings += hand_warn
+
+    hand_over = {int(k): v for k, v in (ann.get("box_overrides", {}) or {}).get("hand", {}).items()}
+    obj_over = {int(k): v for k, v in (ann.get("box_overrides", {}) or {}).get("object", {}).items()}
+    hands = list(hands)
+    for k, box in hand_over.items():
+        if 0 <= k < n:
+            hands[k] = HandDetection(box=np.asarray(box, float), score=1.0)   # re-lifted from the box centre
+    hand_boxes = [None if h is None else _box_list(h.box) for h in hands]
+
+    tags = None
+    if _wants_tags(bundle, st):
+        t0 = time.perf_counter()
+        tags, tag_warn = cache.get_or_run("tags", _key(fp, st.tag_detector, st.tag_size),
+                                          lambda: _detect_tags(bundle, st, progress("tags")))
+        timing["tags_s"] = round(time.perf_counter() - t0, 4)
+        warnings += tag_warn
+
+    t0 = time.perf_counter()
+    objects, obj_warn = cache.get_or_run(
+        "objects", _key(fp, st.objects.model_dump(), hand_boxes, obj_over, tags is not None),
+        lambda: detect_objects(bundle, st.objects, hand_boxes=hand_boxes, keyframes=obj_over or None,
+                               tags=tags, on_frame=progress("objects")))
+    timing["objects_s"] = round(time.perf_counter() - t0, 4)
+    warnings += obj_warn
+    object_boxes = [None if o is None else _box_list(o.box) for o in objects]
+
+    # depth of the hand (camera z) per frame, for the hand-shape refinement of contact windows
+    T_world_camera = bundle.meta.T_world_camera
+    T_camera_world = invert(T_world_camera)
+    hand_z: list[float | None] = []
+    for k, h in enumerate(hands):
+        if h is None:
+            hand_z.append(None)
+        elif h.grasp_point_camera is not None:
+            hand_z.append(float(h.grasp_point_camera[2]))
+        else:
+            d = bundle.depth(k)
+            hand_z.append(None if d is None else robust_depth(d, 0.5 * (h.box[0] + h.box[2]),
+                                                              0.5 * (h.box[1] + h.box[3]), 6, h.box))
+    t0 = time.perf_counter()
+    detected, signals, c_warn = contact_windows(hand_boxes, object_boxes, st.contact, hand_z, bundle.meta.K[0, 0])
+    timing["contact_s"] = round(time.perf_counter() - t0, 4)
+    warnings += c_warn
+    if st.contact.max_gap_m > 0 and detected and bundle.has_depth:
+        pts, _ = lift_hands(hands, bundle.depth, bundle.meta.K, T_world_camera, st.trajectory)
+        gaps = hand_object_gaps(bundle, pts, hand_boxes, object_boxes, detected)
+        detected, p_warn = filter_by_proximity(detected, gaps, st.contact.max_gap_m)
+        warnings += p_warn
+        signals["hand_object_gap_m"] = [None if not np.isfinite(g) else round(float(g), 4) for g in gaps]
+    user_windows = ann.get("contact_windows")
+    windows = [list(map(int, w)) for w in user_windows] if user_windows is not None else detected
+
+    t0 = time.perf_counter()
+    traj = build_trajectory(hands, bundle.depth, bundle.meta.K, T_world_camera, windows, st.trajectory)
+    timing["trajectory_s"] = round(time.perf_counter() - t0, 4)
+    for s, e in windows:
+        missing = [k for k in range(s, e + 1) if not np.all(np.isfinite(traj.world[k]))]
+        if len(missing) == e - s + 1:
+            warnings.append(f"contact window [{s}, {e}]: no 3D grasp point in any frame (no hand or no depth); "
+                            "the plan cannot use this window until the hand box or depth is fixed")
+        elif missing:
+            warnings.append(f"contact window [{s}, {e}]: no 3D grasp point in {len(missing)} frame(s) "
+                            f"(first {missing[0]}); they are interpolated for planning")
+    if traj.depth_from_neighbour:
+        warnings.append(f"depth missing at the grasp point in {len(traj.depth_from_neighbour)} frame(s); "
+                        "read from neighbouring frames")
+
+    plane = None
+    if bundle.has_depth:
+        idx = np.linspace(0, n - 1, min(4, n)).astype(int)
+        plane = table_plane([bundle.depth(int(i)) for i in idx], bundle.meta.K, T_world_camera)
+    timing["total_s"] = round(time.perf_counter() - t_all, 4)
+    timing["fps"] = round(n / max(timing["total_s"], 1e-9), 1)
+    _ = T_camera_world
+    return Extraction(n_frames=n, fps=bundle.meta.fps, hand=hands, hand_boxes=hand_boxes, object_boxes=object_boxes,
+                      object_sources=[None if o is None else o.source for o in objects], tags=tags,
+                      contact_windows=windows, detected_contact_windows=detected, signals=signals,
+                      trajectory_world=traj.world, phase=traj.phase,
+                      table_height=None if plane is None else round(plane.height, 4),
+                      warnings=list(dict.fromkeys(warnings)), timing=timing)
