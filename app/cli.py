@@ -65,6 +65,78 @@ def cmd_import(args) -> int:
     return 0
 
 
+def _write_json_atomic(path: Path, obj) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text(json.dumps(obj))
+    tmp.replace(path)
+
+
+def _perception_settings(args):
+    from studio.settings import load_settings
+
+    st = load_settings(getattr(args, "settings", None)).perception
+    if getattr(args, "tag_size", None) is not None:
+        st = st.model_copy(update={"tag_size": args.tag_size})
+    return st
+
+
+def cmd_extract(args) -> int:
+    from studio.io import open_bundle
+    from studio.pipeline import extract
+
+    bundle = open_bundle(args.bundle)
+    st = _perception_settings(args)
+    from app.progress import progress_bar
+
+    with progress_bar("extracting", total=None) as advance:
+        result = extract(bundle, st, on_progress=lambda stage, k: advance())
+    out = result.to_json()
+    if args.out:
+        _write_json_atomic(Path(args.out), out)
+        print(f"wrote {args.out}")
+    else:
+        _print_json({k: out[k] for k in ("contact_windows", "warnings", "timing", "table_height")})
+    for w in result.warnings:
+        print(f"warning: {w}", file=sys.stderr)
+    print(f"{len(bundle)} frames in {result.timing['total_s']:.2f} s ({result.timing['fps']} frames/s); "
+          f"contact windows {result.contact_windows}", file=sys.stderr)
+    return 0
+
+
+def cmd_evaluate(args) -> int:
+    from studio.errors import StudioError
+    from studio.evaluate import evaluate
+    from studio.io import open_bundle
+    from studio.pipeline import extract
+
+    bundle = open_bundle(args.bundle)
+    gt = bundle.ground_truth()
+    if gt is None:
+        raise StudioError(f"{args.bundle}: no ground_truth.json; evaluate needs a synthetic bundle ('studio synth')")
+    if args.result:
+        try:
+            result = json.loads(Path(args.result).read_text())
+        except (OSError, ValueError) as e:
+            raise StudioError(f"{args.result}: cannot read the extraction result ({e}); write it with 'studio extract --out'") from None
+    else:
+        result = extract(bundle, _perception_settings(args)).to_json()
+    metrics = evaluate(result, gt)
+    if args.json:
+        _print_json(metrics)
+        return 0
+    from rich.console import Console
+    from rich.table import Table
+
+    t = Table(title=f"{args.bundle} against its ground truth", show_header=False)
+    for k, v in metrics.items():
+        if isinstance(v, float):
+            v = f"{v * 1000:.1f} mm" if k.endswith("_m") else f"{v:.3f}"
+        t.add_row(k, str(v))
+    Console().print(t)
+    return 0
+
+
 def cmd_serve(args) -> int:
     from app.serve import serve
 
@@ -110,6 +182,23 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--info-topic", default=None)
     s.set_defaults(func=cmd_import)
 
+    s = sub.add_parser("extract", help="find hands, objects, tags, contact windows and the 3D trajectory",
+                       description="Run perception on a bundle and write the result as JSON.")
+    s.add_argument("bundle", help="bundle folder")
+    s.add_argument("--out", default=None, help="result JSON to write (default: print a summary)")
+    s.add_argument("--settings", default=None, help="settings JSON (see studio.settings; defaults otherwise)")
+    s.add_argument("--tag-size", type=float, default=None, help="AprilTag side in metres (else meta.json's tag_size)")
+    s.set_defaults(func=cmd_extract)
+
+    s = sub.add_parser("evaluate", help="compare an extraction with the bundle's ground truth",
+                       description="Print contact-window, trajectory, box and tag errors against ground_truth.json.")
+    s.add_argument("bundle", help="synthetic bundle folder (with ground_truth.json)")
+    s.add_argument("--result", default=None, help="an extraction JSON (default: extract now)")
+    s.add_argument("--settings", default=None, help="settings JSON used when extracting now")
+    s.add_argument("--tag-size", type=float, default=None)
+    s.add_argument("--json", action="store_true", help="print JSON")
+    s.set_defaults(func=cmd_evaluate)
+
     s = sub.add_parser("serve", help="serve the studio in the browser",
                        description="Start the FastAPI app (landing page, /api) and the viser studio.")
     s.add_argument("--sessions", default="sessions", help="session store folder")
@@ -121,9 +210,11 @@ def build_parser() -> argparse.ArgumentParser:
 
     s = sub.add_parser("bench", help="benchmarks that print figures",
                        description="Run a benchmark and print its figures (medians over repeats).")
-    s.add_argument("what", choices=["synth"], help="what to measure")
-    s.add_argument("--repeats", type=int, default=3)
-    s.add_argument("--frames", type=int, default=60)
+    s.add_argument("what", choices=["synth", "perception", "tags"], help="what to measure")
+    s.add_argument("--repeats", type=int, default=3, help="repeats per figure (synth)")
+    s.add_argument("--frames", type=int, default=60, help="frames per demonstration (synth: 60, perception: 150)")
+    s.add_argument("--seeds", type=int, default=5, help="seeds per task (perception)")
+    s.add_argument("--data", default="out/bench", help="folder for generated benchmark demonstrations (reused)")
     s.set_defaults(func=cmd_bench)
     return p
 

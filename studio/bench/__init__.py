@@ -9,5 +9,13 @@ def run_bench(what: str, args) -> None:
         from studio.bench.synth import bench_synth
 
         bench_synth(repeats=args.repeats, frames=args.frames)
+    elif what == "perception":
+        from studio.bench.perception import bench_perception
+
+        bench_perception(seeds=args.seeds, frames=args.frames if args.frames != 60 else 150, data=args.data)
+    elif what == "tags":
+        from studio.bench.tags import bench_tags_real
+
+        bench_tags_real()
     else:  # argparse restricts the choices
         raise ValueError(what)

@@ -1,0 +1,111 @@
+"""``studio bench perception``: extraction against ground truth on synthetic demonstrations.
+
+For each task and seed 0..N-1 (640x480, rendered once into ``--data`` and reused), runs the default
+pipeline and the thesis baseline (hand-box centre lifted with depth, overlap rule without refinement),
+then prints per task: contact window start/end errors (median and worst |frames|), trajectory RMS inside
+the true contact windows (mm), hand/object box IoU, tag figures, and throughput in frames per second for a
+first extraction (PNG decoding included) and a re-extraction (decoded frames in memory, as in a session).
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from pathlib import Path
+
+import numpy as np
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+TASKS = ("pick_place", "box_open", "tongs")
+TARGETS = {"window_median": 1, "window_worst": 3, "traj_hand_mm": 10.0, "traj_tongs_mm": 3.0, "fps": 150}
+
+
+def ensure_bundles(data: str | Path, seeds: int, frames: int, tasks=TASKS) -> dict[tuple[str, int], Path]:
+    """Render the benchmark demonstrations that are not in ``data`` yet."""
+    from studio.io import open_bundle
+    from studio.synth import generate
+
+    root = Path(data)
+    out = {}
+    for task in tasks:
+        for seed in range(seeds):
+            p = root / f"{task}_{seed}_{frames}"
+            try:
+                open_bundle(p)
+            except Exception:
+                print(f"rendering {p} ...", flush=True)
+                generate(task, p, seed=seed, frames=frames)
+            out[(task, seed)] = p
+    return out
+
+
+def _run(bundle_path: Path, settings):
+    from studio.evaluate import evaluate
+    from studio.io import open_bundle
+    from studio.pipeline import StageCache, extract
+
+    b = open_bundle(bundle_path)
+    t0 = time.perf_counter()
+    r = extract(b, settings)
+    first = len(b) / (time.perf_counter() - t0)
+    t0 = time.perf_counter()
+    extract(b, settings, cache=StageCache(), preload_frames=False)    # frames decoded, stages recomputed
+    again = len(b) / (time.perf_counter() - t0)
+    ev = evaluate(r.to_json(), b.ground_truth())
+    ev["fps_first"], ev["fps_again"] = first, again
+    return ev
+
+
+def _summary(rows: list[dict]) -> dict:
+    errs = [abs(e) for r in rows for e in r["window_start_errors"] + r["window_end_errors"]]
+    missed = sum(r["windows_missed"] for r in rows)
+    extra = sum(max(0, r["windows_found"] - r["windows_true"]) for r in rows)
+    traj = [r["trajectory_rms_m"] for r in rows if r["trajectory_rms_m"] is not None]
+
+    def med(key):
+        v = [r[key] for r in rows if r.get(key) is not None]
+        return float(np.median(v)) if v else None
+
+    return {"window_median": float(np.median(errs)) if errs else None, "window_worst": max(errs) if errs else None,
+            "missed": missed, "extra": extra, "traj_rms_mm": 1000 * float(np.sqrt(np.mean(np.square(traj)))) if traj else None,
+            "hand_iou": med("hand_box_iou_median"), "object_iou": med("object_box_iou_median"),
+            "tag_rate": med("tag_detection_rate"), "tag_rot": med("tag_rotation_error_median_rad"),
+            "tag_pos_mm": None if med("tag_position_error_median_m") is None else 1000 * med("tag_position_error_median_m"),
+            "fps_first": med("fps_first"), "fps_again": med("fps_again")}
+
+
+def bench_perception(seeds: int = 5, frames: int = 150, data: str | Path = "out/bench", tasks=TASKS) -> dict:
+    from rich.console import Console
+    from rich.table import Table
+
+    from studio.settings import PerceptionSettings
+
+    bundles = ensure_bundles(data, seeds, frames, tasks)
+    default = PerceptionSettings()
+    thesis = PerceptionSettings.model_validate({"contact": {"refine": "none", "max_gap_m": 0.0},
+                                                "trajectory": {"point": "box_center"}})
+    results: dict[str, dict] = {}
+    for name, st in (("studio", default), ("thesis baseline", thesis)):
+        for task in tasks:
+            rows = [_run(bundles[(task, s)], st) for s in range(seeds)]
+            results[f"{task} / {name}"] = _summary(rows)
+    t = Table(title=f"studio bench perception: {seeds} seeds x {frames} frames at 640x480, medians over seeds")
+    cols = ["task / method", "window |err| median (<=1)", "worst (<=3)", "missed/extra", "traj RMS mm",
+            "hand IoU", "object IoU", "tags found", "tag rot rad", "tag pos mm", "fps first", "fps again"]
+    for c in cols:
+        t.add_column(c)
+
+    def f(v, fmt="{:.1f}"):
+        return "-" if v is None else fmt.format(v)
+
+    for name, r in results.items():
+        t.add_row(name, f(r["window_median"]), f(r["window_worst"], "{:.0f}"), f"{r['missed']}/{r['extra']}",
+                  f(r["traj_rms_mm"]), f(r["hand_iou"], "{:.2f}"), f(r["object_iou"], "{:.2f}"),
+                  f(r["tag_rate"], "{:.3f}"), f(r["tag_rot"], "{:.4f}"), f(r["tag_pos_mm"], "{:.2f}"),
+                  f(r["fps_first"], "{:.0f}"), f(r["fps_again"], "{:.0f}"))
+    Console().print(t)
+    print(f"targets: window median <= {TARGETS['window_median']}, worst <= {TARGETS['window_worst']} frames; "
+          f"trajectory RMS <= {TARGETS['traj_hand_mm']} mm (hand), <= {TARGETS['traj_tongs_mm']} mm (tongs); "
+          f">= {TARGETS['fps']} frames/s")
+    return results
