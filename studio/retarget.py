@@ -1,0 +1,273 @@
+"""Retargeting: the demonstration's contact trajectory becomes end-effector targets and gripper events.
+
+For each contact window (a skill): a pre-grasp ``pre_grasp_m`` back along the approach axis, a slow final
+approach to the first contact point, close, follow the demonstrated path, open at the last contact point,
+withdraw along the approach axis. Several windows become a sequence of skills. The hand's grasp point is
+not the gripper's origin (the thesis' first failure), so a grasp offset (world, m) is added to every
+contact point. When the contact path is an arc (a lid, a door), the gripper turns with it about the fitted
+hinge axis instead of dragging the object along a chord (the thesis' "box pushed" failure).
+
+Frames: world z up, metres. End-effector frame (as the Panda's ``panda_hand_tcp``): z = approach
+direction (out of the gripper, between the fingers), y = finger closing axis, x = y cross z.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Literal, Sequence
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field
+
+from studio.transforms import make_T
+
+
+class RetargetSettings(BaseModel):
+    """How contact trajectories become gripper targets."""
+
+    model_config = ConfigDict(extra="forbid")
+    orientation: Literal["top_down", "side", "tongs"] = Field(
+        "top_down", description="gripper orientation: 'top_down' (the thesis), 'side' (horizontal approach from "
+        "the robot), 'tongs' (from the tongs' tags when present)")
+    grasp_offset_m: list[float] = Field([0.0, 0.0, -0.02], min_length=3, max_length=3,
+                                        description="added to every contact point (world, m): from the hand's grasp "
+                                        "point to where the gripper's centre should be")
+    yaw_deg: float | None = Field(None, ge=-180, le=180, description="gripper yaw about world z for top-down grasps; "
+                                  "None = close across the object's narrow side (or across a hinge's handle)")
+    pre_grasp_m: float = Field(0.10, ge=0.0, le=0.5, description="pre-grasp distance back along the approach axis")
+    approach_speed: float = Field(0.25, gt=0.0, le=1.0, description="speed scaling of the final approach and retreat")
+    dwell_s: float = Field(0.4, ge=0.0, le=5.0, description="time to close or open the gripper")
+    follow_decimate: int = Field(2, ge=1, le=30, description="use every n-th trajectory frame while following")
+    articulated: Literal["auto", "yes", "no"] = Field("auto", description="treat contact paths as turning about "
+                                                       "a hinge: 'auto' = when the path is an arc that a hinge explains")
+    arc_min_deg: float = Field(30.0, ge=1.0, le=360.0, description="a contact path sweeping at least this angle on "
+                               "a circle is treated as an articulated motion (lid, door)")
+    arc_max_rms_m: float = Field(0.012, gt=0.0, le=0.2, description="largest RMS distance of the path from the fitted "
+                                 "circle for it to count as an arc")
+    min_height_m: float = Field(0.005, ge=0.0, le=0.2, description="contact points are kept at least this far "
+                                "above the table (trajectories through the table are clipped and reported)")
+
+
+@dataclass
+class Arc:
+    """A circular arc fitted to points: centre (3,), unit axis (3,), radius (m), angles (N,) rad from the
+    first point (right-handed about ``axis``), rms (m)."""
+
+    centre: np.ndarray
+    axis: np.ndarray
+    radius: float
+    angles: np.ndarray
+    rms: float
+
+    @property
+    def sweep(self) -> float:
+        return float(self.angles[-1] - self.angles[0]) if len(self.angles) else 0.0
+
+
+def fit_arc(points: np.ndarray) -> Arc | None:
+    """Best circle through ``points`` (N, 3) in their best-fit plane; None for fewer than 5 points or a
+    degenerate (straight) path."""
+    pts = points[np.all(np.isfinite(points), axis=1)]
+    if len(pts) < 5:
+        return None
+    c0 = pts.mean(axis=0)
+    _, sv, vt = np.linalg.svd(pts - c0, full_matrices=False)
+    if sv[1] < 1e-4:
+        return None
+    e1, e2, normal = vt[0], vt[1], vt[2]
+    xy = np.stack([(pts - c0) @ e1, (pts - c0) @ e2], axis=1)
+    # algebraic circle fit: x^2 + y^2 + D x + E y + F = 0
+    A = np.column_stack([xy, np.ones(len(xy))])
+    b = -(xy ** 2).sum(axis=1)
+    (D, E, F), *_ = np.linalg.lstsq(A, b, rcond=None)
+    cx, cy = -D / 2, -E / 2
+    r2 = cx ** 2 + cy ** 2 - F
+    if r2 <= 0:
+        return None
+    r = float(np.sqrt(r2))
+    centre = c0 + cx * e1 + cy * e2
+    ang = np.unwrap(np.arctan2(xy[:, 1] - cy, xy[:, 0] - cx))
+    if ang[-1] < ang[0]:           # make the sweep positive about the axis
+        normal = -normal
+        e2 = -e2
+        xy[:, 1] = -xy[:, 1]
+        cy = -cy
+        ang = np.unwrap(np.arctan2(xy[:, 1] - cy, xy[:, 0] - cx))
+    in_plane = np.hypot(xy[:, 0] - cx, xy[:, 1] - cy) - r
+    off_plane = (pts - c0) @ vt[2]
+    rms = float(np.sqrt(np.mean(in_plane ** 2 + off_plane ** 2)))
+    return Arc(centre=centre, axis=normal / np.linalg.norm(normal), radius=r, angles=ang - ang[0], rms=rms)
+
+
+def is_hinge_motion(arc: Arc | None, path: np.ndarray, settings: RetargetSettings) -> bool:
+    """Whether a contact path is a turn about a fixed hinge rather than a carry.
+
+    A door turns about a vertical axis (the path stays level); a lid about a horizontal one and its handle
+    ends well above where it started. A pick-and-place also traces an arc (up, over, down) but ends at the
+    height it started from, so it is not mistaken for a lid.
+    """
+    if arc is None or np.degrees(arc.sweep) < settings.arc_min_deg or arc.rms > settings.arc_max_rms_m:
+        return False
+    if abs(arc.axis[2]) > 0.8:
+        return True
+    return abs(arc.axis[2]) < 0.3 and path[-1, 2] - path[0, 2] > 0.3 * arc.radius
+
+
+def rodrigues(axis: np.ndarray, angle: float) -> np.ndarray:
+    """Rotation matrix of ``angle`` rad about unit ``axis``."""
+    a = axis / np.linalg.norm(axis)
+    K = np.array([[0, -a[2], a[1]], [a[2], 0, -a[0]], [-a[1], a[0], 0]])
+    return np.eye(3) + np.sin(angle) * K + (1 - np.cos(angle)) * K @ K
+
+
+def top_down_rotation(closing_dir: np.ndarray) -> np.ndarray:
+    """R_world_ee of a gripper pointing straight down (z_ee = -z_world) closing along ``closing_dir``."""
+    y = np.array([closing_dir[0], closing_dir[1], 0.0])
+    if np.linalg.norm(y) < 1e-9:
+        y = np.array([0.0, 1.0, 0.0])
+    y /= np.linalg.norm(y)
+    z = np.array([0.0, 0.0, -1.0])
+    return np.stack([np.cross(y, z), y, z], axis=1)
+
+
+def side_rotation(approach_dir: np.ndarray) -> np.ndarray:
+    """R_world_ee of a horizontal approach along ``approach_dir``, fingers closing horizontally."""
+    z = np.array([approach_dir[0], approach_dir[1], 0.0])
+    z /= np.linalg.norm(z)
+    y = np.cross([0.0, 0.0, 1.0], z)
+    return np.stack([np.cross(y, z), y, z], axis=1)
+
+
+def narrow_axis(points_world: np.ndarray | None) -> np.ndarray | None:
+    """The horizontal direction across an object's narrow side, from its 3D points (PCA); None if unknown."""
+    if points_world is None or len(points_world) < 10:
+        return None
+    xy = points_world[:, :2] - points_world[:, :2].mean(axis=0)
+    _, _, vt = np.linalg.svd(xy, full_matrices=False)
+    minor = vt[1]
+    return np.array([minor[0], minor[1], 0.0])
+
+
+@dataclass
+class Segment:
+    """A piece of the end-effector plan.
+
+    kind: 'free' (collision-free motion to ``poses[-1]``, planned in joint space), 'approach' and 'retreat'
+    (straight, slow), 'follow' (the demonstrated path, timed by ``times``), 'dwell' (gripper closes/opens).
+    poses: (K, 4, 4) T_world_ee. gripper: (K,) 0 open .. 1 closed. times: (K,) s from the segment start
+    for 'follow' (the demonstration's timing), else None. frames: demonstration frame per pose or -1.
+    """
+
+    kind: str
+    poses: np.ndarray
+    gripper: np.ndarray
+    speed: float = 1.0
+    times: np.ndarray | None = None
+    frames: list[int] = field(default_factory=list)
+    skill: int = 0
+    note: str = ""
+
+
+@dataclass
+class EEPlan:
+    segments: list[Segment]
+    warnings: list[str]
+    arcs: list[Arc | None]
+
+
+def _interp_missing(points: np.ndarray) -> np.ndarray:
+    out = points.copy()
+    ok = np.all(np.isfinite(out), axis=1)
+    if ok.sum() < 2:
+        return out
+    idx = np.arange(len(out))
+    for d in range(3):
+        out[:, d] = np.interp(idx, idx[ok], out[ok, d])
+    return out
+
+
+def retarget(trajectory_world: np.ndarray, windows: Sequence[Sequence[int]], fps: float, table_height: float | None,
+             settings: RetargetSettings, object_points: np.ndarray | None = None,
+             tcp_poses: list[np.ndarray | None] | None = None) -> EEPlan:
+    """End-effector segments for every contact window of a demonstration.
+
+    ``trajectory_world``: (N, 3) grasp points per frame (NaN = unknown), metres. ``windows``: inclusive
+    frame ranges. ``object_points``: the object's 3D points (world) before contact, for the grasp yaw.
+    ``tcp_poses``: per frame T_world_tcp from the tongs (orientation='tongs').
+    """
+    warnings: list[str] = []
+    segs: list[Segment] = []
+    arcs: list[Arc | None] = []
+    offset = np.asarray(settings.grasp_offset_m, dtype=float)
+    if not windows:
+        return EEPlan([], ["no contact window: nothing to plan; add a window in the studio or check the boxes"], [])
+    for i, (s, e) in enumerate(windows):
+        s, e = int(s), int(e)
+        if not (0 <= s <= e < len(trajectory_world)):
+            warnings.append(f"contact window [{s}, {e}] is outside the demonstration's 0..{len(trajectory_world) - 1}: skipped")
+            arcs.append(None)
+            continue
+        path = _interp_missing(trajectory_world[s:e + 1])
+        if not np.all(np.isfinite(path)):
+            warnings.append(f"contact window [{s}, {e}] has no 3D grasp point: skipped; fix the hand boxes or depth")
+            arcs.append(None)
+            continue
+        path = path + offset
+        if table_height is not None:
+            low = path[:, 2] < table_height + settings.min_height_m
+            if low.any():
+                warnings.append(f"skill {i + 1}: {int(low.sum())} contact point(s) below the table top "
+                                f"(+{settings.min_height_m * 1000:.0f} mm) were raised to it; check the grasp offset")
+                path[low, 2] = table_height + settings.min_height_m
+        frames = list(range(s, e + 1))
+        arc = fit_arc(path)
+        articulated = is_hinge_motion(arc, path, settings) if settings.articulated == "auto" else \
+            (settings.articulated == "yes" and arc is not None)
+        arcs.append(arc if articulated else None)
+        # grasp orientation at the first contact
+        if settings.orientation == "tongs" and tcp_poses is not None and tcp_poses[s] is not None:
+            R0 = np.asarray(tcp_poses[s])[:3, :3] @ np.array([[0, 0, 1], [0, 1, 0], [-1, 0, 0]], float)
+        elif settings.orientation == "side":
+            R0 = side_rotation(path[0, :2] - np.zeros(2) if np.linalg.norm(path[0, :2]) > 1e-6 else np.array([1.0, 0, 0]))
+        else:
+            if settings.yaw_deg is not None:
+                a = np.radians(settings.yaw_deg)
+                closing = np.array([-np.sin(a), np.cos(a), 0.0])
+            elif articulated:
+                h = np.array([arc.axis[0], arc.axis[1], 0.0])
+                closing = np.cross([0.0, 0.0, 1.0], h) if np.linalg.norm(h) > 1e-6 else np.array([1.0, 0, 0])
+            else:
+                closing = narrow_axis(object_points)
+                if closing is None:
+                    closing = np.array([0.0, 1.0, 0.0])
+            R0 = top_down_rotation(closing)
+        # follow: rotate with the arc for articulated motions, else keep the grasp orientation
+        idx = list(range(0, len(path), settings.follow_decimate))
+        if idx[-1] != len(path) - 1:
+            idx.append(len(path) - 1)
+        follow = []
+        for j in idx:
+            R = rodrigues(arc.axis, arc.angles[j]) @ R0 if articulated else R0
+            if settings.orientation == "tongs" and tcp_poses is not None and tcp_poses[s + j] is not None:
+                R = np.asarray(tcp_poses[s + j])[:3, :3] @ np.array([[0, 0, 1], [0, 1, 0], [-1, 0, 0]], float)
+            follow.append(make_T(R, path[j]))
+        follow = np.array(follow)
+        T_first, T_last = follow[0], follow[-1]
+        approach_dir = T_first[:3, 2]
+        T_pre = T_first.copy()
+        T_pre[:3, 3] -= settings.pre_grasp_m * approach_dir
+        T_post = T_last.copy()
+        T_post[:3, 3] -= settings.pre_grasp_m * T_last[:3, 2]
+        segs.append(Segment("free", T_pre[None], np.zeros(1), skill=i, note="to pre-grasp"))
+        segs.append(Segment("approach", np.array([T_pre, T_first]), np.zeros(2), speed=settings.approach_speed,
+                            frames=[-1, s], skill=i, note="slow final approach"))
+        segs.append(Segment("dwell", T_first[None], np.ones(1), times=np.array([settings.dwell_s]), frames=[s],
+                            skill=i, note="close"))
+        segs.append(Segment("follow", follow, np.ones(len(follow)), times=np.array(idx, float) / fps,
+                            frames=[s + j for j in idx], skill=i,
+                            note="turn with the hinge" if articulated else "follow the demonstration"))
+        segs.append(Segment("dwell", T_last[None], np.zeros(1), times=np.array([settings.dwell_s]), frames=[e],
+                            skill=i, note="open"))
+        segs.append(Segment("retreat", np.array([T_last, T_post]), np.zeros(2), speed=settings.approach_speed,
+                            frames=[e, -1], skill=i, note="withdraw"))
+    return EEPlan(segs, warnings, arcs)
