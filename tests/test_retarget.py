@@ -1,0 +1,93 @@
+"""Retargeting: arcs and hinges, gripper orientation, the skill sequence, bad input."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from studio.retarget import RetargetSettings, fit_arc, is_hinge_motion, retarget, rodrigues, top_down_rotation
+
+
+def _lid_path(n=40, sweep=np.radians(105), r=0.2):
+    """A handle turning about a hinge along -y at (0, 0, 0.85), starting in front (+x)."""
+    a = np.linspace(0, sweep, n)
+    return np.stack([r * np.cos(a), np.zeros(n), 0.85 + r * np.sin(a)], axis=1)
+
+
+def _carry_path(n=40):
+    t = np.linspace(0, 1, n)
+    return np.stack([0.2 * t, 0.1 * t, 0.78 + 0.12 * np.sin(np.pi * t)], axis=1)
+
+
+def test_fit_arc_recovers_a_circle():
+    arc = fit_arc(_lid_path())
+    assert arc.radius == pytest.approx(0.2, abs=1e-6)
+    assert np.degrees(arc.sweep) == pytest.approx(105, abs=0.1)
+    assert abs(abs(arc.axis[1]) - 1) < 1e-6 and np.allclose(arc.centre, [0, 0, 0.85], atol=1e-6)
+    assert fit_arc(np.stack([np.linspace(0, 1, 10)] * 3, axis=1)) is None    # a straight line
+
+
+def test_hinge_versus_carry():
+    st = RetargetSettings()
+    lid = _lid_path()
+    carry = _carry_path()
+    assert is_hinge_motion(fit_arc(lid), lid, st)
+    assert not is_hinge_motion(fit_arc(carry), carry, st)
+    a = np.linspace(0, np.radians(80), 30)       # a door: vertical axis, level path
+    door = np.stack([0.3 * np.cos(a), 0.3 * np.sin(a), np.full(30, 0.9)], axis=1)
+    assert is_hinge_motion(fit_arc(door), door, st)
+
+
+def test_top_down_rotation_is_proper_and_points_down():
+    R = top_down_rotation(np.array([1.0, 1.0, 0.3]))
+    assert np.allclose(R.T @ R, np.eye(3)) and np.isclose(np.linalg.det(R), 1)
+    assert np.allclose(R[:, 2], [0, 0, -1]) and abs(R[2, 1]) < 1e-12
+    assert np.allclose(rodrigues(np.array([0, 0, 1.0]), np.pi / 2) @ [1, 0, 0], [0, 1, 0])
+
+
+def _demo(path, s, n=120):
+    traj = np.full((n, 3), np.nan)
+    traj[s:s + len(path)] = path
+    return traj
+
+
+def test_skill_sequence_for_a_lid_turns_with_the_hinge():
+    lid = _lid_path()
+    plan = retarget(_demo(lid, 30), [[30, 69]], 30.0, 0.75, RetargetSettings(grasp_offset_m=[0, 0, 0]))
+    kinds = [s.kind for s in plan.segments]
+    assert kinds == ["free", "approach", "dwell", "follow", "dwell", "retreat"]
+    follow = plan.segments[3]
+    assert follow.note == "turn with the hinge"
+    R0, R1 = follow.poses[0][:3, :3], follow.poses[-1][:3, :3]
+    angle = np.degrees(np.arccos((np.trace(R0.T @ R1) - 1) / 2))
+    assert angle == pytest.approx(105, abs=2)
+    # the gripper closes across the handle bar (perpendicular to the hinge axis)
+    assert abs(follow.poses[0][:3, 1] @ np.array([0, 1, 0])) < 1e-6
+    pre, first = plan.segments[1].poses
+    assert np.linalg.norm(pre[:3, 3] - first[:3, 3]) == pytest.approx(0.10)
+    assert plan.segments[2].gripper[0] == 1 and plan.segments[4].gripper[0] == 0
+    assert np.allclose(follow.times[-1], (69 - 30) / 30.0)
+
+
+def test_carry_keeps_orientation_and_closes_across_the_narrow_side():
+    carry = _carry_path()
+    rng = np.random.default_rng(0)
+    toy = np.column_stack([rng.normal(0, 0.05, 200), rng.normal(0, 0.015, 200), np.full(200, 0.8)])  # long along x
+    plan = retarget(_demo(carry, 10), [[10, 49]], 30.0, 0.75, RetargetSettings(), object_points=toy)
+    follow = plan.segments[3]
+    assert follow.note == "follow the demonstration"
+    assert np.allclose(follow.poses[0][:3, :3], follow.poses[-1][:3, :3])
+    assert abs(follow.poses[0][:3, 1] @ [0, 1, 0]) > 0.99          # closing along y, the narrow side
+    assert np.allclose(follow.poses[0][:3, 3], carry[0] + [0, 0, -0.02])
+
+
+def test_bad_input_gives_warnings():
+    assert retarget(np.zeros((10, 3)), [], 30.0, 0.75, RetargetSettings()).warnings[0].startswith("no contact window")
+    plan = retarget(np.zeros((10, 3)), [[5, 20]], 30.0, 0.75, RetargetSettings())
+    assert "outside" in plan.warnings[0] and not plan.segments
+    plan = retarget(np.full((10, 3), np.nan), [[2, 5]], 30.0, 0.75, RetargetSettings())
+    assert "no 3D grasp point" in plan.warnings[0]
+    low = np.tile([0.0, 0.0, 0.70], (10, 1))          # through the table at 0.75
+    plan = retarget(low, [[2, 7]], 30.0, 0.75, RetargetSettings())
+    assert "below the table" in plan.warnings[0]
+    assert plan.segments[3].poses[:, 2, 3].min() >= 0.75
