@@ -394,13 +394,13 @@ def load_robot(name_or_path: str = "panda", ee_frame: str | None = None, T_world
         d = _erd_robots() / "panda_description"
         raw, urdf_dir = (d / "urdf" / "panda.urdf").read_text(), d / "urdf"
         srdf_text = (d / "srdf" / "panda.srdf").read_text()
-        name, ee = "panda", ee_frame or "panda_hand_tcp"
+        name, ee, kind = "panda", ee_frame or "panda_hand_tcp", "panda"
     elif key.lower() == "ur5":
         d = _erd_robots() / "ur_description"
         raw, urdf_dir = (d / "urdf" / "ur5_joint_limited_robot.urdf").read_text(), d / "urdf"
         raw = raw.replace("</robot>", _UR5_GRIPPER + "</robot>")
         srdf_text = (d / "srdf" / "ur5.srdf").read_text()
-        name, ee = "ur5", ee_frame or "ur5_tcp"
+        name, ee, kind = "ur5", ee_frame or "ur5_tcp", "ur5"
     else:
         p = Path(key).expanduser()
         if not p.suffix and not p.exists():
@@ -416,7 +416,7 @@ def load_robot(name_or_path: str = "panda", ee_frame: str | None = None, T_world
         urdf_dir = p.resolve().parent
         if srdf_path is not None:
             srdf_text = Path(srdf_path).read_text()
-        name, ee = p.stem, ee_frame
+        name, ee, kind = p.stem, ee_frame, "urdf"
 
     try:
         text = resolve_mesh_paths(raw, urdf_dir)
@@ -434,7 +434,7 @@ def load_robot(name_or_path: str = "panda", ee_frame: str | None = None, T_world
         show = close + [f for f in frames[::-1] if f not in close][: 6 - len(close)]
         raise RobotError(f"end-effector frame {ee!r} does not exist in {name}; frames include: {', '.join(show)}")
     base = _root_link(root, joints)
-    if name == "ur5":
+    if kind == "ur5":
         base = "base_link"
     chain = [j for j in _chain(joints, base, ee) if j.type in ("revolute", "prismatic") and j.mimic is None]
     if not chain:
@@ -443,12 +443,12 @@ def load_robot(name_or_path: str = "panda", ee_frame: str | None = None, T_world
     q_min = np.array([joints[n].lower for n in arm])
     q_max = np.array([joints[n].upper for n in arm])
 
-    if name == "panda":
+    if kind == "panda":
         gripper = GripperSpec(0.08, 0.02, 0.045, ("panda_finger_joint1", "panda_finger_joint2"),
                               (0.0, 0.0), (0.04, 0.04))
         v_max = np.array([2.175, 2.175, 2.175, 2.175, 2.61, 2.61, 2.61])
         a_max = np.array([15.0, 7.5, 10.0, 12.5, 15.0, 20.0, 20.0])
-    elif name == "ur5":
+    elif kind == "ur5":
         gripper = GripperSpec(0.08, 0.02, 0.04, ("ur5_finger_joint1", "ur5_finger_joint2"), (0.0, 0.0), (0.04, 0.04))
         v_max = np.full(6, 3.14)
         a_max = np.full(6, 8.0)
@@ -463,7 +463,7 @@ def load_robot(name_or_path: str = "panda", ee_frame: str | None = None, T_world
             home = _srdf_home(srdf_text, arm)
         except ET.ParseError as e:
             raise RobotError(f"the SRDF of {name} does not parse: {e}") from e
-    if name == "ur5":
+    if kind == "ur5":
         # shoulder towards the workspace, elbow up, tool pointing down
         home = np.array([0.0, -1.9, 1.9, -1.571, -1.571, 0.0])
     if home is None:
@@ -473,7 +473,7 @@ def load_robot(name_or_path: str = "panda", ee_frame: str | None = None, T_world
              if j.type in ("revolute", "prismatic") and j.name not in arm and j.name not in gripper.joints}
 
     disabled = [(a, b) for a, b in (_parse_srdf_pairs(srdf_text) if srdf_text else [])]
-    if name == "ur5":
+    if kind == "ur5":
         disabled += _UR5_GRIPPER_PAIRS
     # adjacent links never count
     disabled += [(j.parent, j.child) for j in joints.values()]
@@ -497,7 +497,7 @@ def load_robot(name_or_path: str = "panda", ee_frame: str | None = None, T_world
             disabled_unique.append((a, b))
 
     digest = hashlib.sha256(text.encode()).hexdigest()[:12]
-    cache = _cache_root() / f"{name}-{digest}"
+    cache = _cache_root() / f"{kind}-{name}-{digest}"
     cache.mkdir(parents=True, exist_ok=True)
     urdf_path = cache / "robot.urdf"
     _atomic_write(urdf_path, text)
