@@ -192,10 +192,18 @@ def execute(scene: SimScene, times, q_arm, gripper, video_path: str | Path | Non
         raise SettingsError(f"fps must be in (0, {1.0 / dt:.0f}], got {fps}")
     scene.reset()
     scene.set_robot_state(q_plan[0], float(g_plan[0]))
-    warnings: list[str] = []
+    warnings: list[str] = list(getattr(scene, "warnings", []))
     lo, hi = m.jnt_range[[m.joint(n).id for n in scene.arm_joint_names]].T
     if np.any(q_plan < lo - 1e-6) or np.any(q_plan > hi + 1e-6):
         warnings.append("the plan leaves the arm's joint limits; the joint limits stop the arm there")
+    v_max = getattr(scene.robot, "v_max", None)
+    if v_max is not None and len(t_plan) > 1 and len(np.atleast_1d(v_max)) == q_plan.shape[1]:
+        v = np.max(np.abs(np.diff(q_plan, axis=0)) / np.diff(t_plan)[:, None], axis=0)
+        over = v / np.asarray(v_max, float)
+        if np.any(over > 1.0 + 1e-6):
+            j = int(np.argmax(over))
+            warnings.append(f"the plan moves {scene.arm_joint_names[j]} at {v[j]:.2f} rad/s, {over[j]:.1f} times its "
+                            "velocity limit")
 
     # Settle: servos hold the first waypoint while the object comes to rest on the table.
     n_settle = int(round(settle / dt))

@@ -47,6 +47,8 @@ PLUSH_SOLREF = [0.01, 1.0]                     # soft-ish contact: the toy gives
 PLUSH_SOLIMP = [0.6, 0.95, 0.006, 0.5, 2.0]
 LID_DAMPING = 0.01                             # N m s / rad
 LID_FRICTION = 0.005                           # N m (frictionloss)
+LID_MAX = np.radians(125)                      # rad: the hinge's stop (a cardboard lid's crease); past vertical
+                                               # a released lid falls open onto it
 
 GRIPPER_KP = 800.0          # N/m per finger
 GRIPPER_KV = 20.0
@@ -105,6 +107,7 @@ class SimScene:
     names: dict = field(default_factory=dict)
     spec: mujoco.MjSpec | None = None
     sensors: dict = field(default_factory=dict)   # name -> slice of data.sensordata (see _add_sensors)
+    warnings: list[str] = field(default_factory=list)
     init_qpos: np.ndarray | None = None
     init_ctrl: np.ndarray | None = None
 
@@ -401,7 +404,8 @@ def _add_box(body, size, mass: float, spec, extra: dict) -> tuple[list, Any, Any
                                    pos=[0, sy * (W - t) / 2, H / 2], **base_kw))
     _set_mass(geoms, mass)
     lid = body.add_body(name="lid", pos=[-L / 2, 0, H])
-    hinge = lid.add_joint(name="lid_hinge", type=mujoco.mjtJoint.mjJNT_HINGE, axis=[0, -1, 0], range=[0, 2.5],
+    hinge = lid.add_joint(name="lid_hinge", type=mujoco.mjtJoint.mjJNT_HINGE, axis=[0, -1, 0],
+                          range=[0, float(extra.get("lid_max", LID_MAX))],
                           damping=[LID_DAMPING, 0, 0], frictionloss=LID_FRICTION, armature=0.0005)
     hinge.limited = mujoco.mjtLimited.mjLIMITED_TRUE
     lt = 0.01
@@ -437,7 +441,7 @@ def build_sim_scene(robot: Any, task: str, table_height: float, T_world_object: 
     z up); only its yaw is kept, the object is stood upright on the table top. ``object_size``: [x, y, z]
     extent (m). ``extra``: optional ``table_center`` [x, y], ``table_size`` [x, y], ``mass`` (kg),
     ``lid_mass`` (kg), ``box`` (synth's ``sc.info["object"]`` for ``box_open``: ``handle_in_lid``),
-    ``lid_angle`` (initial, rad), ``width``/``height`` (largest video size, default 640x480).
+    ``lid_angle`` (initial, rad), ``lid_max`` (the hinge's stop, rad, default 125 deg), ``width``/``height`` (largest video size, default 640x480).
     """
     extra = dict(extra or {})
     if task not in TASKS:
@@ -529,6 +533,13 @@ def build_sim_scene(robot: Any, task: str, table_height: float, T_world_object: 
     if sc.lid_qpos is not None:
         data.qpos[sc.lid_qpos] = float(extra.get("lid_angle", 0.0))
     mujoco.mj_forward(model, data)
+    g = getattr(robot, "gripper", None)
+    opening = float(getattr(g, "max_opening_m", 0.0) or 0.0)
+    if task != "box_open" and opening > 0 and min(size[0], size[1]) > opening:
+        sc.warnings.append(f"the object ({100 * min(size[0], size[1]):.1f} cm across its narrow side) is wider "
+                           f"than the gripper opens ({100 * opening:.1f} cm)")
+    if not gripper_joints:
+        sc.warnings.append(f"robot {getattr(robot, 'name', '')!r} has no gripper joints: it cannot grasp")
     sc.init_qpos = data.qpos.copy()
     sc.init_ctrl = data.ctrl.copy()
     return sc

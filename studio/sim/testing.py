@@ -58,6 +58,7 @@ class IK:
               tol_rot: float = 1e-3, damping: float = 1e-2) -> tuple[np.ndarray, bool]:
         q = np.clip(np.asarray(q0, float).copy(), self.lo, self.hi)
         dof = self.sc.arm_dof
+        self._dq_prev = np.zeros(len(q))
         for _ in range(iters):
             T = self.fk(q)
             e = pose_error(T, T_target)
@@ -66,13 +67,20 @@ class IK:
             mujoco.mj_comPos(self.m, self.d)
             mujoco.mj_jacSite(self.m, self.d, self.jp, self.jr, self.sc.ee_site)
             J = np.vstack([self.jp[:, dof], self.jr[:, dof]])
-            JJ = J @ J.T + damping ** 2 * np.eye(6)
-            dq = J.T @ np.linalg.solve(JJ, e)
-            N = np.eye(len(q)) - J.T @ np.linalg.solve(JJ, J)
+            # joint-limit weighting (Chan & Dubey): joints moving towards a near limit are slowed down
+            rng2 = (self.hi - self.lo) ** 2
+            a, b = np.maximum(self.hi - q, 1e-6), np.maximum(q - self.lo, 1e-6)
+            grad = rng2 * (2 * q - self.hi - self.lo) / (4 * a * a * b * b)
+            w_inv = 1.0 / (1.0 + np.abs(grad) * (grad * self._dq_prev > 0))
+            JW = J * w_inv
+            JJ = JW @ J.T + damping ** 2 * np.eye(6)
+            dq = JW.T @ np.linalg.solve(JJ, e)
+            N = np.eye(len(q)) - JW.T @ np.linalg.solve(JJ, J)
             dq += N @ (0.05 * (self.q_rest - q))
             nrm = np.linalg.norm(dq)
             if nrm > 0.3:
                 dq *= 0.3 / nrm
+            self._dq_prev = dq
             q = np.clip(q + dq, self.lo, self.hi)
         T = self.fk(q)
         e = pose_error(T, T_target)
@@ -246,9 +254,11 @@ def push_plan(sc: SimScene, direction_xy=(0.0, 1.0), distance: float = 0.10) -> 
     return scr.plan()
 
 
-def lid_open_plan(sc: SimScene, angle: float = np.radians(105)) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def lid_open_plan(sc: SimScene, angle: float = np.radians(118), release: bool = True,
+                  open_s: float = 3.0, flip: bool | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Grasp the lid's bar handle from above (fingers closing across the bar) and swing the lid open along
-    its hinge arc to ``angle`` rad, then release and withdraw."""
+    its hinge arc to ``angle`` rad (keep it a few degrees short of the hinge's stop), then release and
+    withdraw (``release``)."""
     if sc.handle_geom is None:
         raise ValueError("lid_open_plan needs a box_open scene")
     m, d = sc.model, mujoco.MjData(sc.model)
@@ -259,8 +269,12 @@ def lid_open_plan(sc: SimScene, angle: float = np.radians(105)) -> tuple[np.ndar
     handle = d.geom_xpos[sc.handle_geom].copy()
     yaw_box = float(np.arctan2(T_lid0[1, 0], T_lid0[0, 0]))
     scr = Script(sc)
-    # fingers close along the box's x (across the bar, which runs along the box's y)
-    yaw = _yaw_near(sc, yaw_box + np.pi / 2, scr.T)
+    # fingers close along the box's x (across the bar, which runs along the box's y); of the two hand
+    # orientations the one with the smoother joint path is kept (``flip`` forces one)
+    if flip is None:
+        plans = [lid_open_plan(sc, angle, release, open_s, f) for f in (False, True)]
+        return min(plans, key=lambda p: np.abs(np.diff(p[1], axis=0)).max())
+    yaw = _yaw_near(sc, yaw_box + np.pi / 2, scr.T) + (np.pi if flip else 0.0)
     T_grasp = top_down(handle, yaw)
     T_lid_ee = np.linalg.inv(T_lid0) @ T_grasp
 
@@ -270,10 +284,17 @@ def lid_open_plan(sc: SimScene, angle: float = np.radians(105)) -> tuple[np.ndar
     T_pre = T_grasp.copy()
     T_pre[2, 3] += 0.08
     scr.move(T_pre, 1.5).move(T_grasp, 1.0).wait(0.5, gripper=1.0).wait(0.2)
-    scr.along(lambda s: T_world_lid(s * angle) @ T_lid_ee, 3.0)
-    scr.wait(0.2).wait(0.5, gripper=0.0)
-    T_back = T_world_lid(angle) @ T_lid_ee
-    T_away = T_back.copy()
-    T_away[:3, 3] -= T_back[:3, 2] * 0.08                          # back out along the approach axis
-    scr.move(T_away, 1.0)
+    scr.along(lambda s: T_world_lid(s * angle) @ T_lid_ee, open_s)
+    scr.wait(0.3)
+    if release:
+        # Past vertical a released lid falls open onto its stop: let go close to the stop, then slide the
+        # fingers off the bar backing out along the approach axis, then rise.
+        scr.wait(0.3, gripper=0.0)
+        T_back = T_world_lid(angle) @ T_lid_ee
+        T_away = T_back.copy()
+        T_away[:3, 3] -= T_back[:3, 2] * 0.05
+        scr.move(T_away, 0.5)
+        T_up = T_away.copy()
+        T_up[:3, 3] += 0.08 * np.array([-np.cos(yaw_box), -np.sin(yaw_box), 0.0]) + [0, 0, 0.04]
+        scr.move(T_up, 0.8)
     return scr.plan()
