@@ -119,6 +119,40 @@ def test_lid_opened_by_its_handle(box_scene):
     assert v.success, v.reasons
 
 
+def test_lid_short_of_90_fails(box_scene):
+    t, q, g = lid_open_plan(box_scene, angle=np.radians(60), release=False)
+    v = judge(execute(box_scene, t, q, g, hold_after=0.3), "box_open", {})
+    assert np.radians(50) < v.lid_angle < np.radians(70)
+    assert not v.success and not v.box_pushed
+    assert any(r.startswith("lid open only") for r in v.reasons), v.reasons
+
+
+@pytest.mark.parametrize("task", ["pick_place", "box_open"])
+def test_synthetic_ground_truth_scene(panda, task, tmp_path):
+    """The scene and the demonstration of a synthetic bundle, from its ground truth, with a scripted plan."""
+    import json
+
+    from studio.robot.models import default_T_world_robot
+    from studio.sim.scene import scene_args_from_ground_truth
+    from studio.sim.verdict import demo_from_ground_truth
+    from studio.synth import generate
+
+    out = generate(task, tmp_path / task, seed=5, frames=30, width=96, height=72)
+    gt = json.loads((out / "ground_truth.json").read_text())
+    args = scene_args_from_ground_truth(gt)
+    robot = panda.with_base(default_T_world_robot(args["table_height"]))
+    sc = build_sim_scene(robot, **args)
+    demo = demo_from_ground_truth(gt)
+    if task == "box_open":
+        plan = lid_open_plan(sc)
+    else:
+        plan, _ = pick_place_plan(sc, demo["place_position"][:2])
+    v = judge(execute(sc, *plan), task, demo)
+    assert v.success, v.reasons
+    if task == "pick_place":
+        assert v.path_error < 0.04 and v.place_error < 0.05
+
+
 def test_video_written(pick_scene, tmp_path):
     import cv2
 

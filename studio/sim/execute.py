@@ -79,6 +79,11 @@ class SimRun:
         """(S,) sum of the finger joint positions (m between the pads for the Panda and the UR5 gripper)."""
         return self.gripper_q.sum(axis=1) if self.gripper_q.size else np.zeros(len(self.t))
 
+    @property
+    def base_pos(self) -> np.ndarray:
+        """(S, 3) the box base's origin (``box_open``; the object body is the base)."""
+        return self.object_pos
+
     def object_pose(self, k: int) -> np.ndarray:
         """``T_world_object`` at step ``k`` (4x4)."""
         T = np.eye(4)

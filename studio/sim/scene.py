@@ -6,13 +6,19 @@ at ``table_height``) and the object as a free rigid body:
 
 - ``pick_place``: a plush-like toy: a box-shaped collision body of the given size with soft contacts
   (the fingers sink a few mm into it), 0.1 kg, high friction; drawn as green ellipsoids.
-- ``box_open``: a box base (free body, 0.5 kg, so it can be pushed) with a lid hinged at the box's -x edge
-  (axis -y, as in ``studio.synth.tasks.add_box``), small damping and friction, and a bar handle on posts.
+- ``box_open``: a box base (free body, 0.5 kg, so it can be pushed) with a lid (0.12 kg) hinged at the
+  box's -x edge (axis -y, as in ``studio.synth.tasks.add_box``), small damping (0.01 N m s/rad) and
+  friction (0.005 N m), a stop at 125 degrees, and a bar handle on posts.
 - ``tongs``: the tagged cube, 0.08 kg.
 
 Object frame (``T_world_object``): origin at the centre of the object's bottom face (on the table), z up,
 x along ``object_size[0]``; the same convention as the synthetic demonstrations' ``T_world_object``.
 World z up, metres, radians, kilograms.
+
+Physics: 2 ms steps, implicitfast integration, elliptic friction cones. Robot geoms collide with the
+table, floor and object but not with each other; the robot's bodies are gravity-compensated (its
+controller's job), arm servos use kp 4500 / kv 450 (Panda joints 1-4) and 2000 / 200 (wrist), each finger
+a position servo (kp 800 N/m, at most 35 N).
 """
 
 from __future__ import annotations
@@ -265,6 +271,16 @@ def _add_robot(spec: mujoco.MjSpec, robot: Any, gripper_joints: list[str]) -> di
         for g in j.parent.geoms:
             g.friction = FINGER_FRICTION
             g.rgba = [0.25, 0.25, 0.28, 1.0]
+    # Joints that are neither arm nor gripper joints are held where the robot model says.
+    for name, value in dict(getattr(robot, "fixed_joints", {}) or {}).items():
+        j = spec.joint(name)
+        if j is None:
+            continue
+        j.armature = 0.01
+        j.damping = [1.0, 0.0, 0.0]
+        a = spec.add_actuator(name=f"hold_{name}", target=name, trntype=mujoco.mjtTrn.mjTRN_JOINT)
+        a.set_to_position(kp=2000.0, kv=50.0)
+        out.setdefault("fixed", {})[name] = float(value)
     out["finger_bodies"] = finger_bodies
     out["robot_bodies"] = [b.name for b in robot_bodies]
     return out
@@ -313,15 +329,19 @@ def _add_environment(spec: mujoco.MjSpec, table_height: float, robot_T: np.ndarr
         wb.add_geom(name="pedestal", type=mujoco.mjtGeom.mjGEOM_CYLINDER, size=[0.11, (bz - 0.002) / 2, 0],
                     pos=[bx, by, (bz - 0.002) / 2], material="pedestal", contype=0, conaffinity=0, group=1)
     # Lights and a camera looking at the workspace (between the robot's base and the object).
-    c = np.array([0.5 * (bx + obj_xy[0]), 0.5 * (by + obj_xy[1]), table_height + 0.1])
+    c = np.array([0.5 * (bx + obj_xy[0]), 0.5 * (by + obj_xy[1]), table_height + 0.1])   # light placement
     wb.add_light(name="key", type=mujoco.mjtLightType.mjLIGHT_DIRECTIONAL, pos=[c[0], c[1] - 1, 3],
                  dir=[0.1, 0.3, -1], diffuse=[0.7, 0.7, 0.7], specular=[0.2, 0.2, 0.2], castshadow=False)
     wb.add_light(name="fill", type=mujoco.mjtLightType.mjLIGHT_DIRECTIONAL, pos=[c[0], c[1] + 1, 3],
                  dir=[-0.2, -0.3, -1], diffuse=[0.3, 0.3, 0.3], specular=[0, 0, 0], castshadow=False)
+    # "overview": from the object's side of the table, looking past the object at the robot (like the
+    # demonstration camera, which faces the demonstrator), raised and a little off-axis.
     d = np.array([obj_xy[0] - bx, obj_xy[1] - by])
-    side = np.array([-d[1], d[0]]) / max(np.linalg.norm(d), 1e-6)     # perpendicular to base -> object
-    eye = c + np.array([side[0] * 1.1 + d[0] * 0.25, side[1] * 1.1 + d[1] * 0.25, 0.65])
-    T_wc = look_at(eye, c)
+    u = d / max(np.linalg.norm(d), 1e-6)
+    side = np.array([-u[1], u[0]])
+    tgt = np.array([0.65 * obj_xy[0] + 0.35 * bx, 0.65 * obj_xy[1] + 0.35 * by, table_height + 0.25])
+    eye = tgt + np.array([u[0] * 1.15 + side[0] * 0.5, u[1] * 1.15 + side[1] * 0.5, 0.5])
+    T_wc = look_at(eye, tgt)
     R_mj = T_wc[:3, :3] @ np.diag([1.0, -1.0, -1.0])
     wb.add_camera(name="overview", pos=eye.tolist(), quat=_quat(R_mj).tolist(), fovy=50)
 
@@ -344,45 +364,51 @@ def _set_mass(geoms: list, total: float) -> None:
 
 
 def _obj_col(**kw) -> dict:
+    """Collision geom attributes of the object; drawn (group 1) when it has a material, else a hidden proxy."""
     d = dict(contype=WORLD_CONTYPE, conaffinity=WORLD_CONAFFINITY, friction=OBJECT_FRICTION, condim=4, group=3,
              rgba=[0.5, 0.5, 0.5, 0.3])
     d.update(kw)
+    if "material" in kw:
+        d.pop("rgba")
+        d["group"] = 1
     return d
 
 
 VIS = dict(contype=0, conaffinity=0, group=1, density=0.0)
 
 
-def _add_plush(body, size, mass: float, spec) -> list:
+def _add_plush(body, size, mass: float, spec, off=(0.0, 0.0)) -> list:
     L, W, H = size
+    ox, oy = off
     _material(spec, "plush", [0.35, 0.68, 0.3, 1], specular=0.02, shininess=0.05)
     _material(spec, "plush_eye", [0.05, 0.05, 0.05, 1], specular=0.6, shininess=0.8)
     g = body.add_geom(name="object_collision", type=mujoco.mjtGeom.mjGEOM_BOX, size=[L / 2, W / 2, H / 2],
-                      pos=[0, 0, H / 2], **_obj_col(solref=PLUSH_SOLREF, solimp=PLUSH_SOLIMP), mass=mass)
+                      pos=[ox, oy, H / 2], **_obj_col(solref=PLUSH_SOLREF, solimp=PLUSH_SOLIMP), mass=mass)
     E = mujoco.mjtGeom.mjGEOM_ELLIPSOID
     # drawn as a toy: a body ellipsoid, a head at +x, stubby legs, eyes (visual only, no mass)
     bx, by, bz = 0.32 * L, 0.5 * W, 0.36 * H
-    body.add_geom(type=E, size=[bx, by, bz], pos=[-0.12 * L, 0, bz + 0.04 * H], material="plush", **VIS)
+    body.add_geom(type=E, size=[bx, by, bz], pos=[ox - 0.12 * L, oy, bz + 0.04 * H], material="plush", **VIS)
     hr = min(0.2 * L, 0.45 * W, 0.3 * H)
-    hx = 0.5 * L - hr
-    body.add_geom(type=mujoco.mjtGeom.mjGEOM_SPHERE, size=[hr, 0, 0], pos=[hx, 0, H - hr], material="plush", **VIS)
+    hx = ox + 0.5 * L - hr
+    body.add_geom(type=mujoco.mjtGeom.mjGEOM_SPHERE, size=[hr, 0, 0], pos=[hx, oy, H - hr], material="plush", **VIS)
     for sy in (-1, 1):
         body.add_geom(type=mujoco.mjtGeom.mjGEOM_SPHERE, size=[0.14 * hr, 0, 0],
-                      pos=[hx + 0.9 * hr, sy * 0.35 * hr, H - 0.8 * hr], material="plush_eye", **VIS)
+                      pos=[hx + 0.9 * hr, oy + sy * 0.35 * hr, H - 0.8 * hr], material="plush_eye", **VIS)
         for sx in (-1, 1):
             body.add_geom(type=E, size=[0.1 * L, 0.2 * W, 0.12 * H],
-                          pos=[-0.12 * L + sx * 0.2 * L, sy * 0.3 * W, 0.12 * H], material="plush", **VIS)
+                          pos=[ox - 0.12 * L + sx * 0.2 * L, oy + sy * 0.3 * W, 0.12 * H], material="plush", **VIS)
     return [g]
 
 
-def _add_cube(body, size, mass: float, spec) -> list:
+def _add_cube(body, size, mass: float, spec, off=(0.0, 0.0)) -> list:
     L, W, H = size
+    ox, oy = off
     _material(spec, "cube", [0.25, 0.45, 0.8, 1], specular=0.2)
     g = body.add_geom(name="object_collision", type=mujoco.mjtGeom.mjGEOM_BOX, size=[L / 2, W / 2, H / 2],
-                      pos=[0, 0, H / 2], **_obj_col(group=1, rgba=[1, 1, 1, 1], material="cube"), mass=mass)
+                      pos=[ox, oy, H / 2], **_obj_col(material="cube"), mass=mass)
     s = 0.7 * min(L, W)
     _material(spec, "tag", [0.95, 0.95, 0.95, 1])
-    body.add_geom(type=mujoco.mjtGeom.mjGEOM_BOX, size=[s / 2, s / 2, 0.0003], pos=[0, 0, H + 0.0003],
+    body.add_geom(type=mujoco.mjtGeom.mjGEOM_BOX, size=[s / 2, s / 2, 0.0003], pos=[ox, oy, H + 0.0003],
                   material="tag", **VIS)
     return [g]
 
@@ -394,14 +420,15 @@ def _add_box(body, size, mass: float, spec, extra: dict) -> tuple[list, Any, Any
     _material(spec, "box", [0.72, 0.22, 0.16, 1], specular=0.1)
     _material(spec, "handle", [0.85, 0.82, 0.75, 1], specular=0.5, shininess=0.6)
     B = mujoco.mjtGeom.mjGEOM_BOX
-    base_kw = _obj_col(group=1, rgba=[1, 1, 1, 1], material="box", friction=[0.6, 0.005, 0.0001], condim=3)
+    base_kw = _obj_col(material="box", friction=[0.6, 0.005, 0.0001], condim=3)
     geoms = [body.add_geom(name="object_bottom", type=B, size=[L / 2, W / 2, t / 2], pos=[0, 0, t / 2], **base_kw)]
+    hw, zw = (H - t) / 2, t + (H - t) / 2     # walls stand on the bottom: only the bottom touches the table
     for sx in (-1, 1):
-        geoms.append(body.add_geom(name=f"object_wallx{sx}", type=B, size=[t / 2, W / 2, H / 2],
-                                   pos=[sx * (L - t) / 2, 0, H / 2], **base_kw))
+        geoms.append(body.add_geom(name=f"object_wallx{sx}", type=B, size=[t / 2, W / 2, hw],
+                                   pos=[sx * (L - t) / 2, 0, zw], **base_kw))
     for sy in (-1, 1):
-        geoms.append(body.add_geom(name=f"object_wally{sy}", type=B, size=[L / 2, t / 2, H / 2],
-                                   pos=[0, sy * (W - t) / 2, H / 2], **base_kw))
+        geoms.append(body.add_geom(name=f"object_wally{sy}", type=B, size=[L / 2, t / 2, hw],
+                                   pos=[0, sy * (W - t) / 2, zw], **base_kw))
     _set_mass(geoms, mass)
     lid = body.add_body(name="lid", pos=[-L / 2, 0, H])
     hinge = lid.add_joint(name="lid_hinge", type=mujoco.mjtJoint.mjJNT_HINGE, axis=[0, -1, 0],
@@ -416,7 +443,7 @@ def _add_box(body, size, mass: float, spec, extra: dict) -> tuple[list, Any, Any
     hx = float(info.get("handle_in_lid", [L - 0.035])[0])
     bar_h = 0.032
     hl = min(0.11, W - 0.04)
-    hkw = _obj_col(group=1, rgba=[1, 1, 1, 1], material="handle", condim=4)
+    hkw = _obj_col(material="handle", condim=4)
     for sy in (-1, 1):
         lid_geoms.append(lid.add_geom(name=f"object_post{sy}", type=mujoco.mjtGeom.mjGEOM_CYLINDER,
                                       size=[0.006, bar_h / 2, 0], pos=[hx, sy * hl / 2, lt + bar_h / 2], **hkw))
@@ -440,8 +467,10 @@ def build_sim_scene(robot: Any, task: str, table_height: float, T_world_object: 
     gripper, q_home, T_world_robot). ``T_world_object``: the object frame at the start (bottom-face centre,
     z up); only its yaw is kept, the object is stood upright on the table top. ``object_size``: [x, y, z]
     extent (m). ``extra``: optional ``table_center`` [x, y], ``table_size`` [x, y], ``mass`` (kg),
+    ``object_offset`` [dx, dy] (the extent's centre in the object frame, m; pick_place and tongs),
     ``lid_mass`` (kg), ``box`` (synth's ``sc.info["object"]`` for ``box_open``: ``handle_in_lid``),
-    ``lid_angle`` (initial, rad), ``lid_max`` (the hinge's stop, rad, default 125 deg), ``width``/``height`` (largest video size, default 640x480).
+    ``lid_angle`` (initial, rad), ``lid_max`` (the hinge's stop, rad, default 125 deg), ``width`` /
+    ``height`` (largest video size, default 640x480).
     """
     extra = dict(extra or {})
     if task not in TASKS:
@@ -456,7 +485,10 @@ def build_sim_scene(robot: Any, task: str, table_height: float, T_world_object: 
         raise SettingsError("table_height is not a number: run perception (table plane) first")
 
     gripper_joints, g_open, g_closed = _gripper_fields(robot)
-    spec = mujoco.MjSpec.from_string(_urdf_text(robot))
+    try:
+        spec = mujoco.MjSpec.from_string(_urdf_text(robot))
+    except ValueError as e:
+        raise SettingsError(f"MuJoCo cannot load the robot's URDF: {e}") from e
     spec.modelname = f"studio_sim_{task}"
     spec.compiler.discardvisual = False
     spec.option.timestep = TIMESTEP
@@ -481,17 +513,20 @@ def build_sim_scene(robot: Any, task: str, table_height: float, T_world_object: 
     body = spec.worldbody.add_body(name="object", pos=pos, quat=q)
     body.add_freejoint(name="object_free")
     mass = float(extra.get("mass", OBJECT_MASS[task]))
-    lid = hinge = None
+    off = [float(v) for v in np.asarray(extra.get("object_offset", [0.0, 0.0]), float).reshape(-1)[:2]]
     if task == "pick_place":
-        geoms = _add_plush(body, size, mass, spec)
+        _add_plush(body, size, mass, spec, off)
     elif task == "tongs":
-        geoms = _add_cube(body, size, mass, spec)
+        _add_cube(body, size, mass, spec, off)
     else:
-        geoms, lid, hinge = _add_box(body, size, mass, spec, extra)
+        _add_box(body, size, mass, spec, extra)
 
     sensors = _add_sensors(spec, robot, gripper_joints, info["finger_bodies"], task)
     q_home = np.asarray(getattr(robot, "q_home", np.zeros(len(robot.arm_joints))), float)
-    model = spec.compile()
+    try:
+        model = spec.compile()
+    except ValueError as e:
+        raise SettingsError(f"the simulation scene does not compile: {e}") from e
     data = mujoco.MjData(model)
     arm_j = [model.joint(n).id for n in robot.arm_joints]
     grip_j = [model.joint(n).id for n in gripper_joints]
@@ -525,8 +560,11 @@ def build_sim_scene(robot: Any, task: str, table_height: float, T_world_object: 
         sc.lid_body = model.body("lid").id
         sc.handle_geom = model.geom("object_handle").id
         sc.names.update(lid_joint="lid_hinge", lid_body="lid", handle_geom="object_handle")
-    # Initial state as keyframe 0: robot at home, gripper open, object in place.
+    # The initial state (``reset`` returns to it): robot at home, gripper open, object in place.
     mujoco.mj_resetData(model, data)
+    for name, value in info.get("fixed", {}).items():
+        data.qpos[model.jnt_qposadr[model.joint(name).id]] = value
+        data.ctrl[model.actuator(f"hold_{name}").id] = value
     sc.set_robot_state(q_home if len(q_home) == len(arm_j) else np.zeros(len(arm_j)), 0.0)
     data.qpos[free_q:free_q + 3] = pos
     data.qpos[free_q + 3:free_q + 7] = q
@@ -603,3 +641,24 @@ def _is_under(model: mujoco.MjModel, b: int, root: int) -> bool:
             return True
         b = int(model.body_parentid[b])
     return False
+
+
+def scene_args_from_ground_truth(gt: dict) -> dict:
+    """``build_sim_scene`` keyword arguments (all but ``robot``) from a synthetic bundle's ``ground_truth.json``:
+    the task, table height, the object's first pose and its true size (the plush toy's collision box
+    fitted to its body and head, the box's handle position)."""
+    task = gt.get("task")
+    obj = dict((gt.get("scene") or {}).get("object") or {})
+    if task not in TASKS or "size" not in obj or not gt.get("T_world_object"):
+        raise SettingsError("ground truth without task, object size or object poses: not a synthetic bundle")
+    size = [float(v) for v in obj["size"]]
+    extra: dict = {}
+    if task == "pick_place" and "scale" in obj:
+        s = float(obj["scale"])                      # studio.synth.tasks.add_plush: body +-bx, head to bx + 1.2 hr
+        bx, hr = 0.052 * s, 0.029 * s
+        size[0] = 2 * bx + 1.2 * hr
+        extra["object_offset"] = [0.6 * hr, 0.0]
+    if task == "box_open":
+        extra["box"] = {k: obj[k] for k in ("handle_in_lid", "hinge_in_box") if k in obj}
+    return {"task": task, "table_height": float(gt["table_height"]),
+            "T_world_object": np.asarray(gt["T_world_object"][0], float), "object_size": size, "extra": extra}

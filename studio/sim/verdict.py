@@ -279,3 +279,13 @@ def judge(run: SimRun, task: str | None = None, demo: dict | None = None) -> Ver
     if v.reasons:       # what the scene or the plan already warned about may explain the failure
         v.reasons += [f"note: {w}" for w in run.warnings if "unstable" not in w]
     return v
+
+
+def demo_from_ground_truth(gt: dict) -> dict:
+    """The ``demo`` dict of :func:`judge` from a synthetic bundle's ``ground_truth.json``: the object's
+    path (its frame origin per frame) and where it ends up (no release time: the plan has its own clock)."""
+    poses = gt.get("T_world_object") or []
+    path = np.array([np.asarray(T, float)[:3, 3] for T in poses if T is not None])
+    if not len(path):
+        return {}
+    return {"object_path": path.tolist(), "place_position": path[-1].tolist()}
