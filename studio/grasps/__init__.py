@@ -1,0 +1,338 @@
+"""Grasp proposals from the depth point cloud (the RoboCup@Home pipeline).
+
+``propose_grasps`` crops the object's depth pixels (several frames before contact fused, the hand left
+out), removes the table and walls (RANSAC), keeps the object's Euclidean cluster and samples parallel-jaw
+grasps on it for a given gripper, ranked by antipodal quality, distance to the demonstrated contact
+point and closeness of the approach to a preferred axis. ``snap`` moves a pose edited by hand to the
+nearest candidate.
+
+Frames and units: world z up, metres; pixel boxes ``[x0, y0, x1, y1]``; ``T_world_grasp`` is the
+end-effector frame of :mod:`studio.retarget` (z = approach, y = closing axis, x = y cross z, origin at
+the grasp centre between the finger pads; see :mod:`studio.grasps.candidates`).
+
+Bad data (an empty box, only table in it, an object wider than the gripper opens, no depth) gives a
+:class:`GraspResult` with no candidates and a warning naming the problem and the fix; :class:`GraspError`
+is raised only for misuse by a caller (wrong list lengths, a frame outside the video).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Literal, Sequence
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field
+
+from studio.errors import StudioError
+from studio.grasps.candidates import GraspCandidate, GripperGeometry, SamplerConfig, estimate_normals, sample_candidates
+from studio.grasps.cloud import crop_frames, fusion_frames, to_pixels, voxel_downsample
+from studio.grasps.segment import ClusterInfo, Plane, find_table, segment_object
+from studio.perception.geometry import TablePlane, depth_to_points
+from studio.transforms import apply, rotation_angle
+
+__all__ = ["GraspCandidate", "GraspError", "GraspResult", "GraspSettings", "GripperGeometry", "ClusterInfo",
+           "propose_grasps", "propose_from_cloud", "snap"]
+
+
+class GraspError(StudioError):
+    """A grasp function was called wrongly (a programmer's mistake, not bad data)."""
+
+
+class GraspSettings(BaseModel):
+    """How grasps are proposed and ranked."""
+
+    model_config = ConfigDict(extra="forbid")
+    preferred_axis: Literal["top_down", "camera", "none"] = Field(
+        "top_down", description="approach to favour: 'top_down' (straight down), 'camera' (along the camera-object "
+        "axis, as the RoboCup@Home filter), 'none'")
+    weight_antipodal: float = Field(1.0, ge=0.0, le=10.0, description="weight of the antipodal quality (surface "
+                                    "normals at the contacts along the closing axis)")
+    weight_contact: float = Field(1.0, ge=0.0, le=10.0, description="weight of the closeness to the demonstrated "
+                                  "contact point")
+    weight_axis: float = Field(0.5, ge=0.0, le=10.0, description="weight of the closeness of the approach to the "
+                               "preferred axis")
+    weight_centring: float = Field(0.25, ge=0.0, le=10.0, description="weight of the contacts lying at the grasp "
+                                   "centre's depth (not at the finger tips or roots)")
+    antipodal_cone_deg: float = Field(35.0, gt=0.0, le=90.0, description="a contact point counts as antipodal "
+                                      "when its surface normal is within this angle of the closing axis (linearly "
+                                      "less the farther from it)")
+    weight_narrow: float = Field(0.5, ge=0.0, le=10.0, description="weight of closing where the object is locally "
+                                 "narrowest (across a bar, square to a box's faces, across a toy's narrow side)")
+    narrow_scale_m: float = Field(0.005, gt=0.0, le=0.1, description="extra width (over the narrowest nearby "
+                                  "closing direction) at which the narrowness part falls to 0.37")
+    contact_sigma_m: float = Field(0.02, gt=0.0, le=0.5, description="distance to the contact point at which its "
+                                   "score part falls to 0.61")
+    contact_depth_weight: float = Field(0.3, ge=0.0, le=1.0, description="how much the offset from the contact "
+                                        "point along the approach axis counts (the depth follows from the shape)")
+    normal_neighbours: int = Field(8, ge=4, le=50, description="neighbours of each point for its surface normal (PCA)")
+    n_samples: int = Field(120, ge=8, le=2000, description="seed points sampled on the cluster")
+    approaches_per_sample: int = Field(6, ge=1, le=26, description="approach directions tried per seed point")
+    contact_fraction: float = Field(0.4, ge=0.0, le=1.0, description="share of the seeds taken near the contact point")
+    voxel_size_m: float = Field(0.005, ge=0.001, le=0.03, description="voxel edge for downsampling the fused cloud")
+    fuse_frames: int = Field(4, ge=1, le=30, description="frames before contact fused into the cloud")
+    box_margin_px: float = Field(6.0, ge=0.0, le=200.0, description="pixels added around the object box")
+    pixel_step: int = Field(2, ge=1, le=8, description="use every n-th depth pixel in the box")
+    table_threshold_m: float = Field(0.01, ge=0.001, le=0.05, description="points closer than this above the table "
+                                     "are table")
+    plane_threshold_m: float = Field(0.006, ge=0.001, le=0.05, description="RANSAC inlier distance for planes")
+    wall_max_fraction: float = Field(0.5, ge=0.0, le=1.0, description="a vertical plane holding more of the crop "
+                                     "than this is kept as part of the object (e.g. a box side)")
+    cluster_tolerance_m: float = Field(0.012, ge=0.002, le=0.1, description="points closer than this belong to the "
+                                       "same cluster")
+    min_cluster_points: int = Field(30, ge=3, le=10000, description="smallest object cluster, in voxels")
+    width_margin_m: float = Field(0.004, ge=0.0, le=0.05, description="the object must be this much narrower than "
+                                  "the opening")
+    table_clearance_m: float = Field(0.003, ge=0.0, le=0.05, description="lowest gripper height above the table")
+    max_collision_points: int = Field(1, ge=0, le=100, description="cloud points tolerated inside the fingers or palm "
+                                      "(depth noise)")
+    nms_distance_m: float = Field(0.01, ge=0.0, le=0.2, description="candidates closer than this and turned less "
+                                  "than nms_angle_deg are duplicates")
+    nms_angle_deg: float = Field(20.0, ge=0.0, le=180.0, description="see nms_distance_m")
+    seed: int = Field(0, ge=0, description="random seed of the sampling (results are deterministic)")
+
+
+@dataclass
+class GraspResult:
+    """Output of :func:`propose_grasps`.
+
+    candidates: best first (at most ``top``). cluster: the object's cluster or None. warnings: problems
+    in words, each with a fix. frames: the frames fused. table: the table plane used (or None).
+    stats: rejection counts ('too_wide', 'collides_with_points', 'below_table', 'too_few_points', 'valid',
+    'evaluated'). timing: seconds per stage.
+    """
+
+    candidates: list[GraspCandidate]
+    cluster: ClusterInfo | None
+    warnings: list[str] = field(default_factory=list)
+    frames: list[int] = field(default_factory=list)
+    table: TablePlane | None = None
+    planes: list[Plane] = field(default_factory=list)
+    stats: dict[str, int] = field(default_factory=dict)
+    timing: dict[str, float] = field(default_factory=dict)
+
+    @property
+    def best(self) -> GraspCandidate | None:
+        return self.candidates[0] if self.candidates else None
+
+    def to_json(self) -> dict:
+        """Plain-list form for the API (cluster points left out)."""
+        return {"candidates": [c.to_json() for c in self.candidates],
+                "cluster": self.cluster.to_json() if self.cluster is not None else None,
+                "warnings": list(self.warnings), "frames": list(self.frames),
+                "table_height": None if self.table is None else round(float(self.table.height), 5),
+                "stats": dict(self.stats), "timing": {k: round(v, 4) for k, v in self.timing.items()}}
+
+
+def _sampler_config(settings: GraspSettings) -> SamplerConfig:
+    return SamplerConfig(
+        n_samples=settings.n_samples, approaches_per_sample=settings.approaches_per_sample,
+        contact_fraction=settings.contact_fraction, preferred_axis=settings.preferred_axis,
+        width_margin_m=settings.width_margin_m, table_clearance_m=settings.table_clearance_m,
+        max_collision_points=settings.max_collision_points,
+        weights={"antipodal": settings.weight_antipodal, "contact": settings.weight_contact,
+                 "axis": settings.weight_axis, "centring": settings.weight_centring,
+                 "narrow": settings.weight_narrow}, narrow_scale_m=settings.narrow_scale_m,
+        contact_sigma_m=settings.contact_sigma_m, contact_depth_weight=settings.contact_depth_weight,
+        normal_k=settings.normal_neighbours, antipodal_cone_deg=settings.antipodal_cone_deg, nms_distance_m=settings.nms_distance_m,
+        nms_angle_deg=settings.nms_angle_deg, seed=settings.seed)
+
+
+def _check_box(box, name: str) -> None:
+    if box is None:
+        return
+    try:
+        ok = len(box) == 4 and all(np.isfinite(float(v)) for v in box)
+    except (TypeError, ValueError):
+        ok = False
+    if not ok:
+        raise GraspError(f"{name} must be [x0, y0, x1, y1] pixels or None, got {box!r}")
+
+
+def _reason_warnings(stats: dict[str, int], gripper: GripperGeometry, cluster: ClusterInfo) -> list[str]:
+    """Why no candidate survived, in words, with a fix."""
+    ev = max(1, stats.get("evaluated", 0))
+    wide, coll, low = stats.get("too_wide", 0), stats.get("collides_with_points", 0), stats.get("below_table", 0)
+    open_cm = gripper.max_opening_m * 100
+    narrow = float(np.sort(cluster.extents)[1]) if cluster is not None else float("nan")
+    if wide >= max(coll, low) and wide > 0.3 * ev or stats.get("min_width_mm", -1) > 1000 * gripper.max_opening_m:
+        return [f"the object is wider than the gripper opens: {narrow * 100:.1f} cm across its narrow side, the "
+                f"gripper opens {open_cm:.1f} cm; use a gripper with a larger opening, or grasp a handle or edge "
+                "(draw the object box around that part)"]
+    if low >= coll:
+        return ["every grasp would put the fingers below the table top: the object is too flat for this gripper; "
+                "use a gripper with shorter fingers or a suction tool"]
+    return ["every grasp collides with the cloud around the object (clutter, a wall or the hand): clear the "
+            "scene, tighten the object box, or raise max_collision_points if the depth is noisy"]
+
+
+def propose_from_cloud(points_world: np.ndarray, pixels: np.ndarray, box, camera_position: np.ndarray,
+                       table: TablePlane | None, contact_point_world: np.ndarray | None, gripper: GripperGeometry,
+                       settings: GraspSettings, top: int = 10) -> GraspResult:
+    """Grasps from an already cropped cloud (``points_world`` (N, 3) with their ``pixels`` (N, 2)).
+
+    The cloud is voxelised, segmented (table and walls out, the object's cluster kept) and sampled.
+    ``camera_position``: world (3,). ``table``: the support plane, or None to find it in the crop.
+    """
+    t0 = time.perf_counter()
+    timing: dict[str, float] = {}
+    warnings: list[str] = []
+    pts = np.asarray(points_world, float).reshape(-1, 3)
+    good = np.all(np.isfinite(pts), axis=1)
+    pts, pix = pts[good], np.asarray(pixels, float).reshape(-1, 2)[good]
+    if len(pts) == 0:
+        return GraspResult([], None, ["no depth readings inside the object box: the box is on a hole in the depth "
+                                      "or outside the image; redraw the box or check the depth frames"],
+                           table=table, timing={"total": time.perf_counter() - t0})
+    vox, _ = voxel_downsample(pts, settings.voxel_size_m)
+    timing["voxel"] = time.perf_counter() - t0
+    # pixels of the voxel centres (the camera is fixed): project through the crop's own pixels' camera
+    vpix = _voxel_pixels(pts, pix, settings.voxel_size_m)
+    t1 = time.perf_counter()
+    seg = segment_object(vox, vpix, box, np.asarray(camera_position, float), table,
+                         cluster_tolerance=settings.cluster_tolerance_m, min_points=settings.min_cluster_points,
+                         table_threshold=settings.table_threshold_m, plane_threshold=settings.plane_threshold_m,
+                         wall_max_fraction=settings.wall_max_fraction, seed=settings.seed)
+    timing["segment"] = time.perf_counter() - t1
+    table = seg.table
+    warnings.extend(seg.warnings)
+    if seg.cluster is None:
+        timing["total"] = time.perf_counter() - t0
+        return GraspResult([], None, warnings, table=table, planes=seg.planes, timing=timing)
+    if table is None:
+        warnings.append("no table plane found in or around the object box: grasps are not checked against the table; "
+                        "include some table in the box or the view")
+    t2 = time.perf_counter()
+    cl = seg.cluster
+    normals = estimate_normals(cl.points, settings.normal_neighbours, np.asarray(camera_position, float))
+    # obstacles: only those within reach of the object matter
+    reach = gripper.max_opening_m + gripper.finger_depth_m + gripper.palm_depth_m + gripper.palm_length_m / 2
+    obs = seg.obstacles
+    if len(obs):
+        lo, hi = cl.points.min(axis=0) - reach, cl.points.max(axis=0) + reach
+        obs = obs[np.all((obs >= lo) & (obs <= hi), axis=1)]
+    cp = None if contact_point_world is None else np.asarray(contact_point_world, float).reshape(3)
+    cands, stats = sample_candidates(cl.points, normals, obs, table, np.asarray(camera_position, float), cp,
+                                     gripper, _sampler_config(settings))
+    timing["candidates"] = time.perf_counter() - t2
+    if not cands:
+        warnings.extend(_reason_warnings(stats, gripper, cl))
+    elif cp is not None and np.linalg.norm(cands[0].position - cp) > 0.05:
+        warnings.append(f"the best grasp is {np.linalg.norm(cands[0].position - cp) * 100:.1f} cm from the "
+                        "demonstrated contact point: no valid grasp near it; check the contact point or the gripper")
+    timing["total"] = time.perf_counter() - t0
+    return GraspResult(cands[:top], cl, warnings, table=table, planes=seg.planes, stats=stats, timing=timing)
+
+
+def _voxel_pixels(points: np.ndarray, pixels: np.ndarray, voxel: float) -> np.ndarray:
+    """Mean pixel of the points of each voxel, in the order of :func:`voxel_downsample`'s output."""
+    keys = np.floor(points / voxel).astype(np.int64)
+    keys -= keys.min(axis=0)
+    dims = keys.max(axis=0) + 1
+    flat = (keys[:, 0] * dims[1] + keys[:, 1]) * dims[2] + keys[:, 2]
+    _, inv, counts = np.unique(flat, return_inverse=True, return_counts=True)
+    return np.stack([np.bincount(inv, weights=pixels[:, k]) for k in range(2)], axis=1) / counts[:, None]
+
+
+def _frame_table(depth: np.ndarray, K: np.ndarray, T_world_camera: np.ndarray, seed: int) -> TablePlane | None:
+    p = depth_to_points(depth, K, 8).reshape(-1, 3)
+    p = apply(T_world_camera, p[np.isfinite(p[:, 2])])
+    return find_table(p, threshold=0.008, min_fraction=0.15, seed=seed)
+
+
+def propose_grasps(bundle, object_boxes: Sequence[Sequence[float] | None], hand_boxes: Sequence[Sequence[float] | None],
+                   contact_frame: int, contact_point_world: Sequence[float] | np.ndarray | None,
+                   gripper: GripperGeometry | None = None, settings: GraspSettings | None = None,
+                   top: int = 10) -> GraspResult:
+    """Ranked parallel-jaw grasps on the demonstration's object.
+
+    ``bundle``: a :class:`studio.io.Bundle` with depth. ``object_boxes`` / ``hand_boxes``: per frame
+    ``[x0, y0, x1, y1]`` pixels or None (one entry per frame). ``contact_frame``: the first frame of
+    contact; frames before it whose hand box does not overlap the object box are fused.
+    ``contact_point_world``: the demonstrated grasp point (world, m) or None. ``top``: candidates kept.
+    """
+    t0 = time.perf_counter()
+    gripper = gripper or GripperGeometry.panda()
+    settings = settings or GraspSettings()
+    if not isinstance(gripper, GripperGeometry) or not isinstance(settings, GraspSettings):
+        raise GraspError("gripper must be a GripperGeometry and settings a GraspSettings")
+    n = len(bundle)
+    if len(object_boxes) != n or len(hand_boxes) != n:
+        raise GraspError(f"object_boxes and hand_boxes need one entry per frame ({n}), got "
+                         f"{len(object_boxes)} and {len(hand_boxes)}")
+    if not 0 <= int(contact_frame) < n:
+        raise GraspError(f"contact_frame {contact_frame} is outside the demonstration's frames 0..{n - 1}")
+    if top < 1:
+        raise GraspError(f"top must be at least 1, got {top}")
+    for i, (ob, hb) in enumerate(zip(object_boxes, hand_boxes)):
+        _check_box(ob, f"object_boxes[{i}]")
+        _check_box(hb, f"hand_boxes[{i}]")
+    cp = None
+    if contact_point_world is not None:
+        cp = np.asarray(contact_point_world, float).reshape(-1)
+        if cp.shape != (3,):
+            raise GraspError(f"contact_point_world must be 3 numbers (world, m), got shape {cp.shape}")
+        if not np.all(np.isfinite(cp)):
+            cp = None
+    if not bundle.has_depth:
+        return GraspResult([], None, ["the demonstration has no depth frames: grasp proposals need depth; import "
+                                      "or record the aligned depth stream"])
+    frames, warnings = fusion_frames(object_boxes, hand_boxes, int(contact_frame), settings.fuse_frames)
+    if not frames:
+        return GraspResult([], None, warnings)
+    meta = bundle.meta
+    depths = [bundle.depth(f) for f in frames]
+    crop = crop_frames(depths, frames, meta.K, meta.T_world_camera, object_boxes, hand_boxes,
+                       settings.box_margin_px, settings.pixel_step)
+    t_crop = time.perf_counter() - t0
+    if len(crop.points) == 0:
+        return GraspResult([], None, warnings + [
+            f"the object box contains no depth readings in frames {frames}: the box is on a hole in the depth, "
+            "outside the image or empty; redraw the box around the object or check the depth"], frames=frames,
+            timing={"crop": t_crop, "total": time.perf_counter() - t0})
+    t1 = time.perf_counter()
+    table = _frame_table(depths[-1], meta.K, meta.T_world_camera, settings.seed)
+    t_table = time.perf_counter() - t1
+    box = object_boxes[frames[-1]]
+    cam = meta.T_world_camera[:3, 3]
+    res = propose_from_cloud(crop.points, crop.pixels, box, cam, table, cp, gripper, settings, top)
+    res.warnings = warnings + res.warnings
+    res.frames = frames
+    res.timing = {"crop": t_crop, "table": t_table, **res.timing, "total": time.perf_counter() - t0}
+    return res
+
+
+def _pose_distance(T_a: np.ndarray, T_b: np.ndarray, metres_per_rad: float) -> tuple[float, bool]:
+    """Distance (m) between two grasp poses (position + ``metres_per_rad`` x angle), treating a grasp turned
+    by 180 degrees about its approach axis as the same grasp. Returns (distance, flipped)."""
+    flip = np.diag([-1.0, -1.0, 1.0])
+    dp = float(np.linalg.norm(T_a[:3, 3] - T_b[:3, 3]))
+    a0 = rotation_angle(T_a[:3, :3], T_b[:3, :3])
+    a1 = rotation_angle(T_a[:3, :3], T_b[:3, :3] @ flip)
+    return dp + metres_per_rad * min(a0, a1), a1 < a0
+
+
+def snap(T_world_ee_edited: np.ndarray, candidates: Sequence[GraspCandidate], metres_per_rad: float = 0.05,
+         max_distance_m: float | None = None) -> GraspCandidate | None:
+    """The candidate nearest to a hand-edited pose ``T_world_ee_edited`` (4, 4).
+
+    Distance = position distance (m) + ``metres_per_rad`` x rotation angle (rad); a parallel-jaw grasp is
+    symmetric under a half turn about its approach axis, so the returned candidate is turned that way
+    when that is nearer to the edit (same grasp, no gizmo jump). None when there are no candidates or the
+    nearest is farther than ``max_distance_m``.
+    """
+    T = np.asarray(T_world_ee_edited, float)
+    if T.shape != (4, 4):
+        raise GraspError(f"T_world_ee_edited must be a 4x4 matrix, got shape {T.shape}")
+    best, best_d, best_flip = None, np.inf, False
+    for c in candidates:
+        d, flipped = _pose_distance(T, c.T_world_grasp, metres_per_rad)
+        if d < best_d:
+            best, best_d, best_flip = c, d, flipped
+    if best is None or (max_distance_m is not None and best_d > max_distance_m):
+        return None
+    if best_flip:
+        Tf = best.T_world_grasp.copy()
+        Tf[:3, :3] = Tf[:3, :3] @ np.diag([-1.0, -1.0, 1.0])
+        return GraspCandidate(Tf, best.width, best.score, dict(best.parts), best.approach)
+    return best

@@ -1,0 +1,510 @@
+"""Parallel-jaw grasp candidates on the object's cluster: sampling, collision checks, antipodal ranking.
+
+Frames (world z up, metres): a grasp is ``T_world_grasp``, the end-effector frame of
+:mod:`studio.retarget` and :mod:`studio.robot.models`: origin at the grasp centre between the finger
+pads (the tool-centre point), z = approach direction (out of the hand, into the object), y = the
+fingers' closing axis, x = y cross z (across the pads). In that frame a point is ``(u, v, w)`` = (x, y, z).
+
+The gripper model: two finger boxes of ``finger_width_m`` (x) by ``finger_thickness_m`` (y) by
+``finger_depth_m`` (z), their inner faces ``max_opening_m`` apart when open, their tips
+``tip_offset_m`` beyond the grasp centre along z; behind them the hand (palm) box of ``palm_thickness_m``
+(x) by ``palm_length_m`` (y) by ``palm_depth_m`` (z). A candidate is valid when the object between the
+pads is narrower than the opening (less a margin), no cloud point lies inside a finger or the palm (the
+gripper arrives open along its approach axis), and no part of the gripper is below the table top.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any, Literal
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field
+from scipy.spatial import cKDTree
+
+from studio.grasps.cloud import voxel_downsample
+from studio.perception.geometry import TablePlane
+from studio.transforms import make_T
+
+
+class GripperGeometry(BaseModel):
+    """A parallel-jaw gripper's size (m). ``GripperGeometry(0.08, 0.02, 0.045)`` is the Panda's hand.
+
+    The first three fields may be given by position. Use :meth:`panda` / :meth:`ur` for the defaults of the
+    built-in robots and ``model_copy(update=...)`` to edit one.
+    """
+
+    model_config = ConfigDict(extra="forbid", validate_assignment=True)
+    max_opening_m: float = Field(0.08, gt=0.0, le=0.5, description="distance between the finger pads fully open")
+    finger_width_m: float = Field(0.02, gt=0.0, le=0.2, description="pad size across the closing axis (ee x)")
+    finger_depth_m: float = Field(0.045, gt=0.0, le=0.3, description="pad length along the approach axis (ee z)")
+    finger_thickness_m: float = Field(0.012, gt=0.0, le=0.1, description="finger thickness along the closing axis")
+    tip_offset_m: float = Field(0.01, ge=0.0, le=0.2, description="how far the finger tips reach beyond the "
+                                "grasp centre (tool-centre point) along the approach axis")
+    palm_depth_m: float = Field(0.05, ge=0.0, le=0.5, description="hand body behind the fingers, along the "
+                                "approach axis, checked for collisions")
+    palm_length_m: float = Field(0.2, gt=0.0, le=1.0, description="hand body size along the closing axis")
+    palm_thickness_m: float = Field(0.06, gt=0.0, le=0.5, description="hand body size across the closing axis")
+
+    def __init__(self, max_opening_m: float = 0.08, finger_width_m: float = 0.02, finger_depth_m: float = 0.045,
+                 **kwargs: Any):
+        super().__init__(max_opening_m=max_opening_m, finger_width_m=finger_width_m,
+                         finger_depth_m=finger_depth_m, **kwargs)
+
+    @classmethod
+    def panda(cls) -> "GripperGeometry":
+        """The Franka hand: 8 cm opening, 2 cm wide, 4.5 cm deep pads."""
+        return cls(0.08, 0.02, 0.045)
+
+    @classmethod
+    def ur(cls) -> "GripperGeometry":
+        """A UR arm's parallel gripper: 8.5 cm opening, 2 cm wide, 4 cm deep pads, a smaller body."""
+        return cls(0.085, 0.02, 0.04, tip_offset_m=0.005, palm_length_m=0.12, palm_thickness_m=0.05)
+
+    @classmethod
+    def for_robot(cls, name: str) -> "GripperGeometry":
+        """The default gripper of a robot kind: 'panda', 'ur' or 'ur5'."""
+        if name == "panda":
+            return cls.panda()
+        if name in ("ur", "ur5"):
+            return cls.ur()
+        from studio.grasps import GraspError
+        raise GraspError(f"no default gripper for robot {name!r}; use 'panda' or 'ur', or give a GripperGeometry")
+
+
+@dataclass
+class GraspCandidate:
+    """One grasp. ``T_world_grasp`` (4, 4): see the module docstring. ``width``: object extent between the
+    pads along the closing axis (m). ``score`` in [0, 1], the weighted mean of ``parts`` (each in [0, 1]).
+    ``approach``: which approach family produced it ('top_down', 'tilted', 'side', 'camera')."""
+
+    T_world_grasp: np.ndarray
+    width: float
+    score: float
+    parts: dict[str, float] = field(default_factory=dict)
+    approach: str = ""
+
+    @property
+    def position(self) -> np.ndarray:
+        """Grasp centre (3,), world m."""
+        return self.T_world_grasp[:3, 3]
+
+    @property
+    def approach_dir(self) -> np.ndarray:
+        """Unit approach direction (ee z), world."""
+        return self.T_world_grasp[:3, 2]
+
+    @property
+    def closing_dir(self) -> np.ndarray:
+        """Unit closing axis (ee y), world."""
+        return self.T_world_grasp[:3, 1]
+
+    def to_json(self) -> dict:
+        """Plain-list form for the API."""
+        return {"T_world_grasp": np.round(self.T_world_grasp, 6).tolist(), "width": round(float(self.width), 5),
+                "score": round(float(self.score), 5), "parts": {k: round(float(v), 5) for k, v in self.parts.items()},
+                "approach": self.approach}
+
+
+@dataclass
+class SamplerConfig:
+    """Numbers of :func:`sample_candidates` (see ``GraspSettings`` for their meaning)."""
+
+    n_samples: int = 120
+    approaches_per_sample: int = 6
+    contact_fraction: float = 0.4
+    contact_radius_m: float = 0.03
+    preferred_axis: Literal["top_down", "camera", "none"] = "top_down"
+    width_margin_m: float = 0.004
+    table_clearance_m: float = 0.003
+    min_width_m: float = 0.004
+    contact_eps_m: float = 0.004
+    antipodal_cone_deg: float = 35.0
+    max_collision_points: int = 1
+    normal_k: int = 12
+    weights: dict[str, float] = field(default_factory=lambda: {"antipodal": 1.0, "contact": 1.0, "axis": 0.5,
+                                                               "centring": 0.25,
+                                                               "narrow": 0.5})
+    contact_sigma_m: float = 0.02
+    contact_depth_weight: float = 0.3
+    narrow_scale_m: float = 0.005
+    nms_distance_m: float = 0.01
+    nms_angle_deg: float = 20.0
+    coarse_voxel_m: float = 0.009
+    refine_top: int = 40
+    refine_turns_deg: tuple[float, ...] = (0.0, -10.0, 10.0, -20.0, 20.0)
+    seed: int = 0
+
+
+def estimate_normals(points: np.ndarray, k: int = 12, viewpoint: np.ndarray | None = None) -> np.ndarray:
+    """Unit surface normals (N, 3) from the PCA of each point's ``k`` nearest neighbours, turned towards
+    ``viewpoint`` (the camera: visible surfaces face it), else arbitrary sign."""
+    n = len(points)
+    if n < 3:
+        return np.tile([0.0, 0.0, 1.0], (n, 1))
+    k = int(min(k, n))
+    _, idx = cKDTree(points).query(points, k=k)
+    nb = points[idx] - points[idx].mean(axis=1, keepdims=True)
+    cov = np.einsum("nki,nkj->nij", nb, nb)
+    _, vecs = np.linalg.eigh(cov)
+    nrm = vecs[:, :, 0]
+    if viewpoint is not None:
+        flip = np.einsum("ij,ij->i", nrm, viewpoint - points) < 0
+        nrm[flip] = -nrm[flip]
+    return nrm
+
+
+def approach_directions(centroid: np.ndarray, camera_position: np.ndarray) -> tuple[np.ndarray, list[str]]:
+    """Approach unit vectors (A, 3) and their family labels: top-down, tilted by 30 and 55 degrees from
+    vertical at 8 azimuths, horizontal (side) at 8 azimuths, and along the camera-object axis."""
+    dirs, labels = [np.array([0.0, 0.0, -1.0])], ["top_down"]
+    for tilt in (np.radians(30), np.radians(55)):
+        for az in np.radians(np.arange(0, 360, 45)):
+            dirs.append(np.array([np.sin(tilt) * np.cos(az), np.sin(tilt) * np.sin(az), -np.cos(tilt)]))
+            labels.append("tilted")
+    for az in np.radians(np.arange(0, 360, 45)):
+        dirs.append(np.array([np.cos(az), np.sin(az), 0.0]))
+        labels.append("side")
+    cam = np.asarray(centroid, float) - np.asarray(camera_position, float)
+    if np.linalg.norm(cam) > 1e-6:
+        dirs.append(cam / np.linalg.norm(cam))
+        labels.append("camera")
+    return np.array(dirs), labels
+
+
+def grasp_rotation(approach: np.ndarray, closing: np.ndarray) -> np.ndarray:
+    """R_world_ee with z = ``approach`` and y = ``closing`` made perpendicular to it; x = y cross z."""
+    z = approach / np.linalg.norm(approach)
+    y = closing - (closing @ z) * z
+    y /= np.linalg.norm(y)
+    return np.stack([np.cross(y, z), y, z], axis=1)
+
+
+def _rot_z(a: float) -> np.ndarray:
+    c, s_ = np.cos(a), np.sin(a)
+    return np.array([[c, -s_, 0.0], [s_, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def _masked_min(v: np.ndarray, m: np.ndarray, axis: int = 1) -> np.ndarray:
+    return np.where(m, v, np.inf).min(axis=axis)
+
+
+def _masked_max(v: np.ndarray, m: np.ndarray, axis: int = 1) -> np.ndarray:
+    return np.where(m, v, -np.inf).max(axis=axis)
+
+
+def _box_min_height(centres: np.ndarray, R: np.ndarray, table: TablePlane, u: float, v: float,
+                    w0: float, w1: float) -> np.ndarray:
+    """Lowest height above ``table`` of an ee-frame box |x| <= u, |y| <= v, z in [w0, w1] for each pose."""
+    n = table.normal
+    ax = np.einsum("cij,i->cj", R, n)          # n . (R e_k) per axis
+    base = centres @ n + table.d
+    return base - np.abs(ax[:, 0]) * u - np.abs(ax[:, 1]) * v + np.minimum(ax[:, 2] * w0, ax[:, 2] * w1)
+
+
+@dataclass
+class _Eval:
+    centres: np.ndarray      # (C, 3) final grasp centres
+    width: np.ndarray        # (C,)
+    valid: np.ndarray        # (C,) bool
+    reason: np.ndarray       # (C,) int code, 0 = valid
+    antipodal: np.ndarray    # (C,)
+    centring: np.ndarray     # (C,)
+
+
+#: weight of a surface normal's component along the approach axis in the antipodal test (1 = plain 3D angle)
+APPROACH_NORMAL_WEIGHT = 0.5
+
+REASONS = {1: "too_few_points", 2: "too_wide", 3: "collides_with_points", 4: "below_table"}
+
+
+def _local(points: np.ndarray, centres: np.ndarray, R: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Coordinates (u, v, w), each (N, C), of ``points`` (N, 3) in each of C ee frames (centres, R)."""
+    out = []
+    p32 = np.ascontiguousarray(points, dtype=np.float32)
+    for k in range(3):
+        ax = np.ascontiguousarray(R[:, :, k].T, dtype=np.float32)          # (3, C), contiguous for BLAS
+        q = p32 @ ax
+        q -= np.sum(centres * R[:, :, k], axis=1).astype(np.float32)[None, :]
+        out.append(q)
+    return out[0], out[1], out[2]
+
+
+def _col_min(v: np.ndarray, m: np.ndarray) -> np.ndarray:
+    return np.where(m, v, np.float32(np.inf)).min(axis=0)
+
+
+def _col_max(v: np.ndarray, m: np.ndarray) -> np.ndarray:
+    return np.where(m, v, np.float32(-np.inf)).max(axis=0)
+
+
+def evaluate(centres: np.ndarray, R: np.ndarray, vlo: np.ndarray, vhi: np.ndarray, points: np.ndarray,
+             normals: np.ndarray, obstacles: np.ndarray, table: TablePlane | None, g: GripperGeometry,
+             cfg: SamplerConfig) -> _Eval:
+    """Evaluate C grasp hypotheses at once (numpy, points x hypotheses).
+
+    ``centres`` (C, 3) and ``R`` (C, 3, 3) a first pose; ``vlo``/``vhi`` (C,) the window along the
+    closing axis (ee y, m) in which the object is looked for (a seed on the object's surface whose normal
+    is +y looks on its -y side). Pass 1 finds the object's extent in the window and the band of depths
+    (ee z) where its extremes are; pass 2 re-centres the grasp between the extremes, at the middle of that
+    band (or, when that is too wide or collides, at the seed's depth), and checks width, collisions and
+    the table. ``points``/``normals``: the object's cluster; ``obstacles``: other non-table points.
+    """
+    C = len(centres)
+    fw, open_ = g.finger_width_m / 2, g.max_opening_m
+    w_lo, w_hi = -(g.finger_depth_m - g.tip_offset_m), g.tip_offset_m
+    ce = cfg.contact_eps_m
+    ext = 0.5 * g.finger_depth_m
+    u, v, w = _local(points, centres, R)
+    # pass 1: the object's extent in the window through the seed, and the depth band of its extremes
+    strip = (np.abs(u) <= fw) & (w >= w_lo) & (w <= w_hi + ext)
+    reg = strip & (v >= vlo[None, :]) & (v <= vhi[None, :])
+    vmin, vmax = _col_min(v, reg), _col_max(v, reg)
+    has = np.isfinite(vmin)
+    vmin, vmax = np.where(has, vmin, 0.0), np.where(has, vmax, 0.0)
+    cont = reg & ((v <= vmin[None, :] + ce) | (v >= vmax[None, :] - ce))
+    anyc = cont.any(axis=0)
+    band = 0.5 * (np.where(anyc, _col_min(w, cont), 0.0) + np.where(anyc, _col_max(w, cont), 0.0))
+    band = np.clip(band, w_lo + 0.01, w_hi + ext)
+    vmid = 0.5 * (vmin + vmax)
+
+    best: _Eval | None = None
+    for shift_w in (band, np.zeros(C)):
+        res = _pass2(u, v - vmid[None, :], w - shift_w[None, :], centres + R[:, :, 1] * vmid[:, None]
+                     + R[:, :, 2] * shift_w[:, None], R, points, normals, obstacles, table, g, cfg)
+        if best is None:
+            best = res
+        else:
+            take = ~best.valid & res.valid
+            for name in ("width", "valid", "reason", "antipodal", "centring"):
+                getattr(best, name)[take] = getattr(res, name)[take]
+            best.centres[take] = res.centres[take]
+    return best
+
+
+def _pass2(u: np.ndarray, v: np.ndarray, w: np.ndarray, centres: np.ndarray, R: np.ndarray, points: np.ndarray,
+           normals: np.ndarray, obstacles: np.ndarray, table: TablePlane | None, g: GripperGeometry,
+           cfg: SamplerConfig) -> _Eval:
+    """Width, collisions, table and quality of grasps centred (roughly) on the object: (u, v, w) (N, C) are
+    the cluster's coordinates in the grasps' frames at ``centres``."""
+    C = len(centres)
+    fw, open_ = g.finger_width_m / 2, g.max_opening_m
+    w_lo, w_hi = -(g.finger_depth_m - g.tip_offset_m), g.tip_offset_m
+    ce = cfg.contact_eps_m
+    half_len = max(g.palm_length_m, open_ + 2 * g.finger_thickness_m) / 2
+    strip = (np.abs(u) <= fw) & (w >= w_lo) & (w <= w_hi)
+    reg = strip & (np.abs(v) <= open_ / 2)
+    v0 = 0.5 * (_col_min(v, reg) + _col_max(v, reg))
+    v0 = np.where(np.isfinite(v0), v0, 0.0).astype(np.float32)
+    v = v - v0[None, :]
+    centres = centres + R[:, :, 1] * v0[:, None]
+    reg = strip & (np.abs(v) <= open_ / 2)
+    n_reg = reg.sum(axis=0)
+    vmin, vmax = _col_min(v, reg), _col_max(v, reg)
+    width = np.where(n_reg > 0, vmax - vmin, 0.0)
+    vmin, vmax = np.where(n_reg > 0, vmin, 0.0), np.where(n_reg > 0, vmax, 0.0)
+    fingers = strip & (np.abs(v) > open_ / 2) & (np.abs(v) <= open_ / 2 + g.finger_thickness_m)
+    palm = (w < w_lo) & (w >= w_lo - g.palm_depth_m) & (np.abs(u) <= g.palm_thickness_m / 2) & (np.abs(v) <= half_len)
+    hits = fingers.sum(axis=0) + palm.sum(axis=0)
+    if len(obstacles):
+        uo, vo, wo = _local(obstacles, centres, R)
+        so = (np.abs(uo) <= fw) & (wo >= w_lo) & (wo <= w_hi) & (np.abs(vo) <= open_ / 2 + g.finger_thickness_m)
+        po = (wo < w_lo) & (wo >= w_lo - g.palm_depth_m) & (np.abs(uo) <= g.palm_thickness_m / 2) & \
+            (np.abs(vo) <= half_len)
+        hits = hits + so.sum(axis=0) + po.sum(axis=0)
+    # antipodal: surface normals at the two contact sides against the closing axis, their component along
+    # the approach counting half (the visible part of a curved side faces the camera and tilts towards it,
+    # while the hidden extreme point, where the pad touches, has its normal along the closing axis)
+    n32 = np.ascontiguousarray(normals, dtype=np.float32)
+    nx = n32 @ np.ascontiguousarray(R[:, :, 0].T, dtype=np.float32)
+    ny = np.abs(n32 @ np.ascontiguousarray(R[:, :, 1].T, dtype=np.float32))
+    nz = (n32 @ np.ascontiguousarray(R[:, :, 2].T, dtype=np.float32)) * np.float32(APPROACH_NORMAL_WEIGHT)
+    wgt = np.sqrt(nx * nx + ny * ny + nz * nz)
+    cmax = np.float32(np.cos(np.radians(cfg.antipodal_cone_deg)))
+    good = np.clip((ny / np.maximum(wgt, 1e-6) - cmax) / (1 - cmax), 0.0, 1.0) * wgt
+    side_hi = reg & (v >= vmax[None, :] - ce)
+    side_lo = reg & (v <= vmin[None, :] + ce)
+
+    def side_quality(side: np.ndarray) -> np.ndarray:
+        cnt = side.sum(axis=0)
+        return (good * side).sum(axis=0) / np.maximum((wgt * side).sum(axis=0) + 0.2 * cnt, 1e-6) * 1.2 * (cnt > 0)
+
+    antipodal = np.clip(0.5 * (side_quality(side_hi) + side_quality(side_lo)), 0.0, 1.0)
+    cont = side_hi | side_lo
+    wc = 0.5 * (_col_min(w, cont) + _col_max(w, cont))
+    wc = np.where(np.isfinite(wc), wc, w_lo)
+    centring = np.exp(-0.5 * (wc / 0.01) ** 2)
+
+    reason = np.zeros(C, int)
+    reason[(n_reg < 3) | (width < cfg.min_width_m)] = 1
+    reason[(reason == 0) & (width > open_ - cfg.width_margin_m)] = 2
+    reason[(reason == 0) & (hits > cfg.max_collision_points)] = 3
+    if table is not None:
+        uu, vv = fw, open_ / 2 + g.finger_thickness_m
+        low = np.minimum(_box_min_height(centres, R, table, uu, vv, w_lo, w_hi),
+                         _box_min_height(centres, R, table, g.palm_thickness_m / 2, half_len,
+                                         w_lo - g.palm_depth_m, w_lo))
+        reason[(reason == 0) & (low < cfg.table_clearance_m)] = 4
+    return _Eval(centres.astype(float), width.astype(float), reason == 0, reason, antipodal.astype(float),
+                 centring.astype(float))
+
+
+def contact_part(centres: np.ndarray, approach: np.ndarray, contact_point: np.ndarray, sigma: float,
+                 depth_weight: float) -> np.ndarray:
+    """Closeness (C,) in [0, 1] of grasp centres (C, 3) to the demonstrated contact point (3,), world m.
+
+    The offset is split along each grasp's ``approach`` (C, 3) and across it; the part along the approach
+    counts ``depth_weight`` times (a demonstrated grasp point says where on the object the hand closed; how
+    deep the fingers go follows from the object's shape, and the hand's grasp point at first contact sits
+    above the surface). Score = exp(-d^2 / (2 sigma^2)).
+    """
+    d = centres - contact_point[None, :]
+    along = np.sum(d * approach, axis=1)
+    across = d - along[:, None] * approach
+    dist2 = np.sum(across ** 2, axis=1) + (depth_weight * along) ** 2
+    return np.exp(-0.5 * dist2 / sigma ** 2)
+
+
+def sample_candidates(points: np.ndarray, normals: np.ndarray, obstacles: np.ndarray, table: TablePlane | None,
+                      camera_position: np.ndarray, contact_point: np.ndarray | None, g: GripperGeometry,
+                      cfg: SamplerConfig, chunk: int = 256) -> tuple[list[GraspCandidate], dict[str, int]]:
+    """Grasp candidates on the cluster ``points`` (N, 3) with ``normals`` (N, 3), ranked best first.
+
+    Seeds are cluster points (a ``contact_fraction`` of them within ``contact_radius_m`` of
+    ``contact_point`` when given). For each seed, ``approaches_per_sample`` approach directions (the preferred
+    one always) give a closing axis along the seed's normal made perpendicular to the approach (an
+    antipodal guess); a normal nearly along the approach uses the cluster's thinnest horizontal direction
+    instead, with the seed as the centre. Returns (candidates after non-maximum suppression, counts of
+    the rejection reasons).
+    """
+    rng = np.random.default_rng(cfg.seed)
+    n = len(points)
+    centroid = points.mean(axis=0)
+    dirs, labels = approach_directions(centroid, camera_position)
+    if cfg.preferred_axis == "camera":
+        pref_idx = len(dirs) - 1 if labels[-1] == "camera" else 0
+    elif cfg.preferred_axis == "top_down":
+        pref_idx = 0
+    else:
+        pref_idx = None
+    pref_dir = dirs[pref_idx] if pref_idx is not None else None
+    # seeds
+    n_seeds = int(cfg.n_samples)
+    seeds: list[int] = []
+    if contact_point is not None:
+        near = np.flatnonzero(np.linalg.norm(points - contact_point, axis=1) <= cfg.contact_radius_m)
+        if len(near):
+            k = min(len(near), int(round(cfg.contact_fraction * n_seeds)))
+            seeds.extend(rng.choice(near, k, replace=False).tolist())
+    rest = n_seeds - len(seeds)
+    seeds.extend(rng.choice(n, rest, replace=n < rest).tolist())
+    seeds_a = np.array(seeds, int)
+    # thinnest horizontal direction of the cluster (for seeds whose normal is along the approach)
+    xy = points[:, :2] - centroid[:2]
+    _, _, vt = np.linalg.svd(xy, full_matrices=False) if n >= 2 else (None, None, np.eye(2))
+    minor = np.array([vt[1, 0], vt[1, 1], 0.0])
+    # hypotheses: (seed, approach) pairs, closing along the seed's normal made perpendicular to the approach
+    open_ = g.max_opening_m
+    A = len(dirs)
+    k = int(min(A, cfg.approaches_per_sample))
+    S = len(seeds_a)
+    if pref_idx is not None:
+        others = np.array([i for i in range(A) if i != pref_idx])
+        perm = others[np.argsort(rng.random((S, len(others))), axis=1)[:, :k - 1]]
+        pick = np.concatenate([np.full((S, 1), pref_idx), perm], axis=1)
+    else:
+        pick = np.argsort(rng.random((S, A)), axis=1)[:, :k]
+    a = dirs[pick].reshape(-1, 3)                                   # (S*k, 3)
+    nrm = np.repeat(normals[seeds_a], pick.shape[1], axis=0)
+    perp = nrm - np.sum(a * nrm, axis=1, keepdims=True) * a
+    pn = np.linalg.norm(perp, axis=1)
+    on_normal = pn >= 0.3
+    alt = minor[None, :] - (a @ minor)[:, None] * a
+    bad = np.linalg.norm(alt, axis=1) < 1e-3
+    alt[bad] = np.cross(a[bad], [1.0, 0.0, 0.0])
+    c = np.where(on_normal[:, None], perp / np.maximum(pn, 1e-9)[:, None], alt)
+    y = c - np.sum(c * a, axis=1, keepdims=True) * a
+    y /= np.linalg.norm(y, axis=1, keepdims=True)
+    R_all = np.stack([np.cross(y, a), y, a], axis=2)
+    C_all = np.repeat(points[seeds_a], pick.shape[1], axis=0)
+    lo_all = np.where(on_normal, -open_, -open_ / 2)
+    hi_all = np.where(on_normal, cfg.contact_eps_m, open_ / 2)
+    a_all = pick.reshape(-1)
+    # coarse pass on a sparser cloud, then the best ones again on the full cloud
+    coarse, _ = voxel_downsample(points, cfg.coarse_voxel_m) if cfg.coarse_voxel_m > 0 else (points, None)
+    if len(coarse) < 0.8 * n:
+        _, nn = cKDTree(points).query(coarse)
+        coarse_n = normals[nn]
+    else:
+        coarse, coarse_n = points, normals
+    ev = _evaluate_chunked(C_all, R_all, lo_all, hi_all, coarse, coarse_n, obstacles, table, g, cfg, chunk)
+    counts = {name: int(np.count_nonzero(ev.reason == code)) for code, name in REASONS.items()}
+    counts["valid"] = int(ev.valid.sum())
+    counts["evaluated"] = int(len(ev.valid))
+    not_few = ev.reason != 1
+    counts["min_width_mm"] = int(round(1000 * float(ev.width[not_few].min()))) if np.any(not_few) else -1
+    if not ev.valid.any():
+        return [], counts
+    wts = dict(cfg.weights)
+    if contact_point is None:
+        wts["contact"] = 0.0
+    if pref_dir is None:
+        wts["axis"] = 0.0
+
+    def scores(e: _Eval, R: np.ndarray, narrow: np.ndarray | None = None) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+        parts = {"antipodal": e.antipodal, "centring": e.centring}
+        if narrow is not None:
+            parts["narrow"] = narrow
+        if contact_point is not None:
+            parts["contact"] = contact_part(e.centres, R[:, :, 2], contact_point, cfg.contact_sigma_m,
+                                            cfg.contact_depth_weight)
+        if pref_dir is not None:
+            parts["axis"] = np.clip(R[:, :, 2] @ pref_dir, 0.0, 1.0)
+        total_w = sum(wts.get(k, 0.0) for k in parts) or 1.0
+        return sum(wts.get(k, 0.0) * p for k, p in parts.items()) / total_w, parts
+
+    sc, _ = scores(ev, R_all)
+    idx = np.flatnonzero(ev.valid)
+    idx = idx[np.argsort(-sc[idx], kind="stable")][:cfg.refine_top]
+    # refine: the best ones turned a little about their approach axes, on the full cloud
+    turns = np.radians(np.asarray(cfg.refine_turns_deg, float))
+    R_sel = np.concatenate([R_all[idx] @ _rot_z(t)[None] for t in turns]) if len(turns) else R_all[idx]
+    reps = max(1, len(turns))
+    ev = _evaluate_chunked(np.tile(C_all[idx], (reps, 1)), R_sel, np.tile(lo_all[idx], reps),
+                           np.tile(hi_all[idx], reps), points, normals, obstacles, table, g, cfg, chunk)
+    a_sel = np.tile(a_all[idx], reps)
+    # narrowness: each turned variant against the narrowest valid one of its group (a stable parallel-jaw
+    # grasp closes where the object is locally narrowest: across a bar, square to a box's faces)
+    wgrid = np.where(ev.valid, ev.width, np.inf).reshape(reps, -1)
+    wmin = np.tile(wgrid.min(axis=0), reps)
+    narrow = np.where(np.isfinite(wmin), np.exp(-np.maximum(ev.width - wmin, 0.0) / cfg.narrow_scale_m), 0.0)
+    counts["refined_valid"] = int(ev.valid.sum())
+    if not ev.valid.any():
+        return [], counts
+    score, parts = scores(ev, R_sel, narrow)
+    order = np.flatnonzero(ev.valid)
+    order = order[np.argsort(-score[order], kind="stable")]
+    centres, width = ev.centres, ev.width
+    kept: list[int] = []
+    cos_nms = np.cos(np.radians(cfg.nms_angle_deg))
+    for j in order:
+        dup = False
+        for k in kept:
+            if np.linalg.norm(centres[j] - centres[k]) < cfg.nms_distance_m and \
+                    R_sel[j, :, 2] @ R_sel[k, :, 2] > cos_nms and abs(R_sel[j, :, 1] @ R_sel[k, :, 1]) > cos_nms:
+                dup = True
+                break
+        if not dup:
+            kept.append(int(j))
+    out = []
+    for j in kept:
+        p = {k: float(v[j]) for k, v in parts.items()}
+        out.append(GraspCandidate(make_T(R_sel[j], centres[j]), float(width[j]), float(score[j]), p, labels[a_sel[j]]))
+    return out, counts
+
+
+def _evaluate_chunked(C_all, R_all, lo_all, hi_all, points, normals, obstacles, table, g, cfg, chunk) -> _Eval:
+    parts = [evaluate(C_all[i:i + chunk], R_all[i:i + chunk], lo_all[i:i + chunk], hi_all[i:i + chunk], points,
+                      normals, obstacles, table, g, cfg) for i in range(0, len(C_all), chunk)]
+    return _Eval(*(np.concatenate([getattr(p, f) for p in parts]) for f in
+                   ("centres", "width", "valid", "reason", "antipodal", "centring")))
