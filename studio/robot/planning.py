@@ -223,7 +223,10 @@ def _ompl_solve(model: RobotModel, chk: CollisionChecker, qs: np.ndarray, qg: np
     for i in range(n):
         start[i], goal[i] = float(qs[i]), float(qg[i])
     ss.setStartAndGoalStates(start, goal)
-    ss.setPlanner(getattr(og, planner)(si))
+    pl = getattr(og, planner)(si)
+    if planner == "RRTstar":  # its default range (a fifth of the extent) wastes the time on rewiring checks
+        pl.setRange(0.05 * float(np.linalg.norm(model.q_max - model.q_min)))
+    ss.setPlanner(pl)
     try:
         ss.solve(float(timeout_s))
         if not ss.haveExactSolutionPath():
@@ -231,6 +234,6 @@ def _ompl_solve(model: RobotModel, chk: CollisionChecker, qs: np.ndarray, qg: np
         p = ss.getSolutionPath()
         out = np.array([[p.getState(k)[i] for i in range(n)] for k in range(p.getStateCount())])
     finally:
-        del ss, si, start, goal
+        del ss, si, pl, start, goal
     out[0], out[-1] = qs, qg
     return out

@@ -2,10 +2,11 @@
 
 A path (M, n) of joint waypoints (rad) becomes a smooth curve and a time law along it:
 
-1. Segments longer than ``max_spacing`` rad are subdivided, and the points become the control points of
-   a clamped cubic B-spline q(u) (scipy): C2, it starts and ends exactly at the path's ends and stays in the
-   convex hull of each 4 consecutive control points, i.e. within a fraction of ``max_spacing`` of the
-   (collision-checked) polyline even at its corners.
+1. The polyline is resampled every ``max_spacing`` rad of arc length (its corners kept), and the points
+   become the control points of a clamped cubic B-spline q(u) (scipy): C2, it starts and ends exactly at
+   the path's ends and stays in the convex hull of each 4 consecutive control points, i.e. within a
+   fraction of ``max_spacing`` of the (collision-checked) polyline even at its corners. Dense paths (IK
+   along a demonstration) are thinned to that spacing, which also filters IK jitter.
 2. Time-optimal speed along q(u) (TOPP by the classic numerical integration on a grid in u, in the square
    of the path speed x = u_dot^2): |q'(u) u_dot| <= v_lim and |q'(u) u_ddot + q''(u) u_dot^2| <= a_lim per
    joint, forward pass at maximal acceleration, backward pass at maximal deceleration, starting and ending
@@ -67,6 +68,14 @@ class Trajectory:
             qd[sel] = spline.derivative(1)(uu) * (sd[k] + udd[k] * tau)[:, None]
         return q, qd
 
+    def stretched(self, factor: float) -> Trajectory:
+        """The same path run ``factor`` (>= 1) times slower (velocities / factor, accelerations / factor^2)."""
+        f = float(factor)
+        if f <= 0:
+            raise RobotError(f"a time stretch must be > 0, got {factor}")
+        pieces = [(t0 * f, tg * f, ug, sd / f, udd / f**2, sp) for t0, tg, ug, sd, udd, sp in self.pieces]
+        return Trajectory(self.t * f, self.q, self.qd / f, self.qdd / f**2, self.waypoint_t * f, pieces)
+
     def sample(self, dt: float) -> tuple[np.ndarray, np.ndarray]:
         """``(t (L,), q (L, n))`` at a fixed step ``dt`` s (exact; the end time is the last sample)."""
         if dt <= 0:
@@ -77,18 +86,33 @@ class Trajectory:
         return t, self.at(t)[0]
 
 
-def _densify(path: np.ndarray, max_spacing: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Subdivided path, the input segment of each point (-> next point), index of each input waypoint."""
-    pts, seg, wp = [path[0]], [0], [0]
-    for i in range(len(path) - 1):
-        d = float(np.linalg.norm(path[i + 1] - path[i]))
-        k = max(1, int(np.ceil(d / max_spacing)))
-        for j in range(1, k + 1):
-            pts.append(path[i] + (path[i + 1] - path[i]) * (j / k))
-            seg.append(i)
-        wp.append(len(pts) - 1)
-    seg[0] = 0
-    return np.array(pts), np.array(seg), np.array(wp)
+def _control_points(path: np.ndarray, spacing: float, corner_deg: float = 20.0
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Control points along the polyline ``path`` (M, n) at (at most) ``spacing`` rad of arc length.
+
+    Vertices where the path turns by more than ``corner_deg`` (over half a spacing) are kept; between them the polyline is
+    resampled uniformly in arc length (denser paths are thinned: IK jitter would otherwise become large
+    second derivatives). Returns (points (N, n), their arc length (N,), the input segment of each point,
+    the arc length of each input waypoint (M,)).
+    """
+    d = np.diff(path, axis=0)
+    seg_len = np.linalg.norm(d, axis=1)
+    s_wp = np.concatenate([[0.0], np.cumsum(seg_len)])
+    keep = [0]
+    for i in [*_turns(path, spacing / 2, corner_deg), len(path) - 1]:
+        if s_wp[i] - s_wp[keep[-1]] >= spacing / 2 or i == len(path) - 1:
+            keep.append(i)
+    if len(keep) > 2 and s_wp[keep[-1]] - s_wp[keep[-2]] < spacing / 2:
+        keep.pop(-2)
+    s_pts = [0.0]
+    for i, j in zip(keep[:-1], keep[1:]):
+        L = s_wp[j] - s_wp[i]
+        k = max(1, int(np.ceil(L / spacing - 1e-9)))
+        s_pts += (s_wp[i] + L * np.arange(1, k + 1) / k).tolist()
+    s_pts = np.array(s_pts)
+    pts = np.stack([np.interp(s_pts, s_wp, path[:, j]) for j in range(path.shape[1])], axis=1)
+    seg = np.clip(np.searchsorted(s_wp, s_pts, side="right") - 1, 0, len(path) - 2)
+    return pts, s_pts, seg, s_wp
 
 
 def _drop_duplicates(path: np.ndarray, seg_scale: np.ndarray | None, tol: float = 1e-9
@@ -106,12 +130,32 @@ def _drop_duplicates(path: np.ndarray, seg_scale: np.ndarray | None, tol: float 
     return path[keep], ss, new_index
 
 
-def _cusps(P: np.ndarray, cos_limit: float) -> list[int]:
-    """Interior waypoints where the path turns back (turning angle above arccos(cos_limit))."""
-    d = np.diff(P, axis=0)
-    nd = np.linalg.norm(d, axis=1)
-    c = np.einsum("ij,ij->i", d[:-1], d[1:]) / np.maximum(nd[:-1] * nd[1:], 1e-300)
-    return [i + 1 for i in np.flatnonzero(c < cos_limit)]
+def _turns(P: np.ndarray, window: float, min_deg: float) -> list[int]:
+    """Interior vertices where the path turns by more than ``min_deg``, measured between the directions
+    over ``window`` rad of arc length before and after (so tiny, noisy steps do not count); one vertex
+    (the sharpest) per run of such vertices."""
+    if len(P) < 3:
+        return []
+    s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(P, axis=0), axis=1))])
+    idx = np.arange(1, len(P) - 1)
+    back = np.clip(np.searchsorted(s, s[idx] - window, side="right") - 1, 0, None)
+    ahead = np.clip(np.searchsorted(s, s[idx] + window, side="left"), None, len(P) - 1)
+    d1, d2 = P[idx] - P[back], P[ahead] - P[idx]
+    n1, n2 = np.linalg.norm(d1, axis=1), np.linalg.norm(d2, axis=1)
+    c = np.einsum("ij,ij->i", d1, d2) / np.maximum(n1 * n2, 1e-300)
+    flag = (c < np.cos(np.deg2rad(min_deg))) & (n1 > 1e-9) & (n2 > 1e-9)
+    out: list[int] = []
+    k = 0
+    while k < len(idx):
+        if not flag[k]:
+            k += 1
+            continue
+        j = k
+        while j + 1 < len(idx) and flag[j + 1]:
+            j += 1
+        out.append(int(idx[k + int(np.argmin(c[k:j + 1]))]))
+        k = j + 1
+    return out
 
 
 def time_parameterize_full(path: np.ndarray, v_max: np.ndarray, a_max: np.ndarray, scale: float = 1.0,
@@ -148,7 +192,7 @@ def time_parameterize_full(path: np.ndarray, v_max: np.ndarray, a_max: np.ndarra
         return Trajectory(np.zeros(1), P2[:1].copy(), z, z.copy(), np.zeros(len(P)), [])
     if ss2 is None:
         ss2 = np.ones(len(P2) - 1)
-    cuts = [0, *_cusps(P2, float(np.cos(np.deg2rad(cusp_angle_deg)))), len(P2) - 1]
+    cuts = [0, *_turns(P2, max_spacing, cusp_angle_deg), len(P2) - 1]
     ts, qs, qds, qdds, wps, pieces = [], [], [], [], [], []
     t0 = 0.0
     for a, b in zip(cuts[:-1], cuts[1:]):
@@ -175,10 +219,9 @@ def _topp_piece(P: np.ndarray, ss: np.ndarray, v_max: np.ndarray, a_max: np.ndar
     ``exact`` = (grid times, grid u, u_dot, u_ddot, spline): u_ddot is constant on each grid interval."""
     from scipy.interpolate import BSpline
 
-    C, seg_of_ctrl, wp_ctrl = _densify(P, max_spacing)
-    if len(C) < 4:  # a cubic needs 4 control points: split the segments further
-        longest = float(np.linalg.norm(np.diff(P, axis=0), axis=1).max())
-        C, seg_of_ctrl, wp_ctrl = _densify(P, longest / 3.01)
+    C, s_ctrl, seg_of_ctrl, s_wp = _control_points(P, max_spacing)
+    if len(C) < 4:  # a cubic needs 4 control points: split further
+        C, s_ctrl, seg_of_ctrl, s_wp = _control_points(P, float(s_wp[-1]) / 3.01)
     N, k = len(C), 3
     n_spans = N - k
     knots = np.concatenate([np.zeros(k), np.arange(n_spans + 1, dtype=float), np.full(k, float(n_spans))])
@@ -194,7 +237,8 @@ def _topp_piece(P: np.ndarray, ss: np.ndarray, v_max: np.ndarray, a_max: np.ndar
     # limits per grid point: the input segment of the control point whose Greville abscissa precedes u
     greville = np.array([knots[i + 1:i + k + 1].mean() for i in range(N)])
     ctrl_at = np.clip(np.searchsorted(greville, u, side="right") - 1, 0, N - 2)
-    fac = scale * ss[np.clip(seg_of_ctrl[ctrl_at + 1], 0, len(ss) - 1)]
+    # 0.5 % below the limits: the grid's tolerance (1.0005) and finite differences stay under them
+    fac = 0.995 * scale * ss[np.clip(seg_of_ctrl[ctrl_at + 1], 0, len(ss) - 1)]
     v_lim = fac[:, None] * v_max[None]
     a_lim = fac[:, None] * a_max[None]
     v_lim_i = np.minimum(v_lim[1:], v_lim[:-1])  # per interval
@@ -215,16 +259,20 @@ def _topp_piece(P: np.ndarray, ss: np.ndarray, v_max: np.ndarray, a_max: np.ndar
         x_acc = np.where(db > eps, sa / np.where(db > eps, db, 1.0), np.inf).reshape(K, -1).min(axis=1)
     x_lim = np.minimum(np.minimum(x_vel, x_acc), x_still)
     x_lim[0] = x_lim[-1] = 0.0
-    al, be = alpha.tolist(), beta.tolist()
+    al, be = np.minimum(alpha, 1e300).tolist(), beta.tolist()
     two_du = 2.0 * du
     x_floor = 1e-12  # never exactly at rest inside a piece (finite time per grid step)
 
     def passes(lim: np.ndarray) -> np.ndarray:
         mvc = lim.tolist()
         fwd = [0.0] * K
-        for kk in range(K - 1):  # accelerate as hard as the limits at kk allow
+        for kk in range(K - 1):  # accelerate as hard as the limits at both ends of the interval allow
             x = fwd[kk]
             umax = min(a - b * x for a, b in zip(al[kk], be[kk]))
+            for a, b in zip(al[kk + 1], be[kk + 1]):
+                c = 1.0 + two_du * b
+                if c > 0:
+                    umax = min(umax, (a - b * x) / c)
             fwd[kk + 1] = max(x_floor, min(mvc[kk + 1], x + two_du * umax))
         bwd = [0.0] * K
         for kk in range(K - 1, 0, -1):  # brake: the largest x at kk-1 from which x at kk is reached
@@ -233,8 +281,10 @@ def _topp_piece(P: np.ndarray, ss: np.ndarray, v_max: np.ndarray, a_max: np.ndar
             best = fwd[kk - 1]
             for a, b in zip(al[kk - 1], be[kk - 1]):
                 c = 1.0 - two_du * b
-                if c > 0 and a != np.inf:
+                if c > 0:
                     best = min(best, (x + two_du * a) / c)
+            for a, b in zip(al[kk], be[kk]):
+                best = min(best, x + two_du * (a + b * x))
             bwd[kk - 1] = max(x_floor, best)
         xs = np.minimum(np.array(fwd), np.array(bwd))
         xs[0] = xs[-1] = 0.0
@@ -268,7 +318,7 @@ def _topp_piece(P: np.ndarray, ss: np.ndarray, v_max: np.ndarray, a_max: np.ndar
     udd = np.concatenate([np.diff(xs) / two_du, [0.0]])
     qd = q1 * sd[:, None] / stretch
     qdd = (q1 * udd[:, None] + q2 * xs[:, None]) / stretch**2
-    wp_t = np.interp(greville[wp_ctrl], u, t)
+    wp_t = np.interp(np.interp(s_wp, s_ctrl, greville), u, t)
     return t, q, qd, qdd, wp_t, (t, u, sd / stretch, udd / stretch**2, spline)
 
 
