@@ -137,6 +137,83 @@ def cmd_evaluate(args) -> int:
     return 0
 
 
+def _plan_settings(args):
+    from studio.plan import PlanSettings
+    from studio.settings import load_settings
+
+    data = {}
+    if getattr(args, "plan_settings", None):
+        try:
+            data = json.loads(Path(args.plan_settings).read_text())
+        except (OSError, ValueError) as e:
+            from studio.errors import SettingsError
+
+            raise SettingsError(f"{args.plan_settings}: cannot read plan settings ({e})") from None
+    if args.robot:
+        data["robot"] = args.robot
+    if getattr(args, "ee_frame", None):
+        data["ee_frame"] = args.ee_frame
+    if getattr(args, "speed", None) is not None:
+        data["speed"] = args.speed
+    try:
+        return PlanSettings.model_validate(data)
+    except Exception as e:  # pydantic ValidationError
+        from studio.errors import SettingsError
+
+        raise SettingsError(f"invalid plan settings: {e}") from None
+
+
+def _extract_and_plan(args):
+    from studio.io import open_bundle
+    from studio.pipeline import extract
+    from studio.plan import plan_extraction
+
+    bundle = open_bundle(args.bundle)
+    ext = extract(bundle, _perception_settings(args))
+    plan = plan_extraction(bundle, ext, _plan_settings(args))
+    return bundle, ext, plan
+
+
+def cmd_plan(args) -> int:
+    bundle, ext, plan = _extract_and_plan(args)
+    out = plan.to_json()
+    out["warnings"] = ext.warnings + out["warnings"]
+    if args.out:
+        _write_json_atomic(Path(args.out), out)
+        print(f"wrote {args.out}")
+    v = plan.validity
+    print(f"{plan.robot}: {len(plan.times)} samples over {plan.times[-1]:.2f} s, planned in "
+          f"{plan.timing['total_ms']:.0f} ms; valid: {v['valid']} ({len(v['problems'])} problem(s))", file=sys.stderr)
+    for p in v["problems"][:10]:
+        print(f"  - {p['kind']} at frame {p['frame']}: {p['cause']}; fix: {p['fix']}", file=sys.stderr)
+    return 0
+
+
+def cmd_simulate(args) -> int:
+    from studio.simulate import demo_object, simulate_plan
+
+    bundle, ext, plan = _extract_and_plan(args)
+    task = args.task or bundle.meta.task
+    if task not in ("pick_place", "box_open", "tongs"):
+        from studio.errors import StudioError
+
+        raise StudioError("the bundle's meta.json names no task: pass --task pick_place|box_open|tongs")
+    T0, size, place, extra = demo_object(bundle, ext, use_truth=args.truth)
+    verdict = simulate_plan(plan, task, ext.table_height, T0, size, place, extra, video=args.video)
+    verdict["plan_valid"] = plan.valid
+    verdict["plan_problems"] = plan.validity["problems"][:10]
+    if args.json:
+        _print_json(verdict)
+    else:
+        print(f"success: {verdict['success']}")
+        for r in verdict["reasons"]:
+            print(f"  - {r}")
+        for k in ("lift_height", "place_error", "lid_angle_deg", "box_pushed"):
+            if verdict.get(k) is not None:
+                print(f"  {k}: {verdict[k]}")
+    return 0
+
+
 def cmd_serve(args) -> int:
     from app.serve import serve
 
@@ -198,6 +275,25 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--tag-size", type=float, default=None)
     s.add_argument("--json", action="store_true", help="print JSON")
     s.set_defaults(func=cmd_evaluate)
+
+    for name, func, helptext in (("plan", cmd_plan, "retarget and plan the robot (IK, OMPL, timing, validity)"),
+                                 ("simulate", cmd_simulate, "plan, execute in MuJoCo and judge the result")):
+        s = sub.add_parser(name, help=helptext, description=helptext[0].upper() + helptext[1:] + ".")
+        s.add_argument("bundle", help="bundle folder")
+        s.add_argument("--robot", default=None, help="panda (default), ur5 or a URDF path")
+        s.add_argument("--ee-frame", default=None, help="end-effector frame of a URDF robot")
+        s.add_argument("--speed", type=float, default=None, help="speed scaling in (0, 1]")
+        s.add_argument("--settings", default=None, help="perception settings JSON")
+        s.add_argument("--plan-settings", default=None, help="plan settings JSON (studio.plan.PlanSettings)")
+        s.add_argument("--tag-size", type=float, default=None)
+        if name == "plan":
+            s.add_argument("--out", default=None, help="plan JSON to write")
+        else:
+            s.add_argument("--video", default=None, help="write the simulation as mp4")
+            s.add_argument("--json", action="store_true", help="print the verdict as JSON")
+            s.add_argument("--task", default=None, help="pick_place, box_open or tongs (default: meta.json's task)")
+            s.add_argument("--truth", action="store_true", help="simulate the object from the synthetic ground truth")
+        s.set_defaults(func=func)
 
     s = sub.add_parser("serve", help="serve the studio in the browser",
                        description="Start the FastAPI app (landing page, /api) and the viser studio.")

@@ -40,6 +40,10 @@ class RetargetSettings(BaseModel):
     follow_decimate: int = Field(2, ge=1, le=30, description="use every n-th trajectory frame while following")
     articulated: Literal["auto", "yes", "no"] = Field("auto", description="treat contact paths as turning about "
                                                        "a hinge: 'auto' = when the path is an arc that a hinge explains")
+    hinge_tilt: Literal["balanced", "none"] = Field("balanced", description="for a turn about a hinge, start tilted "
+                                                    "back by half the sweep (at most 60 deg) so the wrist turns from -half "
+                                                    "to +half instead of 0 to the whole sweep (a bar handle can be gripped "
+                                                    "from any side)")
     arc_min_deg: float = Field(30.0, ge=1.0, le=360.0, description="a contact path sweeping at least this angle on "
                                "a circle is treated as an articulated motion (lid, door)")
     arc_max_rms_m: float = Field(0.012, gt=0.0, le=0.2, description="largest RMS distance of the path from the fitted "
@@ -241,6 +245,8 @@ def retarget(trajectory_world: np.ndarray, windows: Sequence[Sequence[int]], fps
                 if closing is None:
                     closing = np.array([0.0, 1.0, 0.0])
             R0 = top_down_rotation(closing)
+            if articulated and settings.hinge_tilt == "balanced":
+                R0 = rodrigues(arc.axis, -min(arc.sweep / 2, np.radians(60))) @ R0
         # follow: rotate with the arc for articulated motions, else keep the grasp orientation
         idx = list(range(0, len(path), settings.follow_decimate))
         if idx[-1] != len(path) - 1:
