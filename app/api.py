@@ -2,34 +2,53 @@
 
 Routes::
 
-    GET    /                                   landing page (static/index.html): sessions, links into the studio
-    GET    /api/info                           {"version", "viser_port", "current_session"}
+    GET    /                                   landing page (static/index.html): sessions, upload, links
+    GET    /api/info                           {"version", "viser_port", "current_session", "limits"}
     GET    /api/sessions                       [session info, ...]
-    GET    /api/sessions/{id}                  session info + annotations
+    POST   /api/sessions                       multipart upload (field ``file``: a zipped bundle, a ROS 1 .bag or
+                                               an .mcap; optional ``id``, ``object_prompt``, ``color_topic``,
+                                               ``depth_topic``) -> 201 {"id", "session"}
+    GET    /api/sessions/{id}                  session info + annotations + undo/redo labels
     DELETE /api/sessions/{id}                  remove the session (204)
     POST   /api/sessions/{id}/open             show this session in the viser studio
     GET    /api/sessions/{id}/annotations      annotations (ETag: "<version>")
     PATCH  /api/sessions/{id}/annotations      merge fields (see SessionStore.patch); optional If-Match: "<version>"
+    POST   /api/sessions/{id}/undo             take back the newest edit -> annotations (409: nothing to undo)
+    POST   /api/sessions/{id}/redo             apply the newest undone edit again -> annotations (409: none)
+    GET    /api/sessions/{id}/history          {"undo": [labels], "redo": [labels]}
+    GET    /api/sessions/{id}/extraction       the extraction of the current annotations (JSON; computed now
+                                               unless the studio page or an earlier call left it in the cache;
+                                               header X-Studio-Cached: 1 / 0)
+
+Safe by default: the server binds 127.0.0.1 (``app.serve``); ids are validated (no path escapes); uploads are
+limited in size (413), and zips in unpacked size and entry count; entries with ``..``, absolute paths or
+symbolic links are refused (400); a malformed upload is a 4xx with a message and leaves nothing behind
+(unpacked into a temp folder, validated with ``open_bundle``, then renamed).
 
 Errors a user can cause (:class:`studio.errors.StudioError`) become a 4xx with ``{"detail": message}``.
-Routes are plain ``def`` so FastAPI runs the (file-touching) store calls in its thread pool.
+Routes that touch files are plain ``def`` (FastAPI runs them in its thread pool).
 """
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 from typing import Any, Protocol
 
 from fastapi import Body, FastAPI, Header, Request, Response
+from fastapi.exceptions import HTTPException
 from fastapi.responses import FileResponse, JSONResponse
 from fastapi.staticfiles import StaticFiles
+from starlette.concurrency import run_in_threadpool
 
 import studio
-from studio.errors import BundleError, StudioError
-from studio.session import (AnnotationError, InvalidSessionId, SessionExists, SessionNotFound, SessionStore,
-                            VersionConflict, validate_id)
+from studio.errors import BundleError, RecordingError, SettingsError, StudioError
+from studio.session import (AnnotationError, InvalidSessionId, NothingToUndo, SessionExists, SessionNotFound,
+                            SessionStore, UploadError, UploadLimits, UploadTooLarge, VersionConflict, validate_id)
 
 STATIC_DIR = Path(__file__).resolve().parents[1] / "static"
+UPLOAD_PATH = "/api/sessions"
+FORM_FIELDS = ("id", "object_prompt", "color_topic", "depth_topic")
 
 
 class StudioView(Protocol):
@@ -45,11 +64,15 @@ def _status(e: StudioError) -> int:
         return 400
     if isinstance(e, SessionNotFound):
         return 404
-    if isinstance(e, SessionExists):
+    if isinstance(e, (SessionExists, NothingToUndo)):
         return 409
     if isinstance(e, VersionConflict):  # only raised for a stale If-Match
         return 412
-    if isinstance(e, (AnnotationError, BundleError)):
+    if isinstance(e, UploadTooLarge):
+        return 413
+    if isinstance(e, UploadError):
+        return 400
+    if isinstance(e, (AnnotationError, BundleError, RecordingError, SettingsError)):
         return 422
     return 400
 
@@ -64,9 +87,58 @@ def _if_match_version(value: str | None) -> int | None:
         raise AnnotationError(f"If-Match must be a version number such as \"3\" (from the ETag), got {value!r}") from None
 
 
-def create_app(store: SessionStore, studio_view: StudioView | None = None, viser_port: int | None = None) -> FastAPI:
-    """The FastAPI app serving ``store``. ``studio_view`` (optional) is told which session to show."""
+class _BodyTooLarge(Exception):
+    pass
+
+
+class UploadSizeLimit:
+    """ASGI middleware: a ``POST /api/sessions`` body larger than ``limit`` bytes is refused with 413, at once
+    when ``Content-Length`` says so, else as soon as that many bytes have arrived (nothing is spooled past it)."""
+
+    def __init__(self, app, limit: int):
+        self.app = app
+        self.limit = int(limit)
+
+    async def __call__(self, scope, receive, send):
+        if scope["type"] != "http" or scope["method"] != "POST" or scope["path"].rstrip("/") != UPLOAD_PATH:
+            return await self.app(scope, receive, send)
+        headers = dict(scope.get("headers") or [])
+        try:
+            declared = int(headers.get(b"content-length", b"-1"))
+        except ValueError:
+            declared = -1
+        if declared > self.limit:
+            return await self._refuse(send)
+        received = 0
+
+        async def limited_receive():
+            nonlocal received
+            message = await receive()
+            if message["type"] == "http.request":
+                received += len(message.get("body", b""))
+                if received > self.limit:
+                    raise _BodyTooLarge()
+            return message
+
+        scope.setdefault("state", {})["upload_limit"] = self.limit
+        await self.app(scope, limited_receive, send)
+
+    async def _refuse(self, send) -> None:
+        body = json.dumps({"detail": f"the upload is larger than the limit of {self.limit} bytes; "
+                                     "upload a shorter demonstration or raise the limit"}).encode()
+        await send({"type": "http.response.start", "status": 413,
+                    "headers": [(b"content-type", b"application/json"), (b"content-length", str(len(body)).encode()),
+                                (b"connection", b"close")]})
+        await send({"type": "http.response.body", "body": body})
+
+
+def create_app(store: SessionStore, studio_view: StudioView | None = None, viser_port: int | None = None,
+               limits: UploadLimits | None = None) -> FastAPI:
+    """The FastAPI app serving ``store``. ``studio_view`` (optional) is told which session to show;
+    ``limits`` bound uploads (default :class:`studio.session.UploadLimits`)."""
+    limits = limits or UploadLimits()
     app = FastAPI(title="studio", version=studio.__version__, docs_url="/api/docs", openapi_url="/api/openapi.json")
+    app.add_middleware(UploadSizeLimit, limit=limits.max_upload_bytes)
 
     @app.exception_handler(StudioError)
     def _studio_error(_request: Request, e: StudioError) -> JSONResponse:
@@ -82,11 +154,45 @@ def create_app(store: SessionStore, studio_view: StudioView | None = None, viser
     @app.get("/api/info")
     def info() -> dict[str, Any]:
         return {"version": studio.__version__, "viser_port": viser_port,
-                "current_session": studio_view.session_id if studio_view is not None else None}
+                "current_session": studio_view.session_id if studio_view is not None else None,
+                "limits": {"max_upload_bytes": limits.max_upload_bytes,
+                           "max_unpacked_bytes": limits.max_unpacked_bytes, "max_entries": limits.max_entries}}
 
     @app.get("/api/sessions")
     def list_sessions() -> list[dict[str, Any]]:
         return [s.to_json() for s in store.list()]
+
+    @app.post("/api/sessions", status_code=201)
+    async def upload_session(request: Request) -> JSONResponse:
+        ctype = request.headers.get("content-type", "")
+        if not ctype.startswith("multipart/form-data"):
+            raise UploadError("send the demonstration as multipart/form-data with a 'file' field (a zipped bundle, "
+                              "a .bag or a .mcap)")
+        try:
+            form = await request.form(max_files=1, max_fields=len(FORM_FIELDS), max_part_size=64 * 1024)
+        except _BodyTooLarge:
+            raise UploadTooLarge(f"the upload is larger than the limit of {limits.max_upload_bytes} bytes; upload a "
+                                 "shorter demonstration or raise the limit") from None
+        except HTTPException as e:
+            raise UploadError(f"malformed multipart upload: {e.detail}") from None
+        try:
+            upload = form.get("file")
+            if upload is None or isinstance(upload, str) or not hasattr(upload, "file"):
+                raise UploadError("the upload has no 'file' field; send the zipped bundle, .bag or .mcap as 'file'")
+            extra = {k: form.get(k) for k in FORM_FIELDS}
+            for k, v in extra.items():
+                if v is not None and not isinstance(v, str):
+                    raise UploadError(f"form field {k!r} must be text")
+            sid = (extra["id"] or "").strip() or None
+            if sid is not None:
+                validate_id(sid)
+            info = await run_in_threadpool(
+                store.create_from_upload, upload.file, upload.filename or "", sid, limits,
+                (extra["object_prompt"] or "").strip() or None, extra["color_topic"], extra["depth_topic"])
+        finally:
+            await form.close()
+        return JSONResponse({"id": info.id, "session": info.to_json()}, status_code=201,
+                            headers={"Location": f"/api/sessions/{info.id}"})
 
     @app.get("/api/sessions/{session_id}")
     def get_session(session_id: str) -> dict[str, Any]:
@@ -113,8 +219,31 @@ def create_app(store: SessionStore, studio_view: StudioView | None = None, viser
     @app.patch("/api/sessions/{session_id}/annotations")
     def patch_annotations(session_id: str, response: Response, fields: Any = Body(...),
                           if_match: str | None = Header(default=None)) -> dict[str, Any]:
-        ann = store.patch(validate_id(session_id), fields, base_version=_if_match_version(if_match))
+        ann = store.patch(validate_id(session_id), fields, base_version=_if_match_version(if_match), label="REST edit")
         response.headers["ETag"] = f'"{ann["version"]}"'
         return ann
+
+    @app.post("/api/sessions/{session_id}/undo")
+    def undo(session_id: str, response: Response) -> dict[str, Any]:
+        ann = store.undo(validate_id(session_id))
+        response.headers["ETag"] = f'"{ann["version"]}"'
+        return ann
+
+    @app.post("/api/sessions/{session_id}/redo")
+    def redo(session_id: str, response: Response) -> dict[str, Any]:
+        ann = store.redo(validate_id(session_id))
+        response.headers["ETag"] = f'"{ann["version"]}"'
+        return ann
+
+    @app.get("/api/sessions/{session_id}/history")
+    def history(session_id: str) -> dict[str, Any]:
+        return store.history(validate_id(session_id))
+
+    @app.get("/api/sessions/{session_id}/extraction")
+    def extraction(session_id: str) -> JSONResponse:
+        run = store.extraction(validate_id(session_id))
+        return JSONResponse(run.json, headers={"X-Studio-Cached": "1" if run.cached else "0",
+                                               "X-Studio-Version": str(run.version),
+                                               "X-Studio-Seconds": f"{run.seconds:.3f}"})
 
     return app

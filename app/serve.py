@@ -52,6 +52,11 @@ class Running:
     viser_port: int
 
     @property
+    def controller(self):
+        """The page's :class:`app.ui.controller.Controller` (pipeline stages and views hook in here)."""
+        return self.page.controller
+
+    @property
     def url(self) -> str:
         return f"http://{self.host}:{self.port}/"
 
@@ -79,8 +84,12 @@ def _port_free(host: str, port: int) -> bool:
 
 
 def start(sessions_dir: Path, host: str = "127.0.0.1", port: int = 8080, viser_port: int = 8081,
-          sample: bool = True, session_id: str | None = None, startup_timeout: float = 15.0) -> Running:
+          sample: bool = True, session_id: str | None = None, startup_timeout: float = 15.0,
+          limits=None, sample_frames: int = 150) -> Running:
     """Start viser and the FastAPI app; return once both accept connections.
+
+    ``limits``: :class:`studio.session.UploadLimits` for uploads (default sizes when None). The page's
+    :class:`app.ui.controller.Controller` is ``running.page.controller``: add pipeline stages and views there.
 
     Raises :class:`ServeError` when ``port`` is taken (uvicorn exits silently on a busy port; its thread is
     watched). viser moves to the next free port by itself: read :attr:`Running.viser_port`.
@@ -97,13 +106,13 @@ def start(sessions_dir: Path, host: str = "127.0.0.1", port: int = 8080, viser_p
     if sample and not store.ids():
         from app.progress import progress_bar
 
-        with progress_bar("rendering the sample demonstration", total=150) as advance:
-            ensure_sample(store, on_frame=advance)
+        with progress_bar("rendering the sample demonstration", total=sample_frames) as advance:
+            ensure_sample(store, frames=sample_frames, on_frame=advance)
     with contextlib.redirect_stdout(io.StringIO()):  # viser prints its own URL banner; we print ours
         server = viser.ViserServer(host=host, port=viser_port, label="studio", verbose=False)
     real_viser_port = int(server.get_port())
     page = StudioPage(server, store, session_id=session_id)
-    app = create_app(store, page, viser_port=real_viser_port)
+    app = create_app(store, page, viser_port=real_viser_port, limits=limits)
     config = uvicorn.Config(app, host=host, port=port, log_level="warning", access_log=False, lifespan="off")
     userver = uvicorn.Server(config)
     thread = threading.Thread(target=userver.run, name="studio-uvicorn", daemon=True)

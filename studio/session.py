@@ -1,19 +1,38 @@
-"""The session store: one folder per demonstration, holding the bundle and the user's annotations.
+"""The session store: one folder per demonstration, holding the bundle, the user's edits and their history.
 
 Layout::
 
     <root>/<id>/bundle/            the demonstration bundle (see :mod:`studio.io.bundle`)
     <root>/<id>/annotations.json   the user's edits (below), rewritten atomically
+    <root>/<id>/history.json       the edit history for undo / redo (below), rewritten atomically
+    <root>/<id>/cache/             pipeline stage results (:class:`studio.pipeline.StageCache`) and the
+                                   last extraction (``extraction.json``, keyed by its inputs)
     <root>/<id>/.lock              the file lock serialising writers across processes
 
 ``annotations.json``::
 
-    {"version": int, "contact_windows": [[start, end], ...], "box_overrides": {}, "grasp": null,
-     "robot": "panda", "settings": {}}
+    {"version": int,
+     "contact_windows": [[start, end], ...] | null,    inclusive frames; null = use the detected windows
+     "box_overrides": {"hand": {"<frame>": [x0, y0, x1, y1]}, "object": {...}},   pixels
+     "camera": null | {"K": 3x3, "T_world_camera": 4x4},  calibration override (meta.json is never rewritten)
+     "grasp": null, "robot": "panda",
+     "settings": {...}}                                  a partial :class:`studio.settings.Settings`
 
-``contact_windows`` are inclusive frame indices. Every change goes through :meth:`SessionStore.patch`, which
-holds a per-session thread lock and an ``fcntl`` file lock, so concurrent writers (threads, or the CLI and
-the server) never lose one another's updates; each patch bumps ``version`` by one.
+User edits are inputs of the pipeline, never written into detector output: user contact windows replace
+the detected ones, a hand box override replaces that frame's detection, object box overrides are keyframes
+for the object tracker, the camera override patches the bundle's meta (:func:`with_camera`).
+
+Every change goes through :meth:`SessionStore.patch` (or :meth:`~SessionStore.undo` /
+:meth:`~SessionStore.redo`), which holds a per-session thread lock and an ``fcntl`` file lock, so concurrent
+writers (threads, or the CLI and the server) never lose one another's updates; each change bumps
+``version`` by one and is validated first (a bad edit changes nothing).
+
+``history.json``: ``{"undo": [entry, ...], "redo": [entry, ...]}``, each entry ``{"label", "time",
+"version", "before": {field: value}, "after": {field: value}}`` holding the whole old and new values of the
+top-level fields the edit touched. Undo writes ``before`` back (as a new version), redo writes ``after``;
+a new edit clears the redo list. Consecutive edits with the same ``coalesce`` key within
+:data:`COALESCE_S` seconds (one slider drag) share one entry. The history is written before the
+annotations: a crash between the two leaves at worst an entry whose undo changes nothing.
 
 Session ids match ``^[A-Za-z0-9][A-Za-z0-9_-]{0,63}$``: no dots, slashes or other path escapes.
 Nothing here imports ``app``.
@@ -22,26 +41,40 @@ Nothing here imports ``app``.
 from __future__ import annotations
 
 import copy
+import dataclasses
 import fcntl
+import hashlib
 import json
+import math
 import os
 import re
 import shutil
+import stat
 import tempfile
 import threading
 import time
+import zipfile
+import zlib
 from contextlib import contextmanager
 from dataclasses import dataclass
-from pathlib import Path
-from typing import Any, Callable, Iterator
+from pathlib import Path, PurePosixPath
+from typing import Any, BinaryIO, Callable, Iterator
+
+import numpy as np
 
 from studio.errors import StudioError
 
 ID_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_-]{0,63}$")
 ANNOTATIONS = "annotations.json"
+HISTORY = "history.json"
 BUNDLE = "bundle"
+CACHE = "cache"
+EXTRACTION = "extraction.json"
 ROBOTS = ("panda", "ur5", "ur3", "ur10")
-EDITABLE = ("contact_windows", "box_overrides", "grasp", "robot", "settings")
+EDITABLE = ("contact_windows", "box_overrides", "camera", "grasp", "robot", "settings")
+BOX_KINDS = ("hand", "object")
+HISTORY_MAX = 500
+COALESCE_S = 2.0  # edits with the same coalesce key this close together are one undo step
 
 
 class SessionError(StudioError):
@@ -66,6 +99,18 @@ class AnnotationError(SessionError):
 
 class VersionConflict(SessionError):
     """The annotations changed since the version the edit was based on."""
+
+
+class NothingToUndo(SessionError):
+    """Undo (or redo) was asked for but the history has no such step."""
+
+
+class UploadError(SessionError):
+    """An uploaded archive or recording is malformed or unsafe (nothing was written)."""
+
+
+class UploadTooLarge(UploadError):
+    """An upload, or what it unpacks to, is larger than the limits allow."""
 
 
 def validate_id(session_id: Any) -> str:
@@ -108,16 +153,28 @@ def write_json_atomic(path: Path, obj: Any) -> None:
         pass
 
 
-def default_annotations(ground_truth: dict | None = None) -> dict[str, Any]:
-    """Fresh annotations. Contact windows come from the bundle's ground truth when it has one.
+def default_annotations() -> dict[str, Any]:
+    """Fresh annotations: no user edits (contact windows null = the detected ones are used)."""
+    return {"version": 1, "contact_windows": None, "box_overrides": {}, "camera": None, "grasp": None,
+            "robot": "panda", "settings": {}}
 
-    (Until perception exists this is the only source of default windows; without ground truth: ``[]``.)
-    """
-    windows: list[list[int]] = []
-    if ground_truth and isinstance(ground_truth.get("contact_windows"), list):
-        windows = [[int(s), int(e)] for s, e in ground_truth["contact_windows"]]
-    return {"version": 1, "contact_windows": windows, "box_overrides": {}, "grasp": None, "robot": "panda",
-            "settings": {}}
+
+def json_safe(obj: Any) -> Any:
+    """``obj`` with numpy scalars/arrays turned into lists and numbers, and NaN / inf turned into None."""
+    if isinstance(obj, dict):
+        return {str(k): json_safe(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [json_safe(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return json_safe(obj.tolist())
+    if isinstance(obj, (np.bool_, bool)):
+        return bool(obj)
+    if isinstance(obj, (np.integer, int)):
+        return int(obj)
+    if isinstance(obj, (np.floating, float)):
+        f = float(obj)
+        return f if math.isfinite(f) else None
+    return obj
 
 
 def _merge_patch(target: Any, patch: Any) -> Any:
@@ -133,13 +190,19 @@ def _merge_patch(target: Any, patch: Any) -> Any:
     return out
 
 
-def _check_windows(windows: Any, n_frames: int | None) -> list[list[int]]:
+def _is_int(x: Any) -> bool:
+    return isinstance(x, int) and not isinstance(x, bool)
+
+
+def _check_windows(windows: Any, n_frames: int | None) -> list[list[int]] | None:
+    if windows is None:
+        return None
     if not isinstance(windows, list):
-        raise AnnotationError("contact_windows must be a list of [start, end] frame pairs, e.g. [[10, 40]]")
+        raise AnnotationError("contact_windows must be a list of [start, end] frame pairs, e.g. [[10, 40]], "
+                              "or null to use the detected windows")
     out = []
     for w in windows:
-        if (not isinstance(w, (list, tuple)) or len(w) != 2
-                or not all(isinstance(x, int) and not isinstance(x, bool) for x in w)):
+        if not isinstance(w, (list, tuple)) or len(w) != 2 or not all(_is_int(x) for x in w):
             raise AnnotationError(f"contact window {w!r}: must be [start, end] with whole frame numbers")
         s, e = int(w[0]), int(w[1])
         if s < 0 or e < s:
@@ -147,7 +210,235 @@ def _check_windows(windows: Any, n_frames: int | None) -> list[list[int]]:
         if n_frames is not None and e >= n_frames:
             raise AnnotationError(f"contact window {w!r}: end is past the last frame {n_frames - 1}")
         out.append([s, e])
-    return sorted(out)
+    out.sort()
+    for a, b in zip(out, out[1:]):
+        if b[0] <= a[1]:
+            raise AnnotationError(f"contact windows {a} and {b} overlap; merge them or move one")
+    return out
+
+
+def _frame_key(k: Any, n_frames: int | None) -> str:
+    f = int(k) if _is_int(k) or (isinstance(k, str) and k.strip().isdigit()) else None
+    if f is None or f < 0 or (n_frames is not None and f >= n_frames):
+        last = "" if n_frames is None else f" 0..{n_frames - 1}"
+        raise AnnotationError(f"box override frame {k!r}: must be a frame number{last}")
+    return str(f)
+
+
+def _check_box_patch(patch: Any, n_frames: int | None, size: tuple[int, int] | None) -> dict:
+    """Normalise a ``box_overrides`` merge patch: frame keys as strings, boxes as 4 floats (null deletes)."""
+    if not isinstance(patch, dict):
+        raise AnnotationError('box_overrides must be a JSON object such as {"hand": {"12": [x0, y0, x1, y1]}}')
+    out: dict[str, Any] = {}
+    for kind, frames in patch.items():
+        if kind not in BOX_KINDS:
+            raise AnnotationError(f"box_overrides: unknown kind {kind!r}; use 'hand' or 'object'")
+        if frames is None:
+            out[kind] = None
+            continue
+        if not isinstance(frames, dict):
+            raise AnnotationError(f"box_overrides.{kind} must map frame numbers to [x0, y0, x1, y1] boxes")
+        clean: dict[str, Any] = {}
+        for k, box in frames.items():
+            key = _frame_key(k, n_frames)
+            if box is None:
+                clean[key] = None
+                continue
+            if (not isinstance(box, (list, tuple)) or len(box) != 4
+                    or not all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in box)):
+                raise AnnotationError(f"box_overrides.{kind}[{key}]: {box!r} must be [x0, y0, x1, y1] in pixels")
+            x0, y0, x1, y1 = (float(v) for v in box)
+            if x1 <= x0 or y1 <= y0:
+                raise AnnotationError(f"box_overrides.{kind}[{key}]: {box!r} needs x0 < x1 and y0 < y1 (pixels)")
+            if size is not None:
+                w, h = size
+                if x0 < 0 or y0 < 0 or x1 > w or y1 > h:
+                    raise AnnotationError(f"box_overrides.{kind}[{key}]: {box!r} leaves the {w}x{h} image; "
+                                          f"keep 0 <= x <= {w} and 0 <= y <= {h}")
+            clean[key] = [round(x0, 2), round(y0, 2), round(x1, 2), round(y1, 2)]
+        out[kind] = clean
+    return out
+
+
+def check_camera(camera: Any) -> dict | None:
+    """Validate a camera override ``{"K": 3x3, "T_world_camera": 4x4}`` (either key may be left out)."""
+    from studio.transforms import is_rigid
+
+    if camera is None:
+        return None
+    if not isinstance(camera, dict) or set(camera) - {"K", "T_world_camera"}:
+        raise AnnotationError('camera must be null or {"K": [[fx, 0, cx], [0, fy, cy], [0, 0, 1]], '
+                              '"T_world_camera": 4x4} (either key optional)')
+    out: dict[str, Any] = {}
+    if camera.get("K") is not None:
+        try:
+            K = np.asarray(camera["K"], dtype=float)
+        except (TypeError, ValueError):
+            K = np.zeros(0)
+        if K.shape != (3, 3) or not np.all(np.isfinite(K)) or K[0, 0] <= 0 or K[1, 1] <= 0 \
+                or not np.allclose(K[2], [0, 0, 1]):
+            raise AnnotationError("camera.K must be [[fx, 0, cx], [0, fy, cy], [0, 0, 1]] with fx, fy > 0 (pixels)")
+        out["K"] = K.tolist()
+    if camera.get("T_world_camera") is not None:
+        try:
+            T = np.asarray(camera["T_world_camera"], dtype=float)
+        except (TypeError, ValueError):
+            T = np.zeros(0)
+        if T.shape != (4, 4) or not np.all(np.isfinite(T)) or not is_rigid(T, tol=1e-3):
+            raise AnnotationError("camera.T_world_camera must be a rigid 4x4 transform (camera optical frame -> "
+                                  "world, metres)")
+        out["T_world_camera"] = T.tolist()
+    return out or None
+
+
+def with_camera(bundle, camera: dict | None):
+    """``bundle`` seen through a camera override: a shallow copy whose ``meta`` is
+    ``dataclasses.replace(bundle.meta, K=..., T_world_camera=...)``; the copy shares the frame caches.
+    Returns ``bundle`` itself when there is no override."""
+    if not camera:
+        return bundle
+    changes = {}
+    if camera.get("K") is not None:
+        changes["K"] = np.asarray(camera["K"], dtype=float)
+    if camera.get("T_world_camera") is not None:
+        changes["T_world_camera"] = np.asarray(camera["T_world_camera"], dtype=float)
+    out = copy.copy(bundle)
+    out.meta = dataclasses.replace(bundle.meta, **changes)
+    return out
+
+
+def pipeline_annotations(ann: dict) -> dict:
+    """The part of the annotations that :func:`studio.pipeline.extract` reads."""
+    return {"contact_windows": ann.get("contact_windows"), "box_overrides": ann.get("box_overrides") or {}}
+
+
+def _hash(*parts: Any) -> str:
+    h = hashlib.sha256()
+    for p in parts:
+        h.update(json.dumps(p, sort_keys=True, default=str).encode())
+    return h.hexdigest()[:24]
+
+
+# -- uploads ---------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class UploadLimits:
+    """Limits on an upload: its size, what a zip may unpack to (bytes), and how many entries it may hold."""
+
+    max_upload_bytes: int = 2 * 1024 ** 3
+    max_unpacked_bytes: int = 8 * 1024 ** 3
+    max_entries: int = 100_000
+
+
+RECORDING_SUFFIXES = (".bag", ".mcap")
+
+
+def _entry_parts(name: str) -> list[str]:
+    """The path components of a zip entry name; raises :class:`UploadError` for names that could escape."""
+    if "\x00" in name:
+        raise UploadError(f"archive entry {name!r}: contains a NUL byte; the archive is corrupt")
+    norm = name.replace("\\", "/")
+    if norm.startswith("/") or re.match(r"^[A-Za-z]:", norm):
+        raise UploadError(f"archive entry {name!r}: absolute paths are not allowed; zip the bundle folder with "
+                          "relative paths")
+    parts = [p for p in PurePosixPath(norm).parts if p not in ("", ".")]
+    if ".." in parts:
+        raise UploadError(f"archive entry {name!r}: '..' would write outside the session folder; refused")
+    return parts
+
+
+def safe_unzip(archive: str | os.PathLike | BinaryIO, dest: Path, limits: UploadLimits = UploadLimits()) -> int:
+    """Unpack a zip archive into the folder ``dest`` (created), refusing anything unsafe.
+
+    Refused (:class:`UploadError`, nothing useful left in ``dest``): not a zip, encrypted entries, absolute
+    paths, ``..`` components, symbolic links, duplicate names, more than ``limits.max_entries`` entries;
+    :class:`UploadTooLarge` when the declared or the actually decompressed size passes
+    ``limits.max_unpacked_bytes`` (zip bombs). ``__MACOSX/`` and ``.DS_Store`` entries are skipped.
+    Returns the number of bytes written.
+    """
+    dest = Path(dest)
+    try:
+        zf = zipfile.ZipFile(archive)
+    except (zipfile.BadZipFile, OSError, ValueError) as e:
+        raise UploadError(f"the upload is not a readable zip archive ({e}); zip the bundle folder, or upload a "
+                          ".bag / .mcap recording") from None
+    with zf:
+        infos = zf.infolist()
+        if len(infos) > limits.max_entries:
+            raise UploadTooLarge(f"the archive holds {len(infos)} entries, more than the limit {limits.max_entries}")
+        plan: list[tuple[zipfile.ZipInfo, list[str]]] = []
+        seen: set[str] = set()
+        declared = 0
+        for info in infos:
+            parts = _entry_parts(info.filename)
+            mode = info.external_attr >> 16
+            if stat.S_ISLNK(mode):
+                raise UploadError(f"archive entry {info.filename!r}: symbolic links are not allowed; zip real files")
+            if info.flag_bits & 0x1:
+                raise UploadError(f"archive entry {info.filename!r}: is encrypted; upload an archive without a password")
+            if not parts or parts[0] == "__MACOSX" or parts[-1] == ".DS_Store":
+                continue
+            key = "/".join(parts)
+            if key in seen:
+                raise UploadError(f"archive entry {info.filename!r}: appears twice; the archive is ambiguous")
+            seen.add(key)
+            declared += max(0, int(info.file_size))
+            plan.append((info, parts))
+        if declared > limits.max_unpacked_bytes:
+            raise UploadTooLarge(f"the archive unpacks to {declared} bytes, more than the limit "
+                                 f"{limits.max_unpacked_bytes}")
+        dest.mkdir(parents=True, exist_ok=True)
+        root = dest.resolve()
+        written = 0
+        for info, parts in plan:
+            target = root.joinpath(*parts)
+            if root not in target.parents:
+                raise UploadError(f"archive entry {info.filename!r}: would land outside the session folder; refused")
+            if info.is_dir():
+                target.mkdir(parents=True, exist_ok=True)
+                continue
+            target.parent.mkdir(parents=True, exist_ok=True)
+            try:
+                with zf.open(info) as src, open(target, "xb") as out:
+                    while True:
+                        chunk = src.read(1 << 20)
+                        if not chunk:
+                            break
+                        written += len(chunk)
+                        if written > limits.max_unpacked_bytes:
+                            raise UploadTooLarge(f"the archive unpacks to more than the limit "
+                                                 f"{limits.max_unpacked_bytes} bytes")
+                        out.write(chunk)
+            except FileExistsError:
+                raise UploadError(f"archive entry {info.filename!r}: clashes with another entry (a file and a folder "
+                                  "of the same name)") from None
+            except (zipfile.BadZipFile, zlib.error, EOFError) as e:
+                raise UploadError(f"archive entry {info.filename!r}: cannot be decompressed ({e}); the archive is "
+                                  "corrupt") from None
+            except NotImplementedError as e:
+                raise UploadError(f"archive entry {info.filename!r}: {e}; re-zip with the standard 'deflate' "
+                                  "compression") from None
+        return written
+
+
+def _find_bundle_root(folder: Path) -> Path:
+    """The folder holding ``meta.json``: ``folder`` itself, or its single sub-folder (a zipped folder)."""
+    if (folder / "meta.json").is_file() or (folder / "metadata.yaml").is_file():
+        return folder
+    subs = [p for p in folder.iterdir() if p.is_dir()]
+    files = [p for p in folder.iterdir() if p.is_file()]
+    if len(subs) == 1 and not files and ((subs[0] / "meta.json").is_file() or (subs[0] / "metadata.yaml").is_file()):
+        return subs[0]
+    raise UploadError("the archive holds no bundle: put meta.json, color/ and depth/ at the top of the zip (or "
+                      "inside one folder); see README, 'Demonstration bundle'")
+
+
+def _id_from_filename(filename: str) -> str:
+    stem = Path(filename or "upload").name
+    for suf in (".zip", ".bag", ".mcap"):
+        if stem.lower().endswith(suf):
+            stem = stem[: -len(suf)]
+    stem = re.sub(r"[^A-Za-z0-9_-]+", "-", stem).strip("-_")[:48]
+    return stem or "upload"
 
 
 @dataclass(frozen=True)
@@ -172,6 +463,18 @@ class SessionInfo:
         return d
 
 
+@dataclass
+class ExtractionRun:
+    """One extraction of a session: the result, its JSON, the inputs' key and how long it took (s)."""
+
+    extraction: Any  # studio.pipeline.Extraction (None when served from extraction.json)
+    json: dict | None
+    key: str
+    version: int
+    seconds: float
+    cached: bool
+
+
 Listener = Callable[[str, str, "dict | None"], None]
 
 
@@ -179,17 +482,19 @@ class SessionStore:
     """Sessions under ``root``. Thread-safe; several processes may share ``root`` (writers use a file lock).
 
     Listeners registered with :meth:`subscribe` are called as ``fn(event, session_id, annotations)`` after
-    ``"created"``, ``"patched"`` and ``"deleted"`` (annotations None), on the thread that made the change;
-    they must return quickly.
+    ``"created"``, ``"patched"`` (edits, undo and redo) and ``"deleted"`` (annotations None), on the thread
+    that made the change; they must return quickly.
     """
 
     def __init__(self, root: str | os.PathLike):
         self.root = Path(root).resolve()
         self.root.mkdir(parents=True, exist_ok=True)
         self._locks: dict[str, threading.Lock] = {}
+        self._extract_locks: dict[str, threading.Lock] = {}
         self._locks_guard = threading.Lock()
         self._listeners: list[Listener] = []
         self._frames_cache: dict[str, int] = {}
+        self._meta_cache: dict[str, dict] = {}
 
     # -- paths and locks ---------------------------------------------------------------------
     def path(self, session_id: str) -> Path:
@@ -200,6 +505,10 @@ class SessionStore:
         """The session's bundle folder. Raises :class:`SessionNotFound` when the session does not exist."""
         return self._existing(session_id) / BUNDLE
 
+    def cache_dir(self, session_id: str) -> Path:
+        """The session's pipeline cache folder (``<id>/cache``; may not exist yet)."""
+        return self._existing(session_id) / CACHE
+
     def exists(self, session_id: str) -> bool:
         return (self.path(session_id) / ANNOTATIONS).is_file()
 
@@ -209,9 +518,9 @@ class SessionStore:
             raise SessionNotFound(f"no session {session_id!r}; list them with GET /api/sessions")
         return p
 
-    def _thread_lock(self, session_id: str) -> threading.Lock:
+    def _thread_lock(self, session_id: str, table: dict | None = None) -> threading.Lock:
         with self._locks_guard:
-            return self._locks.setdefault(session_id, threading.Lock())
+            return (self._locks if table is None else table).setdefault(session_id, threading.Lock())
 
     @contextmanager
     def _locked(self, session_id: str) -> Iterator[Path]:
@@ -245,14 +554,19 @@ class SessionStore:
                 out.append(p.name)
         return sorted(out)
 
+    def _meta(self, session_id: str) -> dict:
+        if session_id not in self._meta_cache:
+            try:
+                self._meta_cache[session_id] = json.loads((self.root / session_id / BUNDLE / "meta.json").read_text())
+            except (OSError, ValueError):
+                return {}
+        return self._meta_cache[session_id]
+
     def info(self, session_id: str) -> SessionInfo:
         """Facts about one session (reads ``meta.json`` and ``annotations.json`` only, no frames)."""
         p = self._existing(session_id)
         ann = self.annotations(session_id)
-        try:
-            meta = json.loads((p / BUNDLE / "meta.json").read_text())
-        except (OSError, ValueError):
-            meta = {}
+        meta = self._meta(session_id)
         frames = self._n_frames(session_id)
         return SessionInfo(
             id=session_id, path=p, frames=frames if frames is not None else 0,
@@ -273,22 +587,26 @@ class SessionStore:
         return out
 
     def get(self, session_id: str) -> dict[str, Any]:
-        """One session as JSON: its info plus ``annotations``."""
+        """One session as JSON: its info plus ``annotations`` and the undo/redo labels."""
         d = self.info(session_id).to_json()
         d["annotations"] = self.annotations(session_id)
+        d["history"] = self.history(session_id)
         return d
 
     def annotations(self, session_id: str) -> dict[str, Any]:
         """The session's current annotations (a copy)."""
         p = self._existing(session_id)
         try:
-            return json.loads((p / ANNOTATIONS).read_text())
+            ann = json.loads((p / ANNOTATIONS).read_text())
         except ValueError as e:
             raise SessionError(f"session {session_id!r}: annotations.json is corrupt ({e}); delete the session "
                                "or restore the file") from None
+        for k, v in default_annotations().items():  # sessions made by older versions lack newer fields
+            ann.setdefault(k, v)
+        return ann
 
     def open_bundle(self, session_id: str):
-        """The session's :class:`studio.io.Bundle`."""
+        """The session's :class:`studio.io.Bundle` (as stored: without the camera override)."""
         from studio.io import open_bundle
 
         return open_bundle(self.bundle_path(session_id))
@@ -312,29 +630,79 @@ class SessionStore:
             self._frames_cache[session_id] = n
         return self._frames_cache[session_id]
 
-    # -- writing -----------------------------------------------------------------------------
-    def patch(self, session_id: str, fields: dict[str, Any], base_version: int | None = None) -> dict[str, Any]:
-        """Merge ``fields`` into the annotations, bump ``version``, write atomically; return the new annotations.
+    # -- history -----------------------------------------------------------------------------
+    def _read_history(self, p: Path) -> dict:
+        try:
+            h = json.loads((p / HISTORY).read_text())
+            if isinstance(h, dict) and isinstance(h.get("undo"), list) and isinstance(h.get("redo"), list):
+                return h
+        except (OSError, ValueError):
+            pass
+        return {"undo": [], "redo": []}
 
-        Top-level fields are replaced (``"grasp": null`` clears the grasp); the object-valued fields
-        ``settings`` and ``box_overrides`` are merged as an RFC 7386 merge patch (``null`` deletes a key).
-        With ``base_version``, raises :class:`VersionConflict` if the annotations moved on meanwhile.
-        """
+    def history(self, session_id: str) -> dict[str, list[str]]:
+        """Labels of the steps undo and redo would take, oldest first: ``{"undo": [...], "redo": [...]}``."""
+        h = self._read_history(self._existing(session_id))
+        return {"undo": [e.get("label") or "edit" for e in h["undo"]],
+                "redo": [e.get("label") or "edit" for e in h["redo"]]}
+
+    # -- writing -----------------------------------------------------------------------------
+    def _validate(self, session_id: str, fields: Any) -> dict[str, Any]:
         if not isinstance(fields, dict):
             raise AnnotationError("an annotation edit must be a JSON object such as {\"contact_windows\": [[10, 40]]}")
         unknown = sorted(set(fields) - set(EDITABLE))
         if unknown:
             raise AnnotationError(f"unknown annotation field(s) {', '.join(unknown)}; editable: {', '.join(EDITABLE)}")
         clean = dict(fields)
+        n = self._n_frames(session_id)
         if "contact_windows" in clean:
-            clean["contact_windows"] = _check_windows(clean["contact_windows"], self._n_frames(session_id))
+            clean["contact_windows"] = _check_windows(clean["contact_windows"], n)
         if "robot" in clean and clean["robot"] not in ROBOTS:
             raise AnnotationError(f"robot {clean['robot']!r} is not known; choose one of {', '.join(ROBOTS)}")
-        for key in ("settings", "box_overrides"):
-            if key in clean and not isinstance(clean[key], dict):
-                raise AnnotationError(f"{key} must be a JSON object")
+        if "settings" in clean and not isinstance(clean["settings"], dict):
+            raise AnnotationError("settings must be a JSON object (a partial settings file), e.g. "
+                                  '{"perception": {"contact": {"threshold": 0.4}}}')
+        if "box_overrides" in clean:
+            meta = self._meta(session_id)
+            size = (int(meta["width"]), int(meta["height"])) if "width" in meta and "height" in meta else None
+            clean["box_overrides"] = _check_box_patch(clean["box_overrides"], n, size)
+        if "camera" in clean:
+            clean["camera"] = check_camera(clean["camera"])
         if "grasp" in clean and clean["grasp"] is not None and not isinstance(clean["grasp"], dict):
             raise AnnotationError("grasp must be a JSON object or null")
+        return clean
+
+    @staticmethod
+    def _apply(ann: dict, clean: dict) -> dict:
+        from studio.settings import parse_settings
+
+        new = copy.deepcopy(ann)
+        for k, v in clean.items():
+            if k in ("settings", "box_overrides"):
+                new[k] = _merge_patch(new.get(k, {}), v)
+            else:
+                new[k] = copy.deepcopy(v)
+        if "box_overrides" in clean:
+            new["box_overrides"] = {k: v for k, v in new["box_overrides"].items() if v}
+        if "settings" in clean:
+            try:
+                parse_settings(new["settings"])
+            except StudioError as e:
+                raise AnnotationError(str(e)) from None
+        return new
+
+    def patch(self, session_id: str, fields: dict[str, Any], base_version: int | None = None,
+              label: str | None = None, coalesce: str | None = None) -> dict[str, Any]:
+        """Merge ``fields`` into the annotations, bump ``version``, write atomically; return the new annotations.
+
+        Top-level fields are replaced (``"grasp": null`` clears the grasp, ``"contact_windows": null`` goes
+        back to the detected windows); the object-valued fields ``settings`` and ``box_overrides`` are merged
+        as an RFC 7386 merge patch (``null`` deletes a key). ``settings`` must stay a valid (partial)
+        :class:`studio.settings.Settings`. With ``base_version``, raises :class:`VersionConflict` if the
+        annotations moved on meanwhile. The edit becomes one undo step named ``label``; with ``coalesce``,
+        an edit following one with the same key within :data:`COALESCE_S` s joins that step.
+        """
+        clean = self._validate(session_id, fields)
         with self._locked(session_id) as p:
             ann = self.annotations(session_id)
             if base_version is not None and int(base_version) != ann.get("version"):
@@ -342,16 +710,57 @@ class SessionStore:
                     f"session {session_id!r}: annotations are at version {ann.get('version')}, the edit was based on "
                     f"{base_version}; reload and apply the edit again"
                 )
-            for k, v in clean.items():
-                if k in ("settings", "box_overrides"):
-                    ann[k] = _merge_patch(ann.get(k, {}), v)
-                else:
-                    ann[k] = copy.deepcopy(v)
-            ann["version"] = int(ann.get("version", 0)) + 1
-            write_json_atomic(p / ANNOTATIONS, ann)
-        self._notify("patched", session_id, ann)
-        return ann
+            new = self._apply(ann, clean)
+            new["version"] = int(ann.get("version", 0)) + 1
+            hist = self._read_history(p)
+            now = time.time()
+            top = hist["undo"][-1] if hist["undo"] else None
+            if (coalesce and top is not None and not hist["redo"] and top.get("coalesce") == coalesce
+                    and now - float(top.get("time", 0)) < COALESCE_S and top.get("version") == ann.get("version")):
+                for k in clean:
+                    top["before"].setdefault(k, copy.deepcopy(ann.get(k)))
+                    top["after"][k] = copy.deepcopy(new.get(k))
+                top["time"], top["version"] = now, new["version"]
+            else:
+                hist["undo"].append({"label": label or ", ".join(sorted(clean)) or "edit", "coalesce": coalesce,
+                                     "time": now, "version": new["version"],
+                                     "before": {k: copy.deepcopy(ann.get(k)) for k in clean},
+                                     "after": {k: copy.deepcopy(new.get(k)) for k in clean}})
+                hist["undo"] = hist["undo"][-HISTORY_MAX:]
+                hist["redo"] = []
+            write_json_atomic(p / HISTORY, hist)
+            write_json_atomic(p / ANNOTATIONS, new)
+        self._notify("patched", session_id, new)
+        return new
 
+    def _step(self, session_id: str, undo: bool) -> dict[str, Any]:
+        src, dst, side = ("undo", "redo", "before") if undo else ("redo", "undo", "after")
+        with self._locked(session_id) as p:
+            hist = self._read_history(p)
+            if not hist[src]:
+                raise NothingToUndo(f"session {session_id!r}: nothing to {src}")
+            entry = hist[src].pop()
+            ann = self.annotations(session_id)
+            new = copy.deepcopy(ann)
+            for k, v in entry[side].items():
+                new[k] = copy.deepcopy(v)
+            new["version"] = int(ann.get("version", 0)) + 1
+            entry["version"], entry["coalesce"] = new["version"], None
+            hist[dst].append(entry)
+            write_json_atomic(p / HISTORY, hist)
+            write_json_atomic(p / ANNOTATIONS, new)
+        self._notify("patched", session_id, new)
+        return new
+
+    def undo(self, session_id: str) -> dict[str, Any]:
+        """Take back the newest edit (as a new version); raises :class:`NothingToUndo` when there is none."""
+        return self._step(session_id, undo=True)
+
+    def redo(self, session_id: str) -> dict[str, Any]:
+        """Apply again the newest undone edit; raises :class:`NothingToUndo` when there is none."""
+        return self._step(session_id, undo=False)
+
+    # -- creating ----------------------------------------------------------------------------
     def _new_tmp(self, session_id: str) -> Path:
         validate_id(session_id)
         if (self.root / session_id).exists():
@@ -362,10 +771,10 @@ class SessionStore:
         from studio.io import open_bundle
 
         try:
-            bundle = open_bundle(tmp / BUNDLE)
-            ann = default_annotations(bundle.ground_truth())
-            bundle.close()
+            open_bundle(tmp / BUNDLE).close()
+            ann = default_annotations()
             write_json_atomic(tmp / ANNOTATIONS, ann)
+            write_json_atomic(tmp / HISTORY, {"undo": [], "redo": []})
             try:
                 os.rename(tmp, self.root / session_id)  # fails if the id was taken meanwhile
             except OSError:
@@ -374,6 +783,7 @@ class SessionStore:
             shutil.rmtree(tmp, ignore_errors=True)
             raise
         self._frames_cache.pop(session_id, None)
+        self._meta_cache.pop(session_id, None)
         self._notify("created", session_id, ann)
         return ann
 
@@ -409,6 +819,75 @@ class SessionStore:
         self._finish(session_id, tmp)
         return self.info(session_id)
 
+    def free_id(self, filename: str) -> str:
+        """A session id made from an upload's file name that no session uses yet (``name``, ``name-2``, ...)."""
+        base = _id_from_filename(filename)
+        if not ID_RE.match(base):
+            base = "upload-" + base
+        base = base[:56]
+        sid, k = base, 2
+        while (self.root / sid).exists():
+            sid, k = f"{base}-{k}", k + 1
+        return sid
+
+    def create_from_upload(self, fileobj: BinaryIO, filename: str, session_id: str | None = None,
+                           limits: UploadLimits = UploadLimits(), object_prompt: str | None = None,
+                           color_topic: str | None = None, depth_topic: str | None = None) -> SessionInfo:
+        """A new session from an uploaded zipped bundle, ROS 1 bag (``.bag``) or MCAP file (``.mcap``).
+
+        ``fileobj`` is read from its start (at most ``limits.max_upload_bytes``). A zip is unpacked with
+        :func:`safe_unzip` into a temp folder inside the store, the bundle in it (at the top or in a single
+        folder; a zipped ROS 2 bag folder is imported) validated with :func:`studio.io.open_bundle`, then
+        renamed into place: a failure leaves nothing behind. ``session_id`` None: made from ``filename``.
+        Raises :class:`UploadError` / :class:`UploadTooLarge`, :class:`studio.errors.BundleError`,
+        :class:`studio.errors.RecordingError`, :class:`SessionExists`.
+        """
+        sid = validate_id(session_id) if session_id else self.free_id(filename)
+        suffix = Path(filename or "").suffix.lower()
+        fileobj.seek(0)
+        head = fileobj.read(8)
+        fileobj.seek(0)
+        is_zip = head.startswith(b"PK\x03\x04") or head.startswith(b"PK\x05\x06")
+        if suffix == ".zip" and not is_zip:
+            raise UploadError(f"{filename}: is not a zip archive (bad header); zip the bundle folder again")
+        if not is_zip and suffix not in RECORDING_SUFFIXES:
+            raise UploadError(f"{filename or 'the upload'}: not a zipped bundle, .bag or .mcap file; upload one of those")
+        tmp = self._new_tmp(sid)
+        try:
+            if is_zip:
+                unpacked = tmp / "unpacked"
+                safe_unzip(fileobj, unpacked, limits)
+                root = _find_bundle_root(unpacked)
+                if (root / "meta.json").is_file():
+                    os.rename(root, tmp / BUNDLE)
+                else:  # a zipped ROS 2 bag folder
+                    self._import(root, tmp, object_prompt, color_topic, depth_topic)
+                shutil.rmtree(unpacked, ignore_errors=True)
+            else:
+                rec = tmp / f"upload{suffix}"
+                copied = 0
+                with open(rec, "xb") as out:
+                    while chunk := fileobj.read(1 << 20):
+                        copied += len(chunk)
+                        if copied > limits.max_upload_bytes:
+                            raise UploadTooLarge(f"the upload is larger than the limit {limits.max_upload_bytes} bytes")
+                        out.write(chunk)
+                self._import(rec, tmp, object_prompt, color_topic, depth_topic)
+                rec.unlink()
+        except BaseException:
+            shutil.rmtree(tmp, ignore_errors=True)
+            raise
+        self._finish(sid, tmp)
+        return self.info(sid)
+
+    @staticmethod
+    def _import(recording: Path, tmp: Path, object_prompt, color_topic, depth_topic) -> None:
+        from studio.io.recordings import import_recording
+
+        kw = {"object_prompt": object_prompt} if object_prompt else {}
+        import_recording(recording, tmp / BUNDLE, color_topic=color_topic or None, depth_topic=depth_topic or None,
+                         **kw)
+
     def delete(self, session_id: str) -> None:
         """Remove the session folder (it disappears at once: renamed away, then deleted)."""
         p = self._existing(session_id)
@@ -417,4 +896,90 @@ class SessionStore:
             os.rename(p, trash)
             shutil.rmtree(trash, ignore_errors=True)
         self._frames_cache.pop(session_id, None)
+        self._meta_cache.pop(session_id, None)
         self._notify("deleted", session_id, None)
+
+    # -- extraction --------------------------------------------------------------------------
+    def settings(self, session_id: str, ann: dict | None = None):
+        """The session's :class:`studio.settings.Settings` (its annotations' partial settings over the defaults)."""
+        from studio.settings import parse_settings
+
+        ann = self.annotations(session_id) if ann is None else ann
+        return parse_settings(ann.get("settings") or {})
+
+    def extraction_key(self, bundle, settings, ann: dict) -> str:
+        """A hash of exactly what an extraction depends on: bundle content, perception settings, user edits."""
+        from studio.pipeline import RESULT_VERSION, bundle_fingerprint
+
+        return _hash(RESULT_VERSION, bundle_fingerprint(bundle), settings.perception.model_dump(),
+                     pipeline_annotations(ann))
+
+    def extract(self, session_id: str, bundle=None, ann: dict | None = None, preload: bool = True,
+                on_progress: Callable[[str, int], None] | None = None, write_json: bool = True) -> ExtractionRun:
+        """Run :func:`studio.pipeline.extract` on the session (cache in ``<id>/cache``), write ``extraction.json``.
+
+        ``bundle``: the session's bundle as opened (e.g. with its frames preloaded; give ``preload=False``
+        then); the camera override of ``ann`` is applied to it here. ``ann``: the annotations to use (default:
+        the current ones). Runs of one session are serialised (they share the cache folder). With
+        ``write_json`` False the result's JSON is left to :meth:`save_extraction` (``run.json`` is None).
+        """
+        from studio.pipeline import StageCache, extract
+
+        ann = self.annotations(session_id) if ann is None else ann
+        settings = self.settings(session_id, ann)
+        cache_dir = self.cache_dir(session_id)
+        own = bundle is None
+        base = self.open_bundle(session_id) if own else bundle
+        try:
+            b = with_camera(base, ann.get("camera"))
+            key = self.extraction_key(b, settings, ann)
+            with self._thread_lock(session_id, self._extract_locks):
+                cache_dir.mkdir(parents=True, exist_ok=True)
+                with open(cache_dir / ".extract.lock", "a+") as lf:
+                    fcntl.flock(lf.fileno(), fcntl.LOCK_EX)
+                    try:
+                        t0 = time.perf_counter()
+                        ex = extract(b, settings.perception, pipeline_annotations(ann), cache=StageCache(cache_dir),
+                                     on_progress=on_progress, preload_frames=preload)
+                        seconds = time.perf_counter() - t0
+                    finally:
+                        fcntl.flock(lf.fileno(), fcntl.LOCK_UN)
+        finally:
+            if own:
+                base.close()
+        run = ExtractionRun(extraction=ex, json=None, key=key, version=int(ann.get("version", 0)), seconds=seconds,
+                            cached=False)
+        if write_json:
+            self.save_extraction(session_id, run)
+        return run
+
+    def save_extraction(self, session_id: str, run: ExtractionRun) -> dict:
+        """Write ``run``'s JSON to ``<id>/cache/extraction.json`` (keyed by its inputs); return the JSON."""
+        if run.json is None:
+            run.json = json_safe(run.extraction.to_json())
+        try:
+            write_json_atomic(self.cache_dir(session_id) / EXTRACTION, {"key": run.key, "version": run.version,
+                                                                        "result": run.json})
+        except (OSError, SessionNotFound):  # a full disk or a deleted session must not lose the result
+            pass
+        return run.json
+
+    def extraction(self, session_id: str) -> ExtractionRun:
+        """The extraction of the current annotations: from ``extraction.json`` when its inputs' key matches
+        (the studio page writes it after every run), else computed now (:meth:`extract`)."""
+        ann = self.annotations(session_id)
+        settings = self.settings(session_id, ann)
+        bundle = with_camera(self.open_bundle(session_id), ann.get("camera"))
+        try:
+            key = self.extraction_key(bundle, settings, ann)
+        finally:
+            bundle.close()
+        t0 = time.perf_counter()
+        try:
+            saved = json.loads((self.cache_dir(session_id) / EXTRACTION).read_text())
+            if saved.get("key") == key:
+                return ExtractionRun(extraction=None, json=saved["result"], key=key,
+                                     version=int(ann.get("version", 0)), seconds=time.perf_counter() - t0, cached=True)
+        except (OSError, ValueError, KeyError, AttributeError):
+            pass
+        return self.extract(session_id, ann=ann)

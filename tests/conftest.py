@@ -77,3 +77,62 @@ def store(tmp_path, bundle_dir):
     s = SessionStore(tmp_path / "sessions")
     s.create_from_bundle_folder("demo", bundle_dir)
     return s
+
+
+# -- a small synthetic demonstration, rendered once and shared ---------------------------------------
+SYNTH_TASK, SYNTH_SEED, SYNTH_FRAMES = "pick_place", 0, 60
+CACHE_ROOT = Path(__file__).resolve().parents[1] / "build" / "test-cache"
+
+
+def _synth_source_hash() -> str:
+    import hashlib
+
+    import studio.synth
+
+    h = hashlib.sha256()
+    for p in sorted(Path(studio.synth.__file__).parent.glob("*.py")):
+        h.update(p.read_bytes())
+    return h.hexdigest()[:12]
+
+
+def synth_bundle_path(task: str = SYNTH_TASK, seed: int = SYNTH_SEED, frames: int = SYNTH_FRAMES) -> Path:
+    """A synthetic demonstration rendered with :func:`studio.synth.generate` (640x480), cached under
+    ``build/test-cache/`` by task, seed, frames and a hash of the generator's source (it is deterministic),
+    so a test run renders it only when the generator changed. Treat it as read-only: copy it to edit it."""
+    import fcntl
+    import shutil
+
+    from studio.io import open_bundle
+    from studio.synth import generate
+
+    path = CACHE_ROOT / f"{task}-s{seed}-f{frames}-{_synth_source_hash()}"
+    CACHE_ROOT.mkdir(parents=True, exist_ok=True)
+    with open(CACHE_ROOT / ".lock", "a+") as lock:  # parallel test runs render it once
+        fcntl.flock(lock.fileno(), fcntl.LOCK_EX)
+        if path.is_dir():
+            try:
+                open_bundle(path).close()
+                return path
+            except Exception:
+                shutil.rmtree(path, ignore_errors=True)
+        tmp = CACHE_ROOT / f".{path.name}.tmp"
+        shutil.rmtree(tmp, ignore_errors=True)
+        generate(task, tmp, seed=seed, frames=frames)
+        tmp.rename(path)
+    return path
+
+
+@pytest.fixture(scope="session")
+def synth_bundle() -> Path:
+    """A 60-frame 640x480 synthetic pick-and-place (seed 0) with ground truth; shared, read-only."""
+    return synth_bundle_path()
+
+
+@pytest.fixture
+def synth_store(tmp_path, synth_bundle):
+    """A session store with one session ``pick`` holding a copy of :func:`synth_bundle`."""
+    from studio.session import SessionStore
+
+    s = SessionStore(tmp_path / "synth-sessions")
+    s.create_from_bundle_folder("pick", synth_bundle)
+    return s

@@ -1,0 +1,255 @@
+"""The 3D scene: the recording camera (with the current frame), the depth as a coloured point cloud, the
+table plane, the grasp-point trajectory coloured by phase (approach, contact, transfer, withdraw), the
+current grasp point, the hand and object boxes lifted to 3D (box corners at the grasp depth / the object's
+depth, with rays from the camera) and the AprilTag frames of the current frame.
+
+Everything is in the world frame (z up, metres), seen through the camera override when there is one.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import viser
+import viser.transforms as vtf
+
+from app.ui import (FREE_COLOR, HAND_COLOR, OBJECT_COLOR, camera_fov_aspect, depth_to_world_points, fit_image,
+                    pose_wxyz_position)
+from app.ui.controller import frame_value
+from app.ui.draw import PHASE_COLORS, TRUTH_COLOR, box_depth, box_segments, lift_box, phase_color, phase_segments
+from app.ui.panel import Panel
+
+CLOUD_STRIDE = 4
+FRUSTUM_IMAGE_WIDTH = 320
+VIEW_AZIMUTH_DEG, VIEW_ELEVATION_DEG = 40.0, 50.0  # initial viewer camera, relative to the recording camera
+
+
+class ScenePanel(Panel):
+    def __init__(self, page):
+        super().__init__(page)
+        gui = self.gui
+        self.scene.set_up_direction("+z")
+        self.scene.add_frame("/world", axes_length=0.1, axes_radius=0.003)
+        self.folder = gui.add_folder("3D view", expand_by_default=False)
+        with self.folder:
+            legend = " ".join(f"<span style='color:rgb{c}'>■</span> {p}" for p, c in PHASE_COLORS.items() if p != "none")
+            self.legend = gui.add_markdown(f"Trajectory: {legend}")
+            self.show_cloud = gui.add_checkbox("Point cloud", True)
+            self.show_traj = gui.add_checkbox("Grasp trajectory", True)
+            self.show_boxes = gui.add_checkbox("Boxes in 3D", True, hint="hand and object boxes lifted to their depth")
+            self.show_tags = gui.add_checkbox("Tag frames", True)
+            self.show_truth = gui.add_checkbox("Ground-truth trajectory", False)
+            self.reset_view = gui.add_button("Reset view", icon=viser.Icon.CAMERA)
+        self.show_cloud.on_update(lambda _e: self._visible("cloud", self.show_cloud.value))
+        self.show_traj.on_update(lambda _e: self._visible("trajectory", self.show_traj.value))
+        self.show_truth.on_update(lambda _e: self._visible("truth", self.show_truth.value))
+        self.show_boxes.on_update(lambda _e: self.page.request_render())
+        self.show_tags.on_update(lambda _e: self.page.request_render())
+        self.reset_view.on_click(lambda _e: self.page.worker.submit("view", self.reset_viewer))
+        self.nodes: dict[str, object] = {}
+        self._camera_key = None
+
+    # -- helpers -----------------------------------------------------------------------------
+    def _visible(self, key: str, visible: bool) -> None:
+        node = self.nodes.get(key)
+        if node is not None:
+            node.visible = bool(visible)
+
+    def _clear(self) -> None:
+        for node in self.nodes.values():
+            node.remove()
+        self.nodes.clear()
+        self._camera_key = None
+
+    def center(self) -> np.ndarray:
+        """A point in the middle of the action (world, m): the trajectory's median, else the first depth's."""
+        r, s = self.result, self.session
+        if r is not None and r.extraction is not None and np.isfinite(r.extraction.trajectory_world).any():
+            return np.nanmedian(r.extraction.trajectory_world, axis=0)
+        b = s.view_bundle
+        if s.gt and s.gt.get("grasp_point_world"):
+            g = np.array([p if p is not None else [np.nan] * 3 for p in s.gt["grasp_point_world"]], float)
+            if np.isfinite(g).any():
+                return np.nanmean(g, axis=0)
+        d = b.depth(0) if b.has_depth else None
+        if d is not None:
+            pts, _ = depth_to_world_points(d, b.color(0), b.meta.K, b.meta.T_world_camera, stride=16)
+            if len(pts):
+                return np.median(pts, axis=0)
+        T = b.meta.T_world_camera
+        return T[:3, 3] + 0.5 * T[:3, 2]
+
+    def reset_viewer(self) -> None:
+        """Viewer camera beside and above the recording camera, so both the frustum and the scene show."""
+        s = self.session
+        if s is None:
+            return
+        T = s.view_bundle.meta.T_world_camera
+        center = self.center()
+        d = T[:3, 3] - center
+        horiz = np.hypot(d[0], d[1])
+        dist = 1.5 * float(np.linalg.norm(d))
+        az = np.arctan2(d[1], d[0]) + np.radians(VIEW_AZIMUTH_DEG) if horiz > 1e-6 else 0.0
+        el = np.radians(VIEW_ELEVATION_DEG)
+        eye = center + dist * np.array([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)])
+        self.server.initial_camera.position = tuple(eye)
+        self.server.initial_camera.look_at = tuple(center)
+        for client in self.server.get_clients().values():
+            client.camera.position = tuple(eye)
+            client.camera.look_at = tuple(center)
+
+    def _place_camera(self) -> None:
+        s = self.session
+        m = s.view_bundle.meta
+        key = (np.asarray(m.K).tobytes(), np.asarray(m.T_world_camera).tobytes())
+        if key == self._camera_key and "camera" in self.nodes:
+            return
+        self._camera_key = key
+        fov, aspect = camera_fov_aspect(m.K, m.width, m.height)
+        wxyz, pos = pose_wxyz_position(m.T_world_camera)
+        cam = self.nodes.get("camera")
+        if cam is None:
+            self.nodes["camera"] = self.scene.add_camera_frustum(
+                "/camera", fov=fov, aspect=aspect, scale=0.08, thickness=0.002, color=(40, 40, 40), wxyz=wxyz,
+                position=pos, image=np.zeros((2, 2, 3), np.uint8), format="jpeg")
+        else:
+            cam.fov, cam.aspect, cam.wxyz, cam.position = fov, aspect, wxyz, pos
+
+    # -- panel hooks -------------------------------------------------------------------------
+    def on_session(self, session) -> None:
+        self._clear()
+        if session is None:
+            return
+        self._place_camera()
+        self.nodes["cloud"] = self.scene.add_point_cloud(
+            "/cloud", points=np.zeros((1, 3), np.float32), colors=np.zeros((1, 3), np.uint8), point_size=0.004,
+            point_shape="square", visible=self.show_cloud.value)
+        self._table(session.gt.get("table_height") if session.gt else None)
+        if session.gt and session.gt.get("grasp_point_world"):
+            g = np.array([p if p is not None else [np.nan] * 3 for p in session.gt["grasp_point_world"]], np.float32)
+            seg, _ = phase_segments(g, ["none"] * len(g))
+            if len(seg):
+                self.nodes["truth"] = self.scene.add_line_segments(
+                    "/truth", seg, TRUTH_COLOR, thickness=2.0, thickness_units="screen", visible=self.show_truth.value)
+        self.reset_viewer()
+
+    def _table(self, height) -> None:
+        c = self.center()
+        z = float(height) if height is not None else float(c[2]) - 0.05
+        node = self.nodes.get("table")
+        pos = (float(c[0]), float(c[1]), z - 0.001)
+        if node is None:
+            self.nodes["table"] = self.scene.add_grid("/table", width=1.2, height=1.2, cell_size=0.05, section_size=0.25,
+                                                      position=pos, cell_color=(210, 210, 210),
+                                                      section_color=(160, 160, 160))
+        else:
+            node.position = pos
+
+    def on_annotations(self, ann, shown) -> None:
+        if self.session is not None:
+            self._place_camera()
+
+    def on_result(self, result) -> None:
+        ex = result.extraction
+        if ex is None:
+            return
+        self._place_camera()
+        if ex.table_height is not None:
+            self._table(ex.table_height)
+        seg, col = phase_segments(ex.trajectory_world, ex.phase)
+        node = self.nodes.get("trajectory")
+        if len(seg) == 0:
+            if node is not None:
+                node.visible = False
+            return
+        if node is None:
+            self.nodes["trajectory"] = self.scene.add_line_segments(
+                "/trajectory", seg, col, thickness=4.0, thickness_units="screen", visible=self.show_traj.value)
+        else:
+            node.points, node.colors = seg, col
+            node.visible = self.show_traj.value
+        if "grasp_point" not in self.nodes:
+            self.nodes["grasp_point"] = self.scene.add_icosphere("/grasp_point", radius=0.01, color=FREE_COLOR,
+                                                                 position=(0.0, 0.0, 0.0), visible=False)
+
+    def on_frame(self, frame: int) -> None:
+        s = self.session
+        if s is None:
+            return
+        b = s.view_bundle
+        rgb = b.color(frame)
+        cam = self.nodes.get("camera")
+        if cam is not None:
+            cam.image = fit_image(self.page.video.image.image if self.page.video.image.image is not None else rgb,
+                                  FRUSTUM_IMAGE_WIDTH)
+        depth = b.depth(frame) if b.has_depth else None
+        cloud = self.nodes.get("cloud")
+        if cloud is not None and depth is not None:
+            pts, cols = depth_to_world_points(depth, rgb, b.meta.K, b.meta.T_world_camera, stride=CLOUD_STRIDE)
+            if len(pts):
+                cloud.points, cloud.colors = pts, cols
+        r = self.result
+        ex = r.extraction if r is not None else None
+        gp = self.nodes.get("grasp_point")
+        if gp is not None and ex is not None:
+            p = ex.trajectory_world[frame]
+            gp.visible = bool(np.all(np.isfinite(p)))
+            if gp.visible:
+                gp.position = tuple(float(v) for v in p)
+                gp.color = phase_color(ex.phase[frame])
+        self._boxes3d(frame, b, depth, ex)
+        self._tags(frame, b, ex)
+
+    def _boxes3d(self, frame, b, depth, ex) -> None:
+        segs, cols = [], []
+        if ex is not None and self.show_boxes.value:
+            T = b.meta.T_world_camera
+            cam_pos = T[:3, 3]
+            hb = frame_value(ex.hand_boxes, frame)
+            if hb is not None:
+                p = ex.trajectory_world[frame]
+                z = float((np.asarray(p) - T[:3, 3]) @ T[:3, 2]) if np.all(np.isfinite(p)) else box_depth(depth, hb, 0.5)
+                if z is not None and z > 0:
+                    sg = box_segments(lift_box(hb, z, b.meta.K, T), cam_pos)
+                    segs.append(sg)
+                    cols.append(np.array([HAND_COLOR] * 4 + [(255, 200, 150)] * 4, np.uint8))
+            ob = frame_value(ex.object_boxes, frame)
+            if ob is not None:
+                z = box_depth(depth, ob)
+                if z is not None and z > 0:
+                    sg = box_segments(lift_box(ob, z, b.meta.K, T), cam_pos)
+                    segs.append(sg)
+                    cols.append(np.array([OBJECT_COLOR] * 4 + [(160, 215, 255)] * 4, np.uint8))
+        node = self.nodes.get("boxes3d")
+        if not segs:
+            if node is not None:
+                node.visible = False
+            return
+        pts = np.concatenate(segs).astype(np.float32)
+        c = np.repeat(np.concatenate(cols)[:, None, :], 2, axis=1)
+        if node is None:
+            self.nodes["boxes3d"] = self.scene.add_line_segments("/boxes3d", pts, c, thickness=2.5,
+                                                                 thickness_units="screen")
+        else:
+            node.points, node.colors, node.visible = pts, c, True
+
+    def _tags(self, frame, b, ex) -> None:
+        tags = (frame_value(ex.tags, frame) or []) if ex is not None and ex.tags and self.show_tags.value else []
+        T_wc = np.asarray(b.meta.T_world_camera)
+        wxyzs, positions = [], []
+        for t in tags:
+            Tct = t.get("T_camera_tag")
+            if Tct is None:
+                continue
+            Tw = T_wc @ np.asarray(Tct, dtype=float)
+            wxyzs.append(vtf.SO3.from_matrix(Tw[:3, :3]).wxyz)
+            positions.append(Tw[:3, 3])
+        node = self.nodes.get("tags")
+        if not wxyzs:
+            if node is not None:
+                node.visible = False
+            return
+        w, p = np.array(wxyzs, np.float32), np.array(positions, np.float32)
+        if node is None:
+            self.nodes["tags"] = self.scene.add_batched_axes("/tags", w, p, axes_length=0.03, axes_radius=0.0015)
+        else:
+            node.batched_wxyzs, node.batched_positions, node.visible = w, p, True
