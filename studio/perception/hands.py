@@ -1,0 +1,1076 @@
+"""Hands: a built-in RGB-D hand detector, imported hand results, and an optional MediaPipe adapter.
+
+Frames and units
+----------------
+Pixels are ``[u, v]`` = ``[column, row]``, the centre of the top-left pixel at ``(0, 0)``; boxes are
+``[x0, y0, x1, y1]`` with ``x1``/``y1`` exclusive (the ground truth's convention: a one-pixel box at
+column 5 is ``[5, y, 6, y + 1]``). ``grasp_point_camera`` is metres in the camera's optical frame (x right,
+y down, z forward, ``studio.transforms``); ``T_world_camera @ p`` takes it to the world.
+
+Detectors (``HandSettings.detector``)
+-------------------------------------
+``"builtin"`` (default, no downloaded weights)
+    Per video, once: the table plane is fitted on a few depth frames
+    (:func:`studio.perception.geometry.table_plane`) together with the table's extent (the hull of its
+    inliers, widened by ``table_margin_m``); a skin-colour model is learnt from the video itself: pixels
+    more than ``min_height_m`` above the table, in foreground blobs that enter from the image border
+    (an arm does) and inside a broad skin prior (hue, saturation, value), seed a robust Gaussian in
+    (hue, saturation) whose Mahalanobis gate becomes a lookup table. Per frame, at half resolution: depth
+    foreground (above the table, over the table's extent) AND skin colour (pixels without a depth reading
+    count when they are skin-coloured and next to the foreground), connected components, the largest
+    plausible blob (metric area) near the previous detection (tracking gate), nearby pieces merged. The
+    forearm is cut off along the blob's centre line, measured in metres with depth, from where the blob
+    enters the image: the hand starts where the width grows beyond the forearm's (the wrist), within
+    ``min_hand_length_m .. max_hand_length_m`` of the distal end, else at ``hand_length_m`` scaled by
+    the forearm width. The grasp point is the centroid of the hand's back-projected depth points, moved
+    along the viewing ray and the hand's axis by offsets calibrated on synthetic tuning seeds (>= 100),
+    then smoothed over a few frames. Without depth the detector runs on colour alone (foreground = what
+    differs from the video's temporal median, if the camera is still) and gives no grasp point.
+``"imported"``
+    Results computed elsewhere (HaMeR, MediaPipe, WiLoR, a hand-labelled file) read with
+    :func:`load_hand_results` from ``imported_path``; the grasp point is lifted with the bundle's depth.
+``"mediapipe"``
+    MediaPipe Tasks' HandLandmarker on the user's own ``.task`` model file (``mediapipe_model``);
+    ``mediapipe`` is imported only then (``pip install mediapipe``); nothing is downloaded.
+
+Imported results format
+-----------------------
+JSON, one hand per frame (when several entries name one frame, the highest score wins)::
+
+    {"frames": [
+        {"frame": 0, "box": [x0, y0, x1, y1], "score": 0.97, "handedness": "right",
+         "keypoints": [[u, v], ... 21 pairs, MediaPipe order] or null},
+        {"frame": 1, "box": null},                      # no hand (frames left out have none either)
+        ...]}
+
+or a bare list with one entry per frame (``[{"box": ...}, null, ...]``; ``null`` = no hand). Keys other
+than ``box`` are optional: ``score`` (default 1.0), ``handedness`` (``"left"``/``"right"``/null),
+``keypoints`` (21 x [u, v] pixels in MediaPipe's order: 0 wrist, 1-4 thumb, 5-8 index, 9-12 middle,
+13-16 ring, 17-20 little finger), ``grasp_point_camera`` ([x, y, z] m). Without ``box`` but with
+keypoints, the box is the keypoints' extent widened by 10 % of its larger side on each side.
+
+NPZ: ``boxes`` (N, 4) float, a NaN row = no hand; optional ``keypoints`` (N, 21, 2) (NaN = none),
+``scores`` (N,), ``handedness`` (N,) strings ("left", "right" or ""). ``N`` must be the bundle's frame
+count. Boxes are clipped to the image; a box wholly outside it, wrong shapes, frames out of range or a
+file that is not JSON/NPZ raise :class:`HandResultsError` naming the problem and the fix.
+
+Measured (synthetic benchmark seeds 0-4 of each task, tuned on seeds >= 100 only): see
+``tests/test_hands.py`` and the numbers quoted in the module's report; on 640x480 the built-in detector
+takes about 2-3 ms per frame on one core, excluding reading the frames.
+
+Limits on real video
+--------------------
+The colour model is learnt per video, but skin colour still fails under strongly coloured light, with
+gloves, and is confused by skin-coloured objects touching the hand (wood, cardboard, orange or pink
+things): they join the hand blob when they are also above the table. Long sleeves are fine (the blob
+then has no forearm to cut) but bare forearms are cut by a width profile tuned to a synthetic arm; a
+wrist watch or bracelet moves the cut. Depth foreground needs the table in view (a plane that covers
+a good part of the image) and a still camera; when the camera moves the plane is refitted, when no
+table is found the detector falls back to colour alone with a warning. One hand only: with two hands
+the larger / the tracked one is returned. ``handedness`` and ``keypoints`` are None for the built-in
+detector.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import time
+import warnings
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable, Literal, Sequence
+
+import cv2
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field
+
+from studio.errors import StudioError
+from studio.perception.geometry import depth_to_points, fit_plane_ransac, robust_depth, table_plane
+from studio.transforms import invert
+
+__all__ = ["HandSettings", "HandDetection", "HandResultsError", "detect_hands", "load_hand_results",
+           "box_from_keypoints", "lift_box_center"]
+
+
+class HandResultsError(StudioError):
+    """Imported hand results (JSON / NPZ) or a hand model file cannot be used; the message says why and how to fix it."""
+
+
+class HandSettings(BaseModel):
+    """Parameters of :func:`detect_hands`. Lengths in metres, areas in square metres, pixels of the full image."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    detector: Literal["builtin", "imported", "mediapipe"] = Field(
+        "builtin", description="'builtin' (skin colour + depth, no weights), 'imported' (a results file), "
+                               "'mediapipe' (a HandLandmarker .task model file you have)")
+    imported_path: str | None = Field(None, description="JSON or NPZ hand results for detector='imported' "
+                                                        "(format in the module docstring)")
+    mediapipe_model: str | None = Field(None, description="path to a MediaPipe hand_landmarker.task file "
+                                                          "for detector='mediapipe'")
+    # -- table / depth foreground -----------------------------------------------------------
+    plane_frames: int = Field(5, ge=1, le=50, description="depth frames (evenly spaced) the table plane is fitted on")
+    min_height_m: float = Field(0.01, ge=0.0, le=0.1, description="a point belongs to the foreground when it is "
+                                                                  "this far above the table plane (m)")
+    max_height_m: float = Field(0.7, ge=0.05, le=3.0, description="points higher above the table are ignored (m)")
+    table_margin_m: float = Field(0.25, ge=0.0, le=2.0, description="foreground must lie over the table's extent "
+                                                                   "widened by this much (m); excludes walls")
+    # -- skin colour model --------------------------------------------------------------------
+    model_frames: int = Field(10, ge=1, le=100, description="frames (evenly spaced) the per-video skin colour "
+                                                           "model is learnt on")
+    prior_hue_deg: tuple[float, float] = Field((-15.0, 50.0), description="broad skin prior: hue range in degrees "
+                                                                          "(negative = magenta side of red)")
+    prior_saturation: tuple[float, float] = Field((0.12, 0.78), description="broad skin prior: HSV saturation range")
+    min_value: int = Field(35, ge=0, le=255, description="pixels darker than this (HSV value 0..255) are never skin")
+    skin_sigma: float = Field(3.0, ge=0.5, le=10.0, description="Mahalanobis gate of the per-video skin Gaussian "
+                                                               "in (hue, saturation)")
+    skin_min_hue_sigma_deg: float = Field(4.0, ge=0.0, le=30.0, description="hue spread (deg) added to the learnt "
+                                                                            "skin Gaussian")
+    skin_min_sat_sigma: float = Field(0.06, ge=0.0, le=0.5, description="saturation spread added to the learnt skin "
+                                                                        "Gaussian")
+    # -- blobs and tracking -------------------------------------------------------------------
+    min_area_m2: float = Field(0.0012, ge=0.0, le=0.1, description="smallest visible hand (+ forearm) area (m^2)")
+    max_area_m2: float = Field(0.15, ge=0.001, le=2.0, description="largest plausible hand + forearm area (m^2)")
+    min_blob_px: int = Field(60, ge=1, le=100000, description="components smaller than this (full-image pixels) are noise")
+    merge_distance_m: float = Field(0.03, ge=0.0, le=0.3, description="pieces of skin this close to the chosen blob "
+                                                                      "(m, image plane) are merged into it")
+    track_gate_m: float = Field(0.12, ge=0.01, le=2.0, description="a blob must lie within this distance (m, per "
+                                                                  "frame elapsed) of the last detection to be tracked")
+    # -- forearm cut --------------------------------------------------------------------------
+    hand_length_m: float = Field(0.19, ge=0.05, le=0.4, description="distal length kept when no wrist is found "
+                                                                   "(m, for a forearm of forearm_width_m)")
+    min_hand_length_m: float = Field(0.10, ge=0.02, le=0.4, description="the wrist is at least this far from the "
+                                                                       "distal end (m)")
+    max_hand_length_m: float = Field(0.23, ge=0.05, le=0.5, description="the wrist is at most this far from the "
+                                                                       "distal end (m)")
+    forearm_width_m: float = Field(0.052, ge=0.02, le=0.2, description="typical forearm width (m) when it cannot "
+                                                                       "be measured")
+    wrist_width_ratio: float = Field(1.25, ge=1.0, le=3.0, description="the hand starts where the blob is this much "
+                                                                       "wider than the forearm")
+    # -- grasp point --------------------------------------------------------------------------
+    grasp_ray_offset_m: float = Field(0.012, ge=-0.1, le=0.1, description="grasp point = hand centroid moved this far "
+                                                                          "along the viewing ray (m, into the hand)")
+    grasp_axis_offset_m: float = Field(0.0, ge=-0.2, le=0.2, description="... and this far along the hand's axis "
+                                                                         "towards the fingers (m)")
+    grasp_up_offset_m: float = Field(0.0, ge=-0.1, le=0.1, description="... and this far along the table normal (m)")
+    smooth_frames: int = Field(5, ge=1, le=31, description="grasp points are averaged over this many consecutive "
+                                                          "frames (odd; 1 = off)")
+    reject_static: bool = Field(True, description="with a still camera, ignore skin-coloured things whose depth never "
+                                                  "changes (the video's median depth): objects, not hands")
+    static_depth_m: float = Field(0.012, ge=0.001, le=0.2, description="a pixel within this of the median depth "
+                                                                       "is static (m)")
+    keep_masks: bool = Field(True, description="return each frame's full-size hand mask (H*W bytes per frame; "
+                                               "turn off for long videos)")
+
+
+@dataclass
+class HandDetection:
+    """One hand in one frame.
+
+    box: (4,) [x0, y0, x1, y1] pixels (x1, y1 exclusive). score: confidence in [0, 1].
+    handedness: "left" / "right" / None. keypoints: (21, 2) [u, v] pixels in MediaPipe order, or None.
+    mask: (H, W) bool, the hand's pixels (forearm excluded), or None.
+    grasp_point_camera: (3,) metres, camera optical frame: the hand's grasp point (inside the palm at the
+    finger roots), or None.
+    """
+
+    box: np.ndarray
+    score: float
+    handedness: str | None = None
+    keypoints: np.ndarray | None = None
+    mask: np.ndarray | None = None
+    grasp_point_camera: np.ndarray | None = None
+
+
+# ------------------------------------------------------------------------------------------------
+# helpers shared by all detectors
+# ------------------------------------------------------------------------------------------------
+
+def box_from_keypoints(keypoints: np.ndarray, width: int, height: int, pad: float = 0.1) -> np.ndarray | None:
+    """[x0, y0, x1, y1] pixels around finite ``keypoints`` (K, 2), widened by ``pad`` x its larger side, clipped."""
+    kp = np.asarray(keypoints, dtype=float).reshape(-1, 2)
+    kp = kp[np.all(np.isfinite(kp), axis=1)]
+    if len(kp) < 2:
+        return None
+    lo, hi = kp.min(axis=0), kp.max(axis=0)
+    m = pad * float(max(hi - lo))
+    box = np.array([lo[0] - m, lo[1] - m, hi[0] + m + 1, hi[1] + m + 1])
+    return _clip_box(box, width, height)
+
+
+def _clip_box(box: np.ndarray, width: int, height: int) -> np.ndarray | None:
+    b = np.array([np.clip(box[0], 0, width), np.clip(box[1], 0, height),
+                  np.clip(box[2], 0, width), np.clip(box[3], 0, height)], dtype=float)
+    if b[2] <= b[0] or b[3] <= b[1]:
+        return None
+    return b
+
+
+def lift_box_center(depth: np.ndarray | None, K: np.ndarray, box: np.ndarray,
+                    uv: np.ndarray | None = None) -> np.ndarray | None:
+    """The thesis baseline: camera-frame point (m) at the box centre (or pixel ``uv``) lifted with robust depth."""
+    if depth is None:
+        return None
+    u, v = (0.5 * (box[0] + box[2]), 0.5 * (box[1] + box[3])) if uv is None else (float(uv[0]), float(uv[1]))
+    z = robust_depth(depth, u, v, radius=4, box=box)
+    if z is None:
+        return None
+    return np.array([(u - K[0, 2]) / K[0, 0] * z, (v - K[1, 2]) / K[1, 1] * z, z])
+
+
+def _keypoint_grasp_pixel(kp: np.ndarray) -> np.ndarray | None:
+    """Pixel of the grasp point from MediaPipe keypoints: the finger roots (MCPs 5, 9, 13, 17) towards the wrist."""
+    pts = kp[[5, 9, 13, 17]]
+    ok = np.all(np.isfinite(pts), axis=1)
+    if not ok.any():
+        return None
+    mcp = pts[ok].mean(axis=0)
+    wrist = kp[0]
+    return mcp if not np.all(np.isfinite(wrist)) else 0.8 * mcp + 0.2 * wrist
+
+
+# ------------------------------------------------------------------------------------------------
+# imported results
+# ------------------------------------------------------------------------------------------------
+
+def _bad(path: Path, what: str) -> HandResultsError:
+    return HandResultsError(f"{path.name}: {what} (see the format in studio/perception/hands.py's docstring)")
+
+
+def _parse_entry(path: Path, where: str, e: dict, width: int, height: int) -> HandDetection | None:
+    if not isinstance(e, dict):
+        raise _bad(path, f"{where} must be an object {{\"box\": [x0, y0, x1, y1], ...}} or null, got {type(e).__name__}")
+    unknown = set(e) - {"frame", "box", "score", "handedness", "keypoints", "grasp_point_camera", "label"}
+    if unknown:
+        raise _bad(path, f"{where} has unknown key(s) {sorted(unknown)}; allowed: frame, box, score, handedness, "
+                         "keypoints, grasp_point_camera")
+    kp = None
+    if e.get("keypoints") is not None:
+        try:
+            kp = np.asarray(e["keypoints"], dtype=float)
+        except (TypeError, ValueError):
+            raise _bad(path, f"{where}: 'keypoints' must be 21 pairs [u, v] of numbers") from None
+        if kp.shape != (21, 2):
+            raise _bad(path, f"{where}: 'keypoints' must have shape (21, 2) (MediaPipe's 21 landmarks as [u, v] "
+                             f"pixels), got {kp.shape}")
+    box = None
+    if e.get("box") is not None:
+        try:
+            b = np.asarray(e["box"], dtype=float)
+        except (TypeError, ValueError):
+            raise _bad(path, f"{where}: 'box' must be [x0, y0, x1, y1] numbers") from None
+        if b.shape != (4,) or not np.all(np.isfinite(b)):
+            raise _bad(path, f"{where}: 'box' must be 4 finite numbers [x0, y0, x1, y1], got shape {b.shape}")
+        if b[2] <= b[0] or b[3] <= b[1]:
+            raise _bad(path, f"{where}: 'box' {b.tolist()} needs x1 > x0 and y1 > y0 (corners, not width/height?)")
+        box = _clip_box(b, width, height)
+        if box is None:
+            raise _bad(path, f"{where}: 'box' {b.tolist()} lies outside the {width}x{height} image; pixels of this "
+                             "bundle's frames are expected")
+    elif kp is not None:
+        box = box_from_keypoints(kp, width, height)
+    if box is None:
+        return None
+    score = e.get("score", 1.0)
+    if isinstance(score, bool) or not isinstance(score, (int, float)) or not math.isfinite(score):
+        raise _bad(path, f"{where}: 'score' must be a number in [0, 1], got {score!r}")
+    hd = e.get("handedness", e.get("label"))
+    if hd is not None:
+        if not isinstance(hd, str) or hd.lower() not in ("left", "right"):
+            raise _bad(path, f"{where}: 'handedness' must be \"left\", \"right\" or null, got {hd!r}")
+        hd = hd.lower()
+    gp = None
+    if e.get("grasp_point_camera") is not None:
+        try:
+            gp = np.asarray(e["grasp_point_camera"], dtype=float)
+        except (TypeError, ValueError):
+            gp = np.zeros(0)
+        if gp.shape != (3,) or not np.all(np.isfinite(gp)):
+            raise _bad(path, f"{where}: 'grasp_point_camera' must be [x, y, z] metres in the camera frame")
+    return HandDetection(box=box, score=float(np.clip(score, 0.0, 1.0)), handedness=hd, keypoints=kp, mask=None,
+                         grasp_point_camera=gp)
+
+
+def _load_json(path: Path, n_frames: int, width: int, height: int) -> list[HandDetection | None]:
+    try:
+        raw = json.loads(path.read_text())
+    except UnicodeDecodeError:
+        raise _bad(path, "is not a text JSON file; give JSON or an .npz archive") from None
+    except ValueError as e:
+        raise _bad(path, f"is not valid JSON ({e}); fix the syntax or export the results again") from None
+    out: list[HandDetection | None] = [None] * n_frames
+    if isinstance(raw, list):
+        if len(raw) != n_frames and not all(isinstance(e, dict) and "frame" in e for e in raw if e is not None):
+            raise _bad(path, f"holds a bare list of {len(raw)} entries but the bundle has {n_frames} frames; give one "
+                             "entry per frame (null = no hand) or entries with a 'frame' index")
+        entries = raw
+        indexed = all(isinstance(e, dict) and "frame" in e for e in raw if e is not None) and len(raw) != n_frames
+    elif isinstance(raw, dict) and isinstance(raw.get("frames"), list):
+        entries = raw["frames"]
+        indexed = True
+    else:
+        raise _bad(path, "must hold {\"frames\": [{\"frame\": i, \"box\": [x0, y0, x1, y1], ...}, ...]} or a list "
+                         "with one entry per frame")
+    for k, e in enumerate(entries):
+        if e is None:
+            if indexed and isinstance(raw, dict):
+                raise _bad(path, f"frames[{k}] is null; give {{\"frame\": i, \"box\": null}} for a frame without a hand")
+            continue
+        if isinstance(e, dict) and "frame" in e:
+            f = e["frame"]
+            if isinstance(f, bool) or not isinstance(f, (int, float)) or float(f) != int(f):
+                raise _bad(path, f"entry {k}: 'frame' must be a whole frame index, got {f!r}")
+            f = int(f)
+        elif indexed:
+            raise _bad(path, f"frames[{k}] has no 'frame' index; add \"frame\": i")
+        else:
+            f = k
+        if not 0 <= f < n_frames:
+            raise _bad(path, f"entry {k}: frame {f} is out of range 0..{n_frames - 1}; the results belong to another "
+                             "video or count frames from 1 (subtract 1)")
+        det = _parse_entry(path, f"frame {f}", e, width, height)
+        if det is not None and (out[f] is None or det.score > out[f].score):
+            out[f] = det
+    return out
+
+
+def _load_npz(path: Path, n_frames: int, width: int, height: int) -> list[HandDetection | None]:
+    try:
+        z = np.load(path, allow_pickle=False)
+        files = set(z.files)
+    except Exception as e:   # noqa: BLE001 - any unreadable archive is the user's file problem
+        raise _bad(path, f"cannot be read as an .npz archive ({type(e).__name__}); save it with numpy.savez") from None
+    if "boxes" not in files and "keypoints" not in files:
+        raise _bad(path, f"has no 'boxes' array (found {sorted(files)}); save boxes=(N, 4) with NaN rows for no hand")
+    try:
+        boxes = np.asarray(z["boxes"], dtype=float) if "boxes" in files else np.full((n_frames, 4), np.nan)
+        kps = np.asarray(z["keypoints"], dtype=float) if "keypoints" in files else None
+        scores = np.asarray(z["scores"], dtype=float) if "scores" in files else None
+        hands = np.asarray(z["handedness"]).astype(str) if "handedness" in files else None
+    except (ValueError, TypeError) as e:
+        raise _bad(path, f"arrays must be numeric ({e})") from None
+    if boxes.shape != (n_frames, 4):
+        raise _bad(path, f"'boxes' must have shape ({n_frames}, 4) (one row per frame of the bundle, NaN = no hand), "
+                         f"got {boxes.shape}")
+    if kps is not None and kps.shape != (n_frames, 21, 2):
+        raise _bad(path, f"'keypoints' must have shape ({n_frames}, 21, 2), got {kps.shape}")
+    if scores is not None and scores.shape != (n_frames,):
+        raise _bad(path, f"'scores' must have shape ({n_frames},), got {scores.shape}")
+    if hands is not None and hands.shape != (n_frames,):
+        raise _bad(path, f"'handedness' must have shape ({n_frames},) with 'left', 'right' or '', got {hands.shape}")
+    out: list[HandDetection | None] = []
+    for i in range(n_frames):
+        e: dict = {}
+        row = boxes[i]
+        if np.all(np.isfinite(row)):
+            e["box"] = row.tolist()
+        elif np.any(np.isfinite(row)):
+            raise _bad(path, f"'boxes' row {i} mixes numbers and NaN; a row is 4 numbers or all NaN")
+        if kps is not None and np.all(np.isfinite(kps[i])):
+            e["keypoints"] = kps[i].tolist()
+        if scores is not None and np.isfinite(scores[i]):
+            e["score"] = float(scores[i])
+        if hands is not None and hands[i].strip():
+            e["handedness"] = hands[i].strip()
+        out.append(_parse_entry(path, f"row {i}", e, width, height) if e.get("box") or e.get("keypoints") else None)
+    return out
+
+
+def load_hand_results(path: str | os.PathLike, n_frames: int, width: int, height: int) -> list[HandDetection | None]:
+    """Hand results computed elsewhere, one entry per frame (None = no hand); JSON or NPZ (module docstring).
+
+    ``width``/``height`` are the bundle's image size in pixels: boxes are clipped to it.
+    Raises :class:`HandResultsError` for a missing file, wrong shapes, frames out of range or bad syntax.
+    """
+    p = Path(path)
+    if not p.is_file():
+        raise HandResultsError(f"{p}: hand results file not found; point HandSettings.imported_path to a .json or "
+                               ".npz file")
+    head = p.read_bytes()[:4]
+    if p.suffix.lower() == ".npz" or head.startswith(b"PK"):
+        return _load_npz(p, n_frames, width, height)
+    return _load_json(p, n_frames, width, height)
+
+
+# ------------------------------------------------------------------------------------------------
+# the built-in detector
+# ------------------------------------------------------------------------------------------------
+
+_S = 2   # working resolution: full / _S
+
+
+@dataclass
+class _Table:
+    """Table plane in the camera frame (n . p + d = height) and its extent as a grid in plane coordinates."""
+
+    n: np.ndarray
+    d: float
+    e1: np.ndarray
+    e2: np.ndarray
+    origin: np.ndarray       # (2,) plane coords of grid cell (0, 0)
+    cell: float
+    zone: np.ndarray         # (gh, gw) uint8, 1 = over the (widened) table
+    inlier_fraction: float   # of valid working-resolution pixels within 1.5 cm of the plane
+
+
+def _hull_zone(a: np.ndarray, b: np.ndarray, margin: float, cell: float = 0.01):
+    lo = np.array([a.min(), b.min()]) - margin - cell
+    hi = np.array([a.max(), b.max()]) + margin + cell
+    gw, gh = int(np.ceil((hi[0] - lo[0]) / cell)) + 1, int(np.ceil((hi[1] - lo[1]) / cell)) + 1
+    zone = np.zeros((gh, gw), np.uint8)
+    pts = np.stack([(a - lo[0]) / cell, (b - lo[1]) / cell], axis=1).astype(np.float32)
+    hull = cv2.convexHull(pts).astype(np.int32)
+    cv2.fillConvexPoly(zone, hull, 1)
+    r = int(round(margin / cell))
+    if r > 0:
+        zone = cv2.dilate(zone, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1)))
+    return lo, zone
+
+
+class _SkinModel:
+    """A Gaussian in (hue offset, saturation) with a Mahalanobis gate, as a (180, 256) lookup table for HSV."""
+
+    def __init__(self, hue_deg: float, sat: float, cov: np.ndarray, sigma: float, min_value: int):
+        self.hue_deg, self.sat, self.cov = float(hue_deg), float(sat), np.asarray(cov, float)
+        h = np.arange(180, dtype=np.float64)[:, None] * 2.0          # degrees
+        s = np.arange(256, dtype=np.float64)[None, :] / 255.0
+        dh = (h - self.hue_deg + 180.0) % 360.0 - 180.0
+        ds = s - self.sat
+        inv = np.linalg.inv(self.cov)
+        m2 = inv[0, 0] * dh**2 + 2 * inv[0, 1] * dh * ds + inv[1, 1] * ds**2
+        self.lut = np.where(m2 <= sigma**2, 255.0, 0.0).astype(np.float32)
+        self.min_value = int(min_value)
+
+    def mask(self, hsv: np.ndarray) -> np.ndarray:
+        """bool mask of skin pixels of an HSV (OpenCV 8-bit, H in 0..179) image."""
+        bp = cv2.calcBackProject([hsv], [0, 1], self.lut, [0, 180, 0, 256], 1)
+        return (bp > 0) & (hsv[..., 2] >= self.min_value)
+
+
+def _prior_mask(hsv: np.ndarray, st: HandSettings) -> np.ndarray:
+    hdeg = hsv[..., 0].astype(np.int16) * 2
+    lo, hi = st.prior_hue_deg
+    hdeg = np.where(hdeg > 180, hdeg - 360, hdeg)
+    s = hsv[..., 1]
+    return ((hdeg >= lo) & (hdeg <= hi) & (s >= st.prior_saturation[0] * 255) & (s <= st.prior_saturation[1] * 255)
+            & (hsv[..., 2] >= st.min_value))
+
+
+def _fit_skin(hsv_pixels: np.ndarray, st: HandSettings) -> _SkinModel | None:
+    """Robust Gaussian around the densest colour of seed pixels (N, 3) HSV."""
+    if len(hsv_pixels) < 150:
+        return None
+    hdeg = hsv_pixels[:, 0].astype(np.float64) * 2.0
+    hdeg = np.where(hdeg > 180, hdeg - 360, hdeg)
+    sat = hsv_pixels[:, 1].astype(np.float64) / 255.0
+    hist, he, se = np.histogram2d(hdeg, sat, bins=[36, 32], range=[[-30, 60], [0, 1]])
+    hist = cv2.GaussianBlur(hist.astype(np.float32), (5, 5), 1.0)
+    i, j = np.unravel_index(int(np.argmax(hist)), hist.shape)
+    mu = np.array([0.5 * (he[i] + he[i + 1]), 0.5 * (se[j] + se[j + 1])])
+    X = np.stack([hdeg, sat], axis=1)
+    cov = np.diag([8.0**2, 0.12**2])
+    for _ in range(6):
+        d = X - mu
+        m2 = np.einsum("ni,ij,nj->n", d, np.linalg.inv(cov), d)
+        sel = X[m2 <= 2.5**2]
+        if len(sel) < 50:
+            break
+        mu = sel.mean(axis=0)
+        # the gate keeps a 2.5-sigma core; rescale its covariance to the full Gaussian's
+        cov = np.cov(sel.T) * 1.25
+    # floors: shading and highlights spread a skin's colour more than a few frames show
+    cov = cov + np.diag([st.skin_min_hue_sigma_deg**2, st.skin_min_sat_sigma**2])
+    return _SkinModel(mu[0], mu[1], cov, st.skin_sigma, st.min_value)
+
+
+class _Builtin:
+    """State of the built-in detector over one video (plane, colour model, tracking)."""
+
+    def __init__(self, bundle, st: HandSettings, frames: Sequence[int]):
+        self.b, self.st = bundle, st
+        self.W, self.H = bundle.meta.width, bundle.meta.height
+        self.w, self.h = (self.W + _S - 1) // _S, (self.H + _S - 1) // _S
+        K = np.asarray(bundle.meta.K, float)
+        self.K = K
+        # working-resolution intrinsics (pixel centres at _S*x + (_S-1)/2 ... we sample every _S-th pixel)
+        self.Kw = np.array([[K[0, 0] / _S, 0, K[0, 2] / _S], [0, K[1, 1] / _S, K[1, 2] / _S], [0, 0, 1.0]])
+        v, u = np.mgrid[0:self.h, 0:self.w].astype(np.float64)
+        self.ray = np.stack([(u * _S - K[0, 2]) / K[0, 0], (v * _S - K[1, 2]) / K[1, 1], np.ones_like(u)], axis=-1)
+        self.warnings: list[str] = []
+        self.frames = list(frames)
+        self.use_depth = bundle.has_depth
+        self.table: _Table | None = None
+        self.bg: np.ndarray | None = None       # temporal median colour (no-depth mode, still camera)
+        self.z_bg: np.ndarray | None = None     # temporal median depth (still camera)
+        self.model: _SkinModel | None = None
+        self.last: dict | None = None
+        self.kernel3 = np.ones((3, 3), np.uint8)
+        self.times: list[float] = []
+        self._refits = 0
+
+    # -- per-video set-up --------------------------------------------------------------------
+    def _small_depth(self, i: int) -> np.ndarray | None:
+        d = self.b.depth(i)
+        return None if d is None else np.ascontiguousarray(d[::_S, ::_S])
+
+    def _small_hsv(self, i: int) -> tuple[np.ndarray, np.ndarray]:
+        rgb = self.b.color(i)
+        small = cv2.resize(rgb, (self.w, self.h), interpolation=cv2.INTER_AREA)
+        return small, cv2.cvtColor(small, cv2.COLOR_RGB2HSV)
+
+    def _fit_table(self, depths: list[np.ndarray], T_wc: np.ndarray) -> _Table | None:
+        K = self.Kw     # the depths are working-resolution images
+        plane = table_plane(depths, K, T_wc, step=2)
+        if plane is not None:
+            R, t = T_wc[:3, :3], T_wc[:3, 3]
+            n = R.T @ plane.normal
+            d = float(plane.normal @ t + plane.d)
+        else:
+            # no horizontal plane in world terms (unknown extrinsics?): of the large planes, the one that
+            # faces the camera and is most "below" it (normal towards image-up, -y), as a table is
+            pts = np.concatenate([depth_to_points(x, K, 4).reshape(-1, 3) for x in depths])
+            pts = pts[np.isfinite(pts[:, 2])]
+            if len(pts) > 20000:
+                pts = pts[np.random.default_rng(0).choice(len(pts), 20000, replace=False)]
+            total, rest, best = len(pts), pts, None
+            for _ in range(3):
+                fit = fit_plane_ransac(rest, 0.01, 150)
+                if fit is None:
+                    break
+                n_, d_, mask = fit
+                if d_ < 0:   # orient so that the camera (origin) is on the positive side
+                    n_, d_ = -n_, -d_
+                frac = mask.sum() / max(1, total)
+                if frac >= 0.1 and -n_[1] > 0.5 and (best is None or -n_[1] > -best[0][1]):
+                    best = (n_, d_)
+                rest = rest[~mask]
+                if len(rest) < 100:
+                    break
+            if best is None:
+                return None
+            n, d = best
+        n = n / np.linalg.norm(n)
+        e1 = np.cross(n, [0.0, 0.0, 1.0])
+        if np.linalg.norm(e1) < 1e-6:
+            e1 = np.cross(n, [1.0, 0.0, 0.0])
+        e1 /= np.linalg.norm(e1)
+        e2 = np.cross(n, e1)
+        A, B, fr = [], [], []
+        for x in depths:
+            z = x.astype(np.float64)
+            P = z[..., None] * self.ray
+            h = P @ n + d
+            ok = np.isfinite(h)
+            inl = ok & (np.abs(h) < 0.012)
+            fr.append(inl.sum() / max(1, ok.sum()))
+            A.append(P[inl] @ e1)
+            B.append(P[inl] @ e2)
+        a, bb = np.concatenate(A), np.concatenate(B)
+        if len(a) < 100:
+            return None
+        origin, zone = _hull_zone(a, bb, self.st.table_margin_m)
+        return _Table(n=n, d=d, e1=e1, e2=e2, origin=origin, cell=0.01, zone=zone,
+                      inlier_fraction=float(np.median(fr)))
+
+    def setup(self) -> None:
+        st, fr = self.st, self.frames
+        n = len(fr)
+        T_wc = np.asarray(self.b.meta.T_world_camera, float)
+        if self.use_depth:
+            idx = [fr[int(k)] for k in np.unique(np.linspace(0, n - 1, min(st.plane_frames, n)).astype(int))]
+            depths = [self._small_depth(i) for i in idx]
+            self.table = self._fit_table(depths, T_wc)
+            if self.table is None:
+                self.warnings.append("hands: no table plane found in the depth frames; detecting hands from skin "
+                                     "colour alone (boxes only, no grasp point); keep the table in view")
+                self.use_depth = False
+        else:
+            self.warnings.append("hands: the bundle has no depth; detecting hands from skin colour alone "
+                                 "(boxes only, no grasp points); add depth/ for reliable hands")
+        idx = [fr[int(k)] for k in np.unique(np.linspace(0, n - 1, min(st.model_frames, n)).astype(int))]
+        hsvs = [self._small_hsv(i) for i in idx]
+        if not self.use_depth and len(idx) >= 3:
+            stack = np.stack([h[0] for h in hsvs])
+            bg = np.median(stack, axis=0).astype(np.uint8)
+            diff = [np.abs(s.astype(np.int16) - bg).max(axis=2) > 30 for s in stack]
+            if np.median([d.mean() for d in diff]) < 0.35:   # a still camera: the median is the background
+                self.bg = bg
+        if self.use_depth and st.reject_static and len(idx) >= 5:
+            zs = np.stack([self._small_depth(i) for i in idx])
+            with np.errstate(all="ignore"), warnings.catch_warnings():
+                warnings.simplefilter("ignore", RuntimeWarning)
+                zbg = np.nanmedian(zs, axis=0)
+                moved = [np.nanmean(np.abs(zk - zbg) > 0.03) for zk in zs]
+                # static: at the median depth in (nearly) every sampled frame, not only in most of them
+                # (a hand resting at the start and the end of a demonstration is not static)
+                always = np.mean(np.abs(zs - zbg) < st.static_depth_m, axis=0) >= 0.85
+            if np.nanmedian(moved) < 0.2:        # a still camera: the median depth is the static scene
+                self.z_bg = np.where(always, zbg, np.nan).astype(np.float32)
+        seeds, loose = [], []
+        for i, (_, hsv) in zip(idx, hsvs):
+            fg = self._foreground(i, hsv)
+            if self.z_bg is not None:
+                fg &= ~self._static(self._small_depth(i))
+            prior = _prior_mask(hsv, st)
+            cand = (fg & prior).astype(np.uint8)
+            nlab, lab, stats, _ = cv2.connectedComponentsWithStats(cand, connectivity=8)
+            if nlab <= 1:
+                continue
+            x0, y0 = stats[1:, 0], stats[1:, 1]
+            x1, y1 = x0 + stats[1:, 2], y0 + stats[1:, 3]
+            border = (x0 <= 1) | (y0 <= 1) | (x1 >= self.w - 1) | (y1 >= self.h - 1)
+            big = stats[1:, 4] >= max(20, st.min_blob_px // (_S * _S))
+            keep_b = np.concatenate([[False], border & big])
+            keep_a = np.concatenate([[False], big])
+            seeds.append(hsv[keep_b[lab]])
+            loose.append(hsv[keep_a[lab]])
+        seed = np.concatenate(seeds) if seeds else np.zeros((0, 3), np.uint8)
+        if len(seed) < 300:
+            seed = np.concatenate(loose) if loose else seed
+        self.model = _fit_skin(seed, st) if len(seed) >= 300 else None
+        if self.model is not None and not (st.prior_saturation[0] + 0.06 <= self.model.sat and
+                                           st.prior_hue_deg[0] + 5 <= self.model.hue_deg <= st.prior_hue_deg[1] - 5):
+            self.model = None     # the densest seed colour sits at the prior's edge: white, yellow or red things
+        if self.model is None:
+            self.warnings.append("hands: no skin-coloured foreground in the sampled frames to learn this video's "
+                                 "skin colour from; using a generic skin colour model")
+            self.model = _SkinModel(22.0, 0.42, np.diag([9.0**2, 0.16**2]), st.skin_sigma, st.min_value)
+
+    # -- per frame -------------------------------------------------------------------------
+    def _static(self, z: np.ndarray) -> np.ndarray:
+        """Pixels whose depth equals the still scene's median depth (objects that never move)."""
+        with np.errstate(invalid="ignore"):
+            return np.abs(z - self.z_bg) < self.st.static_depth_m
+
+    def _heights(self, z: np.ndarray) -> np.ndarray:
+        t = self.table
+        return z * (self.ray @ t.n) + t.d
+
+    def _foreground(self, i: int, hsv: np.ndarray, z: np.ndarray | None = None) -> np.ndarray:
+        """bool (h, w) foreground: above the table over its extent (depth), or differing from the background."""
+        st = self.st
+        if self.use_depth:
+            z = self._small_depth(i) if z is None else z
+            t = self.table
+            h = self._heights(z)
+            fg = (h > st.min_height_m) & (h < st.max_height_m)
+            vv, uu = np.nonzero(fg)
+            if len(vv):
+                zz = z[vv, uu].astype(np.float64)
+                rr = self.ray[vv, uu]
+                ga = ((zz * (rr @ t.e1) - t.origin[0]) / t.cell).astype(np.int64)
+                gb = ((zz * (rr @ t.e2) - t.origin[1]) / t.cell).astype(np.int64)
+                inside = (ga >= 0) & (gb >= 0) & (ga < t.zone.shape[1]) & (gb < t.zone.shape[0])
+                ok = np.zeros(len(vv), bool)
+                ok[inside] = t.zone[gb[inside], ga[inside]] > 0
+                fg[vv[~ok], uu[~ok]] = False
+            return fg
+        if self.bg is not None:
+            small = cv2.cvtColor(hsv, cv2.COLOR_HSV2RGB)
+            return np.abs(small.astype(np.int16) - self.bg).max(axis=2) > 30
+        return np.ones(hsv.shape[:2], bool)
+
+    def _check_plane(self, z: np.ndarray) -> None:
+        """Refit the table when the camera moved (the plane explains far fewer pixels than when fitted)."""
+        h = self._heights(z[::2, ::2]) if False else None  # noqa: F841 (kept simple below)
+        zz = z[::4, ::4]
+        hh = zz * (self.ray[::4, ::4] @ self.table.n) + self.table.d
+        ok = np.isfinite(hh)
+        if ok.sum() < 100:
+            return
+        frac = float((np.abs(hh[ok]) < 0.015).mean())
+        if frac < 0.5 * self.table.inlier_fraction and self._refits < 1000:
+            new = self._fit_table([z], np.asarray(self.b.meta.T_world_camera, float))
+            self._refits += 1
+            if new is not None:
+                self.table = new
+
+    def detect(self, i: int) -> HandDetection | None:
+        st = self.st
+        t0 = time.perf_counter()
+        rgb = self.b.color(i)
+        z = self._small_depth(i) if self.use_depth else None
+        t0 = time.perf_counter()
+        small = cv2.resize(rgb, (self.w, self.h), interpolation=cv2.INTER_AREA)
+        hsv = cv2.cvtColor(small, cv2.COLOR_RGB2HSV)
+        if z is not None:
+            self._check_plane(z)
+        fg = self._foreground(i, hsv, z)
+        if self.z_bg is not None:
+            fg &= ~self._static(z)
+        skin = self.model.mask(hsv)
+        if z is not None:
+            near = cv2.dilate(fg.view(np.uint8), self.kernel3, iterations=2) > 0
+            cand = skin & (fg | (np.isnan(z) & near))
+        else:
+            cand = skin & fg
+        cand = cv2.morphologyEx(cand.view(np.uint8), cv2.MORPH_OPEN, self.kernel3)
+        det = self._choose(i, cand, z, hsv)
+        self.times.append(time.perf_counter() - t0)
+        return det
+
+    def _metres_per_px(self, z_med: float | None) -> float | None:
+        return None if z_med is None or not np.isfinite(z_med) else z_med / self.Kw[0, 0]
+
+    def _choose(self, i: int, cand: np.ndarray, z: np.ndarray | None, hsv) -> HandDetection | None:
+        st = self.st
+        nlab, lab, stats, cents = cv2.connectedComponentsWithStats(cand, connectivity=8)
+        if nlab <= 1:
+            return None
+        min_px = max(8, st.min_blob_px // (_S * _S))
+        order = [k for k in np.argsort(-stats[1:, 4]) + 1 if stats[k, 4] >= min_px][:8]
+        comps = []
+        for k in order:
+            x, y, w, h, area = stats[k]
+            zc = None
+            if z is not None:
+                sub = z[y:y + h, x:x + w][lab[y:y + h, x:x + w] == k]
+                sub = sub[np.isfinite(sub)]
+                zc = float(np.median(sub)) if len(sub) >= 5 else None
+                if zc is None:
+                    continue
+                mpp = zc / self.Kw[0, 0]
+                area_m2 = area * mpp * mpp
+            else:
+                mpp = None
+                area_m2 = None
+            comps.append(dict(k=int(k), box=np.array([x, y, x + w, y + h], float), area=int(area), z=zc, mpp=mpp,
+                              area_m2=area_m2, c=cents[k]))
+        if not comps:
+            return None
+        plausible = [c for c in comps if c["area_m2"] is None or st.min_area_m2 <= c["area_m2"] <= st.max_area_m2]
+        if z is None:
+            plausible = [c for c in comps if c["area"] * _S * _S >= 4 * st.min_blob_px]
+        if not plausible:
+            return None
+        chosen = None
+        if self.last is not None:
+            gap = max(1, abs(i - self.last["frame"]))
+            if gap <= 10:
+                lb = self.last["blob_box"]
+                mpp = self.last["mpp"] or (1.0 / 300.0)
+                gate_px = st.track_gate_m * gap / mpp
+                near = []
+                for c in plausible:
+                    b = c["box"]
+                    dx = max(0.0, max(lb[0] - b[2], b[0] - lb[2]))
+                    dy = max(0.0, max(lb[1] - b[3], b[1] - lb[3]))
+                    if math.hypot(dx, dy) <= gate_px:
+                        near.append(c)
+                if near:
+                    chosen = max(near, key=lambda c: c["area"])
+        if chosen is None:
+            chosen = max(plausible, key=lambda c: c["area_m2"] if c["area_m2"] is not None else c["area"])
+        # merge nearby pieces (a finger split off by the held object, the thumb behind a handle)
+        ids = [chosen["k"]]
+        mpp = chosen["mpp"] or (1.0 / 300.0)
+        m_px = st.merge_distance_m / mpp
+        box = chosen["box"].copy()
+        for c in comps:
+            if c is chosen:
+                continue
+            b = c["box"]
+            dx = max(0.0, max(box[0] - b[2], b[0] - box[2]))
+            dy = max(0.0, max(box[1] - b[3], b[1] - box[3]))
+            if math.hypot(dx, dy) <= m_px and (c["z"] is None or chosen["z"] is None or abs(c["z"] - chosen["z"]) < 0.15):
+                ids.append(c["k"])
+                box = np.array([min(box[0], b[0]), min(box[1], b[1]), max(box[2], b[2]), max(box[3], b[3])])
+        x0, y0, x1, y1 = box.astype(int)
+        sub_lab = lab[y0:y1, x0:x1]
+        blob = np.isin(sub_lab, ids) if len(ids) > 1 else sub_lab == ids[0]
+        hand, axis_info = self._cut_forearm(blob, x0, y0, z, mpp)
+        if hand is None or hand.sum() < min_px:
+            return None
+        vv, uu = np.nonzero(hand)
+        vv, uu = vv + y0, uu + x0
+        hb = np.array([uu.min() * _S, vv.min() * _S, (uu.max() + 1) * _S, (vv.max() + 1) * _S], float)
+        hb = np.minimum(hb, [self.W, self.H, self.W, self.H])
+        gp = self._grasp_point(uu, vv, z, axis_info) if z is not None else None
+        mask = None
+        if st.keep_masks:
+            m_small = np.zeros((self.h, self.w), np.uint8)
+            m_small[vv, uu] = 1
+            mask = cv2.resize(m_small, (self.W, self.H), interpolation=cv2.INTER_NEAREST) > 0
+        score = float(np.clip(len(uu) / max(1.0, 0.5 * chosen["area"]), 0.0, 1.0)) if False else 1.0
+        self.last = dict(frame=i, blob_box=box, mpp=mpp, hand_box=hb / _S)
+        return HandDetection(box=hb, score=score, handedness=None, keypoints=None, mask=mask, grasp_point_camera=gp)
+
+    def _profile(self, X: np.ndarray, z: np.ndarray | None, gu, gv, a: np.ndarray, binw: float = 2.0):
+        """Bins along axis ``a`` (pixels, working image): bin of each pixel, counts, arc length S (m), width (m)."""
+        t = X @ a
+        kbin = np.floor((t - t.min()) / binw).astype(np.int64)
+        nb = int(kbin.max()) + 1
+        counts = np.bincount(kbin, minlength=nb).astype(np.float64)
+        occupied = counts > 0
+        cu = np.bincount(kbin, weights=X[:, 0], minlength=nb) / np.maximum(counts, 1)
+        cv_ = np.bincount(kbin, weights=X[:, 1], minlength=nb) / np.maximum(counts, 1)
+        zb = None
+        if z is not None:
+            zz = z[gv, gu].astype(np.float64)
+            okz = np.isfinite(zz)
+            zn = np.bincount(kbin[okz], minlength=nb)
+            if (zn > 0).sum() >= 2:
+                zs = np.bincount(kbin[okz], weights=zz[okz], minlength=nb)
+                good = zn > 0
+                zb = np.interp(np.arange(nb), np.flatnonzero(good), zs[good] / zn[good])
+        if zb is not None:
+            mpp_b = zb / self.Kw[0, 0]
+            P = np.stack([(cu * _S - self.K[0, 2]) / self.K[0, 0] * zb, (cv_ * _S - self.K[1, 2]) / self.K[1, 1] * zb,
+                          zb], axis=1)
+            idx = np.flatnonzero(occupied)
+            step = np.zeros(nb)
+            if len(idx) > 1:
+                seg = np.linalg.norm(np.diff(P[idx], axis=0), axis=1)
+                # a bin's length along the line: at least its length in the image, in metres
+                step[idx[1:]] = np.maximum(seg, binw * mpp_b[idx[1:]] * np.diff(idx))
+            S = np.cumsum(step)
+            width = counts / binw * mpp_b            # metres across the axis, in the image plane
+            # 3D width: spread of the bin's points across the blob's 3D axis (a palm seen obliquely is
+            # foreshortened in the image but not in 3D): sqrt(12 * largest variance) (a plate's width)
+            kz = kbin[okz]
+            Q = zz[okz, None] * self.ray[gv[okz], gu[okz]]
+            Qc = Q - Q.mean(axis=0)
+            _, vecs = np.linalg.eigh(Qc.T @ Qc)
+            q1, q2 = Qc @ vecs[:, 0], Qc @ vecs[:, 1]          # coordinates across the principal axis
+            n_ = np.maximum(zn, 1).astype(np.float64)
+            m1 = np.bincount(kz, q1, nb) / n_
+            m2 = np.bincount(kz, q2, nb) / n_
+            s11 = np.bincount(kz, q1 * q1, nb) / n_ - m1 * m1
+            s22 = np.bincount(kz, q2 * q2, nb) / n_ - m2 * m2
+            s12 = np.bincount(kz, q1 * q2, nb) / n_ - m1 * m2
+            lam = 0.5 * (s11 + s22) + np.sqrt(np.maximum(0.25 * (s11 - s22) ** 2 + s12 ** 2, 0.0))
+            w3 = np.sqrt(12.0 * np.maximum(lam, 0.0))
+            width = np.where(zn >= 4, np.maximum(w3, width), width)
+        else:
+            # no depth: the forearm's width near the blob's thickest end is the metre stick (set by the caller)
+            S = np.arange(nb) * binw
+            width = counts / binw
+            P = None
+        return t, kbin, counts, S, width, zb is not None, P
+
+    def _cut_forearm(self, blob: np.ndarray, x0: int, y0: int, z: np.ndarray | None, mpp: float):
+        """The hand part of ``blob`` (crop at (x0, y0) of the working image) with the forearm cut off.
+
+        The blob's principal axis gives a centre line; its length (arc length, metres via depth) and width
+        per 2-pixel bin form a profile. The distal (hand) end is the end away from the image border where
+        the blob enters, or else the wider end. The hand ends where, coming from the forearm, the profile
+        first gets ``wrist_width_ratio`` x wider than the forearm, within the hand-length limits.
+        """
+        st = self.st
+        vv, uu = np.nonzero(blob)
+        if len(uu) < 20:
+            return blob, None
+        P_bins = None
+        gu, gv = uu + x0, vv + y0
+        X = np.stack([gu, gv], axis=1).astype(np.float64)
+        c = X.mean(axis=0)
+        evals, evecs = np.linalg.eigh(np.cov((X - c).T))
+        a = evecs[:, 1]
+        t, kbin, counts, S, width, metric, P_bins = self._profile(X, z, gu, gv, a)
+        nb = len(counts)
+        occ = np.flatnonzero(counts >= 2)
+        if len(occ) < 3:
+            return blob, None
+        lo_k, hi_k = int(occ[0]), int(occ[-1])
+        if not metric:
+            # lengths in units of the forearm: the narrower end's width is the forearm's
+            q = max(1, (hi_k - lo_k) // 5)
+            w_end = min(np.median(width[lo_k:lo_k + q + 1]), np.median(width[hi_k - q:hi_k + 1]))
+            scale_px = st.forearm_width_m / max(float(w_end), 1e-6)
+            S, width = S * scale_px, width * scale_px
+        length = S[hi_k] - S[lo_k]
+        border = (gu <= 1) | (gv <= 1) | (gu >= self.w - 2) | (gv >= self.h - 2)
+        near_lo = near_hi = False
+        if border.any():
+            tb = S[kbin[border]] - S[lo_k]
+            near_lo = bool(np.any(tb < 0.25 * length))
+            near_hi = bool(np.any(tb > 0.75 * length))
+        if length <= st.min_hand_length_m:
+            distal_hi = near_lo
+            D = (S[hi_k] - S) if distal_hi else (S - S[lo_k])
+            return blob, dict(axis2d=a if distal_hi else -a, D=D[kbin], cut=float(length), length=float(length),
+                              P=P_bins, Dbins=D, counts=counts, width=width)
+        if near_lo != near_hi:
+            distal_hi = near_lo
+        else:
+            # the hand end is the wider one (palm + fingers + thumb against a forearm)
+            L = min(0.12, 0.5 * length)
+            w_lo = float(width[(S - S[lo_k] <= L) & (counts > 0)].mean())
+            w_hi = float(width[(S[hi_k] - S <= L) & (counts > 0)].mean())
+            distal_hi = w_hi >= w_lo
+        D = (S[hi_k] - S) if distal_hi else (S - S[lo_k])      # distance from the distal end, m
+        far = (D > st.max_hand_length_m + 0.02) & (counts > 0)
+        w_fa = float(np.median(width[far])) if far.sum() >= 3 else st.forearm_width_m
+        w_fa = float(np.clip(w_fa, 0.6 * st.forearm_width_m, 1.8 * st.forearm_width_m))
+        scale = w_fa / st.forearm_width_m
+        lo_len, hi_len = st.min_hand_length_m * scale, st.max_hand_length_m * scale
+        cut = None
+        bins = np.flatnonzero((counts > 0) & (D <= hi_len) & (D >= lo_len))
+        if len(bins):
+            bins = bins[np.argsort(-D[bins])]          # from the forearm side towards the fingers
+            wide = width > st.wrist_width_ratio * w_fa
+            for j, k in enumerate(bins[:-1]):
+                if wide[k] and wide[bins[j + 1]]:
+                    cut = float(D[k])
+                    break
+        if cut is None:
+            cut = st.hand_length_m * scale if length > hi_len else float(length) + 1.0
+        keep = D <= cut
+        hand = np.zeros_like(blob)
+        sel = keep[kbin]
+        hand[vv[sel], uu[sel]] = True
+        return hand, dict(axis2d=a if distal_hi else -a, D=D[kbin][sel], cut=float(cut), length=float(length),
+                          P=P_bins, Dbins=D, counts=counts, width=width, w_fa=w_fa)
+
+    def _grasp_point(self, uu: np.ndarray, vv: np.ndarray, z: np.ndarray, info: dict | None) -> np.ndarray | None:
+        st = self.st
+        zz = z[vv, uu].astype(np.float64)
+        ok = np.isfinite(zz)
+        if ok.sum() < 10:
+            return None
+        P = zz[ok, None] * self.ray[vv[ok], uu[ok]]
+        med = np.median(P[:, 2])
+        P = P[np.abs(P[:, 2] - med) < 0.15]
+        c = P.mean(axis=0)
+        ray = c / np.linalg.norm(c)
+        g = c + st.grasp_ray_offset_m * ray
+        if self.table is not None:
+            g = g + st.grasp_up_offset_m * self.table.n
+        if info is not None and st.grasp_axis_offset_m:
+            a2 = info["axis2d"]
+            # the 2D axis as a camera-frame direction at the centroid, perpendicular to the ray
+            p2 = c + 0.01 * np.array([a2[0], a2[1], 0.0]) * c[2] / self.K[0, 0] * 100
+            ax = p2 - c
+            ax = ax - (ax @ ray) * ray
+            nrm = np.linalg.norm(ax)
+            if nrm > 1e-9:
+                g = g + st.grasp_axis_offset_m * ax / nrm
+        return g
+
+
+def _smooth_points(dets: list[HandDetection | None], frames: Sequence[int], k: int) -> None:
+    """Average grasp points over ``k`` consecutive frames (centred window, gaps break it)."""
+    if k <= 1:
+        return
+    r = k // 2
+    pts = [d.grasp_point_camera if d is not None else None for d in dets]
+    for j, d in enumerate(dets):
+        if d is None or pts[j] is None:
+            continue
+        acc = []
+        for q in range(max(0, j - r), min(len(dets), j + r + 1)):
+            if pts[q] is not None and abs(frames[q] - frames[j]) <= r:
+                acc.append(pts[q])
+        d.grasp_point_camera = np.mean(acc, axis=0)
+
+
+# ------------------------------------------------------------------------------------------------
+# MediaPipe adapter
+# ------------------------------------------------------------------------------------------------
+
+def _mediapipe_detect(bundle, st: HandSettings, frames: Sequence[int], on_frame) -> list[HandDetection | None]:
+    if not st.mediapipe_model:
+        raise HandResultsError("detector 'mediapipe' needs HandSettings.mediapipe_model: the path to a "
+                               "hand_landmarker.task file (MediaPipe's hand landmarker model, downloaded by you)")
+    model = Path(st.mediapipe_model)
+    if not model.is_file():
+        raise HandResultsError(f"{model}: MediaPipe model file not found; point mediapipe_model to your "
+                               "hand_landmarker.task file")
+    try:
+        import mediapipe as mp   # noqa: PLC0415 - optional dependency, imported only when asked for
+        from mediapipe.tasks.python import BaseOptions   # noqa: PLC0415
+        from mediapipe.tasks.python import vision   # noqa: PLC0415
+    except ImportError:
+        raise HandResultsError("detector 'mediapipe' needs the mediapipe package: pip install mediapipe "
+                               "(into the studio's .venv), or use detector 'builtin' or 'imported'") from None
+    opts = vision.HandLandmarkerOptions(base_options=BaseOptions(model_asset_path=str(model)),
+                                        running_mode=vision.RunningMode.VIDEO, num_hands=2)
+    W, H = bundle.meta.width, bundle.meta.height
+    out: list[HandDetection | None] = []
+    with vision.HandLandmarker.create_from_options(opts) as lm:
+        last_ts = -1
+        for i in frames:
+            rgb = np.ascontiguousarray(bundle.color(i))
+            ts = max(last_ts + 1, int(round(1000.0 * i / bundle.meta.fps)))
+            last_ts = ts
+            res = lm.detect_for_video(mp.Image(image_format=mp.ImageFormat.SRGB, data=rgb), ts)
+            best = None
+            for k, lms in enumerate(res.hand_landmarks or []):
+                kp = np.array([[p.x * W, p.y * H] for p in lms], float)
+                cat = res.handedness[k][0] if res.handedness and len(res.handedness) > k and res.handedness[k] else None
+                score = float(cat.score) if cat is not None else 1.0
+                # MediaPipe labels hands as if the image were mirrored (selfie view): swap for a scene camera
+                hd = None
+                if cat is not None and cat.category_name:
+                    hd = {"left": "right", "right": "left"}.get(cat.category_name.lower())
+                box = box_from_keypoints(kp, W, H)
+                if box is not None and (best is None or score > best.score):
+                    best = HandDetection(box=box, score=score, handedness=hd, keypoints=kp)
+            out.append(best)
+            if on_frame is not None:
+                on_frame()
+    return out
+
+
+# ------------------------------------------------------------------------------------------------
+# entry point
+# ------------------------------------------------------------------------------------------------
+
+def _lift_keypoint_or_box(bundle, dets: list[HandDetection | None], frames: Sequence[int]) -> None:
+    """Grasp points of imported / MediaPipe results: keypoints' finger roots (else box centre) lifted with depth."""
+    if not bundle.has_depth:
+        return
+    K = np.asarray(bundle.meta.K, float)
+    for d, i in zip(dets, frames):
+        if d is None or d.grasp_point_camera is not None:
+            continue
+        uv = _keypoint_grasp_pixel(d.keypoints) if d.keypoints is not None else None
+        d.grasp_point_camera = lift_box_center(bundle.depth(i), K, d.box, uv)
+
+
+def detect_hands(bundle, settings: HandSettings | None = None, frames: Sequence[int] | None = None,
+                 on_frame: Callable[[], None] | None = None) -> tuple[list[HandDetection | None], list[str]]:
+    """Hands in ``frames`` (default: all) of ``bundle``: one entry per requested frame (None = no hand), and warnings.
+
+    Boxes and masks are pixels of the full image; ``grasp_point_camera`` is metres in the camera frame.
+    ``on_frame()`` is called after each frame. Raises :class:`HandResultsError` for unusable imported
+    results or MediaPipe model; never for a video without a hand (that is a warning).
+    """
+    st = settings or HandSettings()
+    n = len(bundle)
+    frames = list(range(n)) if frames is None else [int(f) for f in frames]
+    for f in frames:
+        if not 0 <= f < n:
+            raise IndexError(f"frame {f} is outside 0..{n - 1}")
+    warnings: list[str] = []
+    if not frames:
+        return [], warnings
+    if st.detector == "imported":
+        if not st.imported_path:
+            raise HandResultsError("detector 'imported' needs HandSettings.imported_path: a .json or .npz file of "
+                                   "hand results (format in studio/perception/hands.py)")
+        allr = load_hand_results(st.imported_path, n, bundle.meta.width, bundle.meta.height)
+        dets = [allr[f] for f in frames]
+        _lift_keypoint_or_box(bundle, dets, frames)
+        if on_frame is not None:
+            for _ in frames:
+                on_frame()
+    elif st.detector == "mediapipe":
+        dets = _mediapipe_detect(bundle, st, frames, on_frame)
+        _lift_keypoint_or_box(bundle, dets, frames)
+    else:
+        det = _Builtin(bundle, st, frames)
+        det.setup()
+        dets = []
+        for f in frames:
+            dets.append(det.detect(f))
+            if on_frame is not None:
+                on_frame()
+        _smooth_points(dets, frames, st.smooth_frames)
+        warnings.extend(det.warnings)
+    if all(d is None for d in dets):
+        warnings.append(f"hands: no hand found in any of the {len(frames)} frames; check that a bare hand is in view "
+                        "(or import hand results)")
+    return dets, warnings
