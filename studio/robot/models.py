@@ -384,8 +384,8 @@ def load_robot(name_or_path: str = "panda", ee_frame: str | None = None, T_world
 
     ``T_world_robot`` (4x4, robot base -> world) defaults to :func:`default_T_world_robot` at
     :data:`DEFAULT_TABLE_HEIGHT`. For a URDF file, ``srdf_path`` (optional) lists disabled collision pairs
-    and a ``default`` home pose; the gripper spec is empty and non-arm joints are held at 0 (clipped to
-    their range). Continuous joints become revolute in [-pi, pi]. Raises :class:`RobotError` with the fix.
+    and a ``default`` home pose (else the middle of the joint ranges); the gripper spec is empty and
+    non-arm joints are held at 0 (clipped to their range). Continuous joints become revolute in [-pi, pi]. Raises :class:`RobotError` with the fix.
     """
     key = str(name_or_path)
     srdf_text: str | None = None
@@ -466,8 +466,8 @@ def load_robot(name_or_path: str = "panda", ee_frame: str | None = None, T_world
     if kind == "ur5":
         # shoulder towards the workspace, elbow up, tool pointing down
         home = np.array([0.0, -1.9, 1.9, -1.571, -1.571, 0.0])
-    if home is None:
-        home = np.clip(np.zeros(len(arm)), q_min, q_max)
+    if home is None:  # the middle of each joint's range: away from limits and from the stretched-out singularity
+        home = 0.5 * (q_min + q_max)
 
     fixed = {j.name: float(np.clip(0.0, j.lower, j.upper)) for j in joints.values()
              if j.type in ("revolute", "prismatic") and j.name not in arm and j.name not in gripper.joints}

@@ -133,7 +133,7 @@ def _drop_duplicates(path: np.ndarray, seg_scale: np.ndarray | None, tol: float 
 def _turns(P: np.ndarray, window: float, min_deg: float) -> list[int]:
     """Interior vertices where the path turns by more than ``min_deg``, measured between the directions
     over ``window`` rad of arc length before and after (so tiny, noisy steps do not count); one vertex
-    (the sharpest) per run of such vertices."""
+    per run of such vertices (where its adjacent segments turn most)."""
     if len(P) < 3:
         return []
     s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(P, axis=0), axis=1))])
@@ -144,6 +144,10 @@ def _turns(P: np.ndarray, window: float, min_deg: float) -> list[int]:
     n1, n2 = np.linalg.norm(d1, axis=1), np.linalg.norm(d2, axis=1)
     c = np.einsum("ij,ij->i", d1, d2) / np.maximum(n1 * n2, 1e-300)
     flag = (c < np.cos(np.deg2rad(min_deg))) & (n1 > 1e-9) & (n2 > 1e-9)
+    # the vertex of a flagged run is where the adjacent segments turn most (the cusp itself)
+    d = np.diff(P, axis=0)
+    nd = np.linalg.norm(d, axis=1)
+    c_local = np.einsum("ij,ij->i", d[:-1], d[1:]) / np.maximum(nd[:-1] * nd[1:], 1e-300)
     out: list[int] = []
     k = 0
     while k < len(idx):
@@ -153,7 +157,7 @@ def _turns(P: np.ndarray, window: float, min_deg: float) -> list[int]:
         j = k
         while j + 1 < len(idx) and flag[j + 1]:
             j += 1
-        out.append(int(idx[k + int(np.argmin(c[k:j + 1]))]))
+        out.append(int(idx[k + int(np.argmin(c_local[k:j + 1] + 1e-3 * c[k:j + 1]))]))
         k = j + 1
     return out
 
