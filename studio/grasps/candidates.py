@@ -131,6 +131,7 @@ class SamplerConfig:
     nms_distance_m: float = 0.01
     nms_angle_deg: float = 20.0
     coarse_voxel_m: float = 0.009
+    palm_voxel_m: float = 0.012
     refine_top: int = 40
     refine_turns_deg: tuple[float, ...] = (0.0, -10.0, 10.0, -20.0, 20.0)
     seed: int = 0
@@ -238,10 +239,58 @@ def _col_max(v: np.ndarray, m: np.ndarray) -> np.ndarray:
     return np.where(m, v, np.float32(-np.inf)).max(axis=0)
 
 
+@dataclass
+class _Pairs:
+    """(hypothesis, point) pairs whose point lies in the hypothesis' slab |u| <= u_max, hypothesis-sorted,
+    with the point's ee-frame coordinates (u, v, w) relative to the hypothesis' first centre."""
+
+    h: np.ndarray
+    j: np.ndarray
+    u: np.ndarray
+    v: np.ndarray
+    w: np.ndarray
+    starts: np.ndarray
+    counts: np.ndarray
+
+
+def _pairs(points: np.ndarray, centres: np.ndarray, R: np.ndarray, u_max: float) -> _Pairs:
+    C = len(centres)
+    if len(points) == 0:
+        z = np.zeros(0)
+        return _Pairs(z.astype(int), z.astype(int), z, z, z, np.zeros(C, int), np.zeros(C, int))
+    p32 = np.ascontiguousarray(points.T, dtype=np.float32)                   # (3, N)
+    U = np.ascontiguousarray(R[:, :, 0], dtype=np.float32) @ p32            # (C, N)
+    U -= np.sum(centres * R[:, :, 0], axis=1).astype(np.float32)[:, None]
+    h, j = np.nonzero(np.abs(U) <= u_max)
+    d = points[j] - centres[h]
+    v = np.einsum("mk,mk->m", d, R[h, :, 1])
+    w = np.einsum("mk,mk->m", d, R[h, :, 2])
+    counts = np.bincount(h, minlength=C)
+    starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
+    return _Pairs(h, j, U[h, j].astype(float), v, w, starts, counts)
+
+
+def _seg_min(vals: np.ndarray, mask: np.ndarray, pr: _Pairs) -> np.ndarray:
+    """Per-hypothesis minimum of ``vals`` over pairs where ``mask`` (inf where none)."""
+    x = np.where(mask, vals, np.inf)
+    if len(x) == 0:
+        return np.full(len(pr.counts), np.inf)
+    out = np.minimum.reduceat(x, np.minimum(pr.starts, len(x) - 1))
+    return np.where(pr.counts > 0, out, np.inf)
+
+
+def _seg_max(vals: np.ndarray, mask: np.ndarray, pr: _Pairs) -> np.ndarray:
+    return -_seg_min(-vals, mask, pr)
+
+
+def _seg_sum(vals: np.ndarray, pr: _Pairs) -> np.ndarray:
+    return np.bincount(pr.h, weights=vals, minlength=len(pr.counts))
+
+
 def evaluate(centres: np.ndarray, R: np.ndarray, vlo: np.ndarray, vhi: np.ndarray, points: np.ndarray,
              normals: np.ndarray, obstacles: np.ndarray, table: TablePlane | None, g: GripperGeometry,
-             cfg: SamplerConfig) -> _Eval:
-    """Evaluate C grasp hypotheses at once (numpy, points x hypotheses).
+             cfg: SamplerConfig, palm_points: np.ndarray | None = None) -> _Eval:
+    """Evaluate C grasp hypotheses at once.
 
     ``centres`` (C, 3) and ``R`` (C, 3, 3) a first pose; ``vlo``/``vhi`` (C,) the window along the
     closing axis (ee y, m) in which the object is looked for (a seed on the object's surface whose normal
@@ -249,104 +298,130 @@ def evaluate(centres: np.ndarray, R: np.ndarray, vlo: np.ndarray, vhi: np.ndarra
     (ee z) where its extremes are; pass 2 re-centres the grasp between the extremes, at the middle of that
     band (or, when that is too wide or collides, at the seed's depth), and checks width, collisions and
     the table. ``points``/``normals``: the object's cluster; ``obstacles``: other non-table points.
+    Re-centring moves along ee y and z only, so the points in each grasp's slab across the pads (ee x)
+    are found once (as point-hypothesis pairs) and reused. The hand body is checked against
+    ``palm_points`` (a sparser cloud of the object and obstacles; default: both as they are).
     """
     C = len(centres)
-    fw, open_ = g.finger_width_m / 2, g.max_opening_m
+    fw = g.finger_width_m / 2
     w_lo, w_hi = -(g.finger_depth_m - g.tip_offset_m), g.tip_offset_m
     ce = cfg.contact_eps_m
     ext = 0.5 * g.finger_depth_m
-    u, v, w = _local(points, centres, R)
+    if palm_points is None:
+        palm_points = np.concatenate([points, obstacles]) if len(obstacles) else points
+    pr = _pairs(points, centres, R, fw)
+    po = _pairs(obstacles, centres, R, fw)
+    pp = _pairs(palm_points, centres, R, g.palm_thickness_m / 2)
+    u, v, w = pr.u, pr.v, pr.w
+    in_fw = np.abs(u) <= fw
     # pass 1: the object's extent in the window through the seed, and the depth band of its extremes
-    strip = (np.abs(u) <= fw) & (w >= w_lo) & (w <= w_hi + ext)
-    reg = strip & (v >= vlo[None, :]) & (v <= vhi[None, :])
-    vmin, vmax = _col_min(v, reg), _col_max(v, reg)
+    reg = in_fw & (w >= w_lo) & (w <= w_hi + ext) & (v >= vlo[pr.h]) & (v <= vhi[pr.h])
+    vmin, vmax = _seg_min(v, reg, pr), _seg_max(v, reg, pr)
     has = np.isfinite(vmin)
     vmin, vmax = np.where(has, vmin, 0.0), np.where(has, vmax, 0.0)
-    cont = reg & ((v <= vmin[None, :] + ce) | (v >= vmax[None, :] - ce))
-    anyc = cont.any(axis=0)
-    band = 0.5 * (np.where(anyc, _col_min(w, cont), 0.0) + np.where(anyc, _col_max(w, cont), 0.0))
+    cont = reg & ((v <= vmin[pr.h] + ce) | (v >= vmax[pr.h] - ce))
+    with np.errstate(invalid="ignore"):
+        band = 0.5 * (_seg_min(w, cont, pr) + _seg_max(w, cont, pr))
+    band = np.where(np.isfinite(band), band, 0.0)
     band = np.clip(band, w_lo + 0.01, w_hi + ext)
     vmid = 0.5 * (vmin + vmax)
-
-    best: _Eval | None = None
-    for shift_w in (band, np.zeros(C)):
-        res = _pass2(u, v - vmid[None, :], w - shift_w[None, :], centres + R[:, :, 1] * vmid[:, None]
-                     + R[:, :, 2] * shift_w[:, None], R, points, normals, obstacles, table, g, cfg)
-        if best is None:
-            best = res
-        else:
-            take = ~best.valid & res.valid
-            for name in ("width", "valid", "reason", "antipodal", "centring"):
-                getattr(best, name)[take] = getattr(res, name)[take]
-            best.centres[take] = res.centres[take]
+    best = _pass2(pr, po, pp, vmid, band, centres, R, normals, table, g, cfg)
+    # where that is too wide or collides, try the seed's own depth
+    again = best.reason >= 2
+    if again.any():
+        res = _pass2(pr, po, pp, vmid, np.zeros(C), centres, R, normals, table, g, cfg, only=again)
+        take = again & res.valid
+        for name in ("centres", "width", "valid", "reason", "antipodal", "centring"):
+            getattr(best, name)[take] = getattr(res, name)[take]
     return best
 
 
-def _pass2(u: np.ndarray, v: np.ndarray, w: np.ndarray, centres: np.ndarray, R: np.ndarray, points: np.ndarray,
-           normals: np.ndarray, obstacles: np.ndarray, table: TablePlane | None, g: GripperGeometry,
-           cfg: SamplerConfig) -> _Eval:
-    """Width, collisions, table and quality of grasps centred (roughly) on the object: (u, v, w) (N, C) are
-    the cluster's coordinates in the grasps' frames at ``centres``."""
+def _pass2(pr: _Pairs, po: _Pairs, pp: _Pairs, dv: np.ndarray, dw: np.ndarray, centres: np.ndarray, R: np.ndarray,
+           normals: np.ndarray, table: TablePlane | None, g: GripperGeometry, cfg: SamplerConfig,
+           only: np.ndarray | None = None) -> _Eval:
+    """Width, collisions, table and quality of the grasps moved by ``dv`` along ee y and ``dw`` along ee z
+    from ``centres``, then re-centred between the object's extremes along the closing axis. ``only``: a
+    mask of the hypotheses to evaluate (the others come back invalid)."""
     C = len(centres)
     fw, open_ = g.finger_width_m / 2, g.max_opening_m
     w_lo, w_hi = -(g.finger_depth_m - g.tip_offset_m), g.tip_offset_m
-    ce = cfg.contact_eps_m
     half_len = max(g.palm_length_m, open_ + 2 * g.finger_thickness_m) / 2
-    strip = (np.abs(u) <= fw) & (w >= w_lo) & (w <= w_hi)
+    act = np.ones(C, bool) if only is None else only
+    sel = act[pr.h]
+    u, v, w = pr.u, pr.v - dv[pr.h], pr.w - dw[pr.h]
+    au = np.abs(u)
+    strip = sel & (au <= fw) & (w >= w_lo) & (w <= w_hi)
     reg = strip & (np.abs(v) <= open_ / 2)
-    v0 = 0.5 * (_col_min(v, reg) + _col_max(v, reg))
-    v0 = np.where(np.isfinite(v0), v0, 0.0).astype(np.float32)
-    v = v - v0[None, :]
-    centres = centres + R[:, :, 1] * v0[:, None]
-    reg = strip & (np.abs(v) <= open_ / 2)
-    n_reg = reg.sum(axis=0)
-    vmin, vmax = _col_min(v, reg), _col_max(v, reg)
+    with np.errstate(invalid="ignore"):
+        v0 = 0.5 * (_seg_min(v, reg, pr) + _seg_max(v, reg, pr))
+    v0 = np.where(np.isfinite(v0), v0, 0.0)
+    v = v - v0[pr.h]
+    shift = dv + v0
+    new_c = centres + R[:, :, 1] * shift[:, None] + R[:, :, 2] * dw[:, None]
+    av = np.abs(v)
+    reg = strip & (av <= open_ / 2)
+    n_reg = _seg_sum(reg.astype(float), pr)
+    vmin, vmax = _seg_min(v, reg, pr), _seg_max(v, reg, pr)
     width = np.where(n_reg > 0, vmax - vmin, 0.0)
     vmin, vmax = np.where(n_reg > 0, vmin, 0.0), np.where(n_reg > 0, vmax, 0.0)
-    fingers = strip & (np.abs(v) > open_ / 2) & (np.abs(v) <= open_ / 2 + g.finger_thickness_m)
-    palm = (w < w_lo) & (w >= w_lo - g.palm_depth_m) & (np.abs(u) <= g.palm_thickness_m / 2) & (np.abs(v) <= half_len)
-    hits = fingers.sum(axis=0) + palm.sum(axis=0)
-    if len(obstacles):
-        uo, vo, wo = _local(obstacles, centres, R)
-        so = (np.abs(uo) <= fw) & (wo >= w_lo) & (wo <= w_hi) & (np.abs(vo) <= open_ / 2 + g.finger_thickness_m)
-        po = (wo < w_lo) & (wo >= w_lo - g.palm_depth_m) & (np.abs(uo) <= g.palm_thickness_m / 2) & \
-            (np.abs(vo) <= half_len)
-        hits = hits + so.sum(axis=0) + po.sum(axis=0)
-    # antipodal: surface normals at the two contact sides against the closing axis, their component along
-    # the approach counting half (the visible part of a curved side faces the camera and tilts towards it,
-    # while the hidden extreme point, where the pad touches, has its normal along the closing axis)
-    n32 = np.ascontiguousarray(normals, dtype=np.float32)
-    nx = n32 @ np.ascontiguousarray(R[:, :, 0].T, dtype=np.float32)
-    ny = np.abs(n32 @ np.ascontiguousarray(R[:, :, 1].T, dtype=np.float32))
-    nz = (n32 @ np.ascontiguousarray(R[:, :, 2].T, dtype=np.float32)) * np.float32(APPROACH_NORMAL_WEIGHT)
-    wgt = np.sqrt(nx * nx + ny * ny + nz * nz)
-    cmax = np.float32(np.cos(np.radians(cfg.antipodal_cone_deg)))
-    good = np.clip((ny / np.maximum(wgt, 1e-6) - cmax) / (1 - cmax), 0.0, 1.0) * wgt
-    side_hi = reg & (v >= vmax[None, :] - ce)
-    side_lo = reg & (v <= vmin[None, :] + ce)
-
-    def side_quality(side: np.ndarray) -> np.ndarray:
-        cnt = side.sum(axis=0)
-        return (good * side).sum(axis=0) / np.maximum((wgt * side).sum(axis=0) + 0.2 * cnt, 1e-6) * 1.2 * (cnt > 0)
-
-    antipodal = np.clip(0.5 * (side_quality(side_hi) + side_quality(side_lo)), 0.0, 1.0)
-    cont = side_hi | side_lo
-    wc = 0.5 * (_col_min(w, cont) + _col_max(w, cont))
-    wc = np.where(np.isfinite(wc), wc, w_lo)
-    centring = np.exp(-0.5 * (wc / 0.01) ** 2)
-
+    hit = strip & (av > open_ / 2) & (av <= open_ / 2 + g.finger_thickness_m)
+    hits = _seg_sum(hit.astype(float), pr)
+    if len(po.h):
+        vo, wo = po.v - shift[po.h], po.w - dw[po.h]
+        ho = act[po.h] & (wo >= w_lo) & (wo <= w_hi) & (np.abs(vo) <= open_ / 2 + g.finger_thickness_m)
+        hits += _seg_sum(ho.astype(float), po)
+    if len(pp.h):
+        vp, wp = pp.v - shift[pp.h], pp.w - dw[pp.h]
+        hp = act[pp.h] & (wp < w_lo) & (wp >= w_lo - g.palm_depth_m) & (np.abs(vp) <= half_len)
+        hits += _seg_sum(hp.astype(float), pp)
     reason = np.zeros(C, int)
     reason[(n_reg < 3) | (width < cfg.min_width_m)] = 1
     reason[(reason == 0) & (width > open_ - cfg.width_margin_m)] = 2
     reason[(reason == 0) & (hits > cfg.max_collision_points)] = 3
     if table is not None:
         uu, vv = fw, open_ / 2 + g.finger_thickness_m
-        low = np.minimum(_box_min_height(centres, R, table, uu, vv, w_lo, w_hi),
-                         _box_min_height(centres, R, table, g.palm_thickness_m / 2, half_len,
+        low = np.minimum(_box_min_height(new_c, R, table, uu, vv, w_lo, w_hi),
+                         _box_min_height(new_c, R, table, g.palm_thickness_m / 2, half_len,
                                          w_lo - g.palm_depth_m, w_lo))
         reason[(reason == 0) & (low < cfg.table_clearance_m)] = 4
-    return _Eval(centres.astype(float), width.astype(float), reason == 0, reason, antipodal.astype(float),
-                 centring.astype(float))
+    reason[~act] = 1
+    antipodal, centring = _quality(pr, v, w, reg & (reason == 0)[pr.h], vmin, vmax, R, normals, cfg.contact_eps_m,
+                                   w_lo, cfg.antipodal_cone_deg)
+    return _Eval(new_c, width, reason == 0, reason, antipodal, centring)
+
+
+def _quality(pr: _Pairs, v: np.ndarray, w: np.ndarray, reg: np.ndarray, vmin: np.ndarray, vmax: np.ndarray,
+             R: np.ndarray, normals: np.ndarray, ce: float, w_lo: float, cone_deg: float
+             ) -> tuple[np.ndarray, np.ndarray]:
+    """(antipodal, centring) in [0, 1] per hypothesis from the pairs between its pads (``reg``)."""
+    C = len(vmin)
+    antipodal, centring = np.zeros(C), np.zeros(C)
+    side_hi = reg & (v >= vmax[pr.h] - ce)
+    side_lo = reg & (v <= vmin[pr.h] + ce)
+    m = side_hi | side_lo
+    if not m.any():
+        return antipodal, centring
+    h, n = pr.h[m], normals[pr.j[m]]
+    # antipodal: surface normals at the two contact sides against the closing axis, their component along
+    # the approach counting half (the visible part of a curved side faces the camera and tilts towards it,
+    # while the hidden extreme point, where the pad touches, has its normal along the closing axis)
+    nx = np.einsum("mk,mk->m", n, R[h, :, 0])
+    ny = np.abs(np.einsum("mk,mk->m", n, R[h, :, 1]))
+    nz = np.einsum("mk,mk->m", n, R[h, :, 2]) * APPROACH_NORMAL_WEIGHT
+    wgt = np.sqrt(nx * nx + ny * ny + nz * nz)
+    cmax = np.cos(np.radians(cone_deg))
+    good = np.clip((ny / np.maximum(wgt, 1e-6) - cmax) / (1 - cmax), 0.0, 1.0) * wgt
+    for side in (side_hi[m], side_lo[m]):
+        cnt = np.bincount(h, weights=side.astype(float), minlength=C)
+        num = np.bincount(h, weights=good * side, minlength=C)
+        den = np.bincount(h, weights=wgt * side, minlength=C) + 0.2 * cnt
+        antipodal += 0.5 * np.where(cnt > 0, 1.2 * num / np.maximum(den, 1e-9), 0.0)
+    antipodal = np.clip(antipodal, 0.0, 1.0)
+    with np.errstate(invalid="ignore"):
+        wc = 0.5 * (_seg_min(w, m, pr) + _seg_max(w, m, pr))
+    wc = np.where(np.isfinite(wc), wc, w_lo)
+    centring = np.exp(-0.5 * (wc / 0.01) ** 2)
+    return antipodal, centring
 
 
 def contact_part(centres: np.ndarray, approach: np.ndarray, contact_point: np.ndarray, sigma: float,
@@ -437,7 +512,10 @@ def sample_candidates(points: np.ndarray, normals: np.ndarray, obstacles: np.nda
         coarse_n = normals[nn]
     else:
         coarse, coarse_n = points, normals
-    ev = _evaluate_chunked(C_all, R_all, lo_all, hi_all, coarse, coarse_n, obstacles, table, g, cfg, chunk)
+    palm_cloud, _ = voxel_downsample(np.concatenate([points, obstacles]) if len(obstacles) else points,
+                                     cfg.palm_voxel_m)
+    ev = _evaluate_chunked(C_all, R_all, lo_all, hi_all, coarse, coarse_n, obstacles, table, g, cfg, chunk,
+                           palm_cloud)
     counts = {name: int(np.count_nonzero(ev.reason == code)) for code, name in REASONS.items()}
     counts["valid"] = int(ev.valid.sum())
     counts["evaluated"] = int(len(ev.valid))
@@ -471,7 +549,7 @@ def sample_candidates(points: np.ndarray, normals: np.ndarray, obstacles: np.nda
     R_sel = np.concatenate([R_all[idx] @ _rot_z(t)[None] for t in turns]) if len(turns) else R_all[idx]
     reps = max(1, len(turns))
     ev = _evaluate_chunked(np.tile(C_all[idx], (reps, 1)), R_sel, np.tile(lo_all[idx], reps),
-                           np.tile(hi_all[idx], reps), points, normals, obstacles, table, g, cfg, chunk)
+                           np.tile(hi_all[idx], reps), points, normals, obstacles, table, g, cfg, chunk, palm_cloud)
     a_sel = np.tile(a_all[idx], reps)
     # narrowness: each turned variant against the narrowest valid one of its group (a stable parallel-jaw
     # grasp closes where the object is locally narrowest: across a bar, square to a box's faces)
@@ -488,14 +566,13 @@ def sample_candidates(points: np.ndarray, normals: np.ndarray, obstacles: np.nda
     kept: list[int] = []
     cos_nms = np.cos(np.radians(cfg.nms_angle_deg))
     for j in order:
-        dup = False
-        for k in kept:
-            if np.linalg.norm(centres[j] - centres[k]) < cfg.nms_distance_m and \
-                    R_sel[j, :, 2] @ R_sel[k, :, 2] > cos_nms and abs(R_sel[j, :, 1] @ R_sel[k, :, 1]) > cos_nms:
-                dup = True
-                break
-        if not dup:
-            kept.append(int(j))
+        if kept:
+            kk = np.array(kept)
+            dup = (np.linalg.norm(centres[kk] - centres[j], axis=1) < cfg.nms_distance_m) & \
+                (R_sel[kk, :, 2] @ R_sel[j, :, 2] > cos_nms) & (np.abs(R_sel[kk, :, 1] @ R_sel[j, :, 1]) > cos_nms)
+            if dup.any():
+                continue
+        kept.append(int(j))
     out = []
     for j in kept:
         p = {k: float(v[j]) for k, v in parts.items()}
@@ -503,8 +580,9 @@ def sample_candidates(points: np.ndarray, normals: np.ndarray, obstacles: np.nda
     return out, counts
 
 
-def _evaluate_chunked(C_all, R_all, lo_all, hi_all, points, normals, obstacles, table, g, cfg, chunk) -> _Eval:
+def _evaluate_chunked(C_all, R_all, lo_all, hi_all, points, normals, obstacles, table, g, cfg, chunk,
+                      palm_points=None) -> _Eval:
     parts = [evaluate(C_all[i:i + chunk], R_all[i:i + chunk], lo_all[i:i + chunk], hi_all[i:i + chunk], points,
-                      normals, obstacles, table, g, cfg) for i in range(0, len(C_all), chunk)]
+                      normals, obstacles, table, g, cfg, palm_points) for i in range(0, len(C_all), chunk)]
     return _Eval(*(np.concatenate([getattr(p, f) for p in parts]) for f in
                    ("centres", "width", "valid", "reason", "antipodal", "centring")))

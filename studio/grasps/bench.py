@@ -1,0 +1,161 @@
+"""Benchmark of grasp proposals on synthetic demonstrations: time per object and distance to a valid grasp.
+
+For each task and seed, the bundle (made with ``studio synth`` when missing) is given its ground-truth
+boxes, first contact frame and demonstrated grasp point, and the best proposal is compared with the set
+of geometrically valid grasp centres of the true object (object frame of ``T_world_object`` at frame 0):
+
+- ``box_open``: the handle bar's axis between its posts (``handle_in_lid`` in the closed lid; the bar lies
+  along the hinge axis, box y); the closing axis should be square to the bar;
+- ``pick_place``: the plush toy's body, on its long axis: x within half the body's half-length, y = 0, z
+  from 0.6 of the body's half-height to 8 mm under its top; the closing axis should be the toy's y
+  (its narrow side);
+- ``tongs``: the cube's centre; the closing axis should be along a face normal.
+
+Distances in metres, angles in degrees, times in milliseconds (wall clock and this process's CPU time).
+"""
+
+from __future__ import annotations
+
+import statistics
+import time
+from pathlib import Path
+from typing import Iterable
+
+import numpy as np
+
+from studio.transforms import invert
+
+TASKS = ("pick_place", "box_open", "tongs")
+
+
+def _segment_box_distance(p: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> float:
+    """Distance from ``p`` (3,) to the axis-aligned box [lo, hi] (a box may be flat or a segment)."""
+    return float(np.linalg.norm(p - np.clip(p, lo, hi)))
+
+
+def valid_grasp_reference(gt: dict, finger_width_m: float = 0.02) -> dict:
+    """The valid grasp centres of the true object, in the object frame: {'lo', 'hi' (3,), 'closing' (3,)
+    unit axis the grasp should close along ('box_open': the bar axis the closing should be square to),
+    'kind', 'T_world_object' (frame 0)}."""
+    task = gt["task"]
+    info = gt["scene"]["object"]
+    T = np.asarray(gt["T_world_object"][0], float)
+    if task == "box_open":
+        hinge, handle = np.asarray(info["hinge_in_box"], float), np.asarray(info["handle_in_lid"], float)
+        W = float(info["size"][1])
+        hl = min(0.11, W - 0.04)
+        half = max(0.0, hl / 2 - 0.006 - finger_width_m / 2)
+        c = hinge + handle                       # lid closed: lid frame = box frame shifted to the hinge
+        return {"kind": "bar", "lo": c - [0, half, 0], "hi": c + [0, half, 0], "bar_axis": np.array([0.0, 1.0, 0.0]),
+                "T_world_object": T}
+    if task == "pick_place":
+        s = float(info.get("scale", 1.0))
+        bx, bz = 0.052 * s, 0.031 * s
+        return {"kind": "body", "lo": np.array([-0.5 * bx, 0.0, 0.6 * bz]),
+                "hi": np.array([0.5 * bx, 0.0, 2 * bz - 0.008]), "closing": np.array([0.0, 1.0, 0.0]),
+                "T_world_object": T}
+    cs = float(info["size"][0])
+    c = np.array([0.0, 0.0, cs / 2])
+    return {"kind": "cube", "lo": c, "hi": c, "T_world_object": T}
+
+
+def grasp_errors(T_world_grasp: np.ndarray, ref: dict) -> tuple[float, float]:
+    """(distance m from the grasp centre to the valid centres, closing-axis error in degrees)."""
+    T_obj = invert(ref["T_world_object"])
+    p = (T_obj @ np.r_[T_world_grasp[:3, 3], 1.0])[:3]
+    c = T_obj[:3, :3] @ T_world_grasp[:3, 1]
+    dist = _segment_box_distance(p, ref["lo"], ref["hi"])
+    if ref["kind"] == "bar":
+        err = np.degrees(np.arcsin(min(1.0, abs(float(c @ ref["bar_axis"])))))
+    elif ref["kind"] == "body":
+        err = np.degrees(np.arccos(min(1.0, abs(float(c @ ref["closing"])))))
+    else:
+        err = np.degrees(np.arccos(min(1.0, float(np.max(np.abs(c))))))
+    return dist, float(err)
+
+
+def _demo_inputs(bundle, gt: dict) -> tuple[list, list, int, np.ndarray]:
+    cf = int(gt["contact_windows"][0][0])
+    if gt["task"] == "tongs" and gt.get("tongs"):
+        cp = np.asarray(gt["tongs"]["T_world_tcp"][cf], float)[:3, 3]
+    else:
+        cp = np.asarray(gt["grasp_point_world"][cf], float)
+    return gt["object_box"], gt["hand_box"], cf, cp
+
+
+def bench_grasps(seeds: Iterable[int], data_dir: str | Path, tasks: Iterable[str] = TASKS, frames: int = 150,
+                 gripper=None, settings=None, repeats: int = 3, verbose: bool = True) -> dict:
+    """Time and accuracy of :func:`studio.grasps.propose_grasps` on synthetic bundles.
+
+    Bundles are read from (or rendered into) ``data_dir/TASK_SEED``. Each proposal is run ``repeats``
+    times (the median time is kept). Returns {'runs': [per task and seed: task, seed, ms (wall), cpu_ms,
+    distance_m, closing_err_deg, width_m, approach, n_candidates, warnings], 'summary': per task and
+    overall: median_ms, median_cpu_ms, median/max distance_m, within_1cm fraction, median closing error}.
+    """
+    from studio.grasps import GraspSettings, GripperGeometry, propose_grasps
+    from studio.io import open_bundle
+    from studio.synth import generate
+
+    gripper = gripper or GripperGeometry.panda()
+    settings = settings or GraspSettings()
+    data_dir = Path(data_dir)
+    runs = []
+    for task in tasks:
+        for seed in seeds:
+            path = data_dir / f"{task}_{seed}"
+            if not (path / "ground_truth.json").exists():
+                generate(task, path, seed=int(seed), frames=frames)
+            bundle = open_bundle(path)
+            gt = bundle.ground_truth()
+            ob, hb, cf, cp = _demo_inputs(bundle, gt)
+            walls, cpus, res = [], [], None
+            for _ in range(max(1, repeats)):
+                t0, c0 = time.perf_counter(), time.process_time()
+                res = propose_grasps(bundle, ob, hb, cf, cp, gripper, settings)
+                walls.append(1000 * (time.perf_counter() - t0))
+                cpus.append(1000 * (time.process_time() - c0))
+            ref = valid_grasp_reference(gt, gripper.finger_width_m)
+            rec = {"task": task, "seed": int(seed), "ms": statistics.median(walls), "cpu_ms": statistics.median(cpus),
+                   "n_candidates": len(res.candidates), "warnings": list(res.warnings)}
+            if res.candidates:
+                best = res.candidates[0]
+                d, err = grasp_errors(best.T_world_grasp, ref)
+                rec.update(distance_m=d, closing_err_deg=err, width_m=best.width, approach=best.approach)
+            else:
+                rec.update(distance_m=None, closing_err_deg=None, width_m=None, approach=None)
+            runs.append(rec)
+            if verbose:
+                dtxt = "no grasp" if rec["distance_m"] is None else \
+                    f"{rec['distance_m'] * 1000:5.1f} mm, closing {rec['closing_err_deg']:4.1f} deg, " \
+                    f"width {rec['width_m'] * 100:.1f} cm, {rec['approach']}"
+                print(f"{task:10s} seed {seed:3d}: {rec['ms']:6.1f} ms (cpu {rec['cpu_ms']:6.1f}) {dtxt}"
+                      + (f"  [{'; '.join(res.warnings)}]" if res.warnings else ""), flush=True)
+    summary = {}
+    for name in list(tasks) + ["all"]:
+        rs = [r for r in runs if name == "all" or r["task"] == name]
+        if not rs:
+            continue
+        ds = [r["distance_m"] for r in rs if r["distance_m"] is not None]
+        es = [r["closing_err_deg"] for r in rs if r["closing_err_deg"] is not None]
+        summary[name] = {
+            "n": len(rs), "median_ms": statistics.median(r["ms"] for r in rs),
+            "median_cpu_ms": statistics.median(r["cpu_ms"] for r in rs),
+            "median_distance_m": statistics.median(ds) if ds else None, "max_distance_m": max(ds) if ds else None,
+            "within_1cm": sum(d <= 0.01 for d in ds) / len(rs), "median_closing_err_deg": statistics.median(es) if es else None,
+            "no_grasp": sum(r["distance_m"] is None for r in rs)}
+    if verbose:
+        for name, s in summary.items():
+            md = "-" if s["median_distance_m"] is None else f"{s['median_distance_m'] * 1000:.1f}"
+            mx = "-" if s["max_distance_m"] is None else f"{s['max_distance_m'] * 1000:.1f}"
+            me = "-" if s["median_closing_err_deg"] is None else f"{s['median_closing_err_deg']:.1f}"
+            print(f"{name:10s} n={s['n']:2d}  median {s['median_ms']:6.1f} ms (cpu {s['median_cpu_ms']:6.1f})  "
+                  f"distance median {md} mm, max {mx} mm, within 1 cm {s['within_1cm']:.0%}, "
+                  f"closing error median {me} deg, no grasp {s['no_grasp']}")
+    return {"runs": runs, "summary": summary}
+
+
+if __name__ == "__main__":   # pragma: no cover - manual use
+    import sys
+
+    args = [int(a) for a in sys.argv[2:]] or list(range(10))
+    bench_grasps(args, sys.argv[1] if len(sys.argv) > 1 else "out/grasp_bench")
