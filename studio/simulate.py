@@ -23,12 +23,12 @@ def demo_object(bundle, extraction, use_truth: bool = False) -> tuple[np.ndarray
     """
     gt = bundle.ground_truth() if use_truth else None
     if gt is not None:
-        obj = gt["scene"]["object"]
-        T0 = np.array(gt["T_world_object"][0])
-        place = np.array(gt["T_world_object"][-1])[:3, 3]
-        extra = {"box": obj} if gt["task"] == "box_open" else {}
-        size = list(obj["size"])
-        return T0, size, place, extra
+        from studio.sim.scene import scene_args_from_ground_truth
+        from studio.sim.verdict import demo_from_ground_truth
+
+        args = scene_args_from_ground_truth(gt)
+        place = np.asarray(demo_from_ground_truth(gt)["place_position"], float)
+        return args["T_world_object"], args["object_size"], place, args["extra"]
     from studio.perception.object3d import estimate_object, object_points
 
     def free_frames(order):

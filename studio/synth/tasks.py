@@ -72,7 +72,7 @@ def add_plush(sc: SceneSpec) -> None:
     toy = spec.worldbody.add_body(name="object", mocap=True)
     E = mujoco.mjtGeom.mjGEOM_ELLIPSOID
     nc = dict(contype=0, conaffinity=0, group=2)
-    bx, by, bz = 0.052 * s, 0.037 * s, 0.031 * s
+    bx, by, bz = 0.052 * s, 0.032 * s, 0.031 * s     # at most 7 cm wide: a Panda (8 cm) can close across it
     toy.add_geom(name="object_body", type=E, size=[bx, by, bz], pos=[0, 0, bz], material=mat, **nc)
     hr = 0.029 * s
     hx, hz = bx + 0.2 * hr, 2 * bz - 0.004
@@ -84,7 +84,7 @@ def add_plush(sc: SceneSpec) -> None:
                      pos=[hx + hr * 0.9, sy * 0.011 * s, hz + 0.006], material=dark, **nc)
         for sx in (-1, 1):
             toy.add_geom(name=f"object_leg{sx}{sy}", type=E, size=[0.014 * s, 0.012 * s, 0.010 * s],
-                         pos=[sx * 0.032 * s, sy * 0.03 * s, 0.009 * s], material=mat, **nc)
+                         pos=[sx * 0.032 * s, sy * 0.022 * s, 0.009 * s], material=mat, **nc)
     sc.object_bodies.append("object")
     sc.info["object"] = {"name": "green plush toy", "size": [2 * (bx + 2 * hr), 2 * by, hz + hr], "scale": s,
                          "grasp_height": 2 * bz}
