@@ -1,0 +1,130 @@
+"""The extraction pipeline end to end on a synthetic demonstration, its cache, edits and the CLI."""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+from app.cli import main  # noqa: E402
+from studio.errors import SettingsError  # noqa: E402
+from studio.evaluate import evaluate  # noqa: E402
+from studio.io import BundleWriter, open_bundle  # noqa: E402
+from studio.pipeline import StageCache, extract  # noqa: E402
+from studio.settings import PerceptionSettings, load_settings, parse_settings  # noqa: E402
+from studio.synth import generate  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def pick(tmp_path_factory) -> Path:
+    return generate("pick_place", tmp_path_factory.mktemp("pipe") / "pick", seed=21, frames=120)
+
+
+def test_extract_finds_the_contact_and_a_close_trajectory(pick: Path):
+    b = open_bundle(pick)
+    r = extract(b)
+    gt = b.ground_truth()
+    ev = evaluate(r.to_json(), gt)
+    assert ev["windows_found"] == 1 and ev["windows_missed"] == 0
+    assert max(abs(e) for e in ev["window_start_errors"] + ev["window_end_errors"]) <= 4
+    assert ev["trajectory_rms_m"] < 0.025
+    assert ev["hand_box_iou_median"] > 0.6 and ev["object_box_iou_median"] > 0.6
+    assert abs(r.table_height - gt["table_height"]) < 0.005
+    out = r.to_json()
+    assert set(out) >= {"contact_windows", "trajectory", "hand_boxes", "object_boxes", "tags", "warnings"}
+    assert len(out["trajectory"]["frames"]) == len(out["trajectory"]["world"]) > 60
+    json.dumps(out)   # plain JSON
+
+
+def test_extract_is_deterministic_and_cached(pick: Path):
+    cache = StageCache()
+    a = extract(open_bundle(pick), cache=cache).to_json()
+    b = extract(open_bundle(pick), cache=StageCache()).to_json()
+    for d in (a, b):
+        d.pop("timing")
+    assert a == b
+    # an edit of the contact windows re-uses the detector stages
+    cache.hits.clear()
+    cache.misses.clear()
+    r = extract(open_bundle(pick), annotations={"contact_windows": [[40, 90]]}, cache=cache)
+    assert "hands" in cache.hits and "objects" in cache.hits and not cache.misses
+    assert r.contact_windows == [[40, 90]] and r.detected_contact_windows == a["contact_windows"]
+    assert r.phase[39] == "approach" and r.phase[40] == "contact" and r.phase[91] == "withdraw"
+
+
+def test_hand_box_override_is_an_input(pick: Path):
+    b = open_bundle(pick)
+    box = [100.0, 100.0, 160.0, 150.0]
+    r = extract(b, annotations={"box_overrides": {"hand": {"30": box}}})
+    assert r.hand_boxes[30] == box
+    r2 = extract(b)
+    assert r2.hand_boxes[30] != box        # the detector's own output is untouched
+
+
+def test_cache_on_disk_survives_a_new_process(pick: Path, tmp_path: Path):
+    extract(open_bundle(pick), cache=StageCache(tmp_path))
+    c2 = StageCache(tmp_path)
+    extract(open_bundle(pick), cache=c2)
+    assert "hands" in c2.hits and "objects" in c2.hits
+    (next(tmp_path.glob("hands-*.pkl"))).write_bytes(b"garbage")     # a corrupt cache entry is recomputed
+    c3 = StageCache(tmp_path)
+    extract(open_bundle(pick), cache=c3)
+    assert "hands" in c3.misses
+
+
+def test_settings_validation(tmp_path: Path):
+    with pytest.raises(SettingsError, match="perception.contact.threshold"):
+        parse_settings({"perception": {"contact": {"threshold": 5}}})
+    with pytest.raises(SettingsError, match="bogus"):
+        parse_settings({"perception": {"bogus": 1}})
+    p = tmp_path / "s.json"
+    p.write_text("{oops")
+    with pytest.raises(SettingsError, match="not valid JSON"):
+        load_settings(p)
+    p.write_text(json.dumps({"perception": {"contact": {"median_window": 9}}}))
+    assert load_settings(p).perception.contact.median_window == 9
+    assert PerceptionSettings().contact.threshold == 0.3
+
+
+def test_no_hand_gives_warnings_not_a_crash(tmp_path: Path, pick: Path):
+    src = open_bundle(pick)
+    w = BundleWriter(tmp_path / "table", src.meta)
+    for _ in range(20):
+        w.add(src.color(0) * 0 + 120, src.depth_raw(0))
+    b = open_bundle(w.close())
+    r = extract(b)
+    assert r.contact_windows == [] and r.warnings
+    assert all(h is None for h in r.hand_boxes)
+
+
+def test_cli_extract_and_evaluate(pick: Path, tmp_path: Path, capsys):
+    out = tmp_path / "r.json"
+    assert main(["extract", str(pick), "--out", str(out)]) == 0
+    data = json.loads(out.read_text())
+    assert data["contact_windows"]
+    capsys.readouterr()
+    assert main(["evaluate", str(pick), "--result", str(out), "--json"]) == 0
+    metrics = json.loads(capsys.readouterr().out)
+    assert metrics["windows_found"] >= 1 and metrics["trajectory_rms_m"] < 0.05
+    bad = tmp_path / "bad.json"
+    bad.write_text(json.dumps({"perception": {"contact": {"threshold": -1}}}))
+    assert main(["extract", str(pick), "--settings", str(bad)]) == 2
+    assert "threshold" in capsys.readouterr().err
+
+
+def test_trajectory_smoothing_has_no_lag_at_window_ends():
+    from studio.perception.trajectory import smooth
+
+    t = np.linspace(0, 1, 40)
+    pts = np.stack([t, t ** 2, np.zeros_like(t)], axis=1)
+    out = smooth(pts, 7, 2)
+    assert np.abs(out - pts).max() < 1e-9            # a quadratic passes a 2nd-order filter unchanged
+    noisy = pts + np.random.default_rng(0).normal(0, 0.002, pts.shape)
+    out = smooth(noisy, 7, 2)
+    assert np.abs(out[-1] - pts[-1]).max() < 0.004   # the end is fitted, not lagged
+    assert np.abs(out - pts).std() < np.abs(noisy - pts).std()
