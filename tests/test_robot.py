@@ -292,6 +292,15 @@ def test_plan_sequence_of_a_demonstration(panda):
     np.testing.assert_allclose(T[:3, 3], [0.0, 0.05, H + 0.03], atol=0.002)
 
 
+def test_plan_sequence_turns_a_grasp_away_from_joint_limits(panda, table):
+    segs = demo_segments(panda, H, yaw0=2.6)  # the wrist would run into its limit (panda_joint7)
+    plain = plan_sequence(panda, segs, table, symmetric_gripper=False)
+    assert any(p["kind"] in ("joint_limit", "unreachable") for p in plain.problems)
+    plan = plan_sequence(panda, segs, table)
+    assert plan.ok, plan.problems
+    assert plan.flipped == [0, 1, 2, 3, 4, 5]  # the free motion to the pre-grasp and the whole skill
+
+
 def test_plan_sequence_reports_an_unreachable_follow(panda, table):
     segs = demo_segments(panda, H)
     segs[3].poses = segs[3].poses.copy()

@@ -44,10 +44,11 @@ def top_down(p: np.ndarray, yaw: float = 0.0) -> np.ndarray:
     return make_T(rot_z(yaw) @ TOP_DOWN, np.asarray(p, float))
 
 
-def demo_segments(model: RobotModel, table_height: float, n_follow: int = 200, duration_s: float = 10.0
-                  ) -> list[DemoSegment]:
+def demo_segments(model: RobotModel, table_height: float, n_follow: int = 200, duration_s: float = 10.0,
+                  yaw0: float = 0.0) -> list[DemoSegment]:
     """A pick-and-place like a demonstration: grasp at (0.0, 0.05), lift 15 cm, carry on an arc to
-    (0.2, -0.1), put down; pre-grasp and withdraw 10 cm above; home at both ends. World, m."""
+    (0.2, -0.1) turning the gripper by 0.3 rad, put down; pre-grasp and withdraw 10 cm above; home at
+    both ends. ``yaw0`` (rad): the grasp's yaw about world z. World, m."""
     h = table_height
     grasp = np.array([0.0, 0.05, h + 0.03])
     place = np.array([0.2, -0.1, h + 0.03])
@@ -56,9 +57,9 @@ def demo_segments(model: RobotModel, table_height: float, n_follow: int = 200, d
     pts = grasp[None] + (place - grasp)[None] * smooth[:, None]
     pts[:, 2] += 0.15 * np.sin(np.pi * smooth)
     pts[:, 1] += 0.05 * np.sin(np.pi * smooth)
-    yaw = 0.3 * smooth
+    yaw = yaw0 + 0.3 * smooth
     follow = np.stack([top_down(p, a) for p, a in zip(pts, yaw)])
-    approach = np.stack([top_down(grasp + [0, 0, 0.10 * (1 - k / 9)]) for k in range(10)])
+    approach = np.stack([top_down(grasp + [0, 0, 0.10 * (1 - k / 9)], yaw0) for k in range(10)])
     withdraw = np.stack([top_down(place + [0, 0, 0.10 * k / 9], yaw[-1]) for k in range(10)])
     home = fk_world(model, model.q_home)
     frames = list(range(30, 30 + n_follow))

@@ -22,15 +22,16 @@ from __future__ import annotations
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from types import SimpleNamespace
 
 import numpy as np
 
 from studio.robot.collision import CollisionChecker
-from studio.robot.ik import solve_path, solve_pose
+from studio.robot.ik import FLIP_Z, solve_path, solve_pose
 from studio.robot.models import RobotError, RobotModel
 from studio.robot.planning import DEFAULT_RESOLUTION, motion_step, plan_free
 from studio.robot.timing import Trajectory, time_parameterize_full
-from studio.robot.validity import check_path
+from studio.robot.validity import LIMIT_MARGIN_RAD, check_path
 
 DEFAULT_DWELL_S = 0.4
 
@@ -53,7 +54,8 @@ class SegmentPlan:
 @dataclass
 class RobotPlan:
     """The timed plan: ``t`` (L,) s at the step ``dt``, ``q`` (L, n) rad, ``gripper`` (L,) 0 open .. 1 closed;
-    ``segments``; ``problems`` (validity dicts with an extra ``segment`` index); ``timings_ms`` per stage."""
+    ``segments``; ``problems`` (validity dicts with an extra ``segment`` index); ``timings_ms`` per stage;
+    ``flipped``: segments planned turned by pi about the approach axis."""
 
     t: np.ndarray
     q: np.ndarray
@@ -61,6 +63,7 @@ class RobotPlan:
     segments: list[SegmentPlan]
     problems: list[dict]
     timings_ms: dict[str, float]
+    flipped: list[int] = field(default_factory=list)
 
     @property
     def ok(self) -> bool:
@@ -89,20 +92,73 @@ def _goal_configuration(model: RobotModel, checker: CollisionChecker, T: np.ndar
     return None, last
 
 
+def _copy(seg: object, **changes: object) -> SimpleNamespace:
+    d = {k: getattr(seg, k, None) for k in ("kind", "poses", "gripper", "speed", "times", "frames", "q_goal")}
+    d.update(changes)
+    return SimpleNamespace(**d)
+
+
+def _choose_flips(model: RobotModel, segments: list[SimpleNamespace], q_start: np.ndarray) -> list[int]:
+    """Turn every skill (the segments between free motions, and the free motion leading to it) by pi about
+    the gripper's approach axis when that reaches more waypoints or keeps the arm farther from its limits
+    (judged on at most 40 of its poses). Returns the indices of the flipped segments."""
+    groups: list[list[int]] = []
+    cur: list[int] = []
+    for i, sg in enumerate(segments):
+        if sg.kind == "free":
+            if cur:
+                groups.append(cur)
+            cur = [i] if sg.q_goal is None else []
+        else:
+            cur.append(i)
+    if cur:
+        groups.append(cur)
+    flipped: list[int] = []
+    for g in groups:
+        ik_idx = [i for i in g if segments[i].kind in ("approach", "retreat", "follow")]
+        if not ik_idx:
+            continue
+        poses = np.concatenate([np.asarray(segments[i].poses, float).reshape(-1, 4, 4) for i in ik_idx])
+        poses = poses[np.unique(np.linspace(0, len(poses) - 1, min(len(poses), 40)).round().astype(int))]
+
+        def score(P: np.ndarray) -> tuple[int, float]:
+            first = solve_pose(model, P[0], q_start)
+            ik = solve_path(model, P, first.q)
+            return int((~ik.reached).sum()), float(ik.limit_margin_rad.min())
+
+        s0 = score(poses)
+        if s0[0] == 0 and s0[1] >= LIMIT_MARGIN_RAD:
+            continue
+        s1 = score(poses @ FLIP_Z)
+        if (s1[0], -s1[1]) < (s0[0], -s0[1]):
+            for i in g:
+                segments[i].poses = np.asarray(segments[i].poses, float) @ FLIP_Z
+                flipped.append(i)
+    return flipped
+
+
 def plan_sequence(model: RobotModel, segments: Sequence[object], checker: CollisionChecker,
                   q_start: np.ndarray | None = None, scale: float = 1.0, dt: float = 0.01,
                   planner: str = "RRTConnect", timeout_s: float = 1.0,
-                  resolution: float = DEFAULT_RESOLUTION) -> RobotPlan:
+                  resolution: float = DEFAULT_RESOLUTION, symmetric_gripper: bool = True) -> RobotPlan:
     """Plan ``segments`` (see the module docstring) for ``model`` among the checker's obstacles.
 
     ``q_start`` (n,) rad defaults to ``model.q_home``; ``scale`` in (0, 1] scales every speed limit;
-    ``dt`` (s): the step of the returned trajectory. Planning never raises for an unreachable or blocked
+    ``dt`` (s): the step of the returned trajectory. ``symmetric_gripper`` (models with a gripper): a
+    skill whose IK misses waypoints or runs within 0.05 rad of a joint limit is retried turned by pi about
+    the approach axis (the same grasp for a parallel gripper), and the better one is kept
+    (``RobotPlan.flipped`` lists those segments). Planning never raises for an unreachable or blocked
     segment: it is marked not ok, reported in ``problems``, and the next segment starts where it should
     have ended.
     """
     if not 0 < scale <= 1:
         raise RobotError(f"the speed scaling must be in (0, 1], got {scale}")
-    tm: dict[str, float] = {"ik": 0.0, "free": 0.0, "timing": 0.0, "check": 0.0}
+    segments = [_copy(sg) for sg in segments]
+    t_flip = time.perf_counter()
+    flipped = _choose_flips(model, segments, np.asarray(model.q_home if q_start is None else q_start, float)) \
+        if symmetric_gripper and model.gripper.joints else []
+    t_flip = (time.perf_counter() - t_flip) * 1e3
+    tm: dict[str, float] = {"flip": t_flip, "ik": 0.0, "free": 0.0, "timing": 0.0, "check": 0.0}
     q_cur = np.asarray(model.q_home if q_start is None else q_start, float)
     plans: list[SegmentPlan] = []
     trajs: list[Trajectory | float] = []  # a Trajectory, or a dwell duration
@@ -247,7 +303,8 @@ def plan_sequence(model: RobotModel, segments: Sequence[object], checker: Collis
                              "waypoints", "fix": "raise the pre-grasp or move the waypoint away from the obstacle",
                              "segment": si})
     tm["check"] += (time.perf_counter() - t0) * 1e3
-    return RobotPlan(t=t_out, q=q_out, gripper=g_out, segments=plans, problems=problems, timings_ms=tm)
+    return RobotPlan(t=t_out, q=q_out, gripper=g_out, segments=plans, problems=problems, timings_ms=tm,
+                     flipped=flipped)
 
 
 def _first_collision(checker: CollisionChecker, qs: np.ndarray, step: float) -> int | None:

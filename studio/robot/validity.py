@@ -169,7 +169,8 @@ def check_path(model: RobotModel, T_world_ee: np.ndarray | None, q: np.ndarray, 
     for i, j in _runs(near, [model.arm_joints[w] for w in worst_joint]):
         jn = model.arm_joints[worst_joint[i]]
         add(i, j, "joint_limit", f"{span(i, j)}: {jn} within {max(margin[i:j + 1].min(), 0.0):.3f} rad of its limit",
-            "turn the grasp yaw (e.g. by 90 deg) or move T_world_robot so the arm works away from its limits")
+            "turn the grasp yaw by 180 deg (the same grasp for a parallel gripper) or by 90 deg, or move "
+            "T_world_robot so the arm works away from its limits")
     hit = np.array([c != "" for c in colliding])
     for i, j in _runs(hit, colliding):
         what = colliding[i]
