@@ -183,7 +183,10 @@ class IKSolver:
             # an intermediate target keeps each linearised step short (far targets otherwise throw the
             # arm into a distant, often worse, configuration)
             self.frame_task.T_world_frame = step_towards(T_cur, T_robot_ee, self.max_step_m, self.max_step_rad)
-            self.solver.solve(True)
+            try:
+                self.solver.solve(True)
+            except RuntimeError:  # an infeasible QP (hard self-collision constraint): keep the best iterate
+                break
             self.robot.update_kinematics()
             T_cur = np.array(self.robot.get_T_world_frame(ee))
             pe, re = pose_error(T_cur, T_robot_ee)
