@@ -309,3 +309,11 @@ def test_plan_sequence_reports_an_unreachable_follow(panda, table):
     assert not plan.ok
     un = [p for p in plan.problems if p["kind"] == "unreachable"]
     assert un and un[0]["segment"] == 3 and un[0]["index"] == 100 and un[0]["frame"] == 130
+
+
+def test_bench_planning_runs(capsys):
+    from studio.robot.bench import bench_planning
+
+    out = bench_planning(repeats=1, reach=False)
+    assert out["sequence_ms"]["ok"] and out["rrtconnect_wall_ms"]["solved"] == "5/5"
+    assert "sequence_ms" in capsys.readouterr().out

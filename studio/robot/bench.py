@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from studio.robot.collision import make_checker
-from studio.robot.ik import fk_world, solve_pose
+from studio.robot.ik import FLIP_Z, fk_world, solve_path, solve_pose
 from studio.robot.models import RobotModel, default_T_world_robot, load_robot
 from studio.robot.planning import plan_free
 from studio.robot.sequence import plan_sequence
@@ -76,97 +76,125 @@ def demo_segments(model: RobotModel, table_height: float, n_follow: int = 200, d
 
 def reachability(model: RobotModel, table_height: float, heights: tuple[float, ...] = (0.02, 0.10, 0.25),
                  yaws_deg: tuple[float, ...] = (0, 45, 90, 135), nx: int = 7, ny: int = 5) -> dict:
-    """Fraction of top-down grasps over the workspace grid the IK reaches (and without collision)."""
+    """Top-down grasps over the workspace grid: how many the IK reaches, reaches without collision
+    (self + table), and with joints more than 0.05 rad inside their limits; exact yaw, and with the
+    symmetric grasp (turned by pi) allowed."""
     chk = make_checker(model, [], table_height=table_height)
     base = model.T_world_robot[:3, 3]
-    total = reached = free = 0
+    out = {"poses": 0, "reached": 0, "collision_free": 0, "clear_of_limits": 0,
+           "symmetric_collision_free": 0, "symmetric_clear_of_limits": 0}
     dists = []
     for z in heights:
         for x in np.linspace(*WORKSPACE_X, nx):
             for y in np.linspace(*WORKSPACE_Y, ny):
                 dists.append(float(np.hypot(x - base[0], y - base[1])))
                 for yd in yaws_deg:
-                    r = solve_pose(model, top_down([x, y, table_height + z], np.deg2rad(yd)), restarts=12)
-                    total += 1
-                    reached += r.reached
-                    free += bool(r.reached and chk.is_valid(r.q))
-    return {"poses": total, "reached": reached, "reached_collision_free": free,
-            "distance_from_base_m": [round(min(dists), 3), round(max(dists), 3)]}
+                    T = top_down([x, y, table_height + z], np.deg2rad(yd))
+                    r = solve_pose(model, T, restarts=12)
+                    out["poses"] += 1
+                    out["reached"] += r.reached
+                    free = bool(r.reached and chk.is_valid(r.q))
+                    out["collision_free"] += free
+                    out["clear_of_limits"] += free and r.limit_margin_rad >= 0.05
+                    rf = solve_pose(model, T @ FLIP_Z, restarts=12)
+                    free_f = bool(rf.reached and chk.is_valid(rf.q))
+                    out["symmetric_collision_free"] += free or free_f
+                    out["symmetric_clear_of_limits"] += (free and r.limit_margin_rad >= 0.05) or \
+                        (free_f and rf.limit_margin_rad >= 0.05)
+    out["distance_from_base_m"] = [round(min(dists), 3), round(max(dists), 3)]
+    return out
 
 
-def bench_planning(robot: str = "panda", repeats: int = 5, verbose: bool = True) -> dict:
-    """Measure and print the planning figures (medians over ``repeats`` runs). Returns them as a dict."""
+def _timed(fn, *args, **kw) -> tuple[object, float, float]:
+    """``(result, wall s, CPU s)`` of one call (CPU time of the process: on a shared machine wall time is
+    inflated by other processes, CPU time much less)."""
+    w, c = time.perf_counter(), time.process_time()
+    r = fn(*args, **kw)
+    return r, time.perf_counter() - w, time.process_time() - c
+
+
+def bench_planning(robot: str = "panda", repeats: int = 5, verbose: bool = True, reach: bool = True) -> dict:
+    """Measure and print the planning figures (medians over ``repeats`` runs; wall and CPU time).
+
+    Returns them as a dict: ``ik_ms`` (one pose from home), ``ik_path_ms_per_waypoint``,
+    ``collision_check_us``, ``rrtconnect_wall_ms`` (around a 4 cm wall), ``sequence_ms`` (a 10 s
+    demonstration-like pick and place, target <= 250 ms), ``reachability`` (``reach``)."""
     h = 0.75
     model = load_robot(robot, T_world_robot=default_T_world_robot(h))
     rng = np.random.default_rng(0)
     out: dict = {"robot": model.name}
 
+    def med(xs: list[float], unit: float) -> float:
+        return round(unit * float(np.median(xs)), 3)
+
     # IK per pose: top-down targets over the workspace from the home configuration
     targets = [top_down([rng.uniform(*WORKSPACE_X), rng.uniform(*WORKSPACE_Y), h + rng.uniform(0.02, 0.25)],
                         rng.uniform(-np.pi / 2, np.pi / 2)) for _ in range(100)]
     solve_pose(model, targets[0])  # warm-up (solver construction)
-    ts, ok = [], 0
+    tw, tc, ok = [], [], 0
     for T in targets:
-        t0 = time.perf_counter()
-        r = solve_pose(model, T)
-        ts.append(time.perf_counter() - t0)
+        r, w, c = _timed(solve_pose, model, T)
+        tw.append(w)
+        tc.append(c)
         ok += r.reached
-    out["ik_ms_per_pose_median"] = 1e3 * float(np.median(ts))
-    out["ik_reached"] = f"{ok}/{len(targets)}"
+    out["ik_ms"] = {"wall": med(tw, 1e3), "cpu": med(tc, 1e3), "reached": f"{ok}/{len(targets)}"}
     # along a path (seeded by the previous waypoint)
     seg = demo_segments(model, h)[3]
-    from studio.robot.ik import solve_path
-    tp = []
+    tw, tc = [], []
     for _ in range(repeats):
-        t0 = time.perf_counter()
-        solve_path(model, seg.poses, model.q_home)
-        tp.append((time.perf_counter() - t0) / len(seg.poses))
-    out["ik_ms_per_path_waypoint_median"] = 1e3 * float(np.median(tp))
+        _, w, c = _timed(solve_path, model, seg.poses, model.q_home)
+        tw.append(w / len(seg.poses))
+        tc.append(c / len(seg.poses))
+    out["ik_path_ms_per_waypoint"] = {"wall": med(tw, 1e3), "cpu": med(tc, 1e3)}
 
-    # one collision check (self + table + a box)
+    # one collision check (self + table + a wall)
     box = {"center": [0.05, 0.0, h + 0.15], "size": [0.04, 0.6, 0.3], "name": "wall"}
     chk = make_checker(model, [box], table_height=h)
     qs = [solve_pose(model, T).q for T in targets[:20]]
-    tc = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
+
+    def checks() -> None:
         for _ in range(50):
             for q in qs:
                 chk.is_valid(q)
-        tc.append((time.perf_counter() - t0) / (50 * len(qs)))
-    out["collision_check_us_median"] = 1e6 * float(np.median(tc))
-    out["collision_pairs"] = chk.n_pairs
 
-    # RRTConnect around a wall
+    tw, tc = [], []
+    for _ in range(repeats):
+        _, w, c = _timed(checks)
+        tw.append(w / (50 * len(qs)))
+        tc.append(c / (50 * len(qs)))
+    out["collision_check_us"] = {"wall": med(tw, 1e6), "cpu": med(tc, 1e6), "pairs": chk.n_pairs}
+
+    # RRTConnect around the wall
     qa = solve_pose(model, top_down([-0.15, 0.0, h + 0.05])).q
     qb = solve_pose(model, top_down([0.25, 0.0, h + 0.05]), qa).q
-    tr, oks = [], 0
+    tw, tc, oks = [], [], 0
     for k in range(max(repeats, 5)):
-        r = plan_free(model, qa, qb, checker=chk, planner="RRTConnect", timeout_s=2.0, seed=k)
-        tr.append(r.planning_ms)
+        r, w, c = _timed(plan_free, model, qa, qb, checker=chk, planner="RRTConnect", timeout_s=2.0, seed=k)
+        tw.append(w)
+        tc.append(c)
         oks += r.ok
-    out["rrtconnect_wall_ms_median"] = float(np.median(tr))
-    out["rrtconnect_wall_solved"] = f"{oks}/{len(tr)}"
+    out["rrtconnect_wall_ms"] = {"wall": med(tw, 1e3), "cpu": med(tc, 1e3), "solved": f"{oks}/{len(tw)}"}
 
-    # the whole demonstration-like sequence
+    # the whole demonstration-like sequence (checker construction included)
     obstacle = {"center": [-0.2, 0.15, h + 0.05], "size": [0.1, 0.1, 0.1], "name": "box"}
-    tsq, last = [], None
-    for _ in range(repeats):
-        segs = demo_segments(model, h)
-        t0 = time.perf_counter()
-        chk2 = make_checker(model, [obstacle], table_height=h)
-        last = plan_sequence(model, segs, chk2)
-        tsq.append(time.perf_counter() - t0)
-    out["sequence_ms_median"] = 1e3 * float(np.median(tsq))
-    out["sequence_ok"] = bool(last.ok)
-    out["sequence_duration_s"] = round(last.duration, 2)
-    out["sequence_stage_ms"] = {k: round(v, 1) for k, v in last.timings_ms.items()}
-    out["sequence_problems"] = last.problems[:5]
 
-    out["reachability"] = reachability(model, h)
+    def sequence() -> object:
+        return plan_sequence(model, demo_segments(model, h), make_checker(model, [obstacle], table_height=h))
+
+    tw, tc, last = [], [], None
+    for _ in range(repeats):
+        last, w, c = _timed(sequence)
+        tw.append(w)
+        tc.append(c)
+    out["sequence_ms"] = {"wall": med(tw, 1e3), "cpu": med(tc, 1e3), "ok": bool(last.ok),
+                          "duration_s": round(last.duration, 2),
+                          "stages_ms": {k: round(v, 1) for k, v in last.timings_ms.items()},
+                          "problems": last.problems[:3]}
+    if reach:
+        out["reachability"] = reachability(model, h)
     if verbose:
         for k, v in out.items():
-            print(f"{k:34s} {v:.3f}" if isinstance(v, float) else f"{k:34s} {v}")
+            print(f"{k:26s} {v}")
     return out
 
 
