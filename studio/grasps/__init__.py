@@ -25,11 +25,12 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
 from studio.errors import StudioError
-from studio.grasps.candidates import GraspCandidate, GripperGeometry, SamplerConfig, estimate_normals, sample_candidates
+from studio.grasps.candidates import (DepthView, GraspCandidate, GripperGeometry, SamplerConfig, estimate_normals,
+                                      sample_candidates)
 from studio.grasps.cloud import crop_frames, fusion_frames, to_pixels, voxel_downsample
 from studio.grasps.segment import ClusterInfo, Plane, find_table, segment_object
 from studio.perception.geometry import TablePlane, depth_to_points
-from studio.transforms import apply, rotation_angle
+from studio.transforms import apply, invert, rotation_angle
 
 __all__ = ["GraspCandidate", "GraspError", "GraspResult", "GraspSettings", "GripperGeometry", "ClusterInfo",
            "propose_grasps", "propose_from_cloud", "snap"]
@@ -154,11 +155,14 @@ def _reason_warnings(stats: dict[str, int], gripper: GripperGeometry, cluster: C
     ev = max(1, stats.get("evaluated", 0))
     wide, coll, low = stats.get("too_wide", 0), stats.get("collides_with_points", 0), stats.get("below_table", 0)
     open_cm = gripper.max_opening_m * 100
-    narrow = float(np.sort(cluster.extents)[1]) if cluster is not None else float("nan")
-    if wide >= max(coll, low) and wide > 0.3 * ev or stats.get("min_width_mm", -1) > 1000 * gripper.max_opening_m:
-        return [f"the object is wider than the gripper opens: {narrow * 100:.1f} cm across its narrow side, the "
+    narrow = float(np.min(cluster.extents)) if cluster is not None else float("nan")
+    if (wide >= max(coll, low) and wide > 0.3 * ev) or narrow > gripper.max_opening_m:
+        return [f"the object is wider than the gripper opens: {narrow * 100:.1f} cm across its narrowest side, the "
                 f"gripper opens {open_cm:.1f} cm; use a gripper with a larger opening, or grasp a handle or edge "
                 "(draw the object box around that part)"]
+    if stats.get("finger_in_unseen_space", 0) > max(coll, low):
+        return ["every grasp would put a finger behind the object, where the camera saw nothing: only one side "
+                "is seen; film the object from where the robot will grasp it, or give the grasp by hand"]
     if low >= coll:
         return ["every grasp would put the fingers below the table top: the object is too flat for this gripper; "
                 "use a gripper with shorter fingers or a suction tool"]
@@ -168,11 +172,14 @@ def _reason_warnings(stats: dict[str, int], gripper: GripperGeometry, cluster: C
 
 def propose_from_cloud(points_world: np.ndarray, pixels: np.ndarray, box, camera_position: np.ndarray,
                        table: TablePlane | None, contact_point_world: np.ndarray | None, gripper: GripperGeometry,
-                       settings: GraspSettings, top: int = 10) -> GraspResult:
+                       settings: GraspSettings, top: int = 10, K: np.ndarray | None = None,
+                       T_world_camera: np.ndarray | None = None) -> GraspResult:
     """Grasps from an already cropped cloud (``points_world`` (N, 3) with their ``pixels`` (N, 2)).
 
     The cloud is voxelised, segmented (table and walls out, the object's cluster kept) and sampled.
     ``camera_position``: world (3,). ``table``: the support plane, or None to find it in the crop.
+    With the camera's ``K`` and ``T_world_camera``, grasps with a finger in space the camera did not see
+    (behind the object) are rejected.
     """
     t0 = time.perf_counter()
     timing: dict[str, float] = {}
@@ -212,8 +219,11 @@ def propose_from_cloud(points_world: np.ndarray, pixels: np.ndarray, box, camera
         lo, hi = cl.points.min(axis=0) - reach, cl.points.max(axis=0) + reach
         obs = obs[np.all((obs >= lo) & (obs <= hi), axis=1)]
     cp = None if contact_point_world is None else np.asarray(contact_point_world, float).reshape(3)
+    view = None
+    if K is not None and T_world_camera is not None:
+        view = DepthView.from_points(pts, pix, K, invert(np.asarray(T_world_camera, float)))
     cands, stats = sample_candidates(cl.points, normals, obs, table, np.asarray(camera_position, float), cp,
-                                     gripper, _sampler_config(settings))
+                                     gripper, _sampler_config(settings), view=view)
     timing["candidates"] = time.perf_counter() - t2
     if not cands:
         warnings.extend(_reason_warnings(stats, gripper, cl))
@@ -295,7 +305,8 @@ def propose_grasps(bundle, object_boxes: Sequence[Sequence[float] | None], hand_
     t_table = time.perf_counter() - t1
     box = object_boxes[frames[-1]]
     cam = meta.T_world_camera[:3, 3]
-    res = propose_from_cloud(crop.points, crop.pixels, box, cam, table, cp, gripper, settings, top)
+    res = propose_from_cloud(crop.points, crop.pixels, box, cam, table, cp, gripper, settings, top, meta.K,
+                             meta.T_world_camera)
     res.warnings = warnings + res.warnings
     res.frames = frames
     res.timing = {"crop": t_crop, "table": t_table, **res.timing, "total": time.perf_counter() - t0}

@@ -216,7 +216,7 @@ class _Eval:
 #: weight of a surface normal's component along the approach axis in the antipodal test (1 = plain 3D angle)
 APPROACH_NORMAL_WEIGHT = 0.5
 
-REASONS = {1: "too_few_points", 2: "too_wide", 3: "collides_with_points", 4: "below_table"}
+REASONS = {1: "too_few_points", 2: "too_wide", 3: "collides_with_points", 4: "below_table", 5: "finger_in_unseen_space"}
 
 
 def _local(points: np.ndarray, centres: np.ndarray, R: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -424,6 +424,58 @@ def _quality(pr: _Pairs, v: np.ndarray, w: np.ndarray, reg: np.ndarray, vmin: np
     return antipodal, centring
 
 
+@dataclass
+class DepthView:
+    """What the camera saw around the object: the nearest depth (m, camera z) per pixel of a window.
+
+    ``zmap`` (h, w) with ``inf`` where there was no reading; ``origin`` (u0, v0) its top-left pixel;
+    ``K`` (3, 3) and ``T_camera_world`` (4, 4) project world points into it.
+    """
+
+    zmap: np.ndarray
+    origin: tuple[int, int]
+    K: np.ndarray
+    T_camera_world: np.ndarray
+
+    @classmethod
+    def from_points(cls, points_world: np.ndarray, pixels: np.ndarray, K: np.ndarray,
+                    T_camera_world: np.ndarray) -> "DepthView":
+        """From fused crop points (N, 3, world) and their pixels (N, 2)."""
+        uv = np.floor(pixels).astype(int)
+        u0, v0 = uv.min(axis=0) if len(uv) else (0, 0)
+        u1, v1 = uv.max(axis=0) + 1 if len(uv) else (1, 1)
+        z = points_world @ T_camera_world[2, :3] + T_camera_world[2, 3]
+        zmap = np.full((v1 - v0, u1 - u0), np.inf)
+        np.minimum.at(zmap, (uv[:, 1] - v0, uv[:, 0] - u0), z)
+        return cls(zmap, (int(u0), int(v0)), np.asarray(K, float), np.asarray(T_camera_world, float))
+
+    def hidden(self, points_world: np.ndarray, tol: float) -> np.ndarray:
+        """(N,) True for world points more than ``tol`` (m) behind the seen surface (in unseen space)."""
+        pc = points_world @ self.T_camera_world[:3, :3].T + self.T_camera_world[:3, 3]
+        out = np.zeros(len(pc), bool)
+        front = pc[:, 2] > 1e-6
+        u = np.floor(self.K[0, 0] * pc[front, 0] / pc[front, 2] + self.K[0, 2]).astype(int) - self.origin[0]
+        v = np.floor(self.K[1, 1] * pc[front, 1] / pc[front, 2] + self.K[1, 2]).astype(int) - self.origin[1]
+        h, w = self.zmap.shape
+        inside = (u >= 0) & (u < w) & (v >= 0) & (v < h)
+        idx = np.flatnonzero(front)[inside]
+        out[idx] = pc[idx, 2] > self.zmap[v[inside], u[inside]] + tol
+        return out
+
+
+def hidden_fingers(centres: np.ndarray, R: np.ndarray, view: DepthView, g: GripperGeometry,
+                   tol: float = 0.015) -> np.ndarray:
+    """(C,) True where a finger of the grasp would be in space the camera did not see: behind the seen
+    surface by more than ``tol`` (the object's hidden back, or the inside of a solid, where no point can
+    collide). Each finger is probed on its centre line at the tip, the middle and the root; two hidden
+    probes reject the grasp."""
+    w_lo, w_hi = -(g.finger_depth_m - g.tip_offset_m), g.tip_offset_m
+    vf = g.max_opening_m / 2 + g.finger_thickness_m / 2
+    probes = np.array([[0.0, sv, w] for sv in (-vf, vf) for w in (w_hi - 0.005, 0.5 * (w_lo + w_hi), w_lo + 0.005)])
+    q = centres[:, None, :] + np.einsum("cij,pj->cpi", R, probes)            # (C, P, 3)
+    return view.hidden(q.reshape(-1, 3), tol).reshape(len(centres), -1).sum(axis=1) >= 2
+
+
 def contact_part(centres: np.ndarray, approach: np.ndarray, contact_point: np.ndarray, sigma: float,
                  depth_weight: float) -> np.ndarray:
     """Closeness (C,) in [0, 1] of grasp centres (C, 3) to the demonstrated contact point (3,), world m.
@@ -442,15 +494,17 @@ def contact_part(centres: np.ndarray, approach: np.ndarray, contact_point: np.nd
 
 def sample_candidates(points: np.ndarray, normals: np.ndarray, obstacles: np.ndarray, table: TablePlane | None,
                       camera_position: np.ndarray, contact_point: np.ndarray | None, g: GripperGeometry,
-                      cfg: SamplerConfig, chunk: int = 256) -> tuple[list[GraspCandidate], dict[str, int]]:
+                      cfg: SamplerConfig, chunk: int = 256, view: DepthView | None = None
+                      ) -> tuple[list[GraspCandidate], dict[str, int]]:
     """Grasp candidates on the cluster ``points`` (N, 3) with ``normals`` (N, 3), ranked best first.
 
     Seeds are cluster points (a ``contact_fraction`` of them within ``contact_radius_m`` of
     ``contact_point`` when given). For each seed, ``approaches_per_sample`` approach directions (the preferred
     one always) give a closing axis along the seed's normal made perpendicular to the approach (an
     antipodal guess); a normal nearly along the approach uses the cluster's thinnest horizontal direction
-    instead, with the seed as the centre. Returns (candidates after non-maximum suppression, counts of
-    the rejection reasons).
+    instead, with the seed as the centre. With ``view`` (what the camera saw), grasps with a finger in
+    unseen space are rejected. Returns (candidates after non-maximum suppression, counts of the
+    rejection reasons).
     """
     rng = np.random.default_rng(cfg.seed)
     n = len(points)
@@ -516,6 +570,7 @@ def sample_candidates(points: np.ndarray, normals: np.ndarray, obstacles: np.nda
                                      cfg.palm_voxel_m)
     ev = _evaluate_chunked(C_all, R_all, lo_all, hi_all, coarse, coarse_n, obstacles, table, g, cfg, chunk,
                            palm_cloud)
+    _reject_hidden(ev, R_all, view, g)
     counts = {name: int(np.count_nonzero(ev.reason == code)) for code, name in REASONS.items()}
     counts["valid"] = int(ev.valid.sum())
     counts["evaluated"] = int(len(ev.valid))
@@ -551,6 +606,7 @@ def sample_candidates(points: np.ndarray, normals: np.ndarray, obstacles: np.nda
     ev = _evaluate_chunked(np.tile(C_all[idx], (reps, 1)), R_sel, np.tile(lo_all[idx], reps),
                            np.tile(hi_all[idx], reps), points, normals, obstacles, table, g, cfg, chunk, palm_cloud)
     a_sel = np.tile(a_all[idx], reps)
+    _reject_hidden(ev, R_sel, view, g)
     # narrowness: each turned variant against the narrowest valid one of its group (a stable parallel-jaw
     # grasp closes where the object is locally narrowest: across a bar, square to a box's faces)
     wgrid = np.where(ev.valid, ev.width, np.inf).reshape(reps, -1)
@@ -578,6 +634,15 @@ def sample_candidates(points: np.ndarray, normals: np.ndarray, obstacles: np.nda
         p = {k: float(v[j]) for k, v in parts.items()}
         out.append(GraspCandidate(make_T(R_sel[j], centres[j]), float(width[j]), float(score[j]), p, labels[a_sel[j]]))
     return out, counts
+
+
+def _reject_hidden(ev: _Eval, R: np.ndarray, view: DepthView | None, g: GripperGeometry) -> None:
+    """Mark valid grasps with a finger in unseen space (:func:`hidden_fingers`) as invalid."""
+    ok = np.flatnonzero(ev.valid)
+    if view is not None and len(ok):
+        bad = ok[hidden_fingers(ev.centres[ok], R[ok], view, g)]
+        ev.valid[bad] = False
+        ev.reason[bad] = 5
 
 
 def _evaluate_chunked(C_all, R_all, lo_all, hi_all, points, normals, obstacles, table, g, cfg, chunk,

@@ -49,6 +49,13 @@ def boxes_overlap(a: Box | None, b: Box | None) -> bool:
     return min(a[2], b[2]) > max(a[0], b[0]) and min(a[3], b[3]) > max(a[1], b[1])
 
 
+def box_area(box: Box | None) -> float:
+    """Area of a pixel box (0 when missing)."""
+    if box is None:
+        return 0.0
+    return float(max(0.0, box[2] - box[0]) * max(0.0, box[3] - box[1]))
+
+
 def box_overlap_fraction(obj: Box | None, other: Box | None) -> float:
     """Fraction of the area of ``obj`` covered by ``other`` (0 when either is missing)."""
     if obj is None or other is None:
@@ -85,9 +92,10 @@ def fusion_frames(object_boxes: Sequence[Box | None], hand_boxes: Sequence[Box |
                   n: int, max_overlap: float = 0.0) -> tuple[list[int], list[str]]:
     """Frames to fuse before contact: the object box present and the hand's box not overlapping it.
 
-    The earliest ``n`` such frames are taken: the object is at rest until it is touched, so any frame
-    before contact shows it where it is grasped, and the earliest are the least likely to have the hand
-    or a tool (tongs) next to it. When every earlier frame has the hand
+    The object is at rest until it is touched, so any frame before contact shows it where it is grasped.
+    Of those, the frames in which the object box is largest (within 3% of the largest: the object is the
+    least hidden, e.g. by a tool the hand holds) are taken, the earliest ``n`` of them (the hand and a tool
+    are farthest then). When every earlier frame has the hand
     over the object, the frame with the least overlap is used and a warning says so. ``max_overlap`` is the
     largest fraction of the object box the hand box may cover. Returns (frames ascending, warnings).
     """
@@ -99,7 +107,9 @@ def fusion_frames(object_boxes: Sequence[Box | None], hand_boxes: Sequence[Box |
     clear = [f for f in cand if (f < contact_frame or len(cand) == 1)
              and box_overlap_fraction(object_boxes[f], hand_boxes[f] if f < len(hand_boxes) else None) <= max_overlap]
     if clear:
-        return sorted(clear[:n]), warnings
+        area = {f: box_area(object_boxes[f]) for f in clear}
+        big = max(area.values())
+        return sorted([f for f in clear if area[f] >= 0.97 * big][:n]), warnings
     best = min(cand, key=lambda f: box_overlap_fraction(object_boxes[f], hand_boxes[f] if f < len(hand_boxes) else None))
     frac = box_overlap_fraction(object_boxes[best], hand_boxes[best] if best < len(hand_boxes) else None)
     warnings.append(f"the hand's box overlaps the object's box in every frame before contact; using frame {best} "

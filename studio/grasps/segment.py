@@ -152,10 +152,11 @@ def remove_planes(points: np.ndarray, viewpoint: np.ndarray, table: TablePlane |
 
     - the table (given, or found in the crop by :func:`find_table`): points less than ``table_threshold``
       above it (or below it) go;
-    - vertical planes (up to two): a plane holding more than ``wall_max_fraction`` of the remaining points
-      is kept (it is most likely the object itself, e.g. a box side); a smaller one goes only if it is
-      behind the rest as seen from ``viewpoint`` (the camera, world m) by more than ``behind_m`` (a wall),
-      since a side of the object is as near as the rest of it.
+    - vertical planes (up to two): a plane holding more than ``wall_max_fraction`` of the crop's points
+      is kept (it is most likely the object itself, e.g. a box side) unless it is far (3 ``behind_m``)
+      behind everything else; a smaller one goes when it is behind the rest as seen from ``viewpoint`` (the
+      camera, world m) by more than ``behind_m`` (a wall), since a side of the object is as near as the
+      rest of it.
     """
     n = len(points)
     keep = np.ones(n, bool)
@@ -181,18 +182,21 @@ def remove_planes(points: np.ndarray, viewpoint: np.ndarray, table: TablePlane |
         nv, dv, mask = fit
         if mask.sum() < min_plane_points:
             break
-        frac = float(mask.mean())
+        frac = float(mask.sum()) / n
         inl, rest = points[idx[mask]], points[idx[~mask]]
+        if len(rest) < min_plane_points:
+            planes.append(Plane("vertical", nv, dv, frac, False, "nothing else above the table: kept as the object"))
+            break
         dist_in = float(np.median(np.linalg.norm(inl - viewpoint, axis=1)))
-        dist_rest = float(np.median(np.linalg.norm(rest - viewpoint, axis=1))) if len(rest) else dist_in
-        if frac > wall_max_fraction:
+        dist_rest = float(np.median(np.linalg.norm(rest - viewpoint, axis=1)))
+        behind = dist_in - dist_rest
+        if frac > wall_max_fraction and behind <= 3 * behind_m:
             planes.append(Plane("vertical", nv, dv, frac, False,
                                 f"covers {frac:.0%} of the crop: kept as part of the object"))
             break
-        if dist_in > dist_rest + behind_m:
+        if behind > behind_m:
             keep[idx[mask]] = False
-            planes.append(Plane("vertical", nv, dv, frac, True,
-                                f"a wall {dist_in - dist_rest:.2f} m behind the object"))
+            planes.append(Plane("vertical", nv, dv, frac, True, f"a wall {behind:.2f} m behind the object"))
         else:
             planes.append(Plane("vertical", nv, dv, frac, False, "as near as the object: kept as part of it"))
             break
@@ -230,11 +234,15 @@ def principal_axes(points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarr
     return c, axes, proj.max(axis=0) - proj.min(axis=0)
 
 
-def pick_cluster(labels: np.ndarray, k: int, pixels: np.ndarray, box, min_points: int) -> int | None:
-    """The object's cluster: the largest one near the box centre.
+def pick_cluster(labels: np.ndarray, k: int, pixels: np.ndarray, box, min_points: int,
+                 heights: np.ndarray | None = None, support_m: float = 0.03) -> int | None:
+    """The object's cluster: the largest one near the box centre, standing on the table.
 
     Each cluster with at least ``min_points`` points scores (points inside ``box``) x exp(-2 r^2), r the
-    distance of its mean pixel from the box centre in half-diagonals. None when no cluster qualifies.
+    distance of its mean pixel from the box centre in half-diagonals; with ``heights`` (N,) of the points
+    above the table, a cluster whose bottom (5th percentile) is more than ``support_m`` above the table
+    (a hand or a tool hovering in front of the object) scores exp(-((bottom - support_m) / support_m)^2)
+    times less. None when no cluster qualifies.
     """
     x0, y0, x1, y1 = (float(v) for v in box)
     cx, cy = (x0 + x1) / 2, (y0 + y1) / 2
@@ -249,6 +257,10 @@ def pick_cluster(labels: np.ndarray, k: int, pixels: np.ndarray, box, min_points
         inside = np.count_nonzero((uv[:, 0] >= x0) & (uv[:, 0] < x1) & (uv[:, 1] >= y0) & (uv[:, 1] < y1))
         r = np.hypot(np.nanmean(uv[:, 0]) - cx, np.nanmean(uv[:, 1]) - cy) / half
         score = inside * float(np.exp(-2.0 * r * r))
+        if heights is not None:
+            bottom = float(np.percentile(heights[m], 5))
+            if bottom > support_m:
+                score *= float(np.exp(-((bottom - support_m) / support_m) ** 2))
         if score > best_score:
             best, best_score = lab, score
     return best
@@ -272,7 +284,8 @@ def segment_object(points: np.ndarray, pixels: np.ndarray, box, viewpoint: np.nd
             "the box may be on empty table or the object too flat to see; redraw the box around the object")
         return Segmentation(None, points[rest], planes, warnings, 0, table)
     labels, k = euclidean_clusters(points[rest], cluster_tolerance)
-    lab = pick_cluster(labels, k, pixels[rest], box, min_points)
+    heights = points[rest] @ table.normal + table.d if table is not None else None
+    lab = pick_cluster(labels, k, pixels[rest], box, min_points, heights)
     if lab is None:
         warnings.append(f"no cluster of at least {min_points} points near the object box's centre: the object "
                         "is too small or its depth is missing; redraw the box or lower the voxel size")
