@@ -27,7 +27,7 @@ from types import SimpleNamespace
 import numpy as np
 
 from studio.robot.collision import CollisionChecker
-from studio.robot.ik import FLIP_Z, solve_path, solve_pose
+from studio.robot.ik import FLIP_Z, _exp_R, _log_R, solve_path, solve_pose
 from studio.robot.models import RobotError, RobotModel
 from studio.robot.planning import DEFAULT_RESOLUTION, motion_step, plan_free
 from studio.robot.timing import Trajectory, time_parameterize_full
@@ -92,6 +92,30 @@ def _goal_configuration(model: RobotModel, checker: CollisionChecker, T: np.ndar
     return None, last
 
 
+def densify_poses(poses: np.ndarray, max_step_m: float = 0.01, max_step_rad: float = 0.05
+                  ) -> tuple[np.ndarray, np.ndarray]:
+    """Poses (K', 4, 4) with straight-line poses inserted between consecutive ``poses`` (K, 4, 4) so that
+    no step exceeds ``max_step_m`` (m) / ``max_step_rad`` (rad), and for each the index of the input pose
+    at or before it (K',). Every input pose is kept."""
+    P = np.asarray(poses, float).reshape(-1, 4, 4)
+    out, src = [P[0]], [0]
+    for i in range(len(P) - 1):
+        a, b = P[i], P[i + 1]
+        w = _log_R(a[:3, :3].T @ b[:3, :3])
+        d = float(np.linalg.norm(b[:3, 3] - a[:3, 3]))
+        n = max(1, int(np.ceil(max(d / max_step_m, float(np.linalg.norm(w)) / max_step_rad) - 1e-9)))
+        for k in range(1, n):
+            f = k / n
+            T = np.eye(4)
+            T[:3, :3] = a[:3, :3] @ _exp_R(f * w)
+            T[:3, 3] = a[:3, 3] + f * (b[:3, 3] - a[:3, 3])
+            out.append(T)
+            src.append(i)
+        out.append(b)
+        src.append(i + 1)
+    return np.stack(out), np.array(src)
+
+
 def _copy(seg: object, **changes: object) -> SimpleNamespace:
     d = {k: getattr(seg, k, None) for k in ("kind", "poses", "gripper", "speed", "times", "frames", "q_goal")}
     d.update(changes)
@@ -140,11 +164,14 @@ def _choose_flips(model: RobotModel, segments: list[SimpleNamespace], q_start: n
 def plan_sequence(model: RobotModel, segments: Sequence[object], checker: CollisionChecker,
                   q_start: np.ndarray | None = None, scale: float = 1.0, dt: float = 0.01,
                   planner: str = "RRTConnect", timeout_s: float = 1.0,
-                  resolution: float = DEFAULT_RESOLUTION, symmetric_gripper: bool = True) -> RobotPlan:
+                  resolution: float = DEFAULT_RESOLUTION, symmetric_gripper: bool = True,
+                  max_step_m: float = 0.01, max_step_rad: float = 0.05) -> RobotPlan:
     """Plan ``segments`` (see the module docstring) for ``model`` among the checker's obstacles.
 
     ``q_start`` (n,) rad defaults to ``model.q_home``; ``scale`` in (0, 1] scales every speed limit;
-    ``dt`` (s): the step of the returned trajectory. ``symmetric_gripper`` (models with a gripper): a
+    ``dt`` (s): the step of the returned trajectory. Consecutive poses of IK segments further apart than
+    ``max_step_m`` / ``max_step_rad`` are joined by straight lines (linear position, geodesic rotation)
+    before the IK. ``symmetric_gripper`` (models with a gripper): a
     skill whose IK misses waypoints or runs within 0.05 rad of a joint limit is retried turned by pi about
     the approach axis (the same grasp for a parallel gripper), and the better one is kept
     (``RobotPlan.flipped`` lists those segments). Planning never raises for an unreachable or blocked
@@ -165,6 +192,8 @@ def plan_sequence(model: RobotModel, segments: Sequence[object], checker: Collis
     grips: list[np.ndarray] = []
     problems: list[dict] = []
     targets: list[np.ndarray | None] = []
+    srcs: dict[int, np.ndarray] = {}  # plan index -> input pose of each densified waypoint
+    given_frames: dict[int, list[int]] = {}
     t_now = 0.0
     for si, seg in enumerate(segments):
         kind = str(getattr(seg, "kind"))
@@ -180,7 +209,10 @@ def plan_sequence(model: RobotModel, segments: Sequence[object], checker: Collis
             dur = float(seg_times[-1]) if seg_times is not None and len(seg_times) else DEFAULT_DWELL_S
             path = q_cur[None]
             trajs.append(max(dur, 0.0))
-            grips.append(grip if len(grip) else np.zeros(1))
+            # the gripper moves from where the previous segment left it to the dwell's value
+            g_end = float(grip[-1]) if len(grip) else 0.0
+            g_start = float(grips[-1][-1]) if grips else g_end
+            grips.append(np.array([g_start, g_end]))
             targets.append(None)
             plans.append(SegmentPlan(kind, path, t_now, t_now + dur, np.array([t_now]), True, "dwell", frames[:1]))
             t_now += dur
@@ -221,14 +253,20 @@ def plan_sequence(model: RobotModel, segments: Sequence[object], checker: Collis
             seg_frames = [frames[-1]] * len(path)
             g = np.full(len(path), grip[-1] if len(grip) else 0.0)
         else:
-            ik = solve_path(model, poses, q_cur)
+            # straight lines between the given poses (a 2-pose approach descends straight onto the object)
+            dposes, src = densify_poses(poses, max_step_m, max_step_rad)
+            ik = solve_path(model, dposes, q_cur)
             tm["ik"] += (time.perf_counter() - t0) * 1e3
             path = ik.q
             ok = ik.ok
-            msg = f"{kind}: {int(ik.reached.sum())}/{len(poses)} waypoints reached"
-            targets.append(poses)
-            seg_frames = frames
-            g = grip if len(grip) == len(path) else np.full(len(path), grip[-1] if len(grip) else 0.0)
+            given = np.r_[0, np.flatnonzero(np.diff(src)) + 1]  # where the input poses are
+            msg = f"{kind}: {int(ik.reached[given].sum())}/{len(poses)} waypoints reached"
+            targets.append(dposes)
+            srcs[len(plans)] = src
+            given_frames[len(plans)] = frames
+            seg_frames = [frames[i] if i < len(frames) else -1 for i in src]
+            g0 = grip if len(grip) == len(poses) else np.full(len(poses), grip[-1] if len(grip) else 0.0)
+            g = g0[src]
             # IK path starts at the previous configuration: prepend it so timing starts there
             if np.linalg.norm(path[0] - q_cur) > 1e-6:
                 path = np.vstack([q_cur[None], path])
@@ -281,8 +319,15 @@ def plan_sequence(model: RobotModel, segments: Sequence[object], checker: Collis
         off = len(p.q) - len(tgt)  # the prepended start configuration
         rep = check_path(model, tgt, p.q[off:], checker, times=p.waypoint_t[off:], frames=p.frames[off:],
                          speed_scale=scale)
+        src = srcs.get(si)
         for pr in rep.problems:
             pr["segment"] = si
+            if src is not None:  # waypoint indices of the segment as given (an inserted pose: the next one)
+                i0 = int(src[pr["index"]]) + int(pr["index"] > 0 and src[pr["index"]] == src[pr["index"] - 1])
+                pr["index"] = min(i0, int(src[-1]))
+                pr["last_index"] = max(int(src[pr["last_index"]]), pr["index"])
+                fr = given_frames[si]
+                pr["frame"] = fr[pr["index"]] if pr["index"] < len(fr) and fr[pr["index"]] >= 0 else None
             problems.append(pr)
     step = motion_step(model, resolution)
     reported = {(pr["segment"], pr["index"]) for pr in problems if pr["kind"] == "collision"}
