@@ -392,7 +392,7 @@ def test_page_opens_and_renders(page):
     assert page.wait_idle(10) and page.rendered_frame == 7
     assert page.video.image.image.shape == (120, 160, 3)
     assert "frame **7**" in page.video.status.content
-    assert page.timeline.contact_image.image.shape[1] == 960
+    assert page.timeline.contact_image.image.shape[1] == 720
     assert "up to date" in page.status.content
     page.set_frame(99)  # clamped
     assert page.wait_idle(10) and page.rendered_frame == 19

@@ -1,6 +1,8 @@
-"""End to end in headless Chromium: the viser studio and the landing page on a small test bundle.
+"""End to end in headless Chromium: the viser studio on a small synthetic demonstration, and the landing page.
 
-Screenshots go to ``test-artifacts/`` (gitignored); timings to ``test-artifacts/browser_timings.json``.
+Edits made in the browser (threshold, a contact window, a box fix, undo) go through the studio's controller
+to the session store and a re-extraction, and the page shows the new result. Screenshots go to
+``test-artifacts/`` (gitignored); timings to ``test-artifacts/browser_timings.json``.
 """
 
 from __future__ import annotations
@@ -35,21 +37,21 @@ def _wait(cond, timeout=10.0, what="condition"):
     while time.monotonic() < end:
         if cond():
             return
-        time.sleep(0.05)
+        time.sleep(0.03)
     raise AssertionError(f"timed out after {timeout} s waiting for {what}")
 
 
 @pytest.fixture(scope="module")
-def studio(tmp_path_factory, make_bundle):
-    """The studio (viser + FastAPI) on free ports over one 30-frame 320x240 session ``demo``."""
+def studio(tmp_path_factory, synth_bundle):
+    """The studio (viser + FastAPI) on free ports over a copy of the shared 60-frame synthetic pick-and-place."""
     from app.serve import start
     from studio.session import SessionStore
 
     root = tmp_path_factory.mktemp("browser")
-    src = make_bundle(root / "src", frames=30, width=320, height=240)
-    SessionStore(root / "sessions").create_from_bundle_folder("demo", src)
+    SessionStore(root / "sessions").create_from_bundle_folder("pick", synth_bundle)
     run = start(root / "sessions", port=_free_port(), viser_port=_free_port(), sample=False)
-    assert run.page.wait_idle(15)
+    assert run.controller.wait_result(timeout=90) is not None, "the first extraction did not finish"
+    assert run.page.wait_idle(30)
     yield run
     run.stop()
 
@@ -72,88 +74,170 @@ def _canvas_drawn(page) -> bool:
     from playwright.sync_api import TimeoutError as PlaywrightTimeout
 
     try:  # SwiftShader on a busy machine can make one screenshot slow
-        png = page.screenshot(clip={"x": 300, "y": 150, "width": 600, "height": 600}, timeout=15000)
+        png = page.screenshot(clip={"x": 250, "y": 150, "width": 500, "height": 500}, timeout=15000)
     except PlaywrightTimeout:
         return False
     img = cv2.imdecode(np.frombuffer(png, np.uint8), cv2.IMREAD_COLOR)
     return img is not None and float(img.std()) > 8.0 and len(np.unique(img.reshape(-1, 3)[::97], axis=0)) > 20
 
 
-def test_studio_page(studio, browser):
-    page = browser.new_page(viewport={"width": 1400, "height": 900})
+def _row(page, label: str):
+    """The control row whose label is exactly ``label``."""
+    return page.locator("div.mantine-Flex-root", has=page.locator("label", has_text=re.compile(f"^{re.escape(label)}$")))
+
+
+def _set_number(page, label: str, value) -> None:
+    """Type ``value`` into the number box of the slider ``label`` and press Enter."""
+    box = _row(page, label).locator("input.mantine-NumberInput-input").last
+    box.fill(str(value))
+    box.press("Enter")
+
+
+def _open_folder(page, title: str) -> None:
+    page.get_by_text(title, exact=True).first.click()
+    time.sleep(0.3)
+
+
+def _body_has(page, text: str, timeout: float = 15000) -> None:
+    try:
+        page.wait_for_function("(t) => document.body.innerText.includes(t)", arg=text, timeout=timeout)
+    except Exception:
+        page.screenshot(path=str(ARTIFACTS / "failed.png"))
+        raise AssertionError(f"the page never showed {text!r}; it shows:\n{page.evaluate('document.body.innerText')}")
+
+
+def _shot(page, name: str, top: str | None = None) -> None:
+    """Screenshot into test-artifacts/ (mouse moved off the panel so no tooltip hides anything); with ``top``,
+    the panel is scrolled so that the folder titled ``top`` is at its top."""
+    page.mouse.move(5, 5)
+    if top is not None:
+        page.get_by_text(top, exact=True).first.evaluate("el => el.scrollIntoView({block: 'start'})")
+    time.sleep(0.5)  # let the last image blobs paint
+    page.screenshot(path=str(ARTIFACTS / name))
+
+
+def test_studio_edits_in_the_browser(studio, browser):
+    run, store, ctl = studio, studio.store, studio.controller
+    page = browser.new_page(viewport={"width": 1440, "height": 1000})
     t0 = time.monotonic()
-    page.goto(studio.viser_url)
-    _wait(lambda: len(studio.viser_server.get_clients()) > 0, 20, "the browser to connect to viser")
+    page.goto(run.viser_url)
+    _wait(lambda: len(run.viser_server.get_clients()) > 0, 20, "the browser to connect to viser")
     TIMINGS["connected_s"] = time.monotonic() - t0
     page.wait_for_selector("img[src^='blob:']", timeout=20000)  # the video frame in the panel
     TIMINGS["video_frame_s"] = time.monotonic() - t0
+    _body_has(page, "up to date")
     _wait(lambda: _canvas_drawn(page), 45, "the first 3D frame")
     TIMINGS["first_3d_frame_s"] = time.monotonic() - t0
     close = page.locator(".mantine-Notification-closeButton")  # "software WebGL" notice: hide for screenshots
     if close.count():
         close.first.click()
-    page.screenshot(path=str(ARTIFACTS / "studio_frame0.png"))
-    assert studio.page.session_id == "demo" and studio.page.rendered_frame == 0
+    ex = ctl.result.extraction
+    detected = ex.detected_contact_windows
+    assert detected, "the pipeline found no contact window in the synthetic demonstration"
+    a, b = detected[0]
+    _body_has(page, f"frames {a}–{b}")
+    _body_has(page, "(detected)")
+    _shot(page, "studio_open.png")
 
-    # the frame slider: fill its number box, press Enter -> the server renders that frame
-    row = page.locator("div.mantine-Flex-root", has=page.locator("label", has_text=re.compile(r"^Frame$")))
-    box = row.locator("input.mantine-NumberInput-input").last
+    # 1. the threshold, typed into its number box -> saved -> re-extracted -> the windows change: above the
+    #    highest overlap there is no contact at all (robust to changes of the detectors)
+    top = max(v for v in ex.signals["overlap"] if v is not None and v == v)
+    thr = round(min(0.95, top + 0.05), 2)
+    _open_folder(page, "Detection settings")
+    v = store.annotations("pick")["version"]
     t1 = time.monotonic()
-    box.fill("17")
-    box.press("Enter")
-    _wait(lambda: studio.page.frame == 17 and studio.page.rendered_frame == 17, 10, "frame 17 to render")
-    TIMINGS["slider_to_render_s"] = time.monotonic() - t1
-    page.wait_for_function("() => document.body.innerText.includes('frame 17')", timeout=10000)
-    time.sleep(0.5)
-    page.screenshot(path=str(ARTIFACTS / "studio_frame17.png"))
+    _set_number(page, "Threshold", thr)
+    _wait(lambda: ctl.result is not None and ctl.result.version > v
+          and ctl.result.settings.perception.contact.threshold == thr, 20, "the threshold's re-extraction")
+    assert ctl.result.extraction.detected_contact_windows == []
+    _body_has(page, "detected: none")
+    _body_has(page, "0 contact windows in use")
+    TIMINGS["threshold_to_screen_s"] = time.monotonic() - t1
+    _shot(page, "studio_threshold.png", top="Timeline")
+    _open_folder(page, "Detection settings")  # fold it again
 
-    # play / pause
-    page.get_by_role("button", name="Play").click()
-    _wait(lambda: studio.page.playing, 5, "playback to start")
-    start_frame = studio.page.frame
-    _wait(lambda: studio.page.frame != start_frame, 5, "playback to advance")
-    page.get_by_role("button", name="Pause").click()
-    _wait(lambda: not studio.page.playing, 5, "playback to stop")
-
-    # an edit through the REST API moves the contact-window slider in the browser
-    import httpx
-
-    r = httpx.patch(f"{studio.url}api/sessions/demo/annotations", json={"contact_windows": [[3, 24]]})
-    assert r.status_code == 200, r.text
+    # 2. contact windows: add one at frame 10, then drag its end thumb -> user windows ("yours")
+    _set_number(page, "Frame", "10")
+    _wait(lambda: run.page.rendered_frame == 10, 10, "frame 10")
+    page.get_by_role("button", name="Add window at frame").click()
+    _wait(lambda: store.annotations("pick")["contact_windows"] is not None, 10, "the added window")
+    (s0, e0), = store.annotations("pick")["contact_windows"]
+    assert s0 == 10 and e0 > 10
+    _body_has(page, f"frames {s0}–{e0}")
     thumbs = page.locator(".multi-slider .multi-slider-thumb")
-    page.wait_for_function(
-        "() => { const t = document.querySelectorAll('.multi-slider .multi-slider-thumb');"
-        " return t.length == 2 && Math.abs(parseFloat(t[1].style.left) - 24 / 29 * 100) < 0.5; }", timeout=10000)
-
-    # dragging a contact-window thumb in the browser is saved to the session store
-    version = studio.store.annotations("demo")["version"]
+    _wait(lambda: thumbs.count() >= 2, 10, "the window's slider")
+    assert run.page.wait_idle(20)
+    v = store.annotations("pick")["version"]
     bb = thumbs.nth(1).bounding_box()
     track = page.locator(".multi-slider .multi-slider-track").first.bounding_box()
     page.mouse.move(bb["x"] + bb["width"] / 2, bb["y"] + bb["height"] / 2)
     page.mouse.down()
-    page.mouse.move(track["x"] + track["width"] * 0.5, bb["y"] + bb["height"] / 2, steps=10)
+    page.mouse.move(track["x"] + track["width"] * 0.6, bb["y"] + bb["height"] / 2, steps=8)
     page.mouse.up()
-    _wait(lambda: studio.store.annotations("demo")["version"] > version, 10, "the dragged window to be saved")
-    time.sleep(0.6)
-    studio.page.wait_idle(5)
-    # (saved once the slider rests; how many rests a drag has depends on the machine's speed: counted in
-    # tests/test_api.py::test_page_saves_a_drag_once with synthetic events)
-    s, e = studio.store.annotations("demo")["contact_windows"][0]
-    assert s == 3 and 10 <= e <= 19, (s, e)
-    assert studio.page.ann["contact_windows"] == [[s, e]]
-    page.wait_for_function(f"() => document.body.innerText.includes('frames {s}–{e}')", timeout=10000)
-    time.sleep(0.5)
-    page.screenshot(path=str(ARTIFACTS / "studio_window_edit.png"))
+    _wait(lambda: store.annotations("pick")["version"] > v, 10, "the moved window to be saved")
+    time.sleep(0.3)
+    assert run.page.wait_idle(20)
+    (s, e), = store.annotations("pick")["contact_windows"]
+    assert s == 10 and 30 <= e <= 42 and ctl.result.windows == [[s, e]], (s, e)
+    assert store.history("pick")["undo"][-1] == "move window 1"
+    _body_has(page, f"frames {s}–{e}")
+    _body_has(page, "(yours)")
+    _shot(page, "studio_window_moved.png", top="Timeline")
+
+    # 3. a box fix on frame 30: typed, set, drawn as "hand (yours)"
+    _set_number(page, "Frame", "30")
+    _wait(lambda: run.page.rendered_frame == 30, 10, "frame 30")
+    _open_folder(page, "Fix a box")
+    box = _row(page, "x0 y0 x1 y1").locator("input").first
+    box.fill("200 120 330 260")
+    _wait(lambda: run.page.boxes.text.value == "200 120 330 260", 10, "the typed box to reach the server")
+    page.get_by_role("button", name="Set box on this frame").click()
+    _wait(lambda: (store.annotations("pick")["box_overrides"].get("hand") or {}).get("30") is not None, 10,
+          "the box override to be saved")
+    _wait(lambda: ctl.result.extraction.hand_boxes[30] == [200.0, 120.0, 330.0, 260.0]
+          and "hand (yours)" in run.page.video.last_overlays, 20, "the box to be drawn")
+    assert run.page.wait_idle(20)
+    _body_has(page, "200 120 330 260")
+    _shot(page, "studio_box_fix.png", top="Video")
+
+    # 4. undo the box fix
+    page.get_by_role("button", name="Undo").click()
+    _wait(lambda: not (store.annotations("pick")["box_overrides"].get("hand") or {}), 10, "the undo")
+    _wait(lambda: ctl.result.version == store.annotations("pick")["version"]
+          and "hand (yours)" not in run.page.video.last_overlays, 20, "the undone box to disappear")
+    assert ctl.result.extraction.hand_boxes[30] != [200.0, 120.0, 330.0, 260.0]
+    _body_has(page, "redo: hand box on frame 30")
+    _shot(page, "studio_undo.png", top="Video")
     page.close()
 
 
-def test_landing_page(studio, browser):
-    page = browser.new_page(viewport={"width": 1100, "height": 600})
+def test_landing_page_upload(studio, browser, make_bundle, tmp_path):
+    import zipfile
+
+    src = make_bundle(tmp_path / "small", frames=12)
+    z = tmp_path / "small-demo.zip"
+    with zipfile.ZipFile(z, "w", zipfile.ZIP_DEFLATED) as zf:
+        for p in sorted(src.rglob("*")):
+            if p.is_file():
+                zf.write(p, str(p.relative_to(src)))
+    page = browser.new_page(viewport={"width": 1100, "height": 700})
     page.goto(studio.url)
-    page.wait_for_selector("tr[data-session='demo']", timeout=10000)
-    row = page.locator("tr[data-session='demo']")
-    assert "pick_place" in row.inner_text() and "30" in row.inner_text()
-    page.screenshot(path=str(ARTIFACTS / "landing.png"))
+    page.wait_for_selector("tr[data-session='pick']", timeout=10000)
+    page.set_input_files("#upload-file", str(z))
+    page.get_by_role("button", name="Upload").click()
+    page.wait_for_selector("tr[data-session='small-demo']", timeout=20000)
+    _body_has(page, "Created session small-demo (12 frames)")
+    assert "small-demo" in studio.store.ids()
+    _shot(page, "landing_upload.png")
+    # a refused upload says why
+    bad = tmp_path / "notes.zip"
+    bad.write_bytes(b"not a zip")
+    page.set_input_files("#upload-file", str(bad))
+    page.get_by_role("button", name="Upload").click()
+    _body_has(page, "Upload refused (400)")
+    _shot(page, "landing_refused.png")
+    row = page.locator("tr[data-session='pick']")
+    assert "pick_place" in row.inner_text() and "60" in row.inner_text()
     row.get_by_role("button", name="Open").click()
     page.wait_for_url(f"http://127.0.0.1:{studio.viser_port}/**", timeout=10000)
     page.close()

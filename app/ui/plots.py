@@ -3,7 +3,7 @@ frame marker on every frame of playback.
 
 A plot is drawn once per result (:func:`contact_plot` / :func:`tongs_plot` give a :class:`Plot`: the
 static image plus how frames map to x pixels); :meth:`Plot.at` adds the current-frame marker to a copy
-(~1 ms at 960 px). Images are RGB uint8, drawn at 2x the panel's width so they stay sharp when scaled.
+(~1 ms at 720 px). Images are RGB uint8, drawn at ~1.5x the panel's width so they stay sharp when scaled.
 """
 
 from __future__ import annotations
@@ -19,8 +19,8 @@ from PIL import Image, ImageDraw, ImageFont
 from app.ui import CONTACT_COLOR, HAND_COLOR, OBJECT_COLOR
 from app.ui.draw import TRUTH_COLOR
 
-WIDTH = 960
-LEFT, RIGHT = 132, 18
+WIDTH = 720
+LEFT, RIGHT = 112, 14
 INK = (40, 40, 40)
 MUTED = (130, 130, 130)
 GRID = (228, 228, 228)
@@ -95,7 +95,7 @@ def _time_ticks(c: _Canvas, n: int, fps: float, x0: float, dx: float, y: int) ->
     while t <= dur + 1e-9:
         x = int(round(x0 + t * fps * dx))
         cv2.line(c.img, (x, y), (x, y + 6), MUTED, 1)
-        c.text((x, y + 8), f"{t:g} s", 18, MUTED, "ma")
+        c.text((x, y + 8), f"{t:g} s", 17, MUTED, "ma")
         t += step
 
 
@@ -129,14 +129,14 @@ def contact_plot(n_frames: int, fps: float, overlap: Sequence[float | None] | No
     ``flags`` (see :func:`app.ui.draw.quality_flags`) and a time axis in seconds.
     """
     n = max(1, int(n_frames))
-    plot_h, strip_h, gap, flag_h = 190, 22, 8, 16
+    plot_h, strip_h, gap, flag_h = 150, 20, 6, 17
     strips = [("yours" if user_windows else "in use", used, CONTACT_COLOR, True),
               ("detected", detected, CONTACT_COLOR, False)]
     if truth is not None:
         strips.append(("truth", truth, TRUTH_COLOR, True))
     flag_keys = [k for k in FLAG_LABELS if flags is not None and k in flags]
     top = 22
-    height = top + plot_h + gap + len(strips) * (strip_h + gap) + len(flag_keys) * (flag_h + 4) + 40
+    height = top + plot_h + gap + len(strips) * (strip_h + gap) + len(flag_keys) * (flag_h + 3) + 34
     c = _Canvas(width, height)
     x0, dx = _frame_axis(n, width)
     x1 = width - RIGHT
@@ -151,8 +151,8 @@ def contact_plot(n_frames: int, fps: float, overlap: Sequence[float | None] | No
         cv2.rectangle(c.img, (a, y_plot0), (b, y_plot1), SHADE, -1)
     for v in (0.0, 0.25, 0.5, 0.75, 1.0):
         cv2.line(c.img, (int(x0), y_of(v)), (x1, y_of(v)), GRID, 1)
-        c.text((LEFT - 8, y_of(v)), f"{v:g}", 17, MUTED, "rm")
-    c.text((8, y_plot0 + 4), "overlap", 21, INK)
+        c.text((LEFT - 8, y_of(v)), f"{v:g}", 16, MUTED, "rm")
+    c.text((6, y_plot0 + 4), "overlap", 20, INK)
     yt = y_of(threshold)
     for xs in range(int(x0), x1, 16):
         cv2.line(c.img, (xs, yt), (min(x1, xs + 9), yt), (200, 40, 40), 2)
@@ -170,13 +170,13 @@ def contact_plot(n_frames: int, fps: float, overlap: Sequence[float | None] | No
     for label, wins, color, filled in strips:
         cv2.rectangle(c.img, (int(x0), y), (x1, y + strip_h), (246, 246, 246), -1)
         _bars(c, wins, x0, dx, y, strip_h, color, filled)
-        c.text((8, y + strip_h // 2), label, 19, INK, "lm")
+        c.text((6, y + strip_h // 2), label, 19, INK, "lm")
         y += strip_h + gap
     for key in flag_keys:
-        c.text((8, y + flag_h // 2), FLAG_LABELS[key], 17, MUTED, "lm")
+        c.text((6, y + flag_h // 2), FLAG_LABELS[key], 17, (90, 90, 90), "lm")
         _bars(c, _runs(np.asarray(flags[key], dtype=bool)), x0, dx, y, flag_h, FLAG_COLORS[key], True)
         cv2.line(c.img, (int(x0), y + flag_h), (x1, y + flag_h), GRID, 1)
-        y += flag_h + 4
+        y += flag_h + 3
     _time_ticks(c, n, fps, x0, dx, y + 2)
     return Plot(c.finish(), x0, dx, y_plot0, y, n)
 
@@ -186,7 +186,7 @@ def tongs_plot(n_frames: int, fps: float, series: dict[str, Sequence[float | Non
     """Lines over time in millimetres (opening width and d1..d3 of tongs bundles), contact ``windows``
     shaded; NaN / None values leave gaps."""
     n = max(1, int(n_frames))
-    plot_h, top = 170, 22
+    plot_h, top = 140, 22
     height = top + plot_h + 70
     c = _Canvas(width, height)
     x0, dx = _frame_axis(n, width)
@@ -209,13 +209,13 @@ def tongs_plot(n_frames: int, fps: float, series: dict[str, Sequence[float | Non
     for v in np.linspace(lo, hi, 5)[1:-1]:
         cv2.line(c.img, (int(x0), y_of(v)), (x1, y_of(v)), GRID, 1)
         c.text((LEFT - 8, y_of(v)), f"{v:.0f}", 17, MUTED, "rm")
-    c.text((8, top + 4), "mm", 21, INK)
+    c.text((6, top + 4), "mm", 20, INK)
     for i, (name, a) in enumerate(arrays.items()):
         color = SERIES_COLORS[i % len(SERIES_COLORS)]
         for k in range(len(a) - 1):
             if np.isfinite(a[k]) and np.isfinite(a[k + 1]):
                 cv2.line(c.img, (int(x0 + k * dx), y_of(a[k])), (int(x0 + (k + 1) * dx), y_of(a[k + 1])), color, 2,
                          cv2.LINE_AA)
-        c.text((8, top + 34 + 24 * i), name, 19, color)
+        c.text((6, top + 34 + 24 * i), name, 19, color)
     _time_ticks(c, n, fps, x0, dx, top + plot_h + 6)
     return Plot(c.finish(), x0, dx, top, top + plot_h, n)

@@ -200,26 +200,36 @@ class ScenePanel(Panel):
         self._tags(frame, b, ex)
 
     def _boxes3d(self, frame, b, depth, ex) -> None:
-        segs, cols = [], []
+        """The hand box at the grasp point's depth and the object box at its near surface, as rectangles in
+        3D, with thin rays from the camera through their corners."""
+        rects, rect_cols, rays = [], [], []
         if ex is not None and self.show_boxes.value:
             T = b.meta.T_world_camera
-            cam_pos = T[:3, 3]
-            hb = frame_value(ex.hand_boxes, frame)
-            if hb is not None:
-                p = ex.trajectory_world[frame]
-                z = float((np.asarray(p) - T[:3, 3]) @ T[:3, 2]) if np.all(np.isfinite(p)) else box_depth(depth, hb, 0.5)
-                if z is not None and z > 0:
-                    sg = box_segments(lift_box(hb, z, b.meta.K, T), cam_pos)
-                    segs.append(sg)
-                    cols.append(np.array([HAND_COLOR] * 4 + [(255, 200, 150)] * 4, np.uint8))
-            ob = frame_value(ex.object_boxes, frame)
-            if ob is not None:
-                z = box_depth(depth, ob)
-                if z is not None and z > 0:
-                    sg = box_segments(lift_box(ob, z, b.meta.K, T), cam_pos)
-                    segs.append(sg)
-                    cols.append(np.array([OBJECT_COLOR] * 4 + [(160, 215, 255)] * 4, np.uint8))
-        node = self.nodes.get("boxes3d")
+            for kind, color in (("hand", HAND_COLOR), ("object", OBJECT_COLOR)):
+                box = frame_value(getattr(ex, f"{kind}_boxes"), frame)
+                if box is None:
+                    continue
+                z = None
+                if kind == "hand":
+                    p = ex.trajectory_world[frame]
+                    if np.all(np.isfinite(p)):
+                        z = float((np.asarray(p) - T[:3, 3]) @ T[:3, 2])
+                    else:
+                        z = box_depth(depth, box, 0.5)
+                else:
+                    z = box_depth(depth, box)
+                if z is None or z <= 0:
+                    continue
+                corners = lift_box(box, z, b.meta.K, T)
+                seg = box_segments(corners, T[:3, 3])
+                rects.append(seg[:4])
+                rect_cols.append(np.array([color] * 4, np.uint8))
+                rays.append(seg[4:])
+        self._segments("boxes3d", rects, rect_cols, 3.0)
+        self._segments("rays3d", rays, [np.array([(150, 150, 150)] * len(r), np.uint8) for r in rays], 1.0)
+
+    def _segments(self, key: str, segs: list, cols: list, thickness: float) -> None:
+        node = self.nodes.get(key)
         if not segs:
             if node is not None:
                 node.visible = False
@@ -227,8 +237,8 @@ class ScenePanel(Panel):
         pts = np.concatenate(segs).astype(np.float32)
         c = np.repeat(np.concatenate(cols)[:, None, :], 2, axis=1)
         if node is None:
-            self.nodes["boxes3d"] = self.scene.add_line_segments("/boxes3d", pts, c, thickness=2.5,
-                                                                 thickness_units="screen")
+            self.nodes[key] = self.scene.add_line_segments(f"/{key}", pts, c, thickness=thickness,
+                                                           thickness_units="screen")
         else:
             node.points, node.colors, node.visible = pts, c, True
 

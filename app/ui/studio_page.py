@@ -59,15 +59,15 @@ class StudioPage:
 
         self._build_top()
         self.video = VideoPanel(self)
+        self.boxes = BoxesPanel(self)  # right under the video: a box is fixed while looking at it
         self.timeline = TimelinePanel(self)
         self.windows = WindowsPanel(self)
         self.settings = SettingsPanel(self)
-        self.boxes = BoxesPanel(self)
         self.camera = CameraPanel(self)
         self.scene3d = ScenePanel(self)
         with self.server.gui.add_folder("Bundle", expand_by_default=False):
             self.facts = self.server.gui.add_markdown("")
-        self.panels = [self.video, self.timeline, self.windows, self.settings, self.boxes, self.camera, self.scene3d]
+        self.panels = [self.video, self.boxes, self.timeline, self.windows, self.settings, self.camera, self.scene3d]
 
         c = self.controller
         c.session_views.append(self._on_session)
