@@ -34,6 +34,7 @@ from studio.robot.timing import Trajectory, time_parameterize_full
 from studio.robot.validity import LIMIT_MARGIN_RAD, check_path
 
 DEFAULT_DWELL_S = 0.4
+KINDS = ("free", "approach", "retreat", "follow", "dwell")
 
 
 @dataclass
@@ -197,7 +198,11 @@ def plan_sequence(model: RobotModel, segments: Sequence[object], checker: Collis
     t_now = 0.0
     for si, seg in enumerate(segments):
         kind = str(getattr(seg, "kind"))
+        if kind not in KINDS:
+            raise RobotError(f"segment {si}: unknown kind {kind!r}; use one of {', '.join(KINDS)}")
         poses = np.asarray(getattr(seg, "poses"), float).reshape(-1, 4, 4)
+        if not len(poses):
+            raise RobotError(f"segment {si} ({kind}) has no pose")
         grip = np.asarray(getattr(seg, "gripper", np.zeros(len(poses))), float).reshape(-1)
         speed = float(getattr(seg, "speed", 1.0) or 1.0)
         frames = [int(f) for f in (getattr(seg, "frames", None) or [-1] * len(poses))]
