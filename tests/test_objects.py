@@ -71,10 +71,10 @@ def test_parse_prompt_colours_kinds_parts_tags():
 
 # -- the built-in detector against the ground truth ----------------------------------------------
 
-# Measured on these bundles (seeds 200-202, 60 frames): median IoU ~0.97 / 0.97 / 0.93, 10th pct
-# ~0.89 / 0.96 / 0.85; thresholds sit a little below so that regressions fail.
-@pytest.mark.parametrize("task,med,p10", [("pick_place", 0.9, 0.75), ("box_open", 0.92, 0.88),
-                                          ("tongs", 0.85, 0.7)])
+# Measured on these bundles (seeds 200-202, 60 frames): median IoU 1.00 / 0.99 / 1.00, 10th percentile
+# 0.98 / 0.95 / 0.82 (the tongs hide slivers of the cube); thresholds sit a little below.
+@pytest.mark.parametrize("task,med,p10", [("pick_place", 0.97, 0.9), ("box_open", 0.97, 0.9),
+                                          ("tongs", 0.95, 0.75)])
 def test_builtin_iou(bundles, task, med, p10):
     b = open_bundle(bundles[task])
     calls = []
@@ -91,17 +91,19 @@ def test_hand_boxes_do_not_hurt(bundles):
     b = open_bundle(bundles["pick_place"])
     hands = b.ground_truth()["hand_box"]
     dets, _ = detect_objects(b, ObjectSettings(), hand_boxes=hands)
-    assert np.median(_ious(b, dets)) >= 0.9
+    assert np.median(_ious(b, dets)) >= 0.97
 
 
 def test_tag_anchors_the_cube(bundles):
     b = open_bundle(bundles["tongs"])
-    tags = b.ground_truth()["tags"]
+    # the tags a detector would see: the visible ones
+    tags = [[t for t in frame if t["visible_fraction"] > 0.6] for frame in b.ground_truth()["tags"]]
     dets, warnings = detect_objects(b, ObjectSettings(tag_id=10), tags=tags)
     assert sum(d is not None and d.source == "tag" for d in dets) > FRAMES // 2
-    assert np.median(_ious(b, dets)) >= 0.85
+    assert np.median(_ious(b, dets)) >= 0.95
     dets, _ = detect_objects(b, ObjectSettings(detector="tag", tag_id=10), tags=tags)
-    assert np.median(_ious(b, dets)) >= 0.8
+    assert {d.source for d in dets if d is not None} <= {"tag", "tracked", "interpolated"}
+    assert np.median(_ious(b, dets)) >= 0.95
 
 
 def test_handle_part(bundles):
@@ -141,7 +143,15 @@ def test_keyframes_override_and_seed_tracking(bundles, tmp_path):
     assert all(d is not None and d.source in ("tracked", "interpolated") for d in between)
     assert all(d.score < 1 for d in between)
     ious = [box_iou(gt[i], dets[i].box) for i in range(1, 40) if gt[i] is not None]
-    assert np.median(ious) >= 0.6
+    assert np.median(ious) >= 0.9
+    # template matching and interpolation only (no colour tracking through the gap)
+    s = ObjectSettings(detector="imported", imported_path=str(empty), track_colour_in_gaps=False)
+    dets, _ = detect_objects(b, s, keyframes=keys)
+    assert {dets[i].source for i in range(1, 40)} == {"tracked", "interpolated"}   # the hand defeats the template
+    assert dets[0].source == dets[40].source == "user"
+    dets, _ = detect_objects(b, s, keyframes={0: gt[0], 10: gt[10]})             # the toy at rest
+    assert all(dets[i].source == "tracked" for i in range(1, 10))
+    assert min(box_iou(gt[i], dets[i].box) for i in range(1, 10)) >= 0.9
     # the initial_box setting is a keyframe too
     dets, _ = detect_objects(b, ObjectSettings(initial_box=list(gt[5]), initial_frame=5))
     assert dets[5].source == "user"
@@ -152,7 +162,7 @@ def test_keyframe_teaches_a_prompt_without_colour(bundles, tmp_path):
     b = open_bundle(_with_prompt(src, tmp_path / "noc", "the thing"))
     gt = b.ground_truth()["object_box"]
     dets, warnings = detect_objects(b, ObjectSettings(), keyframes={0: gt[0]})
-    assert np.median(_ious(b, dets)) >= 0.8
+    assert np.median(_ious(b, dets)) >= 0.9
 
 
 # -- imported results ----------------------------------------------------------------------------
@@ -238,21 +248,21 @@ def test_prompt_without_colour_uses_depth(bundles, tmp_path):
     b = open_bundle(_with_prompt(bundles["pick_place"], tmp_path / "nocolour", "stuffed toy"))
     dets, warnings = detect_objects(b, ObjectSettings())
     assert any("no colour" in w for w in warnings)
-    assert np.median(_ious(b, dets)) >= 0.7
+    assert np.median(_ious(b, dets)) >= 0.9
 
 
 def test_bundle_without_depth(bundles, tmp_path):
     src = open_bundle(bundles["pick_place"])
     meta = src.meta
     with BundleWriter(tmp_path / "nodepth", BundleMeta(**{**meta.__dict__})) as w:
-        for i in range(len(src)):
+        for i in range(30):
             w.add(src.color(i), None)
         path = w.close(ground_truth=src.ground_truth())
     b = open_bundle(path)
     assert not b.has_depth
     dets, warnings = detect_objects(b, ObjectSettings())
     assert any("no depth" in w for w in warnings)
-    assert np.median(_ious(b, dets)) >= 0.8
+    assert np.median(_ious(b, dets)) >= 0.9
     # neither colour nor depth: nothing found, warnings, no crash
     meta2 = json.loads((path / "meta.json").read_text())
     meta2["object_prompt"] = "toy"

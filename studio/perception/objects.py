@@ -136,24 +136,37 @@ class ObjectSettings(BaseModel):
     work_scale: int = Field(2, ge=1, le=4, description="the image is reduced by this factor for detection")
     min_probability: float = Field(0.5, ge=0.05, le=0.95, description="colour posterior above which a pixel is the object's")
     table_margin_m: float = Field(0.008, ge=0.0, le=0.05, description="pixels closer than this to the table plane are table, m")
+    edge_table_margin_m: float = Field(0.0, ge=0.0, le=0.05,
+                                       description="the table margin when refining box edges at full resolution "
+                                                   "(small: an object's bottom edge touches the table), m")
+    depth_step_m: float = Field(0.012, ge=0.002, le=0.5,
+                                description="depth clusters are cut where neighbouring depths differ by more, m")
+    roi_full_res_px: int = Field(40000, ge=0, le=10_000_000,
+                                 description="while tracking, a gate of up to this many pixels is analysed at full "
+                                             "resolution (else at work_scale)")
     max_height_m: float = Field(0.6, ge=0.05, le=3.0, description="pixels higher than this above the table are not the object, m")
-    gate_margin: float = Field(0.5, ge=0.05, le=3.0, description="tracking gate: previous box widened by this fraction of its size")
+    gate_margin: float = Field(0.3, ge=0.05, le=3.0, description="tracking gate: previous box widened by this fraction of its size")
     reacquire_fraction: float = Field(0.35, ge=0.0, le=1.0,
                                       description="a component outside the gate re-acquires the object if this large "
                                                   "relative to the object's usual area")
+    sliver_fraction: float = Field(0.002, ge=0.0, le=0.5,
+                                   description="inside the gate, blobs down to this fraction of the object's usual "
+                                               "area count (visible slivers of a partly hidden object)")
     min_area_px: int = Field(40, ge=1, le=100000, description="smallest object component, full-resolution pixels")
     refine: bool = Field(True, description="refine box edges at full resolution")
     learn_colour: bool = Field(True, description="adapt the colour model to the video from the first confident detection")
     use_depth: bool = Field(True, description="use the depth images (table plane, above-table clusters)")
     exclude_hands: bool = Field(True, description="refuse first detections mostly inside hand_boxes")
     track_lost: bool = Field(True, description="fill frames without a detection by template tracking / interpolation")
+    track_colour_in_gaps: bool = Field(True, description="follow the object through gaps with the colour tracker "
+                                                         "seeded from the known box before template matching")
     template_threshold: float = Field(0.55, ge=0.0, le=1.0, description="normalised correlation needed to keep tracking a template")
     max_hold_frames: int = Field(10, ge=0, le=10000, description="frames a lost object's box is held after tracking fails")
     max_gap_frames: int = Field(90, ge=0, le=100000, description="longest gap interpolated between two known boxes, frames")
     max_track_frames: int = Field(60, ge=0, le=100000, description="longest run of frames tracked by template matching")
     tracked_score: float = Field(0.3, ge=0.0, le=1.0, description="score of 'tracked' frames (times the match quality)")
     interpolated_score: float = Field(0.2, ge=0.0, le=1.0, description="score of 'interpolated' and held frames")
-    keep_masks: bool = Field(False, description="return the object pixels' mask (working resolution) with each detection")
+    keep_masks: bool = Field(False, description="return the object pixels' mask over the box with each detection")
 
 
 @dataclass
@@ -163,7 +176,8 @@ class ObjectDetection:
     box: (4,) float ``[x0, y0, x1, y1]`` full-resolution pixels, end exclusive (visible extent).
     score: confidence in [0, 1] (user keyframes 1; tracked and interpolated frames lower).
     source: "color", "depth", "tag", "tracked", "imported", "user" or "interpolated".
-    mask: with ``keep_masks``, bool (H / work_scale, W / work_scale) object pixels at working resolution; else None.
+    mask: with ``keep_masks``, a full-resolution bool array over the box (row r, column c is pixel
+        ``(floor(x0) + c, floor(y0) + r)``) marking the object's pixels; else None.
     """
 
     box: np.ndarray
@@ -446,7 +460,7 @@ class _ColourModel:
         cap = self.cap
         if self.chromatic:
             o2, b2 = _smooth(ho.sum(2), True), _smooth(hb.sum(2), True)
-            p2 = cap.max(axis=2)
+            p2 = self.prior.max(axis=2) if self.ranges else np.zeros(cap.shape[:2], np.float32)
             ratio = (o2 + 1.0 * p2) / (o2 + b2 + 1.0)
             lut = ratio[:, :, None] * cap
             # very dark pixels carry no hue: keep them out unless the object itself is dark
@@ -455,7 +469,7 @@ class _ColourModel:
         else:
             o2 = _smooth(ho.sum(0).T, False).T
             b2 = _smooth(hb.sum(0).T, False).T
-            p2 = cap.max(axis=0)
+            p2 = self.prior.max(axis=0) if self.ranges else np.zeros(cap.shape[1:], np.float32)
             ratio = (o2 + 1.0 * p2) / (o2 + b2 + 1.0)
             lut = ratio[None, :, :] * cap
         self.lut = np.ascontiguousarray(lut.astype(np.float32))
@@ -468,41 +482,50 @@ class _ColourModel:
 # --------------------------------------------------------------------------------------------------
 
 class _Geometry:
-    """Per-pixel raw-depth thresholds for "on the table" and "too high", at full and working resolution."""
+    """Per-pixel raw-depth thresholds for "on the table" and "too high" (see the module docstring).
+
+    ``height = B + A(u, v) z``; the maps are computed on demand for each sampling step (1 = full
+    resolution) and table margin, over the whole image, and cropped per region.
+    """
 
     def __init__(self, plane: TablePlane, K: np.ndarray, T_world_camera: np.ndarray, depth_scale: float,
-                 width: int, height: int, scale: int, margin: float, max_height: float):
+                 width: int, height: int, max_height: float):
         self.plane = plane
-        self.scale = scale
         self.K = np.asarray(K, float)
         self.depth_scale = depth_scale
+        self.width, self.height = width, height
+        self.max_height = max_height
         R, t = T_world_camera[:3, :3], T_world_camera[:3, 3]
         n = plane.normal
         self.B = float(n @ t + plane.d)                       # camera height above the table, m
         self.nR = n @ R                                       # height = B + (nR . ray) z
-        self.full = self._maps(width, height, 1, margin, max_height)
-        self.work = self._maps(width, height, scale, margin, max_height)
+        self._cache: dict[tuple[int, float], tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
 
-    def _maps(self, width: int, height: int, step: int, margin: float, max_height: float):
-        K = self.K
-        u = np.arange(0, width, step, dtype=np.float64)
-        v = np.arange(0, height, step, dtype=np.float64)
-        x = (u - K[0, 2]) / K[0, 0]
-        y = (v - K[1, 2]) / K[1, 1]
-        A = self.nR[0] * x[None, :] + self.nR[1] * y[:, None] + self.nR[2]
-        with np.errstate(divide="ignore", invalid="ignore"):
-            z_table = np.where(A < -1e-6, (margin - self.B) / A, np.inf)
-            z_high = np.where(A < -1e-6, (max_height - self.B) / A, -np.inf)
-        lo = np.clip(np.floor(z_table / self.depth_scale), 0, 65535).astype(np.uint16)   # raw > lo: on table
-        hi = np.clip(np.ceil(z_high / self.depth_scale), 0, 65535).astype(np.uint16)     # raw < hi: too high
-        return lo, hi, A.astype(np.float32)
+    def maps(self, step: int, margin: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(lo, hi, A) on the grid u = 0, step, 2 step, ...: raw > lo is on the table (or below), raw < hi
+        too high; A the height coefficient."""
+        key = (step, round(margin, 6))
+        if key not in self._cache:
+            K = self.K
+            u = np.arange(0, self.width, step, dtype=np.float64)
+            v = np.arange(0, self.height, step, dtype=np.float64)
+            x = (u - K[0, 2]) / K[0, 0]
+            y = (v - K[1, 2]) / K[1, 1]
+            A = self.nR[0] * x[None, :] + self.nR[1] * y[:, None] + self.nR[2]
+            with np.errstate(divide="ignore", invalid="ignore"):
+                z_table = np.where(A < -1e-6, (margin - self.B) / A, np.inf)
+                z_high = np.where(A < -1e-6, (self.max_height - self.B) / A, -np.inf)
+            lo = np.clip(np.floor(z_table / self.depth_scale), 0, 65535).astype(np.uint16)
+            hi = np.clip(np.ceil(z_high / self.depth_scale), 0, 65535).astype(np.uint16)
+            self._cache[key] = (lo, hi, A.astype(np.float32))
+        return self._cache[key]
 
-    def excluded(self, raw: np.ndarray, which: str = "work", roi: tuple[int, int, int, int] | None = None):
-        """uint8 mask (255) of pixels that cannot be the object (on the table, too high) for raw depth."""
-        lo, hi, _ = self.work if which == "work" else self.full
-        if roi is not None:
-            x0, y0, x1, y1 = roi
-            lo, hi = lo[y0:y1, x0:x1], hi[y0:y1, x0:x1]
+    def excluded(self, raw: np.ndarray, step: int, margin: float, r0: int, c0: int):
+        """(excluded, valid) uint8 masks (255) for a raw-depth patch sampled every ``step`` pixels whose
+        first sample is grid cell (r0, c0): excluded = on the table plane or too high."""
+        lo, hi, _ = self.maps(step, margin)
+        h, w = raw.shape
+        lo, hi = lo[r0:r0 + h, c0:c0 + w], hi[r0:r0 + h, c0:c0 + w]
         valid = cv2.compare(raw, 0, cv2.CMP_GT)
         bad = cv2.bitwise_or(cv2.compare(raw, lo, cv2.CMP_GT), cv2.compare(raw, hi, cv2.CMP_LT))
         return cv2.bitwise_and(bad, valid), valid
@@ -533,6 +556,11 @@ def _clip_box(box: Sequence[float], w: int, h: int) -> np.ndarray | None:
     return b
 
 
+def _union(boxes: Sequence[np.ndarray]) -> np.ndarray:
+    a = np.asarray(boxes, float).reshape(-1, 4)
+    return np.array([a[:, 0].min(), a[:, 1].min(), a[:, 2].max(), a[:, 3].max()])
+
+
 def _inside_fraction(box: Sequence[float], other: Sequence[float] | None) -> float:
     """Fraction of ``box``'s area inside ``other``."""
     if other is None:
@@ -549,7 +577,10 @@ def _tag_corners(tags_k: Any, tag_id: int) -> np.ndarray | None:
         return None
     for t in tags_k:
         tid = t.get("id") if isinstance(t, dict) else getattr(t, "id", None)
-        if tid is None or int(tid) != int(tag_id):
+        try:
+            if tid is None or int(tid) != int(tag_id):
+                continue
+        except (TypeError, ValueError):
             continue
         c = t.get("corners") if isinstance(t, dict) else getattr(t, "corners", None)
         try:
@@ -562,34 +593,74 @@ def _tag_corners(tags_k: Any, tag_id: int) -> np.ndarray | None:
 
 
 @dataclass
+class _View:
+    """One frame analysed over a region: ``roi`` (x0, y0, x1, y1) full-res pixels, sampled every ``s``
+    pixels (colour averaged over s x s blocks, depth the block's first pixel)."""
+
+    roi: tuple[int, int, int, int]
+    s: int
+    hsv: np.ndarray
+    raw: np.ndarray | None = None
+    excl: np.ndarray | None = None
+    valid: np.ndarray | None = None
+    mask: np.ndarray | None = None
+
+    def to_full(self, x0: float, y0: float, x1: float, y1: float) -> np.ndarray:
+        s, (ox, oy) = self.s, self.roi[:2]
+        return np.array([ox + s * x0, oy + s * y0, ox + s * x1, oy + s * y1], float)
+
+    def to_local(self, box: np.ndarray) -> tuple[int, int, int, int]:
+        s, (ox, oy) = self.s, self.roi[:2]
+        h, w = self.hsv.shape[:2]
+        x0 = int(np.clip(np.floor((box[0] - ox) / s), 0, w))
+        y0 = int(np.clip(np.floor((box[1] - oy) / s), 0, h))
+        x1 = int(np.clip(np.ceil((box[2] - ox) / s), x0, w))
+        y1 = int(np.clip(np.ceil((box[3] - oy) / s), y0, h))
+        return x0, y0, x1, y1
+
+
+@dataclass
 class _Component:
+    """A connected blob of a view's mask: local box and pixel count, and the view it lives in."""
+
     x: int
     y: int
     w: int
     h: int
     area: int
     contour: np.ndarray
+    view: _View
 
     @property
     def box(self) -> tuple[int, int, int, int]:
         return self.x, self.y, self.x + self.w, self.y + self.h
 
     @property
-    def centre(self) -> tuple[float, float]:
-        return self.x + self.w / 2, self.y + self.h / 2
+    def fbox(self) -> np.ndarray:
+        return self.view.to_full(*self.box)
+
+    @property
+    def farea(self) -> float:
+        return float(self.area * self.view.s ** 2)
+
+    @property
+    def fcentre(self) -> tuple[float, float]:
+        b = self.fbox
+        return 0.5 * (b[0] + b[2]), 0.5 * (b[1] + b[3])
 
 
-def _components(mask: np.ndarray, min_area: int) -> list[_Component]:
-    """Outer contours of ``mask`` (uint8) with their pixel counts, largest first."""
+def _components(view: _View, min_area: int, mask: np.ndarray | None = None) -> list[_Component]:
+    """Outer contours of the view's mask (uint8) with their pixel counts, largest first."""
+    mask = view.mask if mask is None else mask
     contours, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
     out = []
     for c in contours:
         x, y, w, h = cv2.boundingRect(c)
         if w * h < min_area:
             continue
-        area = cv2.countNonZero(mask[y:y + h, x:x + w])
+        area = cv2.countNonZero(mask[y:y + h, x:x + w]) if w * h > 1 else 1
         if area >= min_area:
-            out.append(_Component(x, y, w, h, area, c))
+            out.append(_Component(x, y, w, h, area, c, view))
     out.sort(key=lambda c: -c.area)
     return out
 
@@ -606,12 +677,17 @@ class _State:
     box: np.ndarray | None = None          # last measured box, full-res
     frame: int = -1
     velocity: np.ndarray = field(default_factory=lambda: np.zeros(4))
-    ref_area: float = 0.0                  # object's usual pixel count, working resolution
+    ref_area: float = 0.0                  # object's usual pixel count, full resolution
     ref_wh: np.ndarray = field(default_factory=lambda: np.zeros(2))   # object's usual size, full-res px
 
 
 class _Builtin:
-    """Colour + depth clusters + gating, frame by frame (module docstring)."""
+    """Colour + depth clusters + gating, frame by frame (module docstring).
+
+    While tracking, only the gate around the object is analysed, at full resolution when it is small
+    (``roi_full_res_px``) and at ``work_scale`` otherwise; the whole frame (at ``work_scale``) only to
+    find the object first, and to re-acquire it when the gate holds nothing.
+    """
 
     def __init__(self, bundle, settings: ObjectSettings, query: PromptQuery, hand_boxes, tags, keyframes,
                  warnings: list[str], tag_only: bool = False):
@@ -625,8 +701,6 @@ class _Builtin:
         self.tag_only = tag_only
         self.W, self.H = int(bundle.meta.width), int(bundle.meta.height)
         self.f = settings.work_scale
-        self.Ws, self.Hs = (self.W + self.f - 1) // self.f, (self.H + self.f - 1) // self.f
-        self.min_area = max(3, int(round(settings.min_area_px / self.f ** 2)))
         self.fx = float(bundle.meta.K[0, 0])
         self.tag_id = settings.tag_id if settings.tag_id is not None else query.tag_id
         self.colour = _ColourModel(query.ranges)
@@ -645,61 +719,84 @@ class _Builtin:
     # -- set-up ---------------------------------------------------------------------------------
     def _fit_table(self) -> _Geometry | None:
         n = len(self.b)
-        idx = sorted({0, n // 2, n - 1})
         depths = []
-        for i in idx:
+        for i in sorted({0, n // 2, n - 1}):
             raw = self.b.depth_raw(i)
             if raw is None:
                 continue
-            d = raw[::2, ::2].astype(np.float32) * np.float32(self.b.meta.depth_scale)
-            d[raw[::2, ::2] == 0] = np.nan
+            sub = raw[::4, ::4]
+            d = sub.astype(np.float32) * np.float32(self.b.meta.depth_scale)
+            d[sub == 0] = np.nan
             depths.append(d)
-        K2 = np.asarray(self.b.meta.K, float).copy()
-        K2[:2] /= 2.0     # intrinsics of the [::2, ::2] subsampled image (pixel centres at 2u)
-        K2[0, 2] = self.b.meta.K[0, 2] / 2
-        K2[1, 2] = self.b.meta.K[1, 2] / 2
-        plane = None
+        K4 = np.asarray(self.b.meta.K, float).copy()
+        K4[:2] /= 4.0     # intrinsics of the [::4, ::4] samples (sample u <-> pixel 4u)
         try:
-            plane = table_plane(depths, K2, np.asarray(self.b.meta.T_world_camera, float), step=4)
+            plane = table_plane(depths, K4, np.asarray(self.b.meta.T_world_camera, float), step=4)
         except Exception:   # noqa: BLE001 - degenerate depth; reported below
             plane = None
         if plane is None or plane.inlier_fraction < 0.1:
             self.warnings.append("no table plane found in the depth images: objects are found on colour alone")
             return None
         return _Geometry(plane, self.b.meta.K, np.asarray(self.b.meta.T_world_camera, float),
-                         float(self.b.meta.depth_scale), self.W, self.H, self.f, self.s.table_margin_m,
-                         self.s.max_height_m)
+                         float(self.b.meta.depth_scale), self.W, self.H, self.s.max_height_m)
 
-    # -- per-frame images -------------------------------------------------------------------------
-    def _prepare(self, i: int):
-        rgb = self.b.color(i)
-        if self.f > 1:
-            small = cv2.resize(rgb, (self.Ws, self.Hs), interpolation=cv2.INTER_AREA)
+    # -- views ------------------------------------------------------------------------------------
+    def _view(self, i: int, roi: np.ndarray | None = None, s: int | None = None, depth_mask: bool | None = None,
+              margin: float | None = None) -> _View | None:
+        """Analyse frame ``i`` over ``roi`` (full-res box; None = whole frame) every ``s`` pixels."""
+        s = self.f if s is None else s
+        if roi is None:
+            x0, y0, x1, y1 = 0, 0, self.W, self.H
         else:
-            small = rgb
-        hsv = cv2.cvtColor(small, cv2.COLOR_RGB2HSV)
-        excl = valid = raw = raw_s = None
+            x0 = int(max(0, np.floor(roi[0]))) // s * s
+            y0 = int(max(0, np.floor(roi[1]))) // s * s
+            x1 = int(min(self.W, np.ceil(roi[2])))
+            y1 = int(min(self.H, np.ceil(roi[3])))
+        w, h = (x1 - x0) // s, (y1 - y0) // s
+        if w < 2 or h < 2:
+            return None
+        x1, y1 = x0 + w * s, y0 + h * s
+        rgb = self.b.color(i)[y0:y1, x0:x1]
+        if s > 1:
+            rgb = cv2.resize(rgb, (w, h), interpolation=cv2.INTER_AREA)
+        v = _View((x0, y0, x1, y1), s, cv2.cvtColor(np.ascontiguousarray(rgb), cv2.COLOR_RGB2HSV))
         if self.geom is not None:
-            raw = self.b.depth_raw(i)
-            raw_s = raw[::self.f, ::self.f] if self.f > 1 else raw
-            raw_s = np.ascontiguousarray(raw_s)
-            excl, valid = self.geom.excluded(raw_s)
-        return rgb, hsv, raw, raw_s, excl, valid
+            raw = self.b.depth_raw(i)[y0:y1:s, x0:x1:s]
+            v.raw = np.ascontiguousarray(raw)
+            v.excl, v.valid = self.geom.excluded(v.raw, s, self.s.table_margin_m if margin is None else margin,
+                                                 y0 // s, x0 // s)
+        use_depth = self.depth_only if depth_mask is None else depth_mask
+        if use_depth:
+            v.mask = self._depth_mask(v, i) if v.excl is not None else np.zeros(v.hsv.shape[:2], np.uint8)
+        else:
+            v.mask = self._colour_mask(v)
+        return v
 
-    def _colour_mask(self, hsv, excl):
-        prob = self.colour.probability(hsv)
-        m = cv2.compare(prob, int(255 * self.s.min_probability), cv2.CMP_GE)
-        if excl is not None:
-            m = cv2.bitwise_and(m, cv2.bitwise_not(excl))
-        return m, prob
+    def _colour_mask(self, v: _View) -> np.ndarray:
+        m = cv2.compare(self.colour.probability(v.hsv), int(255 * self.s.min_probability), cv2.CMP_GE)
+        if v.excl is not None:
+            m = cv2.bitwise_and(m, cv2.bitwise_not(v.excl))
+        return m
 
-    def _depth_mask(self, excl, valid, i):
-        m = cv2.bitwise_and(valid, cv2.bitwise_not(excl))
+    def _depth_mask(self, v: _View, i: int) -> np.ndarray:
+        """Above-table pixels, cut along depth steps (> ``depth_step_m``) so that touching objects at
+        different depths (the tongs over the cube) fall apart into separate clusters."""
+        m = cv2.bitwise_and(v.valid, cv2.bitwise_not(v.excl))
+        z = v.raw.astype(np.float32)
+        step = self.s.depth_step_m / self.b.meta.depth_scale
+        ex = cv2.absdiff(z[:, 1:], z[:, :-1]) > step
+        ey = cv2.absdiff(z[1:, :], z[:-1, :]) > step
+        edge = np.zeros(z.shape, bool)
+        edge[:, 1:] |= ex
+        edge[:, :-1] |= ex
+        edge[1:, :] |= ey
+        edge[:-1, :] |= ey
+        m[edge] = 0
         m = cv2.morphologyEx(m, cv2.MORPH_OPEN, _KERNEL3)
         hb = self._hand_box(i)
         if hb is not None:      # without colour, the hand is only known by its box
-            x0, y0, x1, y1 = (np.asarray(hb) / self.f).astype(int)
-            m[max(0, y0):max(0, y1 + 1), max(0, x0):max(0, x1 + 1)] = 0
+            x0, y0, x1, y1 = v.to_local(hb)
+            m[y0:y1, x0:x1] = 0
         return m
 
     def _hand_box(self, i: int):
@@ -711,18 +808,19 @@ class _Builtin:
         return _clip_box(hb, self.W, self.H)
 
     # -- geometry of a component ---------------------------------------------------------------
-    def _metric_size(self, comp: _Component, raw_s, valid) -> tuple[float | None, float]:
+    def _metric_size(self, c: _Component) -> tuple[float | None, float]:
         """(largest extent in m or None, fraction of the component's pixels with depth)."""
-        if raw_s is None:
+        raw = c.view.raw
+        if raw is None:
             return None, 0.0
-        x0, y0, x1, y1 = comp.box
-        patch = raw_s[y0:y1, x0:x1]
+        x0, y0, x1, y1 = c.box
+        patch = raw[y0:y1, x0:x1]
         vals = patch[patch > 0]
-        frac = vals.size / max(1, comp.w * comp.h)
+        frac = vals.size / max(1, c.w * c.h)
         if vals.size < 5:
             return None, frac
         z = float(np.median(vals)) * self.b.meta.depth_scale
-        return max(comp.w, comp.h) * self.f * z / self.fx, frac
+        return max(c.w, c.h) * c.view.s * z / self.fx, frac
 
     def _size_ok(self, size: float | None) -> bool:
         if size is None:
@@ -730,72 +828,86 @@ class _Builtin:
         lo, hi = self.q.size_range_m
         return lo * 0.6 <= size <= hi * 1.4
 
+    def _shape_score(self, c: _Component, size: float | None) -> float:
+        """How well a depth cluster fits the prompt's kind: filled, of the expected aspect, inside the size range."""
+        fill = c.area / max(1.0, c.w * c.h)
+        aspect = min(c.w, c.h) / max(1.0, max(c.w, c.h))
+        score = fill
+        if self.q.shape == "compact":
+            score *= aspect
+        elif self.q.shape == "elongated":
+            score *= 1.0 - 0.5 * aspect
+        if size is not None:
+            lo, hi = self.q.size_range_m
+            if size > hi:
+                score *= hi / size
+            elif size < lo:
+                score *= size / lo
+        return score
+
+    def _rests_on_table(self, c: _Component) -> bool:
+        """True if the component's pixels come within 4 cm of the table plane."""
+        v = c.view
+        x0, y0, x1, y1 = c.box
+        patch = v.raw[y0:y1, x0:x1].astype(np.float32) * self.b.meta.depth_scale
+        _, _, A = self.geom.maps(v.s, self.s.table_margin_m)
+        r0, c0 = v.roi[1] // v.s, v.roi[0] // v.s
+        hgt = self.geom.B + A[r0 + y0:r0 + y1, c0 + x0:c0 + x1] * patch
+        ok = patch > 0
+        if not np.any(ok):
+            return False
+        return float(np.percentile(hgt[ok], 5)) < 0.04
+
     # -- bootstrap: the first confident detection ----------------------------------------------
-    def _first_detection(self, i: int, prepared) -> tuple[np.ndarray, np.ndarray] | None:
-        """(working-res uint8 object mask, full-res box) of a confident detection in frame ``i``."""
-        rgb, hsv, raw, raw_s, excl, valid = prepared
+    def _first_detection(self, i: int) -> tuple[_View, np.ndarray, np.ndarray] | None:
+        """(whole-frame view, uint8 object mask in it, full-res box) of a confident detection in frame ``i``."""
+        v = self._view(i)
+        if v is None or (self.depth_only and v.excl is None):
+            return None
         hb = self._hand_box(i)
-        if self.depth_only:
-            if excl is None:
-                return None
-            mask = self._depth_mask(excl, valid, i)
-        else:
-            mask, _ = self._colour_mask(hsv, excl)
         best, best_score = None, 0.0
-        for c in _components(mask, max(self.min_area * 2, 8)):
-            cb = np.array(c.box, float) * self.f
-            if self.s.exclude_hands and _inside_fraction(cb, hb) > 0.6:
+        for c in _components(v, max(8, self.s.min_area_px // (2 * v.s * v.s))):
+            if self.s.exclude_hands and _inside_fraction(c.fbox, hb) > 0.6:
                 continue
-            size, frac = self._metric_size(c, raw_s, valid)
+            size, frac = self._metric_size(c)
             if not self._size_ok(size):
                 continue
             if self.depth_only:
                 # resting on the table: its lowest pixels are near the table; not the forearm at the border
-                touches = (c.x <= 0) + (c.y <= 0) + (c.x + c.w >= self.Ws) + (c.y + c.h >= self.Hs)
-                if touches >= 1 or not self._rests_on_table(c, raw_s):
+                h, w = v.mask.shape
+                touches = (c.x <= 0) + (c.y <= 0) + (c.x + c.w >= w) + (c.y + c.h >= h)
+                if touches >= 1 or not self._rests_on_table(c):
                     continue
-                score = c.area / max(1.0, c.w * c.h) * c.area
+                score = self._shape_score(c, size) * math.sqrt(c.area)
             else:
-                if excl is not None and frac < 0.3:
+                if v.excl is not None and frac < 0.3:
                     continue      # mostly without depth: a hole in the depth, not an object
                 score = float(c.area)
             if score > best_score:
                 best, best_score = c, score
         if best is None:
             return None
-        m = np.zeros_like(mask)
+        m = np.zeros_like(v.mask)
         cv2.drawContours(m, [best.contour], -1, 255, thickness=cv2.FILLED)
-        m = cv2.bitwise_and(m, mask)
-        return m, np.array(best.box, float) * self.f
+        return v, cv2.bitwise_and(m, v.mask), best.fbox
 
-    def _rests_on_table(self, c: _Component, raw_s) -> bool:
-        """True if the component's pixels come within 4 cm of the table plane."""
-        g = self.geom
-        x0, y0, x1, y1 = c.box
-        patch = raw_s[y0:y1, x0:x1].astype(np.float32) * self.b.meta.depth_scale
-        A = g.work[2][y0:y1, x0:x1]
-        hgt = g.B + A * patch
-        ok = patch > 0
-        if not np.any(ok):
-            return False
-        return float(np.percentile(hgt[ok], 5)) < 0.04
-
-    def _learn(self, hsv, obj_mask, box_full, excl) -> None:
+    def _learn(self, v: _View, obj_mask: np.ndarray, box_full: np.ndarray) -> None:
+        """Adapt the colour model to the object's pixels ``obj_mask`` in the whole-frame view ``v``."""
         if not self.s.learn_colour:
             return
-        x0, y0, x1, y1 = box_full / self.f
+        x0, y0, x1, y1 = v.to_local(box_full)
         w, h = x1 - x0, y1 - y0
         bg = np.full(obj_mask.shape, 255, np.uint8)
         bg[max(0, int(y0 - 0.3 * h)):int(y1 + 0.3 * h) + 1, max(0, int(x0 - 0.3 * w)):int(x1 + 0.3 * w) + 1] = 0
         table = None
-        if excl is not None:
-            table = cv2.bitwise_and(bg, excl)
-            bg = cv2.bitwise_and(bg, cv2.bitwise_not(excl))
+        if v.excl is not None:
+            table = cv2.bitwise_and(bg, v.excl)
+            bg = cv2.bitwise_and(bg, cv2.bitwise_not(v.excl))
         old = self.colour.lut
-        if not self.colour.learn(hsv, obj_mask, bg, table):
+        if not self.colour.learn(v.hsv, obj_mask, bg, table):
             return
         # the learned model must still find most of the object it learned from
-        newm, _ = self._colour_mask(hsv, excl)
+        newm = self._colour_mask(v)
         found = cv2.countNonZero(cv2.bitwise_and(newm, obj_mask)) / max(1, cv2.countNonZero(obj_mask))
         if found < 0.5:
             self.colour.lut = old
@@ -807,21 +919,20 @@ class _Builtin:
             self.depth_only = False      # the learned colour takes over from depth-only clustering
             self.learned_from_depth = True
 
-    def _keyframe_mask(self, hsv, box, excl, valid) -> np.ndarray:
+    def _keyframe_mask(self, v: _View, box) -> np.ndarray:
         """Object pixels inside a user box: prompt colour if any, else above the table, else the box's core."""
-        x0, y0, x1, y1 = (np.asarray(box) / self.f).astype(int)
+        x0, y0, x1, y1 = v.to_local(np.asarray(box, float))
         x1, y1 = max(x1, x0 + 1), max(y1, y0 + 1)
-        inside = np.zeros((self.Hs, self.Ws), np.uint8)
+        inside = np.zeros(v.hsv.shape[:2], np.uint8)
         inside[y0:y1, x0:x1] = 255
         if self.q.has_colour:
-            m = cv2.bitwise_and(cv2.compare(_lookup(_flat(self.colour.prior), hsv),
-                                            128, cv2.CMP_GE), inside)
-            if excl is not None:
-                m = cv2.bitwise_and(m, cv2.bitwise_not(excl))
+            m = cv2.bitwise_and(cv2.compare(_lookup(_flat(self.colour.prior), v.hsv), 128, cv2.CMP_GE), inside)
+            if v.excl is not None:
+                m = cv2.bitwise_and(m, cv2.bitwise_not(v.excl))
             if cv2.countNonZero(m) >= 0.1 * cv2.countNonZero(inside):
                 return m
-        if excl is not None:
-            m = cv2.bitwise_and(cv2.bitwise_and(valid, cv2.bitwise_not(excl)), inside)
+        if v.excl is not None:
+            m = cv2.bitwise_and(cv2.bitwise_and(v.valid, cv2.bitwise_not(v.excl)), inside)
             if cv2.countNonZero(m) >= 0.2 * cv2.countNonZero(inside):
                 return m
         core = np.zeros_like(inside)
@@ -833,129 +944,109 @@ class _Builtin:
     def run(self, on_frame: Callable | None = None) -> list[ObjectDetection | None]:
         n = len(self.b)
         out: list[ObjectDetection | None] = [None] * n
-        self.learned_from_depth = False
         can_detect = self.q.has_colour or self.geom is not None or bool(self.keyframes)
         if self.tag_only and not self.tags:
             self.warnings.append("detector 'tag' needs the frames' tags: pass tags=... (studio.perception.tags)")
         # Bootstrap the colour model: the first keyframe, else the first confident detection.
-        boot = None
         if can_detect and not self.tag_only:
+            boot = None
             if self.keyframes:
                 k0 = min(self.keyframes)
-                prep = self._prepare(k0)
-                m = self._keyframe_mask(prep[1], self.keyframes[k0], prep[4], prep[5])
-                self._learn(prep[1], m, np.asarray(self.keyframes[k0], float), prep[4])
-                boot = k0
+                v = self._view(k0, depth_mask=False)
+                if v is not None:
+                    self._learn(v, self._keyframe_mask(v, self.keyframes[k0]), np.asarray(self.keyframes[k0], float))
+                    boot = k0
             else:
                 for i in list(range(0, min(n, 30), 3)) + list(range(30, n, 10)):
-                    prep = self._prepare(i)
-                    found = self._first_detection(i, prep)
+                    found = self._first_detection(i)
                     if found is not None:
-                        self._learn(prep[1], found[0], found[1], prep[4])
+                        self._learn(*found)
                         boot = i
                         break
-            if boot is None and not self.tag_only:
+            if boot is None:
                 can_detect = False
         state = _State()
-        self._template = None
         for i in range(n):
-            det = None
             if i in self.keyframes:
                 kb = np.asarray(self.keyframes[i], float)
                 state.velocity[:] = 0
                 state.box, state.frame = kb, i
-                self._set_ref(i, kb, state)
-                if on_frame is not None:
-                    on_frame()
-                continue
-            if can_detect or self.tag_only:
-                det = self._detect(i, state)
-            out[i] = det
+                self._set_ref(state)
+            elif can_detect or self.tag_only:
+                out[i] = self._detect(i, state)
             if on_frame is not None:
                 on_frame()
         return out
 
     def seed(self, i: int, box: np.ndarray) -> _State:
         """Learn the object's colour from a known box in frame ``i`` and start tracking from it."""
-        prep = self._prepare(i)
-        m = self._keyframe_mask(prep[1], box, prep[4], prep[5])
-        self._learn(prep[1], m, np.asarray(box, float), prep[4])
+        v = self._view(i, depth_mask=False)
+        if v is not None:
+            self._learn(v, self._keyframe_mask(v, box), np.asarray(box, float))
         state = _State(box=np.asarray(box, float).copy(), frame=i)
-        self._set_ref(i, state.box, state)
+        self._set_ref(state)
         return state
 
-    def _set_ref(self, i, box, state):
-        x0, y0, x1, y1 = box / self.f
-        state.ref_area = max(state.ref_area, 0.5 * (x1 - x0) * (y1 - y0))
-        state.ref_wh = box[2:] - box[:2]
+    def _set_ref(self, state: _State) -> None:
+        wh = state.box[2:] - state.box[:2]
+        state.ref_area = max(state.ref_area, 0.5 * float(wh[0] * wh[1]))
+        state.ref_wh = wh
+
+    def _scale_for(self, roi: np.ndarray) -> int:
+        area = max(0.0, roi[2] - roi[0]) * max(0.0, roi[3] - roi[1])
+        return 1 if area <= self.s.roi_full_res_px else self.f
 
     def _detect(self, i: int, state: _State) -> ObjectDetection | None:
-        prep = self._prepare(i)
-        rgb, hsv, raw, raw_s, excl, valid = prep
-        if self.depth_only:
-            if excl is None:
-                return None
-            mask = self._depth_mask(excl, valid, i)
-            source = "depth"
-        else:
-            mask, _ = self._colour_mask(hsv, excl)
-            source = "color"
-        comps = _components(mask, 2)
-        corners = _tag_corners(self.tags[i], self.tag_id) if (self.tags is not None and self.tag_id is not None
-                                                              and i < len(self.tags)) else None
-        chosen: list[_Component] = []
-        tag_box = None
+        corners = None
+        if self.tags is not None and self.tag_id is not None and i < len(self.tags):
+            corners = _tag_corners(self.tags[i], self.tag_id)
+        tag_box = gate = None
+        source = "depth" if self.depth_only else "color"
         if corners is not None:
             side = float(np.sqrt(abs(cv2.contourArea(corners.astype(np.float32)))))
             c0 = corners.mean(axis=0)
             printed = c0 + (corners - c0) * 1.25       # the white margin around the black square
             tag_box = np.array([printed[:, 0].min(), printed[:, 1].min(), printed[:, 0].max() + 1,
                                 printed[:, 1].max() + 1])
-            gate = tag_box + np.array([-1, -1, 1, 1]) * 1.0 * side
-            chosen = [c for c in comps if self._in_gate(c, gate)]
+            gate = tag_box + np.array([-1, -1, 1, 1]) * side
+            if state.box is not None and i - state.frame <= 3:
+                gate = _union([gate, self._gate(state, i)])
             source = "tag"
         elif self.tag_only:
             return None
         elif state.box is not None:
             gate = self._gate(state, i)
-            small = max(2, int(0.01 * state.ref_area))
-            chosen = [c for c in comps if c.area >= small and self._in_gate(c, gate)]
-            if sum(c.area for c in chosen) < self.min_area:
-                chosen = []
-            if not chosen:
-                c = self._reacquire(comps, state, raw_s, valid, i)
-                if c is not None:
-                    chosen = [c]
-        else:
-            c = self._reacquire(comps, state, raw_s, valid, i, first=True)
-            if c is not None:
-                chosen = [c]
+        chosen: list[_Component] = []
+        v = None
+        if gate is not None:
+            roi = np.clip(gate, 0, [self.W, self.H, self.W, self.H])
+            v = self._view(i, roi, self._scale_for(roi))
+            if v is not None:
+                small = max(2, int(self.s.sliver_fraction * state.ref_area / v.s ** 2))
+                chosen = [c for c in _components(v, small) if self._in_gate(c, gate)]
+                if corners is None and sum(c.farea for c in chosen) < self.s.min_area_px:
+                    chosen = []
         if not chosen and tag_box is None:
-            return None
-        if chosen:
-            x0 = min(c.x for c in chosen)
-            y0 = min(c.y for c in chosen)
-            x1 = max(c.x + c.w for c in chosen)
-            y1 = max(c.y + c.h for c in chosen)
-            coarse = np.array([x0, y0, x1, y1], float) * self.f
-            area = sum(c.area for c in chosen)
-        else:
-            coarse, area = None, 0
-        box = coarse
-        if box is not None and self.s.refine and self.f > 1 and source != "depth":
-            box = self._refine(rgb, raw, box)
-        if self.q.parts and box is not None and source != "depth" and excl is not None:
-            part = self._part(hsv, prep, box, mask)
-            if part is not None:
-                if self.s.report == "part":
-                    box = part
-                else:
-                    box = np.array([min(box[0], part[0]), min(box[1], part[1]), max(box[2], part[2]),
-                                    max(box[3], part[3])])
+            v = self._view(i)
+            if v is None:
+                return None
+            c = self._reacquire(_components(v, 2), state, i, first=state.box is None)
+            if c is None:
+                return None
+            chosen = [c]
+        box = _union([c.fbox for c in chosen]) if chosen else None
+        area = sum(c.farea for c in chosen)
+        if box is not None and self.s.refine and source != "depth":
+            if v.s > 1:
+                box = self._refine(i, box, state.ref_wh if state.box is not None else None)
+            elif v.excl is not None:
+                box = self._bottom_edge(v, box)
+        if self.q.parts and self.s.report == "part" and box is not None and source != "depth" and v.excl is not None:
+            part = self._part(v, box)
+            box = part if part is not None else box
         if tag_box is not None:
             tb = np.clip(tag_box, 0, [self.W, self.H, self.W, self.H])
-            box = tb if box is None else np.array([min(box[0], tb[0]), min(box[1], tb[1]),
-                                                   max(box[2], tb[2]), max(box[3], tb[3])])
+            box = tb if box is None else _union([box, tb])
         box = _clip_box(box, self.W, self.H)
         if box is None:
             return None
@@ -971,14 +1062,25 @@ class _Builtin:
             if state.ref_area == 0 or area >= 0.8 * state.ref_area:
                 state.ref_wh = wh if not np.any(state.ref_wh) else 0.8 * state.ref_wh + 0.2 * wh
             state.ref_area = area if state.ref_area == 0 else 0.9 * state.ref_area + 0.1 * max(area, 0.5 * state.ref_area)
-        msk = None
-        if self.s.keep_masks:
-            msk = np.zeros(mask.shape, bool)
-            for c in chosen:
-                sub = np.zeros_like(mask)
-                cv2.drawContours(sub, [c.contour], -1, 255, thickness=cv2.FILLED)
-                msk |= (sub > 0) & (mask > 0)
+        msk = self._mask_of(chosen, box) if self.s.keep_masks and chosen else None
         return ObjectDetection(box=box, score=score, source=source, mask=msk)
+
+    def _mask_of(self, chosen: list[_Component], box: np.ndarray) -> np.ndarray:
+        """Full-resolution bool mask of the chosen components over ``box`` (rows y0.., columns x0..)."""
+        v = chosen[0].view
+        sel = np.zeros_like(v.mask)
+        cv2.drawContours(sel, [c.contour for c in chosen], -1, 255, thickness=cv2.FILLED)
+        sel = cv2.bitwise_and(sel, v.mask)
+        if v.s > 1:
+            sel = cv2.resize(sel, (sel.shape[1] * v.s, sel.shape[0] * v.s), interpolation=cv2.INTER_NEAREST)
+        x0, y0 = int(np.floor(box[0])) - v.roi[0], int(np.floor(box[1])) - v.roi[1]
+        x1, y1 = int(np.ceil(box[2])) - v.roi[0], int(np.ceil(box[3])) - v.roi[1]
+        out = np.zeros((y1 - y0, x1 - x0), bool)
+        sx0, sy0 = max(0, x0), max(0, y0)
+        sx1, sy1 = min(sel.shape[1], x1), min(sel.shape[0], y1)
+        if sx1 > sx0 and sy1 > sy0:
+            out[sy0 - y0:sy1 - y0, sx0 - x0:sx1 - x0] = sel[sy0:sy1, sx0:sx1] > 0
+        return out
 
     def _gate(self, state: _State, i: int) -> np.ndarray:
         """Where the object may be in frame ``i``: the last box moved by its velocity, at least the object's
@@ -990,79 +1092,111 @@ class _Builtin:
         m = self.s.gate_margin * float(np.max(half)) * 2 * (1 + 0.3 * min(gap - 1, 10)) + 8
         return np.array([c[0] - half[0] - m, c[1] - half[1] - m, c[0] + half[0] + m, c[1] + half[1] + m])
 
-    def _in_gate(self, c: _Component, gate: np.ndarray) -> bool:
-        cx, cy = c.centre[0] * self.f, c.centre[1] * self.f
+    @staticmethod
+    def _in_gate(c: _Component, gate: np.ndarray) -> bool:
+        cx, cy = c.fcentre
         return gate[0] <= cx <= gate[2] and gate[1] <= cy <= gate[3]
 
-    def _reacquire(self, comps, state, raw_s, valid, i, first: bool = False) -> _Component | None:
+    def _reacquire(self, comps: list[_Component], state: _State, i: int, first: bool = False) -> _Component | None:
+        """The largest component (outside the gate) big enough and of the right size to be the object."""
         hb = self._hand_box(i)
-        need = self.s.reacquire_fraction * state.ref_area if not first else 2 * self.min_area
+        need = self.s.reacquire_fraction * state.ref_area if not first else 2 * self.s.min_area_px
         for c in comps:       # largest first
-            if c.area < need:
+            if c.farea < need:
                 break
-            cb = np.array(c.box, float) * self.f
-            if self.s.exclude_hands and _inside_fraction(cb, hb) > 0.6:
+            if self.s.exclude_hands and _inside_fraction(c.fbox, hb) > 0.6:
                 continue
-            size, _ = self._metric_size(c, raw_s, valid)
+            size, _ = self._metric_size(c)
             if self._size_ok(size):
                 return c
         return None
 
-    def _refine(self, rgb, raw, box) -> np.ndarray:
-        """Box edges at full resolution: the colour mask in the box's neighbourhood."""
-        pad = self.f + 2
-        x0, y0 = int(max(0, box[0] - pad)), int(max(0, box[1] - pad))
-        x1, y1 = int(min(self.W, box[2] + pad)), int(min(self.H, box[3] + pad))
-        if x1 - x0 < 3 or y1 - y0 < 3:
-            return box
-        hsv = cv2.cvtColor(np.ascontiguousarray(rgb[y0:y1, x0:x1]), cv2.COLOR_RGB2HSV)
-        m = cv2.compare(self.colour.probability(hsv), int(255 * self.s.min_probability), cv2.CMP_GE)
-        if raw is not None and self.geom is not None:
-            excl, _ = self.geom.excluded(np.ascontiguousarray(raw[y0:y1, x0:x1]), "full", (x0, y0, x1, y1))
-            m = cv2.bitwise_and(m, cv2.bitwise_not(excl))
-        m = cv2.morphologyEx(m, cv2.MORPH_OPEN, _KERNEL3)
-        comps = _components(m, max(4, self.s.min_area_px // 4))
+    def _bottom_edge(self, v: _View, box: np.ndarray) -> np.ndarray:
+        """Edges of a full-resolution box where the object meets the table: pixels of the object's colour
+        closer to the plane than ``table_margin_m`` (but above ``edge_table_margin_m``) next to the box."""
+        bx0, by0, bx1, by1 = v.to_local(box)
+        vals = v.raw[by0:by1, bx0:bx1]
+        vals = vals[vals > 0]
+        z = float(np.median(vals)) * self.b.meta.depth_scale if vals.size else 1.0
+        # the table margin seen from the camera: at most this many pixels are missing at the bottom
+        lim = self.f + 1.5 + 1.2 * self.s.table_margin_m * self.fx / max(z, 0.1)
+        x0, y0, x1, y1 = v.to_local(box + np.array([-lim, -lim, lim, lim]))
+        sub = v.raw[y0:y1, x0:x1]
+        excl, _ = self.geom.excluded(np.ascontiguousarray(sub), 1, self.s.edge_table_margin_m,
+                                     v.roi[1] + y0, v.roi[0] + x0)
+        m = cv2.bitwise_and(cv2.compare(self.colour.probability(np.ascontiguousarray(v.hsv[y0:y1, x0:x1])),
+                                        int(255 * self.s.min_probability), cv2.CMP_GE), cv2.bitwise_not(excl))
+        sv = _View((v.roi[0] + x0, v.roi[1] + y0, v.roi[0] + x1, v.roi[1] + y1), 1, v.hsv, mask=m)
+        comps = [c for c in _components(sv, 6) if _inside_fraction(c.fbox, box) > 0]
         if not comps:
             return box
-        bx0 = min(c.x for c in comps) + x0
-        by0 = min(c.y for c in comps) + y0
-        bx1 = max(c.x + c.w for c in comps) + x0
-        by1 = max(c.y + c.h for c in comps) + y0
-        new = np.array([bx0, by0, bx1, by1], float)
-        # the refinement may only move edges by about one working pixel
-        lim = self.f + 1.5
+        new = _union([box] + [c.fbox for c in comps])
         return np.clip(new, box - lim, box + lim)
 
-    def _part(self, hsv, prep, box, mask) -> np.ndarray | None:
+    def _refine(self, i: int, box: np.ndarray, ref_wh: np.ndarray | None = None) -> np.ndarray:
+        """Box edges at full resolution: the colour mask in a strip along each edge.
+
+        Each edge may move by about one working pixel inwards; outwards too, and when the box is
+        smaller than the object's usual size ``ref_wh`` (part hidden) as far as that size allows, so
+        that visible slivers of the object count (the ground truth's visible extent).
+        """
+        pad = self.f + 2
+        lim = self.f + 1.5
+        grow = np.zeros(2)
+        if ref_wh is not None and np.all(ref_wh > 0):
+            grow = np.clip(0.9 * ref_wh - (box[2:] - box[:2]), 0, None)
+        gx, gy = grow
+        x0, y0, x1, y1 = box
+        span_x = (x0 - pad - gx, x1 + pad + gx)
+        span_y = (y0 - pad - gy, y1 + pad + gy)
+        strips = {   # edge -> (strip roi, axis of the edge, use min or max)
+            0: (np.array([x0 - pad - gx, span_y[0], x0 + lim + 1, span_y[1]]), 0, min),
+            2: (np.array([x1 - lim - 1, span_y[0], x1 + pad + gx, span_y[1]]), 2, max),
+            1: (np.array([span_x[0], y0 - pad - gy, span_x[1], y0 + lim + 1]), 1, min),
+            3: (np.array([span_x[0], y1 - lim - 1, span_x[1], y1 + pad + gy]), 3, max),
+        }
+        new = box.copy()
+        for k, (roi, axis, pick) in strips.items():
+            v = self._view(i, roi, 1, depth_mask=False, margin=self.s.edge_table_margin_m)
+            if v is None:
+                continue
+            comps = _components(v, 6)
+            if comps:
+                new[k] = pick(c.fbox[axis] for c in comps)
+            else:
+                new[k] = box[k] + (lim if k < 2 else -lim)
+        lo = np.clip(new[:2], box[:2] - lim - grow, box[:2] + lim)
+        hi = np.clip(new[2:], box[2:] - lim, box[2:] + lim + grow)
+        if np.any(hi - lo < 1):
+            return box
+        return np.concatenate([lo, hi])
+
+    def _part(self, v: _View, box: np.ndarray) -> np.ndarray | None:
         """A part of another colour (a cream or metal handle) standing above the table next to the body."""
-        rgb, hsv, raw, raw_s, excl, valid = prep
-        x0, y0, x1, y1 = box / self.f
+        x0, y0, x1, y1 = v.to_local(box)
         w, h = x1 - x0, y1 - y0
+        H, W = v.mask.shape
         gx0, gy0 = int(max(0, x0 - 0.2 * w)), int(max(0, y0 - 0.2 * h))
-        gx1, gy1 = int(min(self.Ws, x1 + 0.2 * w + 1)), int(min(self.Hs, y1 + 0.2 * h + 1))
-        sub_hsv = hsv[gy0:gy1, gx0:gx1]
-        above = cv2.bitwise_and(valid[gy0:gy1, gx0:gx1], cv2.bitwise_not(excl[gy0:gy1, gx0:gx1]))
-        low_sat = cv2.compare(sub_hsv[..., 1], 70, cv2.CMP_LT)
-        bright = cv2.compare(sub_hsv[..., 2], 60, cv2.CMP_GT)
+        gx1, gy1 = int(min(W, x1 + 0.2 * w + 1)), int(min(H, y1 + 0.2 * h + 1))
+        sub_hsv = v.hsv[gy0:gy1, gx0:gx1]
+        above = cv2.bitwise_and(v.valid[gy0:gy1, gx0:gx1], cv2.bitwise_not(v.excl[gy0:gy1, gx0:gx1]))
+        low_sat = cv2.compare(np.ascontiguousarray(sub_hsv[..., 1]), 70, cv2.CMP_LT)
+        bright = cv2.compare(np.ascontiguousarray(sub_hsv[..., 2]), 60, cv2.CMP_GT)
         skin = cv2.compare(_lookup(self.skin, sub_hsv), 128, cv2.CMP_GE)
-        body = mask[gy0:gy1, gx0:gx1]
+        body = np.ascontiguousarray(v.mask[gy0:gy1, gx0:gx1])
         cand = cv2.bitwise_and(cv2.bitwise_and(above, low_sat), cv2.bitwise_and(bright, cv2.bitwise_not(skin)))
         cand = cv2.bitwise_and(cand, cv2.bitwise_not(body))
         cand = cv2.morphologyEx(cand, cv2.MORPH_OPEN, _KERNEL3)
-        comps = _components(cand, max(3, self.min_area // 2))
-        if not comps:
-            return None
+        sub = _View((v.roi[0] + gx0 * v.s, v.roi[1] + gy0 * v.s, v.roi[0] + gx1 * v.s, v.roi[1] + gy1 * v.s), v.s,
+                    sub_hsv, mask=cand)
+        comps = _components(sub, max(3, self.s.min_area_px // (2 * v.s * v.s)))
         # the part touches the body: its neighbourhood (dilated) overlaps the body mask
         body_d = cv2.dilate(body, _KERNEL3, iterations=2)
-        best = None
         for c in comps:
             if cv2.countNonZero(cv2.bitwise_and(body_d[c.y:c.y + c.h, c.x:c.x + c.w],
                                                 cand[c.y:c.y + c.h, c.x:c.x + c.w])) >= 2:
-                best = c
-                break
-        if best is None:
-            return None
-        return np.array([best.x + gx0, best.y + gy0, best.x + best.w + gx0, best.y + best.h + gy0], float) * self.f
+                return c.fbox
+        return None
 
 
 # --------------------------------------------------------------------------------------------------
@@ -1118,11 +1252,13 @@ def _track_template(bundle, anchor_frame: int, anchor_box: np.ndarray, frames: l
 
 def _fill_gaps(bundle, dets: list[ObjectDetection | None], settings: ObjectSettings,
                tracker: "_Builtin | None" = None) -> None:
-    """Fill runs of None after a known box (in place): colour tracking seeded from that box (when
-    ``tracker`` is given), then template tracking drift-blended into the next known box, then
-    interpolation towards it or holding the last box."""
+    """Fill every run of None frames from a known neighbour (in place).
+
+    Runs after a known box are followed forwards from it, the run before the first known box backwards
+    from that box: colour tracking seeded from the known box (when ``tracker`` is given), then template
+    tracking drift-blended into the next known box, then interpolation towards it or holding.
+    """
     n = len(dets)
-    f = settings.work_scale
     i = 0
     while i < n:
         if dets[i] is not None:
@@ -1132,58 +1268,64 @@ def _fill_gaps(bundle, dets: list[ObjectDetection | None], settings: ObjectSetti
         while i < n and dets[i] is None:
             i += 1
         end = i                                   # run is [start, end)
-        prev = start - 1 if start > 0 else None
-        nxt = end if end < n else None
-        if prev is None:
-            continue                              # nothing known before: leave None
-        run = list(range(start, end))
-        if tracker is not None and tracker.can_track:
-            state = tracker.seed(prev, dets[prev].box)
-            k = 0
-            while k < len(run):
-                d = tracker._detect(run[k], state)
-                if d is None:
-                    break
-                dets[run[k]] = ObjectDetection(box=d.box, score=0.6 * d.score, source="tracked")
-                k += 1
-            if k == len(run):
-                continue
-            prev, run = run[k - 1] if k > 0 else prev, run[k:]
-        a_box = dets[prev].box
-        tracked: list[tuple[np.ndarray, float] | None] = [None] * len(run)
-        if settings.max_track_frames > 0:
-            m = min(len(run), settings.max_track_frames)
-            tracked[:m] = _track_template(bundle, prev, a_box, run[:m], f, settings.template_threshold)
-        n_tr = 0
-        while n_tr < len(run) and tracked[n_tr] is not None:
-            n_tr += 1
-        # drift blend: track one frame further into the next known box when the whole run was tracked
-        if nxt is not None and n_tr == len(run) and n_tr > 0:
-            last = tracked[-1][0]
-            drift = dets[nxt].box - last
-            for k in range(n_tr):
-                w = (k + 1) / (len(run) + 1)
-                tracked[k] = (tracked[k][0] + w * drift, tracked[k][1])
+        if start > 0:
+            _fill_run(bundle, dets, settings, tracker, start - 1, list(range(start, end)), end if end < n else None)
+        elif end < n:
+            _fill_run(bundle, dets, settings, tracker, end, list(range(end - 1, -1, -1)), None)
+
+
+def _fill_run(bundle, dets: list[ObjectDetection | None], settings: ObjectSettings, tracker: "_Builtin | None",
+              anchor: int, run: list[int], nxt: int | None) -> None:
+    """Fill the consecutive frames ``run`` (ordered away from the known frame ``anchor``); ``nxt`` is the
+    known frame just after the run in that direction, or None."""
+    W, H = int(bundle.meta.width), int(bundle.meta.height)
+    prev = anchor
+    if tracker is not None and tracker.can_track and settings.track_colour_in_gaps:
+        state = tracker.seed(prev, dets[prev].box)
+        k = 0
+        while k < len(run):
+            d = tracker._detect(run[k], state)
+            if d is None:
+                break
+            dets[run[k]] = ObjectDetection(box=d.box, score=0.6 * d.score, source="tracked")
+            k += 1
+        if k == len(run):
+            return
+        if k > 0:
+            prev = run[k - 1]
+        run = run[k:]
+    tracked: list[tuple[np.ndarray, float] | None] = [None] * len(run)
+    if settings.max_track_frames > 0:
+        m = min(len(run), settings.max_track_frames)
+        tracked[:m] = _track_template(bundle, prev, dets[prev].box, run[:m], settings.work_scale,
+                                      settings.template_threshold)
+    n_tr = 0
+    while n_tr < len(run) and tracked[n_tr] is not None:
+        n_tr += 1
+    if nxt is not None and n_tr == len(run) and n_tr > 0:
+        # drift blend: the tracked boxes are pulled linearly onto the next known box
+        drift = dets[nxt].box - tracked[-1][0]
         for k in range(n_tr):
-            box = _clip_box(tracked[k][0], int(bundle.meta.width), int(bundle.meta.height))
-            if box is not None:
-                dets[run[k]] = ObjectDetection(box=box, score=settings.tracked_score * tracked[k][1], source="tracked")
-        # the rest: interpolate towards the next known box, or hold
-        rest = run[n_tr:]
-        if not rest:
-            continue
-        base_frame = run[n_tr - 1] if n_tr > 0 and dets[run[n_tr - 1]] is not None else prev
-        base = dets[base_frame].box
-        if nxt is not None and (nxt - base_frame) <= settings.max_gap_frames:
-            b_box = dets[nxt].box
-            for k in rest:
-                w = (k - base_frame) / (nxt - base_frame)
-                dets[k] = ObjectDetection(box=(1 - w) * base + w * b_box, score=settings.interpolated_score,
-                                          source="interpolated")
-        else:
-            for k in rest[:settings.max_hold_frames]:
-                dets[k] = ObjectDetection(box=base.copy(), score=settings.interpolated_score * 0.5,
-                                          source="interpolated")
+            w = (k + 1) / (len(run) + 1)
+            tracked[k] = (tracked[k][0] + w * drift, tracked[k][1])
+    for k in range(n_tr):
+        box = _clip_box(tracked[k][0], W, H)
+        if box is not None:
+            dets[run[k]] = ObjectDetection(box=box, score=settings.tracked_score * tracked[k][1], source="tracked")
+    rest = run[n_tr:]
+    if not rest:
+        return
+    base_frame = run[n_tr - 1] if n_tr > 0 and dets[run[n_tr - 1]] is not None else prev
+    base = dets[base_frame].box
+    if nxt is not None and abs(nxt - base_frame) <= settings.max_gap_frames:
+        b_box = dets[nxt].box
+        for k in rest:
+            w = abs(k - base_frame) / abs(nxt - base_frame)
+            dets[k] = ObjectDetection(box=(1 - w) * base + w * b_box, score=settings.interpolated_score,
+                                      source="interpolated")
+    else:
+        for k in rest[:settings.max_hold_frames]:
+            dets[k] = ObjectDetection(box=base.copy(), score=settings.interpolated_score * 0.5, source="interpolated")
 
 
 # --------------------------------------------------------------------------------------------------
