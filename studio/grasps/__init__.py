@@ -64,7 +64,7 @@ class GraspSettings(BaseModel):
                                   "closing direction) at which the narrowness part falls to 0.37")
     contact_sigma_m: float = Field(0.02, gt=0.0, le=0.5, description="distance to the contact point at which its "
                                    "score part falls to 0.61")
-    contact_depth_weight: float = Field(0.3, ge=0.0, le=1.0, description="how much the offset from the contact "
+    contact_depth_weight: float = Field(0.6, ge=0.0, le=1.0, description="how much the offset from the contact "
                                         "point along the approach axis counts (the depth follows from the shape)")
     normal_neighbours: int = Field(8, ge=4, le=50, description="neighbours of each point for its surface normal (PCA)")
     n_samples: int = Field(120, ge=8, le=2000, description="seed points sampled on the cluster")
@@ -74,7 +74,7 @@ class GraspSettings(BaseModel):
     fuse_frames: int = Field(4, ge=1, le=30, description="frames before contact fused into the cloud")
     box_margin_px: float = Field(6.0, ge=0.0, le=200.0, description="pixels added around the object box")
     pixel_step: int = Field(2, ge=1, le=8, description="use every n-th depth pixel in the box")
-    table_threshold_m: float = Field(0.01, ge=0.001, le=0.05, description="points closer than this above the table "
+    table_threshold_m: float = Field(0.007, ge=0.001, le=0.05, description="points closer than this above the table "
                                      "are table")
     plane_threshold_m: float = Field(0.006, ge=0.001, le=0.05, description="RANSAC inlier distance for planes")
     wall_max_fraction: float = Field(0.5, ge=0.0, le=1.0, description="a vertical plane holding more of the crop "
@@ -85,6 +85,8 @@ class GraspSettings(BaseModel):
     width_margin_m: float = Field(0.004, ge=0.0, le=0.05, description="the object must be this much narrower than "
                                   "the opening")
     table_clearance_m: float = Field(0.003, ge=0.0, le=0.05, description="lowest gripper height above the table")
+    min_points_between_pads: int = Field(8, ge=1, le=1000, description="fewest cloud points (voxels) between the "
+                                         "pads for a grasp: fewer is a sliver of noise, not a hold")
     max_collision_points: int = Field(1, ge=0, le=100, description="cloud points tolerated inside the fingers or palm "
                                       "(depth noise)")
     nms_distance_m: float = Field(0.01, ge=0.0, le=0.2, description="candidates closer than this and turned less "
@@ -130,7 +132,7 @@ def _sampler_config(settings: GraspSettings) -> SamplerConfig:
         n_samples=settings.n_samples, approaches_per_sample=settings.approaches_per_sample,
         contact_fraction=settings.contact_fraction, preferred_axis=settings.preferred_axis,
         width_margin_m=settings.width_margin_m, table_clearance_m=settings.table_clearance_m,
-        max_collision_points=settings.max_collision_points,
+        max_collision_points=settings.max_collision_points, min_region_points=settings.min_points_between_pads,
         weights={"antipodal": settings.weight_antipodal, "contact": settings.weight_contact,
                  "axis": settings.weight_axis, "centring": settings.weight_centring,
                  "narrow": settings.weight_narrow}, narrow_scale_m=settings.narrow_scale_m,

@@ -118,6 +118,7 @@ class SamplerConfig:
     width_margin_m: float = 0.004
     table_clearance_m: float = 0.003
     min_width_m: float = 0.004
+    min_region_points: int = 8
     contact_eps_m: float = 0.004
     antipodal_cone_deg: float = 35.0
     max_collision_points: int = 1
@@ -126,7 +127,7 @@ class SamplerConfig:
                                                                "centring": 0.25,
                                                                "narrow": 0.5})
     contact_sigma_m: float = 0.02
-    contact_depth_weight: float = 0.3
+    contact_depth_weight: float = 0.6
     narrow_scale_m: float = 0.005
     nms_distance_m: float = 0.01
     nms_angle_deg: float = 20.0
@@ -375,7 +376,7 @@ def _pass2(pr: _Pairs, po: _Pairs, pp: _Pairs, dv: np.ndarray, dw: np.ndarray, c
         hp = act[pp.h] & (wp < w_lo) & (wp >= w_lo - g.palm_depth_m) & (np.abs(vp) <= half_len)
         hits += _seg_sum(hp.astype(float), pp)
     reason = np.zeros(C, int)
-    reason[(n_reg < 3) | (width < cfg.min_width_m)] = 1
+    reason[(n_reg < cfg.min_region_points) | (width < cfg.min_width_m)] = 1
     reason[(reason == 0) & (width > open_ - cfg.width_margin_m)] = 2
     reason[(reason == 0) & (hits > cfg.max_collision_points)] = 3
     if table is not None:
