@@ -20,6 +20,7 @@ from typing import Any, Literal
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
+from scipy.ndimage import minimum_filter
 from scipy.spatial import cKDTree
 
 from studio.grasps.cloud import voxel_downsample
@@ -440,14 +441,17 @@ class DepthView:
 
     @classmethod
     def from_points(cls, points_world: np.ndarray, pixels: np.ndarray, K: np.ndarray,
-                    T_camera_world: np.ndarray) -> "DepthView":
-        """From fused crop points (N, 3, world) and their pixels (N, 2)."""
+                    T_camera_world: np.ndarray, fill_px: int = 2) -> "DepthView":
+        """From fused crop points (N, 3, world) and their pixels (N, 2); each pixel takes the nearest
+        reading within ``fill_px`` pixels."""
         uv = np.floor(pixels).astype(int)
         u0, v0 = uv.min(axis=0) if len(uv) else (0, 0)
         u1, v1 = uv.max(axis=0) + 1 if len(uv) else (1, 1)
         z = points_world @ T_camera_world[2, :3] + T_camera_world[2, 3]
         zmap = np.full((v1 - v0, u1 - u0), np.inf)
         np.minimum.at(zmap, (uv[:, 1] - v0, uv[:, 0] - u0), z)
+        if fill_px > 0:   # close the gaps between sparse readings (subsampled pixels, dropouts)
+            zmap = minimum_filter(zmap, size=2 * fill_px + 1, mode="constant", cval=np.inf)
         return cls(zmap, (int(u0), int(v0)), np.asarray(K, float), np.asarray(T_camera_world, float))
 
     def hidden(self, points_world: np.ndarray, tol: float) -> np.ndarray:
