@@ -182,6 +182,12 @@ def test_toy_grasp_closes_across_the_narrow_side(bundles):
     assert {"antipodal", "contact", "axis"} <= set(best.parts)
     assert res.cluster is not None and res.cluster.n_points > 50
     assert res.to_json()["candidates"][0]["width"] == pytest.approx(best.width, abs=1e-4)
+    # preferring the camera-object axis (RoboCup@Home) turns the approach towards the camera's view
+    cam_axis = res.cluster.centroid - b.meta.T_world_camera[:3, 3]
+    cam_axis /= np.linalg.norm(cam_axis)
+    res_cam = propose_grasps(b, ob, hb, cf, cp, GripperGeometry.panda(), SETTINGS.model_copy(
+        update={"preferred_axis": "camera", "weight_axis": 2.0}))
+    assert res_cam.candidates and res_cam.candidates[0].approach_dir @ cam_axis >= best.approach_dir @ cam_axis
 
 
 def test_box_grasp_across_the_handle_bar(bundles):

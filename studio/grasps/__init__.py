@@ -27,7 +27,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from studio.errors import StudioError
 from studio.grasps.candidates import (DepthView, GraspCandidate, GripperGeometry, SamplerConfig, estimate_normals,
                                       sample_candidates)
-from studio.grasps.cloud import crop_frames, fusion_frames, to_pixels, voxel_downsample
+from studio.grasps.cloud import crop_frames, fusion_frames, voxel_downsample
 from studio.grasps.segment import ClusterInfo, Plane, find_table, segment_object
 from studio.perception.geometry import TablePlane, depth_to_points
 from studio.transforms import apply, invert, rotation_angle
@@ -101,8 +101,10 @@ class GraspResult:
 
     candidates: best first (at most ``top``). cluster: the object's cluster or None. warnings: problems
     in words, each with a fix. frames: the frames fused. table: the table plane used (or None).
-    stats: rejection counts ('too_wide', 'collides_with_points', 'below_table', 'too_few_points', 'valid',
-    'evaluated'). timing: seconds per stage.
+    planes: the planes found in the crop. stats: hypothesis counts of the coarse pass ('evaluated', 'valid',
+    and the rejections 'too_few_points', 'too_wide', 'collides_with_points', 'below_table',
+    'finger_in_unseen_space'), 'min_width_mm', and 'refined_valid' (valid after refinement). timing: seconds
+    per stage.
     """
 
     candidates: list[GraspCandidate]

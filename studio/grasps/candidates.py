@@ -188,14 +188,6 @@ def _rot_z(a: float) -> np.ndarray:
     return np.array([[c, -s_, 0.0], [s_, c, 0.0], [0.0, 0.0, 1.0]])
 
 
-def _masked_min(v: np.ndarray, m: np.ndarray, axis: int = 1) -> np.ndarray:
-    return np.where(m, v, np.inf).min(axis=axis)
-
-
-def _masked_max(v: np.ndarray, m: np.ndarray, axis: int = 1) -> np.ndarray:
-    return np.where(m, v, -np.inf).max(axis=axis)
-
-
 def _box_min_height(centres: np.ndarray, R: np.ndarray, table: TablePlane, u: float, v: float,
                     w0: float, w1: float) -> np.ndarray:
     """Lowest height above ``table`` of an ee-frame box |x| <= u, |y| <= v, z in [w0, w1] for each pose."""
@@ -219,26 +211,6 @@ class _Eval:
 APPROACH_NORMAL_WEIGHT = 0.5
 
 REASONS = {1: "too_few_points", 2: "too_wide", 3: "collides_with_points", 4: "below_table", 5: "finger_in_unseen_space"}
-
-
-def _local(points: np.ndarray, centres: np.ndarray, R: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Coordinates (u, v, w), each (N, C), of ``points`` (N, 3) in each of C ee frames (centres, R)."""
-    out = []
-    p32 = np.ascontiguousarray(points, dtype=np.float32)
-    for k in range(3):
-        ax = np.ascontiguousarray(R[:, :, k].T, dtype=np.float32)          # (3, C), contiguous for BLAS
-        q = p32 @ ax
-        q -= np.sum(centres * R[:, :, k], axis=1).astype(np.float32)[None, :]
-        out.append(q)
-    return out[0], out[1], out[2]
-
-
-def _col_min(v: np.ndarray, m: np.ndarray) -> np.ndarray:
-    return np.where(m, v, np.float32(np.inf)).min(axis=0)
-
-
-def _col_max(v: np.ndarray, m: np.ndarray) -> np.ndarray:
-    return np.where(m, v, np.float32(-np.inf)).max(axis=0)
 
 
 @dataclass
