@@ -11,62 +11,70 @@ in the world (z up), metres, through ``studio.perception.geometry`` (the table p
 Detectors (``ObjectSettings.detector``)
 ---------------------------------------
 ``"builtin"`` (default): the prompt is parsed (:func:`parse_prompt`): colour words give HSV ranges,
-kind words give a size prior (largest extent, metres), part words ("handle", "lid") mark an object with
-parts of another colour, ``tag N`` names the object's own AprilTag. Each frame is worked at half
-resolution (``work_scale``):
+kind words give a size prior (largest extent, metres) and a shape, part words ("handle", "lid") name
+parts, ``tag N`` names the object's own AprilTag.
 
-1. Colour: an HSV histogram look-up (``cv2.calcBackProject``, 90 hue x 32 saturation x 32 value bins)
-   gives each pixel's object probability. It starts as the prompt's HSV ranges; from the first confident
-   detection (or the first user keyframe) it becomes **adaptive to the video**: a Bayes ratio
-   ``N_obj(h, s) / (N_obj(h, s) + N_bg(h, s))`` of smoothed hue-saturation histograms of the object's
-   pixels against the rest of the frame (for white / black / grey: saturation-value), capped by the
-   prompt's ranges widened by a margin, so that it cannot drift to another colour.
-2. Depth: the table plane is fitted once (``geometry.table_plane`` on three frames); every pixel's height
+1. Colour: a (90 hue x 32 saturation x 16 value) HSV look-up table gives each pixel's object
+   probability. It starts as the prompt's HSV ranges; from the first confident detection (or the first
+   user keyframe) it becomes **adaptive to the video**: a Bayes ratio ``N_obj / (N_obj + N_bg)`` of
+   smoothed hue-saturation histograms of the object's pixels against the rest of the frame (for white /
+   black / grey: saturation-value), capped by the prompt's ranges widened by a margin, so that it cannot
+   drift to another colour. The skin of a hand visible in that frame counts as background.
+2. Depth: the table plane is fitted once (``geometry.table_plane`` on three frames); a pixel's height
    above it is ``B + A(u, v) z``, turned into per-pixel raw-depth thresholds, so "on the table" and
-   "too high" are two integer comparisons per pixel. Pixels on the table plane (< ``table_margin_m``)
-   or above ``max_height_m`` are never object pixels; pixels without depth are judged on colour alone.
-3. Clusters: connected components (outer contours) of colour AND above-table. The first detection is
-   the component with the most colour evidence whose metric size (extent x median depth / focal
-   length) fits the size prior, that stands above the table (most of its pixels with depth) and is not
-   mostly inside a hand box. Without a colour word the above-table clusters are used (the one resting
-   on the table, of the right size), and a colour model is learned from that cluster.
-4. Tracking: later frames keep every component whose centre falls in a gate around the previous box
-   (moved by its velocity, widened by ``gate_margin``); their union is the box, so when the hand hides
-   part of the object the box is the *visible* part (the ground truth's convention). A component far
-   from the gate re-acquires the object only when it is large enough (``reacquire_fraction`` of the
-   object's usual area) and fits the size prior. The box edges are refined at full resolution in the
-   box's neighbourhood.
-5. Parts: for a prompt with a part word ("red box with a handle") pixels standing above the table,
-   next to the coloured body, of low saturation and not skin-like (a cream or metal handle) are added
-   to the object: the reported box is the whole object incl. lid and handle. ``report="part"``
-   reports the part alone (the handle), falling back to the whole object when no part is found.
+   "too high" are two integer comparisons per pixel. Pixels closer to the plane than ``table_margin_m``
+   or higher than ``max_height_m`` are not object pixels (pixels without depth are judged on colour);
+   at box edges a smaller margin (``edge_table_margin_m``) keeps the object's bottom row, which touches
+   the table.
+3. Clusters: outer contours of colour AND above-table. The first detection (frames 0, 3, 6, ...) is the
+   largest component whose metric size (extent x median depth / focal length) fits the size prior, that
+   stands above the table (most of its pixels with depth) and is not mostly inside a hand box.
+   Without a colour word the above-table pixels, cut along depth steps (``depth_step_m``), are
+   clustered; the cluster resting on the table, away from the image border, filled and of the kind's
+   shape and size wins; its colour is then learned and tracking goes on with colour.
+4. Tracking, forwards from the first detection then backwards from it: only a gate around the
+   previous box is analysed (moved by the box's velocity, at least the object's usual size around its
+   centre, widened by ``gate_margin``), at full resolution when it holds at most ``roi_full_res_px``
+   pixels, else at ``work_scale`` with the box edges refined at full resolution in strips along them.
+   Every blob in the gate down to ``sliver_fraction`` of the object's usual area counts, and the box is
+   their union: when the hand hides part of the object, the box is its *visible* extent (the ground
+   truth's convention). When the gate is empty the whole frame is searched (at ``work_scale``) and a
+   blob re-acquires the object only when it is large (``reacquire_fraction`` of the usual area) and of
+   the right size. (A 3D-centroid gate was not needed: the 2D gate never jumped on the synthetic tasks.)
+5. Parts: for "red box with a handle" the reported box is the whole box incl. lid and handle (the
+   ground truth's object box): the coloured body's extent, which holds the handle in these views
+   (adding low-saturation parts to it measured worse). ``report="part"`` reports the part alone: pixels
+   standing above the table next to the body, of low saturation, not skin-coloured, not the body's
+   colour (a cream or metal handle); the whole object when no such part is seen.
 6. Own tag: when ``tag_id`` is set (or the prompt says "tag 10") and ``tags`` are given, a frame where
    that tag is seen anchors the box on the tag's quad (with its white margin), grown by the colour
-   components around it (``source="tag"``).
+   blobs around it (``source="tag"``).
 
-Hands: the hand (skin) is kept out by the adaptive colour model (skin seen in the frame counts as
-background), by refusing first detections mostly inside a ``hand_boxes`` box, and, for parts, by a
+Hands: skin is kept out by the adaptive colour model, by refusing first detections and re-acquisitions
+mostly inside a ``hand_boxes`` box, by cutting hand boxes out of depth-only clusters, and for parts by a
 skin-colour test.
 
-When the object is lost (fully hidden by the hand, out of view, or no component in the gate) the
-frame gets a **'tracked' prediction with a lower score** rather than None: template matching
-(``cv2.matchTemplate``, normalised cross-correlation) of the last confident appearance, drift-corrected
-towards the next known box; where template matching fails too, the box is held (up to
-``max_hold_frames``) or, between two known boxes less than ``max_gap_frames`` apart, interpolated
-(``source="interpolated"``). Frames beyond those limits are None. Consumers wanting measured boxes only
-keep ``source`` in ("color", "depth", "tag", "user", "imported").
+When the object is lost (fully hidden, out of view, no blob in the gate) the frame gets a **'tracked'
+prediction with a lower score**, not None: template matching (``cv2.matchTemplate``, normalised
+cross-correlation) of the last measured appearance, drift-blended into the next known box; where the
+template no longer matches, the box is interpolated towards the next known box (``"interpolated"``, at
+most ``max_gap_frames`` apart) or held for ``max_hold_frames``; frames beyond are None. Consumers wanting
+measured boxes only keep ``source`` in ("color", "depth", "tag", "user", "imported").
 
-``"tag"``: only frames where the object's tag is seen are detections (grown by colour/depth around the
-tag); the others are filled by tracking/interpolation as above. ``"imported"``: boxes from a file (next
-section); gaps filled the same way.
+``"tag"``: only frames where the object's tag is seen are detections (grown by the colour blobs around
+the tag); the others are filled from them as for ``"imported"``: boxes from a file (next section), whose
+gaps are filled by a colour tracker seeded from the known box before the gap (its colour learned from
+that box; ``"tracked"``), forwards, and backwards before the first known box, then as above.
 
 User keyframes
 --------------
 ``keyframes`` ``{frame: [x0, y0, x1, y1]}`` (and ``initial_box`` on ``initial_frame``) are inputs: they
 are returned unchanged on their frames (``source="user"``, score 1) whatever the detector says, they
-teach the colour model (the first keyframe) and reset the tracking gate (each keyframe), and the frames
-between them that the detector cannot measure are tracked forward from the keyframe and blended into
-the next one (``"tracked"``), or interpolated.
+teach the colour model (the first keyframe: its pixels of the prompt's colour, else above the table,
+else the box's core) and reset the tracking gate (each keyframe): the built-in detector tracks from each
+keyframe forwards (and backwards from the first). Frames the detector cannot measure are tracked from
+the keyframe and blended into the next one (``"tracked"``), or interpolated. With
+``detector="imported"`` and an empty file, keyframes alone are tracked through the video.
 
 Imported results (GroundingDINO, OWL-ViT, ... run elsewhere)
 ------------------------------------------------------------
@@ -291,11 +299,6 @@ class PromptQuery:
     @property
     def has_colour(self) -> bool:
         return bool(self.ranges)
-
-    @property
-    def body_colours(self) -> list[ColourRange]:
-        """Colours of the body: with "a red box with a white handle", the colour before the part word."""
-        return self.ranges
 
 
 def parse_prompt(prompt: str) -> PromptQuery:
@@ -547,7 +550,11 @@ def box_iou(a: Sequence[float] | None, b: Sequence[float] | None) -> float:
 
 
 def _clip_box(box: Sequence[float], w: int, h: int) -> np.ndarray | None:
-    b = np.asarray(box, float).reshape(-1)
+    """``box`` clipped to a w x h image as a float (4,) array, or None if malformed or empty."""
+    try:
+        b = np.asarray(box, float).reshape(-1)
+    except (TypeError, ValueError):
+        return None
     if b.size != 4 or not np.all(np.isfinite(b)):
         return None
     b = np.array([np.clip(b[0], 0, w), np.clip(b[1], 0, h), np.clip(b[2], 0, w), np.clip(b[3], 0, h)])
@@ -721,7 +728,10 @@ class _Builtin:
         n = len(self.b)
         depths = []
         for i in sorted({0, n // 2, n - 1}):
-            raw = self.b.depth_raw(i)
+            try:
+                raw = self.b.depth_raw(i)
+            except Exception:  # noqa: BLE001 - an unreadable depth frame: use the others
+                raw = None
             if raw is None:
                 continue
             sub = raw[::4, ::4]
@@ -948,41 +958,64 @@ class _Builtin:
         if self.tag_only and not self.tags:
             self.warnings.append("detector 'tag' needs the frames' tags: pass tags=... (studio.perception.tags)")
         # Bootstrap the colour model: the first keyframe, else the first confident detection.
+        boot, boot_box = 0, None
         if can_detect and not self.tag_only:
-            boot = None
+            found_boot = False
             if self.keyframes:
-                k0 = min(self.keyframes)
-                v = self._view(k0, depth_mask=False)
-                if v is not None:
-                    self._learn(v, self._keyframe_mask(v, self.keyframes[k0]), np.asarray(self.keyframes[k0], float))
-                    boot = k0
+                boot = min(self.keyframes)
+                boot_box = np.asarray(self.keyframes[boot], float)
+                try:
+                    v = self._view(boot, depth_mask=False)
+                    if v is not None:
+                        self._learn(v, self._keyframe_mask(v, boot_box), boot_box)
+                except Exception as e:  # noqa: BLE001 - an unreadable frame: keep the prompt's colours
+                    self.warnings.append(f"frame {boot}: cannot learn the object's colour ({e})")
+                found_boot = True
             else:
                 for i in list(range(0, min(n, 30), 3)) + list(range(30, n, 10)):
-                    found = self._first_detection(i)
+                    try:
+                        found = self._first_detection(i)
+                    except Exception:  # noqa: BLE001 - an unreadable frame: try the next one
+                        continue
                     if found is not None:
                         self._learn(*found)
-                        boot = i
+                        boot, boot_box, found_boot = i, found[2], True
                         break
-            if boot is None:
+            if not found_boot:
                 can_detect = False
-        state = _State()
-        for i in range(n):
-            if i in self.keyframes:
-                kb = np.asarray(self.keyframes[i], float)
-                state.velocity[:] = 0
-                state.box, state.frame = kb, i
+        # Track forwards from the bootstrap frame, then backwards from it to the first frame.
+        errors: list[str] = []
+        for order in (range(boot, n), range(boot - 1, -1, -1)):
+            state = _State()
+            if boot_box is not None:
+                state.box, state.frame = boot_box.copy(), boot
                 self._set_ref(state)
-            elif can_detect or self.tag_only:
-                out[i] = self._detect(i, state)
-            if on_frame is not None:
-                on_frame()
+            for i in order:
+                if i in self.keyframes:
+                    state.velocity = np.zeros(4)
+                    state.box, state.frame = np.asarray(self.keyframes[i], float), i
+                    self._set_ref(state)
+                elif can_detect or self.tag_only:
+                    try:
+                        out[i] = self._detect(i, state)
+                    except Exception as e:  # noqa: BLE001 - an unreadable frame must not stop the others
+                        out[i] = None
+                        errors.append(f"frame {i}: {e}")
+                if on_frame is not None:
+                    on_frame()
+        if errors:
+            self.warnings.append(f"object detection skipped {len(errors)} frame(s): {errors[0]}"
+                                 + (" ..." if len(errors) > 1 else ""))
         return out
 
     def seed(self, i: int, box: np.ndarray) -> _State:
         """Learn the object's colour from a known box in frame ``i`` and start tracking from it."""
-        v = self._view(i, depth_mask=False)
-        if v is not None:
-            self._learn(v, self._keyframe_mask(v, box), np.asarray(box, float))
+        try:
+            v = self._view(i, depth_mask=False)
+            if v is not None:
+                self._learn(v, self._keyframe_mask(v, box), np.asarray(box, float))
+        except Exception:  # noqa: BLE001 - an unreadable frame: track with the colours known so far
+            pass
         state = _State(box=np.asarray(box, float).copy(), frame=i)
         self._set_ref(state)
         return state
@@ -1009,7 +1042,7 @@ class _Builtin:
             tag_box = np.array([printed[:, 0].min(), printed[:, 1].min(), printed[:, 0].max() + 1,
                                 printed[:, 1].max() + 1])
             gate = tag_box + np.array([-1, -1, 1, 1]) * side
-            if state.box is not None and i - state.frame <= 3:
+            if state.box is not None and abs(i - state.frame) <= 3:
                 gate = _union([gate, self._gate(state, i)])
             source = "tag"
         elif self.tag_only:
@@ -1052,8 +1085,8 @@ class _Builtin:
             return None
         ref = state.ref_area if state.ref_area > 0 else float(area)
         score = 0.95 if source == "tag" else float(np.clip(0.45 + 0.5 * min(1.0, area / max(ref, 1.0)), 0, 0.95))
-        if state.box is not None and i - state.frame <= 3:
-            state.velocity = 0.5 * state.velocity + 0.5 * (box - state.box) / (i - state.frame)
+        if state.box is not None and 0 < abs(i - state.frame) <= 3:
+            state.velocity = 0.5 * state.velocity + 0.5 * (box - state.box) / abs(i - state.frame)
         else:
             state.velocity = np.zeros(4)
         state.box, state.frame = box, i
@@ -1085,7 +1118,7 @@ class _Builtin:
     def _gate(self, state: _State, i: int) -> np.ndarray:
         """Where the object may be in frame ``i``: the last box moved by its velocity, at least the object's
         usual size around its centre (parts hidden by the hand), widened by ``gate_margin``."""
-        gap = i - state.frame
+        gap = max(1, abs(i - state.frame))     # frames since the last box, in the direction of tracking
         pred = state.box + state.velocity * min(gap, 5)
         c = 0.5 * (pred[:2] + pred[2:])
         half = np.maximum(0.5 * (pred[2:] - pred[:2]), 0.5 * state.ref_wh)
@@ -1217,13 +1250,16 @@ def _track_template(bundle, anchor_frame: int, anchor_box: np.ndarray, frames: l
     Returns per frame (box, correlation) or None from the first frame where the match is below ``threshold``.
     """
     W, H = int(bundle.meta.width), int(bundle.meta.height)
-    g0 = _gray_small(bundle, anchor_frame, f)
+    out: list[tuple[np.ndarray, float] | None] = [None] * len(frames)
+    try:
+        g0 = _gray_small(bundle, anchor_frame, f)
+    except Exception:  # noqa: BLE001 - an unreadable anchor frame: nothing to track
+        return out
     bx = anchor_box / f
     x0, y0 = int(round(bx[0])), int(round(bx[1]))
     x1, y1 = int(round(bx[2])), int(round(bx[3]))
     x0, y0 = max(0, x0), max(0, y0)
     x1, y1 = min(g0.shape[1], x1), min(g0.shape[0], y1)
-    out: list[tuple[np.ndarray, float] | None] = [None] * len(frames)
     if x1 - x0 < 4 or y1 - y0 < 4:
         return out
     tpl = g0[y0:y1, x0:x1]
@@ -1231,7 +1267,10 @@ def _track_template(bundle, anchor_frame: int, anchor_box: np.ndarray, frames: l
     pos = np.array([x0, y0], float)
     offset = anchor_box - np.array([x0, y0, x0, y0]) * f   # keeps the anchor's sub-pixel box
     for k, i in enumerate(frames):
-        g = _gray_small(bundle, i, f)
+        try:
+            g = _gray_small(bundle, i, f)
+        except Exception:  # noqa: BLE001 - an unreadable frame ends the template tracking
+            break
         m = int(0.6 * max(tw, th)) + 6
         sx0, sy0 = int(max(0, pos[0] - m)), int(max(0, pos[1] - m))
         sx1, sy1 = int(min(g.shape[1], pos[0] + tw + m)), int(min(g.shape[0], pos[1] + th + m))
@@ -1284,7 +1323,10 @@ def _fill_run(bundle, dets: list[ObjectDetection | None], settings: ObjectSettin
         state = tracker.seed(prev, dets[prev].box)
         k = 0
         while k < len(run):
-            d = tracker._detect(run[k], state)
+            try:
+                d = tracker._detect(run[k], state)
+            except Exception:  # noqa: BLE001 - an unreadable frame ends the colour tracking
+                d = None
             if d is None:
                 break
             dets[run[k]] = ObjectDetection(box=d.box, score=0.6 * d.score, source="tracked")
