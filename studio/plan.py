@@ -15,7 +15,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
 from studio.errors import StudioError
-from studio.retarget import EEPlan, RetargetSettings, Segment, retarget
+from studio.retarget import EEPlan, RetargetSettings, retarget
 
 PLAN_VERSION = 1
 
@@ -86,28 +86,6 @@ def _robot(settings: PlanSettings, table_height: float):
     return load_robot(settings.robot, ee_frame=settings.ee_frame, T_world_robot=T)
 
 
-def _straight(T0: np.ndarray, T1: np.ndarray, step_m: float = 0.01) -> np.ndarray:
-    from studio.synth.motion import interp_pose
-
-    n = max(2, int(np.ceil(np.linalg.norm(T1[:3, 3] - T0[:3, 3]) / step_m)) + 1)
-    return np.array([interp_pose(T0, T1, s) for s in np.linspace(0, 1, n)])
-
-
-def _problem(kind: str, cause: str, fix: str, frame: int | None, index: int, segment: str) -> dict:
-    return {"kind": kind, "frame": frame, "index": index, "segment": segment, "cause": cause, "fix": fix}
-
-
-def _reach_fix(model, T_world_ee: np.ndarray) -> str:
-    base = model.T_world_robot[:3, 3]
-    d = float(np.linalg.norm(T_world_ee[:3, 3] - base))
-    if d > 0.8:
-        return (f"the target is {d:.2f} m from the robot base, beyond its comfortable reach (~0.8 m): move the base "
-                "(base_xy_yaw) towards the object")
-    if T_world_ee[2, 3] < base[2] + 0.02:
-        return "the target is at or below the table top: raise the grasp offset's z"
-    return "the wrist cannot take this orientation here: change the grasp yaw or use the 'side' orientation"
-
-
 def plan_demo(trajectory_world: np.ndarray, windows: list[list[int]], fps: float, table_height: float,
               settings: PlanSettings | None = None, object_points: np.ndarray | None = None,
               obstacles: list[dict] | None = None, tcp_poses=None, grasp: dict | None = None) -> Plan:
@@ -116,10 +94,11 @@ def plan_demo(trajectory_world: np.ndarray, windows: list[list[int]], fps: float
     Never raises for an unreachable or colliding plan: the plan comes back with ``validity.valid``
     False and the problems listed. A robot that does not load raises :class:`studio.robot.RobotError`.
     """
+    from types import SimpleNamespace
+
     from studio.robot.collision import make_checker
-    from studio.robot.ik import fk_world, solve_path, solve_pose
-    from studio.robot.planning import plan_free
-    from studio.robot.timing import time_parameterize_full
+    from studio.robot.ik import fk_world
+    from studio.robot.sequence import plan_sequence
 
     st = settings or PlanSettings()
     t_start = time.perf_counter()
@@ -127,130 +106,46 @@ def plan_demo(trajectory_world: np.ndarray, windows: list[list[int]], fps: float
     ee_plan: EEPlan = retarget(trajectory_world, windows, fps, table_height, st.retarget, object_points, tcp_poses)
     warnings = list(ee_plan.warnings)
     checker = make_checker(model, obstacles or [], table_height=table_height)
-    v_max, a_max = np.asarray(model.v_max, float), np.asarray(model.a_max, float)
-    problems: list[dict] = []
-    waypoints = 0
-    q = np.asarray(model.q_home, float)
-    pieces: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []     # (times, q, gripper), each from t = 0
-    grip = 0.0
-    t_ik = t_free = t_time = 0.0
+    segments = list(ee_plan.segments)
+    if segments:   # and back home at the end
+        home = SimpleNamespace(kind="free", poses=fk_world(model, model.q_home)[None], gripper=np.zeros(1), speed=1.0,
+                               times=None, frames=[-1], q_goal=np.asarray(model.q_home, float), note="back home")
+        segments.append(home)
+    rp = plan_sequence(model, segments, checker, scale=st.speed, dt=st.dt, planner=st.planner, timeout_s=st.timeout_s)
+    problems = [dict(p) for p in rp.problems]
+    for p in problems:
+        k = p.get("segment")
+        if isinstance(k, int) and 0 <= k < len(segments):
+            p["segment"] = f"skill {getattr(segments[k], 'skill', 0) + 1} {segments[k].kind} ({getattr(segments[k], 'note', '')})"
+    for sp, seg in zip(rp.segments, segments):
+        if not sp.ok and not any(p.get("segment", "").startswith(f"skill {getattr(seg, 'skill', 0) + 1} {seg.kind}")
+                                 for p in problems):
+            problems.append({"kind": "segment", "frame": None, "index": -1, "segment": seg.kind, "cause": sp.message,
+                             "fix": "see the message"})
     skills: list[dict] = []
-
-    def add_timed(path: np.ndarray, scale: float, g0: float, g1: float, min_duration: float = 0.0) -> None:
-        nonlocal t_time
-        t0 = time.perf_counter()
-        if len(path) < 2 or np.max(np.abs(np.diff(path, axis=0))) < 1e-9:
-            times = np.array([0.0, max(min_duration, 1e-3)])
-            qs = np.repeat(path[:1], 2, axis=0)
-        else:
-            tr = time_parameterize_full(path, v_max, a_max, scale=scale)
-            times, qs = tr.t, tr.q
-            if times[-1] < min_duration:         # follow the demonstration's pace when it is slower
-                times = times * (min_duration / times[-1])
-        g = np.interp(times, [times[0], times[-1]], [g0, g1])
-        pieces.append((times, qs, g))
-        t_time += time.perf_counter() - t0
-
-    def free_to(q_goal: np.ndarray, label: str, frame: int | None) -> None:
-        nonlocal q, t_free
-        t0 = time.perf_counter()
-        res = plan_free(model, q, q_goal, checker=checker, planner=st.planner, timeout_s=st.timeout_s)
-        t_free += time.perf_counter() - t0
-        if not res.ok:
-            problems.append(_problem("collision", f"no collision-free motion {label}: {res.message}",
-                                     "raise the pre-grasp, move the robot base, or remove the obstacle", frame, waypoints, label))
-            path = np.stack([q, q_goal])
-        else:
-            path = res.path
-        add_timed(path, st.speed, grip, grip)
-        q = q_goal.copy()
-
-    for seg in ee_plan.segments:
-        label = f"skill {seg.skill + 1} {seg.kind}"
-        if seg.kind == "free":
-            t0 = time.perf_counter()
-            ik = solve_pose(model, seg.poses[-1], q)
-            t_ik += time.perf_counter() - t0
-            waypoints += 1
-            if not ik.reached:
-                problems.append(_problem("unreachable", f"{seg.note}: pose not reached ({ik.pos_err_m * 1000:.0f} mm, "
-                                         f"{np.degrees(ik.rot_err_rad):.0f} deg off)", _reach_fix(model, seg.poses[-1]),
-                                         None, waypoints, label))
-            free_to(np.asarray(ik.q, float), seg.note, None)
-            continue
+    for sp, seg in zip(rp.segments, segments):
         if seg.kind == "dwell":
-            g1 = float(seg.gripper[-1])
-            add_timed(q[None], 1.0, grip, g1, float(seg.times[0]) if seg.times is not None else 0.4)
-            grip = g1
-            skills.append({"skill": seg.skill + 1, "event": "close" if g1 > 0.5 else "open",
-                           "frame": seg.frames[0] if seg.frames else None})
-            continue
-        poses = seg.poses if seg.kind == "follow" else _straight(seg.poses[0], seg.poses[-1])
-        t0 = time.perf_counter()
-        ik = solve_path(model, poses, q)
-        t_ik += time.perf_counter() - t0
-        frames = seg.frames if seg.kind == "follow" else [None] * len(poses)
-        for j in range(len(poses)):
-            waypoints += 1
-            frame = frames[j] if j < len(frames) else None
-            if not ik.reached[j]:
-                problems.append(_problem("unreachable", f"{seg.note}: waypoint {j} not reached "
-                                         f"({ik.pos_err_m[j] * 1000:.0f} mm off)", _reach_fix(model, poses[j]),
-                                         frame, waypoints, label))
-            elif ik.limit_margin_rad[j] < 0.02:
-                problems.append(_problem("joint_limit", f"{seg.note}: a joint is {np.degrees(ik.limit_margin_rad[j]):.1f}"
-                                         " deg from its limit", "rotate the grasp yaw or move the robot base", frame,
-                                         waypoints, label))
-            if not checker.is_valid(ik.q[j]):
-                what = ", ".join(str(c) for c in checker.contacts(ik.q[j])[:2])
-                problems.append(_problem("collision", f"{seg.note}: the robot collides ({what})",
-                                         "raise the grasp offset or the pre-grasp, or move the robot base", frame,
-                                         waypoints, label))
-        if np.max(np.abs(ik.q[0] - q)) > 1e-3:      # bridge to the segment's first configuration
-            free_to(ik.q[0], f"to the start of {seg.note}", frames[0] if frames else None)
-        scale = st.speed * (seg.speed if seg.kind in ("approach", "retreat") else 1.0)
-        min_d = float(seg.times[-1] - seg.times[0]) if seg.kind == "follow" and seg.times is not None else 0.0
-        add_timed(ik.q, scale, grip, grip, min_d)
-        q = ik.q[-1].copy()
-        if seg.kind == "follow":
+            skills.append({"skill": seg.skill + 1, "event": "close" if seg.gripper[-1] > 0.5 else "open",
+                           "frame": seg.frames[0] if seg.frames else None, "time": round(sp.t0, 3)})
+        elif seg.kind == "follow":
             skills.append({"skill": seg.skill + 1, "event": "follow", "frames": [seg.frames[0], seg.frames[-1]],
-                           "articulated": seg.note == "turn with the hinge",
-                           "ik_max_error_mm": round(float(np.max(ik.pos_err_m)) * 1000, 2)})
-    if ee_plan.segments:
-        free_to(np.asarray(model.q_home, float), "back home", None)
-    # concatenate the pieces on one clock, then resample at dt
-    T, Q, G = [np.zeros(1)], [model.q_home[None].astype(float)], [np.zeros(1)]
-    t_end = 0.0
-    for times, qs, g in pieces:
-        T.append(t_end + times[1:])
-        Q.append(qs[1:])
-        G.append(g[1:])
-        t_end += float(times[-1])
-    times = np.concatenate(T)
-    qs = np.concatenate(Q)
-    gs = np.concatenate(G)
-    grid = np.arange(0.0, times[-1] + 1e-9, st.dt) if times[-1] > 0 else np.zeros(1)
-    if grid[-1] < times[-1] - 1e-9:
-        grid = np.append(grid, times[-1])
-    pos = np.stack([np.interp(grid, times, qs[:, j]) for j in range(qs.shape[1])], axis=1)
-    grip_out = np.interp(grid, times, gs)
-    ee = np.array([fk_world(model, p) for p in pos])
-    speed_ratio = float(np.max(np.abs(np.diff(pos, axis=0)) / st.dt / v_max)) if len(pos) > 1 else 0.0
-    if speed_ratio > 1.05:
-        problems.append(_problem("speed", f"joint speed reaches {speed_ratio:.2f} x the limit",
-                                 "lower the speed scaling", None, -1, "timing"))
-    blocking = [p for p in problems if p["kind"] in ("unreachable", "collision")]
+                           "articulated": seg.note == "turn with the hinge", "time": [round(sp.t0, 3), round(sp.t1, 3)],
+                           "ok": sp.ok})
+    blocking = [p for p in problems if p["kind"] in ("unreachable", "collision", "segment")]
     if not ee_plan.segments:
-        blocking.append(_problem("empty", "no contact window to plan", "add a contact window", None, -1, "retarget"))
-    validity = {"valid": not blocking, "waypoints": waypoints, "problems": problems,
-                "speed_ratio": round(speed_ratio, 3)}
+        blocking.append({"kind": "empty", "frame": None, "index": -1, "segment": "retarget",
+                         "cause": "no contact window to plan", "fix": "add a contact window"})
+    v_max = np.asarray(model.v_max, float)
+    speed_ratio = float(np.max(np.abs(np.diff(rp.q, axis=0)) / np.diff(rp.t)[:, None] / v_max)) if len(rp.t) > 1 else 0.0
+    validity = {"valid": not blocking, "problems": problems, "speed_ratio": round(speed_ratio, 3),
+                "flipped_segments": list(rp.flipped)}
     if problems:
         kinds = sorted({p["kind"] for p in problems})
         warnings.append(f"{len(problems)} waypoint problem(s): {', '.join(kinds)}; see validity.problems")
-    timing = {"total_ms": round((time.perf_counter() - t_start) * 1000, 1), "ik_ms": round(t_ik * 1000, 1),
-              "free_ms": round(t_free * 1000, 1), "timing_ms": round(t_time * 1000, 1),
-              "duration_s": round(float(grid[-1]), 3)}
-    return Plan(robot=model.name, joint_names=list(model.arm_joints), times=grid, positions=pos, gripper=grip_out,
+    ee = fk_world(model, rp.q) if len(rp.q) else np.zeros((0, 4, 4))
+    timing = {"total_ms": round((time.perf_counter() - t_start) * 1000, 1),
+              **{k: round(float(v), 1) for k, v in rp.timings_ms.items()}, "duration_s": round(rp.duration, 3)}
+    return Plan(robot=model.name, joint_names=list(model.arm_joints), times=rp.t, positions=rp.q, gripper=rp.gripper,
                 ee_poses=ee, validity=validity, warnings=warnings, skills=skills, timing=timing,
                 T_world_robot=model.T_world_robot, grasp=grasp)
 
@@ -274,7 +169,3 @@ def plan_extraction(bundle, extraction, settings: PlanSettings | None = None) ->
         tcp = [None if T is None else np.asarray(T) for T in extraction.tongs["T_world_tcp"]]
     return plan_demo(extraction.trajectory_world, extraction.contact_windows, extraction.fps, extraction.table_height,
                      settings, object_points=pts, tcp_poses=tcp)
-
-
-def _segment_kinds(segs: list[Segment]) -> list[str]:
-    return [s.kind for s in segs]

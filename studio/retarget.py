@@ -48,6 +48,9 @@ class RetargetSettings(BaseModel):
                                "a circle is treated as an articulated motion (lid, door)")
     arc_max_rms_m: float = Field(0.012, gt=0.0, le=0.2, description="largest RMS distance of the path from the fitted "
                                  "circle for it to count as an arc")
+    same_support_m: float = Field(0.03, ge=0.0, le=0.2, description="a carry that ends within this height of where "
+                                  "it started puts the object down on the same support: the last part of the "
+                                  "path is bent so the release happens at the grasp's height (0 = off)")
     min_height_m: float = Field(0.005, ge=0.0, le=0.2, description="contact points are kept at least this far "
                                 "above the table (trajectories through the table are clipped and reported)")
 
@@ -115,6 +118,22 @@ def is_hinge_motion(arc: Arc | None, path: np.ndarray, settings: RetargetSetting
     if abs(arc.axis[2]) > 0.8:
         return True
     return abs(arc.axis[2]) < 0.3 and path[-1, 2] - path[0, 2] > 0.3 * arc.radius
+
+
+def put_down_level(path: np.ndarray, z_release: float, fraction: float = 0.3) -> np.ndarray:
+    """Bend the last ``fraction`` of ``path`` (N, 3) so it ends at height ``z_release`` (smoothly, from zero
+    correction at the start of that part): the object is set down where it was picked up from, not
+    pressed into or dropped onto the table by the perceived path's height error."""
+    out = path.copy()
+    n = len(path)
+    k0 = int((1 - fraction) * (n - 1))
+    if n - k0 < 2:
+        out[-1, 2] = z_release
+        return out
+    w = np.linspace(0.0, 1.0, n - k0)
+    w = w * w * (3 - 2 * w)
+    out[k0:, 2] += w * (z_release - path[-1, 2])
+    return out
 
 
 def rodrigues(axis: np.ndarray, angle: float) -> np.ndarray:
@@ -227,6 +246,9 @@ def retarget(trajectory_world: np.ndarray, windows: Sequence[Sequence[int]], fps
         arc = fit_arc(path)
         articulated = is_hinge_motion(arc, path, settings) if settings.articulated == "auto" else \
             (settings.articulated == "yes" and arc is not None)
+        dz = path[-1, 2] - path[0, 2]
+        if not articulated and settings.same_support_m > 0 and 0 < abs(dz) <= settings.same_support_m:
+            path = put_down_level(path, path[0, 2])
         arcs.append(arc if articulated else None)
         # grasp orientation at the first contact
         if settings.orientation == "tongs" and tcp_poses is not None and tcp_poses[s] is not None:

@@ -207,6 +207,10 @@ def contact_windows(hand_boxes: Sequence[Box | None], object_boxes: Sequence[Box
             third = max(3, (e - s) // 3)
             s2 = _refine_end(smooth, s - settings.search, s + third, settings.shape_level, True)
             e2 = _refine_end(smooth, e - max(third, settings.search), e + 5, settings.shape_level, False)
+            if s2 is None and e2 is None:
+                warnings.append(f"overlap window [{s}, {e}] dropped: the hand neither closes nor opens there (its "
+                                "boxes only pass over the object); add it by hand if it is a contact")
+                continue
             s2 = s if s2 is None else s2
             e2 = e if e2 is None else e2
             refined.append([int(s2), int(e2)] if e2 - s2 + 1 >= settings.min_window else [s, e])
