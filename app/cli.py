@@ -306,11 +306,13 @@ def build_parser() -> argparse.ArgumentParser:
 
     s = sub.add_parser("bench", help="benchmarks that print figures",
                        description="Run a benchmark and print its figures (medians over repeats).")
-    s.add_argument("what", choices=["synth", "perception", "tags"], help="what to measure")
+    s.add_argument("what", choices=["synth", "perception", "tags", "robot", "planning", "sim"], help="what to measure")
     s.add_argument("--repeats", type=int, default=3, help="repeats per figure (synth)")
     s.add_argument("--frames", type=int, default=60, help="frames per demonstration (synth: 60, perception: 150)")
     s.add_argument("--seeds", type=int, default=5, help="seeds per task (perception)")
     s.add_argument("--data", default="out/bench", help="folder for generated benchmark demonstrations (reused)")
+    s.add_argument("--robust", type=int, default=20, help="robot: seeds run with a random grasp-point offset <= 3 cm")
+    s.add_argument("--truth", action="store_true", help="robot: simulate the object from the ground truth")
     s.set_defaults(func=cmd_bench)
     return p
 

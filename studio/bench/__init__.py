@@ -13,6 +13,19 @@ def run_bench(what: str, args) -> None:
         from studio.bench.perception import bench_perception
 
         bench_perception(seeds=args.seeds, frames=args.frames if args.frames != 60 else 150, data=args.data)
+    elif what == "robot":
+        from studio.bench.robot import bench_robot
+
+        bench_robot(seeds=args.seeds, robust=args.robust, frames=args.frames if args.frames != 60 else 150,
+                    data=args.data, use_truth=args.truth)
+    elif what == "planning":
+        from studio.robot.bench import bench_planning
+
+        bench_planning()
+    elif what == "sim":
+        from studio.sim.bench import bench_sim
+
+        bench_sim()
     elif what == "tags":
         from studio.bench.tags import bench_tags_real
 
