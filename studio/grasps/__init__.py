@@ -23,6 +23,7 @@ from typing import Literal, Sequence
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
+from scipy.spatial import cKDTree
 
 from studio.errors import StudioError
 from studio.grasps.candidates import (DepthView, GraspCandidate, GripperGeometry, SamplerConfig, estimate_normals,
@@ -225,7 +226,11 @@ def propose_from_cloud(points_world: np.ndarray, pixels: np.ndarray, box, camera
     cp = None if contact_point_world is None else np.asarray(contact_point_world, float).reshape(3)
     view = None
     if K is not None and T_world_camera is not None:
-        view = DepthView.from_points(pts, pix, K, invert(np.asarray(T_world_camera, float)))
+        # what the camera saw of the object itself (space hidden by the hand or a tool in front is not
+        # evidence of the object): the raw readings next to the cluster's voxels
+        d, _ = cKDTree(cl.points).query(pts, distance_upper_bound=1.5 * settings.voxel_size_m)
+        on = np.isfinite(d)
+        view = DepthView.from_points(pts[on], pix[on], K, invert(np.asarray(T_world_camera, float)))
     cands, stats = sample_candidates(cl.points, normals, obs, table, np.asarray(camera_position, float), cp,
                                      gripper, _sampler_config(settings), view=view)
     timing["candidates"] = time.perf_counter() - t2

@@ -443,8 +443,8 @@ class DepthView:
 def hidden_fingers(centres: np.ndarray, R: np.ndarray, view: DepthView, g: GripperGeometry,
                    tol: float = 0.015) -> np.ndarray:
     """(C,) True where a finger of the grasp would be in space the camera did not see: behind the seen
-    surface by more than ``tol`` (the object's hidden back, or the inside of a solid, where no point can
-    collide). Each finger is probed on its centre line at the tip, the middle and the root; two hidden
+    surface of the object (``view``) by more than ``tol`` (the object's hidden back, or the inside of a
+    solid, where no point can collide). Each finger is probed on its centre line at the tip, the middle and the root; two hidden
     probes reject the grasp."""
     w_lo, w_hi = -(g.finger_depth_m - g.tip_offset_m), g.tip_offset_m
     vf = g.max_opening_m / 2 + g.finger_thickness_m / 2

@@ -268,11 +268,13 @@ def pick_cluster(labels: np.ndarray, k: int, pixels: np.ndarray, box, min_points
 
 def segment_object(points: np.ndarray, pixels: np.ndarray, box, viewpoint: np.ndarray, table: TablePlane | None,
                    cluster_tolerance: float = 0.012, min_points: int = 30, table_threshold: float = 0.01,
-                   plane_threshold: float = 0.006, wall_max_fraction: float = 0.5, seed: int = 0) -> Segmentation:
+                   plane_threshold: float = 0.006, wall_max_fraction: float = 0.5, seed: int = 0,
+                   support_m: float = 0.03) -> Segmentation:
     """Planes out, clusters found, the object's cluster kept (see :func:`remove_planes`, :func:`pick_cluster`).
 
     ``points`` (N, 3) world, ``pixels`` (N, 2) their image positions, ``box`` the object's pixel box,
-    ``viewpoint`` the camera position (world). The obstacles are every other point that is not the table.
+    ``viewpoint`` the camera position (world). The obstacles are the other clusters standing on the table
+    (bottom within 2 ``support_m`` of it); ones hovering higher (a hand, a held tool) are left out.
     """
     warnings: list[str] = []
     keep, planes, table = remove_planes(points, viewpoint, table, table_threshold, plane_threshold,
@@ -285,7 +287,7 @@ def segment_object(points: np.ndarray, pixels: np.ndarray, box, viewpoint: np.nd
         return Segmentation(None, points[rest], planes, warnings, 0, table)
     labels, k = euclidean_clusters(points[rest], cluster_tolerance)
     heights = points[rest] @ table.normal + table.d if table is not None else None
-    lab = pick_cluster(labels, k, pixels[rest], box, min_points, heights)
+    lab = pick_cluster(labels, k, pixels[rest], box, min_points, heights, support_m)
     if lab is None:
         warnings.append(f"no cluster of at least {min_points} points near the object box's centre: the object "
                         "is too small or its depth is missing; redraw the box or lower the voxel size")
@@ -294,4 +296,12 @@ def segment_object(points: np.ndarray, pixels: np.ndarray, box, viewpoint: np.nd
     obj = points[rest[m]]
     c, axes, ext = principal_axes(obj)
     info = ClusterInfo(points=obj, centroid=c, axes=axes, extents=ext, n_points=len(obj), label=int(lab))
-    return Segmentation(info, points[rest[~m]], planes, warnings, k, table)
+    # obstacles: the other clusters that stand on the table; one hovering above it is the demonstrator's
+    # hand or the tool it holds, gone when the robot grasps
+    obstacle = ~m
+    if heights is not None:
+        for other in range(k):
+            mo = labels == other
+            if other != lab and np.percentile(heights[mo], 5) > 2 * support_m:
+                obstacle &= ~mo
+    return Segmentation(info, points[rest[obstacle]], planes, warnings, k, table)
