@@ -9,8 +9,16 @@ The gripper model: two finger boxes of ``finger_width_m`` (x) by ``finger_thickn
 ``finger_depth_m`` (z), their inner faces ``max_opening_m`` apart when open, their tips
 ``tip_offset_m`` beyond the grasp centre along z; behind them the hand (palm) box of ``palm_thickness_m``
 (x) by ``palm_length_m`` (y) by ``palm_depth_m`` (z). A candidate is valid when the object between the
-pads is narrower than the opening (less a margin), no cloud point lies inside a finger or the palm (the
-gripper arrives open along its approach axis), and no part of the gripper is below the table top.
+pads is narrower than the opening (less a margin), enough points lie between the pads, no cloud point lies
+inside a finger or the palm (the gripper arrives open along its approach axis), no part of the gripper is
+below the table top, and no finger is in space the camera did not see behind the object.
+
+Ranking (each part in [0, 1], weighted mean): ``antipodal`` (surface normals at the two contact sides
+along the closing axis), ``contact`` (closeness to the demonstrated contact point, the depth along the
+approach counting less), ``axis`` (approach against the preferred axis), ``narrow`` (closing where the
+object is locally narrowest), ``centring`` (contacts at the grasp centre's depth). Sampling is two-stage:
+every hypothesis on a sparser cloud, the best ones turned a little about their approach and evaluated
+again on the full cloud.
 """
 
 from __future__ import annotations
