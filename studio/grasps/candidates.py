@@ -385,7 +385,7 @@ def _quality(pr: _Pairs, v: np.ndarray, w: np.ndarray, reg: np.ndarray, vmin: np
         return antipodal, centring
     h, n = pr.h[m], normals[pr.j[m]]
     # antipodal: surface normals at the two contact sides against the closing axis, their component along
-    # the approach counting half (the visible part of a curved side faces the camera and tilts towards it,
+    # the approach counting less (the visible part of a curved side faces the camera and tilts towards it,
     # while the hidden extreme point, where the pad touches, has its normal along the closing axis)
     nx = np.einsum("mk,mk->m", n, R[h, :, 0])
     ny = np.abs(np.einsum("mk,mk->m", n, R[h, :, 1]))
@@ -483,8 +483,8 @@ def sample_candidates(points: np.ndarray, normals: np.ndarray, obstacles: np.nda
                       ) -> tuple[list[GraspCandidate], dict[str, int]]:
     """Grasp candidates on the cluster ``points`` (N, 3) with ``normals`` (N, 3), ranked best first.
 
-    Seeds are cluster points (a ``contact_fraction`` of them within ``contact_radius_m`` of
-    ``contact_point`` when given). For each seed, ``approaches_per_sample`` approach directions (the preferred
+    Seeds are cluster points (a ``contact_fraction`` of them among those within ``contact_radius_m`` of
+    the cluster point nearest ``contact_point``, when given). For each seed, ``approaches_per_sample`` approach directions (the preferred
     one always) give a closing axis along the seed's normal made perpendicular to the approach (an
     antipodal guess); a normal nearly along the approach uses the cluster's thinnest horizontal direction
     instead, with the seed as the centre. With ``view`` (what the camera saw), grasps with a finger in
@@ -506,7 +506,10 @@ def sample_candidates(points: np.ndarray, normals: np.ndarray, obstacles: np.nda
     n_seeds = int(cfg.n_samples)
     seeds: list[int] = []
     if contact_point is not None:
-        near = np.flatnonzero(np.linalg.norm(points - contact_point, axis=1) <= cfg.contact_radius_m)
+        # the cluster points nearest the contact point (it may lie off the surface: the hand's grasp point
+        # at first contact is in the palm, above the object): those within contact_radius_m of the nearest
+        dist = np.linalg.norm(points - contact_point, axis=1)
+        near = np.flatnonzero(dist <= dist.min() + cfg.contact_radius_m)
         if len(near):
             k = min(len(near), int(round(cfg.contact_fraction * n_seeds)))
             seeds.extend(rng.choice(near, k, replace=False).tolist())
