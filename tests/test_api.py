@@ -579,3 +579,74 @@ def test_start_serves_and_reports_the_real_viser_port(store):
         finally:
             run.stop()
     assert not run.thread.is_alive()
+
+
+def test_contact_plot_and_marker():
+    import numpy as np
+
+    from app.ui.plots import contact_plot, tongs_plot
+
+    n = 50
+    overlap = [None] * 5 + [0.1 * (k % 10) for k in range(45)]
+    flags = {"no_hand": np.arange(n) < 5, "no_object": np.zeros(n, bool), "no_3d": np.zeros(n, bool),
+             "jump": np.zeros(n, bool)}
+    p = contact_plot(n, 30.0, overlap, 0.3, [[10, 20]], [[11, 19]], [[12, 30]], True, [[10, 22]], flags)
+    assert p.image.dtype == np.uint8 and p.image.shape[1] == 720
+    a, b = p.at(0), p.at(49)
+    assert not np.array_equal(a, b) and np.array_equal(p.at(None), p.image)
+    assert p.x(0) < p.x(25) < p.x(49)
+    t = tongs_plot(n, 30.0, {"opening width": [0.05] * n, "d1": [None] * n}, [[5, 9]])
+    assert t.image.shape[1] == 720
+
+
+def test_reprojection_lands_on_the_projected_points():
+    import numpy as np
+
+    from app.ui.draw import ReprojectionLayer, world_to_pixels
+    from studio.transforms import look_at
+
+    K = np.array([[300.0, 0, 160], [0, 300.0, 120], [0, 0, 1]])
+    T = look_at(np.array([0.0, -0.6, 0.6]), np.zeros(3))
+    traj = np.c_[np.linspace(-0.1, 0.1, 20), np.zeros(20), np.full(20, 0.05)]
+    traj[7] = np.nan
+    uv, ok = world_to_pixels(traj, K, T)
+    assert ok.sum() == 19 and np.all((uv[ok] > 0) & (uv[ok] < 320))
+    img = np.zeros((240, 320, 3), np.uint8)
+    layer = ReprojectionLayer(img.shape[:2], K, T, traj, ["contact"] * 20, 0.0, np.zeros(3))
+    out = layer.draw(img, frame=3)
+    u, v = np.round(uv[3]).astype(int)
+    assert out[v, u].any() and img.sum() == 0
+    assert len(layer.grid) > 10  # the table grid is drawn too
+
+
+def test_quality_flags_and_box_parsing():
+    import numpy as np
+
+    from app.ui.boxes_panel import parse_box
+    from app.ui.camera_panel import fields_to_pose, pose_to_fields
+    from app.ui.draw import quality_flags
+    from studio.transforms import look_at
+
+    hand = [None, [0, 0, 10, 10], [1, 0, 11, 10], [60, 60, 70, 70], [61, 60, 71, 70]]
+    obj = [[5, 5, 20, 20]] * 4 + [None]
+    traj = np.array([[0, 0, 0], [0, 0, 0], [np.nan] * 3, [0, 0, 0], [0, 0, 0]], float)
+    f = quality_flags(hand, obj, traj)
+    assert f["no_hand"].tolist() == [True, False, False, False, False]
+    assert f["no_object"].tolist() == [False, False, False, False, True]
+    assert f["no_3d"].tolist() == [False, False, True, False, False]
+    assert f["jump"].tolist() == [False, False, False, True, False]
+    assert parse_box("[10, 20, 30.5, 40]") == [10.0, 20.0, 30.5, 40.0]
+    with pytest.raises(ValueError, match="four"):
+        parse_box("1 2 3")
+    T = look_at(np.array([0.2, -0.6, 0.7]), np.zeros(3))
+    pos, rpy = pose_to_fields(T)
+    assert np.allclose(fields_to_pose(pos, rpy), T, atol=1e-3)
+
+
+def test_json_safe():
+    import numpy as np
+
+    from studio.session import json_safe
+
+    assert json_safe({"a": [np.float32(1.5), float("nan"), np.array([1, 2]), (np.int64(3), None)], 2: np.bool_(True)}) \
+        == {"a": [1.5, None, [1, 2], [3, None]], "2": True}

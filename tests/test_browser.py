@@ -126,8 +126,14 @@ def test_studio_edits_in_the_browser(studio, browser):
     page.wait_for_selector("img[src^='blob:']", timeout=20000)  # the video frame in the panel
     TIMINGS["video_frame_s"] = time.monotonic() - t0
     _body_has(page, "up to date")
-    _wait(lambda: _canvas_drawn(page), 45, "the first 3D frame")
-    TIMINGS["first_3d_frame_s"] = time.monotonic() - t0
+    end = time.monotonic() + 60
+    while True:  # a screenshot under software WebGL can take seconds: time from when the good one was asked
+        ts = time.monotonic()
+        if _canvas_drawn(page):
+            TIMINGS["first_3d_frame_s"] = ts - t0
+            break
+        assert ts < end, "no 3D frame after 60 s"
+        time.sleep(0.05)
     close = page.locator(".mantine-Notification-closeButton")  # "software WebGL" notice: hide for screenshots
     if close.count():
         close.first.click()

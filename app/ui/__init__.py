@@ -1,4 +1,19 @@
-"""The studio's viser panels (:mod:`app.ui.studio_page`) and the pure drawing helpers they use.
+"""The studio's viser page: panels around one controller, and the pure drawing helpers they use.
+
+Layout::
+
+    controller.py      edit -> session store -> pipeline worker (newest edit wins) -> views; stage/view hooks
+    worker.py          LatestWorker: the UI thread's job queue (per key only the newest job runs)
+    studio_page.py     StudioPage: composes the panels, session choice, undo/redo, status, playback
+    panel.py           the panel protocol (on_session / on_annotations / on_result / on_frame)
+    video_panel.py     the frame with boxes, ground truth, tags, reprojection; playback controls
+    boxes_panel.py     typed box fixes (annotations.box_overrides)
+    timeline_panel.py  contact plot, tongs plot, quality flags, warnings
+    windows_panel.py   contact windows: sliders, add, delete, reset to detected
+    settings_panel.py  detection settings
+    camera_panel.py    camera pose and intrinsics override, table tilt
+    scene_panel.py     the 3D scene: cloud, frustum, trajectory by phase, lifted boxes, tag frames
+    draw.py, plots.py  pure numpy / OpenCV drawing (testable without viser)
 
 The helpers here take and return numpy arrays and never touch viser, so they are unit-testable:
 boxes on video frames, depth to a coloured world point cloud, contact-coloured trajectory segments,

@@ -110,11 +110,9 @@ class CameraPanel(Panel):
 
     def on_session(self, session) -> None:
         self._tilt_key = None
+        self.info.content = ""
         if session is not None:
-            self.show(session)
-            self._update_info()
-        else:
-            self.info.content = ""
+            self.show(session)  # the table tilt follows with the first result (it reads depth frames)
 
     def on_annotations(self, ann, shown) -> None:
         s = self.session

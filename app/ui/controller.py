@@ -2,14 +2,15 @@
 
 One direction of flow::
 
-    widget callback ──edit()──> UI worker: store.patch (atomic, one undo step) ──store event──┐
+    widget callback ──edit()──> save worker: store.patch (atomic, one undo step) ──store event┐
     REST / another process ───────────────────────────────────────────> store event ─────────┤
                                                                                              v
     views <──UI worker: result── compute thread: extract (+ stages), newest request only <── request
 
 * :meth:`Controller.edit` / :meth:`~Controller.undo` / :meth:`~Controller.redo` only queue work and return
-  at once (viser callbacks must be fast). The store write happens on the UI worker thread
-  (:class:`app.ui.worker.LatestWorker`).
+  at once (viser callbacks must be fast). The store write happens on a save worker thread (an fsync that
+  stalls never stalls drawing); views update on the UI worker thread (both
+  :class:`app.ui.worker.LatestWorker`).
 * Every change of the shown session's annotations, wherever it came from, reaches
   :meth:`Controller._on_store_event`, which updates ``annotation_views`` at once (text, sliders) and asks the
   compute thread for a new result.
@@ -47,6 +48,7 @@ from studio.errors import StudioError
 from studio.session import SessionStore, with_camera
 
 Stage = Callable[..., dict]
+PRELOAD_MAX_FRAMES = 3000
 
 
 @dataclass
@@ -122,9 +124,10 @@ class Controller:
     ``message`` (the last error an edit caused, or None).
     """
 
-    def __init__(self, store: SessionStore, ui: LatestWorker | None = None, debounce_s: float = 0.03):
+    def __init__(self, store: SessionStore, ui: LatestWorker | None = None, debounce_s: float = 0.02):
         self.store = store
         self.ui = ui or LatestWorker("studio-ui")
+        self.saver = LatestWorker("studio-save")  # store writes (fsync can stall): never on the UI thread
         self.debounce_s = float(debounce_s)
         self.stages: list[Stage] = []
         self.views: list[Callable[[Result], None]] = []
@@ -141,9 +144,11 @@ class Controller:
         self._tls = threading.local()
         self._cv = threading.Condition()
         self._want: _Request | None = None
+        self._pending_ann: tuple | None = None
         self._stopped = False
         self._preloaded: tuple[str, int] | None = None
         self._last_edit_at: float | None = None
+        self._json_job: tuple | None = None  # (session id, run) whose extraction.json is written after drawing
         self._unsubscribe = store.subscribe(self._on_store_event)
         self._thread = threading.Thread(target=self._compute_loop, name="studio-compute", daemon=True)
         self._thread.start()
@@ -179,9 +184,17 @@ class Controller:
             fn(s)
 
     def _set_message(self, text: str | None) -> None:
+        """Show (None: hide) a message about the last edit or the session, on the UI worker."""
         self.message = text
-        for fn in list(self.message_views):
-            fn(text)
+
+        def show():
+            for fn in list(self.message_views):
+                fn(text)
+
+        if self.ui.on_thread():
+            show()
+        else:
+            self.ui.submit("message", show)
 
     # -- edits -------------------------------------------------------------------------------
     def edit(self, fields: dict, label: str | None = None, coalesce: str | None = None, shown: bool = False) -> None:
@@ -197,7 +210,7 @@ class Controller:
         t = time.monotonic()
         self._last_edit_at = t
         key = f"save:{coalesce}" if coalesce else f"save:{t}"
-        self.ui.submit(key, lambda: self._save(session.id, fields, label, coalesce, shown, t))
+        self.saver.submit(key, lambda: self._save(session.id, fields, label, coalesce, shown, t))
 
     def undo(self) -> None:
         """Undo the newest edit of the shown session (queued)."""
@@ -225,7 +238,7 @@ class Controller:
             finally:
                 self._tls.edit_at = None
 
-        self.ui.submit(f"step:{t}", job)
+        self.saver.submit(f"step:{t}", job)
 
     def _save(self, session_id: str, fields: dict, label, coalesce, shown: bool, t: float) -> None:
         if self.session is None or self.session.id != session_id:
@@ -238,7 +251,7 @@ class Controller:
         except StudioError as e:
             self._set_message(f"**Not saved:** {e}")
             ann = self.store.annotations(session_id)  # put the widgets back to what is stored
-            self._apply_annotations(ann, False, force=True)
+            self._queue_annotations(ann, False, force=True)
         finally:
             self._tls.shown, self._tls.edit_at = False, None
 
@@ -258,13 +271,30 @@ class Controller:
             return
         if event != "patched" or ann is None:
             return
-        if self.ui.on_thread():
+        if self.saver.on_thread():  # an edit of this page: the widgets may show it already
             edit_at = getattr(self._tls, "edit_at", None)
-            self._apply_annotations(ann, bool(getattr(self._tls, "shown", False)))
-        else:  # REST or another thread: widgets follow on the UI worker
-            edit_at = time.monotonic()
-            self.ui.submit("external-annotations", lambda: self._apply_annotations(ann, False))
+            shown = bool(getattr(self._tls, "shown", False))
+        else:  # REST or another thread: the widgets must follow
+            edit_at, shown = time.monotonic(), False
+        self._queue_annotations(ann, shown)
         self._request(session_id, ann, edit_at)
+
+    def _queue_annotations(self, ann: dict, shown: bool, force: bool = False) -> None:
+        """Show ``ann`` in the annotation views on the UI worker (the newest pending one; widgets are moved
+        unless every pending change was ``shown``)."""
+        with self._cv:
+            if self._pending_ann is not None:
+                shown = shown and self._pending_ann[1]
+                force = force or self._pending_ann[2]
+            self._pending_ann = (ann, shown, force)
+
+        def apply():
+            with self._cv:
+                pending, self._pending_ann = self._pending_ann, None
+            if pending is not None:
+                self._apply_annotations(*pending)
+
+        self.ui.submit("annotations", apply)
 
     def _apply_annotations(self, ann: dict, shown: bool, force: bool = False) -> None:
         s = self.session
@@ -323,12 +353,16 @@ class Controller:
         if s is None or s.id != want.session_id:
             return None
         t0 = time.perf_counter()
-        from studio.pipeline import preload
-
         key = (s.id, id(s.bundle))
         if self._preloaded != key:
-            preload(s.bundle)
             self._preloaded = key
+            cold = not any(self.store.cache_dir(s.id).glob("hands-*.pkl")) if self.store.exists(s.id) else True
+            if cold:  # the detectors will read every frame: decode them all first, in parallel
+                from studio.pipeline import preload
+
+                preload(s.bundle)
+            else:  # stages come from the cache: show the page first, keep depth in memory meanwhile
+                self._start_depth_preload(s)
         ann = want.ann
         settings = None
         errors: dict[str, str] = {}
@@ -369,6 +403,30 @@ class Controller:
             self._json_job = (s.id, run)
         return res
 
+    def _start_depth_preload(self, s: Session) -> None:
+        """Decode every depth frame into the bundle's depth cache on a low-key background thread (a
+        re-extraction reads depth in and around the contact windows). Only for bundles up to
+        :data:`PRELOAD_MAX_FRAMES` frames (about 0.6 MB per 640x480 frame)."""
+        from functools import lru_cache
+
+        b = s.bundle
+        n = len(b)
+        if not b.has_depth or n > PRELOAD_MAX_FRAMES:
+            return
+        b._depth_cache = lru_cache(maxsize=max(64, n))(b._read_depth_raw)
+
+        def run():
+            for k in range(n):
+                if self._stopped or self.session is not s:
+                    return
+                try:
+                    b.depth_raw(k)
+                except Exception:
+                    return
+                time.sleep(0.001)  # yield: the page stays responsive
+
+        threading.Thread(target=run, name="studio-depth-preload", daemon=True).start()
+
     def _show(self, result: Result) -> None:
         s = self.session
         if s is None or s.id != result.session_id:
@@ -384,11 +442,11 @@ class Controller:
                 print(f"studio: a view failed:\n{traceback.format_exc()}")
         if result.edit_at is not None:
             result.timings["edit_to_view"] = round((time.monotonic() - result.edit_at) * 1000, 1)
-        job = getattr(self, "_json_job", None)
+        job = self._json_job
         if job is not None and job[1].version == result.version:
             self._json_job = None
             sid, run = job
-            self.ui.submit("save-extraction", lambda: self.store.save_extraction(sid, run))
+            self.saver.submit("save-extraction", lambda: self.store.save_extraction(sid, run))
 
     # -- waiting (tests, benchmarks) ---------------------------------------------------------
     def wait_result(self, version: int | None = None, timeout: float = 30.0) -> Result | None:
@@ -407,15 +465,18 @@ class Controller:
         """Block until no save, pipeline run or view update is pending (True), or ``timeout`` s passed."""
         end = time.monotonic() + timeout
         while time.monotonic() < end:
+            if not self.saver.wait_idle(max(0.01, end - time.monotonic())):
+                return False
             if not self.ui.wait_idle(max(0.01, end - time.monotonic())):
                 return False
             with self._cv:
                 if self._want is not None or self.busy:
                     self._cv.wait(min(0.05, max(0.0, end - time.monotonic())))
                     continue
-            if self.ui.wait_idle(max(0.01, end - time.monotonic())):
+            if self.saver.wait_idle(max(0.01, end - time.monotonic())) and \
+                    self.ui.wait_idle(max(0.01, end - time.monotonic())):
                 with self._cv:
-                    if self._want is None and not self.busy:
+                    if self._want is None and not self.busy and not self.saver.pending_any():
                         return True
         return False
 
@@ -427,6 +488,7 @@ class Controller:
             self._cv.notify_all()
         if threading.current_thread() is not self._thread:
             self._thread.join(10.0)
+        self.saver.stop()
         self.ui.stop()
         if self.session is not None:
             self.session.bundle.close()

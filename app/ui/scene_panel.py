@@ -8,6 +8,8 @@ Everything is in the world frame (z up, metres), seen through the camera overrid
 
 from __future__ import annotations
 
+import threading
+
 import numpy as np
 import viser
 import viser.transforms as vtf
@@ -19,6 +21,7 @@ from app.ui.draw import PHASE_COLORS, TRUTH_COLOR, box_depth, box_segments, lift
 from app.ui.panel import Panel
 
 CLOUD_STRIDE = 4
+REVEAL_DELAY_S = 1.0  # the 3D content appears this long after a browser connects
 FRUSTUM_IMAGE_WIDTH = 320
 VIEW_AZIMUTH_DEG, VIEW_ELEVATION_DEG = 40.0, 50.0  # initial viewer camera, relative to the recording camera
 
@@ -28,7 +31,6 @@ class ScenePanel(Panel):
         super().__init__(page)
         gui = self.gui
         self.scene.set_up_direction("+z")
-        self.scene.add_frame("/world", axes_length=0.1, axes_radius=0.003)
         self.folder = gui.add_folder("3D view", expand_by_default=False)
         with self.folder:
             legend = " ".join(f"<span style='color:rgb{c}'>■</span> {p}" for p, c in PHASE_COLORS.items() if p != "none")
@@ -47,8 +49,20 @@ class ScenePanel(Panel):
         self.reset_view.on_click(lambda _e: self.page.worker.submit("view", self.reset_viewer))
         self.nodes: dict[str, object] = {}
         self._camera_key = None
+        self._cloud_key = None
+        # Everything hangs under /s, hidden until a browser has connected: a browser that connects while
+        # the 3D content is visible builds (compiles, in software WebGL) all of it before it paints the
+        # panel, which made the page ~1.3 s slower to show its controls and video (measured under load). Hidden again when the
+        # last browser leaves.
+        self.root = self.scene.add_frame("/s", show_axes=False, visible=False)
+        self.scene.add_frame("/s/world", axes_length=0.1, axes_radius=0.003)
+        self.server.on_client_connect(lambda _c: threading.Timer(REVEAL_DELAY_S, self._reveal, (True,)).start())
+        self.server.on_client_disconnect(lambda _c: self._reveal(False) if not self.server.get_clients() else None)
 
     # -- helpers -----------------------------------------------------------------------------
+    def _reveal(self, visible: bool) -> None:
+        self.page.worker.submit("reveal-3d", lambda: setattr(self.root, "visible", bool(visible)))
+
     def _visible(self, key: str, visible: bool) -> None:
         node = self.nodes.get(key)
         if node is not None:
@@ -58,7 +72,7 @@ class ScenePanel(Panel):
         for node in self.nodes.values():
             node.remove()
         self.nodes.clear()
-        self._camera_key = None
+        self._camera_key = self._cloud_key = None
 
     def center(self) -> np.ndarray:
         """A point in the middle of the action (world, m): the trajectory's median, else the first depth's."""
@@ -109,7 +123,7 @@ class ScenePanel(Panel):
         cam = self.nodes.get("camera")
         if cam is None:
             self.nodes["camera"] = self.scene.add_camera_frustum(
-                "/camera", fov=fov, aspect=aspect, scale=0.08, thickness=0.002, color=(40, 40, 40), wxyz=wxyz,
+                "/s/camera", fov=fov, aspect=aspect, scale=0.08, thickness=0.002, color=(40, 40, 40), wxyz=wxyz,
                 position=pos, image=np.zeros((2, 2, 3), np.uint8), format="jpeg")
         else:
             cam.fov, cam.aspect, cam.wxyz, cam.position = fov, aspect, wxyz, pos
@@ -121,7 +135,7 @@ class ScenePanel(Panel):
             return
         self._place_camera()
         self.nodes["cloud"] = self.scene.add_point_cloud(
-            "/cloud", points=np.zeros((1, 3), np.float32), colors=np.zeros((1, 3), np.uint8), point_size=0.004,
+            "/s/cloud", points=np.zeros((1, 3), np.float32), colors=np.zeros((1, 3), np.uint8), point_size=0.004,
             point_shape="square", visible=self.show_cloud.value)
         self._table(session.gt.get("table_height") if session.gt else None)
         if session.gt and session.gt.get("grasp_point_world"):
@@ -129,20 +143,32 @@ class ScenePanel(Panel):
             seg, _ = phase_segments(g, ["none"] * len(g))
             if len(seg):
                 self.nodes["truth"] = self.scene.add_line_segments(
-                    "/truth", seg, TRUTH_COLOR, thickness=2.0, thickness_units="screen", visible=self.show_truth.value)
+                    "/s/truth", seg, TRUTH_COLOR, thickness=2.0, thickness_units="screen", visible=self.show_truth.value)
         self.reset_viewer()
 
     def _table(self, height) -> None:
+        """The table plane as a 1.2 m grid of line segments (5 cm cells, 25 cm sections) at ``height`` m.
+
+        (Line segments, not viser's shader grid: in software WebGL the grid's full-screen shader slowed the
+        page's first paint by about 2 s.)"""
         c = self.center()
         z = float(height) if height is not None else float(c[2]) - 0.05
+        half, cell = 0.6, 0.05
+        ticks = np.arange(-half, half + 1e-9, cell)
+        segs, cols = [], []
+        for k, t in enumerate(ticks):
+            major = k % 5 == 0
+            color = (150, 150, 150) if major else (205, 205, 205)
+            segs.append([[c[0] + t, c[1] - half, z], [c[0] + t, c[1] + half, z]])
+            segs.append([[c[0] - half, c[1] + t, z], [c[0] + half, c[1] + t, z]])
+            cols += [[color, color], [color, color]]
+        pts, col = np.asarray(segs, np.float32), np.asarray(cols, np.uint8)
         node = self.nodes.get("table")
-        pos = (float(c[0]), float(c[1]), z - 0.001)
         if node is None:
-            self.nodes["table"] = self.scene.add_grid("/table", width=1.2, height=1.2, cell_size=0.05, section_size=0.25,
-                                                      position=pos, cell_color=(210, 210, 210),
-                                                      section_color=(160, 160, 160))
+            self.nodes["table"] = self.scene.add_line_segments("/s/table", pts, col, thickness=1.0,
+                                                               thickness_units="screen")
         else:
-            node.position = pos
+            node.points, node.colors = pts, col
 
     def on_annotations(self, ann, shown) -> None:
         if self.session is not None:
@@ -163,12 +189,12 @@ class ScenePanel(Panel):
             return
         if node is None:
             self.nodes["trajectory"] = self.scene.add_line_segments(
-                "/trajectory", seg, col, thickness=4.0, thickness_units="screen", visible=self.show_traj.value)
+                "/s/trajectory", seg, col, thickness=4.0, thickness_units="screen", visible=self.show_traj.value)
         else:
             node.points, node.colors = seg, col
             node.visible = self.show_traj.value
         if "grasp_point" not in self.nodes:
-            self.nodes["grasp_point"] = self.scene.add_icosphere("/grasp_point", radius=0.01, color=FREE_COLOR,
+            self.nodes["grasp_point"] = self.scene.add_icosphere("/s/grasp_point", radius=0.01, color=FREE_COLOR,
                                                                  position=(0.0, 0.0, 0.0), visible=False)
 
     def on_frame(self, frame: int) -> None:
@@ -183,10 +209,12 @@ class ScenePanel(Panel):
                                   FRUSTUM_IMAGE_WIDTH)
         depth = b.depth(frame) if b.has_depth else None
         cloud = self.nodes.get("cloud")
-        if cloud is not None and depth is not None:
+        key = (s.id, frame, self._camera_key)
+        if cloud is not None and depth is not None and key != self._cloud_key:  # not again for a new result
             pts, cols = depth_to_world_points(depth, rgb, b.meta.K, b.meta.T_world_camera, stride=CLOUD_STRIDE)
             if len(pts):
                 cloud.points, cloud.colors = pts, cols
+                self._cloud_key = key
         r = self.result
         ex = r.extraction if r is not None else None
         gp = self.nodes.get("grasp_point")
@@ -237,7 +265,7 @@ class ScenePanel(Panel):
         pts = np.concatenate(segs).astype(np.float32)
         c = np.repeat(np.concatenate(cols)[:, None, :], 2, axis=1)
         if node is None:
-            self.nodes[key] = self.scene.add_line_segments(f"/{key}", pts, c, thickness=thickness,
+            self.nodes[key] = self.scene.add_line_segments(f"/s/{key}", pts, c, thickness=thickness,
                                                            thickness_units="screen")
         else:
             node.points, node.colors, node.visible = pts, c, True
@@ -260,6 +288,6 @@ class ScenePanel(Panel):
             return
         w, p = np.array(wxyzs, np.float32), np.array(positions, np.float32)
         if node is None:
-            self.nodes["tags"] = self.scene.add_batched_axes("/tags", w, p, axes_length=0.03, axes_radius=0.0015)
+            self.nodes["tags"] = self.scene.add_batched_axes("/s/tags", w, p, axes_length=0.03, axes_radius=0.0015)
         else:
             node.batched_wxyzs, node.batched_positions, node.visible = w, p, True

@@ -30,6 +30,11 @@ class LatestWorker:
         """True when called from the worker's own thread (inside a job)."""
         return threading.current_thread() is self._thread
 
+    def pending_any(self) -> bool:
+        """True while a job is queued or running."""
+        with self._cv:
+            return bool(self._jobs) or self._busy
+
     def pending(self, key: str) -> bool:
         with self._cv:
             return key in self._jobs
