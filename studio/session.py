@@ -393,11 +393,11 @@ def safe_unzip(archive: str | os.PathLike | BinaryIO, dest: Path, limits: Upload
             target = root.joinpath(*parts)
             if root not in target.parents:
                 raise UploadError(f"archive entry {info.filename!r}: would land outside the session folder; refused")
-            if info.is_dir():
-                target.mkdir(parents=True, exist_ok=True)
-                continue
-            target.parent.mkdir(parents=True, exist_ok=True)
             try:
+                if info.is_dir():
+                    target.mkdir(parents=True, exist_ok=True)
+                    continue
+                target.parent.mkdir(parents=True, exist_ok=True)
                 with zf.open(info) as src, open(target, "xb") as out:
                     while True:
                         chunk = src.read(1 << 20)
@@ -417,6 +417,8 @@ def safe_unzip(archive: str | os.PathLike | BinaryIO, dest: Path, limits: Upload
             except NotImplementedError as e:
                 raise UploadError(f"archive entry {info.filename!r}: {e}; re-zip with the standard 'deflate' "
                                   "compression") from None
+            except OSError as e:  # a name too long for the file system, a full disk, ...
+                raise UploadError(f"archive entry {info.filename!r}: cannot be written ({e.strerror or e})") from None
         return written
 
 

@@ -389,3 +389,14 @@ def test_safe_unzip_counts_real_bytes_not_the_header(tmp_path):
     with pytest.raises(UploadError):
         safe_unzip(z, tmp_path / "out", UploadLimits(max_unpacked_bytes=1 << 20))
     assert info.file_size == 4 << 20
+
+
+def test_safe_unzip_unwritable_names_are_a_clear_error(tmp_path):
+    from studio.session import UploadError, safe_unzip
+
+    z = _zip(tmp_path / "long.zip", [("x" * 300 + ".png", b"1")])
+    with pytest.raises(UploadError, match="cannot be written"):
+        safe_unzip(z, tmp_path / "out")
+    z = _zip(tmp_path / "clash.zip", [("a", b"file"), ("a/b.png", b"1")])
+    with pytest.raises(UploadError):
+        safe_unzip(z, tmp_path / "out2")

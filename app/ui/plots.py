@@ -186,8 +186,8 @@ def tongs_plot(n_frames: int, fps: float, series: dict[str, Sequence[float | Non
     """Lines over time in millimetres (opening width and d1..d3 of tongs bundles), contact ``windows``
     shaded; NaN / None values leave gaps."""
     n = max(1, int(n_frames))
-    plot_h, top = 140, 22
-    height = top + plot_h + 70
+    plot_h, top = 140, 34
+    height = top + plot_h + 40
     c = _Canvas(width, height)
     x0, dx = _frame_axis(n, width)
     x1 = width - RIGHT
@@ -209,13 +209,16 @@ def tongs_plot(n_frames: int, fps: float, series: dict[str, Sequence[float | Non
     for v in np.linspace(lo, hi, 5)[1:-1]:
         cv2.line(c.img, (int(x0), y_of(v)), (x1, y_of(v)), GRID, 1)
         c.text((LEFT - 8, y_of(v)), f"{v:.0f}", 17, MUTED, "rm")
-    c.text((6, top + 4), "mm", 20, INK)
+    c.text((6, top + plot_h // 2), "mm", 20, INK, "lm")
+    lx = int(x0)
     for i, (name, a) in enumerate(arrays.items()):
         color = SERIES_COLORS[i % len(SERIES_COLORS)]
         for k in range(len(a) - 1):
             if np.isfinite(a[k]) and np.isfinite(a[k + 1]):
                 cv2.line(c.img, (int(x0 + k * dx), y_of(a[k])), (int(x0 + (k + 1) * dx), y_of(a[k + 1])), color, 2,
                          cv2.LINE_AA)
-        c.text((6, top + 34 + 24 * i), name, 19, color)
+        cv2.line(c.img, (lx, 12), (lx + 18, 12), color, 3)  # legend along the top
+        c.text((lx + 24, 12), name, 18, color, "lm")
+        lx += 40 + int(_font(18).getlength(name))
     _time_ticks(c, n, fps, x0, dx, top + plot_h + 6)
     return Plot(c.finish(), x0, dx, top, top + plot_h, n)
