@@ -55,7 +55,7 @@ class BoxesPanel(Panel):
         try:
             box = parse_box(self.text.value)
         except ValueError as e:
-            self.controller._set_message(f"**Box not set:** {e}")
+            self.controller.show_message(f"**Box not set:** {e}")
             return
         self.controller.edit({"box_overrides": {kind: {str(f): box}}}, label=f"{kind} box on frame {f}")
 
@@ -65,7 +65,7 @@ class BoxesPanel(Panel):
             return
         f, kind = int(self.page.frame), self.kind.value
         if str(f) not in (s.ann.get("box_overrides") or {}).get(kind, {}):
-            self.controller._set_message(f"Frame {f} has no {kind} box of yours to clear.")
+            self.controller.show_message(f"Frame {f} has no {kind} box of yours to clear.")
             return
         self.controller.edit({"box_overrides": {kind: {str(f): None}}}, label=f"clear {kind} box on frame {f}")
 

@@ -172,10 +172,10 @@ class Controller:
             ann = self.store.annotations(session_id)
         except StudioError as e:
             self._emit_session(None)
-            self._set_message(f"**Session `{session_id}` cannot be opened:** {e}")
+            self.show_message(f"**Session `{session_id}` cannot be opened:** {e}")
             return
         self.session = Session(session_id, bundle, gt, ann, len(bundle), float(bundle.meta.fps))
-        self._set_message(None)
+        self.show_message(None)
         self._emit_session(self.session)
         self._request(session_id, ann, None)
 
@@ -183,7 +183,7 @@ class Controller:
         for fn in list(self.session_views):
             fn(s)
 
-    def _set_message(self, text: str | None) -> None:
+    def show_message(self, text: str | None) -> None:
         """Show (None: hide) a message about the last edit or the session, on the UI worker."""
         self.message = text
 
@@ -234,7 +234,7 @@ class Controller:
             try:
                 (self.store.undo if undo else self.store.redo)(session.id)
             except StudioError as e:
-                self._set_message(str(e))
+                self.show_message(str(e))
             finally:
                 self._tls.edit_at = None
 
@@ -247,9 +247,9 @@ class Controller:
         try:
             self.store.patch(session_id, fields, label=label, coalesce=coalesce)
             if self.message:
-                self._set_message(None)
+                self.show_message(None)
         except StudioError as e:
-            self._set_message(f"**Not saved:** {e}")
+            self.show_message(f"**Not saved:** {e}")
             ann = self.store.annotations(session_id)  # put the widgets back to what is stored
             self._queue_annotations(ann, False, force=True)
         finally:

@@ -208,9 +208,13 @@ class StudioPage:
             state = "extracting… (the first run detects hands and objects in every frame)"
         elif r.version < v:
             state = f"updating… (showing v{r.version})"
+        elif "extract" in r.errors:
+            state = f"<span style='color:#c83c32'>**extraction failed**</span> (result v{r.version}; see Warnings)"
         else:
             t = r.timings.get("pipeline", r.timings.get("extract", 0.0))
-            state = f"up to date · result v{r.version} · pipeline {t:.0f} ms"
+            failed = [k for k in r.errors]
+            state = f"up to date · result v{r.version} · pipeline {t:.0f} ms" + (
+                f" · <span style='color:#c83c32'>{', '.join(failed)} failed</span>" if failed else "")
         hist = self.store.history(s.id) if self.store.exists(s.id) else {"undo": [], "redo": []}
         undo = f" · undo: *{hist['undo'][-1]}*" if hist["undo"] else ""
         redo = f" · redo: *{hist['redo'][-1]}*" if hist["redo"] else ""

@@ -115,7 +115,7 @@ class WindowsPanel(Panel):
         f = int(self.page.frame)
         windows = self.shown_windows()
         if any(a <= f <= b for a, b in windows):
-            self.controller._set_message(f"Frame {f} is inside a window already; move to a free frame to add one.")
+            self.controller.show_message(f"Frame {f} is inside a window already; move to a free frame to add one.")
             return
         nxt = min([a for a, _ in windows if a > f], default=s.n_frames)
         end = min(nxt - 1, f + max(1, int(round(ADD_LENGTH_S * s.fps))), s.n_frames - 1)
@@ -129,7 +129,7 @@ class WindowsPanel(Panel):
         windows = self.shown_windows()
         keep = [w for w in windows if not (w[0] <= f <= w[1])]
         if len(keep) == len(windows):
-            self.controller._set_message(f"No window holds frame {f}; move into the window to delete it.")
+            self.controller.show_message(f"No window holds frame {f}; move into the window to delete it.")
             return
         self.controller.edit({"contact_windows": keep}, label=f"delete window at {f}")
 
