@@ -61,7 +61,8 @@ def test_tcp_width_and_deformation_match_ground_truth(tongs_bundle, run):
     err = np.linalg.norm(res.tcp_positions() - _gt_tcp(gt), axis=1)
     assert np.sqrt(np.mean(err[inwin] ** 2)) < 0.0015          # measured 0.2-0.3 mm
     assert np.sqrt(np.mean(err ** 2)) < 0.003
-    rot = [rotation_angle(T[:3, :3], np.asarray(G)[:3, :3]) for T, G in zip(res.T_world_tcp, gt["tongs"]["T_world_tcp"])]
+    rot = [rotation_angle(T[:3, :3], np.asarray(G)[:3, :3])
+           for T, G in zip(res.T_world_tcp, gt["tongs"]["T_world_tcp"])]
     assert np.median(rot) < 0.01
     w_err = np.abs(res.opening_width - np.array(gt["tongs"]["opening_width"]))
     assert np.nanmedian(w_err) < 0.0008 and np.nanmax(w_err[inwin]) < 0.002

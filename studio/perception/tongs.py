@@ -31,7 +31,7 @@ When an end tag is hidden the tongs' pose comes from the visible tags and the **
 (``end_tag_x``, ``finger_tag_x``, ``arm_half_width``: each arm turns about the hinge by the half-opening
 angle, taken from this frame's finger pairs or the nearest measured frames' width), with a warning naming
 the frames. With no tongs tag the frame has no TCP; gaps of at most ``max_gap_frames`` are interpolated
-(positions linearly, rotations by slerp), longer ones stay None / NaN.
+(positions by a cubic through up to 4 measured frames either side, rotations by slerp, the width linearly), longer ones stay None / NaN.
 
 Events, contact windows, phases
 -------------------------------
@@ -69,7 +69,8 @@ from typing import Any, Callable, Literal, Sequence
 
 import cv2
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+from scipy.interpolate import CubicSpline
 from scipy.spatial.transform import Rotation, Slerp
 
 from studio.perception.tags import (
@@ -94,6 +95,7 @@ class TongsSettings(BaseModel):
     """
 
     model_config = ConfigDict(extra="forbid")
+    # tag ids
     left_end: int = Field(0, ge=0, description="tag near the end of the left arm (+y of the tongs frame)")
     left_fingers: list[int] = Field([1, 2], min_length=1, max_length=2,
                                     description="tags on the left soft finger, from the hinge outwards")
@@ -101,48 +103,69 @@ class TongsSettings(BaseModel):
     right_fingers: list[int] = Field([4, 5], min_length=1, max_length=2,
                                      description="tags on the right finger, facing left_fingers in order")
     object_tags: list[int] = Field([10], description="tags on the manipulated object")
-    tag_size: float | None = Field(None, gt=0.0, le=1.0, description="tongs tags' black square (m); None = meta.json's tag_size")
+    tag_size: float | None = Field(None, gt=0.0, le=1.0,
+                                   description="tongs tags' black square (m); None = meta.json's tag_size")
     object_tag_size: float | None = Field(0.034, gt=0.0, le=1.0,
                                           description="object tags' black square (m); None = the tongs tags' size")
+    # layout
     tcp_offset: list[float] = Field([0.0526, 0.0, -0.0091], min_length=3, max_length=3,
-                                    description="TCP in the tongs frame from the end tags' midpoint (m; module docstring)")
+                                    description="TCP from the end tags' midpoint, tongs frame (m; module docstring)")
     finger_half_width: float = Field(0.0165, ge=0.0, le=0.1,
                                      description="from a finger tag's centre to the finger's gripping face (m)")
     arm_half_width: float = Field(0.0165, ge=0.0, le=0.1,
-                                  description="from a closed arm's inner edge (through the hinge) to its tags' centres (m)")
+                                  description="from a closed arm's inner edge (through the hinge) to its tags' "
+                                  "centres (m)")
     end_tag_x: float = Field(0.202, gt=0.0, le=2.0, description="hinge to the end tags' centres along the arm (m)")
     finger_tag_x: list[float] = Field([0.2365, 0.2695], min_length=1, max_length=2,
-                                      description="hinge to the finger tags' centres along the arm (m)")
+                                      description="hinge to the finger tags' centres along the arm (m), per pair")
     pad_x: float = Field(0.253, gt=0.0, le=2.0, description="hinge to the finger pads' centre along the arm (m)")
+    max_normal_spread_deg: float = Field(15.0, gt=0.0, le=90.0,
+                                         description="tongs tags whose normal is further than this from the one most "
+                                         "share are left out (a flipped or bad pose)")
+    # detection
     detector: Literal["apriltag", "opencv"] = Field("apriltag", description="tag detector back-end (tags.py)")
     refine_depth: bool = Field(True, description="place tags on the depth image (fast ViSP-style refinement)")
-    roi_tracking: bool = Field(True, description="detect in crops around last frame's tags; full frame every "
-                               "full_frame_every frames and when a tag is lost")
-    full_frame_every: int = Field(15, ge=1, le=1000, description="frames between full-frame searches")
-    rescue_opencv: bool = Field(True, description="search tags the AprilTag library lost (seen the frame before) "
-                                "again near their predicted place with OpenCV's detector (a shadowed or partly hidden "
-                                "white margin; coarser corners)")
-    scout_every: int = Field(2, ge=0, le=1000, description="frames between half-resolution whole-frame searches "
-                             "while an object tag (or every tongs tag) is not tracked (0 = never)")
+    roi_tracking: bool = Field(True, description="detect in crops around the predicted tags; the whole frame every "
+                               "full_frame_every frames and when a tag is lost (module docstring)")
+    full_frame_every: int = Field(15, ge=1, le=1000, description="frames between whole-frame searches")
+    rescue_opencv: bool = Field(True, description="tags the AprilTag library loses are searched again near their "
+                                "predicted place with OpenCV's detector, which finds tags whose white margin is "
+                                "partly hidden (coarser corners); OpenCV also takes part in the scouting")
+    scout_every: int = Field(2, ge=0, le=1000, description="frames between half-resolution whole-frame searches while "
+                             "an object tag (or every tongs tag) is not tracked (0 = never)")
     roi_margin_px: float = Field(8.0, ge=2.0, le=200.0, description="least margin around a predicted tag (px)")
-    roi_margin_side: float = Field(0.4, ge=0.1, le=5.0, description="margin around a predicted tag as a fraction "
-                                   "of its side (the larger of this and roi_margin_px, plus half its image speed)")
+    roi_margin_side: float = Field(0.4, ge=0.1, le=5.0, description="margin around a predicted tag as a fraction of "
+                                   "its side (the larger of this and roi_margin_px, plus half its image speed)")
     lost_track_frames: int = Field(90, ge=0, le=10000, description="frames a lost tag keeps its crops")
     read_threads: int = Field(2, ge=1, le=16, description="threads decoding frames ahead")
-    max_gap_frames: int = Field(5, ge=0, le=120, description="longest gap of frames without a TCP that is interpolated")
-    smoothing_window: int = Field(5, ge=1, le=61, description="mean filter (DeepClaw) on states before differentiating (frames)")
+    # state
+    max_gap_frames: int = Field(5, ge=0, le=120, description="longest run of frames without a TCP that is interpolated")
+    smoothing_window: int = Field(5, ge=1, le=61,
+                                  description="mean filter (DeepClaw) on states before differentiating (frames)")
     close_margin_m: float = Field(0.0035, ge=0.0, le=0.05,
                                   description="a width this close to the grasp plateau is closed (m)")
-    hysteresis_m: float = Field(0.001, ge=0.0, le=0.05, description="extra opening beyond close_margin_m for an open event (m)")
+    hysteresis_m: float = Field(0.001, ge=0.0, le=0.05,
+                                description="extra opening beyond close_margin_m for an open event (m)")
     min_stroke_m: float = Field(0.01, ge=0.0, le=0.5, description="least open-minus-closed width for events (m)")
-    event_gap_frames: int = Field(30, ge=0, le=1000, description="frames of unknown width inside a closed "
-                                  "stretch that do not split it")
+    event_gap_frames: int = Field(30, ge=0, le=1000,
+                                  description="frames of unknown width inside a closed stretch that do not split it")
     min_closed_frames: int = Field(3, ge=1, le=300, description="shorter closed stretches are no grasp")
     object_margin_m: float = Field(0.03, ge=0.0, le=0.5,
                                    description="the object's tag may lie this far outside the fingers' box (m)")
     start_distance_m: float = Field(0.02, gt=0.0, le=1.0, description="TCP travel that ends the initial phase (m)")
-    start_speed_m_s: float = Field(0.02, gt=0.0, le=5.0, description="TCP speed below which the tongs are at rest (m/s)")
-    leave_distance_m: float = Field(0.05, gt=0.0, le=2.0, description="TCP travel from the release that ends placing (m)")
+    start_speed_m_s: float = Field(0.02, gt=0.0, le=5.0,
+                                   description="TCP speed below which the tongs are at rest (m/s)")
+    leave_distance_m: float = Field(0.05, gt=0.0, le=2.0,
+                                    description="TCP travel from the release that ends placing (m)")
+
+    @model_validator(mode="after")
+    def _check_layout(self) -> "TongsSettings":
+        if not len(self.left_fingers) == len(self.right_fingers) == len(self.finger_tag_x):
+            raise ValueError("left_fingers, right_fingers and finger_tag_x must have the same length (facing pairs)")
+        ids = [self.left_end, self.right_end, *self.left_fingers, *self.right_fingers]
+        if len(set(ids)) != len(ids) or set(ids) & set(self.object_tags):
+            raise ValueError(f"tag ids must be distinct: tongs {ids}, object {self.object_tags}")
+        return self
 
 
 # --------------------------------------------------------------------------------------------------
@@ -204,6 +227,7 @@ class TongsResult:
     grasp_widths: list[float] = field(default_factory=list)
     phases: list[str] = field(default_factory=list)
     warnings: list[str] = field(default_factory=list)
+    smoothing_window: int = 5
 
     @property
     def n_frames(self) -> int:
@@ -270,84 +294,114 @@ _GS, _GT = (a.ravel() for a in np.meshgrid(_GRID, _GRID))
 _GRID_W = np.stack([(1 - _GS) * (1 - _GT), _GS * (1 - _GT), _GS * _GT, (1 - _GS) * _GT], axis=1)
 
 
-def _depth_fit_fast(sols: list[tuple[np.ndarray, float]], corners: np.ndarray, K: np.ndarray, dist: np.ndarray | None,
-                    depth_raw: np.ndarray, depth_scale: float, max_range_change: float = 0.15,
-                    max_tilt_deg: float = 40.0) -> tuple[np.ndarray | None, str, int, int, float]:
-    """Fast ViSP-style depth refinement of IPPE poses ``sols`` (module docstring); ``depth_raw`` in depth
-    units (0 = missing) times ``depth_scale`` is metres.
+def _masked_median(a: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    """Lower median along the last axis of the entries where ``mask``; 0 where none."""
+    srt = np.sort(np.where(mask, a, np.inf), axis=-1)
+    cnt = mask.sum(axis=-1)
+    med = np.take_along_axis(srt, np.maximum((cnt - 1) // 2, 0)[..., None], axis=-1)[..., 0]
+    return np.where(cnt > 0, med, 0.0)
 
-    Returns ``(T_camera_tag or None, status, solution index, inliers, plane rms m)``.
+
+def _dist_of(meta) -> np.ndarray | None:
+    """The bundle's distortion coefficients, or None when absent or all zero."""
+    if meta.distortion is None or not np.any(meta.distortion):
+        return None
+    return np.asarray(meta.distortion, dtype=float)
+
+
+def _depth_fit_batch(items: list[tuple[list[tuple[np.ndarray, float]], np.ndarray]], K: np.ndarray,
+                     dist: np.ndarray | None, depth_raw: np.ndarray, depth_scale: float,
+                     max_range_change: float = 0.15,
+                     max_tilt_deg: float = 40.0) -> list[tuple[np.ndarray | None, str, int, int, float]]:
+    """Fast ViSP-style depth refinement (module docstring) of several tags at once.
+
+    ``items``: per tag, its IPPE poses (best first) and corners (4, 2) px; ``depth_raw`` in depth units
+    (0 = missing), times ``depth_scale`` = metres. Returns per tag ``(T_camera_tag or None, status,
+    solution index, inliers, plane rms m)``, with the rules of :func:`studio.perception.tags.refine_pose_with_depth`.
     """
+    nt = len(items)
+    if nt == 0:
+        return []
     h, w = depth_raw.shape
-    uv = _GRID_W @ corners
-    ui = (uv[:, 0] + 0.5).astype(np.intp)
-    vi = (uv[:, 1] + 0.5).astype(np.intp)
+    C = np.stack([c for _, c in items])                        # (T, 4, 2)
+    uv = np.einsum("sk,tkd->tsd", _GRID_W, C)                  # (T, S, 2)
+    ui = (uv[..., 0] + 0.5).astype(np.intp)
+    vi = (uv[..., 1] + 0.5).astype(np.intp)
     inside = (ui >= 0) & (ui < w) & (vi >= 0) & (vi < h)
-    n_in_img = int(inside.sum())
-    if n_in_img == 0:
-        return None, "tag outside the depth image", 0, 0, float("nan")
-    z = depth_raw[vi[inside], ui[inside]]
+    z = np.where(inside, depth_raw[np.clip(vi, 0, h - 1), np.clip(ui, 0, w - 1)], 0).astype(float) * depth_scale
     good = z > 0
-    n_valid = int(good.sum())
-    if n_valid < 12 or n_valid < 0.3 * len(_GRID_W):
-        return None, f"too few depth pixels on the tag ({n_valid} of {len(_GRID_W)})", 0, 0, float("nan")
-    z = z[good].astype(float) * depth_scale
-    uu, vv = ui[inside][good].astype(float), vi[inside][good].astype(float)
+    n_valid = good.sum(axis=1)
+    ns = len(_GRID_W)
     if dist is None:
-        P = np.column_stack([(uu - K[0, 2]) * (z / K[0, 0]), (vv - K[1, 2]) * (z / K[1, 1]), z])
+        x = (ui - K[0, 2]) / K[0, 0]
+        y = (vi - K[1, 2]) / K[1, 1]
     else:
-        xy = cv2.undistortPoints(np.column_stack([uu, vv]).reshape(-1, 1, 2), K, dist).reshape(-1, 2)
-        P = np.column_stack([xy * z[:, None], z])
-    m = len(z)
-    thr = max(0.004, 0.01 * float(np.partition(z, m // 2)[m // 2]))
-    best_n, best_o, best_c = None, 0.0, -1
-    for T, _ in sols:  # seed the plane with each IPPE normal; keep the one with most inliers
-        n = T[:3, 2]
-        r = P @ n
-        o = -float(np.partition(r, m // 2)[m // 2])
-        cnt = int(np.count_nonzero(np.abs(r + o) < thr))
-        if cnt > best_c:
-            best_n, best_o, best_c = n, o, cnt
-    n, o = best_n, best_o
-    inl = np.abs(P @ n + o) < thr
-    for _ in range(2):  # least squares on the inliers, re-selected
-        if inl.sum() < 3:
-            return None, "the depth pixels on the tag do not span a plane", 0, 0, float("nan")
-        Q = P[inl]
-        cen = Q.mean(axis=0)
-        D = Q - cen
-        n = np.linalg.eigh(D.T @ D)[1][:, 0]
-        o = -float(n @ cen)
-        inl = np.abs(P @ n + o) < thr
-    if o < 0:
-        n, o = -n, -o
-    n_in = int(inl.sum())
-    res = P[inl] @ n + o
-    rms = float(np.sqrt(res @ res / max(n_in, 1)))
-    if n_in < 0.5 * m:
-        return None, f"the depth on the tag is not planar ({n_in} of {m} pixels on a plane): occluded?", 0, n_in, rms
-    c = quad_center(corners)
-    if dist is None:
-        ray = np.array([(c[0] - K[0, 2]) / K[0, 0], (c[1] - K[1, 2]) / K[1, 1], 1.0])
-    else:
-        ray = np.append(cv2.undistortPoints(c.reshape(1, 1, 2), K, dist).ravel(), 1.0)
-    den = float(n @ ray)
-    lam = -o / den if abs(den) > 1e-9 else -1.0
-    if lam <= 0:
-        return None, "the depth plane does not cross the ray through the tag centre", 0, n_in, rms
-    tvec = lam * ray
-    cosines = [float(n @ T[:3, 2]) for T, _ in sols]
-    k = int(np.argmax(cosines))
-    r_img, r_dep = float(np.linalg.norm(sols[0][0][:3, 3])), float(np.linalg.norm(tvec))
-    if abs(r_dep - r_img) > max_range_change * r_img:
-        return None, (f"the depth puts the tag at {r_dep:.3f} m and the image at {r_img:.3f} m: occluded, or a wrong "
-                      "tag size?"), k, n_in, rms
-    tilt = float(np.degrees(np.arccos(np.clip(cosines[k], -1.0, 1.0))))
-    if tilt > max_tilt_deg:
-        return None, f"the depth plane is tilted {tilt:.0f} deg from the image pose: occluded?", k, n_in, rms
-    T = sols[k][0].copy()
-    T[:3, 3] = tvec
-    return T, "ok", k, n_in, rms
+        xy = cv2.undistortPoints(np.stack([ui, vi], -1).reshape(-1, 1, 2).astype(float), K, dist).reshape(nt, ns, 2)
+        x, y = xy[..., 0], xy[..., 1]
+    P = np.stack([x * z, y * z, z], axis=-1)                   # (T, S, 3); rows without depth are 0
+    thr = np.maximum(0.004, 0.01 * _masked_median(z, good))[:, None]
+    # seed: each IPPE normal with the median offset; keep the one with most inliers
+    N = np.stack([np.stack([sols[min(j, len(sols) - 1)][0][:3, 2] for j in (0, 1)]) for sols, _ in items])  # (T, 2, 3)
+    r = np.einsum("tsd,tjd->tjs", P, N)                        # (T, 2, S)
+    o = -_masked_median(r, np.broadcast_to(good[:, None, :], r.shape))   # (T, 2)
+    cnt = ((np.abs(r + o[..., None]) < thr[:, None, :]) & good[:, None, :]).sum(axis=2)
+    pick = np.argmax(cnt, axis=1)
+    n = N[np.arange(nt), pick]
+    o = o[np.arange(nt), pick]
+    inl = (np.abs(np.einsum("tsd,td->ts", P, n) + o[:, None]) < thr) & good
+    for _ in range(2):   # least squares on the inliers, re-selected
+        wgt = inl.astype(float)
+        cw = np.maximum(wgt.sum(axis=1), 1.0)
+        cen = np.einsum("ts,tsd->td", wgt, P) / cw[:, None]
+        D = (P - cen[:, None, :]) * wgt[..., None]
+        n = np.linalg.eigh(np.einsum("tsd,tse->tde", D, D))[1][..., 0]
+        o = -np.einsum("td,td->t", n, cen)
+        inl = (np.abs(np.einsum("tsd,td->ts", P, n) + o[:, None]) < thr) & good
+    flip = o < 0
+    n[flip], o[flip] = -n[flip], -o[flip]
+    res_ = np.einsum("tsd,td->ts", P, n) + o[:, None]
+    n_in = inl.sum(axis=1)
+    rms = np.sqrt(np.where(inl, res_ ** 2, 0.0).sum(axis=1) / np.maximum(n_in, 1))
+    out = []
+    for t, (sols, corners) in enumerate(items):
+        nv, ni, rm = int(n_valid[t]), int(n_in[t]), float(rms[t])
+        if not inside[t].any():
+            out.append((None, "tag outside the depth image", 0, 0, float("nan")))
+            continue
+        if nv < 12 or nv < 0.3 * ns:
+            out.append((None, f"too few depth pixels on the tag ({nv} of {ns})", 0, 0, float("nan")))
+            continue
+        if ni < 0.5 * nv:
+            out.append((None, f"the depth on the tag is not planar ({ni} of {nv} pixels on a plane): occluded?", 0,
+                        ni, rm))
+            continue
+        c = quad_center(corners)
+        if dist is None:
+            ray = np.array([(c[0] - K[0, 2]) / K[0, 0], (c[1] - K[1, 2]) / K[1, 1], 1.0])
+        else:
+            ray = np.append(cv2.undistortPoints(c.reshape(1, 1, 2), K, dist).ravel(), 1.0)
+        nt_, ot = n[t], float(o[t])
+        den = float(nt_ @ ray)
+        lam = -ot / den if abs(den) > 1e-9 else -1.0
+        if lam <= 0:
+            out.append((None, "the depth plane does not cross the ray through the tag centre", 0, ni, rm))
+            continue
+        tvec = lam * ray
+        cosines = [float(nt_ @ T[:3, 2]) for T, _ in sols]
+        k = int(np.argmax(cosines))
+        r_img, r_dep = float(np.linalg.norm(sols[0][0][:3, 3])), float(np.linalg.norm(tvec))
+        if abs(r_dep - r_img) > max_range_change * r_img:
+            out.append((None, f"the depth puts the tag at {r_dep:.3f} m and the image at {r_img:.3f} m: occluded, "
+                              "or a wrong tag size?", k, ni, rm))
+            continue
+        tilt = float(np.degrees(np.arccos(np.clip(cosines[k], -1.0, 1.0))))
+        if tilt > max_tilt_deg:
+            out.append((None, f"the depth plane is tilted {tilt:.0f} deg from the image pose: occluded?", k, ni, rm))
+            continue
+        T = sols[k][0].copy()
+        T[:3, 3] = tvec
+        out.append((T, "ok", k, ni, rm))
+    return out
 
 
 def _ippe(corners: np.ndarray, K: np.ndarray, size: float, dist: np.ndarray | None) -> list[tuple[np.ndarray, float]]:
@@ -373,30 +427,43 @@ def _ippe(corners: np.ndarray, K: np.ndarray, size: float, dist: np.ndarray | No
     return out
 
 
+def _pose_detections(ds: Sequence[TagDetection], K: np.ndarray, dist: np.ndarray | None, sizes: Sequence[float],
+                     depth_raw: np.ndarray | None, depth_scale: float, refine: bool,
+                     corner_sigmas: Sequence[float]) -> None:
+    """Fill the pose fields of detections in place (as ``TagDetector.detect`` does: IPPE, then depth),
+    with the fast depth refinement run on all of them at once."""
+    todo = []
+    for d, size, sig in zip(ds, sizes, corner_sigmas):
+        sols = _ippe(d.corners, K, size, dist)
+        if not sols:
+            continue
+        T, err = sols[0]
+        d.T_camera_tag = d.T_camera_tag_image = T
+        d.reprojection_error = err
+        d.ambiguity = sols[0][1] / sols[1][1] if len(sols) > 1 and sols[1][1] > 0 else 0.0
+        d.pos_sigma = float(np.linalg.norm(T[:3, 3]) * max(err, sig) / max(_side_px(d.corners), 1.0))
+        if depth_raw is None or not refine:
+            d.depth_status = "no depth" if depth_raw is None else "refinement off"
+            continue
+        todo.append((d, sols))
+    if not todo:
+        return
+    fits = _depth_fit_batch([(sols, d.corners) for d, sols in todo], K, dist, depth_raw, depth_scale)
+    for (d, _), (Td, status, k, n_in, rms) in zip(todo, fits):
+        d.depth_status = status
+        if Td is not None:
+            d.T_camera_tag = Td
+            d.refined_with_depth = True
+            d.solution = k
+            d.depth_inliers = n_in
+            rng = float(np.linalg.norm(Td[:3, 3]))
+            d.pos_sigma = float(np.hypot(rms / np.sqrt(max(n_in, 1)), DEPTH_SCALE_SIGMA * rng))
+
+
 def _pose_detection(d: TagDetection, K: np.ndarray, dist: np.ndarray | None, size: float,
                     depth_raw: np.ndarray | None, depth_scale: float, refine: bool, corner_sigma: float) -> None:
-    """Fill ``d``'s pose fields in place (as ``TagDetector.detect`` does), with the fast depth refinement."""
-    sols = _ippe(d.corners, K, size, dist)
-    if not sols:
-        return
-    T, err = sols[0]
-    d.T_camera_tag = d.T_camera_tag_image = T
-    d.reprojection_error = err
-    d.ambiguity = sols[0][1] / sols[1][1] if len(sols) > 1 and sols[1][1] > 0 else 0.0
-    side = _side_px(d.corners)
-    d.pos_sigma = float(np.linalg.norm(T[:3, 3]) * max(err, corner_sigma) / max(side, 1.0))
-    if depth_raw is None or not refine:
-        d.depth_status = "no depth" if depth_raw is None else "refinement off"
-        return
-    Td, status, k, n_in, rms = _depth_fit_fast(sols, d.corners, K, dist, depth_raw, depth_scale)
-    d.depth_status = status
-    if Td is not None:
-        d.T_camera_tag = Td
-        d.refined_with_depth = True
-        d.solution = k
-        d.depth_inliers = n_in
-        rng = float(np.linalg.norm(Td[:3, 3]))
-        d.pos_sigma = float(np.hypot(rms / np.sqrt(max(n_in, 1)), DEPTH_SCALE_SIGMA * rng))
+    """:func:`_pose_detections` of one detection."""
+    _pose_detections([d], K, dist, [size], depth_raw, depth_scale, refine, [corner_sigma])
 
 
 def _side_px(corners: np.ndarray) -> float:
@@ -465,7 +532,8 @@ class _RoiTracker:
         if tr is None:
             return None
         speed = float(np.linalg.norm(tr["vel"]))
-        return self._box(tr["corners"] + tr["vel"] * (k - tr["last"]), max(self.margin, self.side_frac * tr["side"]) + 0.5 * speed)
+        m = max(self.margin, self.side_frac * tr["side"]) + 0.5 * speed
+        return self._box(tr["corners"] + tr["vel"] * (k - tr["last"]), m)
 
     def crops(self, k: int) -> list[tuple[int, int, int, int]]:
         boxes = []
@@ -483,7 +551,8 @@ class _RoiTracker:
                 continue   # the layout's prediction below is better
             boxes.append(self._box(tr["corners"], m))           # at rest
             if age <= 10 and np.any(tr["vel"]):                   # still moving as it was
-                boxes.append(self._box(tr["corners"] + tr["vel"] * age, m + 0.5 * age * float(np.linalg.norm(tr["vel"]))))
+                grow = 0.5 * age * float(np.linalg.norm(tr["vel"]))
+                boxes.append(self._box(tr["corners"] + tr["vel"] * age, m + grow))
             js = [j for j in tr["rel"] if j in fresh]
             if js:                                                # where its companions put it
                 c = np.mean([fresh[j]["center"] + fresh[j]["vel"] + tr["rel"][j] for j in js], axis=0)
@@ -492,7 +561,8 @@ class _RoiTracker:
             vs = [fresh[j]["vel"] for j in fresh if j in self.group]
             v = np.mean(vs, axis=0) if vs else np.zeros(2)
             for i, (c, side) in self.virtual.items():
-                boxes.append(self._box(c + v, max(self.margin, self.side_frac * side) + 0.5 * float(np.linalg.norm(v)) + 0.15 * side))
+                m = max(self.margin, self.side_frac * side) + 0.5 * float(np.linalg.norm(v)) + 0.15 * side
+                boxes.append(self._box(c + v, m))
         return _merge_boxes([b for b in boxes if b is not None])
 
 
@@ -670,10 +740,11 @@ def detect_tag_sequence(bundle, settings: TongsSettings | None = None,
         warnings.append("no tag size: set meta.json's tag_size or TongsSettings.tag_size (m); tags have corners "
                         "but no poses")
     K = np.asarray(meta.K, dtype=float)
-    dist = None if meta.distortion is None or not np.any(meta.distortion) else np.asarray(meta.distortion, float)
+    dist = _dist_of(meta)
     obj_ids = set(st.object_tags)
     det = TagDetector(st.detector, nthreads=1)
     tongs_ids = {st.left_end, st.right_end, *st.left_fingers, *st.right_fingers}
+    known_ids = tongs_ids | obj_ids
     corner_sigma = 0.25 if st.detector == "apriltag" else 0.7  # px (tags.py)
     if st.refine_depth and not bundle.has_depth:
         warnings.append("the bundle has no depth: tag poses are image-only")
@@ -713,15 +784,16 @@ def detect_tag_sequence(bundle, settings: TongsSettings | None = None,
             dets: list[TagDetection] = []
             posed: set[int] = set()
             inner_pose = 0.0
+            scouted_cv: set[int] = set()
 
             def pose_all(ds: list[TagDetection]) -> None:
-                if size is None:
+                new = [d for d in ds if id(d) not in posed]
+                if size is None or not new:
                     return
-                for d in ds:
-                    if id(d) not in posed:
-                        posed.add(id(d))
-                        _pose_detection(d, K, dist, obj_size if d.id in obj_ids else size, depth_raw, meta.depth_scale,
-                                        st.refine_depth, 0.7 if d.detector == "opencv" else corner_sigma)
+                posed.update(id(d) for d in new)
+                _pose_detections(new, K, dist, [obj_size if d.id in obj_ids else size for d in new], depth_raw,
+                                 meta.depth_scale, st.refine_depth,
+                                 [0.7 if d.detector == "opencv" else corner_sigma for d in new])
 
             if not full:
                 for box in tracker.crops(k):
@@ -754,22 +826,37 @@ def detect_tag_sequence(bundle, settings: TongsSettings | None = None,
                 dets = det.detect_corners(gray)
                 last_full = k
                 stats.full_frames += 1
-            elif scout_det is not None and k - last_scout >= st.scout_every and (
-                    (obj_ids - {d.id for d in dets}) or not (tongs_ids & {d.id for d in dets})):
-                # an object tag (or every tongs tag) is not tracked: a quick half-resolution look around
-                last_scout = k
+            untracked = bool((obj_ids - {d.id for d in dets}) or not (tongs_ids & {d.id for d in dets}))
+            if untracked and scout_det is not None and (k - last_scout >= st.scout_every or (full and cv_det)):
+                # an object tag (or every tongs tag) is not tracked: a quick look around with the AprilTag
+                # library at half resolution (skipped right after a whole-frame search), then, every other
+                # time and with rescue_opencv, OpenCV's detector, which finds tags whose white margin is partly
+                # hidden (the library misses them)
+                if not full:
+                    last_scout = k
                 stats.scouts += 1
-                have = {d.id for d in dets}
-                for d in scout_det.detect_corners(gray):
-                    box = tracker._box(d.corners, max(st.roi_margin_px, 0.5 * _side_px(d.corners)))
-                    if d.id not in have and box is not None:   # again at full resolution, for its corners
-                        dets += [e for e in crop_detect(det, gray, box) if e.id == d.id]
-                dets = _dedupe(dets)
+                scouts = ([] if full else [scout_det]) + ([cv_det] if cv_det and (full or stats.scouts % 2) else [])
+                for scout in scouts:
+                    have = {d.id for d in dets}
+                    if not ((obj_ids - have) or not (tongs_ids & have)):
+                        break
+                    is_cv = scout is cv_det
+                    for d in scout.detect_corners(gray):
+                        box = tracker._box(d.corners, max(st.roi_margin_px, 0.5 * _side_px(d.corners)))
+                        if d.id in have or box is None or (is_cv and d.id not in known_ids):
+                            continue
+                        again = [e for e in crop_detect(det, gray, box) if e.id == d.id]   # full-resolution corners
+                        if again:
+                            dets += again
+                        elif is_cv:
+                            dets.append(d)
+                            scouted_cv.add(d.id)
+                    dets = _dedupe(dets)
             missing = tracker.expected(k) - {d.id for d in dets}
-            rescued_last = set()
+            rescued_last = set(scouted_cv)
             if missing and st.rescue_opencv:
                 extra = rescue(gray, missing, k)
-                rescued_last = {d.id for d in extra}
+                rescued_last |= {d.id for d in extra}
                 dets = _dedupe(dets + extra)
             t2 = time.perf_counter()
             stats.detect_s += t2 - t1 - inner_pose
@@ -798,12 +885,46 @@ def detect_tag_sequence(bundle, settings: TongsSettings | None = None,
 # the tongs' state
 
 
-def _tag_pose(t: Any) -> tuple[int, np.ndarray | None]:
-    """(id, T_camera_tag or None) of a TagDetection or a dict with "id" and "T_camera_tag"."""
+def _tag_pose(t: Any) -> tuple[int, np.ndarray | None, str]:
+    """(id, T_camera_tag or None, depth status) of a TagDetection or a dict with "id" and "T_camera_tag"."""
     if isinstance(t, dict):
         T = t.get("T_camera_tag")
-        return int(t["id"]), None if T is None else np.asarray(T, dtype=float)
-    return int(t.id), None if t.T_camera_tag is None else np.asarray(t.T_camera_tag, dtype=float)
+        return int(t["id"]), None if T is None else np.asarray(T, dtype=float), str(t.get("depth_status", ""))
+    return (int(t.id), None if t.T_camera_tag is None else np.asarray(t.T_camera_tag, dtype=float),
+            str(getattr(t, "depth_status", "")))
+
+
+def _drop_inconsistent(P: dict[int, np.ndarray], lay: "_Layout", spread_deg: float) -> list[int]:
+    """Tongs tags of one frame (world poses) that disagree with the others: a normal further than
+    ``spread_deg`` from the one most tags share, or a distance to the tags on the same arm that the layout
+    cannot explain (6 mm + 15 %, room for soft fingers bending). Returns the ids to drop."""
+    ids = [i for i in P if i in lay.x]
+    drop: set[int] = set()
+    if len(ids) >= 3:
+        c = np.cos(np.radians(spread_deg))
+        ns = {i: P[i][:3, 2] for i in ids}
+        votes = {i: sum(float(ns[i] @ ns[j]) > c for j in ids) for i in ids}
+        best = max(votes.values())
+        if best >= 2:
+            drop |= {i for i in ids if float(ns[i] @ ns[max(votes, key=votes.get)]) <= c}
+    for side in (1, -1):
+        arm = [i for i in ids if lay.x[i][0] == side and i not in drop]
+        if len(arm) < 2:
+            continue
+        bad = {i: 0 for i in arm}
+        for a in range(len(arm)):
+            for b in range(a + 1, len(arm)):
+                i, j = arm[a], arm[b]
+                expect = abs(lay.x[i][1] - lay.x[j][1])
+                if abs(float(np.linalg.norm(P[i][:3, 3] - P[j][:3, 3])) - expect) > 0.006 + 0.15 * expect:
+                    bad[i] += 1
+                    bad[j] += 1
+        for i, nb in bad.items():
+            if nb and nb == len(arm) - 1 and len(arm) >= 3:   # at odds with every arm-mate, who agree
+                drop.add(i)
+        if len(arm) == 2 and all(bad.values()):
+            drop.update(arm)   # two tags that disagree: neither can be trusted
+    return sorted(drop)
 
 
 def _unit(v: np.ndarray) -> np.ndarray | None:
@@ -1008,16 +1129,32 @@ def tongs_state(tags_per_frame: Sequence[Sequence[Any]], settings: TongsSettings
 
     world: list[dict[int, np.ndarray]] = []
     n_posed = 0
+    refused: list[int] = []
+    inconsistent: list[int] = []
     for k, tags in enumerate(tags_per_frame):
         Tw = Twc[k] if per_frame_cam else Twc
         d: dict[int, np.ndarray] = {}
         for t in tags:
-            i, T = _tag_pose(t)
+            i, T, status = _tag_pose(t)
             if T is None or (i not in tongs_ids and i not in obj_ids) or i in d:
                 continue
-            d[i] = Tw @ T
             n_posed += 1
+            if status.startswith("the depth puts the tag"):
+                refused.append(k)   # the image pose and the depth disagree: a bad quad (partly hidden tag)
+                continue
+            d[i] = Tw @ T
+        bad = _drop_inconsistent(d, lay, st.max_normal_spread_deg)
+        if bad:
+            inconsistent.append(k)
+            for i in bad:
+                del d[i]
         world.append(d)
+    if refused:
+        warnings.append(f"tags whose image pose the depth contradicts were left out in {len(set(refused))} frames "
+                        f"({_frames_text(sorted(set(refused)))})")
+    if inconsistent:
+        warnings.append(f"tags at odds with the tongs' layout were left out in {len(inconsistent)} frames "
+                        f"({_frames_text(inconsistent)})")
     if n_posed == 0:
         any_tags = any(len(t) for t in tags_per_frame)
         msg = ("tags were found but none has a pose (no tag size?)" if any_tags else
@@ -1032,6 +1169,7 @@ def tongs_state(tags_per_frame: Sequence[Sequence[Any]], settings: TongsSettings
     obj = np.full((n, 3), np.nan)
     layout_frames: list[int] = []
     width_layout_frames: list[int] = []
+    flipped_frames: list[int] = []
     pending: list[int] = []
     facing = [(st.left_end, st.right_end), *[(p[0], p[1]) for p in pairs]][:3]
 
@@ -1060,7 +1198,15 @@ def tongs_state(tags_per_frame: Sequence[Sequence[Any]], settings: TongsSettings
         R = None
         if st.left_end in P and st.right_end in P:
             p0, p3 = P[st.left_end][:3, 3], P[st.right_end][:3, 3]
-            z = P[st.left_end][:3, 2] + P[st.right_end][:3, 2]
+            n0, n3 = P[st.left_end][:3, 2], P[st.right_end][:3, 2]
+            z = n0 + n3
+            if float(n0 @ n3) < np.cos(np.radians(st.max_normal_spread_deg)):
+                # the end tags disagree (an image-only pose flipped): the normals that agree with most tags
+                ns = [P[i][:3, 2] for i in P if i in tongs_ids]
+                votes = [sum(float(a @ b) > np.cos(np.radians(st.max_normal_spread_deg)) for b in ns) for a in ns]
+                good = [a for a, v in zip(ns, votes) if v == max(votes)]
+                z = np.sum(good, axis=0)
+                flipped_frames.append(k)
             mids = [0.5 * (P[l][:3, 3] + P[r][:3, 3]) for l, r, _ in pairs if l in P and r in P]
             origin = 0.5 * (p0 + p3)
             x = (np.mean(mids, axis=0) - origin) if mids else (P[st.left_end][:3, 0] + P[st.right_end][:3, 0])
@@ -1101,6 +1247,10 @@ def tongs_state(tags_per_frame: Sequence[Sequence[Any]], settings: TongsSettings
     if layout_frames:
         warnings.append(f"an end tag is hidden in {len(layout_frames)} frames ({_frames_text(layout_frames)}): the "
                         "TCP there comes from the visible tags and the tongs' known layout")
+    if flipped_frames:
+        warnings.append(f"the end tags' normals disagree by more than {st.max_normal_spread_deg:.0f} deg in "
+                        f"{len(flipped_frames)} frames ({_frames_text(flipped_frames)}): the tongs' z there is the "
+                        "normal most tags agree on")
     if width_layout_frames:
         warnings.append(f"no facing finger tags in {len(width_layout_frames)} frames "
                         f"({_frames_text(width_layout_frames)}): the width there comes from the other tags and "
@@ -1114,9 +1264,15 @@ def tongs_state(tags_per_frame: Sequence[Sequence[Any]], settings: TongsSettings
     for s, e in _interp_gaps(valid, st.max_gap_frames):
         A, B = T_tcp[s - 1], T_tcp[e]
         slerp = Slerp([0.0, 1.0], Rotation.from_matrix(np.stack([A[:3, :3], B[:3, :3]])))
+        # positions: a cubic through up to 4 measured frames either side (the motion curves), else a line
+        ks = [j for j in range(max(0, s - 4), min(n, e + 4)) if valid[j]]
+        spline = None
+        if sum(j < s for j in ks) >= 2 and sum(j >= e for j in ks) >= 2:
+            spline = CubicSpline(ks, np.array([T_tcp[j][:3, 3] for j in ks]), bc_type="natural")
         for k in range(s, e):
             f = (k - s + 1) / (e - s + 1)
-            T_tcp[k] = make_T(slerp([f]).as_matrix()[0], (1 - f) * A[:3, 3] + f * B[:3, 3])
+            pos = spline(k) if spline is not None else (1 - f) * A[:3, 3] + f * B[:3, 3]
+            T_tcp[k] = make_T(slerp([f]).as_matrix()[0], pos)
             src[k] = "interpolated"
             interp_frames.append(k)
     wvalid = np.isfinite(width)
@@ -1132,7 +1288,7 @@ def tongs_state(tags_per_frame: Sequence[Sequence[Any]], settings: TongsSettings
         warnings.append(f"no tongs tag in {len(missing)} frames ({_frames_text(missing)}): no TCP there")
 
     res = TongsResult(fps, T_tcp, src, width, wsrc, d123[:, 0].copy(), d123[:, 1].copy(), d123[:, 2].copy(), obj,
-                      warnings=warnings)
+                      warnings=warnings, smoothing_window=st.smoothing_window)
     _events_and_windows(res, st)
     res.phases = _phases(res, st)
     return res
@@ -1262,14 +1418,15 @@ def _quat_wxyz(R: np.ndarray) -> np.ndarray:
 
 
 def state_action_arrays(result: TongsResult, fps: float | None = None,
-                        smoothing_window: int = 5) -> dict[str, np.ndarray]:
+                        smoothing_window: int | None = None) -> dict[str, np.ndarray]:
     """DeepClaw-style state-action arrays of a :class:`TongsResult`.
 
     Returns a dict of arrays (N = frames):
         ``states`` (N, 8): TCP position x, y, z (world, m), TCP orientation as a unit quaternion
         **w, x, y, z** (world; sign kept continuous from frame to frame), opening width (m); NaN where unknown.
-        ``states_smoothed`` (N, 8): centred mean filter over ``smoothing_window`` frames (DeepClaw; quaternions
-        renormalised). ``actions`` (N, 8): time derivatives of ``states_smoothed``, per second (m/s, 1/s).
+        ``states_smoothed`` (N, 8): centred mean filter over ``smoothing_window`` frames (DeepClaw; default
+        the result's, i.e. ``TongsSettings.smoothing_window``; quaternions renormalised).
+        ``actions`` (N, 8): time derivatives of ``states_smoothed``, per second (m/s, 1/s).
         ``angular_velocity`` (N, 3): world-frame angular velocity of the TCP (rad/s) from the smoothed
         quaternions. ``times`` (N,) s; ``valid`` (N,) bool (a full state); ``phase_ids`` (N,) int8 into
         ``phase_names``; ``contact`` (N,) bool; ``d1``, ``d2``, ``d3`` (N,) m; ``event_frames``,
@@ -1277,6 +1434,7 @@ def state_action_arrays(result: TongsResult, fps: float | None = None,
         ``state_names``.
     """
     fps = float(fps or result.fps)
+    win = int(smoothing_window or result.smoothing_window)
     n = result.n_frames
     states = np.full((n, 8), np.nan)
     prev = None
@@ -1290,7 +1448,7 @@ def state_action_arrays(result: TongsResult, fps: float | None = None,
         states[k, :3] = T[:3, 3]
         states[k, 3:7] = q
     states[:, 7] = result.opening_width
-    sm = _nan_mean_filter(states, smoothing_window)
+    sm = _nan_mean_filter(states, win)
     qn = np.linalg.norm(sm[:, 3:7], axis=1, keepdims=True)
     sm[:, 3:7] = sm[:, 3:7] / np.where(qn > 0, qn, np.nan)
     actions = _derivative(sm, fps)
@@ -1486,7 +1644,7 @@ def marker_comparison(bundles: Sequence[Any], max_frames: int | None = None,
             gray, raw = decoded[(id(b), k)]
             meta = b.meta
             K = np.asarray(meta.K, dtype=float)
-            dist = None if meta.distortion is None or not np.any(meta.distortion) else np.asarray(meta.distortion, float)
+            dist = _dist_of(meta)
             size, obj_size = _tag_sizes(st, meta.tag_size)
             size = size or 0.024
             t0, c0 = time.perf_counter(), time.thread_time()
