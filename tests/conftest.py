@@ -1,4 +1,5 @@
-"""Shared fixtures: small bundles written with :class:`studio.io.BundleWriter`, session stores."""
+"""Shared fixtures: small bundles written with :class:`studio.io.BundleWriter`, session stores, and a cached
+synthetic demonstration (:func:`synth_bundle`, :func:`synth_store`) for tests that need real perception."""
 
 from __future__ import annotations
 
