@@ -51,7 +51,13 @@ def evaluate(result: dict[str, Any], gt: dict[str, Any]) -> dict[str, Any]:
     # trajectory inside the true contact windows
     traj = {k: np.array(p) for k, p in zip(result["trajectory"]["frames"], result["trajectory"]["world"])}
     inside = [k for s, e in gt["contact_windows"] for k in range(s, e + 1)]
-    errs = [np.linalg.norm(traj[k] - np.array(gt["grasp_point_world"][k])) for k in inside if k in traj]
+    if gt.get("tongs") and result.get("tongs"):      # the tongs' tool-centre point is the grasp point
+        truth = [np.array(T)[:3, 3] for T in gt["tongs"]["T_world_tcp"]]
+        out["trajectory_reference"] = "tongs tool-centre point"
+    else:
+        truth = [np.array(p) for p in gt["grasp_point_world"]]
+        out["trajectory_reference"] = "hand grasp point"
+    errs = [np.linalg.norm(traj[k] - truth[k]) for k in inside if k in traj]
     out["trajectory_rms_m"] = float(np.sqrt(np.mean(np.square(errs)))) if errs else None
     out["trajectory_coverage"] = len(errs) / max(1, len(inside))
     for name, key in (("hand", "hand_box"), ("object", "object_box")):

@@ -160,23 +160,17 @@ def _wants_tags(bundle: Bundle, st: PerceptionSettings) -> bool:
     return bundle.meta.tag_size is not None or st.tag_size is not None or bundle.meta.task == "tongs"
 
 
-def _detect_tags(bundle: Bundle, st: PerceptionSettings, on_frame) -> tuple[list[list[dict]], list[str]]:
-    from studio.perception.tags import TagDetector
+def _detect_tags(bundle: Bundle, st: PerceptionSettings, on_frame) -> tuple[list[list[dict]], dict | None, list[str]]:
+    """Tags per frame (ROI-tracked AprilTag detection) and the tongs' state when its tags are seen."""
+    from studio.perception.tongs import tongs_from_bundle
 
-    size = st.tag_size or bundle.meta.tag_size
-    if size is None:
-        return [[] for _ in range(len(bundle))], ["tags requested but no tag size: set meta.json's tag_size or "
-                                                  "the tag_size setting"]
-    det = TagDetector(st.tag_detector)
-    out = []
-    for k in range(len(bundle)):
-        found = det.detect(bundle.color(k), bundle.meta.K, size, depth=bundle.depth(k))
-        out.append([{"id": t.id, "corners": np.round(t.corners, 3).tolist(),
-                     "T_camera_tag": None if t.T_camera_tag is None else np.round(t.T_camera_tag, 6).tolist(),
-                     "refined_with_depth": bool(t.refined_with_depth)} for t in found])
-        if on_frame:
-            on_frame()
-    return out, []
+    tst = st.tongs if st.tag_size is None else st.tongs.model_copy(update={"tag_size": st.tag_size})
+    tags, result = tongs_from_bundle(bundle, tst, on_frame=on_frame)
+    out = [[{"id": t.id, "corners": np.round(t.corners, 3).tolist(),
+             "T_camera_tag": None if t.T_camera_tag is None else np.round(t.T_camera_tag, 6).tolist(),
+             "refined_with_depth": bool(t.refined_with_depth)} for t in frame] for frame in tags]
+    seen = result.valid.any()
+    return out, (result.to_json() if seen else None), list(result.warnings)
 
 
 def hand_object_gaps(bundle: Bundle, hand_world: np.ndarray, hand_boxes, object_boxes, windows, step: int = 2,
@@ -253,11 +247,11 @@ def extract(bundle: Bundle, settings: PerceptionSettings | None = None, annotati
             hands[k] = HandDetection(box=np.asarray(box, float), score=1.0)   # re-lifted from the box centre
     hand_boxes = [None if h is None else _box_list(h.box) for h in hands]
 
-    tags = None
+    tags = tongs = None
     if _wants_tags(bundle, st):
         t0 = time.perf_counter()
-        tags, tag_warn = cache.get_or_run("tags", _key(fp, st.tag_detector, st.tag_size),
-                                          lambda: _detect_tags(bundle, st, progress("tags")))
+        tags, tongs, tag_warn = cache.get_or_run("tags", _key(fp, st.tongs.model_dump(), st.tag_size),
+                                                 lambda: _detect_tags(bundle, st, progress("tags")))
         timing["tags_s"] = round(time.perf_counter() - t0, 4)
         warnings += tag_warn
 
@@ -286,18 +280,28 @@ def extract(bundle: Bundle, settings: PerceptionSettings | None = None, annotati
     t0 = time.perf_counter()
     detected, signals, c_warn = contact_windows(hand_boxes, object_boxes, st.contact, hand_z, bundle.meta.K[0, 0])
     timing["contact_s"] = round(time.perf_counter() - t0, 4)
-    warnings += c_warn
-    if st.contact.max_gap_m > 0 and detected and bundle.has_depth:
+    if st.contact.max_gap_m > 0 and detected and bundle.has_depth and tongs is None:
         pts, _ = lift_hands(hands, bundle.depth, bundle.meta.K, T_world_camera, st.trajectory)
         gaps = hand_object_gaps(bundle, pts, hand_boxes, object_boxes, detected)
         detected, p_warn = filter_by_proximity(detected, gaps, st.contact.max_gap_m)
         warnings += p_warn
         signals["hand_object_gap_m"] = [None if not np.isfinite(g) else round(float(g), 4) for g in gaps]
+    if tongs is not None:     # the tool, not the hand, touches the object: its closing gives the windows
+        signals["overlap_windows_hand"] = detected
+        detected = [list(w) for w in tongs["contact_windows"]]
+        c_warn = [w for w in c_warn if "never overlap" not in w]
+    warnings += c_warn
     user_windows = ann.get("contact_windows")
     windows = [list(map(int, w)) for w in user_windows] if user_windows is not None else detected
 
     t0 = time.perf_counter()
     traj = build_trajectory(hands, bundle.depth, bundle.meta.K, T_world_camera, windows, st.trajectory)
+    if tongs is not None:     # the tongs' tool-centre point is the grasp point
+        from studio.perception.trajectory import phases as phase_labels
+
+        tcp = np.array([np.full(3, np.nan) if T is None else np.asarray(T)[:3, 3] for T in tongs["T_world_tcp"]])
+        traj.world = tcp
+        traj.phase = phase_labels(n, windows)
     timing["trajectory_s"] = round(time.perf_counter() - t0, 4)
     for s, e in windows:
         missing = [k for k in range(s, e + 1) if not np.all(np.isfinite(traj.world[k]))]
@@ -323,4 +327,4 @@ def extract(bundle: Bundle, settings: PerceptionSettings | None = None, annotati
                       contact_windows=windows, detected_contact_windows=detected, signals=signals,
                       trajectory_world=traj.world, phase=traj.phase,
                       table_height=None if plane is None else round(plane.height, 4),
-                      warnings=list(dict.fromkeys(warnings)), timing=timing)
+                      warnings=list(dict.fromkeys(warnings)), timing=timing, tongs=tongs)

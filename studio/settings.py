@@ -17,6 +17,7 @@ from studio.errors import SettingsError
 from studio.perception.contact import ContactSettings
 from studio.perception.hands import HandSettings
 from studio.perception.objects import ObjectSettings
+from studio.perception.tongs import TongsSettings
 from studio.perception.trajectory import TrajectorySettings
 
 
@@ -28,7 +29,7 @@ class PerceptionSettings(BaseModel):
     objects: ObjectSettings = Field(default_factory=ObjectSettings)
     contact: ContactSettings = Field(default_factory=ContactSettings)
     trajectory: TrajectorySettings = Field(default_factory=TrajectorySettings)
-    tag_detector: str = Field("apriltag", description="'apriltag' (AprilTag 3 library, default) or 'opencv'")
+    tongs: TongsSettings = Field(default_factory=TongsSettings)
     tag_size: float | None = Field(None, gt=0.0, le=1.0, description="tag side in metres; None = meta.json's tag_size")
     tags: bool | None = Field(None, description="detect AprilTags: None = when meta.json has a tag_size or the "
                               "task is 'tongs'")
