@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
@@ -32,6 +32,10 @@ class PlanSettings(BaseModel):
     planner: str = Field("RRTConnect", description="OMPL planner for free-space motions")
     timeout_s: float = Field(1.0, gt=0.0, le=30.0, description="time limit of each free-space search")
     dt: float = Field(0.02, gt=0.001, le=0.2, description="sampling step of the written plan (s)")
+    grasp: Literal["proposals", "offset"] = Field("proposals", description="where the gripper grasps: 'proposals' = the "
+                                                  "best grasp on the object's point cloud near the demonstrated contact "
+                                                  "(falls back to the offset when none is found), 'offset' = the hand's "
+                                                  "grasp point plus retarget.grasp_offset_m")
     retarget: RetargetSettings = Field(default_factory=RetargetSettings)
 
 
@@ -88,7 +92,8 @@ def _robot(settings: PlanSettings, table_height: float):
 
 def plan_demo(trajectory_world: np.ndarray, windows: list[list[int]], fps: float, table_height: float,
               settings: PlanSettings | None = None, object_points: np.ndarray | None = None,
-              obstacles: list[dict] | None = None, tcp_poses=None, grasp: dict | None = None) -> Plan:
+              obstacles: list[dict] | None = None, tcp_poses=None, grasp: dict | None = None,
+              grasp_poses: list[np.ndarray | None] | None = None) -> Plan:
     """Plan the robot for a demonstration's contact trajectory (see the module docstring).
 
     Never raises for an unreachable or colliding plan: the plan comes back with ``validity.valid``
@@ -103,7 +108,8 @@ def plan_demo(trajectory_world: np.ndarray, windows: list[list[int]], fps: float
     st = settings or PlanSettings()
     t_start = time.perf_counter()
     model = _robot(st, table_height)
-    ee_plan: EEPlan = retarget(trajectory_world, windows, fps, table_height, st.retarget, object_points, tcp_poses)
+    ee_plan: EEPlan = retarget(trajectory_world, windows, fps, table_height, st.retarget, object_points, tcp_poses,
+                               grasp_poses)
     warnings = list(ee_plan.warnings)
     checker = make_checker(model, obstacles or [], table_height=table_height)
     segments = list(ee_plan.segments)
@@ -150,7 +156,7 @@ def plan_demo(trajectory_world: np.ndarray, windows: list[list[int]], fps: float
                 T_world_robot=model.T_world_robot, grasp=grasp)
 
 
-def plan_extraction(bundle, extraction, settings: PlanSettings | None = None) -> Plan:
+def plan_extraction(bundle, extraction, settings: PlanSettings | None = None, user_grasps: dict | None = None) -> Plan:
     """:func:`plan_demo` for an :class:`studio.pipeline.Extraction` of ``bundle`` (object points from the
     first frame that shows the object without the hand)."""
     from studio.perception.object3d import object_points
@@ -167,5 +173,51 @@ def plan_extraction(bundle, extraction, settings: PlanSettings | None = None) ->
     tcp = None
     if extraction.tongs and extraction.tongs.get("T_world_tcp"):
         tcp = [None if T is None else np.asarray(T) for T in extraction.tongs["T_world_tcp"]]
-    return plan_demo(extraction.trajectory_world, extraction.contact_windows, extraction.fps, extraction.table_height,
-                     settings, object_points=pts, tcp_poses=tcp)
+    st = settings or PlanSettings()
+    poses, info, warnings = choose_grasps(bundle, extraction, st, user_grasps)
+    plan = plan_demo(extraction.trajectory_world, extraction.contact_windows, extraction.fps, extraction.table_height,
+                     st, object_points=pts, tcp_poses=tcp, grasp={"windows": info}, grasp_poses=poses)
+    plan.warnings = warnings + plan.warnings
+    return plan
+
+
+def choose_grasps(bundle, extraction, settings: PlanSettings, user_grasps: dict | None = None
+                  ) -> tuple[list[np.ndarray | None], list[dict], list[str]]:
+    """Per contact window: the user's grasp (``user_grasps[str(window index)]`` = 4x4), else the best grasp
+    proposal on the object's cloud near the demonstrated contact point, else None (the offset is used).
+    Returns the poses, what was used and why (for the plan JSON), and warnings."""
+    from studio.grasps import GripperGeometry, propose_grasps
+
+    poses: list[np.ndarray | None] = []
+    info: list[dict] = []
+    warnings: list[str] = []
+    gripper = GripperGeometry.ur() if settings.robot == "ur5" else GripperGeometry.panda()
+    for i, (s, e) in enumerate(extraction.contact_windows):
+        if user_grasps and str(i) in user_grasps:
+            poses.append(np.asarray(user_grasps[str(i)], float))
+            info.append({"window": [s, e], "source": "user", "why": "set in the studio"})
+            continue
+        if settings.grasp != "proposals" or extraction.tongs is not None:
+            poses.append(None)
+            why = "the tongs' tool-centre point" if extraction.tongs is not None else "grasp = 'offset' setting"
+            info.append({"window": [s, e], "source": "offset", "why": why})
+            continue
+        seg = extraction.trajectory_world[s:e + 1]
+        ok = np.all(np.isfinite(seg), axis=1)
+        contact = seg[int(np.argmax(ok))] if ok.any() else None
+        try:
+            res = propose_grasps(bundle, extraction.object_boxes, extraction.hand_boxes, s, contact, gripper, top=5)
+        except Exception as exc:      # a failed proposal must not stop planning
+            res = None
+            warnings.append(f"window [{s}, {e}]: grasp proposals failed ({exc}); using the grasp offset")
+        if res is not None and res.candidates:
+            best = res.candidates[0]
+            poses.append(np.asarray(best.T_world_grasp, float))
+            info.append({"window": [s, e], "source": "proposal", "why": "best-ranked grasp on the object's points "
+                         "near the demonstrated contact", **best.to_json(), "alternatives": len(res.candidates) - 1})
+        else:
+            poses.append(None)
+            why = "; ".join(res.warnings) if res is not None and res.warnings else "no grasp found"
+            info.append({"window": [s, e], "source": "offset", "why": f"no grasp proposal ({why})"})
+            warnings.append(f"window [{s}, {e}]: no grasp proposal ({why}); using the grasp offset")
+    return poses, info, warnings

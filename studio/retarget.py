@@ -211,12 +211,15 @@ def _interp_missing(points: np.ndarray) -> np.ndarray:
 
 def retarget(trajectory_world: np.ndarray, windows: Sequence[Sequence[int]], fps: float, table_height: float | None,
              settings: RetargetSettings, object_points: np.ndarray | None = None,
-             tcp_poses: list[np.ndarray | None] | None = None) -> EEPlan:
+             tcp_poses: list[np.ndarray | None] | None = None,
+             grasps: Sequence[np.ndarray | None] | None = None) -> EEPlan:
     """End-effector segments for every contact window of a demonstration.
 
     ``trajectory_world``: (N, 3) grasp points per frame (NaN = unknown), metres. ``windows``: inclusive
     frame ranges. ``object_points``: the object's 3D points (world) before contact, for the grasp yaw.
-    ``tcp_poses``: per frame T_world_tcp from the tongs (orientation='tongs').
+    ``tcp_poses``: per frame T_world_tcp from the tongs (orientation='tongs'). ``grasps``: per window a
+    chosen grasp ``T_world_grasp`` (from the object's geometry, or the user's gizmo) or None: it replaces
+    the grasp offset (the whole window's path is shifted so it starts at the grasp) and the orientation.
     """
     warnings: list[str] = []
     segs: list[Segment] = []
@@ -235,7 +238,11 @@ def retarget(trajectory_world: np.ndarray, windows: Sequence[Sequence[int]], fps
             warnings.append(f"contact window [{s}, {e}] has no 3D grasp point: skipped; fix the hand boxes or depth")
             arcs.append(None)
             continue
-        path = path + offset
+        T_grasp = None if grasps is None or i >= len(grasps) else grasps[i]
+        if T_grasp is not None:
+            path = path + (np.asarray(T_grasp)[:3, 3] - path[0])
+        else:
+            path = path + offset
         if table_height is not None:
             low = path[:, 2] < table_height + settings.min_height_m
             if low.any():
@@ -251,7 +258,11 @@ def retarget(trajectory_world: np.ndarray, windows: Sequence[Sequence[int]], fps
             path = put_down_level(path, path[0, 2])
         arcs.append(arc if articulated else None)
         # grasp orientation at the first contact
-        if settings.orientation == "tongs" and tcp_poses is not None and tcp_poses[s] is not None:
+        if T_grasp is not None:
+            R0 = np.asarray(T_grasp)[:3, :3]
+            if articulated and settings.hinge_tilt == "balanced":
+                R0 = rodrigues(arc.axis, -min(arc.sweep / 2, np.radians(60))) @ R0
+        elif settings.orientation == "tongs" and tcp_poses is not None and tcp_poses[s] is not None:
             R0 = np.asarray(tcp_poses[s])[:3, :3] @ np.array([[0, 0, 1], [0, 1, 0], [-1, 0, 0]], float)
         elif settings.orientation == "side":
             R0 = side_rotation(path[0, :2] - np.zeros(2) if np.linalg.norm(path[0, :2]) > 1e-6 else np.array([1.0, 0, 0]))
