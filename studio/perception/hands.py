@@ -150,11 +150,12 @@ class HandSettings(BaseModel):
     wrist_width_ratio: float = Field(1.25, ge=1.0, le=3.0, description="the hand starts where the blob is this much "
                                                                        "wider than the forearm")
     # -- grasp point --------------------------------------------------------------------------
-    grasp_ray_offset_m: float = Field(0.012, ge=-0.1, le=0.1, description="grasp point = hand centroid moved this far "
-                                                                          "along the viewing ray (m, into the hand)")
-    grasp_axis_offset_m: float = Field(0.0, ge=-0.2, le=0.2, description="... and this far along the hand's axis "
-                                                                         "towards the fingers (m)")
-    grasp_up_offset_m: float = Field(0.0, ge=-0.1, le=0.1, description="... and this far along the table normal (m)")
+    grasp_model: Literal["calibrated", "centroid"] = Field(
+        "calibrated", description="'calibrated': the hand centroid plus an offset predicted from the hand's "
+                                  "orientation (fitted on synthetic tuning seeds); 'centroid': the centroid "
+                                  "moved grasp_ray_offset_m along the viewing ray")
+    grasp_ray_offset_m: float = Field(0.02, ge=-0.1, le=0.1, description="for grasp_model='centroid': the offset "
+                                                                         "along the viewing ray (m, into the hand)")
     smooth_frames: int = Field(5, ge=1, le=31, description="grasp points are averaged over this many consecutive "
                                                           "frames (odd; 1 = off)")
     reject_static: bool = Field(True, description="with a still camera, ignore skin-coloured things whose depth never "
@@ -400,6 +401,19 @@ def load_hand_results(path: str | os.PathLike, n_frames: int, width: int, height
 
 _S = 2   # working resolution: full / _S
 
+#: Grasp-point offset model (m): offset [along ray, along the hand axis, lateral] = x @ _GRASP_W with the
+#: features x of ``_Builtin._grasp_features``; least squares on contact-window frames of synthetic
+#: tuning seeds 100-105 (all three tasks), never on the benchmark seeds 0-4.
+_GRASP_W = np.array([
+    [0.07727, -0.02305, -0.02539],
+    [0.05244, -0.03303, -0.01428],
+    [0.00753, 0.02168, -0.00942],
+    [-0.04105, 0.01867, 0.02456],
+    [-0.00486, -0.00101, -0.01019],
+    [0.01658, -0.0065, 0.01304],
+    [0.00287, -0.02278, 0.00061],
+])
+
 
 @dataclass
 class _Table:
@@ -517,7 +531,7 @@ class _Builtin:
 
     def _small_hsv(self, i: int) -> tuple[np.ndarray, np.ndarray]:
         rgb = self.b.color(i)
-        small = cv2.resize(rgb, (self.w, self.h), interpolation=cv2.INTER_AREA)
+        small = np.ascontiguousarray(rgb[::_S, ::_S])     # the same pixels as the depth samples
         return small, cv2.cvtColor(small, cv2.COLOR_RGB2HSV)
 
     def _fit_table(self, depths: list[np.ndarray], T_wc: np.ndarray) -> _Table | None:
@@ -693,7 +707,7 @@ class _Builtin:
         rgb = self.b.color(i)
         z = self._small_depth(i) if self.use_depth else None
         t0 = time.perf_counter()
-        small = cv2.resize(rgb, (self.w, self.h), interpolation=cv2.INTER_AREA)
+        small = np.ascontiguousarray(rgb[::_S, ::_S])     # the same pixels as the depth samples
         hsv = cv2.cvtColor(small, cv2.COLOR_RGB2HSV)
         if z is not None:
             self._check_plane(z)
@@ -901,11 +915,18 @@ class _Builtin:
             w_hi = float(width[(S[hi_k] - S <= L) & (counts > 0)].mean())
             distal_hi = w_hi >= w_lo
         D = (S[hi_k] - S) if distal_hi else (S - S[lo_k])      # distance from the distal end, m
-        far = (D > st.max_hand_length_m + 0.02) & (counts > 0)
-        w_fa = float(np.median(width[far])) if far.sum() >= 3 else st.forearm_width_m
-        w_fa = float(np.clip(w_fa, 0.6 * st.forearm_width_m, 1.8 * st.forearm_width_m))
-        scale = w_fa / st.forearm_width_m
+        occ_b = counts > 0
+        far = (D > st.max_hand_length_m + 0.02) & occ_b
+        w_fa = float(np.median(width[far])) if far.sum() >= 4 else st.forearm_width_m
+        w_fa = float(np.clip(w_fa, 0.75 * st.forearm_width_m, 1.5 * st.forearm_width_m))
+        scale = float(np.clip(w_fa / st.forearm_width_m, 0.85, 1.2))     # hands vary about +-15 %
         lo_len, hi_len = st.min_hand_length_m * scale, st.max_hand_length_m * scale
+        prox = (D >= length - 0.04) & occ_b
+        if far.sum() < 4 and prox.any() and np.median(width[prox]) > st.wrist_width_ratio * w_fa:
+            # the blob enters the image with a hand-wide end: the forearm is out of view, keep it all
+            return blob, dict(axis2d=a if distal_hi else -a, D=D[kbin], cut=float(length), length=float(length),
+                              P=P_bins, Dbins=D, counts=counts, width=width, w_fa=w_fa,
+                              fore_u=gu[:0], fore_v=gv[:0], fore_D=D[kbin][:0])
         cut = None
         bins = np.flatnonzero((counts > 0) & (D <= hi_len) & (D >= lo_len))
         if len(bins):
@@ -921,11 +942,19 @@ class _Builtin:
         hand = np.zeros_like(blob)
         sel = keep[kbin]
         hand[vv[sel], uu[sel]] = True
+        fore = ~sel
         return hand, dict(axis2d=a if distal_hi else -a, D=D[kbin][sel], cut=float(cut), length=float(length),
-                          P=P_bins, Dbins=D, counts=counts, width=width, w_fa=w_fa)
+                          P=P_bins, Dbins=D, counts=counts, width=width, w_fa=w_fa,
+                          fore_u=gu[fore], fore_v=gv[fore], fore_D=D[kbin][fore])
 
-    def _grasp_point(self, uu: np.ndarray, vv: np.ndarray, z: np.ndarray, info: dict | None) -> np.ndarray | None:
-        st = self.st
+    def _grasp_features(self, uu: np.ndarray, vv: np.ndarray, z: np.ndarray, info: dict | None):
+        """(centroid c, basis rows [ray, axis, lateral], features x) of the hand's depth points, or None.
+
+        c: mean of the hand's back-projected points (m, camera frame); ray: unit viewing ray through c;
+        axis: the image axis of the hand towards the fingers, as a camera-frame direction perpendicular to
+        the ray; lateral = ray x axis. x = [1, table normal in the basis (3), local surface normal within
+        3 cm of c in the basis (3)].
+        """
         zz = z[vv, uu].astype(np.float64)
         ok = np.isfinite(zz)
         if ok.sum() < 10:
@@ -935,19 +964,36 @@ class _Builtin:
         P = P[np.abs(P[:, 2] - med) < 0.15]
         c = P.mean(axis=0)
         ray = c / np.linalg.norm(c)
-        g = c + st.grasp_ray_offset_m * ray
-        if self.table is not None:
-            g = g + st.grasp_up_offset_m * self.table.n
-        if info is not None and st.grasp_axis_offset_m:
-            a2 = info["axis2d"]
-            # the 2D axis as a camera-frame direction at the centroid, perpendicular to the ray
-            p2 = c + 0.01 * np.array([a2[0], a2[1], 0.0]) * c[2] / self.K[0, 0] * 100
-            ax = p2 - c
-            ax = ax - (ax @ ray) * ray
-            nrm = np.linalg.norm(ax)
-            if nrm > 1e-9:
-                g = g + st.grasp_axis_offset_m * ax / nrm
-        return g
+        if info is not None:
+            a2 = np.asarray(info["axis2d"], float)
+        else:
+            X = np.stack([uu, vv], axis=1).astype(np.float64)
+            a2 = np.linalg.eigh(np.cov((X - X.mean(axis=0)).T))[1][:, 1]
+        ax = np.array([a2[0] / self.Kw[0, 0], a2[1] / self.Kw[1, 1], 0.0])
+        ax = ax - (ax @ ray) * ray
+        ax /= max(np.linalg.norm(ax), 1e-12)
+        lat = np.cross(ray, ax)
+        B = np.stack([ray, ax, lat])
+        up = self.table.n if self.table is not None else np.array([0.0, -1.0, 0.0])
+        Q = P[np.sum((P - c) ** 2, axis=1) < 0.03**2]
+        if len(Q) < 10:
+            Q = P
+        nl = np.linalg.eigh(np.cov((Q - Q.mean(axis=0)).T))[1][:, 0]
+        if nl @ c > 0:
+            nl = -nl
+        x = np.concatenate([[1.0], B @ up, B @ nl])
+        return c, B, x
+
+    def _grasp_point(self, uu: np.ndarray, vv: np.ndarray, z: np.ndarray, info: dict | None) -> np.ndarray | None:
+        f = self._grasp_features(uu, vv, z, info)
+        if f is None:
+            return None
+        c, B, x = f
+        if self.st.grasp_model == "calibrated":
+            off = x @ _GRASP_W
+        else:
+            off = np.array([self.st.grasp_ray_offset_m, 0.0, 0.0])
+        return c + off @ B
 
 
 def _smooth_points(dets: list[HandDetection | None], frames: Sequence[int], k: int) -> None:
