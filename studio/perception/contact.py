@@ -27,9 +27,14 @@ class ContactSettings(BaseModel):
                                  "area (default), 'iou' = intersection over union, 'min' = over the smaller box")
     threshold: float = Field(0.3, ge=0.01, le=1.0, description="overlap above which a frame is in contact")
     median_window: int = Field(5, ge=1, le=61, description="rolling-median window in frames (odd; even is rounded up)")
-    min_window: int = Field(3, ge=1, le=300, description="windows shorter than this many frames are dropped")
+    min_window: int = Field(8, ge=1, le=300, description="windows shorter than this many frames are dropped "
+                            "(a grasp lasts longer than a quarter of a second)")
     refine: Literal["none", "hand_shape"] = Field("hand_shape", description="refine window ends with the hand's "
                                                   "closing and opening ('none' = the thesis' rule alone)")
+    merge_gap: int = Field(10, ge=0, le=120, description="overlap windows separated by at most this many frames are "
+                           "one contact (the overlap dips while the hand turns a lid)")
+    max_missing: float = Field(0.3, ge=0.0, le=1.0, description="windows in which the hand is missing in more than "
+                               "this fraction of frames are dropped (the boxes overlap by chance)")
     shape_level: float = Field(0.3, ge=0.0, le=1.0, description="fraction of the way from the holding size to "
                                "the open-hand size at which the fingers count as touching")
     search: int = Field(20, ge=0, le=120, description="frames around each end searched by the refinement")
@@ -120,11 +125,12 @@ def metric_hand_size(hand_boxes: Sequence[Box | None], depths_m: Sequence[float 
     return out
 
 
-def _refine_end(size: np.ndarray, lo: int, hi: int, level: float, closing: bool, min_change: float = 0.01) -> int | None:
+def _refine_end(size: np.ndarray, lo: int, hi: int, level: float, closing: bool, min_change: float = 0.006,
+                span: int = 5) -> int | None:
     """The frame where the hand finishes closing (``closing``) or starts opening, searched in [lo, hi].
 
-    The event is the largest size change over 3 frames in the range (a shrink when closing, a growth
-    when opening), at least ``min_change`` metres. Returns the first frame at or below ``level`` of the
+    The event is the first clear shrink (closing) or the last clear growth (opening) of the size over
+    ``span`` frames, at least ``min_change`` metres. Returns the first frame at or below ``level`` of the
     way from the closed size to the open size after a closing, or the last such frame before an
     opening; None when the hand does not visibly close or open there.
     """
@@ -133,14 +139,24 @@ def _refine_end(size: np.ndarray, lo: int, hi: int, level: float, closing: bool,
     if hi - lo < 4:
         return None
     seg = size[lo:hi + 1]
-    diff = seg[3:] - seg[:-3]                  # change from frame j to j + 3
+    diff = seg[span:] - seg[:-span]            # change from frame j to j + span
     diff = np.where(np.isfinite(diff), diff, 0.0)
-    j = int(np.argmin(diff)) if closing else int(np.argmax(diff))
-    change = -diff[j] if closing else diff[j]
-    if change < min_change:
-        return None
+    # the closing is the first clear shrink after the hand arrives, the opening the last clear growth
+    # before it leaves (a hand turning with a lid changes its apparent size in between)
+    if closing:                                # the strongest shrink
+        j = int(np.argmin(diff))
+        if -diff[j] < 1.6 * min_change:
+            return None
+    else:                                      # the last clear growth, at its steepest
+        big = np.nonzero(diff >= min_change)[0]
+        if not big.size:
+            return None
+        j0 = big[-1]
+        while j0 - 1 >= 0 and diff[j0 - 1] >= min_change:
+            j0 -= 1
+        j = int(j0 + np.argmax(diff[j0:big[-1] + 1]))
     before = seg[max(0, j - 3):j + 1]
-    after = seg[j + 3:j + 8]
+    after = seg[j + span:j + span + 5]
     before, after = before[np.isfinite(before)], after[np.isfinite(after)]
     if not before.size or not after.size:
         return None
@@ -153,7 +169,7 @@ def _refine_end(size: np.ndarray, lo: int, hi: int, level: float, closing: bool,
         return None
     s_closed, s_open = float(np.median(before)), float(np.max(after))
     thr = s_closed + level * (s_open - s_closed)
-    for k in range(j + 3, -1, -1):
+    for k in range(j + span, -1, -1):
         if np.isfinite(seg[k]) and seg[k] <= thr:
             return lo + k
     return None
@@ -188,7 +204,21 @@ def contact_windows(hand_boxes: Sequence[Box | None], object_boxes: Sequence[Box
     sig = overlap_signal(hand_boxes, object_boxes, settings.overlap, settings.gap_fill)
     raw = np.where(np.isfinite(sig), sig > settings.threshold, False).astype(float)
     filt = rolling_median(raw, settings.median_window) > 0.5
-    wins = windows_from_flags(filt, settings.min_window)
+    wins = []
+    for w in windows_from_flags(filt, 1):
+        if wins and w[0] - wins[-1][1] - 1 <= settings.merge_gap:
+            wins[-1][1] = w[1]
+        else:
+            wins.append(w)
+    wins = [w for w in wins if w[1] - w[0] + 1 >= settings.min_window]
+    kept = []
+    for s, e in wins:
+        missing = sum(hand_boxes[k] is None for k in range(s, e + 1)) / (e - s + 1)
+        if missing > settings.max_missing:
+            warnings.append(f"overlap window [{s}, {e}] dropped: the hand is missing in {missing:.0%} of its frames")
+        else:
+            kept.append([s, e])
+    wins = kept
     n_raw = len(windows_from_flags(raw > 0.5))
     if n_raw and not wins:
         warnings.append(f"overlap passed {settings.threshold} only briefly (shorter than the median window "
@@ -205,7 +235,7 @@ def contact_windows(hand_boxes: Sequence[Box | None], object_boxes: Sequence[Box
         refined = []
         for s, e in wins:
             third = max(3, (e - s) // 3)
-            s2 = _refine_end(smooth, s - settings.search, s + third, settings.shape_level, True)
+            s2 = _refine_end(smooth, s - settings.search, s + max(third, 2 * settings.search), settings.shape_level, True)
             e2 = _refine_end(smooth, e - max(third, settings.search), e + 5, settings.shape_level, False)
             if s2 is None and e2 is None:
                 warnings.append(f"overlap window [{s}, {e}] dropped: the hand neither closes nor opens there (its "
