@@ -141,6 +141,8 @@ class ObjectSettings(BaseModel):
     report: Literal["object", "part"] = Field(
         "object", description="object: the whole object incl. lid and handle (the ground truth's box); "
                               "part: the part the prompt names (e.g. the handle)")
+    include_parts: bool = Field(True, description="for a prompt with a part word, add the parts of another colour "
+                                                    "(a cream handle) found next to the body to the object's box")
     work_scale: int = Field(2, ge=1, le=4, description="the image is reduced by this factor for detection")
     min_probability: float = Field(0.5, ge=0.05, le=0.95, description="colour posterior above which a pixel is the object's")
     table_margin_m: float = Field(0.008, ge=0.0, le=0.05, description="pixels closer than this to the table plane are table, m")
@@ -1074,9 +1076,13 @@ class _Builtin:
                 box = self._refine(i, box, state.ref_wh if state.box is not None else None)
             elif v.excl is not None:
                 box = self._bottom_edge(v, box)
-        if self.q.parts and self.s.report == "part" and box is not None and source != "depth" and v.excl is not None:
-            part = self._part(v, box)
-            box = part if part is not None else box
+        part = None
+        if (self.q.parts and (self.s.report == "part" or self.s.include_parts) and box is not None
+                and source != "depth" and v.excl is not None):
+            pb = self._part(v, box)
+            part = _clip_box(pb, self.W, self.H) if pb is not None else None
+            if part is not None and self.s.report == "object":
+                box, part = _union([box, part]), None
         if tag_box is not None:
             tb = np.clip(tag_box, 0, [self.W, self.H, self.W, self.H])
             box = tb if box is None else _union([box, tb])
@@ -1096,6 +1102,8 @@ class _Builtin:
                 state.ref_wh = wh if not np.any(state.ref_wh) else 0.8 * state.ref_wh + 0.2 * wh
             state.ref_area = area if state.ref_area == 0 else 0.9 * state.ref_area + 0.1 * max(area, 0.5 * state.ref_area)
         msk = self._mask_of(chosen, box) if self.s.keep_masks and chosen else None
+        if part is not None:       # tracking follows the whole object; the part is what is reported
+            return ObjectDetection(box=part, score=score, source=source, mask=None)
         return ObjectDetection(box=box, score=score, source=source, mask=msk)
 
     def _mask_of(self, chosen: list[_Component], box: np.ndarray) -> np.ndarray:
@@ -1148,11 +1156,7 @@ class _Builtin:
         """Edges of a full-resolution box where the object meets the table: pixels of the object's colour
         closer to the plane than ``table_margin_m`` (but above ``edge_table_margin_m``) next to the box."""
         bx0, by0, bx1, by1 = v.to_local(box)
-        vals = v.raw[by0:by1, bx0:bx1]
-        vals = vals[vals > 0]
-        z = float(np.median(vals)) * self.b.meta.depth_scale if vals.size else 1.0
-        # the table margin seen from the camera: at most this many pixels are missing at the bottom
-        lim = self.f + 1.5 + 1.2 * self.s.table_margin_m * self.fx / max(z, 0.1)
+        lim = self.f + 1.5 + self._table_px(v.raw[by0:by1, bx0:bx1])
         x0, y0, x1, y1 = v.to_local(box + np.array([-lim, -lim, lim, lim]))
         sub = v.raw[y0:y1, x0:x1]
         excl, _ = self.geom.excluded(np.ascontiguousarray(sub), 1, self.s.edge_table_margin_m,
@@ -1165,6 +1169,14 @@ class _Builtin:
             return box
         new = _union([box] + [c.fbox for c in comps])
         return np.clip(new, box - lim, box + lim)
+
+    def _table_px(self, raw_patch: np.ndarray) -> float:
+        """The table margin seen from the camera at the depth of ``raw_patch``: at most this many pixels of
+        the object's bottom are within ``table_margin_m`` of the table."""
+        vals = raw_patch[::2, ::2]
+        vals = vals[vals > 0]
+        z = float(np.median(vals)) * self.b.meta.depth_scale if vals.size else 1.0
+        return 1.2 * self.s.table_margin_m * self.fx / max(z, 0.1)
 
     def _refine(self, i: int, box: np.ndarray, ref_wh: np.ndarray | None = None) -> np.ndarray:
         """Box edges at full resolution: the colour mask in a strip along each edge.
@@ -1180,13 +1192,17 @@ class _Builtin:
             grow = np.clip(0.9 * ref_wh - (box[2:] - box[:2]), 0, None)
         gx, gy = grow
         x0, y0, x1, y1 = box
+        tpx = 0.0
+        if self.geom is not None:
+            bi = np.clip(box, 0, [self.W, self.H, self.W, self.H]).astype(int)
+            tpx = self._table_px(self.b.depth_raw(i)[bi[1]:bi[3], bi[0]:bi[2]])
         span_x = (x0 - pad - gx, x1 + pad + gx)
         span_y = (y0 - pad - gy, y1 + pad + gy)
         strips = {   # edge -> (strip roi, axis of the edge, use min or max)
             0: (np.array([x0 - pad - gx, span_y[0], x0 + lim + 1, span_y[1]]), 0, min),
             2: (np.array([x1 - lim - 1, span_y[0], x1 + pad + gx, span_y[1]]), 2, max),
             1: (np.array([span_x[0], y0 - pad - gy, span_x[1], y0 + lim + 1]), 1, min),
-            3: (np.array([span_x[0], y1 - lim - 1, span_x[1], y1 + pad + gy]), 3, max),
+            3: (np.array([span_x[0], y1 - lim - 1, span_x[1], y1 + pad + gy + tpx]), 3, max),
         }
         new = box.copy()
         for k, (roi, axis, pick) in strips.items():
@@ -1199,7 +1215,7 @@ class _Builtin:
             else:
                 new[k] = box[k] + (lim if k < 2 else -lim)
         lo = np.clip(new[:2], box[:2] - lim - grow, box[:2] + lim)
-        hi = np.clip(new[2:], box[2:] - lim, box[2:] + lim + grow)
+        hi = np.clip(new[2:], box[2:] - lim, box[2:] + lim + grow + np.array([0.0, tpx]))
         if np.any(hi - lo < 1):
             return box
         return np.concatenate([lo, hi])
