@@ -24,6 +24,7 @@ import viser
 from app.ui.boxes_panel import BoxesPanel
 from app.ui.camera_panel import CameraPanel
 from app.ui.controller import Controller, Result, Session
+from app.ui.plan_panel import PlanPanel, PlanStages
 from app.ui.scene_panel import ScenePanel
 from app.ui.settings_panel import SettingsPanel
 from app.ui.timeline_panel import TimelinePanel
@@ -65,9 +66,13 @@ class StudioPage:
         self.settings = SettingsPanel(self)
         self.camera = CameraPanel(self)
         self.scene3d = ScenePanel(self)
+        self.plan_stages = PlanStages(self.controller)
+        self.plan_stages.install()
+        self.plan_panel = PlanPanel(self)
         with self.server.gui.add_folder("Bundle", expand_by_default=False):
             self.facts = self.server.gui.add_markdown("")
-        self.panels = [self.video, self.boxes, self.timeline, self.windows, self.settings, self.camera, self.scene3d]
+        self.panels = [self.video, self.boxes, self.timeline, self.windows, self.settings, self.camera, self.scene3d,
+                       self.plan_panel]
 
         c = self.controller
         c.session_views.append(self._on_session)
