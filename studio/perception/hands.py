@@ -487,13 +487,13 @@ def _fit_skin(hsv_pixels: np.ndarray, st: HandSettings) -> _SkinModel | None:
     cov = np.diag([8.0**2, 0.12**2])
     for _ in range(6):
         d = X - mu
-        m2 = np.einsum("ni,ij,nj->n", d, np.linalg.inv(cov), d)
+        m2 = np.einsum("ni,ij,nj->n", d, np.linalg.pinv(cov), d)   # pinv: a flat-coloured hand has a singular spread
         sel = X[m2 <= 2.5**2]
         if len(sel) < 50:
             break
         mu = sel.mean(axis=0)
         # the gate keeps a 2.5-sigma core; rescale its covariance to the full Gaussian's
-        cov = np.cov(sel.T) * 1.25
+        cov = np.cov(sel.T) * 1.25 + np.diag([1e-6, 1e-9])
     # floors: shading and highlights spread a skin's colour more than a few frames show
     cov = cov + np.diag([st.skin_min_hue_sigma_deg**2, st.skin_min_sat_sigma**2])
     return _SkinModel(mu[0], mu[1], cov, st.skin_sigma, st.min_value)
