@@ -1,60 +1,89 @@
 """Kitchen tongs carrying AprilTags (DeepClaw 2.0): tool-centre point, opening width, finger deformation,
 open/close events, contact windows, task phases and state-action arrays.
 
+:func:`detect_tag_sequence` finds the tags of every frame (fast, with ROI tracking), :func:`tongs_state`
+turns them into the tongs' state, :func:`state_action_arrays` / :func:`save_npz` export DeepClaw-style
+state-action data, :func:`tongs_from_bundle` runs the first two; :func:`evaluate` and
+:func:`marker_comparison` measure them on synthetic bundles.
+
 Frames and units
 ----------------
 - World: the bundle's world (z up), metres; camera: OpenCV's optical frame; ``T_a_b`` maps frame-b
   coordinates to frame a (``studio.transforms``). Tag frames as ``studio.perception.tags`` (x right, y up of
-  the printed tag, z out of its face).
-- **Tongs frame** (the tool frame of ``T_world_tcp``): z = the mean of the two end tags' normals (out of
-  the tag faces), x = from the midpoint of the two end tags towards the finger tags (the midpoints of the
-  facing finger-tag pairs; the mean of the end tags' x axes when no pair is seen), y = z cross x (towards
-  the left arm, the one with tags 0, 1, 2). It is the synthetic tongs' frame G up to its origin.
+  the printed tag, z out of its face). Frames are bundle frame indices; times are ``frame / fps`` s.
+- **Tongs frame** (the axes of ``T_world_tcp``): z = the mean of the two end tags' normals (out of the tag
+  faces), x = from the midpoint of the two end tags towards the finger tags (the midpoints of the facing
+  finger-tag pairs; the mean of the end tags' x axes when no pair is seen), y = z cross x (towards the left
+  arm, the one with tags 0, 1, 2). It is the synthetic tongs' frame G (``studio.synth.tasks``).
 - **TCP** (DeepClaw): the midpoint of the two end tags plus ``tcp_offset`` in the tongs frame. The default
-  ``[0.0526, 0, -0.0091]`` is the synthetic tongs' geometry (``studio.synth.tasks``): end tags 0.202 m and
-  finger pads 0.253 m from the hinge along the arms, pads 9.1 mm under the tag faces; with the arms turned
-  by ``a`` from closed the pad midpoint is ``(0.051 cos a + 0.0165 sin a, 0, -0.0091)`` from the end-tag
-  midpoint, i.e. 0.0524-0.0528 m at the widths that grip the 5 cm cube (0.05-0.07 m) and 0.0535 m fully
-  open (0.9 mm off there, where the TCP matters least).
-- **Opening width** (m): the gap between the fingers' gripping faces at the pads. For each facing finger-tag
-  pair (1, 4) and (2, 5): the distance between the tag centres across the tongs' y axis minus
-  ``2 * finger_half_width`` (times the cosine of the arms' half-angle, < 0.3 mm at a grip; the layout's
-  geometry), moved to the pads' position along the fingers (times ``pad_x / finger_tag_x``: the gap grows
-  linearly from the hinge); the mean of the visible pairs. Without a finger pair it comes from the end
-  tags through the layout (a warning says so).
-- ``d1, d2, d3`` (m): distances between the facing tags' centres: end tags (0-3) and the first (1-4) and
-  second (2-5) finger tags, as DeepClaw's deformation measures (soft fingers bend: d2, d3 against d1).
+  ``[0.0526, 0, -0.0091]`` is the synthetic tongs' geometry: end tags 0.202 m and finger pads 0.253 m
+  from the hinge along the arms, pads 9.1 mm under the tag faces; with each arm turned by ``a`` the pad
+  midpoint is ``(0.051 cos a + 0.0165 sin a, 0, -0.0091)`` from the end-tag midpoint: 0.0524-0.0528 m at
+  the widths that grip the 5 cm cube (0.05-0.07 m), 0.0535 m fully open (0.9 mm off, away from the object).
+- **Opening width** (m): the gap between the fingers' gripping faces at the pads. For each facing
+  finger-tag pair (1, 4) and (2, 5): the distance between the tag centres across the tongs' y axis minus
+  ``2 * finger_half_width`` (times the cosine of the arms' half-angle: < 0.3 mm at a grip), moved to the
+  pads along the fingers (times ``pad_x / finger_tag_x``: the gap grows linearly from the hinge); the mean
+  of the visible pairs. Without a facing pair it is the width of the layout whose half-angle best explains
+  the distances between the seen left and right tags (a warning says so).
+- ``d1, d2, d3`` (m): distances between the facing tags' centres: end tags (0-3), first (1-4) and second
+  (2-5) finger tags: DeepClaw's deformation measures (soft fingers bend: d2, d3 against d1).
 
-Missing tags
-------------
-When an end tag is hidden the tongs' pose comes from the visible tags and the **known layout**
-(``end_tag_x``, ``finger_tag_x``, ``arm_half_width``: each arm turns about the hinge by the half-opening
-angle, taken from this frame's finger pairs or the nearest measured frames' width), with a warning naming
-the frames. With no tongs tag the frame has no TCP; gaps of at most ``max_gap_frames`` are interpolated
-(positions by a cubic through up to 4 measured frames either side, rotations by slerp, the width linearly), longer ones stay None / NaN.
+Missing and bad tags
+--------------------
+A tag is left out of the state when the depth contradicts its image pose (a bad quad on a partly hidden
+tag), when its normal is further than ``max_normal_spread_deg`` from the one most tongs tags share (a
+flipped pose), or when its distance to the tags on the same arm breaks the layout (6 mm + 15 %). When an
+end tag is hidden the tongs' pose comes from the visible tags and the **known layout** (``end_tag_x``,
+``finger_tag_x``, ``arm_half_width``; each arm turns about the hinge by the half-angle, from this frame's
+width or the nearest measured one), with a warning naming the frames. With no tongs tag the frame has no
+TCP; gaps of at most ``max_gap_frames`` are interpolated (positions by a cubic through up to 4 measured
+frames either side, rotations by slerp, the width linearly), longer ones stay None / NaN.
 
 Events, contact windows, phases
 -------------------------------
-The width (median of 3 frames) closes onto a grasp plateau (the median width of each closed stretch).
-A **close** event is the first frame whose width is within ``close_margin_m`` of that plateau; the
-matching **open** event is the first later frame beyond ``close_margin_m + hysteresis_m``. The contact
-window is ``[close, open - 1]`` (inclusive), kept when the object's tag (when seen) lies between the
-fingers. Phases per frame: ``initial`` (before the tongs start moving: the last slow frame before the TCP
-is ``start_distance_m`` from where it rested), ``picking`` (to the first close), ``manipulation`` (closed,
-carrying: to the last open), ``placing`` (from the open event until the TCP is ``leave_distance_m`` away
-from where it let go), ``target`` (after).
+The width (median of 3 frames) closes onto a grasp plateau (the median width of each stretch below
+mid-stroke). A **close** event is the first frame within ``close_margin_m`` of that plateau, the matching
+**open** event the first later frame beyond ``close_margin_m + hysteresis_m``. The contact window is
+``[close, open - 1]`` (inclusive), kept when the object's tag (when seen) lies between the fingers.
+Phases per frame: ``initial`` (before the tongs start moving: back from the first frame
+``start_distance_m`` from the resting place to the last one slower than ``start_speed_m_s``),
+``picking`` (to the first close), ``manipulation`` (closed, carrying: to the last open), ``placing`` (from
+the open event until the TCP is ``leave_distance_m`` from where it let go), ``target`` (after).
 
-Detection speed
----------------
-:func:`detect_tag_sequence` reads frames ahead in two threads (PNG decoding releases the GIL) and, with
-``roi_tracking``, runs the detector on crops around each tag's predicted position (last position plus its
-velocity, widened by the motion and the tag size; overlapping crops merged) instead of the whole frame.
-The whole frame is searched every ``full_frame_every`` frames, whenever a tag seen in the previous frame
-is not found in the crops (so a tag that moved off its crop is found again in the same frame), and when
-nothing is tracked. Depth refinement is a fast variant of :func:`studio.perception.tags.refine_pose_with_depth`
-(same rules: plane through the depth of the tag's inner 80 %, the IPPE solution closest to its normal,
-the centre where the ray meets it, the same refusals) on a 10 x 10 grid of depth pixels, seeded by the
-IPPE normals instead of RANSAC: ~0.1 ms instead of ~0.8 ms per tag.
+Detection and its speed
+-----------------------
+Frames are decoded ahead in ``read_threads`` threads (PNG decoding releases the GIL). With
+``roi_tracking`` the AprilTag library runs on crops instead of the whole frame (its cost is about its
+area): around each tag seen in the previous frame, moved by its image velocity (a tag found again takes
+its nearest companion's on the tongs); for a lost tag, at its last place, moved on as it was moving, and
+where its companions put it; for a tongs tag not seen, where the tongs' layout puts it from the tags that
+are (also for tags never seen yet). When a tongs tag falls off its crop while others are found (the arms
+open fast) the layout is asked again in the same frame. The whole frame is searched every
+``full_frame_every`` frames, when an object tag or every tongs tag seen in the previous frame is lost, and
+when nothing is tracked; while an object tag is not tracked a half-resolution search runs every
+``scout_every`` frames. With ``rescue_opencv`` tags the library loses are searched near their predicted
+place with OpenCV's detector, which finds tags whose white margin is partly hidden (as it also does, in
+turn, in the scouting). Depth refinement is a fast, batched variant of
+:func:`studio.perception.tags.refine_pose_with_depth` (the same rules: a plane through the depth of the
+tag's inner 80 %, the IPPE solution closest to its normal, the centre where the ray meets it, the same
+refusals) on a 10 x 10 grid of depth pixels per tag, seeded by the IPPE normals instead of RANSAC:
+~0.15 ms instead of ~0.8 ms per tag, positions 0.09 mm from the truth instead of 0.05 mm.
+
+Measured
+--------
+On the synthetic tongs bundles of seeds 0-4 (150 frames, 640 x 480; tuned on seeds 100-117), default
+settings: TCP position RMS error inside the true contact windows 0.14-0.28 mm (all frames 0.7-1.1 mm),
+TCP rotation 0.002-0.004 rad (median); opening width 0.05-0.06 mm (median), d1-d3 0.04-0.09 mm; contact
+windows: start and end errors median 0, worst 1 frame; initial/picking boundary 1-3 frames late (the
+reach starts from rest); tags with visible_fraction > 0.9 and >= 20 px: 97.8-100 % found (99.0 %
+overall, one tag fewer than whole-frame AprilTag detection in every frame; the misses are tags whose
+white margin is cut by the other arm or the cube), rotation 0.004 rad / position 0.09 mm (median; p95
+0.013 rad, 0.23 mm). Detection plus poses cost 5.4 ms of CPU per frame with ROI tracking against 16.4 ms
+on whole frames (thread CPU time, a 2-core machine under a load of 8-15); decoding the PNG colour and
+depth images costs another ~11.5 ms of CPU per frame (in the reader threads): that, not the tags, bounds
+the whole extraction (~115 frames/s on 2 idle cores at best). :func:`marker_comparison` gives the
+DeepClaw-style table (ArUco, AprilTag with and without depth).
 """
 
 from __future__ import annotations
