@@ -8,6 +8,8 @@ from __future__ import annotations
 
 import argparse
 import json
+
+import numpy as np
 import os
 import sys
 from pathlib import Path
@@ -214,6 +216,36 @@ def cmd_simulate(args) -> int:
     return 0
 
 
+def cmd_grasps(args) -> int:
+    from studio.grasps import GripperGeometry, propose_grasps
+    from studio.io import open_bundle
+    from studio.pipeline import extract
+
+    bundle = open_bundle(args.bundle)
+    ext = extract(bundle, _perception_settings(args))
+    gripper = GripperGeometry.ur() if args.robot == "ur5" else GripperGeometry.panda()
+    out = []
+    for s, e in ext.contact_windows or [[0, 0]]:
+        seg = ext.trajectory_world[s:e + 1]
+        ok = np.all(np.isfinite(seg), axis=1)
+        contact = seg[int(np.argmax(ok))] if ok.any() else None
+        res = propose_grasps(bundle, ext.object_boxes, ext.hand_boxes, s, contact, gripper, top=args.top)
+        out.append({"window": [s, e], "contact_point": None if contact is None else np.round(contact, 4).tolist(),
+                    **res.to_json()})
+    if args.json:
+        _print_json(out)
+        return 0
+    for w in out:
+        print(f"window {w['window']}: {len(w['candidates'])} grasp(s)")
+        for i, c in enumerate(w["candidates"]):
+            p = np.array(c["T_world_grasp"])[:3, 3]
+            parts = ", ".join(f"{k} {v:.2f}" for k, v in c["parts"].items())
+            print(f"  {i + 1}. at {np.round(p, 3).tolist()} m, width {c['width'] * 1000:.0f} mm, score {c['score']:.3f} ({parts})")
+        for wn in w.get("warnings", []):
+            print(f"  warning: {wn}")
+    return 0
+
+
 def cmd_serve(args) -> int:
     from app.serve import serve
 
@@ -295,6 +327,16 @@ def build_parser() -> argparse.ArgumentParser:
             s.add_argument("--truth", action="store_true", help="simulate the object from the synthetic ground truth")
         s.set_defaults(func=func)
 
+    s = sub.add_parser("grasps", help="ranked parallel-jaw grasps on the object near the demonstrated contact",
+                       description="Crop the object's point cloud, remove planes, cluster, sample and rank grasps.")
+    s.add_argument("bundle", help="bundle folder")
+    s.add_argument("--top", type=int, default=5, help="grasps to list per contact window")
+    s.add_argument("--robot", default="panda", help="panda or ur5 (gripper geometry)")
+    s.add_argument("--settings", default=None, help="perception settings JSON")
+    s.add_argument("--tag-size", type=float, default=None)
+    s.add_argument("--json", action="store_true", help="print JSON")
+    s.set_defaults(func=cmd_grasps)
+
     s = sub.add_parser("serve", help="serve the studio in the browser",
                        description="Start the FastAPI app (landing page, /api) and the viser studio.")
     s.add_argument("--sessions", default="sessions", help="session store folder")
@@ -306,7 +348,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     s = sub.add_parser("bench", help="benchmarks that print figures",
                        description="Run a benchmark and print its figures (medians over repeats).")
-    s.add_argument("what", choices=["synth", "perception", "tags", "robot", "planning", "sim"], help="what to measure")
+    s.add_argument("what", choices=["synth", "perception", "tags", "robot", "planning", "sim", "grasps"],
+                   help="what to measure")
     s.add_argument("--repeats", type=int, default=3, help="repeats per figure (synth)")
     s.add_argument("--frames", type=int, default=60, help="frames per demonstration (synth: 60, perception: 150)")
     s.add_argument("--seeds", type=int, default=5, help="seeds per task (perception)")

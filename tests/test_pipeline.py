@@ -128,3 +128,20 @@ def test_trajectory_smoothing_has_no_lag_at_window_ends():
     out = smooth(noisy, 7, 2)
     assert np.abs(out[-1] - pts[-1]).max() < 0.004   # the end is fitted, not lagged
     assert np.abs(out - pts).std() < np.abs(noisy - pts).std()
+
+
+def test_cli_plan_and_grasps(pick: Path, tmp_path: Path, capsys):
+    out = tmp_path / "plan.json"
+    assert main(["plan", str(pick), "--out", str(out)]) == 0
+    plan = json.loads(out.read_text())
+    assert plan["robot"] == "panda" and len(plan["joint_names"]) == 7
+    assert len(plan["times"]) == len(plan["positions"]) == len(plan["gripper"]) == len(plan["ee_poses"])
+    assert np.all(np.diff(plan["times"]) > 0) and max(plan["gripper"]) == 1.0
+    assert plan["grasp"]["windows"][0]["source"] in ("proposal", "offset")
+    assert "valid" in plan["validity"]
+    capsys.readouterr()
+    assert main(["grasps", str(pick), "--top", "2", "--json"]) == 0
+    grasps = json.loads(capsys.readouterr().out)
+    assert grasps and len(grasps[0]["candidates"]) <= 2
+    assert main(["plan", str(pick), "--robot", "/nonexistent.urdf"]) == 2
+    assert "Traceback" not in capsys.readouterr().err

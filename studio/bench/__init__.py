@@ -26,6 +26,10 @@ def run_bench(what: str, args) -> None:
         from studio.sim.bench import bench_sim
 
         bench_sim()
+    elif what == "grasps":
+        from studio.grasps.bench import bench_grasps
+
+        bench_grasps(range(args.seeds), args.data)
     elif what == "tags":
         from studio.bench.tags import bench_tags_real
 
