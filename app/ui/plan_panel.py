@@ -27,6 +27,7 @@ from studio.errors import StudioError
 ROBOT_CHOICES = ("panda", "ur5")
 PATH_COLOR = (40, 180, 60)
 PROBLEM_COLOR = (220, 40, 40)
+PLAN_TIMEOUT_S = 0.3  # per free-space search: keeps a re-plan after an edit well under a second
 
 
 def _extraction_key(extraction, bundle, robot: str) -> str:
@@ -67,7 +68,7 @@ class PlanStages:
             if self._plan_cache is not None and self._plan_cache[0] == key:
                 return self._plan_cache[1]
         t0 = time.perf_counter()
-        plan = plan_extraction(bundle, extraction, PlanSettings(robot=robot))
+        plan = plan_extraction(bundle, extraction, PlanSettings(robot=robot, timeout_s=PLAN_TIMEOUT_S))
         out = plan.to_json()
         out["_plan"] = plan
         out["_key"] = key
@@ -283,14 +284,14 @@ class PlanPanel(Panel):
 
             self._urdf = None  # re-adding the /s/robot frame below removes the old robot's nodes
             self._robot_model = load_robot(name, T_world_robot=T)
-            self.scene.add_frame("/s/robot", show_axes=False, wxyz=vtf.SO3.from_matrix(T[:3, :3]).wxyz,
+            self._base = self.scene.add_frame("/s/robot", show_axes=False, wxyz=vtf.SO3.from_matrix(T[:3, :3]).wxyz,
                                  position=T[:3, 3])
             self._urdf = ViserUrdf(self.server, self._robot_model.urdf_path, root_node_name="/s/robot")
             self._urdf_name = name
             self._robot_visible()
-        else:
-            self.scene.add_frame("/s/robot", show_axes=False, wxyz=vtf.SO3.from_matrix(T[:3, :3]).wxyz,
-                                 position=T[:3, 3])
+        else:  # move the base frame; re-adding it would remove the robot's meshes
+            self._base.wxyz = vtf.SO3.from_matrix(T[:3, :3]).wxyz
+            self._base.position = T[:3, 3]
 
     def _pose(self) -> None:
         plan, urdf, model = self.plan, self._urdf, self._robot_model
