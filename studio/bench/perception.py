@@ -104,7 +104,7 @@ def bench_perception(seeds: int = 5, frames: int = 150, data: str | Path = "out/
                   f(r["traj_rms_mm"]), f(r["hand_iou"], "{:.2f}"), f(r["object_iou"], "{:.2f}"),
                   f(r["tag_rate"], "{:.3f}"), f(r["tag_rot"], "{:.4f}"), f(r["tag_pos_mm"], "{:.2f}"),
                   f(r["fps_first"], "{:.0f}"), f(r["fps_again"], "{:.0f}"))
-    Console().print(t)
+    Console(width=max(160, Console().width)).print(t)
     print(f"targets: window median <= {TARGETS['window_median']}, worst <= {TARGETS['window_worst']} frames; "
           f"trajectory RMS <= {TARGETS['traj_hand_mm']} mm (hand), <= {TARGETS['traj_tongs_mm']} mm (tongs); "
           f">= {TARGETS['fps']} frames/s")

@@ -85,7 +85,7 @@ def bench_robot(seeds: int = 5, robust: int = 20, frames: int = 150, data: str |
             t.add_row(f"{task} ({label})", str(n), f"{ok}/{n}", ", ".join(f"{k}: {v}" for k, v in causes.items()) or "-",
                       f"{plan_ms:.0f}", f"{np.median(rtf):.0f}" if rtf else "-")
             out[f"{task}/{label}"] = {"runs": n, "successes": ok, "causes": dict(causes), "plan_ms": float(plan_ms)}
-    Console().print(t)
+    Console(width=max(160, Console().width)).print(t)
     print("targets: 5/5 per task on seeds 0-4; >= 90% with offsets; planning a 10 s demonstration <= 250 ms; "
           "simulation >= 50x real time")
     return out

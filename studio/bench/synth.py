@@ -60,5 +60,5 @@ def bench_synth(repeats: int = 3, frames: int = 60) -> list[dict]:
         t.add_column(col)
     for r in rows:
         t.add_row(r["task"], f"{r['rgb_fps']:.1f}", f"{r['rgb_fps'] / TARGET_FPS:.2f}", f"{r['generator_fps']:.1f}")
-    Console().print(t)
+    Console(width=max(160, Console().width)).print(t)
     return rows
