@@ -44,13 +44,22 @@ def _extraction_key(extraction, bundle, robot: str) -> str:
 
 
 class PlanStages:
-    """The ``plan`` and ``simulate`` stages of one controller (the bundle is the controller's shown session)."""
+    """The ``plan`` and ``simulate`` stages of one controller (the bundle is the controller's shown session).
 
-    def __init__(self, controller):
+    Planning can take seconds on an unusual contact window, so a new plan is computed on its own thread (newest
+    request only) and never holds up the extraction: the stages return at once, ``{"pending": True}`` while
+    it runs, the finished outputs when their inputs did not change. When a computation finishes, its outputs
+    are written into the controller's current result (when that result asked for them) and ``on_done(key,
+    plan, verdict)`` is called (the panel draws them)."""
+
+    def __init__(self, controller, on_done=None):
+        from app.ui.worker import LatestWorker
+
         self.controller = controller
-        self._plan_cache: tuple[str, dict] | None = None
-        self._sim_cache: tuple[str, dict] | None = None
+        self.on_done = on_done
+        self._cache: dict[str, tuple[dict, dict]] = {}  # key -> (plan output, simulate output); newest few
         self._lock = threading.Lock()
+        self._worker = LatestWorker(name="studio-plan")
 
     def _bundle(self):
         s = self.controller.session
@@ -58,47 +67,61 @@ class PlanStages:
             raise StudioError("no session is shown")
         return s, s.view_bundle
 
-    def plan(self, extraction, annotations, settings, previous=None) -> dict:
+    def _compute(self, key: str, bundle, extraction, robot: str) -> tuple[dict, dict]:
         from studio.plan import PlanSettings, plan_extraction
+        from studio.simulate import demo_object, simulate_plan
 
+        t0 = time.perf_counter()
+        try:
+            plan = plan_extraction(bundle, extraction, PlanSettings(robot=robot, timeout_s=PLAN_TIMEOUT_S))
+        except StudioError as e:
+            return {"error": str(e), "_key": key}, {"error": f"no plan: {e}", "_key": key}
+        out = plan.to_json()
+        out.update({"_plan": plan, "_key": key, "_seconds": round(time.perf_counter() - t0, 3)})
+        t1 = time.perf_counter()
+        try:
+            T0, size, place, extra = demo_object(bundle, extraction, use_truth=False)
+            sim = simulate_plan(plan, bundle.meta.task or "pick_place", extraction.table_height, T0, size, place, extra)
+        except StudioError as e:
+            sim = {"error": str(e)}
+        sim.update({"_key": key, "_seconds": round(time.perf_counter() - t1, 3)})
+        return out, sim
+
+    def _job(self, key: str, bundle, extraction, robot: str) -> None:
+        try:
+            out, sim = self._compute(key, bundle, extraction, robot)
+        except Exception as e:
+            print(f"studio: planning failed:\n{traceback.format_exc()}")
+            out, sim = {"error": f"internal error in planning: {e!r}", "_key": key}, {"error": "no plan", "_key": key}
+        with self._lock:
+            self._cache[key] = (out, sim)
+            while len(self._cache) > 8:
+                self._cache.pop(next(iter(self._cache)))
+        r = self.controller.result
+        if r is not None and (r.stages.get("plan") or {}).get("_key") == key:
+            r.stages["plan"], r.stages["simulate"] = out, sim
+        if self.on_done is not None:
+            self.on_done(key, out, sim)
+
+    def plan(self, extraction, annotations, settings, previous=None) -> dict:
         s, bundle = self._bundle()
         robot = (annotations or {}).get("robot") or "panda"
         key = s.id + _extraction_key(extraction, bundle, robot) + repr((annotations or {}).get("grasp"))
         with self._lock:
-            if self._plan_cache is not None and self._plan_cache[0] == key:
-                return self._plan_cache[1]
-        t0 = time.perf_counter()
-        plan = plan_extraction(bundle, extraction, PlanSettings(robot=robot, timeout_s=PLAN_TIMEOUT_S))
-        out = plan.to_json()
-        out["_plan"] = plan
-        out["_key"] = key
-        out["_seconds"] = round(time.perf_counter() - t0, 3)
-        with self._lock:
-            self._plan_cache = (key, out)
-        return out
+            done = self._cache.get(key)
+        if done is not None:
+            return done[0]
+        self._worker.submit("plan", lambda: self._job(key, bundle, extraction, robot))
+        return {"pending": True, "robot": robot, "_key": key}
 
     def simulate(self, extraction, annotations, settings, previous=None) -> dict:
-        from studio.simulate import demo_object, simulate_plan
+        p = (previous or {}).get("plan") or {}
+        with self._lock:
+            done = self._cache.get(p.get("_key"))
+        return done[1] if done is not None else {"pending": True, "_key": p.get("_key")}
 
-        p = (previous or {}).get("plan")
-        if not p or "_plan" not in p:
-            return {"error": "no plan to simulate"}
-        key = p["_key"]
-        with self._lock:
-            if self._sim_cache is not None and self._sim_cache[0] == key:
-                return self._sim_cache[1]
-        s, bundle = self._bundle()
-        t0 = time.perf_counter()
-        try:
-            T0, size, place, extra = demo_object(bundle, extraction, use_truth=False)
-            out = simulate_plan(p["_plan"], bundle.meta.task or "pick_place", extraction.table_height, T0, size,
-                                place, extra)
-        except StudioError as e:
-            out = {"error": str(e)}
-        out["_seconds"] = round(time.perf_counter() - t0, 3)
-        with self._lock:
-            self._sim_cache = (key, out)
-        return out
+    def wait_idle(self, timeout: float = 30.0) -> bool:
+        return self._worker.wait_idle(timeout)
 
     def install(self) -> None:
         self.controller.stages.append(self.plan)
@@ -116,8 +139,10 @@ def _fmt(v, unit: str = "", scale: float = 1.0, digits: int = 1) -> str:
 def validity_markdown(plan: dict | None, error: str | None = None) -> str:
     if error:
         return f"**Plan failed:** {error}"
-    if not plan:
+    if not plan or plan.get("pending"):
         return "planning…"
+    if plan.get("error"):
+        return f"**Plan failed:** {plan['error']}"
     v = plan.get("validity") or {}
     t = plan.get("times") or [0.0]
     head = (f"**Plan ({plan.get('robot')}):** " + ("<span style='color:#28b43c'>**valid**</span>" if v.get("valid")
@@ -134,7 +159,7 @@ def validity_markdown(plan: dict | None, error: str | None = None) -> str:
 def verdict_markdown(v: dict | None, error: str | None = None) -> str:
     if error:
         return f"**Simulation failed:** {error}"
-    if not v:
+    if not v or v.get("pending"):
         return "simulating…"
     if v.get("error"):
         return f"**Simulation:** not run: {v['error']}"
@@ -228,12 +253,20 @@ class PlanPanel(Panel):
         except Exception:
             print(f"studio ui: plan view failed:\n{traceback.format_exc()}")
 
+    def on_plan_done(self, key: str, plan: dict, sim: dict) -> None:
+        """From the planning thread: draw ``plan`` if the shown result asked for it (on the UI worker)."""
+        def draw():
+            r = self.result
+            if r is not None and (r.stages.get("plan") or {}).get("_key") == key:
+                self.on_result(r)
+        self.page.worker.submit("plan-done", draw)
+
     def _draw_result(self, result) -> None:
         plan = result.stages.get("plan")
         sim = result.stages.get("simulate")
         self.validity.content = validity_markdown(plan, result.errors.get("plan"))
         self.verdict.content = verdict_markdown(sim, result.errors.get("simulate"))
-        if plan is None:
+        if plan is None or plan.get("pending") or plan.get("error") or "times" not in plan:
             return
         if self.plan is not None and self.plan.get("_key") == plan.get("_key"):
             return  # same plan: the 3D is up to date

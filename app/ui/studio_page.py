@@ -66,9 +66,9 @@ class StudioPage:
         self.settings = SettingsPanel(self)
         self.camera = CameraPanel(self)
         self.scene3d = ScenePanel(self)
-        self.plan_stages = PlanStages(self.controller)
-        self.plan_stages.install()
         self.plan_panel = PlanPanel(self)
+        self.plan_stages = PlanStages(self.controller, on_done=self.plan_panel.on_plan_done)
+        self.plan_stages.install()
         with self.server.gui.add_folder("Bundle", expand_by_default=False):
             self.facts = self.server.gui.add_markdown("")
         self.panels = [self.video, self.boxes, self.timeline, self.windows, self.settings, self.camera, self.scene3d,
