@@ -34,4 +34,4 @@ def test_plan_and_verdict_in_the_browser(studio, browser):  # noqa: F811
     time.sleep(0.5)
     page.screenshot(path=str(ARTIFACTS / "studio_plan.png"))
     page.close()
-    assert time.monotonic() - t0 < 60
+    assert time.monotonic() - t0 < 90  # ~35-60 s under software WebGL (the robot meshes)
