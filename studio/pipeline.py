@@ -93,11 +93,7 @@ def preload(bundle: Bundle, threads: int = 2) -> None:
     """Decode every colour and depth frame into the bundle's frame cache with a thread pool (cv2 drops
     the GIL while decoding). Frames decoded once are then read from memory by every stage."""
     n = len(bundle)
-    bundle._color_cache.cache_clear()
-    from functools import lru_cache
-
-    bundle._color_cache = lru_cache(maxsize=max(64, n))(bundle._read_color)
-    bundle._depth_cache = lru_cache(maxsize=max(64, n))(bundle._read_depth_raw)
+    bundle.cache_size = max(bundle.cache_size, n)
     if bundle._video is not None:       # a video decodes sequentially
         for k in range(n):
             bundle.color(k)

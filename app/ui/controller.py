@@ -407,13 +407,11 @@ class Controller:
         """Decode every depth frame into the bundle's depth cache on a low-key background thread (a
         re-extraction reads depth in and around the contact windows). Only for bundles up to
         :data:`PRELOAD_MAX_FRAMES` frames (about 0.6 MB per 640x480 frame)."""
-        from functools import lru_cache
-
         b = s.bundle
         n = len(b)
         if not b.has_depth or n > PRELOAD_MAX_FRAMES:
             return
-        b._depth_cache = lru_cache(maxsize=max(64, n))(b._read_depth_raw)
+        b.cache_size = max(b.cache_size, n)
 
         def run():
             for k in range(n):

@@ -20,7 +20,8 @@ import re
 import shutil
 import tempfile
 from dataclasses import dataclass, field
-from functools import lru_cache
+import threading
+from collections import OrderedDict
 from pathlib import Path
 from typing import Any
 
@@ -201,8 +202,12 @@ class Bundle:
             cap = cv2.VideoCapture(str(video))
             self._n_video = int(cap.get(cv2.CAP_PROP_FRAME_COUNT)) if cap.isOpened() else 0
             cap.release()
-        self._color_cache = lru_cache(maxsize=64)(self._read_color)
-        self._depth_cache = lru_cache(maxsize=64)(self._read_depth_raw)
+        # plain dict caches (no bound-method lru_cache: that makes a reference cycle, so decoded frames
+        # would wait for the cyclic garbage collector instead of being freed with the bundle)
+        self.cache_size = 64
+        self._colors: OrderedDict[int, np.ndarray] = OrderedDict()
+        self._depths: OrderedDict[int, np.ndarray] = OrderedDict()
+        self._cache_lock = threading.Lock()
 
     # -- sizes -------------------------------------------------------------------------------
     def __len__(self) -> int:
@@ -259,9 +264,21 @@ class Bundle:
             raise BundleError(f"color.mp4: frame {i} cannot be decoded; re-encode the video")
         return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
 
+    def _cached(self, store: OrderedDict, i: int, read) -> np.ndarray:
+        with self._cache_lock:
+            if i in store:
+                store.move_to_end(i)
+                return store[i]
+        value = read(i)
+        with self._cache_lock:
+            store[i] = value
+            while len(store) > self.cache_size:
+                store.popitem(last=False)
+        return value
+
     def color(self, i: int) -> np.ndarray:
         """RGB frame ``i`` as uint8 (H, W, 3)."""
-        return self._color_cache(self._check_index(i))
+        return self._cached(self._colors, self._check_index(i), self._read_color)
 
     def _read_depth_raw(self, i: int) -> np.ndarray:
         path = self._depth_files[i]
@@ -276,7 +293,7 @@ class Bundle:
         """Depth frame ``i`` as stored (uint16 units, 0 = no reading), or None without depth."""
         if not self._depth_files:
             return None
-        return self._depth_cache(self._check_index(i))
+        return self._cached(self._depths, self._check_index(i), self._read_depth_raw)
 
     def depth(self, i: int) -> np.ndarray | None:
         """Depth frame ``i`` in metres, float32 (H, W), NaN = no reading; None when the bundle has no depth."""
