@@ -23,7 +23,7 @@ serve: install
 	$(VENV)/bin/studio serve
 
 test: install browser
-	$(VENV)/bin/pytest -q
+	$(VENV)/bin/python tests/run_suite.py
 
 bench: install
 	$(VENV)/bin/studio bench synth
