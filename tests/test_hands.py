@@ -80,8 +80,8 @@ def detected(synth):
 # -- the built-in detector -----------------------------------------------------------------------------
 
 @pytest.mark.parametrize("task,rate,iou_med,iou_p10,rms_mm", [
-    ("pick_place", 0.97, 0.82, 0.70, 22.0),
-    ("tongs", 0.97, 0.80, 0.55, 30.0),
+    ("pick_place", 0.97, 0.88, 0.82, 11.0),    # measured: 1.0, 0.925, 0.88, 7.2 mm
+    ("tongs", 0.97, 0.90, 0.78, 12.0),         # measured: 1.0, 0.955, 0.84, 8.2 mm
 ])
 def test_builtin_detector_on_synthetic(detected, task, rate, iou_med, iou_p10, rms_mm):
     b, dets, warns, _ = detected[task]
@@ -162,8 +162,8 @@ def test_without_depth_falls_back_to_colour(synth, tmp_path):
     dets, warns = detect_hands(b)
     assert any("no depth" in w for w in warns)
     s = _scores(b, dets)
-    assert s["rate"] >= 0.8, s
-    assert s["iou_med"] >= 0.4, s
+    assert s["rate"] >= 0.9, s        # measured 1.0
+    assert s["iou_med"] >= 0.45, s    # measured 0.52 (the forearm cut is less sure without depth)
     assert all(d is None or d.grasp_point_camera is None for d in dets)
 
 

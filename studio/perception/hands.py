@@ -15,7 +15,7 @@ Detectors (``HandSettings.detector``)
     inliers, widened by ``table_margin_m``); a skin-colour model is learnt from the video itself: pixels
     more than ``min_height_m`` above the table, in foreground blobs that enter from the image border
     (an arm does) and inside a broad skin prior (hue, saturation, value), seed a robust Gaussian in
-    (hue, saturation) whose Mahalanobis gate becomes a lookup table. Per frame, at half resolution: depth
+    the chroma plane (saturation x (cos, sin) hue) whose Mahalanobis gate becomes a lookup table. Per frame, at half resolution: depth
     foreground (above the table, over the table's extent) AND skin colour (pixels without a depth reading
     count when they are skin-coloured and next to the foreground), connected components, the largest
     plausible blob (metric area) near the previous detection (tracking gate), nearby pieces merged. The
@@ -122,14 +122,12 @@ class HandSettings(BaseModel):
                                                            "model is learnt on")
     prior_hue_deg: tuple[float, float] = Field((-15.0, 50.0), description="broad skin prior: hue range in degrees "
                                                                           "(negative = magenta side of red)")
-    prior_saturation: tuple[float, float] = Field((0.12, 0.78), description="broad skin prior: HSV saturation range")
+    prior_saturation: tuple[float, float] = Field((0.12, 0.68), description="broad skin prior: HSV saturation range")
     min_value: int = Field(35, ge=0, le=255, description="pixels darker than this (HSV value 0..255) are never skin")
-    skin_sigma: float = Field(3.0, ge=0.5, le=10.0, description="Mahalanobis gate of the per-video skin Gaussian "
-                                                               "in (hue, saturation)")
-    skin_min_hue_sigma_deg: float = Field(4.0, ge=0.0, le=30.0, description="hue spread (deg) added to the learnt "
-                                                                            "skin Gaussian")
-    skin_min_sat_sigma: float = Field(0.06, ge=0.0, le=0.5, description="saturation spread added to the learnt skin "
-                                                                        "Gaussian")
+    skin_sigma: float = Field(3.5, ge=0.5, le=10.0, description="Mahalanobis gate of the per-video skin Gaussian "
+                                                               "in the chroma plane")
+    skin_min_sigma: float = Field(0.05, ge=0.0, le=0.5, description="spread added to the learnt skin Gaussian "
+                                                                   "(chroma plane: saturation units)")
     # -- blobs and tracking -------------------------------------------------------------------
     min_area_m2: float = Field(0.0012, ge=0.0, le=0.1, description="smallest visible hand (+ forearm) area (m^2)")
     max_area_m2: float = Field(0.15, ge=0.001, le=2.0, description="largest plausible hand + forearm area (m^2)")
@@ -149,6 +147,7 @@ class HandSettings(BaseModel):
                                                                        "be measured")
     wrist_width_ratio: float = Field(1.25, ge=1.0, le=3.0, description="the hand starts where the blob is this much "
                                                                        "wider than the forearm")
+    wrist_run: int = Field(2, ge=1, le=10, description="... for this many consecutive 2-pixel bins (half resolution)")
     # -- grasp point --------------------------------------------------------------------------
     grasp_model: Literal["calibrated", "centroid"] = Field(
         "calibrated", description="'calibrated': the hand centroid plus an offset predicted from the hand's "
@@ -403,15 +402,20 @@ _S = 2   # working resolution: full / _S
 
 #: Grasp-point offset model (m): offset [along ray, along the hand axis, lateral] = x @ _GRASP_W with the
 #: features x of ``_Builtin._grasp_features``; least squares on contact-window frames of synthetic
-#: tuning seeds 100-105 (all three tasks), never on the benchmark seeds 0-4.
+#: tuning seeds 100-111 (and 112-117 for pick_place and tongs), ridge 1e-3, never on the benchmark seeds 0-4.
+#: Leave-one-video-out RMS on those seeds (single frames): box_open 21 mm, pick_place 6.5 mm, tongs 16.5 mm.
 _GRASP_W = np.array([
-    [0.07727, -0.02305, -0.02539],
-    [0.05244, -0.03303, -0.01428],
-    [0.00753, 0.02168, -0.00942],
-    [-0.04105, 0.01867, 0.02456],
-    [-0.00486, -0.00101, -0.01019],
-    [0.01658, -0.0065, 0.01304],
-    [0.00287, -0.02278, 0.00061],
+    [0.06033, -0.04451, -0.01416],
+    [0.03242, -0.03889, -0.0054],
+    [0.00094, 0.01195, -0.00486],
+    [-0.0073, 0.01859, 0.01821],
+    [0.01387, -0.01771, -0.0133],
+    [0.01021, -0.0135, 0.01141],
+    [-0.00868, -0.01234, 0.00483],
+    [0.00112, 0.00901, -0.00197],
+    [-0.01405, -0.01105, -0.00197],
+    [0.00386, -0.0049, -0.00073],
+    [0.01153, 0.00332, -0.00293],
 ])
 
 
@@ -443,17 +447,28 @@ def _hull_zone(a: np.ndarray, b: np.ndarray, margin: float, cell: float = 0.01):
     return lo, zone
 
 
-class _SkinModel:
-    """A Gaussian in (hue offset, saturation) with a Mahalanobis gate, as a (180, 256) lookup table for HSV."""
+def _chroma(hue_deg: np.ndarray, sat: np.ndarray) -> np.ndarray:
+    """(..., 2) chroma-plane coordinates sat * (cos hue, sin hue): pale colours sit close together whatever
+    their (then unreliable) hue, unlike in (hue, saturation)."""
+    h = np.radians(hue_deg)
+    return np.stack([sat * np.cos(h), sat * np.sin(h)], axis=-1)
 
-    def __init__(self, hue_deg: float, sat: float, cov: np.ndarray, sigma: float, min_value: int):
-        self.hue_deg, self.sat, self.cov = float(hue_deg), float(sat), np.asarray(cov, float)
+
+class _SkinModel:
+    """A Gaussian in the chroma plane (``_chroma``) with a Mahalanobis gate, as a (180, 256) HSV lookup table.
+
+    ``mean``: (2,) chroma of the skin; ``hue_deg``/``sat``: the same in polar form; ``cov``: (2, 2).
+    """
+
+    def __init__(self, mean: np.ndarray, cov: np.ndarray, sigma: float, min_value: int):
+        self.mean, self.cov = np.asarray(mean, float), np.asarray(cov, float)
+        self.hue_deg = float(np.degrees(np.arctan2(self.mean[1], self.mean[0])))
+        self.sat = float(np.hypot(*self.mean))
         h = np.arange(180, dtype=np.float64)[:, None] * 2.0          # degrees
         s = np.arange(256, dtype=np.float64)[None, :] / 255.0
-        dh = (h - self.hue_deg + 180.0) % 360.0 - 180.0
-        ds = s - self.sat
-        inv = np.linalg.inv(self.cov)
-        m2 = inv[0, 0] * dh**2 + 2 * inv[0, 1] * dh * ds + inv[1, 1] * ds**2
+        d = _chroma(np.broadcast_to(h, (180, 256)), np.broadcast_to(s, (180, 256))) - self.mean
+        inv = np.linalg.pinv(self.cov)
+        m2 = np.einsum("...i,ij,...j->...", d, inv, d)
         self.lut = np.where(m2 <= sigma**2, 255.0, 0.0).astype(np.float32)
         self.min_value = int(min_value)
 
@@ -473,18 +488,15 @@ def _prior_mask(hsv: np.ndarray, st: HandSettings) -> np.ndarray:
 
 
 def _fit_skin(hsv_pixels: np.ndarray, st: HandSettings) -> _SkinModel | None:
-    """Robust Gaussian around the densest colour of seed pixels (N, 3) HSV."""
+    """Robust Gaussian (chroma plane) around the densest colour of seed pixels (N, 3) HSV."""
     if len(hsv_pixels) < 150:
         return None
-    hdeg = hsv_pixels[:, 0].astype(np.float64) * 2.0
-    hdeg = np.where(hdeg > 180, hdeg - 360, hdeg)
-    sat = hsv_pixels[:, 1].astype(np.float64) / 255.0
-    hist, he, se = np.histogram2d(hdeg, sat, bins=[36, 32], range=[[-30, 60], [0, 1]])
+    X = _chroma(hsv_pixels[:, 0].astype(np.float64) * 2.0, hsv_pixels[:, 1].astype(np.float64) / 255.0)
+    hist, xe, ye = np.histogram2d(X[:, 0], X[:, 1], bins=[40, 40], range=[[-0.2, 0.8], [-0.3, 0.7]])
     hist = cv2.GaussianBlur(hist.astype(np.float32), (5, 5), 1.0)
     i, j = np.unravel_index(int(np.argmax(hist)), hist.shape)
-    mu = np.array([0.5 * (he[i] + he[i + 1]), 0.5 * (se[j] + se[j + 1])])
-    X = np.stack([hdeg, sat], axis=1)
-    cov = np.diag([8.0**2, 0.12**2])
+    mu = np.array([0.5 * (xe[i] + xe[i + 1]), 0.5 * (ye[j] + ye[j + 1])])
+    cov = np.diag([0.08**2, 0.08**2])
     for _ in range(6):
         d = X - mu
         m2 = np.einsum("ni,ij,nj->n", d, np.linalg.pinv(cov), d)   # pinv: a flat-coloured hand has a singular spread
@@ -493,10 +505,10 @@ def _fit_skin(hsv_pixels: np.ndarray, st: HandSettings) -> _SkinModel | None:
             break
         mu = sel.mean(axis=0)
         # the gate keeps a 2.5-sigma core; rescale its covariance to the full Gaussian's
-        cov = np.cov(sel.T) * 1.25 + np.diag([1e-6, 1e-9])
-    # floors: shading and highlights spread a skin's colour more than a few frames show
-    cov = cov + np.diag([st.skin_min_hue_sigma_deg**2, st.skin_min_sat_sigma**2])
-    return _SkinModel(mu[0], mu[1], cov, st.skin_sigma, st.min_value)
+        cov = np.cov(sel.T) * 1.25 + np.diag([1e-9, 1e-9])
+    # floor: shading and highlights spread a skin's colour more than a few frames show
+    cov = cov + np.eye(2) * st.skin_min_sigma**2
+    return _SkinModel(mu, cov, st.skin_sigma, st.min_value)
 
 
 class _Builtin:
@@ -521,17 +533,26 @@ class _Builtin:
         self.model: _SkinModel | None = None
         self.last: dict | None = None
         self.kernel3 = np.ones((3, 3), np.uint8)
-        self.times: list[float] = []
+        self.times: list[float] = []      # seconds per detect(), excluding reading the frame
         self._refits = 0
+        self._n_checked = 0
+        self.ray_n = self.ray_e1 = self.ray_e2 = None
 
     # -- per-video set-up --------------------------------------------------------------------
     def _small_depth(self, i: int) -> np.ndarray | None:
-        d = self.b.depth(i)
-        return None if d is None else np.ascontiguousarray(d[::_S, ::_S])
+        """Working-resolution depth (m, NaN = none): every _S-th pixel of the stored depth."""
+        raw = self.b.depth_raw(i) if hasattr(self.b, "depth_raw") else None
+        if raw is None:
+            d = self.b.depth(i)
+            return None if d is None else cv2.resize(d, (self.w, self.h), interpolation=cv2.INTER_NEAREST)
+        r = cv2.resize(raw, (self.w, self.h), interpolation=cv2.INTER_NEAREST)   # = raw[::_S, ::_S]
+        z = r.astype(np.float32) * np.float32(self.b.meta.depth_scale)
+        z[r == 0] = np.nan
+        return z
 
     def _small_hsv(self, i: int) -> tuple[np.ndarray, np.ndarray]:
-        rgb = self.b.color(i)
-        small = np.ascontiguousarray(rgb[::_S, ::_S])     # the same pixels as the depth samples
+        # nearest sampling: the same pixels as the depth samples (an area average mixes edges)
+        small = cv2.resize(self.b.color(i), (self.w, self.h), interpolation=cv2.INTER_NEAREST)
         return small, cv2.cvtColor(small, cv2.COLOR_RGB2HSV)
 
     def _fit_table(self, depths: list[np.ndarray], T_wc: np.ndarray) -> _Table | None:
@@ -595,7 +616,7 @@ class _Builtin:
         if self.use_depth:
             idx = [fr[int(k)] for k in np.unique(np.linspace(0, n - 1, min(st.plane_frames, n)).astype(int))]
             depths = [self._small_depth(i) for i in idx]
-            self.table = self._fit_table(depths, T_wc)
+            self._set_table(self._fit_table(depths, T_wc))
             if self.table is None:
                 self.warnings.append("hands: no table plane found in the depth frames; detecting hands from skin "
                                      "colour alone (boxes only, no grasp point); keep the table in view")
@@ -644,13 +665,14 @@ class _Builtin:
         if len(seed) < 300:
             seed = np.concatenate(loose) if loose else seed
         self.model = _fit_skin(seed, st) if len(seed) >= 300 else None
-        if self.model is not None and not (st.prior_saturation[0] + 0.06 <= self.model.sat and
+        if self.model is not None and not (st.prior_saturation[0] + 0.06 <= self.model.sat <= st.prior_saturation[1] and
                                            st.prior_hue_deg[0] + 5 <= self.model.hue_deg <= st.prior_hue_deg[1] - 5):
             self.model = None     # the densest seed colour sits at the prior's edge: white, yellow or red things
         if self.model is None:
             self.warnings.append("hands: no skin-coloured foreground in the sampled frames to learn this video's "
                                  "skin colour from; using a generic skin colour model")
-            self.model = _SkinModel(22.0, 0.42, np.diag([9.0**2, 0.16**2]), st.skin_sigma, st.min_value)
+            self.model = _SkinModel(_chroma(np.array(22.0), np.array(0.42)), np.diag([0.1**2, 0.06**2]),
+                                    st.skin_sigma, st.min_value)
 
     # -- per frame -------------------------------------------------------------------------
     def _static(self, z: np.ndarray) -> np.ndarray:
@@ -658,9 +680,15 @@ class _Builtin:
         with np.errstate(invalid="ignore"):
             return np.abs(z - self.z_bg) < self.st.static_depth_m
 
+    def _set_table(self, t: _Table | None) -> None:
+        self.table = t
+        if t is not None:   # per-pixel ray . (n, e1, e2): heights and plane coordinates are z * map (+ d)
+            self.ray_n = (self.ray @ t.n).astype(np.float32)
+            self.ray_e1 = (self.ray @ t.e1).astype(np.float32)
+            self.ray_e2 = (self.ray @ t.e2).astype(np.float32)
+
     def _heights(self, z: np.ndarray) -> np.ndarray:
-        t = self.table
-        return z * (self.ray @ t.n) + t.d
+        return z * self.ray_n + np.float32(self.table.d)
 
     def _foreground(self, i: int, hsv: np.ndarray, z: np.ndarray | None = None) -> np.ndarray:
         """bool (h, w) foreground: above the table over its extent (depth), or differing from the background."""
@@ -672,10 +700,9 @@ class _Builtin:
             fg = (h > st.min_height_m) & (h < st.max_height_m)
             vv, uu = np.nonzero(fg)
             if len(vv):
-                zz = z[vv, uu].astype(np.float64)
-                rr = self.ray[vv, uu]
-                ga = ((zz * (rr @ t.e1) - t.origin[0]) / t.cell).astype(np.int64)
-                gb = ((zz * (rr @ t.e2) - t.origin[1]) / t.cell).astype(np.int64)
+                zz = z[vv, uu]
+                ga = ((zz * self.ray_e1[vv, uu] - t.origin[0]) / t.cell).astype(np.int64)
+                gb = ((zz * self.ray_e2[vv, uu] - t.origin[1]) / t.cell).astype(np.int64)
                 inside = (ga >= 0) & (gb >= 0) & (ga < t.zone.shape[1]) & (gb < t.zone.shape[0])
                 ok = np.zeros(len(vv), bool)
                 ok[inside] = t.zone[gb[inside], ga[inside]] > 0
@@ -688,9 +715,7 @@ class _Builtin:
 
     def _check_plane(self, z: np.ndarray) -> None:
         """Refit the table when the camera moved (the plane explains far fewer pixels than when fitted)."""
-        h = self._heights(z[::2, ::2]) if False else None  # noqa: F841 (kept simple below)
-        zz = z[::4, ::4]
-        hh = zz * (self.ray[::4, ::4] @ self.table.n) + self.table.d
+        hh = z[::4, ::4] * self.ray_n[::4, ::4] + self.table.d
         ok = np.isfinite(hh)
         if ok.sum() < 100:
             return
@@ -699,18 +724,18 @@ class _Builtin:
             new = self._fit_table([z], np.asarray(self.b.meta.T_world_camera, float))
             self._refits += 1
             if new is not None:
-                self.table = new
+                self._set_table(new)
 
     def detect(self, i: int) -> HandDetection | None:
-        st = self.st
-        t0 = time.perf_counter()
-        rgb = self.b.color(i)
+        """The hand in frame ``i`` (or None); updates the tracking state."""
         z = self._small_depth(i) if self.use_depth else None
+        rgb = self.b.color(i)
         t0 = time.perf_counter()
-        small = np.ascontiguousarray(rgb[::_S, ::_S])     # the same pixels as the depth samples
-        hsv = cv2.cvtColor(small, cv2.COLOR_RGB2HSV)
+        hsv = cv2.cvtColor(cv2.resize(rgb, (self.w, self.h), interpolation=cv2.INTER_NEAREST), cv2.COLOR_RGB2HSV)
         if z is not None:
-            self._check_plane(z)
+            self._n_checked += 1
+            if self._n_checked % 10 == 1:
+                self._check_plane(z)
         fg = self._foreground(i, hsv, z)
         if self.z_bg is not None:
             fg &= ~self._static(z)
@@ -724,9 +749,6 @@ class _Builtin:
         det = self._choose(i, cand, z, hsv)
         self.times.append(time.perf_counter() - t0)
         return det
-
-    def _metres_per_px(self, z_med: float | None) -> float | None:
-        return None if z_med is None or not np.isfinite(z_med) else z_med / self.Kw[0, 0]
 
     def _choose(self, i: int, cand: np.ndarray, z: np.ndarray | None, hsv) -> HandDetection | None:
         st = self.st
@@ -775,6 +797,7 @@ class _Builtin:
                         near.append(c)
                 if near:
                     chosen = max(near, key=lambda c: c["area"])
+        tracked = chosen is not None
         if chosen is None:
             chosen = max(plausible, key=lambda c: c["area_m2"] if c["area_m2"] is not None else c["area"])
         # merge nearby pieces (a finger split off by the held object, the thumb behind a handle)
@@ -799,15 +822,19 @@ class _Builtin:
             return None
         vv, uu = np.nonzero(hand)
         vv, uu = vv + y0, uu + x0
-        hb = np.array([uu.min() * _S, vv.min() * _S, (uu.max() + 1) * _S, (vv.max() + 1) * _S], float)
-        hb = np.minimum(hb, [self.W, self.H, self.W, self.H])
+        # a sampled pixel u stands for full-resolution pixels _S*u - _S/2 + 1/2 .. _S*u + _S/2 - 1/2
+        h2 = 0.5 * (_S - 1)
+        hb = np.array([uu.min() * _S - h2, vv.min() * _S - h2, uu.max() * _S + h2 + 1, vv.max() * _S + h2 + 1])
+        hb = np.clip(hb, 0.0, [self.W, self.H, self.W, self.H])
         gp = self._grasp_point(uu, vv, z, axis_info) if z is not None else None
         mask = None
         if st.keep_masks:
             m_small = np.zeros((self.h, self.w), np.uint8)
             m_small[vv, uu] = 1
             mask = cv2.resize(m_small, (self.W, self.H), interpolation=cv2.INTER_NEAREST) > 0
-        score = float(np.clip(len(uu) / max(1.0, 0.5 * chosen["area"]), 0.0, 1.0)) if False else 1.0
+        # confidence: visible hand area against a small hand's (~60 cm^2), lower for a blob not tracked
+        area_m2 = len(uu) * mpp * mpp if chosen["mpp"] else 0.006
+        score = float(np.clip(area_m2 / 0.006, 0.0, 1.0)) * (1.0 if tracked else 0.8)
         self.last = dict(frame=i, blob_box=box, mpp=mpp, hand_box=hb / _S)
         return HandDetection(box=hb, score=score, handedness=None, keypoints=None, mask=mask, grasp_point_camera=gp)
 
@@ -931,10 +958,11 @@ class _Builtin:
         bins = np.flatnonzero((counts > 0) & (D <= hi_len) & (D >= lo_len))
         if len(bins):
             bins = bins[np.argsort(-D[bins])]          # from the forearm side towards the fingers
-            wide = width > st.wrist_width_ratio * w_fa
-            for j, k in enumerate(bins[:-1]):
-                if wide[k] and wide[bins[j + 1]]:
-                    cut = float(D[k])
+            wide = width[bins] > st.wrist_width_ratio * w_fa
+            run = st.wrist_run
+            for j in range(len(bins) - run + 1):
+                if wide[j:j + run].all():
+                    cut = float(D[bins[j]])
                     break
         if cut is None:
             cut = st.hand_length_m * scale if length > hi_len else float(length) + 1.0
@@ -953,7 +981,8 @@ class _Builtin:
         c: mean of the hand's back-projected points (m, camera frame); ray: unit viewing ray through c;
         axis: the image axis of the hand towards the fingers, as a camera-frame direction perpendicular to
         the ray; lateral = ray x axis. x = [1, table normal in the basis (3), local surface normal within
-        3 cm of c in the basis (3)].
+        3 cm of c in the basis (3), direction of the forearm next to the wrist in the basis (3; zeros when
+        no forearm is seen), 1 if a forearm is seen else 0].
         """
         zz = z[vv, uu].astype(np.float64)
         ok = np.isfinite(zz)
@@ -981,7 +1010,21 @@ class _Builtin:
         nl = np.linalg.eigh(np.cov((Q - Q.mean(axis=0)).T))[1][:, 0]
         if nl @ c > 0:
             nl = -nl
-        x = np.concatenate([[1.0], B @ up, B @ nl])
+        # the forearm's direction (towards the hand) next to the wrist: the hand's pitch and yaw
+        fdir, has_f = np.zeros(3), 0.0
+        if info is not None and info.get("fore_u") is not None and len(info["fore_u"]) >= 40:
+            fu, fv, fD = info["fore_u"], info["fore_v"], info["fore_D"]
+            near_w = fD <= info["cut"] + 0.12
+            fz = z[fv, fu].astype(np.float64)
+            okf = np.isfinite(fz) & near_w
+            if okf.sum() >= 40:
+                F = fz[okf, None] * self.ray[fv[okf], fu[okf]]
+                fc = F.mean(axis=0)
+                u = np.linalg.eigh(np.cov((F - fc).T))[1][:, 2]
+                if (c - fc) @ u < 0:
+                    u = -u
+                fdir, has_f = B @ u, 1.0
+        x = np.concatenate([[1.0], B @ up, B @ nl, fdir, [has_f]])
         return c, B, x
 
     def _grasp_point(self, uu: np.ndarray, vv: np.ndarray, z: np.ndarray, info: dict | None) -> np.ndarray | None:
