@@ -139,6 +139,8 @@ def test_settings_validation():
         HandSettings(unknown_knob=3)
     with pytest.raises(ValidationError):
         HandSettings(detector="yolo")
+    with pytest.raises(ValidationError, match="low < high"):
+        HandSettings(prior_saturation=(0.7, 0.2))
     assert HandSettings.model_json_schema()["properties"]["min_height_m"]["description"]
 
 

@@ -10,22 +10,42 @@ y down, z forward, ``studio.transforms``); ``T_world_camera @ p`` takes it to th
 Detectors (``HandSettings.detector``)
 -------------------------------------
 ``"builtin"`` (default, no downloaded weights)
-    Per video, once: the table plane is fitted on a few depth frames
-    (:func:`studio.perception.geometry.table_plane`) together with the table's extent (the hull of its
-    inliers, widened by ``table_margin_m``); a skin-colour model is learnt from the video itself: pixels
-    more than ``min_height_m`` above the table, in foreground blobs that enter from the image border
-    (an arm does) and inside a broad skin prior (hue, saturation, value), seed a robust Gaussian in
-    the chroma plane (saturation x (cos, sin) hue) whose Mahalanobis gate becomes a lookup table. Per frame, at half resolution: depth
-    foreground (above the table, over the table's extent) AND skin colour (pixels without a depth reading
-    count when they are skin-coloured and next to the foreground), connected components, the largest
-    plausible blob (metric area) near the previous detection (tracking gate), nearby pieces merged. The
-    forearm is cut off along the blob's centre line, measured in metres with depth, from where the blob
-    enters the image: the hand starts where the width grows beyond the forearm's (the wrist), within
-    ``min_hand_length_m .. max_hand_length_m`` of the distal end, else at ``hand_length_m`` scaled by
-    the forearm width. The grasp point is the centroid of the hand's back-projected depth points, moved
-    along the viewing ray and the hand's axis by offsets calibrated on synthetic tuning seeds (>= 100),
-    then smoothed over a few frames. Without depth the detector runs on colour alone (foreground = what
-    differs from the video's temporal median, if the camera is still) and gives no grasp point.
+    Per video, once: the table plane is fitted on ``plane_frames`` depth frames
+    (:func:`studio.perception.geometry.table_plane`; without usable extrinsics, the large plane facing
+    the camera from below) together with the table's extent (the hull of its inliers, widened by
+    ``table_margin_m``: walls behind the table are not foreground). With a still camera, pixels whose
+    depth never changes (the median of the sampled frames in nearly all of them) are static objects and
+    never a hand. A skin-colour model is learnt from the video itself: pixels more than ``min_height_m``
+    above the table, in foreground blobs that enter from the image border (an arm does) and inside a broad
+    skin prior (``prior_hue_deg``, ``prior_saturation``, ``min_value``), seed a robust Gaussian around
+    their densest colour in the chroma plane (saturation x (cos, sin) hue, where pale highlights stay
+    close to the skin they lie on); its Mahalanobis gate (``skin_sigma``) becomes an HSV lookup table.
+    When no plausible skin colour is found (even in 4x more frames), no hand is reported, with a warning.
+
+    Per frame, at half resolution (every second pixel, the colour sampled at the depth's pixels): depth
+    foreground (above the table, over its extent, not static) AND skin colour (pixels without a depth
+    reading count when skin-coloured next to the foreground), a 3x3 opening, connected components, the
+    largest plausible blob (``min_area_m2 .. max_area_m2`` with depth) near the last detection
+    (``track_gate_m`` per frame elapsed), pieces within ``merge_distance_m`` merged in. The forearm is
+    cut off along the blob's principal axis: per 2-pixel bin its arc length (metres, via depth) and width
+    (the 3D spread of the bin's points across the axis, so a palm seen obliquely is not foreshortened)
+    form a profile; the distal (hand) end is the end away from where the blob touches the image border,
+    else the wider end; coming from the forearm, the hand starts at the first ``wrist_run`` bins wider
+    than ``wrist_width_ratio`` x the forearm's width, between ``min_hand_length_m`` and
+    ``max_hand_length_m`` from the distal end (scaled by the measured forearm width), else
+    ``hand_length_m``; a blob whose border end is already hand-wide (the forearm out of view) is kept
+    whole.
+
+    The grasp point (``grasp_model="calibrated"``) is the centroid ``c`` of the hand's back-projected
+    depth points plus an offset expressed in a local basis (viewing ray through ``c``, the hand's image
+    axis towards the fingers, their cross product), predicted linearly from the table normal, the local
+    surface normal at ``c`` and the forearm's 3D direction in that basis (``_GRASP_W``: least squares on
+    contact-window frames of synthetic tuning seeds >= 100). Grasp points are then averaged over
+    ``smooth_frames`` consecutive frames. ``score`` is the visible hand area against a small hand's
+    (60 cm^2), x 0.8 for a blob that was not tracked from the previous frames.
+
+    Without depth the detector runs on colour alone (foreground = what differs from the video's temporal
+    median colour, if the camera is still; lengths measured in forearm widths) and gives no grasp point.
 ``"imported"``
     Results computed elsewhere (HaMeR, MediaPipe, WiLoR, a hand-labelled file) read with
     :func:`load_hand_results` from ``imported_path``; the grasp point is lifted with the bundle's depth.
@@ -54,21 +74,45 @@ NPZ: ``boxes`` (N, 4) float, a NaN row = no hand; optional ``keypoints`` (N, 21,
 count. Boxes are clipped to the image; a box wholly outside it, wrong shapes, frames out of range or a
 file that is not JSON/NPZ raise :class:`HandResultsError` naming the problem and the fix.
 
-Measured (synthetic benchmark seeds 0-4 of each task, tuned on seeds >= 100 only): see
-``tests/test_hands.py`` and the numbers quoted in the module's report; on 640x480 the built-in detector
-takes about 2-3 ms per frame on one core, excluding reading the frames.
+Measured
+--------
+Synthetic benchmark (``studio synth``, seeds 0-4 of each task, 150 frames 640x480; every parameter and
+``_GRASP_W`` tuned on seeds 100-117 only). Hand box IoU against ``hand_box`` (median over frames / mean
+of the videos' 10th percentiles), detection rate where the ground truth has a hand, false positives
+where it has none, grasp point RMS against ``grasp_point_world`` inside the contact windows, and the
+thesis baseline (the detected box's centre lifted with :func:`lift_box_center`):
+
+=============  ==========  =========  ======  ==========  ===============
+task           IoU median  IoU p10    rate    grasp RMS   baseline RMS
+=============  ==========  =========  ======  ==========  ===============
+pick_place     0.94        0.90       1.000   5.5 mm      32 mm
+box_open       0.88        0.64       0.997   20 mm       72 mm
+tongs          0.93        0.72       0.987   18 mm       37 mm
+=============  ==========  =========  ======  ==========  ===============
+
+False positives: 2 of the 37 hand-less frames (box_open; a hand just leaving the view). The grasp
+error is larger when the hand turns with the lid (box_open) or is a fist seen from its wrist side
+(tongs): the visible surface then moves inside the hand and the centroid model cannot follow.
+Speed: 3-5 ms CPU per frame for the detector after a 0.15-0.25 s per-video set-up (one core of this
+machine, frames already decoded; decoding a 640x480 colour + depth PNG pair costs ~10 ms more).
+On the real ViSP RGB-D sequence (33 frames of a table with objects, a skin-coloured anatomical model,
+no hand in the workspace) it reports no hand (0/33 false positives): the learnt colour (pale beige,
+saturation 0.17) fails the skin-plausibility check, a narrow margin.
 
 Limits on real video
 --------------------
 The colour model is learnt per video, but skin colour still fails under strongly coloured light, with
 gloves, and is confused by skin-coloured objects touching the hand (wood, cardboard, orange or pink
-things): they join the hand blob when they are also above the table. Long sleeves are fine (the blob
+things): they join the hand blob when they are also above the table, and a skin-coloured object that
+moves, or is filmed by a moving camera, can be taken for the hand when no hand is in view. Long sleeves are fine (the blob
 then has no forearm to cut) but bare forearms are cut by a width profile tuned to a synthetic arm; a
 wrist watch or bracelet moves the cut. Depth foreground needs the table in view (a plane that covers
 a good part of the image) and a still camera; when the camera moves the plane is refitted, when no
-table is found the detector falls back to colour alone with a warning. One hand only: with two hands
-the larger / the tracked one is returned. ``handedness`` and ``keypoints`` are None for the built-in
-detector.
+table is found the detector falls back to colour alone with a warning. The grasp-point offsets are
+fitted to the synthetic hand's shape and grasps; a real hand, grasp or camera height differs, so expect
+errors nearer the baseline's on real video until it is recalibrated (or use imported keypoints, whose
+finger roots give the grasp pixel). One hand only: with two hands the larger / the tracked one is
+returned. ``handedness`` and ``keypoints`` are None for the built-in detector.
 """
 
 from __future__ import annotations
@@ -84,11 +128,10 @@ from typing import Callable, Literal, Sequence
 
 import cv2
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, field_validator
 
 from studio.errors import StudioError
 from studio.perception.geometry import depth_to_points, fit_plane_ransac, robust_depth, table_plane
-from studio.transforms import invert
 
 __all__ = ["HandSettings", "HandDetection", "HandResultsError", "detect_hands", "load_hand_results",
            "box_from_keypoints", "lift_box_center"]
@@ -163,6 +206,17 @@ class HandSettings(BaseModel):
                                                                        "is static (m)")
     keep_masks: bool = Field(True, description="return each frame's full-size hand mask (H*W bytes per frame; "
                                                "turn off for long videos)")
+
+
+    @field_validator("prior_hue_deg", "prior_saturation")
+    @classmethod
+    def _check_range(cls, v: tuple[float, float], info) -> tuple[float, float]:
+        lo, hi = v
+        limits = (-90.0, 90.0) if info.field_name == "prior_hue_deg" else (0.0, 1.0)
+        if not (limits[0] <= lo < hi <= limits[1]):
+            raise ValueError(f"{info.field_name} must be (low, high) with {limits[0]} <= low < high <= {limits[1]}, "
+                             f"got {v}")
+        return v
 
 
 @dataclass
@@ -643,13 +697,27 @@ class _Builtin:
                 always = np.mean(np.abs(zs - zbg) < st.static_depth_m, axis=0) >= 0.85
             if np.nanmedian(moved) < 0.2:        # a still camera: the median depth is the static scene
                 self.z_bg = np.where(always, zbg, np.nan).astype(np.float32)
+        self.model = self._learn_skin(idx, hsvs)
+        if self.model is None and n > len(idx):
+            # a hand seen only briefly: look at more frames (between the first ones)
+            more = [fr[int(k)] for k in np.unique(np.linspace(0, n - 1, min(4 * st.model_frames, n)).astype(int))]
+            more = [i for i in more if i not in set(idx)]
+            self.model = self._learn_skin(idx + more, hsvs + [self._small_hsv(i) for i in more])
+        if self.model is None:
+            self.warnings.append("hands: nothing skin-coloured enters the view in the sampled frames, so no skin "
+                                 "colour could be learnt and no hand is reported; a hand under coloured light or in "
+                                 "gloves needs imported hand results (detector 'imported')")
+
+    def _learn_skin(self, idx: list[int], hsvs: list) -> _SkinModel | None:
+        """The video's skin model from foreground blobs inside the broad prior (preferably entering from the
+        image border, as an arm does), or None when they are too few or not skin-like."""
+        st = self.st
         seeds, loose = [], []
         for i, (_, hsv) in zip(idx, hsvs):
             fg = self._foreground(i, hsv)
             if self.z_bg is not None:
                 fg &= ~self._static(self._small_depth(i))
-            prior = _prior_mask(hsv, st)
-            cand = (fg & prior).astype(np.uint8)
+            cand = (fg & _prior_mask(hsv, st)).astype(np.uint8)
             nlab, lab, stats, _ = cv2.connectedComponentsWithStats(cand, connectivity=8)
             if nlab <= 1:
                 continue
@@ -657,22 +725,16 @@ class _Builtin:
             x1, y1 = x0 + stats[1:, 2], y0 + stats[1:, 3]
             border = (x0 <= 1) | (y0 <= 1) | (x1 >= self.w - 1) | (y1 >= self.h - 1)
             big = stats[1:, 4] >= max(20, st.min_blob_px // (_S * _S))
-            keep_b = np.concatenate([[False], border & big])
-            keep_a = np.concatenate([[False], big])
-            seeds.append(hsv[keep_b[lab]])
-            loose.append(hsv[keep_a[lab]])
+            seeds.append(hsv[np.concatenate([[False], border & big])[lab]])
+            loose.append(hsv[np.concatenate([[False], big])[lab]])
         seed = np.concatenate(seeds) if seeds else np.zeros((0, 3), np.uint8)
         if len(seed) < 300:
             seed = np.concatenate(loose) if loose else seed
-        self.model = _fit_skin(seed, st) if len(seed) >= 300 else None
-        if self.model is not None and not (st.prior_saturation[0] + 0.06 <= self.model.sat <= st.prior_saturation[1] and
-                                           st.prior_hue_deg[0] + 5 <= self.model.hue_deg <= st.prior_hue_deg[1] - 5):
-            self.model = None     # the densest seed colour sits at the prior's edge: white, yellow or red things
-        if self.model is None:
-            self.warnings.append("hands: no skin-coloured foreground in the sampled frames to learn this video's "
-                                 "skin colour from; using a generic skin colour model")
-            self.model = _SkinModel(_chroma(np.array(22.0), np.array(0.42)), np.diag([0.1**2, 0.06**2]),
-                                    st.skin_sigma, st.min_value)
+        model = _fit_skin(seed, st) if len(seed) >= 300 else None
+        if model is not None and not (st.prior_saturation[0] + 0.06 <= model.sat <= st.prior_saturation[1] and
+                                      st.prior_hue_deg[0] + 5 <= model.hue_deg <= st.prior_hue_deg[1] - 5):
+            model = None     # the densest seed colour sits at the prior's edge: white, yellow or red things
+        return model
 
     # -- per frame -------------------------------------------------------------------------
     def _static(self, z: np.ndarray) -> np.ndarray:
@@ -728,6 +790,8 @@ class _Builtin:
 
     def detect(self, i: int) -> HandDetection | None:
         """The hand in frame ``i`` (or None); updates the tracking state."""
+        if self.model is None:
+            return None
         z = self._small_depth(i) if self.use_depth else None
         rgb = self.b.color(i)
         t0 = time.perf_counter()
@@ -835,7 +899,7 @@ class _Builtin:
         # confidence: visible hand area against a small hand's (~60 cm^2), lower for a blob not tracked
         area_m2 = len(uu) * mpp * mpp if chosen["mpp"] else 0.006
         score = float(np.clip(area_m2 / 0.006, 0.0, 1.0)) * (1.0 if tracked else 0.8)
-        self.last = dict(frame=i, blob_box=box, mpp=mpp, hand_box=hb / _S)
+        self.last = dict(frame=i, blob_box=box, mpp=mpp)
         return HandDetection(box=hb, score=score, handedness=None, keypoints=None, mask=mask, grasp_point_camera=gp)
 
     def _profile(self, X: np.ndarray, z: np.ndarray | None, gu, gv, a: np.ndarray, binw: float = 2.0):
@@ -907,10 +971,8 @@ class _Builtin:
         gu, gv = uu + x0, vv + y0
         X = np.stack([gu, gv], axis=1).astype(np.float64)
         c = X.mean(axis=0)
-        evals, evecs = np.linalg.eigh(np.cov((X - c).T))
-        a = evecs[:, 1]
-        t, kbin, counts, S, width, metric, P_bins = self._profile(X, z, gu, gv, a)
-        nb = len(counts)
+        a = np.linalg.eigh(np.cov((X - c).T))[1][:, 1]
+        _, kbin, counts, S, width, metric, P_bins = self._profile(X, z, gu, gv, a)
         occ = np.flatnonzero(counts >= 2)
         if len(occ) < 3:
             return blob, None
@@ -984,6 +1046,9 @@ class _Builtin:
         3 cm of c in the basis (3), direction of the forearm next to the wrist in the basis (3; zeros when
         no forearm is seen), 1 if a forearm is seen else 0].
         """
+        if len(uu) > 4000:      # ~2000-4000 points are plenty for a centroid and normals
+            k = len(uu) // 2000
+            uu, vv = uu[::k], vv[::k]
         zz = z[vv, uu].astype(np.float64)
         ok = np.isfinite(zz)
         if ok.sum() < 10:
@@ -1004,9 +1069,10 @@ class _Builtin:
         lat = np.cross(ray, ax)
         B = np.stack([ray, ax, lat])
         up = self.table.n if self.table is not None else np.array([0.0, -1.0, 0.0])
-        Q = P[np.sum((P - c) ** 2, axis=1) < 0.03**2]
+        Ps = P[::max(1, len(P) // 1500)]          # covariances need no more than ~1500 points
+        Q = Ps[np.sum((Ps - c) ** 2, axis=1) < 0.03**2]
         if len(Q) < 10:
-            Q = P
+            Q = Ps
         nl = np.linalg.eigh(np.cov((Q - Q.mean(axis=0)).T))[1][:, 0]
         if nl @ c > 0:
             nl = -nl
@@ -1017,6 +1083,8 @@ class _Builtin:
             near_w = fD <= info["cut"] + 0.12
             fz = z[fv, fu].astype(np.float64)
             okf = np.isfinite(fz) & near_w
+            if okf.sum() > 3000:
+                okf[np.flatnonzero(okf)[1::2]] = False
             if okf.sum() >= 40:
                 F = fz[okf, None] * self.ray[fv[okf], fu[okf]]
                 fc = F.mean(axis=0)
