@@ -77,20 +77,21 @@ file that is not JSON/NPZ raise :class:`HandResultsError` naming the problem and
 Measured
 --------
 Synthetic benchmark (``studio synth``, seeds 0-4 of each task, 150 frames 640x480; every parameter and
-``_GRASP_W`` tuned on seeds 100-117 only). Hand box IoU against ``hand_box`` (median over frames / mean
-of the videos' 10th percentiles), detection rate where the ground truth has a hand, false positives
-where it has none, grasp point RMS against ``grasp_point_world`` inside the contact windows, and the
-thesis baseline (the detected box's centre lifted with :func:`lift_box_center`):
+``_GRASP_W`` tuned on seeds 100-117 only). Hand box IoU against ``hand_box`` (median and 10th
+percentile over all frames with a hand, a miss counting 0), detection rate where the ground truth has a
+hand, false positives where it has none, grasp point RMS against ``grasp_point_world`` inside the
+contact windows, and the thesis baseline (the detected box's centre lifted with :func:`lift_box_center`):
 
 =============  ==========  =========  ======  ==========  ===============
 task           IoU median  IoU p10    rate    grasp RMS   baseline RMS
 =============  ==========  =========  ======  ==========  ===============
-pick_place     0.94        0.90       1.000   5.5 mm      32 mm
-box_open       0.88        0.64       0.997   20 mm       72 mm
-tongs          0.93        0.72       0.987   18 mm       37 mm
+pick_place     0.94        0.89       1.000   5.5 mm      32 mm
+box_open       0.88        0.62       0.997   20 mm       72 mm
+tongs          0.94        0.74       0.987   18 mm       37 mm
 =============  ==========  =========  ======  ==========  ===============
 
-False positives: 2 of the 37 hand-less frames (box_open; a hand just leaving the view). The grasp
+False positives: 2 of the 37 hand-less frames (box_open: the bare forearm at the image corner while
+the hand itself is out of view). The grasp
 error is larger when the hand turns with the lid (box_open) or is a fist seen from its wrist side
 (tongs): the visible surface then moves inside the hand and the centroid model cannot follow.
 Speed: 3-5 ms CPU per frame for the detector after a 0.15-0.25 s per-video set-up (one core of this
