@@ -149,6 +149,7 @@ class Controller:
         self._preloaded: tuple[str, int] | None = None
         self._last_edit_at: float | None = None
         self._json_job: tuple | None = None  # (session id, run) whose extraction.json is written after drawing
+        self._preloader: threading.Thread | None = None
         self._unsubscribe = store.subscribe(self._on_store_event)
         self._thread = threading.Thread(target=self._compute_loop, name="studio-compute", daemon=True)
         self._thread.start()
@@ -423,7 +424,8 @@ class Controller:
                     return
                 time.sleep(0.001)  # yield: the page stays responsive
 
-        threading.Thread(target=run, name="studio-depth-preload", daemon=True).start()
+        self._preloader = threading.Thread(target=run, name="studio-depth-preload", daemon=True)
+        self._preloader.start()
 
     def _show(self, result: Result) -> None:
         s = self.session
@@ -486,6 +488,8 @@ class Controller:
             self._cv.notify_all()
         if threading.current_thread() is not self._thread:
             self._thread.join(10.0)
+        if self._preloader is not None:
+            self._preloader.join(5.0)
         self.saver.stop()
         self.ui.stop()
         if self.session is not None:

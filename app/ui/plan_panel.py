@@ -123,6 +123,10 @@ class PlanStages:
     def wait_idle(self, timeout: float = 30.0) -> bool:
         return self._worker.wait_idle(timeout)
 
+    def close(self, timeout: float = 60.0) -> None:
+        """Drop queued plans and wait for the running one (MuJoCo and OMPL must not run at interpreter exit)."""
+        self._worker.stop(timeout)
+
     def install(self) -> None:
         self.controller.stages.append(self.plan)
         self.controller.stages.append(self.simulate)

@@ -141,6 +141,7 @@ class StudioPage:
     def close(self) -> None:
         self._stopped.set()
         self.playing = False
+        self.plan_stages.close()
         self.controller.close()
 
     # -- callbacks (viser threads: queue and return) -----------------------------------------
