@@ -147,6 +147,48 @@ def _away(T: np.ndarray, dist: float) -> np.ndarray:
     return out
 
 
+_BEFORE = ("rest", "reach", "descend", "settle")   # phases before the object is moved
+
+
+@dataclass(frozen=True)
+class _SkillPoses:
+    """Key poses of one grasp skill (4x4 world poses of the hand or tool): start, pre-grasp, grasp, the pose at
+    the end of the manipulation (``moved``), release (fingers backed off), the point above it (``after``), end."""
+
+    start: np.ndarray
+    pre: np.ndarray
+    grasp: np.ndarray
+    moved: np.ndarray
+    release: np.ndarray
+    after: np.ndarray
+    end: np.ndarray
+
+
+def _skill_pose(name: str, s: float, p: _SkillPoses, opened: dict, closed: dict) -> tuple[np.ndarray, dict]:
+    """Hand pose and finger angles at progress ``s`` (0..1) of phase ``name`` for every phase a grasp skill
+    shares (all but the manipulation itself): reach, descend while closing, settle, release while lifting,
+    withdraw over ``after`` to ``end``."""
+    m = float(min_jerk(s))
+    if name == "rest":
+        return p.start, opened
+    if name == "reach":
+        return interp_pose(p.start, p.pre, m), opened
+    if name == "descend":
+        return interp_pose(p.pre, p.grasp, m), _blend(opened, closed, float(min_jerk((s - CLOSE_START) / (1 - CLOSE_START))))
+    if name == "settle":
+        return p.grasp, closed
+    if name == "settle2":
+        return p.moved, closed
+    if name == "release":
+        return (interp_pose(p.moved, p.release, float(min_jerk((s - LIFT_START) / (1 - LIFT_START)))),
+                _blend(closed, opened, float(min_jerk(s / OPEN_END))))
+    if name == "withdraw":
+        T = interp_pose(p.release, p.after, min_jerk(min(1.0, 2 * s))) if s < 0.5 else \
+            interp_pose(p.after, p.end, min_jerk(2 * s - 1))
+        return T, opened
+    return p.end, opened
+
+
 def _hold_script(sc: SceneSpec, model, data, n_frames: int, fps: float, T_obj0, T_obj1, T_obj_hand,
                  extra_joints_open: dict, extra_joints_closed, hand_start: np.ndarray, hold_body: str,
                  tool_body: str | None = None) -> list[FrameState]:
@@ -175,38 +217,19 @@ def _hold_script(sc: SceneSpec, model, data, n_frames: int, fps: float, T_obj0, 
     else:
         closed_joints = extra_joints_closed(grasp_state)
         open_joints = dict(extra_joints_open)
+    poses = _SkillPoses(hand_start, T_pre, T_grasp, T_place, T_release, T_after, T_end)
     states = []
     for k in range(n_frames):
         name, s = tl.at(k)
-        m = float(min_jerk(s))
-        T_obj = T_obj0
-        joints = open_joints
-        if name == "rest":
-            T = hand_start
-        elif name == "reach":
-            T = interp_pose(hand_start, T_pre, m)
-        elif name == "descend":
-            T = interp_pose(T_pre, T_grasp, m)
-            joints = _blend(open_joints, closed_joints, float(min_jerk((s - CLOSE_START) / (1 - CLOSE_START))))
-        elif name == "settle":
-            T, joints = T_grasp, closed_joints
-        elif name == "carry":
+        T_obj = T_obj0 if name in _BEFORE else T_obj1
+        if name == "carry":
+            m = float(min_jerk(s))
             T = interp_pose(T_grasp, T_place, m)
             T[2, 3] += lift * np.sin(np.pi * m) ** 0.8
             T_obj = T @ invert(T_obj_hand)
             joints = closed_joints
-        elif name == "settle2":
-            T, T_obj, joints = T_place, T_obj1, closed_joints
-        elif name == "release":
-            T_obj = T_obj1
-            T = interp_pose(T_place, T_release, float(min_jerk((s - LIFT_START) / (1 - LIFT_START))))
-            joints = _blend(closed_joints, open_joints, float(min_jerk(s / OPEN_END)))
-        elif name == "withdraw":
-            T_obj = T_obj1
-            T = interp_pose(T_release, T_after, min_jerk(min(1.0, 2 * s))) if s < 0.5 else \
-                interp_pose(T_after, T_end, min_jerk(2 * s - 1))
         else:
-            T, T_obj = T_end, T_obj1
+            T, joints = _skill_pose(name, s, poses, open_joints, closed_joints)
         mocap = {carrier: T, hold_body: T_obj}
         st_joints = dict(joints)
         if tool_body is not None:
@@ -333,35 +356,16 @@ def script_box_open(sc: SceneSpec, model, data, n_frames: int, fps: float) -> li
     # Withdraw over the top of the opened lid, turning the palm back down on the way up.
     L, H = sc.info["object"]["size"][0], sc.info["object"]["size"][2]
     T_away = make_T(start[:3, :3], [T_release[0, 3] - 0.04, T_release[1, 3], h + H + L + 0.16])
+    poses = _SkillPoses(start, T_pre, T_grasp, T_open, T_release, T_away, start)
     states = []
     for k in range(n_frames):
         name, s = tl.at(k)
-        m = float(min_jerk(s))
-        a, joints = 0.0, opened
-        if name == "rest":
-            T = start
-        elif name == "reach":
-            T = interp_pose(start, T_pre, m)
-        elif name == "descend":
-            T = interp_pose(T_pre, T_grasp, m)
-            joints = _blend(opened, closed, float(min_jerk((s - CLOSE_START) / (1 - CLOSE_START))))
-        elif name == "settle":
-            T, joints = T_grasp, closed
-        elif name == "open_lid":
-            a = m * angle_max
+        if name == "open_lid":
+            a = float(min_jerk(s)) * angle_max
             T, joints = T_world_lid(a) @ T_lid_hand, closed
-        elif name == "settle2":
-            a, T, joints = angle_max, T_open, closed
-        elif name == "release":
-            a = angle_max
-            T = interp_pose(T_open, T_release, float(min_jerk((s - LIFT_START) / (1 - LIFT_START))))
-            joints = _blend(closed, opened, float(min_jerk(s / OPEN_END)))
-        elif name == "withdraw":
-            a = angle_max
-            T = interp_pose(T_release, T_away, min_jerk(min(1.0, 2 * s))) if s < 0.5 else \
-                interp_pose(T_away, start, min_jerk(2 * s - 1))
         else:
-            a, T = angle_max, start
+            a = 0.0 if name in _BEFORE else angle_max
+            T, joints = _skill_pose(name, s, poses, opened, closed)
         states.append(FrameState({hand.body: T, "object": T_box}, {**joints, "lid_hinge": a}, name))
     sc.info["timeline"] = {p.name: [round(float(a0), 4), round(float(a0 + p.duration), 4)]
                            for p, a0 in zip(tl.phases, tl.starts)}
