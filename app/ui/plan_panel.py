@@ -1,13 +1,24 @@
 """Planning and simulation in the studio: two controller stages and the "Plan" panel.
 
-* :class:`PlanStages` gives the controller two stages, ``plan`` (:func:`studio.plan.plan_extraction` with the
-  session's robot, ``annotations["robot"]``) and ``simulate`` (:func:`studio.simulate.demo_object` +
-  :func:`studio.simulate.simulate_plan` on the estimated object, never the ground truth). Both cache their
-  last output by a hash of their inputs, so an edit that does not change the extraction costs nothing.
-* :class:`PlanPanel` shows the robot dropdown (an annotation edit), the validity report and the simulation
-  verdict as markdown, and in 3D (under ``/s/plan``) the planned end-effector path (green), the waypoints
-  with problems (red, labelled with the cause) and the robot (``/s/robot``, :class:`viser.extras.ViserUrdf`)
-  posed at the "Robot time" slider's time; "Play plan" animates it in real time.
+* :class:`PlanStages` gives the controller two stages, ``plan`` (:func:`studio.plan.plan_extraction`) and
+  ``simulate`` (:func:`studio.simulate.demo_object` + :func:`studio.simulate.simulate_plan` on the estimated
+  object, never the ground truth). The plan's settings come from the annotations (:func:`plan_inputs`):
+  the robot (``annotations["robot"]``), the user's grasp per contact window, the robot base pose and the
+  speed scaling (see :mod:`app.ui.grasp_panel` for where those live). Both stages cache their outputs by a
+  hash of their inputs, so an edit that does not change them costs nothing.
+  Planning, and then simulating, run on two threads of their own (newest request only): a plan is drawn as
+  soon as it is ready, without waiting for its simulation, and a slow simulation never holds up the next
+  plan. The grasp candidates of each contact window (for the grasp panel) are computed once per
+  extraction on the simulation thread.
+* :class:`PlanPanel` shows the robot dropdown, the robot base (x, y in m, yaw in deg) and speed scaling (all
+  annotation edits), the validity report and the simulation verdict as markdown, and in 3D (under
+  ``/s/plan``) the planned end-effector path (green), the waypoints with problems (red, labelled with the
+  cause) and the robot (``/s/robot``, :class:`viser.extras.ViserUrdf`) at the "Robot time" slider's time.
+  With "Show" = simulation the robot and the object (``/s/simobj``: the box, with its lid for
+  ``box_open``) are posed from the MuJoCo record (:func:`playback_record`); with "plan", the robot from
+  the plan. "Play" animates it in real time.
+
+Frames: world z up, metres; yaw in degrees about world z; times in seconds from the plan's start.
 """
 
 from __future__ import annotations
@@ -27,7 +38,10 @@ from studio.errors import StudioError
 ROBOT_CHOICES = ("panda", "ur5")
 PATH_COLOR = (40, 180, 60)
 PROBLEM_COLOR = (220, 40, 40)
+OBJECT_SIM_COLOR = (60, 115, 205)
 PLAN_TIMEOUT_S = 0.3  # per free-space search: keeps a re-plan after an edit well under a second
+PLAYBACK_HZ = 30.0    # the MuJoCo record is kept at this rate for the robot-time slider
+N_CANDIDATES = 8      # grasp candidates per contact window shown in the grasp panel
 
 
 def _extraction_key(extraction, bundle, robot: str) -> str:
@@ -43,14 +57,77 @@ def _extraction_key(extraction, bundle, robot: str) -> str:
     return h.hexdigest()
 
 
+def _check_pose(T, where: str) -> np.ndarray:
+    """``T`` as a 4x4 rigid transform, else a :class:`StudioError` naming ``where`` and the fix."""
+    try:
+        M = np.asarray(T, float)
+    except (TypeError, ValueError):
+        M = None
+    if M is None or M.shape != (4, 4) or not np.all(np.isfinite(M)):
+        raise StudioError(f"{where} must be a 4x4 pose (world, m); press 'Use proposals (reset)' in the Grasp panel")
+    R = M[:3, :3]
+    if not np.allclose(R.T @ R, np.eye(3), atol=1e-3) or np.linalg.det(R) < 0:
+        raise StudioError(f"{where} has a rotation that is not orthonormal; press 'Use proposals (reset)' in the "
+                          "Grasp panel")
+    return M
+
+
+def plan_inputs(annotations: dict | None) -> dict:
+    """What the plan depends on in the annotations: ``robot``, ``base_xy_yaw`` ([x, y] m + yaw deg, or None
+    = the default at the table's edge), ``speed`` (0..1, or None = the default), ``user_grasps``
+    (``{str(window index): 4x4 T_world_grasp}``). Bad values raise :class:`StudioError` saying how to fix."""
+    from app.ui.grasp_panel import placement, user_grasps
+
+    ann = annotations or {}
+    robot = ann.get("robot") or "panda"
+    base, speed = placement(ann)
+    if base is not None:
+        try:
+            base = [float(v) for v in base]
+        except (TypeError, ValueError):
+            base = None
+        if base is None or len(base) != 3 or not np.all(np.isfinite(base)):
+            raise StudioError("the robot base must be x, y (m) and yaw (deg); press 'Default base' in the Plan panel")
+    if speed is not None:
+        try:
+            speed = float(speed)
+        except (TypeError, ValueError):
+            speed = -1.0
+        if not 0.0 < speed <= 1.0:
+            raise StudioError(f"the speed scaling must be in (0, 1], got {speed}; set it in the Plan panel")
+    grasps = {str(k): _check_pose(T, f"the grasp of contact window {int(k) + 1}").tolist()
+              for k, T in user_grasps(ann).items() if str(k).isdigit()}
+    return {"robot": robot, "base_xy_yaw": base, "speed": speed, "user_grasps": grasps}
+
+
+def playback_record(run, hz: float = PLAYBACK_HZ) -> dict:
+    """The MuJoCo record of a :class:`studio.sim.execute.SimRun` at ``hz`` for the robot-time slider:
+    ``t`` (s, 0 = plan start), ``q_arm`` (rad, the robot's arm joints), ``gripper_q`` (per gripper joint),
+    ``object_pos`` (world m) and ``object_quat`` (w, x, y, z) of the object (the box base for box_open),
+    ``lid_angle`` (rad, box_open only), ``object_size`` (m)."""
+    t = np.asarray(run.t, float)
+    if len(t) == 0:
+        return {}
+    grid = np.arange(t[0], t[-1] + 1e-9, 1.0 / hz)
+    k = np.clip(np.searchsorted(t, grid), 0, len(t) - 1)
+    out = {"t": grid.round(4).tolist(), "q_arm": np.asarray(run.q_arm, float)[k].round(5).tolist(),
+           "gripper_q": np.asarray(run.gripper_q, float)[k].round(5).tolist(),
+           "object_pos": np.asarray(run.object_pos, float)[k].round(5).tolist(),
+           "object_quat": np.asarray(run.object_quat, float)[k].round(5).tolist(),
+           "object_size": [float(v) for v in run.object_size], "task": run.task, "plan_end": float(run.plan_end)}
+    if run.lid_angle is not None:
+        out["lid_angle"] = np.asarray(run.lid_angle, float)[k].round(5).tolist()
+    return out
+
+
 class PlanStages:
     """The ``plan`` and ``simulate`` stages of one controller (the bundle is the controller's shown session).
 
-    Planning can take seconds on an unusual contact window, so a new plan is computed on its own thread (newest
-    request only) and never holds up the extraction: the stages return at once, ``{"pending": True}`` while
-    it runs, the finished outputs when their inputs did not change. When a computation finishes, its outputs
-    are written into the controller's current result (when that result asked for them) and ``on_done(key,
-    plan, verdict)`` is called (the panel draws them)."""
+    The stages return at once: ``{"pending": True}`` while a plan (or its simulation) runs, the finished
+    outputs when their inputs did not change. When a plan finishes it is written into the controller's
+    current result (when that result asked for it) and ``on_done(key, plan, sim)`` is called (``sim``
+    pending); when its simulation finishes, again with the verdict (``sim["_playback"]``: the record for
+    the robot-time slider). :meth:`candidates` gives the grasp candidates of an extraction."""
 
     def __init__(self, controller, on_done=None):
         from app.ui.worker import LatestWorker
@@ -58,8 +135,10 @@ class PlanStages:
         self.controller = controller
         self.on_done = on_done
         self._cache: dict[str, tuple[dict, dict]] = {}  # key -> (plan output, simulate output); newest few
+        self._cands: dict[str, list] = {}                # candidates key -> per window list of GraspCandidate
         self._lock = threading.Lock()
         self._worker = LatestWorker(name="studio-plan")
+        self._sim_worker = LatestWorker(name="studio-simulate")
 
     def _bundle(self):
         s = self.controller.session
@@ -67,32 +146,7 @@ class PlanStages:
             raise StudioError("no session is shown")
         return s, s.view_bundle
 
-    def _compute(self, key: str, bundle, extraction, robot: str) -> tuple[dict, dict]:
-        from studio.plan import PlanSettings, plan_extraction
-        from studio.simulate import demo_object, simulate_plan
-
-        t0 = time.perf_counter()
-        try:
-            plan = plan_extraction(bundle, extraction, PlanSettings(robot=robot, timeout_s=PLAN_TIMEOUT_S))
-        except StudioError as e:
-            return {"error": str(e), "_key": key}, {"error": f"no plan: {e}", "_key": key}
-        out = plan.to_json()
-        out.update({"_plan": plan, "_key": key, "_seconds": round(time.perf_counter() - t0, 3)})
-        t1 = time.perf_counter()
-        try:
-            T0, size, place, extra = demo_object(bundle, extraction, use_truth=False)
-            sim = simulate_plan(plan, bundle.meta.task or "pick_place", extraction.table_height, T0, size, place, extra)
-        except StudioError as e:
-            sim = {"error": str(e)}
-        sim.update({"_key": key, "_seconds": round(time.perf_counter() - t1, 3)})
-        return out, sim
-
-    def _job(self, key: str, bundle, extraction, robot: str) -> None:
-        try:
-            out, sim = self._compute(key, bundle, extraction, robot)
-        except Exception as e:
-            print(f"studio: planning failed:\n{traceback.format_exc()}")
-            out, sim = {"error": f"internal error in planning: {e!r}", "_key": key}, {"error": "no plan", "_key": key}
+    def _store(self, key: str, out: dict, sim: dict) -> None:
         with self._lock:
             self._cache[key] = (out, sim)
             while len(self._cache) > 8:
@@ -103,16 +157,102 @@ class PlanStages:
         if self.on_done is not None:
             self.on_done(key, out, sim)
 
+    def _plan_job(self, key: str, ckey: str, bundle, extraction, inputs: dict) -> None:
+        from pydantic import ValidationError
+
+        from studio.plan import PlanSettings, plan_extraction
+
+        t0 = time.perf_counter()
+        try:
+            kw = {"robot": inputs["robot"], "timeout_s": PLAN_TIMEOUT_S, "base_xy_yaw": inputs["base_xy_yaw"]}
+            if inputs["speed"] is not None:
+                kw["speed"] = inputs["speed"]
+            settings = PlanSettings(**kw)
+            plan = plan_extraction(bundle, extraction, settings, user_grasps=inputs["user_grasps"] or None)
+        except ValidationError as e:
+            out = {"error": "invalid plan settings: " + "; ".join(x["msg"] for x in e.errors()), "_key": key}
+            self._store(key, out, {"error": f"no plan: {out['error']}", "_key": key})
+            return
+        except StudioError as e:
+            self._store(key, {"error": str(e), "_key": key}, {"error": f"no plan: {e}", "_key": key})
+            return
+        except Exception as e:
+            print(f"studio: planning failed:\n{traceback.format_exc()}")
+            self._store(key, {"error": f"internal error in planning: {e!r}", "_key": key},
+                        {"error": "no plan", "_key": key})
+            return
+        out = plan.to_json()
+        out.update({"_plan": plan, "_key": key, "_candidates_key": ckey, "_inputs": inputs,
+                    "_seconds": round(time.perf_counter() - t0, 3)})
+        self._store(key, out, {"pending": True, "_key": key})
+        self._sim_worker.submit("candidates", lambda: self._candidates_job(ckey, bundle, extraction, inputs["robot"]))
+        self._sim_worker.submit("simulate", lambda: self._sim_job(key, out, bundle, extraction))
+
+    def _sim_job(self, key: str, out: dict, bundle, extraction) -> None:
+        from studio.simulate import demo_object, simulate_plan
+
+        with self._lock:
+            done = self._cache.get(key)
+        if done is None or not done[1].get("pending"):
+            return  # dropped from the cache meanwhile, or simulated already
+        t1 = time.perf_counter()
+        try:
+            T0, size, place, extra = demo_object(bundle, extraction, use_truth=False)
+            sim = simulate_plan(out["_plan"], bundle.meta.task or "pick_place", extraction.table_height, T0, size,
+                                place, extra, keep_run=True)
+            sim["_playback"] = playback_record(sim.pop("_run"))
+        except StudioError as e:
+            sim = {"error": str(e)}
+        except Exception as e:
+            print(f"studio: simulation failed:\n{traceback.format_exc()}")
+            sim = {"error": f"internal error in the simulation: {e!r}"}
+        sim.update({"_key": key, "_seconds": round(time.perf_counter() - t1, 3)})
+        self._store(key, out, sim)
+
+    def _candidates_job(self, ckey: str, bundle, extraction, robot: str) -> None:
+        from studio.grasps import GripperGeometry, propose_grasps
+
+        with self._lock:
+            if ckey in self._cands:
+                return
+        gripper = GripperGeometry.ur() if robot.startswith("ur") else GripperGeometry.panda()
+        per_window = []
+        for s, e in extraction.contact_windows:
+            seg = np.asarray(extraction.trajectory_world[s:e + 1], float)
+            ok = np.all(np.isfinite(seg), axis=1)
+            contact = seg[int(np.argmax(ok))] if ok.any() else None
+            try:
+                res = propose_grasps(bundle, extraction.object_boxes, extraction.hand_boxes, s, contact, gripper,
+                                     top=N_CANDIDATES)
+                per_window.append({"candidates": list(res.candidates), "warnings": list(res.warnings)})
+            except Exception as exc:
+                per_window.append({"candidates": [], "warnings": [f"grasp proposals failed: {exc}"]})
+        with self._lock:
+            self._cands[ckey] = per_window
+            while len(self._cands) > 4:
+                self._cands.pop(next(iter(self._cands)))
+        r = self.controller.result
+        p = (r.stages.get("plan") or {}) if r is not None else {}
+        if self.on_done is not None and p.get("_candidates_key") == ckey:
+            self.on_done(p.get("_key"), p, r.stages.get("simulate") or {})
+
+    def candidates(self, ckey: str | None) -> list[dict] | None:
+        """Per contact window ``{"candidates": [GraspCandidate, ...], "warnings": [...]}`` of the extraction
+        with key ``ckey`` (a plan output's ``_candidates_key``), or None while they are computed."""
+        with self._lock:
+            return self._cands.get(ckey) if ckey else None
+
     def plan(self, extraction, annotations, settings, previous=None) -> dict:
         s, bundle = self._bundle()
-        robot = (annotations or {}).get("robot") or "panda"
-        key = s.id + _extraction_key(extraction, bundle, robot) + repr((annotations or {}).get("grasp"))
+        inputs = plan_inputs(annotations)
+        ckey = s.id + _extraction_key(extraction, bundle, inputs["robot"])
+        key = ckey + repr(sorted(inputs.items()))
         with self._lock:
             done = self._cache.get(key)
         if done is not None:
             return done[0]
-        self._worker.submit("plan", lambda: self._job(key, bundle, extraction, robot))
-        return {"pending": True, "robot": robot, "_key": key}
+        self._worker.submit("plan", lambda: self._plan_job(key, ckey, bundle, extraction, inputs))
+        return {"pending": True, "robot": inputs["robot"], "_key": key}
 
     def simulate(self, extraction, annotations, settings, previous=None) -> dict:
         p = (previous or {}).get("plan") or {}
@@ -121,17 +261,18 @@ class PlanStages:
         return done[1] if done is not None else {"pending": True, "_key": p.get("_key")}
 
     def wait_idle(self, timeout: float = 30.0) -> bool:
-        return self._worker.wait_idle(timeout)
+        end = time.monotonic() + timeout
+        return self._worker.wait_idle(timeout) and self._sim_worker.wait_idle(max(0.01, end - time.monotonic())) \
+            and self._worker.wait_idle(max(0.01, end - time.monotonic()))
 
     def close(self, timeout: float = 60.0) -> None:
-        """Drop queued plans and wait for the running one (MuJoCo and OMPL must not run at interpreter exit)."""
+        """Drop queued plans and wait for the running ones (MuJoCo and OMPL must not run at interpreter exit)."""
         self._worker.stop(timeout)
+        self._sim_worker.stop(timeout)
 
     def install(self) -> None:
         self.controller.stages.append(self.plan)
         self.controller.stages.append(self.simulate)
-
-
 def _fmt(v, unit: str = "", scale: float = 1.0, digits: int = 1) -> str:
     if v is None:
         return "–"
@@ -190,20 +331,41 @@ class PlanPanel(Panel):
         with self.folder:
             self.robot = gui.add_dropdown("Robot", ROBOT_CHOICES, initial_value="panda",
                                           hint="the robot the demonstration is planned for (re-plans)")
+            self.base = gui.add_vector3("Base x y yaw", (0.0, 0.0, 0.0), step=0.01,
+                                        hint="robot base on the table top: x, y (m, world) and yaw (deg about z); "
+                                             "re-plans")
+            self.default_base = gui.add_button("Default base", icon=viser.Icon.HOME,
+                                               hint="the robot base back at its default place at the table's edge")
+            self.speed = gui.add_slider("Speed scaling", min=0.1, max=1.0, step=0.05, initial_value=0.6,
+                                        hint="fraction of the robot's velocity and acceleration limits (re-plans)")
             self.time = gui.add_slider("Robot time", min=0.0, max=1.0, step=0.02, initial_value=0.0,
-                                       hint="plan time (s) the robot in 3D is shown at")
-            self.play = gui.add_button("Play plan", icon=viser.Icon.PLAYER_PLAY)
+                                       hint="time (s) the robot (and the simulated object) in 3D is shown at")
+            self.source = gui.add_dropdown("Show", ("simulation", "plan"), initial_value="simulation",
+                                           hint="pose the robot and object from the MuJoCo run, or the robot from "
+                                                "the plan")
+            self.play = gui.add_button("Play", icon=viser.Icon.PLAYER_PLAY,
+                                       hint="play the robot (and the simulated object) in real time")
             self.show_robot = gui.add_checkbox("Show robot", True)
             self.validity = gui.add_markdown("planning…")
             self.verdict = gui.add_markdown("simulating…")
         self.robot.on_update(self._on_robot)
+        self.base.on_update(self._on_base)
+        self.default_base.on_click(lambda _e: self._edit_placement(base=None, label="default robot base"))
+        self.speed.on_update(self._on_speed)
         self.time.on_update(lambda _e: self.page.worker.submit("robot-pose", self._pose))
-        self.play.on_click(lambda _e: self._toggle_play())
+        self.source.on_update(lambda _e: self.page.worker.submit("robot-pose", self._pose))
+        self.play.on_click(lambda _e: self.toggle_play())
         self.show_robot.on_update(lambda _e: self._robot_visible())
         self.plan: dict | None = None
+        self.playback: dict | None = None
+        self.pose_source: str | None = None  # what the robot in 3D was last posed from: 'simulation' / 'plan'
+        self.played_at: float | None = None  # monotonic time of the last pose drawn while playing
+        self.play_started_at: float | None = None
         self._urdf = None
         self._urdf_name: str | None = None
         self._robot_model = None
+        self._simobj: dict[str, object] = {}
+        self._simobj_key = None
         self._playing = False
         self._stopped = page._stopped
         self._player = threading.Thread(target=self._play_loop, name="studio-plan-player", daemon=True)
@@ -216,9 +378,36 @@ class PlanPanel(Panel):
         if self.robot.value != (self.session.ann.get("robot") or "panda"):
             self.controller.edit({"robot": self.robot.value}, label=f"robot {self.robot.value}")
 
-    def _toggle_play(self) -> None:
+    def _edit_placement(self, label: str, shown: bool = False, **kw) -> None:
+        from app.ui.grasp_panel import placement_edit
+
+        s = self.session
+        if s is None:
+            return
+        self.controller.edit(placement_edit(s.ann, **kw), label=label, shown=shown,
+                             coalesce=label if shown else None)
+
+    def _on_base(self, event) -> None:
+        if not user_event(event):
+            return
+        x, y, yaw = (float(v) for v in self.base.value)
+        self._edit_placement(base=[round(x, 4), round(y, 4), round(yaw, 2)], label="move robot base", shown=True)
+
+    def _on_speed(self, event) -> None:
+        if not user_event(event):
+            return
+        self._edit_placement(speed=round(float(self.speed.value), 3), label="robot speed", shown=True)
+
+    def toggle_play(self) -> None:
+        """Start / pause the robot (and simulated object) playback on the robot-time slider."""
         self._playing = not self._playing
-        self.play.label = "Pause plan" if self._playing else "Play plan"
+        self.play_started_at = time.monotonic() if self._playing else None
+        self.played_at = None
+        self.play.label = "Pause" if self._playing else "Play"
+
+    @property
+    def playing(self) -> bool:
+        return self._playing
 
     def _play_loop(self) -> None:
         period = 0.05
@@ -237,16 +426,39 @@ class PlanPanel(Panel):
     # -- page hooks (UI worker) --------------------------------------------------------------
     def on_session(self, session) -> None:
         self.plan = None
+        self.playback = None
         self._playing = False
+        self.play.label = "Play"
+        for h in self._simobj.values():
+            h.remove()
+        self._simobj, self._simobj_key = {}, None
         self.validity.content = "planning…" if session is not None else ""
         self.verdict.content = "simulating…" if session is not None else ""
         if session is not None:
             self.robot.value = session.ann.get("robot") if session.ann.get("robot") in ROBOT_CHOICES else "panda"
+            self._show_placement(session.ann)
+
+    def _show_placement(self, ann: dict) -> None:
+        from app.ui.grasp_panel import placement
+
+        base, speed = placement(ann)
+        if base is not None and len(base) == 3:
+            self.base.value = tuple(float(v) for v in base)
+        elif self.plan is not None and self.plan.get("T_world_robot") is not None:
+            T = np.asarray(self.plan["T_world_robot"], float)
+            self.base.value = (round(float(T[0, 3]), 4), round(float(T[1, 3]), 4),
+                               round(float(np.degrees(np.arctan2(T[1, 0], T[0, 0]))), 2))
+        try:
+            self.speed.value = float(speed) if speed is not None else 0.6
+        except (TypeError, ValueError):
+            pass
 
     def on_annotations(self, ann, shown) -> None:
         r = ann.get("robot") or "panda"
         if r in ROBOT_CHOICES and self.robot.value != r:
             self.robot.value = r
+        if not shown:
+            self._show_placement(ann)
         if self.plan is not None and self.plan.get("robot") != r:
             self.validity.content = f"re-planning for {r}…"
             self.verdict.content = "simulating…"
@@ -257,14 +469,6 @@ class PlanPanel(Panel):
         except Exception:
             print(f"studio ui: plan view failed:\n{traceback.format_exc()}")
 
-    def on_plan_done(self, key: str, plan: dict, sim: dict) -> None:
-        """From the planning thread: draw ``plan`` if the shown result asked for it (on the UI worker)."""
-        def draw():
-            r = self.result
-            if r is not None and (r.stages.get("plan") or {}).get("_key") == key:
-                self.on_result(r)
-        self.page.worker.submit("plan-done", draw)
-
     def _draw_result(self, result) -> None:
         plan = result.stages.get("plan")
         sim = result.stages.get("simulate")
@@ -272,20 +476,28 @@ class PlanPanel(Panel):
         self.verdict.content = verdict_markdown(sim, result.errors.get("simulate"))
         if plan is None or plan.get("pending") or plan.get("error") or "times" not in plan:
             return
-        if self.plan is not None and self.plan.get("_key") == plan.get("_key"):
-            return  # same plan: the 3D is up to date
-        self.plan = plan
+        pb = (sim or {}).get("_playback") if (sim or {}).get("_key") == plan.get("_key") else None
+        new_plan = self.plan is None or self.plan.get("_key") != plan.get("_key")
+        if not new_plan and pb is self.playback:
+            return  # same plan and record: the 3D is up to date
+        self.plan, self.playback = plan, pb
         times = np.asarray(plan["times"], float)
-        self.time.max = float(max(times[-1], 0.02)) if len(times) else 1.0
+        t_end = float(times[-1]) if len(times) else 1.0
+        if pb and pb.get("t"):
+            t_end = max(t_end, float(pb["t"][-1]))
+        self.time.max = float(max(t_end, 0.02))
         if self.time.value > self.time.max:
             self.time.value = 0.0
-        ee = np.asarray(plan["ee_poses"], float)
-        if len(ee) >= 2:
-            pts = ee[:, :3, 3]
-            seg = np.stack([pts[:-1], pts[1:]], 1)
-            self.scene.add_line_segments("/s/plan/path", seg, colors=PATH_COLOR, line_width=3.0)
-        self._draw_problems(plan, result)
-        self._load_robot(plan)
+        if new_plan:
+            ee = np.asarray(plan["ee_poses"], float)
+            if len(ee) >= 2:
+                pts = ee[:, :3, 3]
+                seg = np.stack([pts[:-1], pts[1:]], 1)
+                self.scene.add_line_segments("/s/plan/path", seg, colors=PATH_COLOR, line_width=3.0)
+            self._draw_problems(plan, result)
+            self._load_robot(plan)
+            if self.session is not None:
+                self._show_placement(self.session.ann)
         self._pose()
 
     def _draw_problems(self, plan, result) -> None:
@@ -322,7 +534,7 @@ class PlanPanel(Panel):
             self._urdf = None  # re-adding the /s/robot frame below removes the old robot's nodes
             self._robot_model = load_robot(name, T_world_robot=T)
             self._base = self.scene.add_frame("/s/robot", show_axes=False, wxyz=vtf.SO3.from_matrix(T[:3, :3]).wxyz,
-                                 position=T[:3, 3])
+                                              position=T[:3, 3])
             self._urdf = ViserUrdf(self.server, self._robot_model.urdf_path, root_node_name="/s/robot")
             self._urdf_name = name
             self._robot_visible()
@@ -334,17 +546,64 @@ class PlanPanel(Panel):
         plan, urdf, model = self.plan, self._urdf, self._robot_model
         if plan is None or urdf is None or model is None or not plan.get("times"):
             return
-        times = np.asarray(plan["times"], float)
-        q = np.asarray(plan["positions"], float)
-        g = np.asarray(plan["gripper"], float)
         t = float(self.time.value)
-        k = int(np.clip(np.searchsorted(times, t), 0, len(times) - 1))
-        values = dict(zip(plan["joint_names"], q[k]))
-        gs = model.gripper
-        gk = float(g[k]) if len(g) else 0.0
-        for j, o, c in zip(gs.joints, gs.open, gs.closed):
-            values[j] = o + (c - o) * gk
+        values: dict[str, float] = {}
+        pb = self.playback
+        if self.source.value == "simulation" and pb and pb.get("t"):
+            k = int(np.clip(np.searchsorted(np.asarray(pb["t"]), t), 0, len(pb["t"]) - 1))
+            values.update(zip(plan["joint_names"], pb["q_arm"][k]))
+            values.update(zip(model.gripper.joints, pb["gripper_q"][k]))
+            source = "simulation"
+        else:
+            times = np.asarray(plan["times"], float)
+            k = int(np.clip(np.searchsorted(times, t), 0, len(times) - 1))
+            values.update(zip(plan["joint_names"], np.asarray(plan["positions"], float)[k]))
+            g = np.asarray(plan["gripper"], float)
+            gk = float(g[k]) if len(g) else 0.0
+            for j, o, c in zip(model.gripper.joints, model.gripper.open, model.gripper.closed):
+                values[j] = o + (c - o) * gk
+            source = "plan"
+            k = None
         names = urdf.get_actuated_joint_names()
         cfg = np.array([values.get(n, 0.0) for n in names], float)
         with self.server.atomic():
             urdf.update_cfg(cfg)
+            self._pose_object(k if source == "simulation" else None)
+        self.pose_source = source
+        if self._playing:
+            self.played_at = time.monotonic()
+
+    def _pose_object(self, k: int | None) -> None:
+        """The simulated object at record step ``k`` (hidden without a record or when showing the plan)."""
+        pb = self.playback
+        if k is None or not pb or not pb.get("object_pos"):
+            for h in self._simobj.values():
+                h.visible = False
+            return
+        L, W, H = (float(v) for v in pb["object_size"])
+        key = (L, W, H, pb.get("task"))
+        if key != self._simobj_key:
+            for h in self._simobj.values():
+                h.remove()
+            self._simobj = {"frame": self.scene.add_frame("/s/simobj", show_axes=False)}
+            box_open = pb.get("task") == "box_open" and pb.get("lid_angle") is not None
+            if box_open:  # an open box (the walls) and the lid hinged at its -x top edge
+                self._simobj["base"] = self.scene.add_box("/s/simobj/base", color=OBJECT_SIM_COLOR,
+                                                          dimensions=(L, W, H * 0.9), position=(0.0, 0.0, H * 0.45),
+                                                          opacity=0.85)
+                self._simobj["hinge"] = self.scene.add_frame("/s/simobj/hinge", show_axes=False,
+                                                             position=(-L / 2, 0.0, H))
+                self._simobj["lid"] = self.scene.add_box("/s/simobj/hinge/lid", color=(205, 80, 60),
+                                                         dimensions=(L + 0.008, W + 0.008, 0.01),
+                                                         position=(L / 2, 0.0, 0.005))
+            else:
+                self._simobj["base"] = self.scene.add_box("/s/simobj/base", color=OBJECT_SIM_COLOR,
+                                                          dimensions=(L, W, H), position=(0.0, 0.0, H / 2))
+            self._simobj_key = key
+        f = self._simobj["frame"]
+        f.visible = True
+        f.position = tuple(float(v) for v in pb["object_pos"][k])
+        f.wxyz = tuple(float(v) for v in pb["object_quat"][k])
+        if "hinge" in self._simobj:
+            a = float(pb["lid_angle"][k])
+            self._simobj["hinge"].wxyz = tuple(vtf.SO3.from_y_radians(-a).wxyz)  # about -y: opens upward

@@ -8,8 +8,10 @@ the newest runs), so they return at once and dragging a slider never queues up s
 Panels (each its own module): video (:mod:`~app.ui.video_panel`), timeline plots
 (:mod:`~app.ui.timeline_panel`), contact windows (:mod:`~app.ui.windows_panel`), detection settings
 (:mod:`~app.ui.settings_panel`), box fixes (:mod:`~app.ui.boxes_panel`), camera calibration
-(:mod:`~app.ui.camera_panel`) and the 3D scene (:mod:`~app.ui.scene_panel`). Later stages (plan, simulate)
-plug in through ``page.controller.stages`` and ``page.controller.views`` (see :mod:`app.ui.controller`).
+(:mod:`~app.ui.camera_panel`), the 3D scene (:mod:`~app.ui.scene_panel`), the plan with its simulation
+(:mod:`~app.ui.plan_panel`) and the grasp editor (:mod:`~app.ui.grasp_panel`). The plan and simulate stages
+plug in through ``page.controller.stages`` (see :mod:`app.ui.controller`); they finish on their own threads
+and redraw the plan and grasp panels through :meth:`StudioPage._on_plan_done`.
 """
 
 from __future__ import annotations
@@ -24,6 +26,7 @@ import viser
 from app.ui.boxes_panel import BoxesPanel
 from app.ui.camera_panel import CameraPanel
 from app.ui.controller import Controller, Result, Session
+from app.ui.grasp_panel import GraspPanel
 from app.ui.plan_panel import PlanPanel, PlanStages
 from app.ui.scene_panel import ScenePanel
 from app.ui.settings_panel import SettingsPanel
@@ -67,12 +70,13 @@ class StudioPage:
         self.camera = CameraPanel(self)
         self.scene3d = ScenePanel(self)
         self.plan_panel = PlanPanel(self)
-        self.plan_stages = PlanStages(self.controller, on_done=self.plan_panel.on_plan_done)
+        self.grasp = GraspPanel(self)
+        self.plan_stages = PlanStages(self.controller, on_done=self._on_plan_done)
         self.plan_stages.install()
         with self.server.gui.add_folder("Bundle", expand_by_default=False):
             self.facts = self.server.gui.add_markdown("")
         self.panels = [self.video, self.boxes, self.timeline, self.windows, self.settings, self.camera, self.scene3d,
-                       self.plan_panel]
+                       self.plan_panel, self.grasp]
 
         c = self.controller
         c.session_views.append(self._on_session)
@@ -203,6 +207,23 @@ class StudioPage:
             self._update_status()
         self._render()
         self.timings["result_views_ms"] = (time.perf_counter() - t0) * 1000
+
+    def _on_plan_done(self, key: str, plan: dict, sim: dict) -> None:
+        """From a planning thread: a plan, its simulation or its grasp candidates are ready; redraw the plan
+        and grasp panels (on the UI worker) if the shown result asked for that plan."""
+        def draw():
+            r = self.controller.result
+            if r is None or (r.stages.get("plan") or {}).get("_key") != key:
+                return
+            t0 = time.perf_counter()
+            with self.server.atomic():
+                self.plan_panel.on_result(r)
+                self.grasp.on_result(r)
+            self.timings["plan_views_ms"] = (time.perf_counter() - t0) * 1000
+            if r.edit_at is not None and not (r.stages.get("plan") or {}).get("pending"):
+                r.timings.setdefault("edit_to_plan", round((time.monotonic() - r.edit_at) * 1000, 1))
+
+        self.worker.submit(f"plan-done:{key[-16:]}", draw)
 
     def _update_status(self) -> None:
         s, r = self.controller.session, self.controller.result
