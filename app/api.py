@@ -19,6 +19,14 @@ Routes::
     GET    /api/sessions/{id}/extraction       the extraction of the current annotations (JSON; computed now
                                                unless the studio page or an earlier call left it in the cache;
                                                header X-Studio-Cached: 1 / 0)
+    POST   /api/sessions/{id}/plan             plan the current extraction and annotations (robot, grasps) ->
+                                               the plan JSON as 'studio plan --out' writes it (cached by its
+                                               inputs in <id>/cache/export/; X-Studio-Cached, X-Studio-Key)
+    POST   /api/sessions/{id}/simulate         simulate that plan in MuJoCo -> the verdict JSON (cached)
+    GET    /api/sessions/{id}/export/{format}  download: json | csv | ros | npz | mp4 | html (see
+                                               studio.export.FORMATS; file name <id>-plan.json, ...);
+                                               ros?gripper=1 adds the finger joints; 404 lists the formats,
+                                               409 when it does not apply (npz without tongs, empty plan)
 
 Safe by default: the server binds 127.0.0.1 (``app.serve``); ids are validated (no path escapes); uploads are
 limited in size (413), and zips in unpacked size and entry count; entries with ``..``, absolute paths or
@@ -43,6 +51,7 @@ from starlette.concurrency import run_in_threadpool
 
 import studio
 from studio.errors import BundleError, RecordingError, SettingsError, StudioError
+from studio.export import FORMATS, ExportNotAvailable, UnknownFormat
 from studio.session import (AnnotationError, InvalidSessionId, NothingToUndo, SessionExists, SessionNotFound,
                             SessionStore, UploadError, UploadLimits, UploadTooLarge, VersionConflict, validate_id)
 
@@ -62,8 +71,10 @@ class StudioView(Protocol):
 def _status(e: StudioError) -> int:
     if isinstance(e, InvalidSessionId):
         return 400
-    if isinstance(e, SessionNotFound):
+    if isinstance(e, (SessionNotFound, UnknownFormat)):
         return 404
+    if isinstance(e, ExportNotAvailable):
+        return 409
     if isinstance(e, (SessionExists, NothingToUndo)):
         return 409
     if isinstance(e, VersionConflict):  # only raised for a stale If-Match
@@ -156,7 +167,8 @@ def create_app(store: SessionStore, studio_view: StudioView | None = None, viser
         return {"version": studio.__version__, "viser_port": viser_port,
                 "current_session": studio_view.session_id if studio_view is not None else None,
                 "limits": {"max_upload_bytes": limits.max_upload_bytes,
-                           "max_unpacked_bytes": limits.max_unpacked_bytes, "max_entries": limits.max_entries}}
+                           "max_unpacked_bytes": limits.max_unpacked_bytes, "max_entries": limits.max_entries},
+                "export_formats": {f.name: f.description for f in FORMATS.values()}}
 
     @app.get("/api/sessions")
     def list_sessions() -> list[dict[str, Any]]:
@@ -245,5 +257,33 @@ def create_app(store: SessionStore, studio_view: StudioView | None = None, viser
         return JSONResponse(run.json, headers={"X-Studio-Cached": "1" if run.cached else "0",
                                                "X-Studio-Version": str(run.version),
                                                "X-Studio-Seconds": f"{run.seconds:.3f}"})
+
+    def _headers(r) -> dict[str, str]:
+        return {"X-Studio-Cached": "1" if r.cached else "0", "X-Studio-Key": r.key,
+                "X-Studio-Seconds": f"{r.seconds:.3f}"}
+
+    @app.post("/api/sessions/{session_id}/plan")
+    def plan(session_id: str) -> Response:
+        from studio.export import plan_json_text, session_plan
+
+        r = session_plan(store, validate_id(session_id))
+        return Response(plan_json_text(r.json), media_type="application/json", headers=_headers(r))
+
+    @app.post("/api/sessions/{session_id}/simulate")
+    def simulate(session_id: str) -> JSONResponse:
+        from studio.export import session_simulation
+
+        r = session_simulation(store, validate_id(session_id))
+        return JSONResponse(r.json, headers=_headers(r))
+
+    @app.get("/api/sessions/{session_id}/export/{fmt}")
+    def export(session_id: str, fmt: str, gripper: bool = False) -> FileResponse:
+        from studio.export import check_format, session_export
+
+        f = check_format(fmt)
+        store.info(validate_id(session_id))  # 404 for an unknown session before any work
+        out = session_export(store, session_id, f.name, include_gripper=gripper)
+        return FileResponse(out.path, media_type=out.media_type, filename=out.filename,
+                            headers={"X-Studio-Cached": "1" if out.cached else "0", "Cache-Control": "no-cache"})
 
     return app

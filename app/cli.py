@@ -177,9 +177,10 @@ def _extract_and_plan(args):
 
 
 def cmd_plan(args) -> int:
+    from studio.export import plan_json
+
     bundle, ext, plan = _extract_and_plan(args)
-    out = plan.to_json()
-    out["warnings"] = ext.warnings + out["warnings"]
+    out = plan_json(plan, ext)
     if args.out:
         _write_json_atomic(Path(args.out), out)
         print(f"wrote {args.out}")
@@ -243,6 +244,49 @@ def cmd_grasps(args) -> int:
             print(f"  {i + 1}. at {np.round(p, 3).tolist()} m, width {c['width'] * 1000:.0f} mm, score {c['score']:.3f} ({parts})")
         for wn in w.get("warnings", []):
             print(f"  warning: {wn}")
+    return 0
+
+
+def cmd_export(args) -> int:
+    from app.progress import progress_bar
+    from studio.errors import StudioError
+    from studio.export import check_format, write_export
+    from studio.io import open_bundle
+    from studio.pipeline import extract
+    from studio.plan import plan_extraction
+
+    fmt = check_format(args.format)
+    bundle = open_bundle(args.bundle)
+    st = _perception_settings(args)
+    ext = None
+    if not (args.plan and fmt.name in ("json", "csv", "ros")):   # those need only the plan
+        with progress_bar("extracting", total=None) as advance:
+            ext = extract(bundle, st, on_progress=lambda stage, k: advance())
+    plan = None
+    if fmt.name != "npz":
+        if args.plan:
+            try:
+                plan = json.loads(Path(args.plan).read_text())
+            except (OSError, ValueError) as e:
+                raise StudioError(f"{args.plan}: cannot read the plan ({e}); write it with 'studio plan --out'") from None
+        else:
+            from studio.export import plan_json
+
+            with progress_bar("planning", total=None):
+                plan = plan_json(plan_extraction(bundle, ext, _plan_settings(args)), ext)
+    total = None
+    if fmt.name == "html" and plan is not None and plan.get("times"):
+        total = int(float(plan["times"][-1]) * 20.0) + 1
+    label = {"mp4": "simulating and recording", "html": "recording the 3D replay"}.get(fmt.name, f"writing {fmt.name}")
+    with progress_bar(label, total=total) as advance:
+        info = write_export(fmt.name, args.out, plan, bundle=bundle, extraction=ext, task=args.task,
+                            include_gripper=args.gripper, smoothing_window=st.tongs.smoothing_window,
+                            on_step=advance)
+    print(f"wrote {info['path']} ({info['bytes']} bytes, {fmt.description})")
+    if "verdict" in info:
+        v = info["verdict"]
+        print(f"simulation: {'success' if v.get('success') else 'failure'}"
+              + "".join(f"; {r}" for r in v.get("reasons", [])[:3]), file=sys.stderr)
     return 0
 
 
@@ -336,6 +380,25 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--tag-size", type=float, default=None)
     s.add_argument("--json", action="store_true", help="print JSON")
     s.set_defaults(func=cmd_grasps)
+
+    s = sub.add_parser("export", help="export the plan (JSON, CSV, ROS YAML), tongs arrays, video or 3D replay",
+                       description="Extract and plan the demonstration, then write one export: json (the plan as "
+                                   "'studio plan' writes it), csv (time, joint positions, gripper), ros "
+                                   "(trajectory_msgs/JointTrajectory YAML), npz (tongs state-action arrays), mp4 "
+                                   "(MuJoCo simulation) or html (standalone 3D replay, opens without a server).")
+    s.add_argument("bundle", help="bundle folder")
+    s.add_argument("--format", required=True, help="json, csv, ros, npz, mp4 or html")
+    s.add_argument("--out", required=True, help="file to write")
+    s.add_argument("--plan", default=None, help="use this plan JSON ('studio plan --out') instead of planning")
+    s.add_argument("--robot", default=None, help="panda (default), ur5 or a URDF path")
+    s.add_argument("--ee-frame", default=None, help="end-effector frame of a URDF robot")
+    s.add_argument("--speed", type=float, default=None, help="speed scaling in (0, 1]")
+    s.add_argument("--settings", default=None, help="perception settings JSON")
+    s.add_argument("--plan-settings", default=None, help="plan settings JSON (studio.plan.PlanSettings)")
+    s.add_argument("--tag-size", type=float, default=None)
+    s.add_argument("--task", default=None, help="mp4: pick_place, box_open or tongs (default: meta.json's task)")
+    s.add_argument("--gripper", action="store_true", help="ros: add the finger joints (m) to the trajectory")
+    s.set_defaults(func=cmd_export)
 
     s = sub.add_parser("serve", help="serve the studio in the browser",
                        description="Start the FastAPI app (landing page, /api) and the viser studio.")
