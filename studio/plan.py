@@ -181,6 +181,29 @@ def plan_extraction(bundle, extraction, settings: PlanSettings | None = None, us
     return plan
 
 
+HINGE_CANDIDATES = 10
+HANDLE_SCORE_RATIO = 0.75
+
+
+def hinge_window(path: np.ndarray, settings: RetargetSettings) -> bool:
+    """Whether a contact window's path (N, 3) world m turns about a hinge (see
+    :func:`studio.retarget.is_hinge_motion`); unknown points are skipped."""
+    from studio.retarget import fit_arc, is_hinge_motion
+
+    pts = path[np.all(np.isfinite(path), axis=1)]
+    if len(pts) < 5 or settings.articulated == "no":
+        return False
+    return is_hinge_motion(fit_arc(pts), pts, settings)
+
+
+def handle_candidate(candidates: list) -> int:
+    """Index of the grasp to turn a hinge with: the narrowest candidate (a handle bar, not the lid's
+    edge) among those scoring at least ``HANDLE_SCORE_RATIO`` of the best; ties go to the better score."""
+    best = max(float(c.score) for c in candidates)
+    ok = [k for k, c in enumerate(candidates) if float(c.score) >= HANDLE_SCORE_RATIO * best]
+    return min(ok, key=lambda k: (round(float(candidates[k].width), 3), -float(candidates[k].score)))
+
+
 def choose_grasps(bundle, extraction, settings: PlanSettings, user_grasps: dict | None = None
                   ) -> tuple[list[np.ndarray | None], list[dict], list[str]]:
     """Per contact window: the user's grasp (``user_grasps[str(window index)]`` = 4x4), else the best grasp
@@ -205,16 +228,21 @@ def choose_grasps(bundle, extraction, settings: PlanSettings, user_grasps: dict 
         seg = extraction.trajectory_world[s:e + 1]
         ok = np.all(np.isfinite(seg), axis=1)
         contact = seg[int(np.argmax(ok))] if ok.any() else None
+        hinge = hinge_window(seg, settings.retarget)
         try:
-            res = propose_grasps(bundle, extraction.object_boxes, extraction.hand_boxes, s, contact, gripper, top=5)
+            res = propose_grasps(bundle, extraction.object_boxes, extraction.hand_boxes, s, contact, gripper,
+                                 top=HINGE_CANDIDATES if hinge else 5)
         except Exception as exc:      # a failed proposal must not stop planning
             res = None
             warnings.append(f"window [{s}, {e}]: grasp proposals failed ({exc}); using the grasp offset")
         if res is not None and res.candidates:
-            best = res.candidates[0]
+            k = handle_candidate(res.candidates) if hinge else 0
+            best = res.candidates[k]
+            why = ("the narrowest well-ranked grasp (a handle) near the demonstrated contact of a hinge motion"
+                   if hinge else "best-ranked grasp on the object's points near the demonstrated contact")
             poses.append(np.asarray(best.T_world_grasp, float))
-            info.append({"window": [s, e], "source": "proposal", "why": "best-ranked grasp on the object's points "
-                         "near the demonstrated contact", **best.to_json(), "alternatives": len(res.candidates) - 1})
+            info.append({"window": [s, e], "source": "proposal", "why": why, **best.to_json(), "rank": k,
+                         "alternatives": len(res.candidates) - 1})
         else:
             poses.append(None)
             why = "; ".join(res.warnings) if res is not None and res.warnings else "no grasp found"

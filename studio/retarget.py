@@ -41,9 +41,19 @@ class RetargetSettings(BaseModel):
     articulated: Literal["auto", "yes", "no"] = Field("auto", description="treat contact paths as turning about "
                                                        "a hinge: 'auto' = when the path is an arc that a hinge explains")
     hinge_tilt: Literal["balanced", "none"] = Field("balanced", description="for a turn about a hinge, start tilted "
-                                                    "back by half the sweep (at most 60 deg) so the wrist turns from -half "
+                                                    "back by half the sweep (at most hinge_tilt_max_deg) so the wrist turns from -half "
                                                     "to +half instead of 0 to the whole sweep (a bar handle can be gripped "
                                                     "from any side)")
+    hinge_tilt_max_deg: float = Field(20.0, ge=0.0, le=90.0, description="largest balanced tilt (deg) at the grasp: "
+                                      "more brings the hand and the open fingers down onto a flat lid")
+    handle_pre_close: float = Field(0.45, ge=0.0, le=0.9, description="gripper command (0 open .. 1 closed) while "
+                                    "approaching a hinge's handle: a half-open gripper (4.4 cm for the Panda) keeps the "
+                                    "tilted fingers off the lid around a bar handle")
+    hinge_release_m: float = Field(0.06, ge=0.0, le=0.3, description="after letting go of a handle, move this far "
+                                   "along the lid's opening tangent (the falling lid rides on a finger, then slides off)")
+    hinge_backout_m: float = Field(0.05, ge=0.0, le=0.3, description="after the release move, back out of the handle "
+                                   "this far along the approach axis")
+    hinge_clear_m: float = Field(0.10, ge=0.0, le=0.5, description="then rise this far before going home")
     arc_min_deg: float = Field(30.0, ge=1.0, le=360.0, description="a contact path sweeping at least this angle on "
                                "a circle is treated as an articulated motion (lid, door)")
     arc_max_rms_m: float = Field(0.012, gt=0.0, le=0.2, description="largest RMS distance of the path from the fitted "
@@ -81,7 +91,8 @@ def fit_arc(points: np.ndarray) -> Arc | None:
     _, sv, vt = np.linalg.svd(pts - c0, full_matrices=False)
     if sv[1] < 1e-4:
         return None
-    e1, e2, normal = vt[0], vt[1], vt[2]
+    e1, e2 = vt[0], vt[1]
+    normal = np.cross(e1, e2)      # (e1, e2, normal) right-handed: angles in the plane turn about normal
     xy = np.stack([(pts - c0) @ e1, (pts - c0) @ e2], axis=1)
     # algebraic circle fit: x^2 + y^2 + D x + E y + F = 0
     A = np.column_stack([xy, np.ones(len(xy))])
@@ -101,9 +112,41 @@ def fit_arc(points: np.ndarray) -> Arc | None:
         cy = -cy
         ang = np.unwrap(np.arctan2(xy[:, 1] - cy, xy[:, 0] - cx))
     in_plane = np.hypot(xy[:, 0] - cx, xy[:, 1] - cy) - r
-    off_plane = (pts - c0) @ vt[2]
+    off_plane = (pts - c0) @ normal
     rms = float(np.sqrt(np.mean(in_plane ** 2 + off_plane ** 2)))
     return Arc(centre=centre, axis=normal / np.linalg.norm(normal), radius=r, angles=ang - ang[0], rms=rms)
+
+
+def hinge_angles(arc: Arc) -> np.ndarray:
+    """The arc's angles (rad) made monotonic (a lid or door held by the hand does not turn back and
+    forth; back-steps are perception noise): the running maximum, clipped to [0, sweep]."""
+    return np.clip(np.maximum.accumulate(arc.angles), 0.0, max(arc.sweep, 0.0))
+
+
+def hinge_withdraw(arc: Arc, R0: np.ndarray, p_grasp: np.ndarray, angle_end: float, settings: RetargetSettings
+                   ) -> np.ndarray:
+    """Poses (K, 4, 4) T_world_ee leaving an opened lid's handle after the release.
+
+    A lid let go past vertical falls on open (one let go before vertical falls shut): either way its
+    handle moves along the arc's tangent. The open gripper first moves ``hinge_release_m`` along the
+    opening tangent at the handle, so the falling handle rests on a finger moving with it instead of being
+    dragged (with the box) sideways, and the fingers slide off it once the lid stops; then it backs out
+    along its approach axis (``hinge_backout_m``, clear of the handle) and rises ``hinge_clear_m``, so the
+    way home passes above the lid instead of sweeping it shut. ``R0``/``p_grasp``: the grasp at angle 0;
+    angles rad about ``arc.axis``.
+    """
+    R_end = rodrigues(arc.axis, angle_end)
+    T_rel = make_T(R_end @ R0, arc.centre + R_end @ (p_grasp - arc.centre))
+    r = T_rel[:3, 3] - arc.centre
+    tangent = np.cross(arc.axis, r)
+    tangent /= max(np.linalg.norm(tangent), 1e-9)
+    T1 = T_rel.copy()
+    T1[:3, 3] += settings.hinge_release_m * tangent
+    T2 = T1.copy()
+    T2[:3, 3] -= settings.hinge_backout_m * T2[:3, 2]
+    T3 = T2.copy()
+    T3[2, 3] += settings.hinge_clear_m
+    return np.array([T_rel, T1, T2, T3])
 
 
 def is_hinge_motion(arc: Arc | None, path: np.ndarray, settings: RetargetSettings) -> bool:
@@ -238,6 +281,7 @@ def retarget(trajectory_world: np.ndarray, windows: Sequence[Sequence[int]], fps
             warnings.append(f"contact window [{s}, {e}] has no 3D grasp point: skipped; fix the hand boxes or depth")
             arcs.append(None)
             continue
+        raw = path.copy()
         T_grasp = None if grasps is None or i >= len(grasps) else grasps[i]
         if T_grasp is not None:
             path = path + (np.asarray(T_grasp)[:3, 3] - path[0])
@@ -249,19 +293,28 @@ def retarget(trajectory_world: np.ndarray, windows: Sequence[Sequence[int]], fps
                 warnings.append(f"skill {i + 1}: {int(low.sum())} contact point(s) below the table top "
                                 f"(+{settings.min_height_m * 1000:.0f} mm) were raised to it; check the grasp offset")
                 path[low, 2] = table_height + settings.min_height_m
-        frames = list(range(s, e + 1))
-        arc = fit_arc(path)
-        articulated = is_hinge_motion(arc, path, settings) if settings.articulated == "auto" else \
+        arc = fit_arc(raw)      # the hinge is where the demonstrated path turns about (not shifted by the grasp)
+        articulated = is_hinge_motion(arc, raw, settings) if settings.articulated == "auto" else \
             (settings.articulated == "yes" and arc is not None)
+        if articulated:
+            angles = hinge_angles(arc)
+            tilt = min(arc.sweep / 2, np.radians(settings.hinge_tilt_max_deg)) if settings.hinge_tilt == "balanced" \
+                else 0.0
         dz = path[-1, 2] - path[0, 2]
         if not articulated and settings.same_support_m > 0 and 0 < abs(dz) <= settings.same_support_m:
             path = put_down_level(path, path[0, 2])
         arcs.append(arc if articulated else None)
         # grasp orientation at the first contact
-        if T_grasp is not None:
+        if articulated and settings.yaw_deg is None and settings.orientation == "top_down":
+            # a handle turning about a hinge: grip it from above (the lid's normal at the start), closing
+            # across the handle, i.e. square to the hinge axis; the grasp gives only where the handle is
+            h = np.array([arc.axis[0], arc.axis[1], 0.0])
+            closing = np.cross([0.0, 0.0, 1.0], h) if np.linalg.norm(h) > 1e-6 else np.array([1.0, 0, 0])
+            R0 = rodrigues(arc.axis, -tilt) @ top_down_rotation(closing)
+        elif T_grasp is not None:
             R0 = np.asarray(T_grasp)[:3, :3]
-            if articulated and settings.hinge_tilt == "balanced":
-                R0 = rodrigues(arc.axis, -min(arc.sweep / 2, np.radians(60))) @ R0
+            if articulated:
+                R0 = rodrigues(arc.axis, -tilt) @ R0
         elif settings.orientation == "tongs" and tcp_poses is not None and tcp_poses[s] is not None:
             R0 = np.asarray(tcp_poses[s])[:3, :3] @ np.array([[0, 0, 1], [0, 1, 0], [-1, 0, 0]], float)
         elif settings.orientation == "side":
@@ -278,15 +331,19 @@ def retarget(trajectory_world: np.ndarray, windows: Sequence[Sequence[int]], fps
                 if closing is None:
                     closing = np.array([0.0, 1.0, 0.0])
             R0 = top_down_rotation(closing)
-            if articulated and settings.hinge_tilt == "balanced":
-                R0 = rodrigues(arc.axis, -min(arc.sweep / 2, np.radians(60))) @ R0
+            if articulated:
+                R0 = rodrigues(arc.axis, -tilt) @ R0
         # follow: rotate with the arc for articulated motions, else keep the grasp orientation
         idx = list(range(0, len(path), settings.follow_decimate))
         if idx[-1] != len(path) - 1:
             idx.append(len(path) - 1)
         follow = []
         for j in idx:
-            R = rodrigues(arc.axis, arc.angles[j]) @ R0 if articulated else R0
+            if articulated:     # the grasp turns rigidly about the hinge, as the handle does
+                Rj = rodrigues(arc.axis, angles[j])
+                follow.append(make_T(Rj @ R0, arc.centre + Rj @ (path[0] - arc.centre)))
+                continue
+            R = R0
             if settings.orientation == "tongs" and tcp_poses is not None and tcp_poses[s + j] is not None:
                 R = np.asarray(tcp_poses[s + j])[:3, :3] @ np.array([[0, 0, 1], [0, 1, 0], [-1, 0, 0]], float)
             follow.append(make_T(R, path[j]))
@@ -295,10 +352,17 @@ def retarget(trajectory_world: np.ndarray, windows: Sequence[Sequence[int]], fps
         approach_dir = T_first[:3, 2]
         T_pre = T_first.copy()
         T_pre[:3, 3] -= settings.pre_grasp_m * approach_dir
-        T_post = T_last.copy()
-        T_post[:3, 3] -= settings.pre_grasp_m * T_last[:3, 2]
-        segs.append(Segment("free", T_pre[None], np.zeros(1), skill=i, note="to pre-grasp"))
-        segs.append(Segment("approach", np.array([T_pre, T_first]), np.zeros(2), speed=settings.approach_speed,
+        g_pre = settings.handle_pre_close if articulated else 0.0
+        if articulated:
+            retreat = hinge_withdraw(arc, R0, path[0], float(angles[-1]), settings)
+            note = "withdraw turning with the hinge, then clear the opened lid"
+        else:
+            T_post = T_last.copy()
+            T_post[:3, 3] -= settings.pre_grasp_m * T_last[:3, 2]
+            retreat = np.array([T_last, T_post])
+            note = "withdraw"
+        segs.append(Segment("free", T_pre[None], np.full(1, g_pre), skill=i, note="to pre-grasp"))
+        segs.append(Segment("approach", np.array([T_pre, T_first]), np.full(2, g_pre), speed=settings.approach_speed,
                             frames=[-1, s], skill=i, note="slow final approach"))
         segs.append(Segment("dwell", T_first[None], np.ones(1), times=np.array([settings.dwell_s]), frames=[s],
                             skill=i, note="close"))
@@ -307,6 +371,7 @@ def retarget(trajectory_world: np.ndarray, windows: Sequence[Sequence[int]], fps
                             note="turn with the hinge" if articulated else "follow the demonstration"))
         segs.append(Segment("dwell", T_last[None], np.zeros(1), times=np.array([settings.dwell_s]), frames=[e],
                             skill=i, note="open"))
-        segs.append(Segment("retreat", np.array([T_last, T_post]), np.zeros(2), speed=settings.approach_speed,
-                            frames=[e, -1], skill=i, note="withdraw"))
+        segs.append(Segment("retreat", retreat, np.zeros(len(retreat)),
+                            speed=min(1.0, 2 * settings.approach_speed) if articulated else settings.approach_speed,
+                            frames=[e] + [-1] * (len(retreat) - 1), skill=i, note=note))
     return EEPlan(segs, warnings, arcs)

@@ -58,9 +58,10 @@ def demo_object(bundle, extraction, use_truth: bool = False) -> tuple[np.ndarray
 
 def simulate_plan(plan, task: str, table_height: float, T_world_object: np.ndarray, object_size: list[float],
                   place: np.ndarray | None = None, extra: dict | None = None, video: str | Path | None = None,
-                  robot=None) -> dict[str, Any]:
+                  robot=None, keep_run: bool = False) -> dict[str, Any]:
     """Run ``plan`` (a :class:`studio.plan.Plan`) in MuJoCo and judge it; returns the verdict JSON plus
-    ``sim`` figures (simulated seconds, wall seconds, real-time factor)."""
+    ``sim`` figures (simulated seconds, wall seconds, real-time factor); ``keep_run`` adds the
+    :class:`studio.sim.execute.SimRun` under ``_run`` (not JSON)."""
     from studio.robot.models import load_robot
     from studio.sim.execute import execute
     from studio.sim.scene import build_sim_scene
@@ -70,16 +71,14 @@ def simulate_plan(plan, task: str, table_height: float, T_world_object: np.ndarr
                                 T_world_robot=plan.T_world_robot)
     scene = build_sim_scene(model, task, table_height, T_world_object, object_size, extra)
     run = execute(scene, plan.times, plan.positions, plan.gripper, video_path=video)
-    release = None
-    opens = [s for s in plan.skills if s.get("event") == "open"]
     demo: dict[str, Any] = {}
     if place is not None:
         demo["place_position"] = np.asarray(place, float).tolist()
-    if opens and release is None:
-        pass
     verdict = judge(run, task, demo).to_json()
     verdict["sim"] = {"sim_seconds": round(run.sim_seconds, 3), "wall_seconds": round(run.wall_seconds, 3),
                       "real_time_factor": round(run.sim_seconds / max(run.wall_seconds, 1e-9), 1)}
     if video is not None:
         verdict["video"] = str(video)
+    if keep_run:
+        verdict["_run"] = run
     return verdict

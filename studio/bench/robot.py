@@ -1,9 +1,18 @@
 """``studio bench robot``: plan and simulate synthetic demonstrations end to end, count successes.
 
 Per task (pick_place, box_open): seeds 0..N-1 through the whole studio (perception -> retargeting ->
-planning -> MuJoCo), then ``--robust`` more seeds with a random grasp-point offset of up to 3 cm added
-to the perceived trajectory (the depth noise is the renderer's, varied by seed). Prints successes,
+planning -> MuJoCo), then ``--robust`` more seeds (100, 101, ...) with a random grasp-point offset of up
+to 3 cm added to the trajectory (the depth noise is the renderer's, varied by seed). Prints successes,
 failure causes, planning time (median, ms) and the simulation's real-time factor (median).
+
+Two layers, so the robot side can be judged on its own:
+
+- ``truth_perception``: the synthetic ground truth's contact windows, grasp-point trajectory, hand and
+  object boxes and table height replace perception's (:func:`truth_extraction`); grasp proposals still
+  run on the rendered depth.
+- perceived (default): the pipeline's :func:`studio.pipeline.extract`.
+
+``use_truth`` (independently) builds the simulated object from the ground truth instead of the depth.
 """
 
 from __future__ import annotations
@@ -19,15 +28,40 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 TASKS = ("pick_place", "box_open")
 
 
-def run_one(bundle_path: Path, offset: np.ndarray | None = None, use_truth: bool = False, robot: str = "panda") -> dict:
-    """Extract, plan and simulate one bundle; returns the verdict plus plan figures."""
+def truth_extraction(bundle):
+    """An :class:`studio.pipeline.Extraction` made of a synthetic bundle's ground truth: contact windows,
+    grasp point per frame (world, m), hand/object boxes (px) and the table height (m)."""
+    from studio.errors import StudioError
+    from studio.pipeline import Extraction
+
+    gt = bundle.ground_truth()
+    if gt is None:
+        raise StudioError(f"{bundle.path} has no ground_truth.json: truth perception needs a synthetic bundle")
+    n = int(gt["frames"])
+    traj = np.array([[np.nan] * 3 if p is None else p for p in gt["grasp_point_world"]], float)
+    wins = [[int(s), int(e)] for s, e in gt["contact_windows"]]
+    phase = [str(p) for p in gt.get("phase", ["unknown"] * n)]
+    return Extraction(n_frames=n, fps=float(gt["fps"]), hand=[None] * n, hand_boxes=list(gt["hand_box"]),
+                      object_boxes=list(gt["object_box"]), object_sources=["truth"] * n, tags=None,
+                      contact_windows=wins, detected_contact_windows=wins, signals={}, trajectory_world=traj,
+                      phase=phase, table_height=float(gt["table_height"]), warnings=[], tongs=None)
+
+
+def run_one(bundle_path: Path, offset: np.ndarray | None = None, use_truth: bool = False, robot: str = "panda",
+            truth_perception: bool = False, video: str | Path | None = None, keep_run: bool = False) -> dict:
+    """Extract (or take the ground truth), plan and simulate one bundle; returns the verdict plus plan
+    figures (``keep_run``: also the plan and the :class:`studio.sim.execute.SimRun` under ``_plan``/``_run``)."""
     from studio.io import open_bundle
-    from studio.pipeline import extract
     from studio.plan import PlanSettings, plan_extraction
     from studio.simulate import demo_object, simulate_plan
 
     b = open_bundle(bundle_path)
-    ext = extract(b)
+    if truth_perception:
+        ext = truth_extraction(b)
+    else:
+        from studio.pipeline import extract
+
+        ext = extract(b)
     if offset is not None:
         ext.trajectory_world = ext.trajectory_world + offset
     plan = plan_extraction(b, ext, PlanSettings(robot=robot))
@@ -35,26 +69,32 @@ def run_one(bundle_path: Path, offset: np.ndarray | None = None, use_truth: bool
         T0, size, place, extra = demo_object(b, ext, use_truth=use_truth)
     except Exception as e:     # the object was never seen clearly
         return {"success": False, "reasons": [str(e)], "plan_ms": plan.timing["total_ms"], "plan_valid": plan.valid}
-    v = simulate_plan(plan, b.meta.task, ext.table_height, T0, size, place, extra)
+    v = simulate_plan(plan, b.meta.task, ext.table_height, T0, size, place, extra, video=video, keep_run=keep_run)
     v["plan_ms"] = plan.timing["total_ms"]
     v["plan_valid"] = plan.valid
     v["windows"] = ext.contact_windows
+    if keep_run:
+        v["_plan"] = plan
     return v
+
+
+CAUSES = ("never grasped", "lifted only", "dropped", "from the demonstrated place", "lid open only", "pushed",
+          "never released", "off the demonstrated path", "released early", "unstable", "no contact", "never seen")
 
 
 def _cause(v: dict) -> str:
     if not v.get("reasons"):
         return "ok"
     r = v["reasons"][0]
-    for key in ("never grasped", "lifted only", "dropped", "from the demonstrated place", "lid open only", "pushed",
-                "never released", "no contact", "never seen"):
+    for key in CAUSES:
         if key in r:
             return key
     return r[:40]
 
 
 def bench_robot(seeds: int = 5, robust: int = 20, frames: int = 150, data: str | Path = "out/bench",
-                use_truth: bool = False) -> dict:
+                use_truth: bool = False, truth_perception: bool = False, tasks: tuple[str, ...] = TASKS,
+                verbose: bool = True) -> dict:
     from rich.console import Console
     from rich.table import Table
 
@@ -62,10 +102,11 @@ def bench_robot(seeds: int = 5, robust: int = 20, frames: int = 150, data: str |
 
     rng = np.random.default_rng(2026)
     out = {}
-    t = Table(title=f"studio bench robot (Panda, {'ground-truth' if use_truth else 'perceived'} object)")
+    src = "ground-truth perception" if truth_perception else "perceived"
+    t = Table(title=f"studio bench robot (Panda, {src}, {'ground-truth' if use_truth else 'perceived'} object)")
     for c in ("task", "runs", "successes", "failure causes", "plan ms (median)", "sim x real time (median)"):
         t.add_column(c)
-    for task in TASKS:
+    for task in tasks:
         for label, n, jitter in (("5 seeds", seeds, False), (f"{robust} seeds, offset <= 3 cm", robust, True)):
             if n <= 0:
                 continue
@@ -77,14 +118,21 @@ def bench_robot(seeds: int = 5, robust: int = 20, frames: int = 150, data: str |
                 if jitter:
                     d = rng.normal(size=3)
                     off = d / np.linalg.norm(d) * rng.uniform(0.0, 0.03)
-                rows.append(run_one(bundles[(task, s)], off, use_truth))
+                r = run_one(bundles[(task, s)], off, use_truth, truth_perception=truth_perception)
+                r["seed"] = s
+                rows.append(r)
+                if verbose:
+                    print(f"{task} seed {s}: {'ok' if r.get('success') else 'FAIL'}"
+                          f"{'' if off is None else f' offset {np.round(off * 100, 1).tolist()} cm'}"
+                          f"{'' if r.get('success') else ' - ' + '; '.join(r.get('reasons', [])[:2])}", flush=True)
             ok = sum(bool(r.get("success")) for r in rows)
             causes = Counter(_cause(r) for r in rows if not r.get("success"))
             plan_ms = np.median([r["plan_ms"] for r in rows])
             rtf = [r["sim"]["real_time_factor"] for r in rows if "sim" in r]
             t.add_row(f"{task} ({label})", str(n), f"{ok}/{n}", ", ".join(f"{k}: {v}" for k, v in causes.items()) or "-",
                       f"{plan_ms:.0f}", f"{np.median(rtf):.0f}" if rtf else "-")
-            out[f"{task}/{label}"] = {"runs": n, "successes": ok, "causes": dict(causes), "plan_ms": float(plan_ms)}
+            out[f"{task}/{label}"] = {"runs": n, "successes": ok, "causes": dict(causes), "plan_ms": float(plan_ms),
+                                      "per_seed": {r["seed"]: bool(r.get("success")) for r in rows}}
     Console(width=max(160, Console().width)).print(t)
     print("targets: 5/5 per task on seeds 0-4; >= 90% with offsets; planning a 10 s demonstration <= 250 ms; "
           "simulation >= 50x real time")
