@@ -11,6 +11,13 @@ Stages (each a pure function of its inputs; its cache key is a hash of exactly t
 User edits (``annotations``: ``contact_windows``, ``box_overrides``) are inputs, never written into
 detector output: a hand box override replaces that frame's box; object box overrides are keyframes for
 the object tracker; user contact windows replace the detected ones (which are still reported).
+
+Speed (640x480, 2 cores): frames come from the bundle's decoded-frame cache (:func:`preload`, one PNG decode
+per frame for the life of the bundle's files); the hands and tags stages run at the same time (the tag
+detector and OpenCV release the GIL); the steps after the detectors (table plane, the hand's depth and
+3D point, hand-object gaps) are cached by their inputs too, so an edit re-runs only contact and trajectory.
+``timing`` reports wall seconds per stage, ``cpu_s`` (process CPU seconds) and ``fps`` = frames / wall
+seconds of the whole :func:`extract` call.
 """
 
 from __future__ import annotations
@@ -18,6 +25,7 @@ from __future__ import annotations
 import hashlib
 import json
 import pickle
+import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
@@ -34,7 +42,6 @@ from studio.perception.objects import detect_objects
 from studio.perception.trajectory import build_trajectory
 from studio.perception.trajectory import lift as lift_hands
 from studio.settings import PerceptionSettings
-from studio.transforms import invert
 
 RESULT_VERSION = 1
 
@@ -62,36 +69,56 @@ class StageCache:
         self.max_items = max_items
         self.hits: list[str] = []
         self.misses: list[str] = []
+        self._lock = threading.Lock()     # stages may run in two threads
 
-    def get_or_run(self, stage: str, key: str, fn: Callable[[], Any]) -> Any:
-        k = f"{stage}-{key}"
-        if k in self.mem:
-            self.hits.append(stage)
-            return self.mem[k]
+    def _lookup(self, stage: str, k: str) -> tuple[bool, Any]:
+        with self._lock:
+            if k in self.mem:
+                self.hits.append(stage)
+                return True, self.mem[k]
         if self.folder is not None and (self.folder / f"{k}.pkl").exists():
             try:
                 value = pickle.loads((self.folder / f"{k}.pkl").read_bytes())
+            except Exception:   # a corrupt cache file is recomputed, never fatal
+                return False, None
+            with self._lock:
                 self.mem[k] = value
                 self.hits.append(stage)
-                return value
-            except Exception:   # a corrupt cache file is recomputed, never fatal
-                pass
-        self.misses.append(stage)
-        value = fn()
-        self.mem[k] = value
-        while len(self.mem) > self.max_items:
-            self.mem.pop(next(iter(self.mem)))
+            return True, value
+        return False, None
+
+    def put(self, stage: str, key: str, value: Any) -> None:
+        """Store ``value`` as the result of ``stage`` for ``key`` (memory, and disk with a folder)."""
+        k = f"{stage}-{key}"
+        with self._lock:
+            self.mem[k] = value
+            while len(self.mem) > self.max_items:
+                self.mem.pop(next(iter(self.mem)))
         if self.folder is not None:
             self.folder.mkdir(parents=True, exist_ok=True)
-            tmp = self.folder / f".{k}.tmp"
+            tmp = self.folder / f".{k}.{threading.get_ident()}.tmp"
             tmp.write_bytes(pickle.dumps(value))
             tmp.replace(self.folder / f"{k}.pkl")
+
+    def get_or_run(self, stage: str, key: str, fn: Callable[[], Any]) -> Any:
+        k = f"{stage}-{key}"
+        found, value = self._lookup(stage, k)
+        if found:
+            return value
+        with self._lock:
+            self.misses.append(stage)
+        value = fn()
+        self.put(stage, key, value)
         return value
 
 
-def preload(bundle: Bundle, threads: int = 2) -> None:
-    """Decode every colour and depth frame into the bundle's frame cache with a thread pool (cv2 drops
-    the GIL while decoding). Frames decoded once are then read from memory by every stage."""
+def preload(bundle: Bundle, threads: int = 2, frame_cache: bool = True) -> None:
+    """Make every frame a memory read for the stages: open the bundle's decoded-frame cache (writing it
+    first when missing: each frame is decoded once, in ``threads`` threads, cv2 drops the GIL); without it
+    (``frame_cache`` False, ``STUDIO_FRAME_CACHE=off``, over budget or no disk) decode every frame into
+    the bundle's in-memory frame cache."""
+    if frame_cache and bundle.write_frame_cache(threads=threads):
+        return
     n = len(bundle)
     bundle.cache_size = max(bundle.cache_size, n)
     if bundle._video is not None:       # a video decodes sequentially
@@ -169,41 +196,65 @@ def _detect_tags(bundle: Bundle, st: PerceptionSettings, on_frame) -> tuple[list
     return out, (result.to_json() if seen else None), list(result.warnings)
 
 
+def _depth_crop(bundle: Bundle, k: int, x0: int, y0: int, x1: int, y1: int, step: int) -> np.ndarray | None:
+    """``bundle.depth(k)[y0:y1:step, x0:x1:step]`` (m, NaN = none) converting only the crop."""
+    raw = bundle.depth_raw(k)
+    if raw is None:
+        return None
+    r = raw[y0:y1:step, x0:x1:step]
+    d = r.astype(np.float32) * np.float32(bundle.meta.depth_scale)
+    d[r == 0] = np.nan
+    return d
+
+
 def hand_object_gaps(bundle: Bundle, hand_world: np.ndarray, hand_boxes, object_boxes, windows, step: int = 2,
-                     every: int = 1) -> np.ndarray:
+                     every: int = 1, memo: dict[int, float] | None = None) -> np.ndarray:
     """Per frame (every ``every``-th inside ``windows``; NaN elsewhere): distance (m) from the hand's world
-    point to the nearest depth point inside the object box but outside the hand box."""
+    point to the nearest depth point inside the object box but outside the hand box.
+
+    ``memo`` (frame -> gap) holds frames computed before with the same points, boxes and ``step``; new
+    frames are added to it."""
     gaps = np.full(len(hand_boxes), np.nan)
     for s, e in windows:
         for k in range(s, e + 1, every):
-            p, ob, hb = hand_world[k], object_boxes[k], hand_boxes[k]
-            d = bundle.depth(k)
-            if ob is None or d is None or not np.all(np.isfinite(p)):
+            if memo is not None and k in memo:
+                gaps[k] = memo[k]
                 continue
-            x0, y0, x1, y1 = (int(v) for v in ob)
-            sub = d[y0:y1:step, x0:x1:step].copy()
-            if hb is not None:
-                vs, us = np.mgrid[y0:y1:step, x0:x1:step]
-                sub[(us >= hb[0]) & (us < hb[2]) & (vs >= hb[1]) & (vs < hb[3])] = np.nan
-            v, u = np.mgrid[y0:y1:step, x0:x1:step]
-            ok = np.isfinite(sub)
-            if not ok.any():
-                continue
-            z = sub[ok]
-            K = bundle.meta.K
-            pc = np.stack([(u[ok] - K[0, 2]) / K[0, 0] * z, (v[ok] - K[1, 2]) / K[1, 1] * z, z], axis=1)
-            pw = pc @ bundle.meta.T_world_camera[:3, :3].T + bundle.meta.T_world_camera[:3, 3]
-            gaps[k] = float(np.min(np.linalg.norm(pw - p, axis=1)))
+            gaps[k] = _gap(bundle, k, hand_world[k], hand_boxes[k], object_boxes[k], step)
+            if memo is not None:
+                memo[k] = float(gaps[k])
     return gaps
+
+
+def _gap(bundle: Bundle, k: int, p: np.ndarray, hb, ob, step: int) -> float:
+    """Frame ``k`` of :func:`hand_object_gaps` (NaN when unknown)."""
+    if ob is None or not bundle.has_depth or not np.all(np.isfinite(p)):
+        return float("nan")
+    x0, y0, x1, y1 = (int(v) for v in ob)
+    sub = _depth_crop(bundle, k, x0, y0, x1, y1, step)
+    v, u = np.mgrid[y0:y1:step, x0:x1:step]
+    if hb is not None:
+        sub[(u >= hb[0]) & (u < hb[2]) & (v >= hb[1]) & (v < hb[3])] = np.nan
+    ok = np.isfinite(sub)
+    if not ok.any():
+        return float("nan")
+    z = sub[ok]
+    K = bundle.meta.K
+    pc = np.stack([(u[ok] - K[0, 2]) / K[0, 0] * z, (v[ok] - K[1, 2]) / K[1, 1] * z, z], axis=1)
+    pw = pc @ bundle.meta.T_world_camera[:3, :3].T + bundle.meta.T_world_camera[:3, 3]
+    return float(np.min(np.linalg.norm(pw - p, axis=1)))
 
 
 def extract(bundle: Bundle, settings: PerceptionSettings | None = None, annotations: dict | None = None,
             cache: StageCache | None = None, on_progress: Callable[[str, int], None] | None = None,
-            preload_frames: bool = True) -> Extraction:
+            preload_frames: bool = True, frame_cache: bool = True, parallel: bool = True) -> Extraction:
     """Run perception on ``bundle``. Deterministic for the same bundle, settings and annotations.
 
     ``annotations``: ``{"contact_windows": [[s, e], ...] | None, "box_overrides": {"hand": {frame: box},
-    "object": {frame: box}}}``. ``on_progress(stage, frames_done)`` reports long stages.
+    "object": {frame: box}}}``. ``on_progress(stage, frames_done)`` reports long stages (from two threads
+    when the hands and tags stages run together). ``preload_frames``: :func:`preload` first (with the
+    decoded-frame cache unless ``frame_cache`` is False). ``parallel``: run the hands and tags stages at
+    the same time (the result is the same either way).
     """
     st = settings or PerceptionSettings()
     ann = annotations or {}
@@ -212,7 +263,7 @@ def extract(bundle: Bundle, settings: PerceptionSettings | None = None, annotati
     n = len(bundle)
     timing: dict[str, float] = {}
     warnings: list[str] = []
-    t_all = time.perf_counter()
+    t_all, c_all = time.perf_counter(), time.process_time()
 
     def progress(stage):
         count = [0]
@@ -225,15 +276,42 @@ def extract(bundle: Bundle, settings: PerceptionSettings | None = None, annotati
 
     if preload_frames:
         t0 = time.perf_counter()
-        preload(bundle)
+        preload(bundle, frame_cache=frame_cache)
         timing["decode_s"] = round(time.perf_counter() - t0, 4)
 
     hand_settings = st.hands.model_copy(update={"keep_masks": False})
-    t0 = time.perf_counter()
-    hands, hand_warn = cache.get_or_run("hands", _key(fp, hand_settings.model_dump()),
-                                        lambda: detect_hands(bundle, hand_settings, on_frame=progress("hands")))
-    timing["hands_s"] = round(time.perf_counter() - t0, 4)
+    hands_key = _key(fp, hand_settings.model_dump())
+
+    def timed(name: str, fn: Callable[[], Any]) -> Callable[[], Any]:
+        def run():
+            t0 = time.perf_counter()
+            try:
+                return fn()
+            finally:
+                timing[f"{name}_s"] = round(time.perf_counter() - t0, 4)
+        return run
+
+    run_hands = timed("hands", lambda: cache.get_or_run(
+        "hands", hands_key, lambda: detect_hands(bundle, hand_settings, on_frame=progress("hands"))))
+    run_tags = timed("tags", lambda: cache.get_or_run(
+        "tags", _key(fp, st.tongs.model_dump(), st.tag_size), lambda: _detect_tags(bundle, st, progress("tags"))))
+    tags = tongs = None
+    if not _wants_tags(bundle, st):
+        hands, hand_warn = run_hands()
+    elif not parallel:
+        hands, hand_warn = run_hands()
+        tags, tongs, tag_warn = run_tags()
+    else:       # independent stages: the tag detector and OpenCV drop the GIL, so both cores work
+        with ThreadPoolExecutor(max_workers=1, thread_name_prefix="studio-tags") as ex:
+            fut = ex.submit(run_tags)
+            try:
+                hands, hand_warn = run_hands()
+            finally:
+                tag_result = fut.result()      # waits (and re-raises) even when the hands stage failed
+        tags, tongs, tag_warn = tag_result
     warnings += hand_warn
+    if tags is not None:
+        warnings += tag_warn
 
     hand_over = {int(k): v for k, v in (ann.get("box_overrides", {}) or {}).get("hand", {}).items()}
     obj_over = {int(k): v for k, v in (ann.get("box_overrides", {}) or {}).get("object", {}).items()}
@@ -242,14 +320,6 @@ def extract(bundle: Bundle, settings: PerceptionSettings | None = None, annotati
         if 0 <= k < n:
             hands[k] = HandDetection(box=np.asarray(box, float), score=1.0)   # re-lifted from the box centre
     hand_boxes = [None if h is None else _box_list(h.box) for h in hands]
-
-    tags = tongs = None
-    if _wants_tags(bundle, st):
-        t0 = time.perf_counter()
-        tags, tongs, tag_warn = cache.get_or_run("tags", _key(fp, st.tongs.model_dump(), st.tag_size),
-                                                 lambda: _detect_tags(bundle, st, progress("tags")))
-        timing["tags_s"] = round(time.perf_counter() - t0, 4)
-        warnings += tag_warn
 
     t0 = time.perf_counter()
     objects, obj_warn = cache.get_or_run(
@@ -260,28 +330,30 @@ def extract(bundle: Bundle, settings: PerceptionSettings | None = None, annotati
     warnings += obj_warn
     object_boxes = [None if o is None else _box_list(o.box) for o in objects]
 
-    # depth of the hand (camera z) per frame, for the hand-shape refinement of contact windows
+    # what follows the detectors and does not depend on the contact settings is cached by its inputs
     T_world_camera = bundle.meta.T_world_camera
-    T_camera_world = invert(T_world_camera)
-    hand_z: list[float | None] = []
-    for k, h in enumerate(hands):
-        if h is None:
-            hand_z.append(None)
-        elif h.grasp_point_camera is not None:
-            hand_z.append(float(h.grasp_point_camera[2]))
-        else:
-            d = bundle.depth(k)
-            hand_z.append(None if d is None else robust_depth(d, 0.5 * (h.box[0] + h.box[2]),
-                                                              0.5 * (h.box[1] + h.box[3]), 6, h.box))
+    t0 = time.perf_counter()
+    hands_in = _key(hands_key, sorted((k, list(map(float, b))) for k, b in hand_over.items()))
+    hand_z = cache.get_or_run("hand_z", hands_in, lambda: _hand_depths(bundle, hands))
+    timing["hand_depth_s"] = round(time.perf_counter() - t0, 4)
     t0 = time.perf_counter()
     detected, signals, c_warn = contact_windows(hand_boxes, object_boxes, st.contact, hand_z, bundle.meta.K[0, 0])
     timing["contact_s"] = round(time.perf_counter() - t0, 4)
     if st.contact.max_gap_m > 0 and detected and bundle.has_depth and tongs is None:
-        pts, _ = lift_hands(hands, bundle.depth, bundle.meta.K, T_world_camera, st.trajectory)
-        gaps = hand_object_gaps(bundle, pts, hand_boxes, object_boxes, detected)
+        t0 = time.perf_counter()
+        lift_key = _key(hands_in, st.trajectory.model_dump())
+        pts = cache.get_or_run("hand_points", lift_key, lambda: lift_hands(
+            hands, bundle.depth, bundle.meta.K, T_world_camera, st.trajectory)[0])
+        gap_key = _key(lift_key, hand_boxes, object_boxes)
+        memo = cache.get_or_run("gaps", gap_key, dict)
+        before = len(memo)
+        gaps = hand_object_gaps(bundle, pts, hand_boxes, object_boxes, detected, memo=memo)
+        if len(memo) != before:
+            cache.put("gaps", gap_key, memo)
         detected, p_warn = filter_by_proximity(detected, gaps, st.contact.max_gap_m)
         warnings += p_warn
         signals["hand_object_gap_m"] = [None if not np.isfinite(g) else round(float(g), 4) for g in gaps]
+        timing["gaps_s"] = round(time.perf_counter() - t0, 4)
     if tongs is not None:     # the tool, not the hand, touches the object: its closing gives the windows
         signals["overlap_windows_hand"] = detected
         detected = [list(w) for w in tongs["contact_windows"]]
@@ -311,16 +383,37 @@ def extract(bundle: Bundle, settings: PerceptionSettings | None = None, annotati
         warnings.append(f"depth missing at the grasp point in {len(traj.depth_from_neighbour)} frame(s); "
                         "read from neighbouring frames")
 
-    plane = None
-    if bundle.has_depth:
-        idx = np.linspace(0, n - 1, min(4, n)).astype(int)
-        plane = table_plane([bundle.depth(int(i)) for i in idx], bundle.meta.K, T_world_camera)
+    t0 = time.perf_counter()
+    plane = cache.get_or_run("table", _key(fp), lambda: _table(bundle)) if bundle.has_depth else None
+    timing["table_s"] = round(time.perf_counter() - t0, 4)
     timing["total_s"] = round(time.perf_counter() - t_all, 4)
+    timing["cpu_s"] = round(time.process_time() - c_all, 4)
     timing["fps"] = round(n / max(timing["total_s"], 1e-9), 1)
-    _ = T_camera_world
     return Extraction(n_frames=n, fps=bundle.meta.fps, hand=hands, hand_boxes=hand_boxes, object_boxes=object_boxes,
                       object_sources=[None if o is None else o.source for o in objects], tags=tags,
                       contact_windows=windows, detected_contact_windows=detected, signals=signals,
                       trajectory_world=traj.world, phase=traj.phase,
                       table_height=None if plane is None else round(plane.height, 4),
                       warnings=list(dict.fromkeys(warnings)), timing=timing, tongs=tongs)
+
+
+def _hand_depths(bundle: Bundle, hands: list[HandDetection | None]) -> list[float | None]:
+    """Camera z (m) of the hand per frame: its grasp point's, else the depth at its box centre."""
+    out: list[float | None] = []
+    for k, h in enumerate(hands):
+        if h is None:
+            out.append(None)
+        elif h.grasp_point_camera is not None:
+            out.append(float(h.grasp_point_camera[2]))
+        else:
+            d = bundle.depth(k)
+            out.append(None if d is None else robust_depth(d, 0.5 * (h.box[0] + h.box[2]),
+                                                           0.5 * (h.box[1] + h.box[3]), 6, h.box))
+    return out
+
+
+def _table(bundle: Bundle):
+    """The table plane (world) from four depth frames spread over the bundle."""
+    n = len(bundle)
+    idx = np.linspace(0, n - 1, min(4, n)).astype(int)
+    return table_plane([bundle.depth(int(i)) for i in idx], bundle.meta.K, bundle.meta.T_world_camera)

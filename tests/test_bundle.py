@@ -176,3 +176,58 @@ def test_mp4_colour(tmp_path: Path, bundle: Path):
     assert len(b) == N
     assert np.abs(b.color(3).astype(int) - frames[3].astype(int)).mean() < 8
     assert np.abs(b.color(1).astype(int) - frames[1].astype(int)).mean() < 8   # seeking backwards
+
+
+# -- decoded-frame cache -------------------------------------------------------------------------
+def test_frame_cache_reads_the_same_frames_and_follows_the_files(bundle: Path, tmp_path: Path, monkeypatch):
+    from studio.io.bundle import frame_cache_dir
+
+    cache = tmp_path / "frames"
+    monkeypatch.setenv("STUDIO_FRAME_CACHE", str(cache))
+    assert frame_cache_dir() == cache
+    plain = open_bundle(bundle)
+    assert not plain.frame_cache_open                      # nothing decoded yet: lazy PNG reads
+    ref = [(plain.color(k).copy(), plain.depth_raw(k).copy(), plain.depth(k)) for k in range(N)]
+    b = open_bundle(bundle)
+    assert b.write_frame_cache(threads=2) and b.frame_cache_open
+    assert sorted(p.suffix for p in cache.iterdir()) == [".npy", ".npy"]
+    again = open_bundle(bundle)                             # another process would see the same files
+    assert again.frame_cache_open
+    for k in range(N):
+        for x in (b, again):
+            assert np.array_equal(x.color(k), ref[k][0]) and x.color(k).dtype == np.uint8
+            assert np.array_equal(x.depth_raw(k), ref[k][1]) and x.depth_raw(k).dtype == np.uint16
+            assert np.array_equal(x.depth(k), ref[k][2], equal_nan=True)
+    with pytest.raises(IndexError):
+        again.color(N)
+    # a replaced frame file (new size / mtime) is a different bundle content: the cache is not used
+    rgb = np.zeros((H, W, 3), np.uint8)
+    cv2.imwrite(str(bundle / "color" / "000002.png"), rgb)
+    changed = open_bundle(bundle)
+    assert not changed.frame_cache_open and changed.color(2).max() == 0
+    assert changed.write_frame_cache() and changed.color(2).max() == 0 and changed.frame_cache_open
+
+
+def test_frame_cache_off_budget_and_eviction(bundle: Path, tmp_path: Path, monkeypatch):
+    from studio.io.bundle import frame_cache_dir
+
+    monkeypatch.setenv("STUDIO_FRAME_CACHE", "off")
+    assert frame_cache_dir() is None
+    b = open_bundle(bundle)
+    assert not b.write_frame_cache() and not b.frame_cache_open and b.color(1)[0, 0, 0] == 40
+    cache = tmp_path / "frames"
+    monkeypatch.setenv("STUDIO_FRAME_CACHE", str(cache))
+    monkeypatch.setenv("STUDIO_FRAME_CACHE_GB", str(b.frame_cache_bytes() / 2 / 1024 ** 3))
+    assert not open_bundle(bundle).write_frame_cache()     # larger than the budget: frames stay lazy
+    monkeypatch.setenv("STUDIO_FRAME_CACHE_GB", str(1.5 * b.frame_cache_bytes() / 1024 ** 3))
+    cache.mkdir()
+    old = [cache / "0123456789abcdef01234567.color.npy", cache / "0123456789abcdef01234567.depth.npy"]
+    for p in old:
+        np.save(p, np.zeros(b.frame_cache_bytes() // 2, np.uint8))
+    assert open_bundle(bundle).write_frame_cache()          # the older entry is evicted to make room
+    assert not any(p.exists() for p in old) and len(list(cache.glob("*.npy"))) == 2
+    # a truncated cache file is not used, and is rewritten
+    for p in cache.glob("*.npy"):
+        p.write_bytes(p.read_bytes()[:200])
+    b2 = open_bundle(bundle)
+    assert not b2.frame_cache_open and b2.write_frame_cache() and b2.color(1)[0, 0, 0] == 40

@@ -20,6 +20,18 @@ from studio.settings import PerceptionSettings, load_settings, parse_settings  #
 from studio.synth import generate  # noqa: E402
 
 
+@pytest.fixture(scope="module", autouse=True)
+def _frame_cache(tmp_path_factory):
+    """Decoded-frame caches of this module's bundles go to a temporary folder."""
+    old = os.environ.get("STUDIO_FRAME_CACHE")
+    os.environ["STUDIO_FRAME_CACHE"] = str(tmp_path_factory.mktemp("frames"))
+    yield
+    if old is None:
+        os.environ.pop("STUDIO_FRAME_CACHE", None)
+    else:
+        os.environ["STUDIO_FRAME_CACHE"] = old
+
+
 @pytest.fixture(scope="module")
 def pick(tmp_path_factory) -> Path:
     return generate("pick_place", tmp_path_factory.mktemp("pipe") / "pick", seed=21, frames=120)
@@ -145,3 +157,58 @@ def test_cli_plan_and_grasps(pick: Path, tmp_path: Path, capsys):
     assert grasps and len(grasps[0]["candidates"]) <= 2
     assert main(["plan", str(pick), "--robot", "/nonexistent.urdf"]) == 2
     assert "Traceback" not in capsys.readouterr().err
+
+
+def _plain(r) -> dict:
+    out = r.to_json()
+    out.pop("timing")
+    out["hand_points"] = [None if h is None or h.grasp_point_camera is None else np.asarray(h.grasp_point_camera).tolist()
+                          for h in r.hand]
+    return out
+
+
+def test_fast_paths_give_the_same_extraction(pick: Path, tmp_path: Path):
+    """The decoded-frame cache, the parallel hands/tags stages and the cached steps after the detectors
+    change nothing: the result equals a sequential run that decodes the PNGs itself."""
+    tongs = generate("tongs", tmp_path / "tongs", seed=3, frames=40)
+    for path in (pick, tongs):
+        os.environ["STUDIO_FRAME_CACHE"] = "off"
+        ref = extract(open_bundle(path), cache=StageCache(), parallel=False)
+        os.environ["STUDIO_FRAME_CACHE"] = str(tmp_path / "frames")
+        first = open_bundle(path)
+        assert not first.frame_cache_open
+        fast = extract(first, cache=StageCache(tmp_path / path.name))
+        assert first.frame_cache_open
+        reopened = open_bundle(path)        # a later session: frames from the cache, stages from disk
+        assert reopened.frame_cache_open
+        again = extract(reopened, cache=StageCache(tmp_path / path.name))
+        recomputed = extract(reopened, cache=StageCache(), preload_frames=False)
+        assert _plain(fast) == _plain(ref) == _plain(again) == _plain(recomputed)
+        assert fast.timing["cpu_s"] > 0 and fast.timing["fps"] > 0
+        if path == tongs:
+            assert ref.tags is not None and any(ref.tags) and "tags_s" in fast.timing
+
+
+def test_an_edit_reruns_only_contact_and_trajectory(pick: Path, tmp_path: Path):
+    from studio.pipeline import hand_object_gaps
+
+    b = open_bundle(pick)
+    extract(b, cache=StageCache(tmp_path))
+    cache = StageCache(tmp_path)
+    edited = PerceptionSettings.model_validate({"contact": {"threshold": 0.35}})
+    r = extract(b, edited, cache=cache, preload_frames=False)
+    assert {"hands", "objects", "hand_z", "table"} <= set(cache.hits)
+    assert not (set(cache.misses) - {"gaps"})           # only frames of new windows would be measured
+    ref = extract(b, edited, cache=StageCache(), preload_frames=False)
+    assert _plain(r) == _plain(ref)
+    # the gap memo returns what a fresh computation gives
+    from studio.perception.trajectory import lift
+
+    pts, _ = lift(ref.hand, b.depth, b.meta.K, b.meta.T_world_camera, PerceptionSettings().trajectory)
+    wins = [[0, len(b) - 1]]
+    fresh = hand_object_gaps(b, pts, ref.hand_boxes, ref.object_boxes, wins)
+    memo: dict[int, float] = {}
+    one = hand_object_gaps(b, pts, ref.hand_boxes, ref.object_boxes, wins, memo=memo)
+    two = hand_object_gaps(b, pts, ref.hand_boxes, ref.object_boxes, wins, memo=memo)
+    assert np.isfinite(fresh).sum() > 20
+    assert np.array_equal(fresh, one, equal_nan=True) and np.array_equal(one, two, equal_nan=True)

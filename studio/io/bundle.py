@@ -10,18 +10,28 @@ A bundle is a folder::
 
 ``T_world_camera`` maps OpenCV optical-frame camera coordinates (x right, y down, z forward) to the
 world frame (z up). Frames load lazily: nothing but the file list is read until a frame is asked for.
+
+Decoded-frame cache: :meth:`Bundle.write_frame_cache` decodes every frame once into two raw arrays
+(``<key>.color.npy`` uint8 (N, H, W, 3) RGB and ``<key>.depth.npy`` uint16 (N, H, W)) under
+:func:`frame_cache_dir`; :meth:`Bundle.open_frame_cache` maps them (``np.load(mmap_mode="c")``), after which
+``color(i)`` / ``depth_raw(i)`` are memory reads (about 0.1 ms instead of 11.5 ms of PNG decoding per
+frame). ``<key>`` hashes the bundle's resolved path, size and every frame file's name, size and mtime, so
+an edited, added or replaced frame file makes a new key (the old entry is evicted by the size budget).
+``STUDIO_FRAME_CACHE`` = a folder, or ``off``; ``STUDIO_FRAME_CACHE_GB`` = the budget (default 4).
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import re
 import shutil
 import tempfile
-from dataclasses import dataclass, field
 import threading
 from collections import OrderedDict
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -32,6 +42,29 @@ from studio.errors import BundleError
 from studio.transforms import is_rigid
 
 IMAGE_EXTS = (".png", ".jpg", ".jpeg")
+FRAME_CACHE_ENV = "STUDIO_FRAME_CACHE"
+FRAME_CACHE_BUDGET_ENV = "STUDIO_FRAME_CACHE_GB"
+_OFF = ("", "0", "off", "no", "false", "none")
+_IMREAD_RGB = getattr(cv2, "IMREAD_COLOR_RGB", None)   # OpenCV >= 4.10 decodes straight to RGB
+
+
+def frame_cache_dir() -> Path | None:
+    """Folder of decoded-frame caches: ``$STUDIO_FRAME_CACHE``, else ``$XDG_CACHE_HOME/studio/frames``
+    (``~/.cache/studio/frames``); None when ``STUDIO_FRAME_CACHE`` is ``off``/``0``."""
+    v = os.environ.get(FRAME_CACHE_ENV)
+    if v is not None:
+        return None if v.strip().lower() in _OFF else Path(v).expanduser()
+    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
+    return Path(base) / "studio" / "frames"
+
+
+def frame_cache_budget() -> int:
+    """Bytes the frame-cache folder may hold (``STUDIO_FRAME_CACHE_GB``, default 4 GB)."""
+    try:
+        gb = float(os.environ.get(FRAME_CACHE_BUDGET_ENV, "4"))
+    except ValueError:
+        gb = 4.0
+    return int(max(gb, 0.0) * 1024 ** 3)
 _FRAME_RE = re.compile(r"^(\d+)\.(png|jpg|jpeg)$", re.IGNORECASE)
 
 
@@ -208,6 +241,8 @@ class Bundle:
         self._colors: OrderedDict[int, np.ndarray] = OrderedDict()
         self._depths: OrderedDict[int, np.ndarray] = OrderedDict()
         self._cache_lock = threading.Lock()
+        self._mm_color: np.ndarray | None = None    # decoded-frame cache (memory-mapped), when open
+        self._mm_depth: np.ndarray | None = None
 
     # -- sizes -------------------------------------------------------------------------------
     def __len__(self) -> int:
@@ -250,10 +285,10 @@ class Bundle:
     def _read_color(self, i: int) -> np.ndarray:
         if self._color_files is not None:
             path = self._color_files[i]
-            img = cv2.imread(str(path), cv2.IMREAD_COLOR)
+            img = cv2.imread(str(path), _IMREAD_RGB if _IMREAD_RGB is not None else cv2.IMREAD_COLOR)
             if img is None:
                 raise BundleError(f"{path.relative_to(self.root)}: cannot be read (truncated or not an image); replace it")
-            return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
+            return img if _IMREAD_RGB is not None else cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
         if self._cap is None or i != self._cap_next:
             if self._cap is None:
                 self._cap = cv2.VideoCapture(str(self._video))
@@ -276,8 +311,17 @@ class Bundle:
                 store.popitem(last=False)
         return value
 
+    def _peek(self, store: OrderedDict, i: int, read) -> np.ndarray:
+        """Frame ``i`` from ``store`` when decoded already, else decoded now without filling the store."""
+        with self._cache_lock:
+            v = store.get(i)
+        return read(i) if v is None else v
+
     def color(self, i: int) -> np.ndarray:
         """RGB frame ``i`` as uint8 (H, W, 3)."""
+        mm = self._mm_color
+        if mm is not None:
+            return mm[self._check_index(i)]
         return self._cached(self._colors, self._check_index(i), self._read_color)
 
     def _read_depth_raw(self, i: int) -> np.ndarray:
@@ -293,6 +337,9 @@ class Bundle:
         """Depth frame ``i`` as stored (uint16 units, 0 = no reading), or None without depth."""
         if not self._depth_files:
             return None
+        mm = self._mm_depth
+        if mm is not None:
+            return mm[self._check_index(i)]
         return self._cached(self._depths, self._check_index(i), self._read_depth_raw)
 
     def depth(self, i: int) -> np.ndarray | None:
@@ -308,6 +355,122 @@ class Bundle:
         if self._cap is not None:
             self._cap.release()
             self._cap = None
+        self._mm_color = self._mm_depth = None
+
+    # -- decoded-frame cache (module docstring) ------------------------------------------------
+    def frames_key(self) -> str:
+        """Hash of what the decoded frames depend on: the resolved folder, the frame size and count, and
+        every colour/depth file's (or the video's) name, size and modification time (ns)."""
+        h = hashlib.sha256()
+        h.update(f"{self.root.resolve()}|{self.meta.width}x{self.meta.height}|{len(self)}".encode())
+        files = list(self._color_files or []) + ([self._video] if self._video is not None else []) \
+            + list(self._depth_files or [])
+        for p in files:
+            st = p.stat()
+            h.update(f"{p.parent.name}/{p.name}:{st.st_size}:{st.st_mtime_ns};".encode())
+        return h.hexdigest()[:24]
+
+    def _frame_cache_paths(self, folder: Path) -> tuple[Path, Path | None]:
+        key = self.frames_key()
+        return folder / f"{key}.color.npy", (folder / f"{key}.depth.npy") if self.has_depth else None
+
+    def frame_cache_bytes(self) -> int:
+        """Size of this bundle's decoded-frame cache (bytes)."""
+        px = len(self) * self.meta.width * self.meta.height
+        return px * 3 + (px * 2 if self.has_depth else 0)
+
+    @property
+    def frame_cache_open(self) -> bool:
+        """True when frames are read from the decoded-frame cache."""
+        return self._mm_color is not None
+
+    def open_frame_cache(self, folder: str | os.PathLike | None = None) -> bool:
+        """Read frames from this bundle's decoded-frame cache in ``folder`` (default :func:`frame_cache_dir`)
+        when it exists and matches the bundle; returns whether it is open."""
+        if self._mm_color is not None:
+            return True
+        folder = frame_cache_dir() if folder is None else Path(folder)
+        if folder is None or len(self) == 0:
+            return False
+        try:
+            pc, pd = self._frame_cache_paths(folder)
+            if not pc.exists() or (pd is not None and not pd.exists()):
+                return False
+            n, h, w = len(self), self.meta.height, self.meta.width
+            mc = np.load(pc, mmap_mode="c")
+            md = np.load(pd, mmap_mode="c") if pd is not None else None
+            if mc.shape != (n, h, w, 3) or mc.dtype != np.uint8 or \
+                    (md is not None and (md.shape != (n, h, w) or md.dtype != np.uint16)):
+                return False
+            for p in (pc, pd):      # recently used: kept longest by the budget
+                if p is not None:
+                    os.utime(p)
+        except (OSError, ValueError):   # unreadable or truncated: rebuilt by write_frame_cache
+            return False
+        self._mm_color, self._mm_depth = np.asarray(mc), (None if md is None else np.asarray(md))
+        return True
+
+    def write_frame_cache(self, folder: str | os.PathLike | None = None, threads: int = 2) -> bool:
+        """Decode every frame (``threads`` decoders; cv2 releases the GIL) into this bundle's decoded-frame
+        cache in ``folder`` (default :func:`frame_cache_dir`) and open it. Written to temporary files that
+        are renamed when complete (a concurrent reader sees the whole cache or none). Returns False, and
+        changes nothing, when the cache is off, would not fit the budget or the disk, or cannot be written."""
+        if self.open_frame_cache(folder):
+            return True
+        folder = frame_cache_dir() if folder is None else Path(folder)
+        need = self.frame_cache_bytes()
+        if folder is None or len(self) == 0 or need > frame_cache_budget():
+            return False
+        n, h, w = len(self), self.meta.height, self.meta.width
+        tmps: list[Path] = []
+        try:
+            folder.mkdir(parents=True, exist_ok=True)
+            if shutil.disk_usage(folder).free < need + (1 << 30):
+                return False
+            _evict(folder, frame_cache_budget() - need)
+            pc, pd = self._frame_cache_paths(folder)
+            tc = folder / f".{pc.name}.{os.getpid()}.{threading.get_ident()}.tmp"
+            tmps.append(tc)
+            mc = np.lib.format.open_memmap(tc, mode="w+", dtype=np.uint8, shape=(n, h, w, 3))
+            md = None
+            if pd is not None:
+                td = folder / f".{pd.name}.{os.getpid()}.{threading.get_ident()}.tmp"
+                tmps.append(td)
+                md = np.lib.format.open_memmap(td, mode="w+", dtype=np.uint16, shape=(n, h, w))
+
+            def depth(k: int) -> None:
+                md[k] = self._peek(self._depths, k, self._read_depth_raw)
+
+            def both(k: int) -> None:
+                mc[k] = self._peek(self._colors, k, self._read_color)
+                if md is not None:
+                    depth(k)
+
+            with ThreadPoolExecutor(max_workers=max(1, threads)) as ex:
+                if self._video is not None:      # a video decodes sequentially (depth PNGs meanwhile)
+                    fut = ex.map(depth, range(n)) if md is not None else iter(())
+                    for k in range(n):
+                        mc[k] = self._peek(self._colors, k, self._read_color)
+                    list(fut)
+                else:
+                    list(ex.map(both, range(n)))
+            del mc, md     # no msync: the page cache serves readers; the kernel writes the file back
+            if pd is not None:
+                os.replace(tmps[1], pd)
+            os.replace(tmps[0], pc)
+            tmps.clear()
+        except (OSError, ValueError):
+            return False
+        finally:
+            for t in tmps:
+                try:
+                    t.unlink()
+                except OSError:
+                    pass
+        with self._cache_lock:     # frames are read from the cache from now on
+            self._colors.clear()
+            self._depths.clear()
+        return self.open_frame_cache(folder)
 
     def summary(self, sample: int = 10) -> dict[str, Any]:
         """Facts for ``studio info``: frames, size, fps, duration, depth coverage, camera position."""
@@ -334,6 +497,40 @@ class Bundle:
             "task": self.meta.task,
             "ground_truth": self.ground_truth_path.exists(),
         }
+
+
+def _evict(folder: Path, keep_bytes: int) -> None:
+    """Delete the least recently used decoded-frame caches in ``folder`` until at most ``keep_bytes`` remain
+    (stale temporary files of crashed writers older than an hour go first)."""
+    import time
+
+    entries = []
+    for p in folder.iterdir():
+        try:
+            st = p.stat()
+        except OSError:
+            continue
+        if p.name.endswith(".tmp"):
+            if time.time() - st.st_mtime > 3600:
+                p.unlink(missing_ok=True)
+            continue
+        if p.name.endswith(".npy"):
+            entries.append((st.st_mtime, st.st_size, p))
+    groups: dict[str, list] = {}     # a bundle's colour and depth files go together
+    for mtime, size, p in entries:
+        g = groups.setdefault(p.name.split(".")[0], [0.0, 0, []])
+        g[0], g[1] = max(g[0], mtime), g[1] + size
+        g[2].append(p)
+    total = sum(g[1] for g in groups.values())
+    for _, size, paths in sorted(groups.values(), key=lambda g: g[0]):
+        if total <= keep_bytes:
+            break
+        for p in paths:
+            try:
+                p.unlink()
+            except OSError:
+                pass
+        total -= size
 
 
 def _check_image(path: Path, root: Path, shape: tuple[int, int], depth: bool, problems: list[str]) -> None:
@@ -416,7 +613,9 @@ def open_bundle(path: str | os.PathLike, deep: bool = False) -> Bundle:
             _check_image(p, root, shape, is_depth, problems)
     if problems:
         raise BundleError(problems)
-    return Bundle(root, meta, color_files or None, video if not color_files else None, depth_files)
+    b = Bundle(root, meta, color_files or None, video if not color_files else None, depth_files)
+    b.open_frame_cache()     # frames decoded before (by any process) are memory reads
+    return b
 
 
 class BundleWriter:
