@@ -23,11 +23,10 @@ from typing import Literal, Sequence
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
-from scipy.spatial import cKDTree
 
 from studio.errors import StudioError
-from studio.grasps.candidates import (DepthView, GraspCandidate, GripperGeometry, SamplerConfig, estimate_normals,
-                                      sample_candidates)
+from studio.grasps.candidates import (DepthView, GraspCandidate, GripperGeometry, SamplerConfig, drop_onto_top,
+                                      estimate_normals, sample_candidates)
 from studio.grasps.cloud import crop_frames, fusion_frames, voxel_downsample
 from studio.grasps.segment import ClusterInfo, Plane, find_table, segment_object
 from studio.perception.geometry import TablePlane, depth_to_points
@@ -54,13 +53,16 @@ class GraspSettings(BaseModel):
                                   "contact point")
     weight_axis: float = Field(0.5, ge=0.0, le=10.0, description="weight of the closeness of the approach to the "
                                "preferred axis")
-    weight_centring: float = Field(0.25, ge=0.0, le=10.0, description="weight of the contacts lying at the grasp "
-                                   "centre's depth (not at the finger tips or roots)")
+    weight_centring: float = Field(0.25, ge=0.0, le=10.0, description="weight of the contacts lying at the middle of "
+                                   "the pads (a deep grasp), not at the finger tips or roots")
     antipodal_cone_deg: float = Field(35.0, gt=0.0, le=90.0, description="a contact point counts as antipodal "
                                       "when its surface normal is within this angle of the closing axis (linearly "
                                       "less the farther from it)")
     weight_narrow: float = Field(0.5, ge=0.0, le=10.0, description="weight of closing where the object is locally "
                                  "narrowest (across a bar, square to a box's faces, across a toy's narrow side)")
+    weight_level: float = Field(0.5, ge=0.0, le=10.0, description="weight of a horizontal closing axis (an "
+                                "object on a table is held by friction against its weight, and a tilted squeeze "
+                                "pushes a curved object out of the pads)")
     narrow_scale_m: float = Field(0.005, gt=0.0, le=0.1, description="extra width (over the narrowest nearby "
                                   "closing direction) at which the narrowness part falls to 0.37")
     contact_sigma_m: float = Field(0.02, gt=0.0, le=0.5, description="distance to the contact point at which its "
@@ -72,6 +74,9 @@ class GraspSettings(BaseModel):
     approaches_per_sample: int = Field(6, ge=1, le=26, description="approach directions tried per seed point")
     contact_fraction: float = Field(0.4, ge=0.0, le=1.0, description="share of the seeds taken near the contact point")
     voxel_size_m: float = Field(0.005, ge=0.001, le=0.03, description="voxel edge for downsampling the fused cloud")
+    max_sample_points: int = Field(2000, ge=100, le=100000, description="a larger object cluster is downsampled "
+                                   "to about this many points for the grasp sampling (a coarser voxel; the time "
+                                   "per grasp grows with the points)")
     fuse_frames: int = Field(4, ge=1, le=30, description="frames before contact fused into the cloud")
     box_margin_px: float = Field(6.0, ge=0.0, le=200.0, description="pixels added around the object box")
     pixel_step: int = Field(2, ge=1, le=8, description="use every n-th depth pixel in the box")
@@ -102,7 +107,8 @@ class GraspResult:
 
     candidates: best first (at most ``top``). cluster: the object's cluster or None. warnings: problems
     in words, each with a fix. frames: the frames fused. table: the table plane used (or None).
-    planes: the planes found in the crop. stats: hypothesis counts of the coarse pass ('evaluated', 'valid',
+    planes: the planes found in the crop. pool: every valid candidate before duplicates were
+    suppressed, best first (for :meth:`near`). stats: hypothesis counts of the coarse pass ('evaluated', 'valid',
     and the rejections 'too_few_points', 'too_wide', 'collides_with_points', 'below_table',
     'finger_in_unseen_space'), 'min_width_mm', and 'refined_valid' (valid after refinement). timing: seconds
     per stage.
@@ -116,6 +122,18 @@ class GraspResult:
     planes: list[Plane] = field(default_factory=list)
     stats: dict[str, int] = field(default_factory=dict)
     timing: dict[str, float] = field(default_factory=dict)
+    pool: list[GraspCandidate] = field(default_factory=list)
+
+    def near(self, T_world_grasp: np.ndarray, max_distance_m: float = 0.01, max_angle_deg: float = 15.0
+             ) -> list[GraspCandidate]:
+        """The valid candidates of the whole pool (before duplicates were suppressed), best first, whose centre
+        is within ``max_distance_m`` of ``T_world_grasp``'s and whose orientation is within ``max_angle_deg``
+        of it (a half turn about the approach being the same grasp)."""
+        T = np.asarray(T_world_grasp, float)
+        flip = np.diag([-1.0, -1.0, 1.0])
+        return [c for c in self.pool if np.linalg.norm(c.position - T[:3, 3]) <= max_distance_m and
+                np.degrees(min(rotation_angle(T[:3, :3], c.T_world_grasp[:3, :3]),
+                               rotation_angle(T[:3, :3], c.T_world_grasp[:3, :3] @ flip))) <= max_angle_deg]
 
     @property
     def best(self) -> GraspCandidate | None:
@@ -138,7 +156,7 @@ def _sampler_config(settings: GraspSettings) -> SamplerConfig:
         max_collision_points=settings.max_collision_points, min_region_points=settings.min_points_between_pads,
         weights={"antipodal": settings.weight_antipodal, "contact": settings.weight_contact,
                  "axis": settings.weight_axis, "centring": settings.weight_centring,
-                 "narrow": settings.weight_narrow}, narrow_scale_m=settings.narrow_scale_m,
+                 "narrow": settings.weight_narrow, "level": settings.weight_level}, narrow_scale_m=settings.narrow_scale_m,
         contact_sigma_m=settings.contact_sigma_m, contact_depth_weight=settings.contact_depth_weight,
         normal_k=settings.normal_neighbours, antipodal_cone_deg=settings.antipodal_cone_deg, nms_distance_m=settings.nms_distance_m,
         nms_angle_deg=settings.nms_angle_deg, seed=settings.seed)
@@ -216,31 +234,55 @@ def propose_from_cloud(points_world: np.ndarray, pixels: np.ndarray, box, camera
                         "include some table in the box or the view")
     t2 = time.perf_counter()
     cl = seg.cluster
-    normals = estimate_normals(cl.points, settings.normal_neighbours, np.asarray(camera_position, float))
+    # a large object (a box) is sampled on a coarser grid: the cost grows with the points in each grasp's
+    # slab, the quality hardly (a 19 mm handle bar is still 2-3 voxels across at 8 mm)
+    obj_pts, obs = cl.points, seg.obstacles
+    if len(obj_pts) > settings.max_sample_points:
+        coarse = settings.voxel_size_m * float(np.sqrt(len(obj_pts) / settings.max_sample_points))
+        obj_pts, _ = voxel_downsample(obj_pts, coarse)
+        if len(obs):
+            obs, _ = voxel_downsample(obs, coarse)
+    normals = estimate_normals(obj_pts, settings.normal_neighbours, np.asarray(camera_position, float))
     # obstacles: only those within reach of the object matter
     reach = gripper.max_opening_m + gripper.finger_depth_m + gripper.palm_depth_m + gripper.palm_length_m / 2
-    obs = seg.obstacles
     if len(obs):
-        lo, hi = cl.points.min(axis=0) - reach, cl.points.max(axis=0) + reach
+        lo, hi = obj_pts.min(axis=0) - reach, obj_pts.max(axis=0) + reach
         obs = obs[np.all((obs >= lo) & (obs <= hi), axis=1)]
     cp = None if contact_point_world is None else np.asarray(contact_point_world, float).reshape(3)
     view = None
     if K is not None and T_world_camera is not None:
         # what the camera saw of the object itself (space hidden by the hand or a tool in front is not
-        # evidence of the object): the raw readings next to the cluster's voxels
-        d, _ = cKDTree(cl.points).query(pts, distance_upper_bound=1.5 * settings.voxel_size_m)
-        on = np.isfinite(d)
+        # evidence of the object): the raw readings in the cluster's voxels
+        on = _in_voxels(pts, cl.points, settings.voxel_size_m)
         view = DepthView.from_points(pts[on], pix[on], K, invert(np.asarray(T_world_camera, float)))
-    cands, stats = sample_candidates(cl.points, normals, obs, table, np.asarray(camera_position, float), cp,
+    cands, stats, pool = sample_candidates(obj_pts, normals, obs, table, np.asarray(camera_position, float), cp,
                                      gripper, _sampler_config(settings), view=view)
     timing["candidates"] = time.perf_counter() - t2
     if not cands:
         warnings.extend(_reason_warnings(stats, gripper, cl))
-    elif cp is not None and np.linalg.norm(cands[0].position - cp) > 0.05:
-        warnings.append(f"the best grasp is {np.linalg.norm(cands[0].position - cp) * 100:.1f} cm from the "
-                        "demonstrated contact point: no valid grasp near it; check the contact point or the gripper")
+    elif cp is not None and np.linalg.norm(cands[0].position - drop_onto_top(cp, obj_pts)) > 0.05:
+        far = np.linalg.norm(cands[0].position - drop_onto_top(cp, obj_pts))
+        warnings.append(f"the best grasp is {far * 100:.1f} cm from the demonstrated contact point (lowered onto "
+                        "the object's top): no valid grasp near it; check the contact point or the gripper")
     timing["total"] = time.perf_counter() - t0
-    return GraspResult(cands[:top], cl, warnings, table=table, planes=seg.planes, stats=stats, timing=timing)
+    return GraspResult(cands[:top], cl, warnings, table=table, planes=seg.planes, stats=stats, timing=timing,
+                       pool=pool)
+
+
+def _in_voxels(points: np.ndarray, centres: np.ndarray, voxel: float) -> np.ndarray:
+    """(N,) True for the ``points`` that lie in one of the voxels (edge ``voxel``, m, on the world grid of
+    :func:`voxel_downsample`) whose mean points are ``centres``."""
+    if len(points) == 0 or len(centres) == 0:
+        return np.zeros(len(points), bool)
+    kp = np.floor(points / voxel).astype(np.int64)
+    kc = np.floor(centres / voxel).astype(np.int64)
+    lo = np.minimum(kp.min(axis=0), kc.min(axis=0))
+    kp -= lo
+    kc -= lo
+    dims = np.maximum(kp.max(axis=0), kc.max(axis=0)) + 1
+    fp = (kp[:, 0] * dims[1] + kp[:, 1]) * dims[2] + kp[:, 2]
+    fc = (kc[:, 0] * dims[1] + kc[:, 1]) * dims[2] + kc[:, 2]
+    return np.isin(fp, fc)
 
 
 def _voxel_pixels(points: np.ndarray, pixels: np.ndarray, voxel: float) -> np.ndarray:

@@ -83,14 +83,60 @@ def _demo_inputs(bundle, gt: dict) -> tuple[list, list, int, np.ndarray]:
     return gt["object_box"], gt["hand_box"], cf, cp
 
 
-def bench_grasps(seeds: Iterable[int], data_dir: str | Path, tasks: Iterable[str] = TASKS, frames: int = 150,
-                 gripper=None, settings=None, repeats: int = 3, verbose: bool = True) -> dict:
-    """Time and accuracy of :func:`studio.grasps.propose_grasps` on synthetic bundles.
+def bundle_path(data_dir: str | Path, task: str, seed: int, frames: int) -> Path:
+    """Where the benchmark demonstration of ``task`` / ``seed`` is: ``data_dir/TASK_SEED_FRAMES`` (as
+    ``studio bench perception`` renders them), else ``data_dir/TASK_SEED`` when that exists."""
+    data_dir = Path(data_dir)
+    full = data_dir / f"{task}_{seed}_{frames}"
+    short = data_dir / f"{task}_{seed}"
+    if not (full / "ground_truth.json").exists() and (short / "ground_truth.json").exists():
+        return short
+    return full
 
-    Bundles are read from (or rendered into) ``data_dir/TASK_SEED``. Each proposal is run ``repeats``
-    times (the median time is kept). Returns {'runs': [per task and seed: task, seed, ms (wall), cpu_ms,
-    distance_m, closing_err_deg, width_m, approach, n_candidates, warnings], 'summary': per task and
-    overall: median_ms, median_cpu_ms, median/max distance_m, within_1cm fraction, median closing error}.
+
+def sim_check_seed(res, gt: dict, gripper, neighbours: int = 8, max_distance_m: float = 0.01,
+                   max_angle_deg: float = 15.0) -> dict:
+    """MuJoCo check of one seed's proposals (:mod:`studio.grasps.simcheck`): the chosen grasp itself, then
+    (when it fails) up to ``neighbours`` candidates of the pool within ``max_distance_m`` / ``max_angle_deg``
+    of it, best first, until one succeeds. Returns {'chosen_ok', 'chosen_cause', 'chosen_detail',
+    'within_ok', 'within_cause' (the cause of the last neighbour tried when none succeeds), 'n_tried'}."""
+    from studio.grasps.simcheck import GraspSim
+
+    if not res.candidates:
+        return {"chosen_ok": False, "chosen_cause": "no_grasp", "chosen_detail": "no candidate",
+                "within_ok": False, "within_cause": "no_grasp", "n_tried": 0}
+    sim = GraspSim(gt, gripper)
+    best = res.candidates[0]
+    r = sim.run(best.T_world_grasp)
+    out = {"chosen_ok": r.success, "chosen_cause": r.cause, "chosen_detail": r.detail, "within_ok": r.success,
+           "within_cause": r.cause, "n_tried": 1}
+    if r.success:
+        return out
+    near = [c for c in res.near(best.T_world_grasp, max_distance_m, max_angle_deg)
+            if not np.allclose(c.T_world_grasp, best.T_world_grasp)]
+    for c in near[:neighbours]:
+        rn = sim.run(c.T_world_grasp)
+        out["n_tried"] += 1
+        out["within_cause"] = rn.cause
+        if rn.success:
+            out["within_ok"] = True
+            break
+    return out
+
+
+def bench_grasps(seeds: Iterable[int], data_dir: str | Path, tasks: Iterable[str] = TASKS, frames: int = 150,
+                 gripper=None, settings=None, repeats: int = 3, verbose: bool = True, sim: bool = True,
+                 neighbours: int = 8) -> dict:
+    """Time, geometric accuracy and MuJoCo success of :func:`studio.grasps.propose_grasps` on synthetic bundles.
+
+    Bundles are read from (or rendered into) ``data_dir/TASK_SEED_FRAMES`` (see :func:`bundle_path`). Each
+    proposal is run ``repeats`` times (the median wall and CPU times are kept). With ``sim``, the chosen
+    grasp is tested in MuJoCo on the true object (:func:`sim_check_seed`). Returns {'runs': [per task and
+    seed: task, seed, ms (wall), cpu_ms, distance_m, closing_err_deg, width_m, approach, n_candidates,
+    warnings, and with ``sim`` chosen_ok, chosen_cause, within_ok, within_cause, n_tried], 'summary': per
+    task and overall: n, median_ms, median_cpu_ms, median/max distance_m, within_1cm (geometric), median
+    closing error, no_grasp, and with ``sim`` chosen_ok, within_ok (counts) and causes (chosen grasp's
+    failures by cause)}.
     """
     from studio.grasps import GraspSettings, GripperGeometry, propose_grasps
     from studio.io import open_bundle
@@ -98,11 +144,11 @@ def bench_grasps(seeds: Iterable[int], data_dir: str | Path, tasks: Iterable[str
 
     gripper = gripper or GripperGeometry.panda()
     settings = settings or GraspSettings()
-    data_dir = Path(data_dir)
+    tasks = list(tasks)
     runs = []
     for task in tasks:
         for seed in seeds:
-            path = data_dir / f"{task}_{seed}"
+            path = bundle_path(data_dir, task, int(seed), frames)
             if not (path / "ground_truth.json").exists():
                 generate(task, path, seed=int(seed), frames=frames)
             bundle = open_bundle(path)
@@ -123,34 +169,55 @@ def bench_grasps(seeds: Iterable[int], data_dir: str | Path, tasks: Iterable[str
                 rec.update(distance_m=d, closing_err_deg=err, width_m=best.width, approach=best.approach)
             else:
                 rec.update(distance_m=None, closing_err_deg=None, width_m=None, approach=None)
+            if sim:
+                rec.update(sim_check_seed(res, gt, gripper, neighbours))
             runs.append(rec)
             if verbose:
                 dtxt = "no grasp" if rec["distance_m"] is None else \
                     f"{rec['distance_m'] * 1000:5.1f} mm, closing {rec['closing_err_deg']:4.1f} deg, " \
                     f"width {rec['width_m'] * 100:.1f} cm, {rec['approach']}"
-                print(f"{task:10s} seed {seed:3d}: {rec['ms']:6.1f} ms (cpu {rec['cpu_ms']:6.1f}) {dtxt}"
+                stxt = ""
+                if sim:
+                    stxt = f"  sim: chosen {rec['chosen_cause']}" + (
+                        "" if rec["chosen_ok"] else f" ({rec['chosen_detail']}); within 1 cm "
+                        f"{'ok' if rec['within_ok'] else 'none'} of {rec['n_tried']} tried")
+                print(f"{task:10s} seed {seed:3d}: {rec['ms']:6.1f} ms (cpu {rec['cpu_ms']:6.1f}) {dtxt}{stxt}"
                       + (f"  [{'; '.join(res.warnings)}]" if res.warnings else ""), flush=True)
     summary = {}
-    for name in list(tasks) + ["all"]:
+    for name in tasks + ["all"]:
         rs = [r for r in runs if name == "all" or r["task"] == name]
         if not rs:
             continue
         ds = [r["distance_m"] for r in rs if r["distance_m"] is not None]
         es = [r["closing_err_deg"] for r in rs if r["closing_err_deg"] is not None]
-        summary[name] = {
-            "n": len(rs), "median_ms": statistics.median(r["ms"] for r in rs),
-            "median_cpu_ms": statistics.median(r["cpu_ms"] for r in rs),
-            "median_distance_m": statistics.median(ds) if ds else None, "max_distance_m": max(ds) if ds else None,
-            "within_1cm": sum(d <= 0.01 for d in ds) / len(rs), "median_closing_err_deg": statistics.median(es) if es else None,
-            "no_grasp": sum(r["distance_m"] is None for r in rs)}
+        s = {"n": len(rs), "median_ms": statistics.median(r["ms"] for r in rs),
+             "median_cpu_ms": statistics.median(r["cpu_ms"] for r in rs),
+             "median_distance_m": statistics.median(ds) if ds else None, "max_distance_m": max(ds) if ds else None,
+             "within_1cm": sum(d <= 0.01 for d in ds) / len(rs),
+             "median_closing_err_deg": statistics.median(es) if es else None,
+             "no_grasp": sum(r["distance_m"] is None for r in rs)}
+        if sim:
+            causes: dict[str, int] = {}
+            for r in rs:
+                if not r["chosen_ok"]:
+                    causes[r["chosen_cause"]] = causes.get(r["chosen_cause"], 0) + 1
+            s.update(chosen_ok=sum(r["chosen_ok"] for r in rs), within_ok=sum(r["within_ok"] for r in rs),
+                     causes=causes)
+        summary[name] = s
     if verbose:
+        print()
         for name, s in summary.items():
             md = "-" if s["median_distance_m"] is None else f"{s['median_distance_m'] * 1000:.1f}"
             mx = "-" if s["max_distance_m"] is None else f"{s['max_distance_m'] * 1000:.1f}"
-            me = "-" if s["median_closing_err_deg"] is None else f"{s['median_closing_err_deg']:.1f}"
-            print(f"{name:10s} n={s['n']:2d}  median {s['median_ms']:6.1f} ms (cpu {s['median_cpu_ms']:6.1f})  "
-                  f"distance median {md} mm, max {mx} mm, within 1 cm {s['within_1cm']:.0%}, "
-                  f"closing error median {me} deg, no grasp {s['no_grasp']}")
+            line = f"{name:10s} n={s['n']:2d}  "
+            if sim:
+                cz = ", ".join(f"{k} {v}" for k, v in sorted(s["causes"].items())) or "none"
+                line += (f"MuJoCo success: chosen {s['chosen_ok']}/{s['n']}, within 1 cm {s['within_ok']}/{s['n']} "
+                         f"(chosen failures: {cz});  ")
+            line += (f"proposal median {s['median_ms']:6.1f} ms wall, {s['median_cpu_ms']:6.1f} ms cpu;  geometric: "
+                     f"distance median {md} mm, max {mx} mm, within 1 cm of a valid grasp {s['within_1cm']:.0%}, "
+                     f"no grasp {s['no_grasp']}")
+            print(line)
     return {"runs": runs, "summary": summary}
 
 
@@ -158,4 +225,4 @@ if __name__ == "__main__":   # pragma: no cover - manual use
     import sys
 
     args = [int(a) for a in sys.argv[2:]] or list(range(10))
-    bench_grasps(args, sys.argv[1] if len(sys.argv) > 1 else "out/grasp_bench")
+    bench_grasps(args, sys.argv[1] if len(sys.argv) > 1 else "out/bench")

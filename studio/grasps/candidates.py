@@ -16,7 +16,8 @@ below the table top, and no finger is in space the camera did not see behind the
 Ranking (each part in [0, 1], weighted mean): ``antipodal`` (surface normals at the two contact sides
 along the closing axis), ``contact`` (closeness to the demonstrated contact point, the depth along the
 approach counting less), ``axis`` (approach against the preferred axis), ``narrow`` (closing where the
-object is locally narrowest), ``centring`` (contacts at the grasp centre's depth). Sampling is two-stage:
+object is locally narrowest), ``centring`` (contacts at the middle of the pads, the extremes between them:
+a deep grasp), ``level`` (a horizontal closing axis). Sampling is two-stage:
 every hypothesis on a sparser cloud, the best ones turned a little about their approach and evaluated
 again on the full cloud.
 """
@@ -134,7 +135,7 @@ class SamplerConfig:
     normal_k: int = 12
     weights: dict[str, float] = field(default_factory=lambda: {"antipodal": 1.0, "contact": 1.0, "axis": 0.5,
                                                                "centring": 0.25,
-                                                               "narrow": 0.5})
+                                                               "narrow": 0.5, "level": 0.5})
     contact_sigma_m: float = 0.02
     contact_depth_weight: float = 0.6
     narrow_scale_m: float = 0.005
@@ -215,6 +216,9 @@ class _Eval:
     centring: np.ndarray     # (C,)
 
 
+#: sine of the closing axis' tilt from horizontal at which the 'level' part falls to 0.37
+LEVEL_SCALE = 0.3
+
 #: weight of a surface normal's component along the approach axis in the antipodal test (1 = plain 3D angle)
 APPROACH_NORMAL_WEIGHT = 0.5
 
@@ -235,21 +239,33 @@ class _Pairs:
     counts: np.ndarray
 
 
-def _pairs(points: np.ndarray, centres: np.ndarray, R: np.ndarray, u_max: float) -> _Pairs:
+def _pairs(points: np.ndarray, centres: np.ndarray, R: np.ndarray, u_max: float,
+           w_lim: tuple[float, float] | None = None) -> _Pairs:
+    """The (hypothesis, point) pairs with the point in the hypothesis' slab |u| <= ``u_max`` and, with
+    ``w_lim``, its depth ``w`` along the approach within [w_lim[0], w_lim[1]] (points deeper or farther
+    behind cannot touch the gripper wherever the evaluation moves it). The slab test is a dense (C, N)
+    float32 product on coordinates relative to the points' mean (sub-micrometre rounding)."""
     C = len(centres)
-    if len(points) == 0:
+    if len(points) == 0 or C == 0:
         z = np.zeros(0)
         return _Pairs(z.astype(int), z.astype(int), z, z, z, np.zeros(C, int), np.zeros(C, int))
-    p32 = np.ascontiguousarray(points.T, dtype=np.float32)                   # (3, N)
-    U = np.ascontiguousarray(R[:, :, 0], dtype=np.float32) @ p32            # (C, N)
-    U -= np.sum(centres * R[:, :, 0], axis=1).astype(np.float32)[:, None]
-    h, j = np.nonzero(np.abs(U) <= u_max)
+    o = points.mean(axis=0)
+    p32 = np.ascontiguousarray((points - o).T, dtype=np.float32)             # (3, N)
+    r0 = R[:, :, 0].astype(np.float32)
+    U = r0[:, 0:1] * p32[0] + r0[:, 1:2] * p32[1] + r0[:, 2:3] * p32[2]
+    U -= np.sum((centres - o) * R[:, :, 0], axis=1).astype(np.float32)[:, None]
+    flat = np.flatnonzero(np.abs(U) <= u_max)
+    h, j = np.divmod(flat, len(points))
+    u = U.ravel()[flat].astype(float)
     d = points[j] - centres[h]
-    v = np.einsum("mk,mk->m", d, R[h, :, 1])
     w = np.einsum("mk,mk->m", d, R[h, :, 2])
+    if w_lim is not None:
+        keep = (w >= w_lim[0]) & (w <= w_lim[1])
+        h, j, u, d, w = h[keep], j[keep], u[keep], d[keep], w[keep]
+    v = np.einsum("mk,mk->m", d, R[h, :, 1])
     counts = np.bincount(h, minlength=C)
     starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
-    return _Pairs(h, j, U[h, j].astype(float), v, w, starts, counts)
+    return _Pairs(h, j, u, v, w, starts, counts)
 
 
 def _seg_min(vals: np.ndarray, mask: np.ndarray, pr: _Pairs) -> np.ndarray:
@@ -291,9 +307,14 @@ def evaluate(centres: np.ndarray, R: np.ndarray, vlo: np.ndarray, vhi: np.ndarra
     ext = 0.5 * g.finger_depth_m
     if palm_points is None:
         palm_points = np.concatenate([points, obstacles]) if len(obstacles) else points
-    pr = _pairs(points, centres, R, fw)
-    po = _pairs(obstacles, centres, R, fw)
-    pp = _pairs(palm_points, centres, R, g.palm_thickness_m / 2)
+    # depths (ee z) the evaluation can move a grasp by (see _pass2's callers below): points outside
+    # them cannot touch the fingers or the palm
+    dw_min, dw_max = min(0.0, w_lo + 0.01), w_hi + ext + pad_middle_depth(g)
+    fingers_w = (w_lo + dw_min - 1e-3, w_hi + dw_max + 1e-3)
+    palm_w = (w_lo - g.palm_depth_m + dw_min - 1e-3, w_lo + dw_max + 1e-3)
+    pr = _pairs(points, centres, R, fw, fingers_w)
+    po = _pairs(obstacles, centres, R, fw, fingers_w)
+    pp = _pairs(palm_points, centres, R, g.palm_thickness_m / 2, palm_w)
     u, v, w = pr.u, pr.v, pr.w
     in_fw = np.abs(u) <= fw
     # pass 1: the object's extent in the window through the seed, and the depth band of its extremes
@@ -307,15 +328,26 @@ def evaluate(centres: np.ndarray, R: np.ndarray, vlo: np.ndarray, vhi: np.ndarra
     band = np.where(np.isfinite(band), band, 0.0)
     band = np.clip(band, w_lo + 0.01, w_hi + ext)
     vmid = 0.5 * (vmin + vmax)
-    best = _pass2(pr, po, pp, vmid, band, centres, R, normals, table, g, cfg)
-    # where that is too wide or collides, try the seed's own depth
-    again = best.reason >= 2
-    if again.any():
-        res = _pass2(pr, po, pp, vmid, np.zeros(C), centres, R, normals, table, g, cfg, only=again)
+    # the extremes at the middle of the pads (a deep grasp: a curved object's widest section, which the
+    # camera sees only from above, is then between the pads, not below their tips, where squeezing would
+    # push the object out of the hand); where that is invalid (table, collision), shallower, then the
+    # seed's own depth
+    deep = pad_middle_depth(g)
+    best = _pass2(pr, po, pp, vmid, band + deep, centres, R, normals, table, g, cfg)
+    for dw in (band + 0.5 * deep, band, np.zeros(C)):
+        again = best.reason >= 2
+        if not again.any():
+            break
+        res = _pass2(pr, po, pp, vmid, dw, centres, R, normals, table, g, cfg, only=again)
         take = again & res.valid
         for name in ("centres", "width", "valid", "reason", "antipodal", "centring"):
             getattr(best, name)[take] = getattr(res, name)[take]
     return best
+
+
+def pad_middle_depth(g: GripperGeometry) -> float:
+    """How far (m) the middle of the finger pads lies behind the grasp centre along the approach axis."""
+    return max(0.0, g.finger_depth_m / 2 - g.tip_offset_m)
 
 
 def _pass2(pr: _Pairs, po: _Pairs, pp: _Pairs, dv: np.ndarray, dw: np.ndarray, centres: np.ndarray, R: np.ndarray,
@@ -368,14 +400,15 @@ def _pass2(pr: _Pairs, po: _Pairs, pp: _Pairs, dv: np.ndarray, dw: np.ndarray, c
         reason[(reason == 0) & (low < cfg.table_clearance_m)] = 4
     reason[~act] = 1
     antipodal, centring = _quality(pr, v, w, reg & (reason == 0)[pr.h], vmin, vmax, R, normals, cfg.contact_eps_m,
-                                   w_lo, cfg.antipodal_cone_deg)
+                                   w_lo, cfg.antipodal_cone_deg, pad_middle_depth(g))
     return _Eval(new_c, width, reason == 0, reason, antipodal, centring)
 
 
 def _quality(pr: _Pairs, v: np.ndarray, w: np.ndarray, reg: np.ndarray, vmin: np.ndarray, vmax: np.ndarray,
-             R: np.ndarray, normals: np.ndarray, ce: float, w_lo: float, cone_deg: float
+             R: np.ndarray, normals: np.ndarray, ce: float, w_lo: float, cone_deg: float, pad_mid: float = 0.0
              ) -> tuple[np.ndarray, np.ndarray]:
-    """(antipodal, centring) in [0, 1] per hypothesis from the pairs between its pads (``reg``)."""
+    """(antipodal, centring) in [0, 1] per hypothesis from the pairs between its pads (``reg``); centring
+    is 1 when the contacts lie ``pad_mid`` (m) behind the grasp centre, at the middle of the pads."""
     C = len(vmin)
     antipodal, centring = np.zeros(C), np.zeros(C)
     side_hi = reg & (v >= vmax[pr.h] - ce)
@@ -402,7 +435,7 @@ def _quality(pr: _Pairs, v: np.ndarray, w: np.ndarray, reg: np.ndarray, vmin: np
     with np.errstate(invalid="ignore"):
         wc = 0.5 * (_seg_min(w, m, pr) + _seg_max(w, m, pr))
     wc = np.where(np.isfinite(wc), wc, w_lo)
-    centring = np.exp(-0.5 * (wc / 0.01) ** 2)
+    centring = np.exp(-0.5 * ((wc + pad_mid) / 0.01) ** 2)
     return antipodal, centring
 
 
@@ -477,10 +510,24 @@ def contact_part(centres: np.ndarray, approach: np.ndarray, contact_point: np.nd
     return np.exp(-0.5 * dist2 / sigma ** 2)
 
 
+def drop_onto_top(point: np.ndarray, cloud: np.ndarray, radius: float = 0.015) -> np.ndarray:
+    """``point`` (3,) lowered onto the top of the ``cloud`` (N, 3) below it when it floats above it (world z up):
+    the highest cloud point within ``radius`` (m) horizontally gives the height. A demonstrated grasp point is
+    inside the palm, centimetres above an object grasped from above; where on the object the hand closed is
+    its horizontal position. A point inside or beside the object is returned as it is."""
+    p = np.asarray(point, float).copy()
+    near = np.hypot(cloud[:, 0] - p[0], cloud[:, 1] - p[1]) <= radius
+    if near.any():
+        top = float(cloud[near, 2].max())
+        if p[2] > top:
+            p[2] = top
+    return p
+
+
 def sample_candidates(points: np.ndarray, normals: np.ndarray, obstacles: np.ndarray, table: TablePlane | None,
                       camera_position: np.ndarray, contact_point: np.ndarray | None, g: GripperGeometry,
                       cfg: SamplerConfig, chunk: int = 256, view: DepthView | None = None
-                      ) -> tuple[list[GraspCandidate], dict[str, int]]:
+                      ) -> tuple[list[GraspCandidate], dict[str, int], list[GraspCandidate]]:
     """Grasp candidates on the cluster ``points`` (N, 3) with ``normals`` (N, 3), ranked best first.
 
     Seeds are cluster points (a ``contact_fraction`` of them among those within ``contact_radius_m`` of
@@ -489,10 +536,11 @@ def sample_candidates(points: np.ndarray, normals: np.ndarray, obstacles: np.nda
     antipodal guess); a normal nearly along the approach uses the cluster's thinnest horizontal direction
     instead, with the seed as the centre. With ``view`` (what the camera saw), grasps with a finger in
     unseen space are rejected. Returns (candidates after non-maximum suppression, counts of the
-    rejection reasons).
+    rejection reasons, every valid refined candidate before the suppression, best first).
     """
     rng = np.random.default_rng(cfg.seed)
     n = len(points)
+    contact_ref = None if contact_point is None else drop_onto_top(contact_point, points)
     centroid = points.mean(axis=0)
     dirs, labels = approach_directions(centroid, camera_position)
     if cfg.preferred_axis == "camera":
@@ -565,7 +613,7 @@ def sample_candidates(points: np.ndarray, normals: np.ndarray, obstacles: np.nda
     not_few = ev.reason != 1
     counts["min_width_mm"] = int(round(1000 * float(ev.width[not_few].min()))) if np.any(not_few) else -1
     if not ev.valid.any():
-        return [], counts
+        return [], counts, []
     wts = dict(cfg.weights)
     if contact_point is None:
         wts["contact"] = 0.0
@@ -577,10 +625,13 @@ def sample_candidates(points: np.ndarray, normals: np.ndarray, obstacles: np.nda
         if narrow is not None:
             parts["narrow"] = narrow
         if contact_point is not None:
-            parts["contact"] = contact_part(e.centres, R[:, :, 2], contact_point, cfg.contact_sigma_m,
+            parts["contact"] = contact_part(e.centres, R[:, :, 2], contact_ref, cfg.contact_sigma_m,
                                             cfg.contact_depth_weight)
         if pref_dir is not None:
             parts["axis"] = np.clip(R[:, :, 2] @ pref_dir, 0.0, 1.0)
+        # a level closing axis: the squeeze has no vertical part that pushes a curved object out of the
+        # pads (down onto the table or up past the tips) and friction alone holds its weight
+        parts["level"] = np.exp(-(R[:, 2, 1] / LEVEL_SCALE) ** 2)
         total_w = sum(wts.get(k, 0.0) for k in parts) or 1.0
         return sum(wts.get(k, 0.0) * p for k, p in parts.items()) / total_w, parts
 
@@ -602,7 +653,7 @@ def sample_candidates(points: np.ndarray, normals: np.ndarray, obstacles: np.nda
     narrow = np.where(np.isfinite(wmin), np.exp(-np.maximum(ev.width - wmin, 0.0) / cfg.narrow_scale_m), 0.0)
     counts["refined_valid"] = int(ev.valid.sum())
     if not ev.valid.any():
-        return [], counts
+        return [], counts, []
     score, parts = scores(ev, R_sel, narrow)
     order = np.flatnonzero(ev.valid)
     order = order[np.argsort(-score[order], kind="stable")]
@@ -617,11 +668,11 @@ def sample_candidates(points: np.ndarray, normals: np.ndarray, obstacles: np.nda
             if dup.any():
                 continue
         kept.append(int(j))
-    out = []
-    for j in kept:
-        p = {k: float(v[j]) for k, v in parts.items()}
-        out.append(GraspCandidate(make_T(R_sel[j], centres[j]), float(width[j]), float(score[j]), p, labels[a_sel[j]]))
-    return out, counts
+    def cand(j: int) -> GraspCandidate:
+        return GraspCandidate(make_T(R_sel[j], centres[j]), float(width[j]), float(score[j]),
+                              {k: float(v[j]) for k, v in parts.items()}, labels[a_sel[j]])
+
+    return [cand(j) for j in kept], counts, [cand(int(j)) for j in order]
 
 
 def _reject_hidden(ev: _Eval, R: np.ndarray, view: DepthView | None, g: GripperGeometry) -> None:
