@@ -329,6 +329,21 @@ def demo_point_cloud(bundle, frame: int = 0, stride: int = 4, max_points: int = 
     return pw.astype(np.float32), np.asarray(col, np.uint8)
 
 
+def side_view(base: np.ndarray, centre: np.ndarray, towards: np.ndarray | None = None,
+              distance: float = 1.3, height: float = 0.8) -> np.ndarray:
+    """A camera position (world, m) looking at ``centre`` from the side of the robot base -> ``centre`` line
+    (so the arm does not hide the work), ``distance`` m away and ``height`` m up; on the side of ``towards``
+    (e.g. the demonstration camera) when given."""
+    d = np.asarray(centre, float) - np.asarray(base, float)
+    d[2] = 0.0
+    n = np.linalg.norm(d)
+    d = d / n if n > 1e-6 else np.array([1.0, 0.0, 0.0])
+    side = np.array([-d[1], d[0], 0.0])
+    if towards is not None and np.dot(np.asarray(towards, float) - centre, side) < 0:
+        side = -side
+    return np.asarray(centre, float) + distance * side - 0.3 * distance * d + np.array([0.0, 0.0, height])
+
+
 def _free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
@@ -337,17 +352,19 @@ def _free_port() -> int:
 
 def scene_html(plan: dict, table_height: float | None = None, demo_path: np.ndarray | None = None,
                points: np.ndarray | None = None, colors: np.ndarray | None = None,
-               camera_position: np.ndarray | None = None, rate_hz: float = 20.0, title: str | None = None,
+               camera_position: np.ndarray | None = None, look_at: np.ndarray | None = None,
+               rate_hz: float = 20.0, title: str | None = None,
                on_step: Callable[[], None] | None = None) -> str:
     """A standalone HTML replay of the plan: viser's single-file web client (from the installed viser
     package) with the serialized scene embedded (base64), which viser's client plays back on a timeline
     with play/pause and speed. Opens from ``file://`` without any server or network.
 
     The scene (world frame, z up, m): the table top (``table_height``; default the robot base height), the
-    demonstration's points (``points`` (P, 3) with ``colors`` (P, 3) uint8), the demonstrated hand/TCP path
+    demonstration's points over the table (``points`` (P, 3) with ``colors`` (P, 3) uint8), the demonstrated hand/TCP path
     (``demo_path`` (N, 3), orange), the planned end-effector path (green) and the robot (its URDF meshes)
     moving through the plan, sampled at ``rate_hz`` on the plan's clock (joints interpolated linearly, the
-    gripper from its 0..1 command). ``camera_position``: the initial viewpoint (default: behind the robot).
+    gripper from its 0..1 command). ``camera_position`` / ``look_at``: the initial view (default: :func:`side_view` of the middle of the robot
+    base, the planned path and the demonstration path).
     A viser server runs on a free local port only while the scene is recorded. ``on_step()`` is called per
     recorded sample (progress).
     """
@@ -374,9 +391,13 @@ def scene_html(plan: dict, table_height: float | None = None, demo_path: np.ndar
         lo, hi = xy.min(0) - 0.25, xy.max(0) + 0.25
         sc.add_box("/table", color=(196, 170, 130), dimensions=(float(hi[0] - lo[0]), float(hi[1] - lo[1]), 0.02),
                    position=(float((lo[0] + hi[0]) / 2), float((lo[1] + hi[1]) / 2), table - 0.0101))
-        if points is not None and len(points):
-            cols = np.asarray(colors if colors is not None else np.full((len(points), 3), 160), np.uint8)
-            sc.add_point_cloud("/demo/points", np.asarray(points, np.float32), cols, point_size=0.004)
+        if points is not None and len(points):   # the work space only: over the table, not walls or floor
+            pts = np.asarray(points, np.float32).reshape(-1, 3)
+            cols = np.asarray(colors if colors is not None else np.full((len(pts), 3), 160), np.uint8).reshape(-1, 3)
+            keep = (np.all(pts[:, :2] >= lo, axis=1) & np.all(pts[:, :2] <= hi, axis=1)
+                    & (pts[:, 2] > table - 0.03) & (pts[:, 2] < table + 0.8))
+            if keep.any():
+                sc.add_point_cloud("/demo/points", pts[keep], cols[keep], point_size=0.004)
         if len(demo) >= 2:
             sc.add_line_segments("/demo/path", np.stack([demo[:-1], demo[1:]], 1), colors=(240, 140, 20),
                                  thickness=3.0, thickness_units="screen")
@@ -390,12 +411,10 @@ def scene_html(plan: dict, table_height: float | None = None, demo_path: np.ndar
         sc.add_frame("/robot", show_axes=False, wxyz=vtf.SO3.from_matrix(T_wr[:3, :3]).wxyz, position=T_wr[:3, 3])
         urdf = ViserUrdf(server, model.urdf_path, root_node_name="/robot")
         centre = np.concatenate([ee_pts, demo, T_wr[None, :3, 3]]).mean(0) if len(ee_pts) or len(demo) else T_wr[:3, 3]
+        if look_at is not None:
+            centre = np.asarray(look_at, float)
         if camera_position is None:
-            back = centre - T_wr[:3, 3]
-            back[2] = 0.0
-            n = np.linalg.norm(back)
-            back = back / n if n > 1e-6 else np.array([1.0, 0.0, 0.0])
-            camera_position = centre - 1.4 * back + np.array([0.0, 0.0, 0.9])
+            camera_position = side_view(T_wr[:3, 3], centre)
         server.initial_camera.position = tuple(float(x) for x in camera_position)
         server.initial_camera.look_at = tuple(float(x) for x in centre)
         joint_names = urdf.get_actuated_joint_names()
@@ -428,16 +447,18 @@ def scene_html(plan: dict, table_height: float | None = None, demo_path: np.ndar
 
 def scene_html_for_demo(bundle, extraction, plan: dict, rate_hz: float = 20.0,
                         on_step: Callable[[], None] | None = None) -> str:
-    """:func:`scene_html` with the demonstration's first frame as points, its trajectory, its table height,
-    and the demonstration camera's viewpoint pulled back to show the robot."""
+    """:func:`scene_html` with the demonstration's first frame as points, its trajectory and table height,
+    seen from the side of the robot that the demonstration camera was on."""
     pts, cols = demo_point_cloud(bundle, 0)
     traj = np.asarray(extraction.trajectory_world, float) if extraction is not None else None
-    cam = np.asarray(bundle.meta.T_world_camera, float)[:3, 3]
     T_wr = np.asarray(plan.get("T_world_robot") or np.eye(4), float)
-    ref = traj[np.all(np.isfinite(traj), axis=1)].mean(0) if traj is not None and np.isfinite(traj).any() else T_wr[:3, 3]
-    position = ref + 1.5 * (cam - ref)
+    ok = traj is not None and bool(np.all(np.isfinite(traj), axis=1).any())
+    ref = traj[np.all(np.isfinite(traj), axis=1)].mean(0) if ok else T_wr[:3, 3]
+    centre = 0.5 * (ref + T_wr[:3, 3]) + np.array([0.0, 0.0, 0.15])
+    position = side_view(T_wr[:3, 3], centre, towards=np.asarray(bundle.meta.T_world_camera, float)[:3, 3])
     th = None if extraction is None else extraction.table_height
-    return scene_html(plan, th, traj, pts, cols, camera_position=position, rate_hz=rate_hz, on_step=on_step)
+    return scene_html(plan, th, traj, pts, cols, camera_position=position, look_at=centre, rate_hz=rate_hz,
+                      on_step=on_step)
 
 
 # -- writing files -------------------------------------------------------------------------------------
@@ -535,26 +556,60 @@ def _hash(*parts: Any) -> str:
     return h.hexdigest()[:24]
 
 
-def user_grasps(ann: dict) -> dict[str, list] | None:
-    """The user's grasps of the annotations in :func:`studio.plan.plan_extraction`'s form: ``{"<window
-    index>": 4x4 T_world_grasp}``. Accepts ``grasp`` as that mapping, or with each value
-    ``{"T_world_grasp": 4x4}``, or as ``{"windows": {...}}`` of either; anything else is ignored."""
+def _grasp_annotation(ann: dict) -> dict:
     g = ann.get("grasp")
-    if isinstance(g, dict) and isinstance(g.get("windows"), dict):
-        g = g["windows"]
-    if not isinstance(g, dict):
-        return None
+    return g if isinstance(g, dict) else {}
+
+
+def user_grasps(ann: dict) -> dict[str, list] | None:
+    """The user's grasps in the annotations, in :func:`studio.plan.plan_extraction`'s form ``{"<window
+    index>": 4x4 T_world_grasp}`` (world, m): ``annotations["grasp"]["windows"]`` as the studio's Grasp panel
+    writes it (each value a 4x4, or ``{"T_world_grasp": 4x4}``), or the same mapping directly under
+    ``grasp``. None when there is none; a malformed pose raises :class:`ExportError`."""
+    g = _grasp_annotation(ann)
+    w = g["windows"] if isinstance(g.get("windows"), dict) else {k: v for k, v in g.items() if str(k).isdigit()}
     out = {}
-    for k, v in g.items():
+    for k, v in w.items():
+        if not str(k).isdigit():
+            continue
         if isinstance(v, dict):
             v = v.get("T_world_grasp")
         try:
             T = np.asarray(v, float)
         except (TypeError, ValueError):
-            continue
-        if str(k).isdigit() and T.shape == (4, 4) and np.all(np.isfinite(T)):
-            out[str(int(k))] = T.tolist()
+            T = np.zeros(0)
+        R = T[:3, :3] if T.shape == (4, 4) else None
+        if R is None or not np.all(np.isfinite(T)) or not np.allclose(R.T @ R, np.eye(3), atol=1e-3) \
+                or np.linalg.det(R) < 0:
+            raise ExportError(f"the grasp of contact window {int(k) + 1} is not a rigid 4x4 pose (world, m); reset "
+                              "it in the Grasp panel or PATCH annotations with a valid pose")
+        out[str(int(k))] = T.tolist()
     return out or None
+
+
+def plan_settings_from_annotations(ann: dict):
+    """The :class:`studio.plan.PlanSettings` of a session's annotations: ``robot``, the robot base
+    ``base_xy_yaw`` ([x, y] m on the table top, yaw deg) and the ``speed`` scaling, read top-level or from
+    ``annotations["grasp"]`` (where the studio's Plan panel keeps them); the defaults otherwise (those of
+    ``studio plan``). Bad values raise :class:`ExportError` naming the fix."""
+    from pydantic import ValidationError
+
+    from studio.plan import PlanSettings
+
+    g = _grasp_annotation(ann)
+    kw: dict[str, Any] = {"robot": ann.get("robot") or "panda"}
+    base = ann.get("base_xy_yaw", g.get("base_xy_yaw"))
+    speed = ann.get("speed", g.get("speed"))
+    if base is not None:
+        kw["base_xy_yaw"] = base
+    if speed is not None:
+        kw["speed"] = speed
+    try:
+        return PlanSettings(**kw)
+    except ValidationError as e:
+        what = "; ".join(f"{'.'.join(str(x) for x in er['loc'])}: {er['msg']}" for er in e.errors())
+        raise ExportError(f"the robot base or speed in the annotations is invalid ({what}); the base is [x, y] m "
+                          "and yaw deg, the speed in (0, 1]: fix them in the Plan panel") from None
 
 
 @dataclass
@@ -570,11 +625,11 @@ class SessionInputs:
 
 def session_inputs(store, session_id: str, plan_settings=None) -> SessionInputs:
     """The session's current plan inputs and their key (opens the bundle lazily: no frames decoded)."""
-    from studio.plan import PLAN_VERSION, PlanSettings
+    from studio.plan import PLAN_VERSION
     from studio.session import with_camera
 
     ann = store.annotations(session_id)
-    st = plan_settings or PlanSettings(robot=ann.get("robot") or "panda")
+    st = plan_settings or plan_settings_from_annotations(ann)
     bundle = with_camera(store.open_bundle(session_id), ann.get("camera"))
     try:
         ekey = store.extraction_key(bundle, store.settings(session_id, ann), ann)
@@ -664,8 +719,8 @@ def _plan_locked(work: _Work, folder: Path) -> CachedResult:
 
 
 def session_plan(store, session_id: str, plan_settings=None) -> CachedResult:
-    """The plan of the session's current extraction and annotations (robot ``annotations["robot"]``, the
-    user's grasps, default :class:`studio.plan.PlanSettings` otherwise): from ``cache/export/plan-<key>.json``
+    """The plan of the session's current extraction and annotations (robot, robot base, speed and the
+    user's grasps: :func:`plan_settings_from_annotations`, :func:`user_grasps`): from ``cache/export/plan-<key>.json``
     when its inputs' key matches, else computed now (the extraction's stages come from the pipeline cache)."""
     inputs = session_inputs(store, session_id, plan_settings)
     work = _Work(store, session_id, inputs)

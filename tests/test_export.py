@@ -110,12 +110,19 @@ def test_bad_plans_and_formats_are_clear_errors():
         E.tongs_arrays(None)
 
 
-def test_user_grasps_forms():
+def test_plan_inputs_from_annotations():
     T = np.eye(4).tolist()
     assert E.user_grasps({"grasp": None}) is None
-    assert E.user_grasps({"grasp": {"0": T}}) == {"0": T}
-    assert E.user_grasps({"grasp": {"windows": {"1": {"T_world_grasp": T}}}}) == {"1": T}
-    assert E.user_grasps({"grasp": {"0": [[1, 2]], "x": T}}) is None
+    assert E.user_grasps({"grasp": {"windows": {"1": T}}}) == {"1": T}           # the Grasp panel's form
+    assert E.user_grasps({"grasp": {"0": {"T_world_grasp": T}}}) == {"0": T}
+    with pytest.raises(E.ExportError, match="contact window 1 is not a rigid"):
+        E.user_grasps({"grasp": {"windows": {"0": [[1, 2]]}}})
+    st = E.plan_settings_from_annotations({"robot": "ur5", "grasp": {"base_xy_yaw": [0.1, -0.5, 90], "speed": 0.4}})
+    assert st.robot == "ur5" and st.base_xy_yaw == [0.1, -0.5, 90] and st.speed == 0.4
+    assert E.plan_settings_from_annotations({"speed": 0.8}).speed == 0.8                 # top level wins
+    assert E.plan_settings_from_annotations({}).model_dump() == __import__("studio.plan").plan.PlanSettings().model_dump()
+    with pytest.raises(E.ExportError, match="speed in \\(0, 1\\]"):
+        E.plan_settings_from_annotations({"grasp": {"speed": 3}})
 
 
 # -- the REST API on a small synthetic session ----------------------------------------------------------
@@ -178,6 +185,7 @@ def test_export_errors(api):
     r = client.get("/api/sessions/pick/export/npz")
     assert r.status_code == 409 and "no tongs" in r.json()["detail"]
     assert "html" in client.get("/api/info").json()["export_formats"]
+    assert "/export/${fmt}" in client.get("/").text          # the landing page links the downloads
 
 
 def test_simulate_and_mp4(api):
@@ -224,6 +232,8 @@ def _drawn(png: bytes) -> float:
 
 
 def test_html_replay_opens_from_file_without_a_server(api, browser, tmp_path):
+    import cv2
+
     _store, client = api
     r = client.get("/api/sessions/pick/export/html")
     assert r.status_code == 200 and r.headers["content-type"].startswith("text/html")
@@ -239,18 +249,29 @@ def test_html_replay_opens_from_file_without_a_server(api, browser, tmp_path):
     page.on("request", lambda q: requests.append(q.url))
     page.goto(path.as_uri())
     end = time.monotonic() + 60
-    drawn = 0.0
+    drawn, first = 0.0, None
+    clip = {"x": 250, "y": 100, "width": 500, "height": 450}
     while time.monotonic() < end:
         time.sleep(1.0)
         if any("Embedded data loaded" in m for m in logs):
-            drawn = _drawn(page.screenshot(clip={"x": 250, "y": 100, "width": 500, "height": 450}))
-            if drawn > 0.2:
+            first = page.screenshot(clip=clip)
+            drawn = _drawn(first)
+            if drawn > 0.08:      # table, points, paths and robot: measured 0.20 of this view
                 break
+    moved = 0.0
+    if first is not None:         # the replay plays: the robot moves along the plan's timeline
+        end = time.monotonic() + 20
+        while moved < 0.003 and time.monotonic() < end:
+            time.sleep(1.0)
+            a = cv2.imdecode(np.frombuffer(first, np.uint8), cv2.IMREAD_COLOR).astype(int)
+            b = cv2.imdecode(np.frombuffer(page.screenshot(clip=clip), np.uint8), cv2.IMREAD_COLOR).astype(int)
+            moved = float(np.mean(np.abs(a - b).sum(axis=2) > 60))
     ARTIFACTS.mkdir(exist_ok=True)
     page.screenshot(path=str(ARTIFACTS / "export_scene_html.png"))
     page.close()
     assert any("Embedded data loaded" in m for m in logs), logs[:10]
-    assert drawn > 0.2, f"the 3D view shows almost nothing ({drawn:.3f} of the pixels drawn)"
+    assert drawn > 0.08, f"the 3D view shows almost nothing ({drawn:.3f} of the pixels drawn)"
+    assert moved >= 0.003, f"the replay does not move ({moved:.4f} of the pixels changed)"
     assert all(u.startswith(("file:", "data:", "blob:")) for u in requests), [u for u in requests if "file:" not in u]
 
 
