@@ -246,3 +246,65 @@ def test_snap_moves_an_edit_to_the_nearest_candidate():
     assert snap(edit, cands, max_distance_m=0.001) is None
     with pytest.raises(GraspError):
         snap(np.eye(3), cands)
+
+
+# -- MuJoCo check of grasps on the true object --------------------------------------------------------
+
+def test_sim_check_lifts_the_toy_with_the_proposal_and_fails_bad_grasps(bundles):
+    from studio.grasps.bench import sim_check_seed
+    from studio.grasps.simcheck import GraspSim
+
+    b = bundles["pick_place"]
+    gt, ob, hb, cf, cp = _inputs(b)
+    res = propose_grasps(b, ob, hb, cf, cp, GripperGeometry.panda(), SETTINGS)
+    best = res.candidates[0]
+    assert any(np.allclose(c.T_world_grasp, best.T_world_grasp) for c in res.near(best.T_world_grasp))
+    sim = GraspSim(gt, GripperGeometry.panda())
+    good = sim.run(best.T_world_grasp)
+    assert good.success and good.cause == "ok", good.detail
+    assert good.min_hold_lift_m >= 0.05 and good.approach_shift_m < 0.02
+    assert 0.03 < good.closed_width_m < 0.08                     # closed on the toy, not on air
+    T_obj = np.asarray(gt["T_world_object"][0])
+    # 5 cm beside the toy (the near finger 5 cm past its side, legs included): the fingers close on nothing
+    off = best.T_world_grasp.copy()
+    side = np.sign(best.closing_dir @ (best.position - T_obj[:3, 3])) or 1.0
+    off[:3, 3] = T_obj[:3, 3] + [0, 0, best.position[2] - T_obj[2, 3]]
+    g = GripperGeometry.panda()
+    reach = 0.034 * gt["scene"]["object"]["scale"] + 0.05 + g.max_opening_m / 2 + g.finger_thickness_m
+    off[:3, 3] += side * best.closing_dir * reach
+    r = sim.run(off)
+    assert not r.success and r.cause == "missed", r.detail
+    # closing across the toy's length (about 14 cm, the gripper opens 8): the fingers land on the toy
+    across = best.T_world_grasp.copy()
+    across[:3, :3] = across[:3, :3] @ rot_z(np.pi / 2)
+    r = sim.run(across)
+    assert not r.success and r.cause in ("collision", "knocked", "blocked", "pregrasp_collision"), r.detail
+    assert r.closed_width_m <= 0.0805
+    # the same grasp a little too high (only the toy's top between the pad tips) does not hold it
+    high = best.T_world_grasp.copy()
+    high[2, 3] = T_obj[2, 3] + 2 * 0.031 * gt["scene"]["object"]["scale"] + 0.002
+    assert not sim.run(high).success
+    chk = sim_check_seed(res, gt, GripperGeometry.panda())
+    assert chk["chosen_ok"] and chk["within_ok"] and chk["n_tried"] == 1
+
+
+def test_sim_check_opens_the_lid_by_the_handle(bundles):
+    from studio.grasps.simcheck import GraspSim, SimCheckError, simulate_grasp
+
+    b = bundles["box_open"]
+    gt, ob, hb, cf, cp = _inputs(b)
+    res = propose_grasps(b, ob, hb, cf, cp, GripperGeometry.panda(), SETTINGS)
+    best = res.candidates[0]
+    sim = GraspSim(gt)
+    r = sim.run(best.T_world_grasp)
+    assert r.success and r.lid_deg >= 20.0 and r.extra["box_moved_m"] < 0.02, r.detail
+    # 6 cm towards the hinge from the handle, over the flat lid: nothing to hold, the lid stays shut
+    T_box = np.asarray(gt["T_world_object"][0])
+    off = best.T_world_grasp.copy()
+    off[:3, 3] -= 0.06 * T_box[:3, 0]
+    r = sim.run(off)
+    assert not r.success and (r.lid_deg is None or r.lid_deg < 20.0), r.detail
+    with pytest.raises(SimCheckError):
+        simulate_grasp({"task": "pick_place"}, best.T_world_grasp)
+    with pytest.raises(SimCheckError):
+        simulate_grasp({**gt, "task": "juggling"}, best.T_world_grasp)

@@ -29,7 +29,9 @@ pose (0.6 s, minimum jerk) and dwells 0.1 s; closes (0.6 s); then
 
 Any grasp also fails when the pre-grasp pose already intersects the table or the object
 (``pregrasp_collision``), when the gripper shoves the object more than 2 cm while approaching
-(``knocked``), when it cannot reach the grasp pose because something is in the way (``blocked``: the
+(``knocked``), when the open gripper presses on the object with more than 10 N while approaching
+(``collision``: it lands on the object instead of around it, e.g. across a side wider than the opening;
+a real arm's collision reflex trips there), when it cannot reach the grasp pose because something is in the way (``blocked``: the
 gripper is held more than 1.5 cm from its target), or when after closing not both fingers touch the object
 (``missed``). Causes of a failed lift: ``dropped`` (the object was held after closing but fell or slid
 below 5 cm), ``slipped`` (box: the fingers came off the handle), ``lid_not_opened``, ``box_pushed``.
@@ -57,6 +59,7 @@ LID_TURN_DEG = 35.0
 LID_SUCCESS_DEG = 20.0
 KNOCK_M = 0.02
 BLOCKED_M = 0.015
+APPROACH_FORCE_N = 10.0       # a Franka arm's collision reflex trips at about this contact force
 BOX_PUSH_M = 0.02
 
 FRICTION = {"finger": "1.0 0.005 0.0001", "plush": "0.8 0.005 0.0001", "box": "0.6 0.005 0.0001",
@@ -185,7 +188,8 @@ def scene_xml(gt: dict, gripper: GripperGeometry, finger_force_n: float = FINGER
     for name, s in (("finger_l", 1), ("finger_r", -1)):
         fingers.append(
             f'<body name="{name}"><joint name="{name}" type="slide" axis="0 {s} 0" range="0 {half_open:.6g}" '
-            f'limited="true" damping="{FINGER_DAMPING}" armature="0.01"/>'
+            f'limited="true" damping="{FINGER_DAMPING}" armature="0.01" solreflimit="0.004 1" '
+            f'solimplimit="0.95 0.99 0.001"/>'
             f'<geom class="finger" name="{name}" type="box" size="{_f([g.finger_width_m / 2, g.finger_thickness_m / 2, (w_hi - w_lo) / 2])}" '
             f'pos="{_f([0, s * g.finger_thickness_m / 2, (w_lo + w_hi) / 2])}" mass="0.02"/></body>')
     palm = (f'<geom class="finger" name="palm" type="box" size="{_f([g.palm_thickness_m / 2, g.palm_length_m / 2, max(g.palm_depth_m, 0.005) / 2])}" '
@@ -324,12 +328,30 @@ class GraspSim:
     def _obj_pos(self) -> np.ndarray:
         return self.data.qpos[self.obj_qpos:self.obj_qpos + 3].copy()
 
-    def _steps(self, seconds: float, target=None) -> None:
+    def _push_force(self) -> float:
+        """Largest normal force (N) of a contact between the gripper and the object now."""
+        d, f6 = self.data, np.zeros(6)
+        out = 0.0
+        for i in range(d.ncon):
+            c = d.contact[i]
+            a, b = int(c.geom1), int(c.geom2)
+            if (a in self.gripper_geoms and b in self.object_geoms) or (b in self.gripper_geoms and a in self.object_geoms):
+                mujoco.mj_contactForce(self.model, d, i, f6)
+                out = max(out, float(abs(f6[0])))
+        return out
+
+    def _steps(self, seconds: float, target=None, watch: bool = False) -> float:
+        """Step ``seconds``, moving the mocap target along ``target(s)``, s in (0, 1]. With ``watch``,
+        returns the largest gripper-object contact force (N) seen (every 5th step), else 0."""
         n = int(round(seconds / TIMESTEP))
+        peak = 0.0
         for k in range(n):
             if target is not None:
                 self._set_target(target((k + 1) / n))
             mujoco.mj_step(self.model, self.data)
+            if watch and k % 5 == 0 and self.data.ncon:
+                peak = max(peak, self._push_force())
+        return peak
 
     # -- the test ------------------------------------------------------------------------------------
     def run(self, T_world_grasp: np.ndarray) -> SimGraspResult:
@@ -352,13 +374,18 @@ class GraspSim:
         self._steps(0.3)                                         # the object settles on the table
         p0 = self._obj_pos()
         lid0 = float(d.qpos[self.lid_joint]) if self.lid_joint is not None else 0.0
-        self._steps(0.6, lambda s: _interp(T_pre, T_g, _min_jerk(s)))
-        self._steps(0.1)
+        push = self._steps(0.6, lambda s: _interp(T_pre, T_g, _min_jerk(s)), watch=True)
+        push = max(push, self._steps(0.1, watch=True))
         shift = float(np.linalg.norm(self._obj_pos() - p0))
         lag = float(np.linalg.norm(self._hand_pose()[:3, 3] - T_g[:3, 3]))
         res = SimGraspResult(False, "", approach_shift_m=shift)
+        res.extra["approach_force_n"] = push
         if shift > KNOCK_M:
             res.cause, res.detail = "knocked", f"the gripper shoved the object {shift * 100:.1f} cm while approaching"
+            return res
+        if push > APPROACH_FORCE_N:
+            res.cause, res.detail = "collision", f"the open gripper pressed on the object with {push:.0f} N while " \
+                                                 "approaching (it lands on the object instead of around it)"
             return res
         if lag > BLOCKED_M:
             res.cause, res.detail = "blocked", f"the gripper stopped {lag * 100:.1f} cm short of the grasp pose " \
