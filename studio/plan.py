@@ -108,6 +108,30 @@ def plan_demo(trajectory_world: np.ndarray, windows: list[list[int]], fps: float
     st = settings or PlanSettings()
     t_start = time.perf_counter()
     model = _robot(st, table_height)
+    plan = _plan_once(model, st, trajectory_world, windows, fps, table_height, object_points, obstacles, tcp_poses,
+                      grasp, grasp_poses, t_start)
+    # a hinge's withdrawal out of reach or into something: once more with a shorter, steeper one
+    bad = [p for p in plan.validity["problems"] if p["kind"] in ("unreachable", "collision")
+           and "withdraw turning with the hinge" in str(p.get("segment", ""))]
+    if bad:
+        rt = st.retarget.model_copy(update={"hinge_release_m": 0.75 * st.retarget.hinge_release_m,
+                                            "hinge_backout_rise": 2 * st.retarget.hinge_backout_rise})
+        retry = _plan_once(model, st.model_copy(update={"retarget": rt}), trajectory_world, windows, fps,
+                           table_height, object_points, obstacles, tcp_poses, grasp, grasp_poses, t_start)
+        if len(retry.validity["problems"]) < len(plan.validity["problems"]):
+            retry.warnings.append("the hinge withdrawal was shortened (the first one was out of reach or blocked)")
+            plan = retry
+    return plan
+
+
+def _plan_once(model, st: PlanSettings, trajectory_world, windows, fps, table_height, object_points, obstacles,
+               tcp_poses, grasp, grasp_poses, t_start: float) -> Plan:
+    from types import SimpleNamespace
+
+    from studio.robot.collision import make_checker
+    from studio.robot.ik import fk_world
+    from studio.robot.sequence import plan_sequence
+
     ee_plan: EEPlan = retarget(trajectory_world, windows, fps, table_height, st.retarget, object_points, tcp_poses,
                                grasp_poses)
     warnings = list(ee_plan.warnings)
@@ -115,7 +139,11 @@ def plan_demo(trajectory_world: np.ndarray, windows: list[list[int]], fps: float
     segments = list(ee_plan.segments)
     if segments:   # and back home at the end
         home = SimpleNamespace(kind="free", poses=fk_world(model, model.q_home)[None], gripper=np.zeros(1), speed=1.0,
-                               times=None, frames=[-1], q_goal=np.asarray(model.q_home, float), note="back home")
+                               times=None, frames=[-1], q_goal=np.asarray(model.q_home, float), note="back home",
+                               checker=None)
+        if ee_plan.keep_out:     # e.g. a lid left open: the way home must not sweep it shut
+            home.checker = make_checker(model, list(obstacles or []) + list(ee_plan.keep_out),
+                                        table_height=table_height)
         segments.append(home)
     rp = plan_sequence(model, segments, checker, scale=st.speed, dt=st.dt, planner=st.planner, timeout_s=st.timeout_s)
     problems = [dict(p) for p in rp.problems]

@@ -40,19 +40,22 @@ class RetargetSettings(BaseModel):
     follow_decimate: int = Field(2, ge=1, le=30, description="use every n-th trajectory frame while following")
     articulated: Literal["auto", "yes", "no"] = Field("auto", description="treat contact paths as turning about "
                                                        "a hinge: 'auto' = when the path is an arc that a hinge explains")
-    hinge_tilt: Literal["balanced", "none"] = Field("balanced", description="for a turn about a hinge, start tilted "
-                                                    "back by half the sweep (at most hinge_tilt_max_deg) so the wrist turns from -half "
-                                                    "to +half instead of 0 to the whole sweep (a bar handle can be gripped "
-                                                    "from any side)")
-    hinge_tilt_max_deg: float = Field(20.0, ge=0.0, le=90.0, description="largest balanced tilt (deg) at the grasp: "
+    hinge_tilt: Literal["tangent", "balanced", "none"] = Field(
+        "tangent", description="for a turn about a hinge, how the gripper is tilted at the grasp: 'tangent' = its "
+        "approach axis square to the handle's path (the palm faces the way the handle moves, so a lid let go past "
+        "vertical falls into the palm and the fingers slide off it), 'balanced' = tilted back by half the sweep "
+        "so the wrist turns from -half to +half, 'none' = straight down; at most hinge_tilt_max_deg either way")
+    hinge_tilt_max_deg: float = Field(30.0, ge=0.0, le=90.0, description="largest tilt (deg) at the grasp: "
                                       "more brings the hand and the open fingers down onto a flat lid")
     handle_pre_close: float = Field(0.45, ge=0.0, le=0.9, description="gripper command (0 open .. 1 closed) while "
                                     "approaching a hinge's handle: a half-open gripper (4.4 cm for the Panda) keeps the "
                                     "tilted fingers off the lid around a bar handle")
-    hinge_release_m: float = Field(0.06, ge=0.0, le=0.3, description="after letting go of a handle, move this far "
-                                   "along the lid's opening tangent (the falling lid rides on a finger, then slides off)")
-    hinge_backout_m: float = Field(0.05, ge=0.0, le=0.3, description="after the release move, back out of the handle "
+    hinge_release_m: float = Field(0.08, ge=0.0, le=0.3, description="after letting go of a handle, move this far "
+                                   "along the lid's opening tangent (a lid falling open rides in the palm, then slides off)")
+    hinge_backout_m: float = Field(0.065, ge=0.0, le=0.3, description="after the release move, back out of the handle "
                                    "this far along the approach axis")
+    hinge_backout_rise: float = Field(0.15, ge=0.0, le=1.0, description="rise per metre of that back-out (easier "
+                                      "to reach; within the open fingers' slack around the handle)")
     hinge_clear_m: float = Field(0.10, ge=0.0, le=0.5, description="then rise this far before going home")
     arc_min_deg: float = Field(30.0, ge=1.0, le=360.0, description="a contact path sweeping at least this angle on "
                                "a circle is treated as an articulated motion (lid, door)")
@@ -123,14 +126,36 @@ def hinge_angles(arc: Arc) -> np.ndarray:
     return np.clip(np.maximum.accumulate(arc.angles), 0.0, max(arc.sweep, 0.0))
 
 
+def hinge_tilt(arc: Arc, p_grasp: np.ndarray, settings: RetargetSettings) -> float:
+    """Tilt (rad, about ``-arc.axis``) of a top-down grasp at ``p_grasp`` for ``settings.hinge_tilt``.
+
+    'tangent': the tilt that turns the gripper's backwards direction (-z_ee, straight up for a top-down
+    grasp) onto the handle's opening tangent ``axis x (p_grasp - centre)``; 'balanced': half the sweep;
+    'none': 0. Clipped to +-``hinge_tilt_max_deg``.
+    """
+    lim = np.radians(settings.hinge_tilt_max_deg)
+    if settings.hinge_tilt == "none":
+        return 0.0
+    if settings.hinge_tilt == "balanced":
+        return float(min(arc.sweep / 2, lim))
+    t = np.cross(arc.axis, p_grasp - arc.centre)
+    if np.linalg.norm(t) < 1e-9:
+        return 0.0
+    t /= np.linalg.norm(t)
+    up = np.array([0.0, 0.0, 1.0])
+    alpha = float(np.arctan2(arc.axis @ np.cross(up, t), up @ t))      # rotation about the axis taking up to t
+    return float(np.clip(-alpha, -lim, lim))
+
+
 def hinge_withdraw(arc: Arc, R0: np.ndarray, p_grasp: np.ndarray, angle_end: float, settings: RetargetSettings
                    ) -> np.ndarray:
     """Poses (K, 4, 4) T_world_ee leaving an opened lid's handle after the release.
 
     A lid let go past vertical falls on open (one let go before vertical falls shut): either way its
     handle moves along the arc's tangent. The open gripper first moves ``hinge_release_m`` along the
-    opening tangent at the handle, so the falling handle rests on a finger moving with it instead of being
-    dragged (with the box) sideways, and the fingers slide off it once the lid stops; then it backs out
+    opening tangent at the handle (with the 'tangent' tilt that is straight back out of the grasp): it stays
+    ahead of a falling handle, which rests in the palm, never pushing it against the lid's stop nor dragging
+    it (and the box) sideways, and the fingers slide off the handle once the lid stops; then it backs out
     along its approach axis (``hinge_backout_m``, clear of the handle) and rises ``hinge_clear_m``, so the
     way home passes above the lid instead of sweeping it shut. ``R0``/``p_grasp``: the grasp at angle 0;
     angles rad about ``arc.axis``.
@@ -144,6 +169,7 @@ def hinge_withdraw(arc: Arc, R0: np.ndarray, p_grasp: np.ndarray, angle_end: flo
     T1[:3, 3] += settings.hinge_release_m * tangent
     T2 = T1.copy()
     T2[:3, 3] -= settings.hinge_backout_m * T2[:3, 2]
+    T2[2, 3] += 0.15 * settings.hinge_backout_m         # a little up: within the fingers' slack, easier to reach
     T3 = T2.copy()
     T3[2, 3] += settings.hinge_clear_m
     return np.array([T_rel, T1, T2, T3])
@@ -232,6 +258,7 @@ class Segment:
     frames: list[int] = field(default_factory=list)
     skill: int = 0
     note: str = ""
+    obstacles: list[dict] | None = None    # extra keep-out boxes ({center, size, R, name}) for a 'free' motion
 
 
 @dataclass
@@ -239,6 +266,23 @@ class EEPlan:
     segments: list[Segment]
     warnings: list[str]
     arcs: list[Arc | None]
+    keep_out: list[dict] = field(default_factory=list)   # boxes the motions after the skills must avoid
+
+
+def opened_lid_box(arc: Arc, p_grasp: np.ndarray, angle: float, width_m: float = 0.3, thickness_m: float = 0.04,
+                   margin_m: float = 0.03) -> dict:
+    """A keep-out box {center, size, R, name} (world, m) for a lid left open at ``angle`` (rad about
+    ``arc.axis`` from the grasp): from the hinge line out to the handle plus ``margin_m``, ``width_m``
+    along the axis, ``thickness_m`` across the lid's plane."""
+    r = p_grasp - arc.centre
+    u0 = r - (r @ arc.axis) * arc.axis
+    radius = float(np.linalg.norm(u0)) + margin_m
+    u0 /= max(np.linalg.norm(u0), 1e-9)
+    u = rodrigues(arc.axis, angle) @ u0
+    n = np.cross(arc.axis, u)
+    R = np.stack([u, arc.axis, n], axis=1)
+    return {"center": (arc.centre + (r @ arc.axis) * arc.axis + u * radius / 2).tolist(),
+            "size": [radius, width_m, thickness_m], "R": R.tolist(), "name": "opened lid"}
 
 
 def _interp_missing(points: np.ndarray) -> np.ndarray:
@@ -267,6 +311,7 @@ def retarget(trajectory_world: np.ndarray, windows: Sequence[Sequence[int]], fps
     warnings: list[str] = []
     segs: list[Segment] = []
     arcs: list[Arc | None] = []
+    keep_out: list[dict] = []
     offset = np.asarray(settings.grasp_offset_m, dtype=float)
     if not windows:
         return EEPlan([], ["no contact window: nothing to plan; add a window in the studio or check the boxes"], [])
@@ -298,8 +343,7 @@ def retarget(trajectory_world: np.ndarray, windows: Sequence[Sequence[int]], fps
             (settings.articulated == "yes" and arc is not None)
         if articulated:
             angles = hinge_angles(arc)
-            tilt = min(arc.sweep / 2, np.radians(settings.hinge_tilt_max_deg)) if settings.hinge_tilt == "balanced" \
-                else 0.0
+            tilt = hinge_tilt(arc, path[0], settings)
         dz = path[-1, 2] - path[0, 2]
         if not articulated and settings.same_support_m > 0 and 0 < abs(dz) <= settings.same_support_m:
             path = put_down_level(path, path[0, 2])
@@ -355,6 +399,7 @@ def retarget(trajectory_world: np.ndarray, windows: Sequence[Sequence[int]], fps
         g_pre = settings.handle_pre_close if articulated else 0.0
         if articulated:
             retreat = hinge_withdraw(arc, R0, path[0], float(angles[-1]), settings)
+            keep_out.append(opened_lid_box(arc, path[0], float(angles[-1])))
             note = "withdraw turning with the hinge, then clear the opened lid"
         else:
             T_post = T_last.copy()
@@ -374,4 +419,4 @@ def retarget(trajectory_world: np.ndarray, windows: Sequence[Sequence[int]], fps
         segs.append(Segment("retreat", retreat, np.zeros(len(retreat)),
                             speed=min(1.0, 2 * settings.approach_speed) if articulated else settings.approach_speed,
                             frames=[e] + [-1] * (len(retreat) - 1), skill=i, note=note))
-    return EEPlan(segs, warnings, arcs)
+    return EEPlan(segs, warnings, arcs, keep_out)

@@ -118,7 +118,8 @@ def densify_poses(poses: np.ndarray, max_step_m: float = 0.01, max_step_rad: flo
 
 
 def _copy(seg: object, **changes: object) -> SimpleNamespace:
-    d = {k: getattr(seg, k, None) for k in ("kind", "poses", "gripper", "speed", "times", "frames", "q_goal")}
+    d = {k: getattr(seg, k, None) for k in ("kind", "poses", "gripper", "speed", "times", "frames", "q_goal",
+                                             "checker")}
     d.update(changes)
     return SimpleNamespace(**d)
 
@@ -223,14 +224,15 @@ def plan_sequence(model: RobotModel, segments: Sequence[object], checker: Collis
             t_now += dur
             continue
         if kind == "free":
+            own = getattr(seg, "checker", None) or checker     # a segment may bring its own obstacles
             q_fixed = getattr(seg, "q_goal", None)
             if q_fixed is not None:
                 q_goal = np.asarray(q_fixed, float)
-                why = "" if checker.is_valid(q_goal) else "in collision: " + ", ".join(
-                    str(c) for c in checker.contacts(q_goal)[:2])
+                why = "" if own.is_valid(q_goal) else "in collision: " + ", ".join(
+                    str(c) for c in own.contacts(q_goal)[:2])
                 q_goal = q_goal if not why else None
             else:
-                q_goal, why = _goal_configuration(model, checker, poses[-1], q_cur)
+                q_goal, why = _goal_configuration(model, own, poses[-1], q_cur)
             tm["ik"] += (time.perf_counter() - t0) * 1e3
             t0 = time.perf_counter()
             if q_goal is None:
@@ -244,7 +246,7 @@ def plan_sequence(model: RobotModel, segments: Sequence[object], checker: Collis
                                  "segment": si})
                 path = np.stack([q_cur, q_goal])
             else:
-                r = plan_free(model, q_cur, q_goal, checker=checker, planner=planner, timeout_s=timeout_s,
+                r = plan_free(model, q_cur, q_goal, checker=own, planner=planner, timeout_s=timeout_s,
                               resolution=resolution)
                 ok, msg = r.ok, r.message
                 path = r.path if r.ok else np.stack([q_cur, q_goal])
@@ -341,12 +343,13 @@ def plan_sequence(model: RobotModel, segments: Sequence[object], checker: Collis
             continue
         sel = (t_out >= p.t0 - 1e-9) & (t_out <= p.t1 + 1e-9)
         qs, ts = q_out[sel], t_out[sel]
-        bad = _first_collision(checker, qs, step)
+        own = (getattr(segments[si], "checker", None) or checker) if p.kind == "free" else checker
+        bad = _first_collision(own, qs, step)
         if bad is not None:
             k = int(np.argmin(np.abs(p.waypoint_t - ts[bad])))
             if (si, k) in reported:
                 continue
-            cs = ", ".join(f"{c.a}/{c.b}" for c in checker.contacts(qs[bad])[:3])
+            cs = ", ".join(f"{c.a}/{c.b}" for c in own.contacts(qs[bad])[:3])
             fr = p.frames[k] if k < len(p.frames) and p.frames[k] >= 0 else None
             problems.append({"frame": fr, "index": k, "last_index": k, "kind": "collision",
                              "cause": f"segment {si} ({p.kind}) at t = {ts[bad]:.2f} s: {cs} in contact between "
