@@ -35,13 +35,26 @@ class ContactSettings(BaseModel):
                            "one contact (the overlap dips while the hand turns a lid)")
     max_missing: float = Field(0.3, ge=0.0, le=1.0, description="windows in which the hand is missing in more than "
                                "this fraction of frames are dropped (the boxes overlap by chance)")
-    shape_level: float = Field(0.3, ge=0.0, le=1.0, description="fraction of the way from the holding size to "
+    shape_level: float = Field(0.15, ge=0.0, le=1.0, description="fraction of the way from the holding size to "
                                "the open-hand size at which the fingers count as touching")
     search: int = Field(20, ge=0, le=120, description="frames around each end searched by the refinement")
     max_gap_m: float = Field(0.08, ge=0.0, le=2.0, description="a window is kept only if, in some frame, the hand's "
                              "3D point comes this close to the object's visible 3D points (0 = no check)")
     gap_fill: int = Field(8, ge=0, le=120, description="frames without an object box (hidden by the hand) "
                           "bridged when the overlap before and after is above threshold")
+    open_level: float = Field(0.5, ge=0.0, le=1.0, description="an enclosing grasp ends when the hand's size "
+                              "has gone this fraction of the way from its holding size to its open size")
+    release_ratio: float = Field(0.5, ge=0.1, le=1.0, description="with the refinement: once above threshold, "
+                                 "a frame stays in the overlap window while the overlap is above this fraction "
+                                 "of the threshold (hysteresis: a hand box larger than a carried toy overlaps "
+                                 "it only ~0.3)")
+    still_ratio: float = Field(0.15, ge=0.01, le=0.5, description="the hand is still when its 3D speed is below "
+                               "this fraction of its fast (90th percentile) speed around the window")
+    arrive_m: float = Field(0.018, ge=0.0, le=0.1, description="grasping a part of an object larger than the "
+                            "hand (a handle): contact starts when the hand is this close (m, 3D) to where it "
+                            "comes to rest on the object")
+    leave_m: float = Field(0.025, ge=0.0, le=0.1, description="... and ends when the hand has moved this far "
+                           "(m, 3D) from where it rested after moving the object")
 
 
 def box_area(b: Box) -> float:
@@ -193,16 +206,192 @@ def filter_by_proximity(windows: list[list[int]], gap_m: np.ndarray, max_gap_m: 
     return kept, warnings
 
 
+def hysteresis_flags(sig: np.ndarray, enter: float, stay: float) -> np.ndarray:
+    """True from a frame above ``enter`` while the signal stays above ``stay`` (NaN = a missing hand: ends it)."""
+    out = np.zeros(len(sig), bool)
+    on = False
+    for k, x in enumerate(sig):
+        on = bool(np.isfinite(x) and (x > enter or (on and x > stay)))
+        out[k] = on
+    return out
+
+
+def hand_speed(points: np.ndarray) -> np.ndarray:
+    """Speed of the hand's 3D point per frame (m per frame; central differences, one-sided at gaps; NaN unknown)."""
+    n = len(points)
+    out = np.full(n, np.nan)
+    ok = np.all(np.isfinite(points), axis=1)
+    for k in range(n):
+        a = k - 1 if k > 0 and ok[k - 1] else k
+        b = k + 1 if k + 1 < n and ok[k + 1] else k
+        if b > a and ok[a] and ok[b]:
+            out[k] = float(np.linalg.norm(points[b] - points[a])) / (b - a)
+    return out
+
+
+def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
+    """Inclusive [a, b] runs of True."""
+    return [(a, b) for a, b in windows_from_flags(mask, 1)]
+
+
+def _box_change(boxes: Sequence[Box | None], a: int, b: int) -> float:
+    """How much the object box changed from frame a to frame b (pixels: largest corner move); 0 if unknown."""
+    ba = next((boxes[k] for k in range(a, -1, -1) if boxes[k] is not None), None)
+    bb = next((boxes[k] for k in range(b, len(boxes)) if boxes[k] is not None), None)
+    if ba is None or bb is None:
+        return 0.0
+    return float(np.max(np.abs(np.asarray(bb, float) - np.asarray(ba, float))))
+
+
+def hold_anchors(speed: np.ndarray, object_boxes: Sequence[Box | None], lo: int, hi: int,
+                 still_ratio: float) -> tuple[int, int] | None:
+    """Where the hand comes to rest on the object before moving it, and rests again after: (A, D) frames.
+
+    In [lo, hi], the hand is still below ``still_ratio`` x its 90th-percentile speed. The manipulation is
+    the run of motion between two still runs over which the object box changes most (the object moves
+    with the hand); A is the first frame of the still run before it, D the last of the still run after.
+    None when no such motion is seen (the object never moves with the hand).
+    """
+    n = len(speed)
+    lo, hi = max(0, lo), min(n - 1, hi)
+    seg = speed[lo:hi + 1]
+    if np.sum(np.isfinite(seg)) < 8:
+        return None
+    fast = float(np.nanpercentile(seg, 90))
+    if not fast > 0:
+        return None
+    still = np.where(np.isfinite(seg), seg < still_ratio * fast, False)
+    runs = [(a + lo, b + lo) for a, b in _runs(still)]
+    best, best_change = None, 0.0
+    for (a0, b0), (a1, b1) in zip(runs, runs[1:]):
+        change = _box_change(object_boxes, b0, a1)
+        if change > best_change:
+            best, best_change = (a0, b1, b0, a1), change
+    if best is None or best_change < 4.0:
+        return None
+    a0, b1, b0, a1 = best
+    return a0, b1
+
+
+def _plateau_start(size: np.ndarray, A: int, level: float, min_change: float) -> int | None:
+    """Closing onto an object: the first frame the hand's size has come down to within ``level`` of the
+    way from its closed size (around A, where it rests) to its open size before; None if it does not shrink."""
+    n = len(size)
+    closed_seg = size[A:min(n, A + 5)]
+    pre = size[max(0, A - 16):max(0, A - 1)]
+    if np.sum(np.isfinite(closed_seg)) < 2 or np.sum(np.isfinite(pre)) < 3:
+        return None
+    closed = float(np.nanmedian(closed_seg))
+    j_open = max(0, A - 16) + int(np.nanargmax(pre))
+    s_open = float(size[j_open])
+    if s_open - closed < min_change:
+        return None
+    thr = closed + level * (s_open - closed)
+    for k in range(j_open, min(n, A + 3)):
+        if np.isfinite(size[k]) and size[k] <= thr:
+            return k
+    return None
+
+
+def _plateau_end(size: np.ndarray, D: int, level: float, min_change: float) -> int | None:
+    """Opening after a hold ending at D: the last frame before the hand's size has moved ``level`` of the
+    way from its holding size to its open size (the extreme within 15 frames after D); None when it
+    changes by less than ``min_change`` (m)."""
+    n = len(size)
+    hold_seg = size[max(0, D - 4):D + 1]
+    after = size[D:min(n, D + 16)]
+    if np.sum(np.isfinite(hold_seg)) < 2 or np.sum(np.isfinite(after)) < 3:
+        return None
+    hold = float(np.nanmedian(hold_seg))
+    dev = np.where(np.isfinite(after), after - hold, 0.0)
+    j_open = int(np.argmax(np.abs(dev)))
+    change = float(abs(dev[j_open]))
+    if change < min_change:
+        return None
+    for j in range(max(0, D - 2), D + j_open + 1):
+        if np.isfinite(size[j]) and abs(size[j] - hold) > level * change:
+            return j - 1
+    return None
+
+
+def _arrive(points: np.ndarray, A: int, radius: float, lo: int) -> int:
+    """The first frame from which the hand stays within ``radius`` (m) of its rest point at A (searched back to lo)."""
+    k = A
+    while k - 1 >= max(0, lo) and (not np.all(np.isfinite(points[k - 1]))
+                                   or np.linalg.norm(points[k - 1] - points[A]) <= radius):
+        k -= 1
+    return k
+
+
+def _leave(points: np.ndarray, D: int, radius: float, hi: int) -> int:
+    """The last frame up to which the hand stays within ``radius`` (m) of its rest point at D (searched up to hi)."""
+    n = len(points)
+    k = D
+    while k + 1 <= min(n - 1, hi) and (not np.all(np.isfinite(points[k + 1]))
+                                       or np.linalg.norm(points[k + 1] - points[D]) <= radius):
+        k += 1
+    return k
+
+
+def refine_window(s: int, e: int, size: np.ndarray | None, points: np.ndarray | None,
+                  hand_boxes: Sequence[Box | None], object_boxes: Sequence[Box | None],
+                  settings: ContactSettings, min_change: float = 0.006) -> tuple[int | None, int | None, str]:
+    """Start and end of the contact inside overlap window [s, e] (None = not found), and how they were found.
+
+    The hand comes to rest on the object (A), moves it, and rests again (D) before leaving
+    (:func:`hold_anchors`, from the hand's 3D speed and the object box moving). An object smaller than
+    the hand is enclosed: contact starts when the fingers have closed onto it (the hand's metric size
+    reaches its closed size) and ends as they open (the size leaves its holding size). A part of a larger
+    object (a handle) is touched as the hand arrives: contact starts within ``arrive_m`` of the rest point
+    and ends ``leave_m`` after it (3D). Without 3D points the size alone is used around the window ends.
+    """
+    level = settings.shape_level
+    anchors = None
+    if points is not None:
+        speed = rolling_median(hand_speed(points), 3)
+        anchors = hold_anchors(speed, object_boxes, s - settings.search, e + settings.search, settings.still_ratio)
+    if anchors is None:
+        if size is None:
+            return None, None, "none"
+        third = max(3, (e - s) // 3)
+        s2 = _refine_end(size, s - settings.search, s + max(third, 2 * settings.search), level, True)
+        e2 = _refine_end(size, e - max(third, settings.search), e + 5, level, False)
+        return s2, e2, "size"
+    A, D = anchors
+    ratio = []
+    for k in range(max(0, A - 10), A + 1):
+        if hand_boxes[k] is not None and object_boxes[k] is not None and box_area(hand_boxes[k]) > 0:
+            ratio.append(box_area(object_boxes[k]) / box_area(hand_boxes[k]))
+    enclosing = bool(ratio) and float(np.median(ratio)) < 1.0
+    s2 = e2 = None
+    how = "enclosing" if enclosing else "part"
+    if enclosing and size is not None:
+        s2 = _plateau_start(size, A, level, min_change)
+        e2 = _plateau_end(size, D, settings.open_level, min_change)
+    if s2 is None:
+        s2 = _arrive(points, A, settings.arrive_m, A - settings.search)
+    if e2 is None:
+        e2 = _leave(points, D, settings.leave_m, D + settings.search)
+    return s2, e2, how
+
+
 def contact_windows(hand_boxes: Sequence[Box | None], object_boxes: Sequence[Box | None],
                     settings: ContactSettings, hand_depths_m: Sequence[float | None] | None = None,
-                    focal_px: float | None = None) -> tuple[list[list[int]], dict, list[str]]:
+                    focal_px: float | None = None,
+                    hand_points_m: Sequence[Sequence[float] | None] | None = None
+                    ) -> tuple[list[list[int]], dict, list[str]]:
     """Contact windows ``[[start, end], ...]`` (inclusive frames), the per-frame signals, and warnings.
 
-    ``hand_depths_m`` (camera z of the hand per frame, m) and ``focal_px`` enable the hand-shape refinement.
+    ``hand_depths_m`` (camera z of the hand per frame, m) and ``focal_px`` enable the hand-shape
+    refinement; ``hand_points_m`` (the hand's 3D point per frame in any fixed frame, e.g. the camera's, m;
+    None = unknown) enables the rest / motion anchors of :func:`refine_window`.
     """
     warnings: list[str] = []
     sig = overlap_signal(hand_boxes, object_boxes, settings.overlap, settings.gap_fill)
     raw = np.where(np.isfinite(sig), sig > settings.threshold, False).astype(float)
+    refine = settings.refine == "hand_shape" and hand_depths_m is not None and bool(focal_px)
+    if refine:
+        raw = hysteresis_flags(sig, settings.threshold, settings.release_ratio * settings.threshold).astype(float)
     filt = rolling_median(raw, settings.median_window) > 0.5
     wins = []
     for w in windows_from_flags(filt, 1):
@@ -229,20 +418,23 @@ def contact_windows(hand_boxes: Sequence[Box | None], object_boxes: Sequence[Box
                         "check the boxes, lower the threshold, or add the window by hand")
     size = None
     refined = [list(w) for w in wins]
-    if settings.refine == "hand_shape" and hand_depths_m is not None and focal_px:
+    how_list: list[str] = []
+    if refine:
         size = metric_hand_size(hand_boxes, hand_depths_m, focal_px)
         smooth = rolling_median(size, 3)
+        points = None
+        if hand_points_m is not None:
+            points = np.array([np.full(3, np.nan) if p is None else np.asarray(p, float) for p in hand_points_m])
         refined = []
         for s, e in wins:
-            third = max(3, (e - s) // 3)
-            s2 = _refine_end(smooth, s - settings.search, s + max(third, 2 * settings.search), settings.shape_level, True)
-            e2 = _refine_end(smooth, e - max(third, settings.search), e + 5, settings.shape_level, False)
+            s2, e2, how = refine_window(s, e, smooth, points, hand_boxes, object_boxes, settings)
             if s2 is None and e2 is None:
                 warnings.append(f"overlap window [{s}, {e}] dropped: the hand neither closes nor opens there (its "
                                 "boxes only pass over the object); add it by hand if it is a contact")
                 continue
             s2 = s if s2 is None else s2
             e2 = e if e2 is None else e2
+            how_list.append(how)
             refined.append([int(s2), int(e2)] if e2 - s2 + 1 >= settings.min_window else [s, e])
         # refinement may make neighbours touch: merge
         merged: list[list[int]] = []
@@ -253,5 +445,6 @@ def contact_windows(hand_boxes: Sequence[Box | None], object_boxes: Sequence[Box
                 merged.append(w)
         refined = merged
     signals = {"overlap": sig.tolist(), "raw": raw.astype(bool).tolist(), "filtered": filt.tolist(),
-               "overlap_windows": wins, "hand_size_m": None if size is None else size.tolist()}
+               "overlap_windows": wins, "hand_size_m": None if size is None else size.tolist(),
+               "refined_by": how_list}
     return refined, signals, warnings
