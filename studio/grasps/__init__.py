@@ -3,8 +3,13 @@
 ``propose_grasps`` crops the object's depth pixels (several frames before contact fused, the hand left
 out), removes the table and walls (RANSAC), keeps the object's Euclidean cluster and samples parallel-jaw
 grasps on it for a given gripper, ranked by antipodal quality, distance to the demonstrated contact
-point and closeness of the approach to a preferred axis. ``snap`` moves a pose edited by hand to the
-nearest candidate.
+point (lowered onto the object's top when it floats above it, as a palm's grasp point does), closeness of
+the approach to a preferred axis, depth (the object's extremes at the middle of the pads), narrowness and
+a level closing axis. ``snap`` moves a pose edited by hand to the nearest candidate.
+:mod:`studio.grasps.simcheck` tests a grasp in MuJoCo on a synthetic demonstration's true object.
+
+Measured (``studio bench grasps --seeds 10``: seeds 0-9 per task, 640x480, Panda hand), see the session
+notes / the benchmark's output for the latest figures.
 
 Frames and units: world z up, metres; pixel boxes ``[x0, y0, x1, y1]``; ``T_world_grasp`` is the
 end-effector frame of :mod:`studio.retarget` (z = approach, y = closing axis, x = y cross z, origin at

@@ -1,17 +1,30 @@
-"""Benchmark of grasp proposals on synthetic demonstrations: time per object and distance to a valid grasp.
+"""Benchmark of grasp proposals on synthetic demonstrations: time per object, MuJoCo success, distance to
+a geometrically valid grasp.
 
-For each task and seed, the bundle (made with ``studio synth`` when missing) is given its ground-truth
-boxes, first contact frame and demonstrated grasp point, and the best proposal is compared with the set
-of geometrically valid grasp centres of the true object (object frame of ``T_world_object`` at frame 0):
+For each task and seed, the bundle (``out/bench/TASK_SEED_150`` as ``studio synth`` renders it; made when
+missing) is given its ground-truth boxes, first contact frame and demonstrated grasp point (the tongs' TCP
+for ``tongs``), and the best proposal is
 
-- ``box_open``: the handle bar's axis between its posts (``handle_in_lid`` in the closed lid; the bar lies
-  along the hinge axis, box y); the closing axis should be square to the bar;
-- ``pick_place``: the plush toy's body, on its long axis: x within half the body's half-length, y = 0, z
-  from 0.6 of the body's half-height to 8 mm under its top; the closing axis should be the toy's y
-  (its narrow side);
-- ``tongs``: the cube's centre; the closing axis should be along a face normal.
+- tested in MuJoCo on the true object (:mod:`studio.grasps.simcheck`: a free-floating gripper of the
+  chosen geometry approaches from 10 cm back, closes with the Panda's force and lifts 10 cm, or turns the
+  lid along its opening arc): the chosen grasp's own success, and "within 1 cm": the chosen grasp or one of
+  the pool's candidates within 1 cm / 15 degrees of it succeeds (up to 8 neighbours tried, best first);
+- compared with the set of geometrically valid grasp centres of the true object (object frame of
+  ``T_world_object`` at frame 0):
 
-Distances in metres, angles in degrees, times in milliseconds (wall clock and this process's CPU time).
+  - ``box_open``: the handle bar's axis between its posts (``handle_in_lid`` in the closed lid; the bar lies
+    along the hinge axis, box y); the closing axis should be square to the bar;
+  - ``pick_place``: the plush toy's body, on its long axis: x within half the body's half-length, y = 0, z
+    from 0.6 of the body's half-height to 8 mm under its top; the closing axis should be the toy's y
+    (its narrow side);
+  - ``tongs``: the cube's centre; the closing axis should be along a face normal;
+
+  a grasp up to 12.5 mm deeper along its approach than a valid centre (the extremes at the pads' middle,
+  where the proposals put them) counts as at it (see :func:`grasp_errors`).
+
+Distances in metres, angles in degrees, times in milliseconds (wall clock and this process's CPU time,
+medians of ``repeats`` runs per seed, then over seeds). The robustness figure: of the chosen grasp's
+neighbours within 1 cm / 15 degrees in the pool (up to 8 per seed), how many succeed in MuJoCo.
 """
 
 from __future__ import annotations
@@ -59,12 +72,19 @@ def valid_grasp_reference(gt: dict, finger_width_m: float = 0.02) -> dict:
     return {"kind": "cube", "lo": c, "hi": c, "T_world_object": T}
 
 
-def grasp_errors(T_world_grasp: np.ndarray, ref: dict) -> tuple[float, float]:
-    """(distance m from the grasp centre to the valid centres, closing-axis error in degrees)."""
+def grasp_errors(T_world_grasp: np.ndarray, ref: dict, depth_tolerance_m: float = 0.0125) -> tuple[float, float]:
+    """(distance m from the grasp centre to the valid centres, closing-axis error in degrees).
+
+    The valid centres hold the object's extremes at the grasp centre; a grasp deeper along its approach
+    by up to ``depth_tolerance_m`` (the Panda's pad middle, where :mod:`studio.grasps.candidates` puts the
+    extremes) holds the same section between its pads, so the distance is the smallest over the centre
+    moved back along the approach by 0..``depth_tolerance_m``."""
     T_obj = invert(ref["T_world_object"])
-    p = (T_obj @ np.r_[T_world_grasp[:3, 3], 1.0])[:3]
+    back = np.linspace(0.0, max(0.0, depth_tolerance_m), 6)
+    ps = T_world_grasp[:3, 3][None, :] - back[:, None] * T_world_grasp[:3, 2][None, :]
+    ps = ps @ T_obj[:3, :3].T + T_obj[:3, 3]
     c = T_obj[:3, :3] @ T_world_grasp[:3, 1]
-    dist = _segment_box_distance(p, ref["lo"], ref["hi"])
+    dist = min(_segment_box_distance(p, ref["lo"], ref["hi"]) for p in ps)
     if ref["kind"] == "bar":
         err = np.degrees(np.arcsin(min(1.0, abs(float(c @ ref["bar_axis"])))))
     elif ref["kind"] == "body":
@@ -95,32 +115,35 @@ def bundle_path(data_dir: str | Path, task: str, seed: int, frames: int) -> Path
 
 
 def sim_check_seed(res, gt: dict, gripper, neighbours: int = 8, max_distance_m: float = 0.01,
-                   max_angle_deg: float = 15.0) -> dict:
+                   max_angle_deg: float = 15.0, all_neighbours: bool = False) -> dict:
     """MuJoCo check of one seed's proposals (:mod:`studio.grasps.simcheck`): the chosen grasp itself, then
-    (when it fails) up to ``neighbours`` candidates of the pool within ``max_distance_m`` / ``max_angle_deg``
-    of it, best first, until one succeeds. Returns {'chosen_ok', 'chosen_cause', 'chosen_detail',
-    'within_ok', 'within_cause' (the cause of the last neighbour tried when none succeeds), 'n_tried'}."""
+    (when it fails, or always with ``all_neighbours``: a robustness figure) up to ``neighbours`` candidates
+    of the pool within ``max_distance_m`` / ``max_angle_deg`` of it, best first, until one succeeds.
+    Returns {'chosen_ok', 'chosen_cause', 'chosen_detail', 'within_ok', 'within_cause' (the cause of the
+    last neighbour tried when none succeeds), 'n_tried', 'neighbours_ok', 'neighbours_tried'}."""
     from studio.grasps.simcheck import GraspSim
 
     if not res.candidates:
         return {"chosen_ok": False, "chosen_cause": "no_grasp", "chosen_detail": "no candidate",
-                "within_ok": False, "within_cause": "no_grasp", "n_tried": 0}
+                "within_ok": False, "within_cause": "no_grasp", "n_tried": 0, "neighbours_ok": 0,
+                "neighbours_tried": 0}
     sim = GraspSim(gt, gripper)
     best = res.candidates[0]
     r = sim.run(best.T_world_grasp)
     out = {"chosen_ok": r.success, "chosen_cause": r.cause, "chosen_detail": r.detail, "within_ok": r.success,
-           "within_cause": r.cause, "n_tried": 1}
-    if r.success:
-        return out
+           "within_cause": r.cause, "n_tried": 1, "neighbours_ok": 0, "neighbours_tried": 0}
     near = [c for c in res.near(best.T_world_grasp, max_distance_m, max_angle_deg)
             if not np.allclose(c.T_world_grasp, best.T_world_grasp)]
     for c in near[:neighbours]:
+        if out["within_ok"] and not all_neighbours:
+            break
         rn = sim.run(c.T_world_grasp)
         out["n_tried"] += 1
-        out["within_cause"] = rn.cause
-        if rn.success:
-            out["within_ok"] = True
-            break
+        out["neighbours_tried"] += 1
+        out["neighbours_ok"] += int(rn.success)
+        if not out["within_ok"]:
+            out["within_cause"] = rn.cause
+            out["within_ok"] = rn.success
     return out
 
 
@@ -170,7 +193,7 @@ def bench_grasps(seeds: Iterable[int], data_dir: str | Path, tasks: Iterable[str
             else:
                 rec.update(distance_m=None, closing_err_deg=None, width_m=None, approach=None)
             if sim:
-                rec.update(sim_check_seed(res, gt, gripper, neighbours))
+                rec.update(sim_check_seed(res, gt, gripper, neighbours, all_neighbours=True))
             runs.append(rec)
             if verbose:
                 dtxt = "no grasp" if rec["distance_m"] is None else \
@@ -179,8 +202,9 @@ def bench_grasps(seeds: Iterable[int], data_dir: str | Path, tasks: Iterable[str
                 stxt = ""
                 if sim:
                     stxt = f"  sim: chosen {rec['chosen_cause']}" + (
-                        "" if rec["chosen_ok"] else f" ({rec['chosen_detail']}); within 1 cm "
-                        f"{'ok' if rec['within_ok'] else 'none'} of {rec['n_tried']} tried")
+                        "" if rec["chosen_ok"] else f" ({rec['chosen_detail']})") + \
+                        f"; within 1 cm {'ok' if rec['within_ok'] else 'none'}, neighbours " \
+                        f"{rec['neighbours_ok']}/{rec['neighbours_tried']} succeed"
                 print(f"{task:10s} seed {seed:3d}: {rec['ms']:6.1f} ms (cpu {rec['cpu_ms']:6.1f}) {dtxt}{stxt}"
                       + (f"  [{'; '.join(res.warnings)}]" if res.warnings else ""), flush=True)
     summary = {}
@@ -202,7 +226,8 @@ def bench_grasps(seeds: Iterable[int], data_dir: str | Path, tasks: Iterable[str
                 if not r["chosen_ok"]:
                     causes[r["chosen_cause"]] = causes.get(r["chosen_cause"], 0) + 1
             s.update(chosen_ok=sum(r["chosen_ok"] for r in rs), within_ok=sum(r["within_ok"] for r in rs),
-                     causes=causes)
+                     causes=causes, neighbours_ok=sum(r["neighbours_ok"] for r in rs),
+                     neighbours_tried=sum(r["neighbours_tried"] for r in rs))
         summary[name] = s
     if verbose:
         print()
@@ -213,7 +238,8 @@ def bench_grasps(seeds: Iterable[int], data_dir: str | Path, tasks: Iterable[str
             if sim:
                 cz = ", ".join(f"{k} {v}" for k, v in sorted(s["causes"].items())) or "none"
                 line += (f"MuJoCo success: chosen {s['chosen_ok']}/{s['n']}, within 1 cm {s['within_ok']}/{s['n']} "
-                         f"(chosen failures: {cz});  ")
+                         f"(chosen failures: {cz}; neighbours within 1 cm / 15 deg that succeed "
+                         f"{s['neighbours_ok']}/{s['neighbours_tried']});  ")
             line += (f"proposal median {s['median_ms']:6.1f} ms wall, {s['median_cpu_ms']:6.1f} ms cpu;  geometric: "
                      f"distance median {md} mm, max {mx} mm, within 1 cm of a valid grasp {s['within_1cm']:.0%}, "
                      f"no grasp {s['no_grasp']}")
