@@ -419,6 +419,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--data", default="out/bench", help="folder for generated benchmark demonstrations (reused)")
     s.add_argument("--robust", type=int, default=20, help="robot: seeds run with a random grasp-point offset <= 3 cm")
     s.add_argument("--truth", action="store_true", help="robot: simulate the object from the ground truth")
+    s.add_argument("--truth-perception", action="store_true", help="robot: plan from the ground truth's contact "
+                   "windows and trajectory instead of perception's (judges the robot side on its own)")
     s.set_defaults(func=cmd_bench)
     return p
 

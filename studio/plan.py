@@ -107,6 +107,7 @@ def plan_demo(trajectory_world: np.ndarray, windows: list[list[int]], fps: float
 
     st = settings or PlanSettings()
     t_start = time.perf_counter()
+    c_start = time.thread_time()
     model = _robot(st, table_height)
     plan = _plan_once(model, st, trajectory_world, windows, fps, table_height, object_points, obstacles, tcp_poses,
                       grasp, grasp_poses, t_start)
@@ -121,6 +122,7 @@ def plan_demo(trajectory_world: np.ndarray, windows: list[list[int]], fps: float
         if len(retry.validity["problems"]) < len(plan.validity["problems"]):
             retry.warnings.append("the hinge withdrawal was shortened (the first one was out of reach or blocked)")
             plan = retry
+    plan.timing["cpu_ms"] = round((time.thread_time() - c_start) * 1000, 1)
     return plan
 
 
@@ -216,12 +218,13 @@ HANDLE_SCORE_RATIO = 0.75
 def hinge_window(path: np.ndarray, settings: RetargetSettings) -> bool:
     """Whether a contact window's path (N, 3) world m turns about a hinge (see
     :func:`studio.retarget.is_hinge_motion`); unknown points are skipped."""
-    from studio.retarget import fit_arc, is_hinge_motion
+    from studio.retarget import fit_arc, hinge_subwindow, is_hinge_motion
 
     pts = path[np.all(np.isfinite(path), axis=1)]
     if len(pts) < 5 or settings.articulated == "no":
         return False
-    return is_hinge_motion(fit_arc(pts), pts, settings)
+    return is_hinge_motion(fit_arc(pts), pts, settings) or (settings.articulated == "auto"
+                                                              and hinge_subwindow(pts, settings) is not None)
 
 
 def handle_candidate(candidates: list) -> int:

@@ -57,6 +57,11 @@ class RetargetSettings(BaseModel):
     hinge_backout_rise: float = Field(0.15, ge=0.0, le=1.0, description="rise per metre of that back-out (easier "
                                       "to reach; within the open fingers' slack around the handle)")
     hinge_clear_m: float = Field(0.10, ge=0.0, le=0.5, description="then rise this far before going home")
+    hinge_max_sweep_deg: float = Field(118.0, ge=10.0, le=360.0, description="turn a hinge at most this far (a noisy "
+                                       "path's overshoot would press an opened lid against its stop)")
+    hinge_start_slack_deg: float = Field(12.0, ge=0.0, le=90.0, description="a contact path starting more than this "
+                                         "far into the turn (seen from the handle on the object) started late: the "
+                                         "follow starts at the handle and turns the missing part first")
     arc_min_deg: float = Field(30.0, ge=1.0, le=360.0, description="a contact path sweeping at least this angle on "
                                "a circle is treated as an articulated motion (lid, door)")
     arc_max_rms_m: float = Field(0.012, gt=0.0, le=0.2, description="largest RMS distance of the path from the fitted "
@@ -120,10 +125,10 @@ def fit_arc(points: np.ndarray) -> Arc | None:
     return Arc(centre=centre, axis=normal / np.linalg.norm(normal), radius=r, angles=ang - ang[0], rms=rms)
 
 
-def hinge_angles(arc: Arc) -> np.ndarray:
+def hinge_angles(arc: Arc, max_sweep: float = np.inf) -> np.ndarray:
     """The arc's angles (rad) made monotonic (a lid or door held by the hand does not turn back and
-    forth; back-steps are perception noise): the running maximum, clipped to [0, sweep]."""
-    return np.clip(np.maximum.accumulate(arc.angles), 0.0, max(arc.sweep, 0.0))
+    forth; back-steps are perception noise): the running maximum, clipped to [0, min(sweep, max_sweep)]."""
+    return np.clip(np.maximum.accumulate(arc.angles), 0.0, max(min(arc.sweep, max_sweep), 0.0))
 
 
 def hinge_tilt(arc: Arc, p_grasp: np.ndarray, settings: RetargetSettings) -> float:
@@ -145,6 +150,36 @@ def hinge_tilt(arc: Arc, p_grasp: np.ndarray, settings: RetargetSettings) -> flo
     up = np.array([0.0, 0.0, 1.0])
     alpha = float(np.arctan2(arc.axis @ np.cross(up, t), up @ t))      # rotation about the axis taking up to t
     return float(np.clip(-alpha, -lim, lim))
+
+
+def hinge_subwindow(path: np.ndarray, settings: RetargetSettings, step: int = 4
+                    ) -> tuple[int, int, Arc] | None:
+    """The part [a, b] (indices into ``path`` (N, 3), world m) that is a turn about a hinge, with its arc: the
+    sub-window with the largest sweep that :func:`is_hinge_motion` accepts (a perceived contact window
+    often includes some reach and withdrawal); None if there is none. A window that ends at the height it
+    started from (a carry: up, over, down) has no lid in it. Candidates every ``step`` frames."""
+    n = len(path)
+    best = None
+    for a in range(0, max(n - 10, 1), step):
+        for b in range(n - 1, a + 9, -step):
+            arc = fit_arc(path[a:b + 1])
+            if arc is not None and is_hinge_motion(arc, path[a:b + 1], settings):
+                if abs(arc.axis[2]) < 0.8 and path[-1, 2] - path[0, 2] <= 0.3 * arc.radius:
+                    break    # a lid's window ends above where it starts; a carry's (up, over, down) does not
+                if best is None or arc.sweep > best[2].sweep:
+                    best = (a, b, arc)
+                break        # shorter windows from this start sweep less
+    return best
+
+
+def hinge_start_angle(arc: Arc, p_grasp: np.ndarray, p_start: np.ndarray, settings: RetargetSettings) -> float:
+    """How far (rad, about ``arc.axis``, >= 0) the turn had got when the contact path starts at ``p_start``,
+    seen from the grasp at the handle ``p_grasp`` (the handle's rest): the angle between the two about the
+    hinge, less ``hinge_start_slack_deg`` (the hand holds a handle a little off its centre)."""
+    u, v = p_grasp - arc.centre, p_start - arc.centre
+    u, v = u - (u @ arc.axis) * arc.axis, v - (v @ arc.axis) * arc.axis
+    ang = float(np.arctan2(arc.axis @ np.cross(u, v), u @ v))
+    return max(0.0, ang - np.radians(settings.hinge_start_slack_deg))
 
 
 def hinge_withdraw(arc: Arc, R0: np.ndarray, p_grasp: np.ndarray, angle_end: float, settings: RetargetSettings
@@ -341,9 +376,28 @@ def retarget(trajectory_world: np.ndarray, windows: Sequence[Sequence[int]], fps
         arc = fit_arc(raw)      # the hinge is where the demonstrated path turns about (not shifted by the grasp)
         articulated = is_hinge_motion(arc, raw, settings) if settings.articulated == "auto" else \
             (settings.articulated == "yes" and arc is not None)
+        if not articulated and settings.articulated == "auto":
+            sub = hinge_subwindow(raw, settings)       # a window that also holds reach or withdrawal frames
+            if sub is not None:
+                a, b, arc = sub
+                warnings.append(f"skill {i + 1}: the turn about the hinge spans frames {s + a}..{s + b} of the "
+                                f"window [{s}, {e}]; following that part")
+                path = path[a:b + 1] + (path[0] - path[a])
+                raw = raw[a:b + 1]
+                s, e = s + a, s + b
+                articulated = True
         if articulated:
-            angles = hinge_angles(arc)
+            angles = hinge_angles(arc, np.radians(settings.hinge_max_sweep_deg))
             tilt = hinge_tilt(arc, path[0], settings)
+            th0 = hinge_start_angle(arc, path[0], raw[0], settings) if T_grasp is not None else 0.0
+            rate = max(float(angles[-1]) / max(len(angles) - 1, 1), 1e-3)     # rad per frame
+            k_pre = int(np.ceil(th0 / rate)) if th0 > 0 else 0
+            if k_pre:       # a late window: turn from the handle's rest (the grasp) to where the window starts
+                warnings.append(f"skill {i + 1}: the window starts {np.degrees(th0):.0f} deg into the turn; the "
+                                "follow starts at the handle found on the object")
+                angles = np.concatenate([np.linspace(0.0, th0, k_pre, endpoint=False), th0 + angles])
+                path = np.vstack([np.repeat(path[:1], k_pre, axis=0), path])
+                s = s - k_pre
         dz = path[-1, 2] - path[0, 2]
         if not articulated and settings.same_support_m > 0 and 0 < abs(dz) <= settings.same_support_m:
             path = put_down_level(path, path[0, 2])
@@ -383,7 +437,8 @@ def retarget(trajectory_world: np.ndarray, windows: Sequence[Sequence[int]], fps
             idx.append(len(path) - 1)
         follow = []
         for j in idx:
-            if articulated:     # the grasp turns rigidly about the hinge, as the handle does
+            if articulated:     # the grasp turns rigidly about the hinge, as the handle does (s + j may be < 0:
+                # frames before the window when it started late)
                 Rj = rodrigues(arc.axis, angles[j])
                 follow.append(make_T(Rj @ R0, arc.centre + Rj @ (path[0] - arc.centre)))
                 continue
@@ -408,11 +463,11 @@ def retarget(trajectory_world: np.ndarray, windows: Sequence[Sequence[int]], fps
             note = "withdraw"
         segs.append(Segment("free", T_pre[None], np.full(1, g_pre), skill=i, note="to pre-grasp"))
         segs.append(Segment("approach", np.array([T_pre, T_first]), np.full(2, g_pre), speed=settings.approach_speed,
-                            frames=[-1, s], skill=i, note="slow final approach"))
-        segs.append(Segment("dwell", T_first[None], np.ones(1), times=np.array([settings.dwell_s]), frames=[s],
+                            frames=[-1, max(s, 0)], skill=i, note="slow final approach"))
+        segs.append(Segment("dwell", T_first[None], np.ones(1), times=np.array([settings.dwell_s]), frames=[max(s, 0)],
                             skill=i, note="close"))
         segs.append(Segment("follow", follow, np.ones(len(follow)), times=np.array(idx, float) / fps,
-                            frames=[s + j for j in idx], skill=i,
+                            frames=[max(s + j, 0) for j in idx], skill=i,
                             note="turn with the hinge" if articulated else "follow the demonstration"))
         segs.append(Segment("dwell", T_last[None], np.zeros(1), times=np.array([settings.dwell_s]), frames=[e],
                             skill=i, note="open"))

@@ -91,3 +91,53 @@ def test_bad_input_gives_warnings():
     plan = retarget(low, [[2, 7]], 30.0, 0.75, RetargetSettings())
     assert "below the table" in plan.warnings[0]
     assert plan.segments[3].poses[:, 2, 3].min() >= 0.75
+
+
+def test_arc_axis_turns_the_first_point_onto_the_path():
+    """The fitted axis is right-handed: turning the first point about it by the angles reproduces the path
+    (the sign was random before, so the gripper turned against the lid)."""
+    from studio.retarget import fit_arc
+
+    for path in (_lid_path(), _lid_path()[::-1] + 0.0):
+        arc = fit_arc(path)
+        for j in (5, 20, len(path) - 1):
+            p = arc.centre + rodrigues(arc.axis, arc.angles[j]) @ (path[0] - arc.centre)
+            assert np.allclose(p, path[j], atol=1e-6)
+
+
+def test_lid_follow_turns_the_grasp_rigidly_about_the_hinge_and_withdraws_clear():
+    lid = _lid_path()
+    grasp = np.eye(4)
+    grasp[:3, 3] = lid[0] + [0.01, 0.0, -0.03]              # the handle, below the hand's grasp point
+    plan = retarget(_demo(lid, 30), [[30, 69]], 30.0, 0.75, RetargetSettings(), grasps=[grasp])
+    follow = plan.segments[3]
+    centre = np.array([0.0, 0.0, 0.85])
+    r = np.linalg.norm(follow.poses[:, :3, 3] - centre, axis=1)
+    assert np.allclose(r, np.linalg.norm(grasp[:3, 3] - centre), atol=1e-6)     # a circle through the handle
+    # 'tangent' tilt: backwards out of the gripper is the handle's opening direction at the grasp
+    t = np.cross([0, -1.0, 0], grasp[:3, 3] - centre)
+    assert -follow.poses[0][:3, 2] @ (t / np.linalg.norm(t)) > 0.99
+    assert plan.segments[1].gripper[0] == pytest.approx(RetargetSettings().handle_pre_close)
+    ret = plan.segments[5].poses
+    assert ret[-1][2, 3] > ret[0][2, 3] + 0.05                 # rises before going home
+    assert plan.keep_out and plan.keep_out[0]["name"] == "opened lid"
+
+
+def test_lid_window_with_reach_frames_and_a_late_start():
+    lid = _lid_path()
+    reach = np.linspace(lid[0] + [0.15, 0, 0.1], lid[0], 15)   # a straight reach before the contact
+    path = np.vstack([reach, lid])
+    plan = retarget(_demo(path, 20), [[20, 20 + len(path) - 1]], 30.0, 0.75, RetargetSettings(grasp_offset_m=[0, 0, 0]))
+    follow = [s for s in plan.segments if s.kind == "follow"][0]
+    assert follow.note == "turn with the hinge"
+    assert any("spans frames" in w for w in plan.warnings)
+    # a late window (starts 40 deg into the turn) with the handle found on the object: starts at the handle
+    grasp = np.eye(4)
+    grasp[:3, 3] = lid[0]
+    plan = retarget(_demo(lid[15:], 30), [[30, 30 + len(lid) - 16]], 30.0, 0.75, RetargetSettings(), grasps=[grasp])
+    follow = [s for s in plan.segments if s.kind == "follow"][0]
+    assert np.allclose(follow.poses[0][:3, 3], lid[0], atol=1e-6)
+    R0, R1 = follow.poses[0][:3, :3], follow.poses[-1][:3, :3]
+    slack = RetargetSettings().hinge_start_slack_deg       # the missing start, less the hand's own offset allowance
+    assert np.degrees(np.arccos((np.trace(R0.T @ R1) - 1) / 2)) == pytest.approx(105 - slack, abs=3)
+    assert any("starts" in w and "into the turn" in w for w in plan.warnings)

@@ -17,7 +17,7 @@ def run_bench(what: str, args) -> None:
         from studio.bench.robot import bench_robot
 
         bench_robot(seeds=args.seeds, robust=args.robust, frames=args.frames if args.frames != 60 else 150,
-                    data=args.data, use_truth=args.truth)
+                    data=args.data, use_truth=args.truth, truth_perception=getattr(args, "truth_perception", False))
     elif what == "planning":
         from studio.robot.bench import bench_planning
 

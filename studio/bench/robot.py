@@ -71,6 +71,7 @@ def run_one(bundle_path: Path, offset: np.ndarray | None = None, use_truth: bool
         return {"success": False, "reasons": [str(e)], "plan_ms": plan.timing["total_ms"], "plan_valid": plan.valid}
     v = simulate_plan(plan, b.meta.task, ext.table_height, T0, size, place, extra, video=video, keep_run=keep_run)
     v["plan_ms"] = plan.timing["total_ms"]
+    v["plan_cpu_ms"] = plan.timing.get("cpu_ms")
     v["plan_valid"] = plan.valid
     v["windows"] = ext.contact_windows
     if keep_run:
@@ -92,26 +93,41 @@ def _cause(v: dict) -> str:
     return r[:40]
 
 
+def _bundles(data: str | Path, seeds, frames: int, task: str) -> dict[tuple[str, int], Path]:
+    """The benchmark demonstrations of ``task`` for ``seeds``, rendered when missing (~20 s each)."""
+    from studio.io import open_bundle
+    from studio.synth import generate
+
+    out = {}
+    for seed in seeds:
+        p = Path(data) / f"{task}_{seed}_{frames}"
+        try:
+            open_bundle(p)
+        except Exception:
+            print(f"rendering {p} ...", flush=True)
+            generate(task, p, seed=seed, frames=frames)
+        out[(task, seed)] = p
+    return out
+
+
 def bench_robot(seeds: int = 5, robust: int = 20, frames: int = 150, data: str | Path = "out/bench",
                 use_truth: bool = False, truth_perception: bool = False, tasks: tuple[str, ...] = TASKS,
                 verbose: bool = True) -> dict:
     from rich.console import Console
     from rich.table import Table
 
-    from studio.bench.perception import ensure_bundles
-
     rng = np.random.default_rng(2026)
     out = {}
     src = "ground-truth perception" if truth_perception else "perceived"
     t = Table(title=f"studio bench robot (Panda, {src}, {'ground-truth' if use_truth else 'perceived'} object)")
-    for c in ("task", "runs", "successes", "failure causes", "plan ms (median)", "sim x real time (median)"):
+    for c in ("task", "runs", "successes", "failure causes", "plan ms wall / CPU (median)", "sim x real time (median)"):
         t.add_column(c)
     for task in tasks:
         for label, n, jitter in (("5 seeds", seeds, False), (f"{robust} seeds, offset <= 3 cm", robust, True)):
             if n <= 0:
                 continue
             start = 0 if not jitter else 100
-            bundles = ensure_bundles(data, start + n, frames, (task,))
+            bundles = _bundles(data, range(start, start + n), frames, task)
             rows = []
             for s in range(start, start + n):
                 off = None
@@ -129,8 +145,10 @@ def bench_robot(seeds: int = 5, robust: int = 20, frames: int = 150, data: str |
             causes = Counter(_cause(r) for r in rows if not r.get("success"))
             plan_ms = np.median([r["plan_ms"] for r in rows])
             rtf = [r["sim"]["real_time_factor"] for r in rows if "sim" in r]
+            cpu = [r["plan_cpu_ms"] for r in rows if r.get("plan_cpu_ms") is not None]
             t.add_row(f"{task} ({label})", str(n), f"{ok}/{n}", ", ".join(f"{k}: {v}" for k, v in causes.items()) or "-",
-                      f"{plan_ms:.0f}", f"{np.median(rtf):.0f}" if rtf else "-")
+                      f"{plan_ms:.0f} / {np.median(cpu):.0f}" if cpu else f"{plan_ms:.0f}",
+                      f"{np.median(rtf):.0f}" if rtf else "-")
             out[f"{task}/{label}"] = {"runs": n, "successes": ok, "causes": dict(causes), "plan_ms": float(plan_ms),
                                       "per_seed": {r["seed"]: bool(r.get("success")) for r in rows}}
     Console(width=max(160, Console().width)).print(t)
