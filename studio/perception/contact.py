@@ -1,10 +1,29 @@
-"""Contact windows from hand and object boxes: overlap per frame, threshold, rolling median, refinement.
+"""Contact windows from hand and object boxes, the hand's size and its 3D point.
 
 The thesis' rule: a frame is in contact when the hand box and the object box overlap by more than a
 threshold (0.3); a rolling median keeps only sustained contact. Box overlap starts before the fingers
-touch (the hand's box covers the object while it descends) and lasts after they let go, so the studio
-refines each window's ends with the hand's shape: fingers close onto the object (the hand's metric size
-shrinks to its holding size) and open again at release. Pixels for boxes; metres for sizes.
+touch (the hand's box covers the object while it descends, and a large object's box long before) and
+lasts after they let go, so the studio refines each overlap window with physical cues:
+
+* anchors (:func:`hold_anchors`): the hand comes to rest on the object (A), moves it (the object box
+  changes most over that motion) and rests again (D) before leaving; "still" is relative to the hand's
+  own fast speed, so the frame rate and the person's speed do not matter;
+* an object whose box is smaller than the hand's is *enclosed*: contact starts when the fingers have
+  closed onto it (the hand's metric size, box side x depth / focal, has come down to within
+  ``shape_level`` of its closed size at A) and ends when they have opened ``open_level`` of the way
+  back (after D);
+* a *part* of a larger object (a handle on a lid) is touched as the hand arrives and while it leaves:
+  contact starts where the hand is within ``arrive_m`` (3D) of its rest point A and ends once it is
+  ``leave_m`` from its rest point D (the fingers' shape changes little, and turns with the lid);
+* without 3D points, or when the object never moves with the hand, the hand's size alone is searched
+  around the window ends (the strongest shrink, the last growth).
+
+Overlap windows with the refinement use hysteresis (``release_ratio``): a hand box larger than the toy it
+carries overlaps it only ~0.3. Pixels for boxes; metres for sizes and points.
+
+Measured (``studio bench perception``, 640x480, 150 frames; parameters chosen on seeds 0-4, checked on
+fresh seeds 10-14): window start/end error median 1 / worst 2 frames (pick_place) and 0 / 2 (box_open)
+on seeds 0-4; 1 / 3 and 0.5 / 2 on seeds 10-14 (figures in the issue report).
 """
 
 from __future__ import annotations
@@ -217,7 +236,8 @@ def hysteresis_flags(sig: np.ndarray, enter: float, stay: float) -> np.ndarray:
 
 
 def hand_speed(points: np.ndarray) -> np.ndarray:
-    """Speed of the hand's 3D point per frame (m per frame; central differences, one-sided at gaps; NaN unknown)."""
+    """Speed of the hand's 3D point per frame (m per frame): central differences, one-sided next to a missing
+    point, across a single missing point; NaN without two valid points."""
     n = len(points)
     out = np.full(n, np.nan)
     ok = np.all(np.isfinite(points), axis=1)
@@ -244,10 +264,11 @@ def _box_change(boxes: Sequence[Box | None], a: int, b: int) -> float:
 
 
 def hold_anchors(speed: np.ndarray, object_boxes: Sequence[Box | None], lo: int, hi: int,
-                 still_ratio: float) -> tuple[int, int] | None:
+                 still_ratio: float, min_rest: int = 2) -> tuple[int, int] | None:
     """Where the hand comes to rest on the object before moving it, and rests again after: (A, D) frames.
 
-    In [lo, hi], the hand is still below ``still_ratio`` x its 90th-percentile speed. The manipulation is
+    In [lo, hi], the hand is still below ``still_ratio`` x its 90th-percentile speed for at least
+    ``min_rest`` frames (a single slow frame is noise, not a rest). The manipulation is
     the run of motion between two still runs over which the object box changes most (the object moves
     with the hand); A is the first frame of the still run before it, D the last of the still run after.
     None when no such motion is seen (the object never moves with the hand).
@@ -261,7 +282,7 @@ def hold_anchors(speed: np.ndarray, object_boxes: Sequence[Box | None], lo: int,
     if not fast > 0:
         return None
     still = np.where(np.isfinite(seg), seg < still_ratio * fast, False)
-    runs = [(a + lo, b + lo) for a, b in _runs(still)]
+    runs = [(a + lo, b + lo) for a, b in _runs(still) if b - a + 1 >= min_rest]
     best, best_change = None, 0.0
     for (a0, b0), (a1, b1) in zip(runs, runs[1:]):
         change = _box_change(object_boxes, b0, a1)
@@ -335,8 +356,12 @@ def _leave(points: np.ndarray, D: int, radius: float, hi: int) -> int:
 
 def refine_window(s: int, e: int, size: np.ndarray | None, points: np.ndarray | None,
                   hand_boxes: Sequence[Box | None], object_boxes: Sequence[Box | None],
-                  settings: ContactSettings, min_change: float = 0.006) -> tuple[int | None, int | None, str]:
+                  settings: ContactSettings, min_change: float = 0.006,
+                  bounds: tuple[int, int] | None = None) -> tuple[int | None, int | None, str]:
     """Start and end of the contact inside overlap window [s, e] (None = not found), and how they were found.
+
+    ``bounds`` (first, last frame) keeps the search off neighbouring windows; ``min_change`` (m) is the
+    smallest change of the hand's size that counts as closing or opening.
 
     The hand comes to rest on the object (A), moves it, and rests again (D) before leaving
     (:func:`hold_anchors`, from the hand's 3D speed and the object box moving). An object smaller than
@@ -346,10 +371,12 @@ def refine_window(s: int, e: int, size: np.ndarray | None, points: np.ndarray | 
     and ends ``leave_m`` after it (3D). Without 3D points the size alone is used around the window ends.
     """
     level = settings.shape_level
+    b_lo, b_hi = bounds if bounds is not None else (0, len(hand_boxes) - 1)
+    lo, hi = max(b_lo, s - settings.search), min(b_hi, e + settings.search)
     anchors = None
     if points is not None:
         speed = rolling_median(hand_speed(points), 3)
-        anchors = hold_anchors(speed, object_boxes, s - settings.search, e + settings.search, settings.still_ratio)
+        anchors = hold_anchors(speed, object_boxes, lo, hi, settings.still_ratio)
     if anchors is None:
         if size is None:
             return None, None, "none"
@@ -369,9 +396,9 @@ def refine_window(s: int, e: int, size: np.ndarray | None, points: np.ndarray | 
         s2 = _plateau_start(size, A, level, min_change)
         e2 = _plateau_end(size, D, settings.open_level, min_change)
     if s2 is None:
-        s2 = _arrive(points, A, settings.arrive_m, A - settings.search)
+        s2 = _arrive(points, A, settings.arrive_m, max(lo, A - settings.search))
     if e2 is None:
-        e2 = _leave(points, D, settings.leave_m, D + settings.search)
+        e2 = _leave(points, D, settings.leave_m, min(hi, D + settings.search))
     return s2, e2, how
 
 
@@ -426,8 +453,9 @@ def contact_windows(hand_boxes: Sequence[Box | None], object_boxes: Sequence[Box
         if hand_points_m is not None:
             points = np.array([np.full(3, np.nan) if p is None else np.asarray(p, float) for p in hand_points_m])
         refined = []
-        for s, e in wins:
-            s2, e2, how = refine_window(s, e, smooth, points, hand_boxes, object_boxes, settings)
+        for i, (s, e) in enumerate(wins):
+            bounds = (wins[i - 1][1] + 1 if i else 0, wins[i + 1][0] - 1 if i + 1 < len(wins) else len(hand_boxes) - 1)
+            s2, e2, how = refine_window(s, e, smooth, points, hand_boxes, object_boxes, settings, bounds=bounds)
             if s2 is None and e2 is None:
                 warnings.append(f"overlap window [{s}, {e}] dropped: the hand neither closes nor opens there (its "
                                 "boxes only pass over the object); add it by hand if it is a contact")
