@@ -16,8 +16,9 @@ Speed (640x480, 2 cores): frames come from the bundle's decoded-frame cache (:fu
 per frame for the life of the bundle's files); the hands and tags stages run at the same time (the tag
 detector and OpenCV release the GIL); the steps after the detectors (table plane, the hand's depth and
 3D point, hand-object gaps) are cached by their inputs too, so an edit re-runs only contact and trajectory.
-``timing`` reports wall seconds per stage, ``cpu_s`` (process CPU seconds) and ``fps`` = frames / wall
-seconds of the whole :func:`extract` call.
+``timing`` reports wall seconds per stage (``hands_cpu_s`` / ``tags_cpu_s``: CPU seconds of the thread that
+ran the stage, without its helper threads), ``cpu_s`` (process CPU seconds, all threads) and ``fps`` =
+frames / wall seconds of the whole :func:`extract` call.
 """
 
 from __future__ import annotations
@@ -284,11 +285,12 @@ def extract(bundle: Bundle, settings: PerceptionSettings | None = None, annotati
 
     def timed(name: str, fn: Callable[[], Any]) -> Callable[[], Any]:
         def run():
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.thread_time()
             try:
                 return fn()
             finally:
                 timing[f"{name}_s"] = round(time.perf_counter() - t0, 4)
+                timing[f"{name}_cpu_s"] = round(time.thread_time() - c0, 4)   # this thread's CPU only
         return run
 
     run_hands = timed("hands", lambda: cache.get_or_run(
@@ -345,7 +347,7 @@ def extract(bundle: Bundle, settings: PerceptionSettings | None = None, annotati
         t0 = time.perf_counter()
         lift_key = _key(hands_in, st.trajectory.model_dump())
         pts = cache.get_or_run("hand_points", lift_key, lambda: lift_hands(
-            hands, bundle.depth, bundle.meta.K, T_world_camera, st.trajectory)[0])
+            hands, bundle.depth_view, bundle.meta.K, T_world_camera, st.trajectory)[0])
         gap_key = _key(lift_key, hand_boxes, object_boxes)
         memo = cache.get_or_run("gaps", gap_key, dict)
         before = len(memo)
@@ -365,7 +367,8 @@ def extract(bundle: Bundle, settings: PerceptionSettings | None = None, annotati
     windows = [list(map(int, w)) for w in user_windows] if user_windows is not None else detected
 
     t0 = time.perf_counter()
-    traj = build_trajectory(hands, bundle.depth, bundle.meta.K, T_world_camera, windows, st.trajectory)
+    # depth views convert only the patches read around the hand (bundle.depth converts whole frames)
+    traj = build_trajectory(hands, bundle.depth_view, bundle.meta.K, T_world_camera, windows, st.trajectory)
     if tongs is not None:     # the tongs' tool-centre point is the grasp point
         from studio.perception.trajectory import phases as phase_labels
 
@@ -408,7 +411,7 @@ def _hand_depths(bundle: Bundle, hands: list[HandDetection | None]) -> list[floa
         elif h.grasp_point_camera is not None:
             out.append(float(h.grasp_point_camera[2]))
         else:
-            d = bundle.depth(k)
+            d = bundle.depth_view(k)
             out.append(None if d is None else robust_depth(d, 0.5 * (h.box[0] + h.box[2]),
                                                            0.5 * (h.box[1] + h.box[3]), 6, h.box))
     return out

@@ -231,3 +231,13 @@ def test_frame_cache_off_budget_and_eviction(bundle: Path, tmp_path: Path, monke
         p.write_bytes(p.read_bytes()[:200])
     b2 = open_bundle(bundle)
     assert not b2.frame_cache_open and b2.write_frame_cache() and b2.color(1)[0, 0, 0] == 40
+
+
+def test_depth_view_converts_only_what_is_read(bundle: Path):
+    b = open_bundle(bundle)
+    d, v = b.depth(3), b.depth_view(3)
+    assert v.shape == d.shape and v.dtype == np.float32 and v.ndim == 2
+    assert np.array_equal(v[2:30:2, 1:50:3], d[2:30:2, 1:50:3], equal_nan=True)
+    assert np.isnan(v[0, 0]) and v[10, 10] == d[10, 10]
+    assert np.array_equal(np.asarray(v), d, equal_nan=True) and np.array_equal(v.copy(), d, equal_nan=True)
+    assert np.nanmax(v) == np.nanmax(d)

@@ -3,13 +3,26 @@
 For each task and seed 0..N-1 (640x480, rendered once into ``--data`` and reused), runs the default
 pipeline and the thesis baseline (hand-box centre lifted with depth, overlap rule without refinement),
 then prints per task: contact window start/end errors (median and worst |frames|), trajectory RMS inside
-the true contact windows (mm), hand/object box IoU, tag figures, and throughput in frames per second for a
-first extraction (PNG decoding included) and a re-extraction (decoded frames in memory, as in a session).
+the true contact windows (mm), hand/object box IoU, tag figures, and throughput.
+
+Throughput: fps = frames / wall seconds of one :func:`studio.pipeline.extract` call; ``cpu ms/frame`` =
+process CPU seconds of the same call / frames (the figure to trust on a loaded machine). Three cases, each
+the median over the seeds (>= 3 runs):
+
+- first: a bundle never seen (an empty decoded-frame cache): PNG decoding + writing the frame cache + all stages;
+- cached frames: a new process / session on the same bundle: frames from the decoded-frame cache, all stages
+  recomputed (fresh stage cache);
+- again: the same bundle object, frames in memory, all stages recomputed.
+
+``edit ms``: re-extraction after a contact-threshold change with the stage cache filled (a browser edit).
+The load average (``os.getloadavg``) before and after is printed with the table.
 """
 
 from __future__ import annotations
 
 import os
+import shutil
+import tempfile
 import time
 from pathlib import Path
 
@@ -40,20 +53,47 @@ def ensure_bundles(data: str | Path, seeds: int, frames: int, tasks=TASKS) -> di
     return out
 
 
+def _timed(fn) -> tuple[float, float]:
+    """(wall s, process CPU s) of ``fn()``."""
+    t0, c0 = time.perf_counter(), time.process_time()
+    fn()
+    return time.perf_counter() - t0, time.process_time() - c0
+
+
 def _run(bundle_path: Path, settings):
     from studio.evaluate import evaluate
     from studio.io import open_bundle
     from studio.pipeline import StageCache, extract
 
-    b = open_bundle(bundle_path)
-    t0 = time.perf_counter()
-    r = extract(b, settings)
-    first = len(b) / (time.perf_counter() - t0)
-    t0 = time.perf_counter()
-    extract(b, settings, cache=StageCache(), preload_frames=False)    # frames decoded, stages recomputed
-    again = len(b) / (time.perf_counter() - t0)
-    ev = evaluate(r.to_json(), b.ground_truth())
-    ev["fps_first"], ev["fps_again"] = first, again
+    frames_dir = Path(tempfile.mkdtemp(prefix="studio-bench-frames-"))
+    stages_dir = Path(tempfile.mkdtemp(prefix="studio-bench-stages-"))
+    old = os.environ.get("STUDIO_FRAME_CACHE")
+    os.environ["STUDIO_FRAME_CACHE"] = str(frames_dir)     # empty: the first run decodes every PNG
+    try:
+        b = open_bundle(bundle_path)
+        n = len(b)
+        res = {}
+        first = _timed(lambda: res.setdefault("r", extract(b, settings, cache=StageCache(stages_dir))))
+        b2 = open_bundle(bundle_path)                        # a later session: frames from the cache
+        cached = _timed(lambda: extract(b2, settings, cache=StageCache()))
+        again = _timed(lambda: extract(b2, settings, cache=StageCache(), preload_frames=False))
+        edit_st = settings.model_copy(update={"contact": settings.contact.model_copy(
+            update={"threshold": min(0.95, settings.contact.threshold + 0.05)})})
+        edit = _timed(lambda: extract(b2, edit_st, cache=StageCache(stages_dir), preload_frames=False))
+        b.close()
+        b2.close()
+    finally:
+        if old is None:
+            os.environ.pop("STUDIO_FRAME_CACHE", None)
+        else:
+            os.environ["STUDIO_FRAME_CACHE"] = old
+        shutil.rmtree(frames_dir, ignore_errors=True)
+        shutil.rmtree(stages_dir, ignore_errors=True)
+    ev = evaluate(res["r"].to_json(), b.ground_truth())
+    for name, (wall, cpu) in (("first", first), ("cached", cached), ("again", again)):
+        ev[f"fps_{name}"] = n / wall
+        ev[f"cpu_ms_{name}"] = 1000 * cpu / n
+    ev["edit_ms"] = 1000 * edit[0]
     return ev
 
 
@@ -72,7 +112,8 @@ def _summary(rows: list[dict]) -> dict:
             "hand_iou": med("hand_box_iou_median"), "object_iou": med("object_box_iou_median"),
             "tag_rate": med("tag_detection_rate"), "tag_rot": med("tag_rotation_error_median_rad"),
             "tag_pos_mm": None if med("tag_position_error_median_m") is None else 1000 * med("tag_position_error_median_m"),
-            "fps_first": med("fps_first"), "fps_again": med("fps_again")}
+            **{k: med(k) for k in ("fps_first", "fps_cached", "fps_again", "cpu_ms_first", "cpu_ms_cached",
+                                   "cpu_ms_again", "edit_ms")}}
 
 
 def bench_perception(seeds: int = 5, frames: int = 150, data: str | Path = "out/bench", tasks=TASKS) -> dict:
@@ -86,13 +127,15 @@ def bench_perception(seeds: int = 5, frames: int = 150, data: str | Path = "out/
     thesis = PerceptionSettings.model_validate({"contact": {"refine": "none", "max_gap_m": 0.0},
                                                 "trajectory": {"point": "box_center"}})
     results: dict[str, dict] = {}
+    load_before = os.getloadavg()
     for name, st in (("studio", default), ("thesis baseline", thesis)):
         for task in tasks:
             rows = [_run(bundles[(task, s)], st) for s in range(seeds)]
             results[f"{task} / {name}"] = _summary(rows)
     t = Table(title=f"studio bench perception: {seeds} seeds x {frames} frames at 640x480, medians over seeds")
     cols = ["task / method", "window |err| median (<=1)", "worst (<=3)", "missed/extra", "traj RMS mm",
-            "hand IoU", "object IoU", "tags found", "tag rot rad", "tag pos mm", "fps first", "fps again"]
+            "hand IoU", "object IoU", "tags found", "tag rot rad", "tag pos mm", "fps first (cpu ms/f)",
+            "fps cached frames (cpu ms/f)", "fps again (cpu ms/f)", "edit ms"]
     for c in cols:
         t.add_column(c)
 
@@ -103,9 +146,15 @@ def bench_perception(seeds: int = 5, frames: int = 150, data: str | Path = "out/
         t.add_row(name, f(r["window_median"]), f(r["window_worst"], "{:.0f}"), f"{r['missed']}/{r['extra']}",
                   f(r["traj_rms_mm"]), f(r["hand_iou"], "{:.2f}"), f(r["object_iou"], "{:.2f}"),
                   f(r["tag_rate"], "{:.3f}"), f(r["tag_rot"], "{:.4f}"), f(r["tag_pos_mm"], "{:.2f}"),
-                  f(r["fps_first"], "{:.0f}"), f(r["fps_again"], "{:.0f}"))
+                  *[f"{f(r[f'fps_{c}'], '{:.0f}')} ({f(r[f'cpu_ms_{c}'])})" for c in ("first", "cached", "again")],
+                  f(r["edit_ms"], "{:.0f}"))
     Console(width=max(160, Console().width)).print(t)
     print(f"targets: window median <= {TARGETS['window_median']}, worst <= {TARGETS['window_worst']} frames; "
           f"trajectory RMS <= {TARGETS['traj_hand_mm']} mm (hand), <= {TARGETS['traj_tongs_mm']} mm (tongs); "
           f">= {TARGETS['fps']} frames/s")
+    la, lb = load_before, os.getloadavg()
+    print(f"fps = frames / wall seconds of extract(); cpu ms/f = process CPU / frames; {os.cpu_count()} cores, "
+          f"load average {la[0]:.1f} before, {lb[0]:.1f} after (wall figures shrink with the load, CPU ones do not). "
+          "first = PNG decoding + all stages; cached frames = decoded-frame cache, stages recomputed; "
+          "again = frames in memory, stages recomputed; edit = contact-threshold change, stage cache filled")
     return results

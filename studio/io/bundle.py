@@ -214,6 +214,46 @@ def _list_frames(folder: Path, problems: list[str], label: str) -> list[Path]:
     return [numbered[i] for i in idxs]
 
 
+class DepthView:
+    """Metric depth of one frame, converted only where it is read: ``view[y0:y1, x0:x1]`` is exactly
+    ``bundle.depth(i)[y0:y1, x0:x1]`` (float32 m, NaN = no reading) at the cost of the crop. ``shape``,
+    ``dtype`` and ``ndim`` are the full frame's; anything else (``np.asarray(view)``, ``view.copy()``, ...)
+    converts the whole frame once."""
+
+    __slots__ = ("raw", "scale", "_full")
+
+    def __init__(self, raw: np.ndarray, scale: float):
+        self.raw, self.scale, self._full = raw, np.float32(scale), None
+
+    shape = property(lambda self: self.raw.shape)
+    ndim = property(lambda self: self.raw.ndim)
+    dtype = property(lambda self: np.dtype(np.float32))
+
+    def _convert(self, r: np.ndarray) -> np.ndarray:
+        d = r.astype(np.float32) * self.scale
+        d[r == 0] = np.nan
+        return d
+
+    def full(self) -> np.ndarray:
+        """The whole frame, float32 metres."""
+        if self._full is None:
+            self._full = self._convert(self.raw)
+        return self._full
+
+    def __getitem__(self, key) -> np.ndarray:
+        r = self.raw[key]
+        if np.ndim(r) == 0:
+            return np.float32(np.nan) if r == 0 else np.float32(r) * self.scale
+        return self._convert(np.asarray(r))
+
+    def __array__(self, dtype=None, copy=None):
+        a = self.full()
+        return a if dtype is None else a.astype(dtype)
+
+    def __getattr__(self, name: str):
+        return getattr(self.full(), name)
+
+
 class Bundle:
     """A loaded, validated demonstration bundle. Frames are read on demand.
 
@@ -351,6 +391,11 @@ class Bundle:
         d[raw == 0] = np.nan
         return d
 
+    def depth_view(self, i: int) -> "DepthView | None":
+        """Depth frame ``i`` in metres as a :class:`DepthView` (converted where it is read), or None."""
+        raw = self.depth_raw(i)
+        return None if raw is None else DepthView(raw, self.meta.depth_scale)
+
     def close(self) -> None:
         if self._cap is not None:
             self._cap.release()
@@ -423,38 +468,55 @@ class Bundle:
             return False
         n, h, w = len(self), self.meta.height, self.meta.width
         tmps: list[Path] = []
+        fds: list[int] = []
         try:
             folder.mkdir(parents=True, exist_ok=True)
             if shutil.disk_usage(folder).free < need + (1 << 30):
                 return False
             _evict(folder, frame_cache_budget() - need)
             pc, pd = self._frame_cache_paths(folder)
-            tc = folder / f".{pc.name}.{os.getpid()}.{threading.get_ident()}.tmp"
-            tmps.append(tc)
-            mc = np.lib.format.open_memmap(tc, mode="w+", dtype=np.uint8, shape=(n, h, w, 3))
-            md = None
-            if pd is not None:
-                td = folder / f".{pd.name}.{os.getpid()}.{threading.get_ident()}.tmp"
-                tmps.append(td)
-                md = np.lib.format.open_memmap(td, mode="w+", dtype=np.uint16, shape=(n, h, w))
+            tag = f"{os.getpid()}.{threading.get_ident()}"
+            outs = []     # (tmp path, fd, data offset, bytes per frame)
+            for final, shape, dtype in ((pc, (n, h, w, 3), np.uint8), (pd, (n, h, w), np.uint16)):
+                if final is None:
+                    continue
+                tmp = folder / f".{final.name}.{tag}.tmp"
+                tmps.append(tmp)
+                with open(tmp, "wb") as f:
+                    np.lib.format.write_array_header_1_0(f, {"descr": np.lib.format.dtype_to_descr(np.dtype(dtype)),
+                                                             "fortran_order": False, "shape": shape})
+                    offset = f.tell()
+                    f.truncate(offset + int(np.prod(shape)) * np.dtype(dtype).itemsize)
+                fds.append(os.open(tmp, os.O_WRONLY))
+                outs.append((fds[-1], offset, int(np.prod(shape[1:])) * np.dtype(dtype).itemsize))
+
+            def put(j: int, k: int, frame: np.ndarray) -> None:
+                fd, offset, size = outs[j]
+                buf = np.ascontiguousarray(frame)
+                if buf.nbytes != size:
+                    raise BundleError(f"frame {k}: decoded to {buf.shape}, not the bundle's {h}x{w}; "
+                                      "re-export the frames at meta.json's size")
+                os.pwrite(fd, memoryview(buf).cast("B"), offset + k * size)   # drops the GIL
 
             def depth(k: int) -> None:
-                md[k] = self._peek(self._depths, k, self._read_depth_raw)
+                put(1, k, self._peek(self._depths, k, self._read_depth_raw))
 
             def both(k: int) -> None:
-                mc[k] = self._peek(self._colors, k, self._read_color)
-                if md is not None:
+                put(0, k, self._peek(self._colors, k, self._read_color))
+                if pd is not None:
                     depth(k)
 
             with ThreadPoolExecutor(max_workers=max(1, threads)) as ex:
                 if self._video is not None:      # a video decodes sequentially (depth PNGs meanwhile)
-                    fut = ex.map(depth, range(n)) if md is not None else iter(())
+                    fut = ex.map(depth, range(n)) if pd is not None else iter(())
                     for k in range(n):
-                        mc[k] = self._peek(self._colors, k, self._read_color)
+                        put(0, k, self._peek(self._colors, k, self._read_color))
                     list(fut)
                 else:
                     list(ex.map(both, range(n)))
-            del mc, md     # no msync: the page cache serves readers; the kernel writes the file back
+            for fd in fds:        # no fsync: the page cache serves readers; the kernel writes the files back
+                os.close(fd)
+            fds.clear()
             if pd is not None:
                 os.replace(tmps[1], pd)
             os.replace(tmps[0], pc)
@@ -462,6 +524,8 @@ class Bundle:
         except (OSError, ValueError):
             return False
         finally:
+            for fd in fds:
+                os.close(fd)
             for t in tmps:
                 try:
                     t.unlink()
