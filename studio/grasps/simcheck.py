@@ -400,9 +400,6 @@ class GraspSim:
             res.detail = f"after closing {'no finger' if not (left or right) else 'only one finger'} touches the " \
                          f"object (pads {res.closed_width_m * 100:.1f} cm apart)"
             return res
-        T_start = self._hand_pose()
-        T_start[:3, :3] = T_g[:3, :3]
-        T_start[:3, 3] = T_g[:3, 3]
         if self.task == "box_open":
             return self._open_lid(T_g, p0, lid0, res)
         up = T_g.copy()
