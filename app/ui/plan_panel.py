@@ -16,7 +16,7 @@
   cause) and the robot (``/s/robot``, :class:`viser.extras.ViserUrdf`) at the "Robot time" slider's time.
   With "Show" = simulation the robot and the object (``/s/simobj``: the box, with its lid for
   ``box_open``) are posed from the MuJoCo record (:func:`playback_record`); with "plan", the robot from
-  the plan. "Play" animates it in real time.
+  the plan. "Play robot" animates it in real time.
 
 Frames: world z up, metres; yaw in degrees about world z; times in seconds from the plan's start.
 """
@@ -343,7 +343,7 @@ class PlanPanel(Panel):
             self.source = gui.add_dropdown("Show", ("simulation", "plan"), initial_value="simulation",
                                            hint="pose the robot and object from the MuJoCo run, or the robot from "
                                                 "the plan")
-            self.play = gui.add_button("Play", icon=viser.Icon.PLAYER_PLAY,
+            self.play = gui.add_button("Play robot", icon=viser.Icon.PLAYER_PLAY,
                                        hint="play the robot (and the simulated object) in real time")
             self.show_robot = gui.add_checkbox("Show robot", True)
             self.validity = gui.add_markdown("planning…")
@@ -360,7 +360,8 @@ class PlanPanel(Panel):
         self.playback: dict | None = None
         self.pose_source: str | None = None  # what the robot in 3D was last posed from: 'simulation' / 'plan'
         self.played_at: float | None = None  # monotonic time of the last pose drawn while playing
-        self.play_started_at: float | None = None
+        self.first_played_at: float | None = None  # ... of the first one after "Play robot"
+        self.play_started_at: float | None = None  # ... of the press
         self._urdf = None
         self._urdf_name: str | None = None
         self._robot_model = None
@@ -402,8 +403,8 @@ class PlanPanel(Panel):
         """Start / pause the robot (and simulated object) playback on the robot-time slider."""
         self._playing = not self._playing
         self.play_started_at = time.monotonic() if self._playing else None
-        self.played_at = None
-        self.play.label = "Pause" if self._playing else "Play"
+        self.played_at = self.first_played_at = None
+        self.play.label = "Pause robot" if self._playing else "Play robot"
 
     @property
     def playing(self) -> bool:
@@ -428,7 +429,7 @@ class PlanPanel(Panel):
         self.plan = None
         self.playback = None
         self._playing = False
-        self.play.label = "Play"
+        self.play.label = "Play robot"
         for h in self._simobj.values():
             h.remove()
         self._simobj, self._simobj_key = {}, None
@@ -543,6 +544,7 @@ class PlanPanel(Panel):
             self._base.position = T[:3, 3]
 
     def _pose(self) -> None:
+        t0 = time.perf_counter()
         plan, urdf, model = self.plan, self._urdf, self._robot_model
         if plan is None or urdf is None or model is None or not plan.get("times"):
             return
@@ -570,8 +572,12 @@ class PlanPanel(Panel):
             urdf.update_cfg(cfg)
             self._pose_object(k if source == "simulation" else None)
         self.pose_source = source
+        self.page.timings["robot_pose_ms"] = (time.perf_counter() - t0) * 1000
         if self._playing:
             self.played_at = time.monotonic()
+            if self.first_played_at is None:
+                self.first_played_at = self.played_at
+                self.page.timings["play_start_ms"] = (self.played_at - self.play_started_at) * 1000
 
     def _pose_object(self, k: int | None) -> None:
         """The simulated object at record step ``k`` (hidden without a record or when showing the plan)."""
