@@ -10,8 +10,9 @@ lasts after they let go, so the studio refines each overlap window with physical
   own fast speed, so the frame rate and the person's speed do not matter;
 * an object whose box is smaller than the hand's is *enclosed*: contact starts when the fingers have
   closed onto it (the hand's metric size, box side x depth / focal, has come down to within
-  ``shape_level`` of its closed size at A) and ends when they have opened ``open_level`` of the way
-  back (after D);
+  ``shape_level`` of its closed size at A) and ends once they have opened ``open_level`` of the way
+  back after D *and* the hand has moved ``enclosing_leave_m`` from its rest (a squeezed object is
+  still touched while the fingers relax, a hooked one while the hand starts to lift);
 * a *part* of a larger object (a handle on a lid) is touched as the hand arrives and while it leaves:
   contact starts where the hand is within ``arrive_m`` (3D) of its rest point A and ends once it is
   ``leave_m`` from its rest point D (the fingers' shape changes little, and turns with the lid);
@@ -63,6 +64,8 @@ class ContactSettings(BaseModel):
                           "bridged when the overlap before and after is above threshold")
     open_level: float = Field(0.5, ge=0.0, le=1.0, description="an enclosing grasp ends when the hand's size "
                               "has gone this fraction of the way from its holding size to its open size")
+    enclosing_leave_m: float = Field(0.01, ge=0.0, le=0.1, description="an enclosing grasp ends no earlier than "
+                                     "when the hand has moved this far (m, 3D) from its rest point (0 = off)")
     release_ratio: float = Field(0.5, ge=0.1, le=1.0, description="with the refinement: once above threshold, "
                                  "a frame stays in the overlap window while the overlap is above this fraction "
                                  "of the threshold (hysteresis: a hand box larger than a carried toy overlaps "
@@ -264,10 +267,11 @@ def _box_change(boxes: Sequence[Box | None], a: int, b: int) -> float:
 
 
 def hold_anchors(speed: np.ndarray, object_boxes: Sequence[Box | None], lo: int, hi: int,
-                 still_ratio: float, min_rest: int = 2) -> tuple[int, int] | None:
+                 still_ratio: float, min_rest: int = 2, core: tuple[int, int] | None = None) -> tuple[int, int] | None:
     """Where the hand comes to rest on the object before moving it, and rests again after: (A, D) frames.
 
-    In [lo, hi], the hand is still below ``still_ratio`` x its 90th-percentile speed for at least
+    In [lo, hi], the hand is still below ``still_ratio`` x its 90th-percentile speed inside ``core``
+    (the overlap window, default [lo, hi]: not the hand leaving the view, where detections jump) for at least
     ``min_rest`` frames (a single slow frame is noise, not a rest). The manipulation is
     the run of motion between two still runs over which the object box changes most (the object moves
     with the hand); A is the first frame of the still run before it, D the last of the still run after.
@@ -278,7 +282,11 @@ def hold_anchors(speed: np.ndarray, object_boxes: Sequence[Box | None], lo: int,
     seg = speed[lo:hi + 1]
     if np.sum(np.isfinite(seg)) < 8:
         return None
-    fast = float(np.nanpercentile(seg, 90))
+    c_lo, c_hi = core if core is not None else (lo, hi)
+    core_seg = speed[max(lo, c_lo):min(hi, c_hi) + 1]
+    if not np.isfinite(core_seg).any():
+        return None
+    fast = float(np.nanpercentile(core_seg, 90))
     if not fast > 0:
         return None
     still = np.where(np.isfinite(seg), seg < still_ratio * fast, False)
@@ -366,7 +374,8 @@ def refine_window(s: int, e: int, size: np.ndarray | None, points: np.ndarray | 
     The hand comes to rest on the object (A), moves it, and rests again (D) before leaving
     (:func:`hold_anchors`, from the hand's 3D speed and the object box moving). An object smaller than
     the hand is enclosed: contact starts when the fingers have closed onto it (the hand's metric size
-    reaches its closed size) and ends as they open (the size leaves its holding size). A part of a larger
+    reaches its closed size) and ends once they have opened and the hand has moved ``enclosing_leave_m``
+    off its rest point. A part of a larger
     object (a handle) is touched as the hand arrives: contact starts within ``arrive_m`` of the rest point
     and ends ``leave_m`` after it (3D). Without 3D points the size alone is used around the window ends.
     """
@@ -376,7 +385,7 @@ def refine_window(s: int, e: int, size: np.ndarray | None, points: np.ndarray | 
     anchors = None
     if points is not None:
         speed = rolling_median(hand_speed(points), 3)
-        anchors = hold_anchors(speed, object_boxes, lo, hi, settings.still_ratio)
+        anchors = hold_anchors(speed, object_boxes, lo, hi, settings.still_ratio, core=(s, e))
     if anchors is None:
         if size is None:
             return None, None, "none"
@@ -399,6 +408,8 @@ def refine_window(s: int, e: int, size: np.ndarray | None, points: np.ndarray | 
         s2 = _arrive(points, A, settings.arrive_m, max(lo, A - settings.search))
     if e2 is None:
         e2 = _leave(points, D, settings.leave_m, min(hi, D + settings.search))
+    elif settings.enclosing_leave_m > 0:     # released once the fingers have opened and the hand has moved off
+        e2 = max(e2, _leave(points, D, settings.enclosing_leave_m, min(hi, D + settings.search)))
     return s2, e2, how
 
 

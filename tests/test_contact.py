@@ -1,0 +1,177 @@
+"""Contact windows: the overlap rule, its hysteresis, the rest / motion anchors and the two grasp kinds,
+on hand-made signals and on rendered demonstrations (window ends within the benchmark's 3 frames)."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+from studio.evaluate import evaluate  # noqa: E402
+from studio.perception.contact import (ContactSettings, contact_windows, hand_speed,  # noqa: E402
+                                       hold_anchors, hysteresis_flags)
+
+FOCAL = 500.0
+Z = 0.6          # m, hand depth
+
+
+def _min_jerk(s: np.ndarray) -> np.ndarray:
+    s = np.clip(s, 0.0, 1.0)
+    return 10 * s**3 - 15 * s**4 + 6 * s**5
+
+
+def _scene(enclosing: bool, n: int = 120, seed: int = 0):
+    """A reach-grasp-move-release demonstration as signals, with the true contact window.
+
+    The hand (camera frame, m) descends 6 cm onto the object (frames 30-50), rests (50-55), moves it 20 cm
+    (55-85), rests (85-90) and lifts away (90-110). Enclosing: a small object under a hand whose box
+    shrinks from 0.18 m to 0.13 m while the fingers close (frames 42-50, contact from 49) and grows again
+    while they open (92-98, contact until 94). Part: a large object (a lid) whose box is bigger than the
+    hand, the hand keeps its size, contact from 2 cm above the rest point to 2 cm after leaving it.
+    """
+    rng = np.random.default_rng(seed)
+    t = np.arange(n)
+    p = np.zeros((n, 3))
+    p[:, 2] = Z
+    p[:, 1] = -0.06 * (1 - _min_jerk((t - 30) / 20.0))                  # descend 6 cm (y down in the camera)
+    move = 0.2 * _min_jerk((t - 55) / 30.0)
+    p[:, 0] = move
+    lift = 0.08 * _min_jerk((t - 90) / 20.0)
+    p[:, 1] -= lift
+    p += rng.normal(0, 0.0007, p.shape)
+    if enclosing:
+        size = 0.18 - 0.05 * _min_jerk((t - 42) / 8.0) + 0.05 * _min_jerk((t - 92) / 6.0)
+    else:
+        size = np.full(n, 0.16)
+    size = size + rng.normal(0, 0.0008, n)
+    side_px = size * FOCAL / Z
+    cu = 320 + p[:, 0] * FOCAL / Z
+    cv = 240 + p[:, 1] * FOCAL / Z
+    hand_boxes = [[float(u - s / 2), float(v - s / 2), float(u + s / 2), float(v + s / 2)]
+                  for u, v, s in zip(cu, cv, side_px)]
+    obj_side = 60.0 if enclosing else 260.0
+    ou = 320 + move * FOCAL / Z
+    obj_boxes = []
+    for k in range(n):
+        if enclosing:
+            oc = ou[k], 240 + 25.0
+            obj_boxes.append([oc[0] - obj_side / 2, oc[1] - obj_side / 2, oc[0] + obj_side / 2, oc[1] + obj_side / 2])
+        else:                   # the lid opens: the box grows upwards while the hand moves
+            top = 240 - 80 - 150 * _min_jerk((k - 55) / 30.0)
+            obj_boxes.append([320 - obj_side / 2, top, 320 + obj_side / 2, 240 + 120])
+    if enclosing:
+        truth = [49, 94]
+    else:
+        rest_a, rest_d = p[50], p[90]
+        d_a = np.linalg.norm(p - rest_a, axis=1)
+        d_d = np.linalg.norm(p - rest_d, axis=1)
+        start = int(np.argmax(d_a[:51] <= 0.018))
+        end = 90 + int(np.argmax(d_d[90:] > 0.025)) - 1
+        truth = [start, end]
+    return hand_boxes, obj_boxes, [Z] * n, [list(x) for x in p], truth
+
+
+def test_hysteresis_keeps_a_window_through_a_dip_but_not_below_the_stay_level():
+    sig = np.array([0.0, 0.35, 0.28, 0.2, 0.31, 0.1, 0.4, np.nan, 0.4])
+    assert hysteresis_flags(sig, 0.3, 0.15).tolist() == [False, True, True, True, True, False, True, False, True]
+
+
+def test_hand_speed_is_metres_per_frame():
+    p = np.array([[0.0, 0, 0], [0.01, 0, 0], [0.02, 0, 0], [np.nan, 0, 0], [0.05, 0, 0]])
+    v = hand_speed(p)
+    assert v[1] == pytest.approx(0.01) and v[0] == pytest.approx(0.01)
+    assert v[3] == pytest.approx(0.015)      # across a missing frame
+    assert np.isnan(v[4])                      # no valid neighbour
+
+
+def test_anchors_are_the_rests_around_the_object_moving():
+    hb, ob, z, p, _ = _scene(enclosing=True)
+    speed = hand_speed(np.array(p))
+    A, D = hold_anchors(speed, ob, 10, 115, 0.15)
+    assert 47 <= A <= 53          # the hand comes to rest at frame 50
+    assert 86 <= D <= 92          # and leaves the object at frame 90
+    # an object that never moves gives no anchors
+    still = [ob[0]] * len(ob)
+    assert hold_anchors(speed, still, 10, 115, 0.15) is None
+
+
+@pytest.mark.parametrize("enclosing", [True, False])
+def test_windows_on_synthetic_signals_are_within_a_frame(enclosing: bool):
+    hb, ob, z, p, truth = _scene(enclosing)
+    wins, sig, warn = contact_windows(hb, ob, ContactSettings(), z, FOCAL, hand_points_m=p)
+    assert len(wins) == 1, (wins, warn)
+    assert abs(wins[0][0] - truth[0]) <= 1 and abs(wins[0][1] - truth[1]) <= 1, (wins, truth)
+    assert sig["refined_by"] == ["enclosing" if enclosing else "part"]
+
+
+def test_overlap_rule_alone_is_wider_than_the_refined_window():
+    hb, ob, z, p, truth = _scene(enclosing=False)
+    thesis, _, _ = contact_windows(hb, ob, ContactSettings(refine="none"), z, FOCAL, hand_points_m=p)
+    refined, _, _ = contact_windows(hb, ob, ContactSettings(), z, FOCAL, hand_points_m=p)
+    assert thesis[0][0] < refined[0][0] - 5        # the big object's box overlaps the hand long before contact
+    assert abs(refined[0][0] - truth[0]) <= 1
+
+
+def test_without_3d_points_the_hand_size_refines_an_enclosing_grasp():
+    hb, ob, z, _, truth = _scene(enclosing=True)
+    wins, sig, _ = contact_windows(hb, ob, ContactSettings(), z, FOCAL)
+    assert sig["refined_by"] == ["size"]
+    assert abs(wins[0][0] - truth[0]) <= 3 and abs(wins[0][1] - truth[1]) <= 4, (wins, truth)
+
+
+def test_a_hand_passing_over_the_object_without_touching_gives_no_window():
+    hb, ob, z, p, _ = _scene(enclosing=True)
+    n = len(hb)
+    flat = [[b[0], b[1], b[0] + 90.0, b[1] + 90.0] for b in hb]     # the hand never changes shape
+    still = [ob[0]] * n                                                # and the object never moves
+    wins, _, warn = contact_windows(flat, still, ContactSettings(), z, FOCAL, hand_points_m=p)
+    assert wins == [] and any("neither closes nor opens" in w for w in warn)
+
+
+# -- rendered demonstrations (seed 5 of each task: neither a tuning nor a benchmark seed) ----------------
+
+@pytest.fixture(scope="module", autouse=True)
+def _frame_cache(tmp_path_factory):
+    old = os.environ.get("STUDIO_FRAME_CACHE")
+    os.environ["STUDIO_FRAME_CACHE"] = str(tmp_path_factory.mktemp("frames"))
+    yield
+    if old is None:
+        os.environ.pop("STUDIO_FRAME_CACHE", None)
+    else:
+        os.environ["STUDIO_FRAME_CACHE"] = old
+
+
+@pytest.mark.parametrize("task", ["pick_place", "box_open"])
+def test_rendered_demo_windows_within_three_frames(task: str, tmp_path_factory):
+    from studio.io import open_bundle
+    from studio.pipeline import extract
+    from studio.synth import generate
+
+    path: Path = generate(task, tmp_path_factory.mktemp("contact") / task, seed=5, frames=150)
+    b = open_bundle(path)
+    r = extract(b)
+    ev = evaluate(r.to_json(), b.ground_truth())
+    assert ev["windows_missed"] == 0 and ev["windows_found"] == ev["windows_true"], ev
+    errs = [abs(e) for e in ev["window_start_errors"] + ev["window_end_errors"]]
+    assert max(errs) <= 3, (ev["window_start_errors"], ev["window_end_errors"])
+    assert ev["trajectory_coverage"] > 0.9
+
+
+def test_two_grasps_in_one_video_give_two_windows():
+    hb1, ob1, z1, p1, t1 = _scene(enclosing=True, seed=1)
+    hb2, ob2, z2, p2, t2 = _scene(enclosing=True, seed=2)
+    n = len(hb1)
+    shift = np.array([0.2, 0.0, 0.0])      # the second grasp starts where the first put the object down
+    p2 = [list(np.asarray(q) + shift) for q in p2]
+    du = 0.2 * FOCAL / Z
+    hb2 = [[b[0] + du, b[1], b[2] + du, b[3]] for b in hb2]
+    ob2 = [[b[0] + du, b[1], b[2] + du, b[3]] for b in ob2]
+    wins, _, warn = contact_windows(hb1 + hb2, ob1 + ob2, ContactSettings(), z1 + z2, FOCAL, hand_points_m=p1 + p2)
+    truth = [t1, [t2[0] + n, t2[1] + n]]
+    assert len(wins) == 2, (wins, warn)
+    for w, t in zip(wins, truth):
+        assert abs(w[0] - t[0]) <= 1 and abs(w[1] - t[1]) <= 1, (wins, truth)
