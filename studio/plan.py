@@ -114,14 +114,18 @@ def plan_demo(trajectory_world: np.ndarray, windows: list[list[int]], fps: float
     # a hinge's withdrawal out of reach or into something: once more with a shorter, steeper one
     bad = [p for p in plan.validity["problems"] if p["kind"] in ("unreachable", "collision")
            and "withdraw turning with the hinge" in str(p.get("segment", ""))]
-    if bad:
-        rt = st.retarget.model_copy(update={"hinge_release_m": 0.75 * st.retarget.hinge_release_m,
-                                            "hinge_backout_rise": 2 * st.retarget.hinge_backout_rise})
+    for shorter, steeper in ((0.75, 2.0), (0.5, 4.0)):
+        if not bad:
+            break
+        rt = st.retarget.model_copy(update={"hinge_release_m": shorter * st.retarget.hinge_release_m,
+                                            "hinge_backout_rise": min(1.0, steeper * st.retarget.hinge_backout_rise)})
         retry = _plan_once(model, st.model_copy(update={"retarget": rt}), trajectory_world, windows, fps,
                            table_height, object_points, obstacles, tcp_poses, grasp, grasp_poses, t_start)
         if len(retry.validity["problems"]) < len(plan.validity["problems"]):
             retry.warnings.append("the hinge withdrawal was shortened (the first one was out of reach or blocked)")
             plan = retry
+            bad = [p for p in plan.validity["problems"] if p["kind"] in ("unreachable", "collision")
+                   and "withdraw turning with the hinge" in str(p.get("segment", ""))]
     plan.timing["cpu_ms"] = round((time.thread_time() - c_start) * 1000, 1)
     return plan
 

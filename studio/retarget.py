@@ -59,6 +59,16 @@ class RetargetSettings(BaseModel):
     hinge_clear_m: float = Field(0.10, ge=0.0, le=0.5, description="then rise this far before going home")
     hinge_max_sweep_deg: float = Field(118.0, ge=10.0, le=360.0, description="turn a hinge at most this far (a noisy "
                                        "path's overshoot would press an opened lid against its stop)")
+    refine_lid: bool = Field(True, description="put a lid's hinge at the box's top far edge (from the object's "
+                             "points) instead of the centre of the circle fitted to the hand's path")
+    hinge_edge_quantile: float = Field(0.98, ge=0.5, le=1.0, description="quantile of the object's points across the "
+                                       "hinge axis taken as the box's far edge (the hinge)")
+    lid_top_quantile: float = Field(0.9, ge=0.5, le=1.0, description="quantile of the object's point heights taken as "
+                                    "the lid's top (the hinge's height)")
+    lid_thickness_m: float = Field(0.01, ge=0.0, le=0.1, description="the hinge is this far below the lid's top "
+                                   "(at the lid's underside, on the box's rim)")
+    lid_min_sweep_deg: float = Field(100.0, ge=0.0, le=180.0, description="open a lid (horizontal hinge) at least "
+                                     "this far: one let go before vertical falls shut (0 = as demonstrated)")
     hinge_start_slack_deg: float = Field(12.0, ge=0.0, le=90.0, description="a contact path starting more than this "
                                          "far into the turn (seen from the handle on the object) started late: the "
                                          "follow starts at the handle and turns the missing part first")
@@ -150,6 +160,42 @@ def hinge_tilt(arc: Arc, p_grasp: np.ndarray, settings: RetargetSettings) -> flo
     up = np.array([0.0, 0.0, 1.0])
     alpha = float(np.arctan2(arc.axis @ np.cross(up, t), up @ t))      # rotation about the axis taking up to t
     return float(np.clip(-alpha, -lim, lim))
+
+
+def refine_lid_arc(arc: Arc, path: np.ndarray, p_handle: np.ndarray, object_points: np.ndarray | None,
+                   settings: RetargetSettings) -> Arc:
+    """A lid's hinge from the object's geometry rather than the hand's noisy arc (radius and centre of a
+    circle fitted to 80-110 degrees of a perceived path are off by centimetres).
+
+    The axis is made horizontal. With the object's points (world, m, before the contact) the hinge is put
+    at the lid's underside (``lid_top_quantile`` of the points' heights less ``lid_thickness_m``) at its far edge from the handle
+    ``p_handle`` across the axis (``hinge_edge_quantile``); the path's angles are then measured about that
+    line. Without points only the axis is levelled."""
+    axis = np.array([arc.axis[0], arc.axis[1], 0.0])
+    if np.linalg.norm(axis) < 1e-6:
+        return arc
+    axis /= np.linalg.norm(axis)
+    centre = arc.centre.copy()
+    pts = None if object_points is None else np.asarray(object_points, float).reshape(-1, 3)
+    if pts is not None and len(pts) >= 50:
+        d = np.cross(axis, [0.0, 0.0, 1.0])
+        if (arc.centre - p_handle) @ d < 0:
+            d = -d                                    # from the handle towards the hinge
+        q = (pts - p_handle) @ d
+        q_back = float(np.quantile(q, settings.hinge_edge_quantile))
+        z_top = float(np.quantile(pts[:, 2], settings.lid_top_quantile))
+        if q_back > 0.03:
+            centre = p_handle + q_back * d
+            centre[2] = z_top - settings.lid_thickness_m
+    u0 = path[0] - centre
+    u0 -= (u0 @ axis) * axis
+    v = path - centre
+    v -= np.outer(v @ axis, axis)
+    ang = np.unwrap(np.arctan2(np.cross(u0, v) @ axis, v @ u0))
+    if ang[-1] < 0:                                    # keep the sweep positive about the axis
+        axis, ang = -axis, -ang
+    r = float(np.median(np.linalg.norm(v, axis=1)))
+    return Arc(centre=centre, axis=axis, radius=r, angles=ang, rms=arc.rms)
 
 
 def hinge_subwindow(path: np.ndarray, settings: RetargetSettings, step: int = 4
@@ -386,12 +432,19 @@ def retarget(trajectory_world: np.ndarray, windows: Sequence[Sequence[int]], fps
                 raw = raw[a:b + 1]
                 s, e = s + a, s + b
                 articulated = True
+        if articulated and abs(arc.axis[2]) < 0.3 and settings.refine_lid:      # a lid: hinge from the box
+            arc = refine_lid_arc(arc, raw, path[0], object_points, settings)
         if articulated:
             angles = hinge_angles(arc, np.radians(settings.hinge_max_sweep_deg))
+            if abs(arc.axis[2]) < 0.3 and np.degrees(angles[-1]) < settings.lid_min_sweep_deg:
+                # a lid left open rests past vertical: a shorter perceived turn would let it fall shut
+                warnings.append(f"skill {i + 1}: the lid turns {np.degrees(angles[-1]):.0f} deg in the demonstration's "
+                                f"path; opened to {settings.lid_min_sweep_deg:.0f} deg so it stays open")
+                angles = angles * (np.radians(settings.lid_min_sweep_deg) / max(float(angles[-1]), 1e-6))
             tilt = hinge_tilt(arc, path[0], settings)
             th0 = hinge_start_angle(arc, path[0], raw[0], settings) if T_grasp is not None else 0.0
             rate = max(float(angles[-1]) / max(len(angles) - 1, 1), 1e-3)     # rad per frame
-            k_pre = int(np.ceil(th0 / rate)) if th0 > 0 else 0
+            k_pre = int(np.ceil(th0 / rate)) if th0 > np.radians(3.0) else 0
             if k_pre:       # a late window: turn from the handle's rest (the grasp) to where the window starts
                 warnings.append(f"skill {i + 1}: the window starts {np.degrees(th0):.0f} deg into the turn; the "
                                 "follow starts at the handle found on the object")
