@@ -436,11 +436,6 @@ def retarget(trajectory_world: np.ndarray, windows: Sequence[Sequence[int]], fps
             arc = refine_lid_arc(arc, raw, path[0], object_points, settings)
         if articulated:
             angles = hinge_angles(arc, np.radians(settings.hinge_max_sweep_deg))
-            if abs(arc.axis[2]) < 0.3 and np.degrees(angles[-1]) < settings.lid_min_sweep_deg:
-                # a lid left open rests past vertical: a shorter perceived turn would let it fall shut
-                warnings.append(f"skill {i + 1}: the lid turns {np.degrees(angles[-1]):.0f} deg in the demonstration's "
-                                f"path; opened to {settings.lid_min_sweep_deg:.0f} deg so it stays open")
-                angles = angles * (np.radians(settings.lid_min_sweep_deg) / max(float(angles[-1]), 1e-6))
             tilt = hinge_tilt(arc, path[0], settings)
             th0 = hinge_start_angle(arc, path[0], raw[0], settings) if T_grasp is not None else 0.0
             rate = max(float(angles[-1]) / max(len(angles) - 1, 1), 1e-3)     # rad per frame
@@ -451,6 +446,11 @@ def retarget(trajectory_world: np.ndarray, windows: Sequence[Sequence[int]], fps
                 angles = np.concatenate([np.linspace(0.0, th0, k_pre, endpoint=False), th0 + angles])
                 path = np.vstack([np.repeat(path[:1], k_pre, axis=0), path])
                 s = s - k_pre
+            if abs(arc.axis[2]) < 0.3 and np.degrees(angles[-1]) < settings.lid_min_sweep_deg:
+                # a lid left open rests past vertical: a shorter perceived turn would let it fall shut
+                warnings.append(f"skill {i + 1}: the lid turns {np.degrees(angles[-1]):.0f} deg in the demonstration's "
+                                f"path; opened to {settings.lid_min_sweep_deg:.0f} deg so it stays open")
+                angles = angles * (np.radians(settings.lid_min_sweep_deg) / max(float(angles[-1]), 1e-6))
         dz = path[-1, 2] - path[0, 2]
         if not articulated and settings.same_support_m > 0 and 0 < abs(dz) <= settings.same_support_m:
             path = put_down_level(path, path[0, 2])

@@ -134,10 +134,26 @@ def test_lid_window_with_reach_frames_and_a_late_start():
     # a late window (starts 40 deg into the turn) with the handle found on the object: starts at the handle
     grasp = np.eye(4)
     grasp[:3, 3] = lid[0]
-    plan = retarget(_demo(lid[15:], 30), [[30, 30 + len(lid) - 16]], 30.0, 0.75, RetargetSettings(), grasps=[grasp])
-    follow = [s for s in plan.segments if s.kind == "follow"][0]
-    assert np.allclose(follow.poses[0][:3, 3], lid[0], atol=1e-6)
-    R0, R1 = follow.poses[0][:3, :3], follow.poses[-1][:3, :3]
-    slack = RetargetSettings().hinge_start_slack_deg       # the missing start, less the hand's own offset allowance
-    assert np.degrees(np.arccos((np.trace(R0.T @ R1) - 1) / 2)) == pytest.approx(105 - slack, abs=3)
-    assert any("starts" in w and "into the turn" in w for w in plan.warnings)
+    for min_sweep, expected in ((0.0, 105 - RetargetSettings().hinge_start_slack_deg), (100.0, 100.0)):
+        st = RetargetSettings(lid_min_sweep_deg=min_sweep)
+        plan = retarget(_demo(lid[15:], 30), [[30, 30 + len(lid) - 16]], 30.0, 0.75, st, grasps=[grasp])
+        follow = [s for s in plan.segments if s.kind == "follow"][0]
+        assert np.allclose(follow.poses[0][:3, 3], lid[0], atol=1e-6)
+        R0, R1 = follow.poses[0][:3, :3], follow.poses[-1][:3, :3]
+        # the missing start (less the allowance for the hand's own offset), and at least lid_min_sweep_deg
+        assert np.degrees(np.arccos((np.trace(R0.T @ R1) - 1) / 2)) == pytest.approx(expected, abs=3)
+        assert any("starts" in w and "into the turn" in w for w in plan.warnings)
+
+
+def test_lid_hinge_from_the_box_points():
+    """A perceived arc with its centre 4 cm off: the hinge goes to the box's far top edge instead."""
+    from studio.retarget import fit_arc, refine_lid_arc
+
+    lid = _lid_path()                                    # hinge at x = 0, z = 0.85, handle starting at x = 0.2
+    rng = np.random.default_rng(1)
+    box = np.column_stack([rng.uniform(-0.0, 0.22, 3000), rng.uniform(-0.08, 0.08, 3000), rng.uniform(0.75, 0.86, 3000)])
+    arc = fit_arc(lid)
+    arc.centre = arc.centre + [0.03, 0.0, -0.03]
+    r = refine_lid_arc(arc, lid, lid[0], box, RetargetSettings(lid_thickness_m=0.0))
+    assert abs(r.centre[0] - 0.0) < 0.01 and abs(r.centre[2] - 0.85) < 0.012 and abs(r.axis[2]) < 1e-9
+    assert np.degrees(r.sweep) == pytest.approx(105, abs=3)
