@@ -8,8 +8,12 @@ the approach to a preferred axis, depth (the object's extremes at the middle of 
 a level closing axis. ``snap`` moves a pose edited by hand to the nearest candidate.
 :mod:`studio.grasps.simcheck` tests a grasp in MuJoCo on a synthetic demonstration's true object.
 
-Measured (``studio bench grasps --seeds 10``: seeds 0-9 per task, 640x480, Panda hand), see the session
-notes / the benchmark's output for the latest figures.
+Measured (``studio bench grasps --seeds 10``: seeds 0-9 per task, 640x480, Panda hand, on a 2-core machine
+at load average ~12): the chosen grasp succeeds in the MuJoCo check for 10/10 toys, 10/10 box lids (opened
+>= 20 degrees by the handle), 10/10 cubes (under the tongs); 234 of its 238 neighbours within 1 cm / 15
+degrees succeed too. Before the depth, level and contact-point changes the chosen toy grasp dropped the
+toy on 5/5 seeds 0-4 (pads above its widest section). Proposal time per object, median CPU: 67 ms toy,
+81 ms box, 56 ms cube (wall 110-380 ms at that load).
 
 Frames and units: world z up, metres; pixel boxes ``[x0, y0, x1, y1]``; ``T_world_grasp`` is the
 end-effector frame of :mod:`studio.retarget` (z = approach, y = closing axis, x = y cross z, origin at
@@ -219,10 +223,9 @@ def propose_from_cloud(points_world: np.ndarray, pixels: np.ndarray, box, camera
         return GraspResult([], None, ["no depth readings inside the object box: the box is on a hole in the depth "
                                       "or outside the image; redraw the box or check the depth frames"],
                            table=table, timing={"total": time.perf_counter() - t0})
-    vox, _ = voxel_downsample(pts, settings.voxel_size_m)
+    # voxel centres and the mean pixel of each (the camera is fixed)
+    vox, _, vpix = voxel_downsample(pts, settings.voxel_size_m, extra=pix)
     timing["voxel"] = time.perf_counter() - t0
-    # pixels of the voxel centres (the camera is fixed): project through the crop's own pixels' camera
-    vpix = _voxel_pixels(pts, pix, settings.voxel_size_m)
     t1 = time.perf_counter()
     seg = segment_object(vox, vpix, box, np.asarray(camera_position, float), table,
                          cluster_tolerance=settings.cluster_tolerance_m, min_points=settings.min_cluster_points,
@@ -290,18 +293,8 @@ def _in_voxels(points: np.ndarray, centres: np.ndarray, voxel: float) -> np.ndar
     return np.isin(fp, fc)
 
 
-def _voxel_pixels(points: np.ndarray, pixels: np.ndarray, voxel: float) -> np.ndarray:
-    """Mean pixel of the points of each voxel, in the order of :func:`voxel_downsample`'s output."""
-    keys = np.floor(points / voxel).astype(np.int64)
-    keys -= keys.min(axis=0)
-    dims = keys.max(axis=0) + 1
-    flat = (keys[:, 0] * dims[1] + keys[:, 1]) * dims[2] + keys[:, 2]
-    _, inv, counts = np.unique(flat, return_inverse=True, return_counts=True)
-    return np.stack([np.bincount(inv, weights=pixels[:, k]) for k in range(2)], axis=1) / counts[:, None]
-
-
 def _frame_table(depth: np.ndarray, K: np.ndarray, T_world_camera: np.ndarray, seed: int) -> TablePlane | None:
-    p = depth_to_points(depth, K, 8).reshape(-1, 3)
+    p = depth_to_points(depth, K, 12).reshape(-1, 3)      # every 12th pixel: ~2000 points over 640 x 480
     p = apply(T_world_camera, p[np.isfinite(p[:, 2])])
     return find_table(p, threshold=0.008, min_fraction=0.15, seed=seed)
 

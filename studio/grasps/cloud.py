@@ -133,13 +133,16 @@ def crop_frames(depths: Sequence[np.ndarray], frames: Sequence[int], K: np.ndarr
     return Crop(np.concatenate(pts), np.concatenate(pix), list(frames), looked)
 
 
-def voxel_downsample(points: np.ndarray, voxel_m: float, min_count: int = 1) -> tuple[np.ndarray, np.ndarray]:
-    """Mean point per occupied voxel of edge ``voxel_m`` (m). Returns (points (M, 3), counts (M,)).
+def voxel_downsample(points: np.ndarray, voxel_m: float, min_count: int = 1, extra: np.ndarray | None = None
+                     ) -> tuple[np.ndarray, np.ndarray] | tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Mean point per occupied voxel of edge ``voxel_m`` (m). Returns (points (M, 3), counts (M,)), and
+    with ``extra`` (N, k) per-point values (e.g. pixels) also their means per voxel (M, k).
 
     Voxels with fewer than ``min_count`` points are dropped (isolated noise when fusing several frames).
     """
     if len(points) == 0:
-        return np.zeros((0, 3)), np.zeros(0, int)
+        empty = (np.zeros((0, 3)), np.zeros(0, int))
+        return empty if extra is None else (*empty, np.zeros((0, np.shape(extra)[1])))
     keys = np.floor(points / voxel_m).astype(np.int64)
     keys -= keys.min(axis=0)
     dims = keys.max(axis=0) + 1
@@ -147,7 +150,11 @@ def voxel_downsample(points: np.ndarray, voxel_m: float, min_count: int = 1) -> 
     _, inv, counts = np.unique(flat, return_inverse=True, return_counts=True)
     out = np.stack([np.bincount(inv, weights=points[:, k]) for k in range(3)], axis=1) / counts[:, None]
     keep = counts >= min_count
-    return out[keep], counts[keep]
+    if extra is None:
+        return out[keep], counts[keep]
+    ex = np.asarray(extra, float)
+    means = np.stack([np.bincount(inv, weights=ex[:, k]) for k in range(ex.shape[1])], axis=1) / counts[:, None]
+    return out[keep], counts[keep], means[keep]
 
 
 def to_pixels(points_world: np.ndarray, K: np.ndarray, T_world_camera: np.ndarray) -> np.ndarray:
