@@ -137,6 +137,28 @@ def test_a_box_wider_than_the_gripper_is_not_grasped_across():
     assert any(0.09 < c.width <= 0.2 for c in res.candidates), [c.width for c in res.candidates]
 
 
+def test_contact_point_is_lowered_onto_the_objects_top():
+    from studio.grasps.candidates import drop_onto_top
+
+    g = np.arange(-0.03, 0.03, 0.005)
+    x, y = np.meshgrid(g, g)
+    top = np.stack([x.ravel(), y.ravel(), np.full(x.size, 0.80)], 1)           # a flat top at 0.80 m
+    assert np.allclose(drop_onto_top(np.array([0.0, 0.0, 0.85]), top), [0.0, 0.0, 0.80])   # palm point above
+    assert np.allclose(drop_onto_top(np.array([0.0, 0.0, 0.78]), top), [0.0, 0.0, 0.78])   # inside: as it is
+    assert np.allclose(drop_onto_top(np.array([0.2, 0.0, 0.85]), top), [0.2, 0.0, 0.85])   # beside: as it is
+
+
+def test_geometric_reference_accepts_a_deeper_grasp_of_the_same_section():
+    T_obj = make_T(np.eye(3), [0.0, 0.0, 0.75])
+    ref = {"kind": "cube", "lo": np.array([0.0, 0.0, 0.025]), "hi": np.array([0.0, 0.0, 0.025]),
+           "T_world_object": T_obj}
+    down = np.diag([1.0, -1.0, -1.0])                                           # approach straight down
+    deep = make_T(down, [0.0, 0.0, 0.775 - 0.012])
+    assert grasp_errors(deep, ref)[0] < 1e-3                                   # 12 mm deeper: the same hold
+    assert grasp_errors(deep, ref, depth_tolerance_m=0.0)[0] == pytest.approx(0.012, abs=1e-6)
+    assert grasp_errors(make_T(down, [0.0, 0.0, 0.775 + 0.012]), ref)[0] == pytest.approx(0.012, abs=1e-6)
+
+
 def test_normals_face_the_camera():
     g = np.arange(0, 0.05, 0.005)
     x, y = np.meshgrid(g, g)
