@@ -515,6 +515,8 @@ def write_export(fmt: str, out: str | Path, plan: dict | None = None, bundle=Non
     else:
         if plan is None:
             raise ExportError(f"the {f.name} export needs a plan")
+        if f.name != "json":
+            require_motion(plan)
         if f.name == "json":
             _plan_arrays(plan)
             _write_atomic(out, plan_json_text(plan))
@@ -702,6 +704,28 @@ def _read_json(path: Path) -> dict | None:
         return None
 
 
+@contextlib.contextmanager
+def _state_errors():
+    """A plain :class:`StudioError` from planning or simulating a session (no table plane, the object never
+    seen alone, ...) is about the session's state: re-raised as :class:`ExportNotAvailable` (HTTP 409)."""
+    try:
+        yield
+    except StudioError as e:
+        if type(e) is StudioError:
+            raise ExportNotAvailable(str(e)) from None
+        raise
+
+
+def require_motion(plan: dict) -> None:
+    """Raise :class:`ExportNotAvailable` when the plan follows no contact window (it only holds the robot at
+    home: no window, or no 3D grasp point in any): nothing to export as motion or to simulate."""
+    _plan_arrays(plan)
+    if len(plan["times"]) < 2 or not plan.get("skills"):
+        raise ExportNotAvailable("the plan follows no contact window (none was found or set, or it has no 3D grasp "
+                                 "point), so there is no motion to export or simulate; add a contact window on the "
+                                 "timeline or fix the hand box, then plan again")
+
+
 def _plan_locked(work: _Work, folder: Path) -> CachedResult:
     from studio.plan import plan_extraction
 
@@ -711,7 +735,8 @@ def _plan_locked(work: _Work, folder: Path) -> CachedResult:
     if saved is not None:
         return CachedResult(saved, key, True, 0.0, path)
     t0 = time.perf_counter()
-    plan = plan_extraction(work.bundle, work.extraction, work.inputs.plan_settings, work.inputs.user_grasps)
+    with _state_errors():
+        plan = plan_extraction(work.bundle, work.extraction, work.inputs.plan_settings, work.inputs.user_grasps)
     out = plan_json(plan, work.extraction)
     _write_atomic(path, plan_json_text(out))
     _prune(folder, "plan")
@@ -749,13 +774,15 @@ def session_simulation(store, session_id: str, video: bool = False, plan_setting
             saved = _read_json(jpath)
             if saved is not None and (not video or vpath.is_file()):
                 return CachedResult(saved, key, True, 0.0, vpath if video else None)
-            _plan_arrays(plan.json)   # an empty plan is a clear 409, not a simulator error
+            require_motion(plan.json)   # an empty plan is a clear 409, not a simulator error
             t0 = time.perf_counter()
-            if video:
-                verdict = _video_to(vpath, lambda p: simulate_json(work.bundle, work.extraction, plan.json, video=p))
-                verdict["video"] = vpath.name
-            else:
-                verdict = simulate_json(work.bundle, work.extraction, plan.json)
+            with _state_errors():
+                if video:
+                    verdict = _video_to(vpath, lambda p: simulate_json(work.bundle, work.extraction, plan.json,
+                                                                       video=p))
+                    verdict["video"] = vpath.name
+                else:
+                    verdict = simulate_json(work.bundle, work.extraction, plan.json)
             from studio.session import json_safe
 
             verdict = json_safe(verdict)
@@ -802,8 +829,9 @@ def session_export(store, session_id: str, fmt: str, plan_settings=None, include
                 _prune(folder, "npz")
                 return ExportFile(path, name, f.media_type, False)
             plan = _plan_locked(work, folder)
-            if f.name == "json":
+            if f.name == "json":   # the plan as it is, valid or not (its validity report says why)
                 return ExportFile(plan.path, name, f.media_type, plan.cached)
+            require_motion(plan.json)
             grip = include_gripper and f.name == "ros"
             path = folder / f"{f.name}-{_hash(f.name, EXPORT_VERSION, plan.key, grip)}.{f.suffix.rsplit('.', 1)[-1]}"
             if path.is_file():

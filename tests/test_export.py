@@ -188,6 +188,29 @@ def test_export_errors(api):
     assert "/export/${fmt}" in client.get("/").text          # the landing page links the downloads
 
 
+def test_bad_state_is_409(store):
+    """A tiny session where perception finds no grasp to follow: the plan holds the robot at home (its JSON
+    says it is not valid); motion exports and the simulation refuse, saying what to do."""
+    from fastapi.testclient import TestClient
+
+    from app.api import create_app
+
+    client = TestClient(create_app(store))
+    plan = client.post("/api/sessions/demo/plan").json()
+    assert not plan["validity"]["valid"] and len(plan["times"]) == 1 and plan["skills"] == []
+    assert client.get("/api/sessions/demo/export/json").status_code == 200
+    for r in (client.get("/api/sessions/demo/export/csv"), client.post("/api/sessions/demo/simulate"),
+              client.get("/api/sessions/demo/export/html")):
+        assert r.status_code == 409 and "add a contact window" in r.json()["detail"]
+    # planning / simulation errors about the session's state become 409; other errors keep their class
+    with pytest.raises(E.ExportNotAvailable, match="never seen"):
+        with E._state_errors():
+            raise E.StudioError("the object is never seen without the hand in front of it")
+    with pytest.raises(E.UnknownFormat):
+        with E._state_errors():
+            raise E.UnknownFormat("x")
+
+
 def test_simulate_and_mp4(api):
     import cv2
 
