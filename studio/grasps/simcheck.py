@@ -18,7 +18,8 @@ larger of the two geoms' coefficients); torsional friction 5 mm, elliptic cones;
 
 The script (world frame, z up, metres, seconds): the gripper waits open at the pre-grasp ``pregrasp_m``
 (10 cm) back along its approach axis (ee z) while the object settles (0.3 s); approaches to the grasp
-pose (0.6 s, minimum jerk) and dwells 0.1 s; closes (0.6 s); then
+pose (0.6 s, minimum jerk) and dwells 0.1 s; closes (until the fingers stop: on the object or at their
+stop, 0.3-2 s); then
 
 - pick (``pick_place``, ``tongs``): lifts 10 cm straight up (1 s) and holds for 1 s. **Success**: the
   object's origin is at least 5 cm above its start during the whole 1 s hold and both fingers still touch it;
@@ -353,6 +354,19 @@ class GraspSim:
                 peak = max(peak, self._push_force())
         return peak
 
+    def _close(self, settle_s: float = 0.15, max_s: float = 2.0) -> None:
+        """Step until the fingers have stopped (both slower than 2 mm/s for ``settle_s``: on the object or
+        at their closed stop), at least 0.3 s and at most ``max_s``."""
+        m, d = self.model, self.data
+        dl, dr = (int(m.jnt_dofadr[m.joint(n).id]) for n in ("finger_l", "finger_r"))
+        still, t = 0.0, 0.0
+        while t < max_s:
+            mujoco.mj_step(m, d)
+            t += TIMESTEP
+            still = still + TIMESTEP if max(abs(d.qvel[dl]), abs(d.qvel[dr])) < 0.002 else 0.0
+            if t >= 0.3 and still >= settle_s:
+                break
+
     # -- the test ------------------------------------------------------------------------------------
     def run(self, T_world_grasp: np.ndarray) -> SimGraspResult:
         """Test the grasp ``T_world_grasp`` (4, 4; the end-effector frame of :mod:`studio.grasps`: z =
@@ -392,7 +406,7 @@ class GraspSim:
                                                "(the object or the table is in the way)"
             return res
         d.ctrl[self.al] = d.ctrl[self.ar] = -self.F
-        self._steps(0.6)
+        self._close()
         res.closed_width_m = float(d.qpos[self.jl] + d.qpos[self.jr])
         left, right = self._touching(self.object_geoms)
         if not (left and right):
