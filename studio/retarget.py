@@ -7,6 +7,15 @@ not the gripper's origin (the thesis' first failure), so a grasp offset (world, 
 contact point. When the contact path is an arc (a lid, a door), the gripper turns with it about the fitted
 hinge axis instead of dragging the object along a chord (the thesis' "box pushed" failure).
 
+The hinge skill (a lid): the handle is where the grasp (proposal) says, not where the hand was; the arc is
+found inside the window even when it also holds reach or withdrawal frames; a lid's hinge is put at the
+box's far top edge from the object's points (the circle fitted to a perceived path is centimetres off);
+the grasp pose turns rigidly about that line by the demonstrated angles (a window that starts late first
+turns the missing part from the handle's rest; a lid is opened at least past vertical, at most
+``hinge_max_sweep_deg``); the gripper approaches half-open, tilted square to the handle's path, so that
+a lid let go past vertical falls into the palm; it then moves along the opening tangent, backs out and
+rises, and the way home keeps out of the opened lid (``EEPlan.keep_out``).
+
 Frames: world z up, metres. End-effector frame (as the Panda's ``panda_hand_tcp``): z = approach
 direction (out of the gripper, between the fingers), y = finger closing axis, x = y cross z.
 """

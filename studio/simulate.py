@@ -76,7 +76,8 @@ def simulate_plan(plan, task: str, table_height: float, T_world_object: np.ndarr
         demo["place_position"] = np.asarray(place, float).tolist()
     verdict = judge(run, task, demo).to_json()
     verdict["sim"] = {"sim_seconds": round(run.sim_seconds, 3), "wall_seconds": round(run.wall_seconds, 3),
-                      "real_time_factor": round(run.sim_seconds / max(run.wall_seconds, 1e-9), 1)}
+                      "real_time_factor": round(run.sim_seconds / max(run.wall_seconds, 1e-9), 1),
+                      "cpu_real_time_factor": round(run.cpu_real_time_factor, 1)}
     if video is not None:
         verdict["video"] = str(video)
     if keep_run:

@@ -120,7 +120,7 @@ def bench_robot(seeds: int = 5, robust: int = 20, frames: int = 150, data: str |
     out = {}
     src = "ground-truth perception" if truth_perception else "perceived"
     t = Table(title=f"studio bench robot (Panda, {src}, {'ground-truth' if use_truth else 'perceived'} object)")
-    for c in ("task", "runs", "successes", "failure causes", "plan ms wall / CPU (median)", "sim x real time (median)"):
+    for c in ("task", "runs", "successes", "failure causes", "plan ms wall / CPU (median)", "sim x real time wall / CPU (median)"):
         t.add_column(c)
     for task in tasks:
         for label, n, jitter in (("5 seeds", seeds, False), (f"{robust} seeds, offset <= 3 cm", robust, True)):
@@ -145,10 +145,11 @@ def bench_robot(seeds: int = 5, robust: int = 20, frames: int = 150, data: str |
             causes = Counter(_cause(r) for r in rows if not r.get("success"))
             plan_ms = np.median([r["plan_ms"] for r in rows])
             rtf = [r["sim"]["real_time_factor"] for r in rows if "sim" in r]
+            crtf = [r["sim"].get("cpu_real_time_factor") for r in rows if "sim" in r and r["sim"].get("cpu_real_time_factor")]
             cpu = [r["plan_cpu_ms"] for r in rows if r.get("plan_cpu_ms") is not None]
             t.add_row(f"{task} ({label})", str(n), f"{ok}/{n}", ", ".join(f"{k}: {v}" for k, v in causes.items()) or "-",
                       f"{plan_ms:.0f} / {np.median(cpu):.0f}" if cpu else f"{plan_ms:.0f}",
-                      f"{np.median(rtf):.0f}" if rtf else "-")
+                      (f"{np.median(rtf):.0f}" + (f" / {np.median(crtf):.0f}" if crtf else "")) if rtf else "-")
             out[f"{task}/{label}"] = {"runs": n, "successes": ok, "causes": dict(causes), "plan_ms": float(plan_ms),
                                       "per_seed": {r["seed"]: bool(r.get("success")) for r in rows}}
     Console(width=max(160, Console().width)).print(t)
