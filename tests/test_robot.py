@@ -317,3 +317,22 @@ def test_bench_planning_runs(capsys):
     out = bench_planning(repeats=1, reach=False)
     assert out["sequence_ms"]["ok"] and out["rrtconnect_wall_ms"]["solved"] == "5/5"
     assert "sequence_ms" in capsys.readouterr().out
+
+
+def test_plan_sequence_free_motion_with_its_own_obstacles(panda, table):
+    """A 'free' segment may bring its own checker (e.g. an opened lid on the way home): it goes around
+    what only that checker knows, and the other segments are unaffected."""
+    from types import SimpleNamespace
+
+    qa = solve_pose(panda, top_down([-0.15, 0.0, H + 0.05])).q
+    qb = solve_pose(panda, top_down([0.25, 0.0, H + 0.05]), qa).q
+    box = {"center": [0.05, 0.0, H + 0.1], "size": [0.15, 0.15, 0.2], "name": "lid"}
+    own = make_checker(panda, [box], table_height=H)
+    seg = SimpleNamespace(kind="free", poses=fk_world(panda, qb)[None], gripper=np.zeros(1), speed=1.0, times=None,
+                          frames=[-1], q_goal=qb)
+    plain = plan_sequence(panda, [seg], table, q_start=qa)
+    assert plain.ok and not all(own.is_valid(q) for q in plain.q)      # straight through the box
+    seg.checker = own
+    plan = plan_sequence(panda, [seg], table, q_start=qa)
+    assert plan.ok, plan.problems
+    assert all(own.is_valid(q) for q in plan.q)
