@@ -205,3 +205,37 @@ def test_bad_inputs(panda, pick_scene):
     bad[1, 2] = np.nan
     with pytest.raises(SettingsError):
         execute(pick_scene, [0.0, 0.5, 1.0], bad, np.zeros(3))
+
+
+def test_studio_planner_opens_the_lid_from_a_demonstration():
+    """The whole robot side on a demonstrated lid opening: retarget (hinge from the box's points, grasp at
+    the handle, release and withdrawal), plan (IK, OMPL, timing) and MuJoCo: the lid ends open past 90 deg
+    and the box stays put."""
+    from studio.plan import PlanSettings, plan_demo
+    from studio.simulate import simulate_plan
+
+    T_obj = make_T(np.eye(3), [0.0, -0.05, H])
+    L, W, Hb = BOX
+    handle = np.array([-L / 2 + (L - 0.035), -0.05, H + Hb + 0.01 + 0.032])
+    hinge = np.array([-L / 2, -0.05, H + Hb])
+    n, s0, k = 120, 30, 60
+    u = np.linspace(0, 1, k)
+    ang = np.radians(108) * (10 * u ** 3 - 15 * u ** 4 + 6 * u ** 5)          # minimum-jerk turn
+    hand0 = handle + [0.0, 0.0, 0.035] - hinge                                 # the hand holds above the bar
+    path = np.stack([hinge + [c * hand0[0] - s * hand0[2], hand0[1], s * hand0[0] + c * hand0[2]]
+                     for c, s in zip(np.cos(ang), np.sin(ang))])
+    traj = np.full((n, 3), np.nan)
+    traj[s0:s0 + k] = path
+    rng = np.random.default_rng(0)
+    top = np.column_stack([rng.uniform(-L / 2, L / 2, 2000), rng.uniform(-W / 2, W / 2, 2000) - 0.05,
+                           np.full(2000, H + Hb + 0.01)])
+    side = np.column_stack([np.full(800, L / 2), rng.uniform(-W / 2, W / 2, 800) - 0.05,
+                            rng.uniform(H, H + Hb, 800)])
+    grasp = make_T(np.eye(3), handle)
+    plan = plan_demo(traj, [[s0, s0 + k - 1]], 30.0, H, PlanSettings(), object_points=np.vstack([top, side]),
+                     grasp_poses=[grasp])
+    assert plan.valid, plan.validity["problems"]
+    assert any(sk.get("articulated") for sk in plan.skills)
+    v = simulate_plan(plan, "box_open", H, T_obj, BOX)
+    assert v["success"], v["reasons"]
+    assert v["lid_angle_deg"] > 90 and v["base_displacement"] < 0.02
