@@ -113,12 +113,13 @@ class StageCache:
         return value
 
 
-def preload(bundle: Bundle, threads: int = 2, frame_cache: bool = True) -> None:
+def preload(bundle: Bundle, threads: int = 2, frame_cache: bool = True, wait: bool = True) -> None:
     """Make every frame a memory read for the stages: open the bundle's decoded-frame cache (writing it
-    first when missing: each frame is decoded once, in ``threads`` threads, cv2 drops the GIL); without it
-    (``frame_cache`` False, ``STUDIO_FRAME_CACHE=off``, over budget or no disk) decode every frame into
-    the bundle's in-memory frame cache."""
-    if frame_cache and bundle.write_frame_cache(threads=threads):
+    first when missing: each frame is decoded once, in ``threads`` threads, cv2 drops the GIL; with
+    ``wait`` False this goes on in the background while the stages read the frames already decoded);
+    without it (``frame_cache`` False, ``STUDIO_FRAME_CACHE=off``, over budget or no disk) decode every
+    frame into the bundle's in-memory frame cache."""
+    if frame_cache and bundle.write_frame_cache(threads=threads, wait=wait):
         return
     n = len(bundle)
     bundle.cache_size = max(bundle.cache_size, n)
@@ -275,9 +276,9 @@ def extract(bundle: Bundle, settings: PerceptionSettings | None = None, annotati
                 on_progress(stage, count[0])
         return tick
 
-    if preload_frames:
+    if preload_frames:     # decoding overlaps the detectors (they wait for frames not decoded yet)
         t0 = time.perf_counter()
-        preload(bundle, frame_cache=frame_cache)
+        preload(bundle, frame_cache=frame_cache, wait=False)
         timing["decode_s"] = round(time.perf_counter() - t0, 4)
 
     hand_settings = st.hands.model_copy(update={"keep_masks": False})
@@ -391,6 +392,8 @@ def extract(bundle: Bundle, settings: PerceptionSettings | None = None, annotati
     t0 = time.perf_counter()
     plane = cache.get_or_run("table", _key(fp), lambda: _table(bundle)) if bundle.has_depth else None
     timing["table_s"] = round(time.perf_counter() - t0, 4)
+    if preload_frames and frame_cache:      # the stages read every frame: the cache is (nearly) complete
+        bundle.write_frame_cache()
     timing["total_s"] = round(time.perf_counter() - t_all, 4)
     timing["cpu_s"] = round(time.process_time() - c_all, 4)
     timing["fps"] = round(n / max(timing["total_s"], 1e-9), 1)

@@ -241,3 +241,50 @@ def test_depth_view_converts_only_what_is_read(bundle: Path):
     assert np.isnan(v[0, 0]) and v[10, 10] == d[10, 10]
     assert np.array_equal(np.asarray(v), d, equal_nan=True) and np.array_equal(v.copy(), d, equal_nan=True)
     assert np.nanmax(v) == np.nanmax(d)
+
+
+def test_frame_cache_written_in_the_background_serves_frames_meanwhile(tmp_path: Path, monkeypatch):
+    import threading
+
+    monkeypatch.setenv("STUDIO_FRAME_CACHE", str(tmp_path / "frames"))
+    n = 24
+    w = BundleWriter(tmp_path / "long", _meta())
+    rng = np.random.default_rng(0)
+    for _ in range(n):
+        w.add(rng.integers(0, 255, (H, W, 3), dtype=np.uint8), rng.integers(0, 4000, (H, W), dtype=np.uint16))
+    path = w.close()
+    monkeypatch.setenv("STUDIO_FRAME_CACHE", "off")
+    ref = open_bundle(path)
+    monkeypatch.setenv("STUDIO_FRAME_CACHE", str(tmp_path / "frames"))
+    b = open_bundle(path)
+    assert b.write_frame_cache(threads=2, wait=False)
+    bad: list[int] = []
+
+    def reader(order):
+        for k in order:
+            if not (np.array_equal(b.color(k), ref.color(k)) and np.array_equal(b.depth_raw(k), ref.depth_raw(k))):
+                bad.append(k)
+
+    ts = [threading.Thread(target=reader, args=(o,)) for o in (range(n - 1, -1, -1), range(0, n, 3))]
+    for t in ts:
+        t.start()
+    reader(range(n))
+    for t in ts:
+        t.join()
+    assert not bad
+    assert b._fill is None or b._fill.join()
+    assert b.frame_cache_open and open_bundle(path).frame_cache_open
+    # a truncated frame: the background cache is abandoned, that frame reports its problem, others read
+    (tmp_path / "frames").joinpath("x").write_text("")
+    for p in (tmp_path / "frames").glob("*.npy"):
+        p.unlink()
+    f = path / "color" / "000007.png"
+    f.write_bytes(f.read_bytes()[:100])
+    c = open_bundle(path)
+    assert c.write_frame_cache(wait=False)
+    with pytest.raises(BundleError, match="000007.png"):
+        for k in range(n):
+            c.color(k)
+    assert not c.write_frame_cache() and not c.frame_cache_open
+    assert np.array_equal(c.color(8), ref.color(8))
+    assert not list((tmp_path / "frames").glob("*.npy")) and not list((tmp_path / "frames").glob(".*.tmp"))

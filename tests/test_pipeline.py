@@ -212,3 +212,12 @@ def test_an_edit_reruns_only_contact_and_trajectory(pick: Path, tmp_path: Path):
     two = hand_object_gaps(b, pts, ref.hand_boxes, ref.object_boxes, wins, memo=memo)
     assert np.isfinite(fresh).sum() > 20
     assert np.array_equal(fresh, one, equal_nan=True) and np.array_equal(one, two, equal_nan=True)
+
+
+def test_plane_fit_cross_product_is_numpys_bit_for_bit():
+    from studio.perception.geometry import _cross3
+
+    rng = np.random.default_rng(0)
+    for _ in range(2000):
+        u, v = rng.normal(size=3) * 10 ** rng.uniform(-3, 3), rng.normal(size=3)
+        assert np.array_equal(_cross3(u, v), np.cross(u, v))

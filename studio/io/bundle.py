@@ -30,7 +30,6 @@ import shutil
 import tempfile
 import threading
 from collections import OrderedDict
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -283,6 +282,7 @@ class Bundle:
         self._cache_lock = threading.Lock()
         self._mm_color: np.ndarray | None = None    # decoded-frame cache (memory-mapped), when open
         self._mm_depth: np.ndarray | None = None
+        self._fill: _FrameFill | None = None         # a decoded-frame cache being written, when any
 
     # -- sizes -------------------------------------------------------------------------------
     def __len__(self) -> int:
@@ -362,6 +362,9 @@ class Bundle:
         mm = self._mm_color
         if mm is not None:
             return mm[self._check_index(i)]
+        fill = self._fill
+        if fill is not None and (got := fill.get(self._check_index(i))) is not None:
+            return got[0]
         return self._cached(self._colors, self._check_index(i), self._read_color)
 
     def _read_depth_raw(self, i: int) -> np.ndarray:
@@ -380,6 +383,9 @@ class Bundle:
         mm = self._mm_depth
         if mm is not None:
             return mm[self._check_index(i)]
+        fill = self._fill
+        if fill is not None and (got := fill.get(self._check_index(i))) is not None:
+            return got[1]
         return self._cached(self._depths, self._check_index(i), self._read_depth_raw)
 
     def depth(self, i: int) -> np.ndarray | None:
@@ -400,6 +406,8 @@ class Bundle:
         if self._cap is not None:
             self._cap.release()
             self._cap = None
+        if self._fill is not None:
+            self._fill.cancel()
         self._mm_color = self._mm_depth = None
 
     # -- decoded-frame cache (module docstring) ------------------------------------------------
@@ -455,86 +463,34 @@ class Bundle:
         self._mm_color, self._mm_depth = np.asarray(mc), (None if md is None else np.asarray(md))
         return True
 
-    def write_frame_cache(self, folder: str | os.PathLike | None = None, threads: int = 2) -> bool:
+    def write_frame_cache(self, folder: str | os.PathLike | None = None, threads: int = 2, wait: bool = True) -> bool:
         """Decode every frame (``threads`` decoders; cv2 releases the GIL) into this bundle's decoded-frame
-        cache in ``folder`` (default :func:`frame_cache_dir`) and open it. Written to temporary files that
-        are renamed when complete (a concurrent reader sees the whole cache or none). Returns False, and
-        changes nothing, when the cache is off, would not fit the budget or the disk, or cannot be written."""
+        cache in ``folder`` (default :func:`frame_cache_dir`) and open it.
+
+        Written to temporary files renamed when complete (a concurrent reader sees the whole cache or none).
+        With ``wait`` False the decoding goes on in the background and frames asked for meanwhile are
+        served as soon as they are decoded (one nobody is decoding yet is decoded by the asker), so the
+        detectors can start at once. Returns False, and changes nothing, when the cache is off, would not
+        fit the budget or the disk, or cannot be written (frames are then decoded on demand as before)."""
         if self.open_frame_cache(folder):
             return True
+        if self._fill is not None:
+            return self._fill.join() if wait else True
         folder = frame_cache_dir() if folder is None else Path(folder)
         need = self.frame_cache_bytes()
         if folder is None or len(self) == 0 or need > frame_cache_budget():
             return False
-        n, h, w = len(self), self.meta.height, self.meta.width
-        tmps: list[Path] = []
-        fds: list[int] = []
         try:
             folder.mkdir(parents=True, exist_ok=True)
             if shutil.disk_usage(folder).free < need + (1 << 30):
                 return False
             _evict(folder, frame_cache_budget() - need)
-            pc, pd = self._frame_cache_paths(folder)
-            tag = f"{os.getpid()}.{threading.get_ident()}"
-            outs = []     # (tmp path, fd, data offset, bytes per frame)
-            for final, shape, dtype in ((pc, (n, h, w, 3), np.uint8), (pd, (n, h, w), np.uint16)):
-                if final is None:
-                    continue
-                tmp = folder / f".{final.name}.{tag}.tmp"
-                tmps.append(tmp)
-                with open(tmp, "wb") as f:
-                    np.lib.format.write_array_header_1_0(f, {"descr": np.lib.format.dtype_to_descr(np.dtype(dtype)),
-                                                             "fortran_order": False, "shape": shape})
-                    offset = f.tell()
-                    f.truncate(offset + int(np.prod(shape)) * np.dtype(dtype).itemsize)
-                fds.append(os.open(tmp, os.O_WRONLY))
-                outs.append((fds[-1], offset, int(np.prod(shape[1:])) * np.dtype(dtype).itemsize))
-
-            def put(j: int, k: int, frame: np.ndarray) -> None:
-                fd, offset, size = outs[j]
-                buf = np.ascontiguousarray(frame)
-                if buf.nbytes != size:
-                    raise BundleError(f"frame {k}: decoded to {buf.shape}, not the bundle's {h}x{w}; "
-                                      "re-export the frames at meta.json's size")
-                os.pwrite(fd, memoryview(buf).cast("B"), offset + k * size)   # drops the GIL
-
-            def depth(k: int) -> None:
-                put(1, k, self._peek(self._depths, k, self._read_depth_raw))
-
-            def both(k: int) -> None:
-                put(0, k, self._peek(self._colors, k, self._read_color))
-                if pd is not None:
-                    depth(k)
-
-            with ThreadPoolExecutor(max_workers=max(1, threads)) as ex:
-                if self._video is not None:      # a video decodes sequentially (depth PNGs meanwhile)
-                    fut = ex.map(depth, range(n)) if pd is not None else iter(())
-                    for k in range(n):
-                        put(0, k, self._peek(self._colors, k, self._read_color))
-                    list(fut)
-                else:
-                    list(ex.map(both, range(n)))
-            for fd in fds:        # no fsync: the page cache serves readers; the kernel writes the files back
-                os.close(fd)
-            fds.clear()
-            if pd is not None:
-                os.replace(tmps[1], pd)
-            os.replace(tmps[0], pc)
-            tmps.clear()
+            fill = _FrameFill(self, *self._frame_cache_paths(folder))
         except (OSError, ValueError):
             return False
-        finally:
-            for fd in fds:
-                os.close(fd)
-            for t in tmps:
-                try:
-                    t.unlink()
-                except OSError:
-                    pass
-        with self._cache_lock:     # frames are read from the cache from now on
-            self._colors.clear()
-            self._depths.clear()
-        return self.open_frame_cache(folder)
+        self._fill = fill
+        fill.start(threads)
+        return fill.join() if wait else True
 
     def summary(self, sample: int = 10) -> dict[str, Any]:
         """Facts for ``studio info``: frames, size, fps, duration, depth coverage, camera position."""
@@ -561,6 +517,181 @@ class Bundle:
             "task": self.meta.task,
             "ground_truth": self.ground_truth_path.exists(),
         }
+
+
+class _FrameFill:
+    """Writes a bundle's decoded-frame cache: ``start(threads)`` decoders claim frames in order, decode
+    colour and depth, ``os.pwrite`` them (the GIL is released) into temporary ``.npy`` files mapped for
+    reading; :meth:`get` serves a frame once written (decoding it itself when nobody has claimed it yet).
+    The thread finishing the last frame renames the files into place and opens them on the bundle; any
+    failure abandons the cache (the bundle then decodes on demand)."""
+
+    def __init__(self, bundle: "Bundle", color_path: Path, depth_path: Path | None):
+        self.b = bundle
+        n, h, w = len(bundle), bundle.meta.height, bundle.meta.width
+        self.n = n
+        self.state = bytearray(n)      # 0 to do, 1 being decoded, 2 written
+        self.done = 0
+        self.cursor = 0
+        self.failed = False
+        self.finishing = False
+        self.finished = threading.Event()
+        self.cond = threading.Condition()
+        self.on_demand = bundle._video is None      # a video decodes in order only (one reader)
+        self.threads: list[threading.Thread] = []
+        self.outs: list[dict] = []
+        tag = f"{os.getpid()}.{threading.get_ident()}.{id(self)}"
+        try:
+            for final, shape, dtype in ((color_path, (n, h, w, 3), np.uint8), (depth_path, (n, h, w), np.uint16)):
+                if final is None:
+                    continue
+                tmp = final.with_name(f".{final.name}.{tag}.tmp")
+                self.outs.append({"final": final, "tmp": tmp, "fd": None})
+                with open(tmp, "wb") as f:
+                    np.lib.format.write_array_header_1_0(f, {"descr": np.lib.format.dtype_to_descr(np.dtype(dtype)),
+                                                             "fortran_order": False, "shape": shape})
+                    offset = f.tell()
+                    f.truncate(offset + int(np.prod(shape)) * np.dtype(dtype).itemsize)
+                o = self.outs[-1]
+                o["fd"] = os.open(tmp, os.O_WRONLY)
+                o["offset"], o["size"] = offset, int(np.prod(shape[1:])) * np.dtype(dtype).itemsize
+                o["view"] = np.asarray(np.load(tmp, mmap_mode="r"))
+        except BaseException:
+            self._cleanup()
+            raise
+
+    def start(self, threads: int) -> None:
+        workers = max(1, threads) if self.on_demand else 1
+        # plain threads: each ends when no frame is left to claim (or the cache is abandoned)
+        self.threads = [threading.Thread(target=self._work, name=f"studio-frames-{i}") for i in range(workers)]
+        for t in self.threads:
+            t.start()
+
+    def _put(self, j: int, k: int, frame: np.ndarray) -> None:
+        o = self.outs[j]
+        buf = np.ascontiguousarray(frame)
+        if buf.nbytes != o["size"]:
+            raise BundleError(f"frame {k}: decoded to {buf.shape}, not the bundle's "
+                              f"{self.b.meta.height}x{self.b.meta.width}; re-export the frames at meta.json's size")
+        os.pwrite(o["fd"], memoryview(buf).cast("B"), o["offset"] + k * o["size"])
+
+    def _decode(self, k: int) -> tuple[np.ndarray, np.ndarray | None]:
+        b = self.b
+        rgb = b._peek(b._colors, k, b._read_color)
+        self._put(0, k, rgb)
+        dep = None
+        if len(self.outs) > 1:
+            dep = b._peek(b._depths, k, b._read_depth_raw)
+            self._put(1, k, dep)
+        return rgb, dep
+
+    def _run(self, k: int, raise_errors: bool) -> tuple[np.ndarray, np.ndarray | None] | None:
+        """Decode and write claimed frame ``k``; on failure abandon the cache (and re-raise if asked)."""
+        try:
+            out = self._decode(k)
+        except BaseException:
+            self._abandon()
+            if raise_errors:
+                raise
+            return None
+        with self.cond:
+            self.state[k] = 2
+            self.done += 1
+            last = self.done == self.n
+            self.cond.notify_all()
+        if last:
+            self._finish()
+        return out
+
+    def _work(self) -> None:
+        while True:
+            with self.cond:
+                while self.cursor < self.n and self.state[self.cursor] != 0:
+                    self.cursor += 1
+                if self.failed or self.cursor >= self.n:
+                    return
+                k = self.cursor
+                self.state[k] = 1
+            if self._run(k, raise_errors=False) is None:
+                return
+
+    def get(self, k: int) -> tuple[np.ndarray, np.ndarray | None] | None:
+        """Frame ``k`` (colour, depth or None), or None when the cache was abandoned."""
+        with self.cond:
+            mine = self.on_demand and not self.failed and self.state[k] == 0
+            if mine:
+                self.state[k] = 1
+            else:
+                while not self.failed and self.state[k] != 2:
+                    self.cond.wait()
+            ok = self.state[k] == 2
+        if mine:
+            return self._run(k, raise_errors=True)
+        if not ok:
+            return None
+        return self.outs[0]["view"][k], (self.outs[1]["view"][k] if len(self.outs) > 1 else None)
+
+    def join(self) -> bool:
+        """Wait until every frame is written; True when the cache is open on the bundle."""
+        self.finished.wait()
+        return not self.failed
+
+    def cancel(self) -> None:
+        with self.cond:
+            if self.finished.is_set():
+                return
+        self._abandon()
+
+    def _close_fds(self) -> None:
+        for o in self.outs:
+            if o.get("fd") is not None:
+                try:
+                    os.close(o["fd"])
+                except OSError:
+                    pass
+                o["fd"] = None
+
+    def _cleanup(self) -> None:
+        self._close_fds()
+        for o in self.outs:
+            try:
+                o["tmp"].unlink()
+            except OSError:
+                pass
+
+    def _finish(self) -> None:
+        with self.cond:
+            if self.failed:
+                return
+            self.finishing = True      # cancel() no longer applies
+        # no fsync: the page cache serves readers; the kernel writes the files back
+        self._close_fds()
+        try:
+            for o in reversed(self.outs):      # depth first: a colour file means a whole cache
+                os.replace(o["tmp"], o["final"])
+        except OSError:
+            self.finishing = False
+            self._abandon()
+            return
+        b = self.b
+        with b._cache_lock:        # frames are read from the cache from now on (the views follow the rename)
+            b._mm_color = self.outs[0]["view"]
+            b._mm_depth = self.outs[1]["view"] if len(self.outs) > 1 else None
+            b._colors.clear()
+            b._depths.clear()
+            b._fill = None
+        self.finished.set()
+
+    def _abandon(self) -> None:
+        with self.cond:
+            if self.failed or self.finishing or self.finished.is_set():
+                return
+            self.failed = True
+            self.cond.notify_all()
+        self._cleanup()
+        if self.b._fill is self:
+            self.b._fill = None
+        self.finished.set()
 
 
 def _evict(folder: Path, keep_bytes: int) -> None:

@@ -46,6 +46,13 @@ def robust_depth(depth: np.ndarray, u: float, v: float, radius: int = 4, box: np
     return None
 
 
+def _cross3(u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """``np.cross`` of two 3-vectors, the same operations (bit for bit) without its axis handling."""
+    u0, u1, u2 = u.tolist()
+    v0, v1, v2 = v.tolist()
+    return np.array([u1 * v2 - u2 * v1, u2 * v0 - u0 * v2, u0 * v1 - u1 * v0])
+
+
 def fit_plane_ransac(points: np.ndarray, threshold: float = 0.01, iterations: int = 200,
                      rng: np.random.Generator | None = None) -> tuple[np.ndarray, float, np.ndarray] | None:
     """Best plane through ``points`` (N, 3): (unit normal, d, inlier mask), refined by least squares.
@@ -59,7 +66,7 @@ def fit_plane_ransac(points: np.ndarray, threshold: float = 0.01, iterations: in
     best_count, best = -1, None
     for _ in range(iterations):
         a, b, c = pts[rng.choice(len(pts), 3, replace=False)]
-        n = np.cross(b - a, c - a)
+        n = _cross3(b - a, c - a)
         norm = np.linalg.norm(n)
         if norm < 1e-9:
             continue
