@@ -361,7 +361,8 @@ def scene_html(plan: dict, table_height: float | None = None, demo_path: np.ndar
 
     The scene (world frame, z up, m): the table top (``table_height``; default the robot base height), the
     demonstration's points over the table (``points`` (P, 3) with ``colors`` (P, 3) uint8), the demonstrated hand/TCP path
-    (``demo_path`` (N, 3), orange), the planned end-effector path (green) and the robot (its URDF meshes)
+    (``demo_path`` (N, 3), orange), the planned end-effector path (green), the frames with plan problems (red), a
+    label with the plan's validity, and the robot (its URDF meshes)
     moving through the plan, sampled at ``rate_hz`` on the plan's clock (joints interpolated linearly, the
     gripper from its 0..1 command). ``camera_position`` / ``look_at``: the initial view (default: :func:`side_view` of the middle of the robot
     base, the planned path and the demonstration path).
@@ -385,8 +386,8 @@ def scene_html(plan: dict, table_height: float | None = None, demo_path: np.ndar
         sc.set_up_direction("+z")
         ee = np.asarray(plan.get("ee_poses") or np.zeros((0, 4, 4)), float)
         ee_pts = ee[:, :3, 3] if len(ee) else np.zeros((0, 3))
-        demo = np.zeros((0, 3)) if demo_path is None else np.asarray(demo_path, float).reshape(-1, 3)
-        demo = demo[np.all(np.isfinite(demo), axis=1)]
+        demo_full = np.zeros((0, 3)) if demo_path is None else np.asarray(demo_path, float).reshape(-1, 3)
+        demo = demo_full[np.all(np.isfinite(demo_full), axis=1)]
         xy = np.concatenate([T_wr[None, :2, 3], ee_pts[:, :2], demo[:, :2]])
         lo, hi = xy.min(0) - 0.25, xy.max(0) + 0.25
         sc.add_box("/table", color=(196, 170, 130), dimensions=(float(hi[0] - lo[0]), float(hi[1] - lo[1]), 0.02),
@@ -405,6 +406,11 @@ def scene_html(plan: dict, table_height: float | None = None, demo_path: np.ndar
             sc.add_line_segments("/plan/path", np.stack([ee_pts[:-1], ee_pts[1:]], 1), colors=(40, 180, 60),
                                  thickness=3.0, thickness_units="screen")
         v = plan.get("validity") or {}
+        for i, prob in enumerate(v.get("problems") or []):   # problems at demonstration frames: red, as in the studio
+            f = prob.get("frame")
+            if isinstance(f, int) and 0 <= f < len(demo_full) and np.all(np.isfinite(demo_full[f])):
+                pos = demo_full[f] + np.array([0.0, 0.0, 0.004 * i])
+                sc.add_icosphere(f"/plan/problem_{i}", radius=0.012, color=(220, 40, 40), position=tuple(pos))
         label = title or (f"{plan.get('robot')} plan: {'valid' if v.get('valid') else 'NOT valid'}, "
                           f"{t[-1]:.1f} s" + (f", {len(v.get('problems') or [])} problem(s)" if v.get("problems") else ""))
         sc.add_label("/plan/label", label, position=(float(T_wr[0, 3]), float(T_wr[1, 3]), table + 1.0))
