@@ -11,8 +11,15 @@ session's stage cache (as it is after the first opening):
   result of that edit (the status line naming the new result's version): saved, re-extracted (the
   detectors come from the stage cache; only the contact stage and what follows re-run), drawn. p95 and
   median. Target p95 <= 500 ms.
+* ``grasp_edit_to_plan_ms``: from typing a new grasp offset (the Grasp panel's "Offset from contact" z) to
+  the page showing the new plan (the grasp panel naming the plan of the edit's annotations version): saved,
+  extraction from the cache, re-planned with the user grasp, drawn. p95 and median. Target p95 <= 500 ms.
+* ``playback_start_ms``: from clicking "Play robot" to the page's robot-time slider moving (the robot and
+  the object posed from the MuJoCo run); ``playback_start_server_ms``: from the press reaching the server to
+  the first pose sent. Target <= 1000 ms.
 
-Medians of several runs. ``python -m app.bench_ui [--runs N] [--edits N] [--json FILE]``.
+Medians of several runs. ``python -m app.bench_ui [--runs N] [--edits N] [--json FILE]``; the CLI runs
+:func:`main` as ``studio bench ui``.
 """
 
 from __future__ import annotations
@@ -189,6 +196,7 @@ def bench_ui(frames: int = 300, runs: int = 5, edits: int = 20, verbose: bool = 
                 say(f"edit -> screen: median {out['edit_to_screen_ms_median']} ms, p95 {out['edit_to_screen_ms_p95']} ms "
                     f"(server: pipeline {out['server_pipeline_ms_median']} ms, edit -> views "
                     f"{out['server_edit_to_view_ms_median']} ms)")
+                out.update(_bench_grasp(page, run, store, edits, say))
                 browser.close()
         finally:
             run.stop()
@@ -200,12 +208,73 @@ def bench_ui(frames: int = 300, runs: int = 5, edits: int = 20, verbose: bool = 
         out["load_average"] = [round(x, 1) for x in os.getloadavg()]
     except OSError:
         pass
-    out["targets"] = {"open_s": 3.0, "edit_to_screen_ms_p95": 500.0}
+    out["targets"] = {"open_s": 3.0, "edit_to_screen_ms_p95": 500.0, "grasp_edit_to_plan_ms_p95": 500.0,
+                      "playback_start_ms": 1000.0}
+    return out
+
+
+PLAN_SHOWN_JS = """(v) => new RegExp('plan of v' + v + '(?![0-9])').test(document.body.innerText)"""
+SLIDER_MOVED_JS = """() => {
+  const row = [...document.querySelectorAll("div.mantine-Flex-root")].find(
+      r => [...r.querySelectorAll("label")].some(l => l.innerText.trim() === "Robot time"));
+  const box = row && row.querySelector("input.mantine-NumberInput-input");
+  return !!box && parseFloat(box.value) > 0;
+}"""
+
+
+def _bench_grasp(page, run, store, edits: int, say) -> dict:
+    """Grasp edit -> new plan on screen, and the start of the simulation playback (see the module doc)."""
+    ctl, out = run.controller, {}
+    assert run.page.plan_stages.wait_idle(120) and run.page.wait_idle(60)
+    _wait(lambda: run.page.grasp.pose is not None and run.page.grasp.contact is not None, 60, "the grasp gizmo")
+    row = page.locator("div.mantine-Flex-root", has=page.locator("label", has_text="Offset from contact"))
+    box = row.locator("input.mantine-NumberInput-input").nth(2)
+    z0 = float(run.page.grasp.pose[2, 3] - run.page.grasp.contact[2])
+    lat, server = [], []
+    for k in range(edits):
+        z = z0 + 0.004 * (1 + k % 5) + 0.0005 * (k // 5)  # new values: a cached plan would not count
+        v = store.annotations("demo")["version"] + 1
+        t = time.monotonic()
+        box.fill(f"{z:.4f}", force=True)
+        box.press("Enter")
+        page.wait_for_function(PLAN_SHOWN_JS, arg=v, timeout=60000, polling=5)
+        lat.append((time.monotonic() - t) * 1000)
+        r = ctl.result
+        server.append(r.timings.get("edit_to_plan") or 0.0)
+        run.page.plan_stages.wait_idle(30)
+        run.page.wait_idle(10)
+        time.sleep(0.15)
+    out["grasp_edit_to_plan_ms_p95"] = round(_p95(lat), 1)
+    out["grasp_edit_to_plan_ms_median"] = round(statistics.median(lat), 1)
+    out["grasp_edit_to_plan_ms"] = [round(x, 1) for x in lat]
+    out["server_edit_to_plan_ms_median"] = round(statistics.median(server), 1)
+    say(f"grasp edit -> plan on screen: median {out['grasp_edit_to_plan_ms_median']} ms, p95 "
+        f"{out['grasp_edit_to_plan_ms_p95']} ms (server: edit -> plan drawn {out['server_edit_to_plan_ms_median']} ms)")
+    pp = run.page.plan_panel
+    _wait(lambda: pp.playback is not None, 60, "the simulation record")
+    starts, server_starts = [], []
+    for k in range(3):
+        pp.time.value = 0.0
+        time.sleep(0.3)
+        t = time.monotonic()
+        page.get_by_role("button", name="Play robot", exact=True).click(force=True)
+        page.wait_for_function(SLIDER_MOVED_JS, timeout=30000, polling=5)
+        starts.append((time.monotonic() - t) * 1000)
+        _wait(lambda: pp.first_played_at is not None, 10, "the first pose")
+        server_starts.append((pp.first_played_at - pp.play_started_at) * 1000)
+        time.sleep(0.5)
+        page.get_by_role("button", name="Pause robot", exact=True).click(force=True)
+        _wait(lambda: not pp.playing, 10, "the pause")
+    out["playback_start_ms"] = round(statistics.median(starts), 1)
+    out["playback_start_runs_ms"] = [round(x, 1) for x in starts]
+    out["playback_start_server_ms"] = round(statistics.median(server_starts), 1)
+    say(f"playback start: {out['playback_start_ms']} ms from the click to the slider moving on the page "
+        f"(server: {out['playback_start_server_ms']} ms from the press to the first pose)")
     return out
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap = argparse.ArgumentParser(prog="studio bench ui", description=__doc__.split("\n\n")[0])
     ap.add_argument("--frames", type=int, default=300)
     ap.add_argument("--runs", type=int, default=5)
     ap.add_argument("--edits", type=int, default=20)

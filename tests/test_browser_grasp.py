@@ -11,9 +11,10 @@ from __future__ import annotations
 import time
 
 import numpy as np
+import pytest
 
-from test_browser import (ARTIFACTS, _body_has, _canvas_drawn, _row, _wait, browser, pytestmark,  # noqa: F401
-                          studio)
+from test_browser import ARTIFACTS, _body_has, _canvas_drawn, _row, _wait, browser, studio  # noqa: F401
+from test_browser import CHROMIUM
 
 
 def _plan_source(ctl) -> str | None:
@@ -32,6 +33,94 @@ def _shot(page, name: str, top: str | None = "Grasp") -> None:
     page.screenshot(path=str(ARTIFACTS / name))
 
 
+def _pose(R, p) -> np.ndarray:
+    T = np.eye(4)
+    T[:3, :3], T[:3, 3] = R, p
+    return T
+
+
+def test_grasp_annotation_edits_keep_the_other_fields():
+    from app.ui.grasp_panel import grasp_edit, placement, placement_edit, user_grasps
+
+    T = _pose(np.diag([1.0, -1.0, -1.0]), [0.1, 0.2, 0.8])
+    ann = {"version": 3, "grasp": None}
+    e = grasp_edit(ann, 1, T)
+    assert np.allclose(e["grasp"]["windows"]["1"], T)
+    ann["grasp"] = e["grasp"]
+    assert set(user_grasps(ann)) == {"1"}
+    e2 = placement_edit(ann, base=[0.1, -0.5, 90], speed=0.4)
+    ann.update(e2)
+    assert placement(ann) == ([0.1, -0.5, 90.0], 0.4)
+    assert set(user_grasps(ann)) == {"1"}  # the placement edit kept the grasp
+    ann.update(grasp_edit(ann, 1, None))
+    assert user_grasps(ann) == {} and placement(ann)[1] == 0.4  # the reset kept the placement
+    ann.update(placement_edit(ann, base=None, speed=None))
+    assert placement(ann) == (None, None)
+    assert ann.get("grasp") is None or ann["grasp"] == {}
+
+
+def test_plan_inputs_reject_bad_annotations_with_a_fix():
+    from app.ui.plan_panel import plan_inputs
+    from studio.errors import StudioError
+
+    good = plan_inputs({"robot": "ur5", "grasp": {"windows": {"0": np.eye(4).tolist()}, "speed": 0.5}})
+    assert good["robot"] == "ur5" and good["speed"] == 0.5 and set(good["user_grasps"]) == {"0"}
+    with pytest.raises(StudioError, match="Use proposals"):
+        plan_inputs({"grasp": {"windows": {"0": [[1, 2], [3, 4]]}}})
+    with pytest.raises(StudioError, match="not orthonormal"):
+        plan_inputs({"grasp": {"windows": {"0": (2 * np.eye(4)).tolist()}}})
+    with pytest.raises(StudioError, match="speed scaling"):
+        plan_inputs({"grasp": {"speed": 3}})
+    with pytest.raises(StudioError, match="robot base"):
+        plan_inputs({"grasp": {"base_xy_yaw": [0, 1]}})
+
+
+def test_presets_and_grasp_in_use():
+    from app.ui.grasp_panel import grasp_in_use, gripper_segments, preset_pose, score_colors
+
+    T = _pose(np.eye(3), [0.3, 0.1, 0.8])  # approach along +z (up), closing along +y
+    top = preset_pose(T, "top-down")
+    assert np.allclose(top[:3, 2], [0, 0, -1]) and np.allclose(top[:3, 3], T[:3, 3])
+    assert abs(top[:3, 1] @ [0, 1, 0]) > 0.99  # the closing heading is kept
+    side = preset_pose(T, "side", base_xy=np.array([0.0, 0.1]))
+    assert np.allclose(side[:3, 2], [1, 0, 0]) and abs(np.linalg.det(side[:3, :3]) - 1) < 1e-9
+    with pytest.raises(ValueError):
+        preset_pose(T, "sideways")
+    # the user's grasp wins over the plan's proposal; the proposal over the planned pose at the close
+    plan = {"times": [0.0, 1.0, 2.0], "ee_poses": [np.eye(4).tolist()] * 3,
+            "skills": [{"skill": 1, "event": "close", "time": 1.0}],
+            "grasp": {"windows": [{"source": "proposal", "T_world_grasp": top.tolist(), "score": 0.7}]}}
+    got, source, info = grasp_in_use(plan, 0, {"grasp": {"windows": {"0": side.tolist()}}}, None)
+    assert source == "user" and np.allclose(got, side) and info["score"] == 0.7
+    got, source, _ = grasp_in_use(plan, 0, {"grasp": None}, None)
+    assert source == "proposal" and np.allclose(got, top)
+    plan["grasp"]["windows"][0] = {"source": "offset"}
+    got, source, _ = grasp_in_use(plan, 0, {}, None)
+    assert source == "offset" and np.allclose(got, np.eye(4))
+    seg = gripper_segments(top, opening=0.08)
+    assert seg.shape == (4, 2, 3) and np.isclose(np.linalg.norm(seg[0, 0] - seg[1, 0]), 0.08)
+    cols = score_colors([0.2, 0.5, 0.9])
+    assert cols[0, 0] > cols[0, 1] and cols[2, 1] > cols[2, 0]  # low red, high green
+
+
+def test_playback_record_resamples_the_mujoco_run():
+    from types import SimpleNamespace
+
+    from app.ui.plan_panel import playback_record
+
+    n = 1001  # 2 s at 2 ms
+    t = np.linspace(0, 2.0, n)
+    run = SimpleNamespace(t=t, q_arm=np.tile(t[:, None], (1, 7)), gripper_q=np.zeros((n, 2)),
+                          object_pos=np.c_[t, t * 0, t * 0], object_quat=np.tile([1.0, 0, 0, 0], (n, 1)),
+                          object_size=[0.05, 0.05, 0.05], task="pick_place", plan_end=1.5, lid_angle=None)
+    rec = playback_record(run, hz=30)
+    assert len(rec["t"]) == 61 and abs(rec["t"][-1] - 2.0) < 1e-6
+    assert np.allclose(np.asarray(rec["q_arm"])[:, 0], rec["t"], atol=3e-3)
+    assert np.allclose(np.asarray(rec["object_pos"])[:, 0], rec["t"], atol=3e-3) and "lid_angle" not in rec
+
+
+@pytest.mark.browser
+@pytest.mark.skipif(not CHROMIUM.exists(), reason="needs Debian's chromium at /usr/bin/chromium")
 def test_grasp_edit_replans_and_undo_restores(studio, browser):  # noqa: F811
     run, store, ctl = studio, studio.store, studio.controller
     t0 = time.monotonic()

@@ -39,6 +39,7 @@ ROBOT_CHOICES = ("panda", "ur5")
 PATH_COLOR = (40, 180, 60)
 PROBLEM_COLOR = (220, 40, 40)
 OBJECT_SIM_COLOR = (60, 115, 205)
+ROBOT_COLOR = (0.86, 0.86, 0.88, 1.0)  # the simple robot (collision shapes)
 PLAN_TIMEOUT_S = 0.3  # per free-space search: keeps a re-plan after an edit well under a second
 PLAYBACK_HZ = 30.0    # the MuJoCo record is kept at this rate for the robot-time slider
 N_CANDIDATES = 8      # grasp candidates per contact window shown in the grasp panel
@@ -346,6 +347,9 @@ class PlanPanel(Panel):
             self.play = gui.add_button("Play robot", icon=viser.Icon.PLAYER_PLAY,
                                        hint="play the robot (and the simulated object) in real time")
             self.show_robot = gui.add_checkbox("Show robot", True)
+            self.detailed = gui.add_checkbox("Detailed robot", False,
+                                             hint="the robot's visual meshes (134k triangles for the Panda: slow "
+                                                  "without a GPU) instead of its simple collision shapes")
             self.validity = gui.add_markdown("planning…")
             self.verdict = gui.add_markdown("simulating…")
         self.robot.on_update(self._on_robot)
@@ -356,6 +360,7 @@ class PlanPanel(Panel):
         self.source.on_update(lambda _e: self.page.worker.submit("robot-pose", self._pose))
         self.play.on_click(lambda _e: self.toggle_play())
         self.show_robot.on_update(lambda _e: self._robot_visible())
+        self.detailed.on_update(lambda _e: self.page.worker.submit("robot-detail", self._reload_robot))
         self.plan: dict | None = None
         self.playback: dict | None = None
         self.pose_source: str | None = None  # what the robot in 3D was last posed from: 'simulation' / 'plan'
@@ -364,6 +369,7 @@ class PlanPanel(Panel):
         self.play_started_at: float | None = None  # ... of the press
         self._urdf = None
         self._urdf_name: str | None = None
+        self._urdf_detailed = False
         self._robot_model = None
         self._simobj: dict[str, object] = {}
         self._simobj_key = None
@@ -422,7 +428,16 @@ class PlanPanel(Panel):
 
     def _robot_visible(self) -> None:
         if self._urdf is not None:
-            self._urdf.show_visual = bool(self.show_robot.value)
+            if self._urdf_detailed:
+                self._urdf.show_visual = bool(self.show_robot.value)
+            else:
+                self._urdf.show_collision = bool(self.show_robot.value)
+
+    def _reload_robot(self) -> None:
+        if self.plan is not None and self._urdf_detailed != bool(self.detailed.value):
+            self._urdf_name = None
+            self._load_robot(self.plan)
+            self._pose()
 
     # -- page hooks (UI worker) --------------------------------------------------------------
     def on_session(self, session) -> None:
@@ -536,7 +551,13 @@ class PlanPanel(Panel):
             self._robot_model = load_robot(name, T_world_robot=T)
             self._base = self.scene.add_frame("/s/robot", show_axes=False, wxyz=vtf.SO3.from_matrix(T[:3, :3]).wxyz,
                                               position=T[:3, 3])
-            self._urdf = ViserUrdf(self.server, self._robot_model.urdf_path, root_node_name="/s/robot")
+            # the collision shapes unless asked for detail: software WebGL draws the Panda's 134k visual
+            # triangles at ~2 frames per second, which made every edit take seconds to show
+            detailed = bool(self.detailed.value)
+            self._urdf = ViserUrdf(self.server, self._robot_model.urdf_path, root_node_name="/s/robot",
+                                   load_meshes=detailed, load_collision_meshes=not detailed,
+                                   collision_mesh_color_override=ROBOT_COLOR)
+            self._urdf_detailed = detailed
             self._urdf_name = name
             self._robot_visible()
         else:  # move the base frame; re-adding it would remove the robot's meshes
