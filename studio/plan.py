@@ -114,11 +114,12 @@ def plan_demo(trajectory_world: np.ndarray, windows: list[list[int]], fps: float
     # a hinge's withdrawal out of reach or into something: once more with a shorter, steeper one
     bad = [p for p in plan.validity["problems"] if p["kind"] in ("unreachable", "collision")
            and "withdraw turning with the hinge" in str(p.get("segment", ""))]
-    for shorter, steeper in ((0.75, 2.0), (0.5, 4.0)):
+    for shorter, steeper, backout in ((0.75, 2.0, 1.0), (0.5, 4.0, 1.0), (0.25, 6.0, 0.6)):
         if not bad:
             break
         rt = st.retarget.model_copy(update={"hinge_release_m": shorter * st.retarget.hinge_release_m,
-                                            "hinge_backout_rise": min(1.0, steeper * st.retarget.hinge_backout_rise)})
+                                            "hinge_backout_rise": min(1.0, steeper * st.retarget.hinge_backout_rise),
+                                            "hinge_backout_m": backout * st.retarget.hinge_backout_m})
         retry = _plan_once(model, st.model_copy(update={"retarget": rt}), trajectory_world, windows, fps,
                            table_height, object_points, obstacles, tcp_poses, grasp, grasp_poses, t_start)
         if len(retry.validity["problems"]) < len(plan.validity["problems"]):
@@ -232,11 +233,18 @@ def hinge_window(path: np.ndarray, settings: RetargetSettings) -> bool:
 
 
 def handle_candidate(candidates: list) -> int:
-    """Index of the grasp to turn a hinge with: the narrowest candidate (a handle bar, not the lid's
-    edge) among those scoring at least ``HANDLE_SCORE_RATIO`` of the best; ties go to the better score."""
+    """Index of the grasp to turn a hinge with: among the candidates scoring at least
+    ``HANDLE_SCORE_RATIO`` of the best, the highest one (a handle stands above the lid; the lid's or the
+    box's edge is lower), to the centimetre, then the narrowest (a bar, not the bar and the lid's edge
+    together), then the better score."""
     best = max(float(c.score) for c in candidates)
     ok = [k for k, c in enumerate(candidates) if float(c.score) >= HANDLE_SCORE_RATIO * best]
-    return min(ok, key=lambda k: (round(float(candidates[k].width), 3), -float(candidates[k].score)))
+
+    def key(k: int) -> tuple:
+        c = candidates[k]
+        return (-round(float(np.asarray(c.T_world_grasp)[2, 3]), 2), round(float(c.width), 3), -float(c.score))
+
+    return min(ok, key=key)
 
 
 def choose_grasps(bundle, extraction, settings: PlanSettings, user_grasps: dict | None = None
@@ -273,7 +281,7 @@ def choose_grasps(bundle, extraction, settings: PlanSettings, user_grasps: dict 
         if res is not None and res.candidates:
             k = handle_candidate(res.candidates) if hinge else 0
             best = res.candidates[k]
-            why = ("the narrowest well-ranked grasp (a handle) near the demonstrated contact of a hinge motion"
+            why = ("the highest, narrowest well-ranked grasp (a handle) near the demonstrated contact of a hinge motion"
                    if hinge else "best-ranked grasp on the object's points near the demonstrated contact")
             poses.append(np.asarray(best.T_world_grasp, float))
             info.append({"window": [s, e], "source": "proposal", "why": why, **best.to_json(), "rank": k,

@@ -151,8 +151,17 @@ def bench_robot(seeds: int = 5, robust: int = 20, frames: int = 150, data: str |
                       f"{plan_ms:.0f} / {np.median(cpu):.0f}" if cpu else f"{plan_ms:.0f}",
                       (f"{np.median(rtf):.0f}" + (f" / {np.median(crtf):.0f}" if crtf else "")) if rtf else "-")
             out[f"{task}/{label}"] = {"runs": n, "successes": ok, "causes": dict(causes), "plan_ms": float(plan_ms),
-                                      "per_seed": {r["seed"]: bool(r.get("success")) for r in rows}}
+                                      "plan_cpu_ms": float(np.median(cpu)) if cpu else None,
+                                      "per_seed": {r["seed"]: {"success": bool(r.get("success")),
+                                                               "reasons": r.get("reasons", [])} for r in rows}}
     Console(width=max(160, Console().width)).print(t)
+    try:        # the figures next to the demonstrations, for the record
+        import json
+
+        name = f"robot_bench_{'truth' if truth_perception else 'perceived'}_{seeds}_{robust}.json"
+        (Path(data) / name).write_text(json.dumps(out, indent=1, default=str))
+    except OSError:
+        pass
     print("targets: 5/5 per task on seeds 0-4; >= 90% with offsets; planning a 10 s demonstration <= 250 ms; "
           "simulation >= 50x real time")
     return out
