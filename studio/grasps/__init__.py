@@ -9,11 +9,12 @@ a level closing axis. ``snap`` moves a pose edited by hand to the nearest candid
 :mod:`studio.grasps.simcheck` tests a grasp in MuJoCo on a synthetic demonstration's true object.
 
 Measured (``studio bench grasps --seeds 10``: seeds 0-9 per task, 640x480, Panda hand, on a 2-core machine
-at load average ~12): the chosen grasp succeeds in the MuJoCo check for 10/10 toys, 10/10 box lids (opened
+at load average ~11): the chosen grasp succeeds in the MuJoCo check for 10/10 toys, 10/10 box lids (opened
 >= 20 degrees by the handle), 10/10 cubes (under the tongs); 234 of its 238 neighbours within 1 cm / 15
 degrees succeed too. Before the depth, level and contact-point changes the chosen toy grasp dropped the
-toy on 5/5 seeds 0-4 (pads above its widest section). Proposal time per object, median CPU: 67 ms toy,
-81 ms box, 56 ms cube (wall 110-380 ms at that load).
+toy on 5/5 seeds 0-4 (pads above its widest section). With a weaker gripper (15 N) and friction 0.5 the
+chosen grasps still succeed 29/30. Proposal time per object (medians of 3 runs, then over seeds): 45 ms
+CPU / 127 ms wall toy, 78 / 178 ms box, 41 / 97 ms cube (load average ~11 on 2 cores).
 
 Frames and units: world z up, metres; pixel boxes ``[x0, y0, x1, y1]``; ``T_world_grasp`` is the
 end-effector frame of :mod:`studio.retarget` (z = approach, y = closing axis, x = y cross z, origin at

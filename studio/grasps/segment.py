@@ -95,7 +95,7 @@ def fit_plane_constrained(points: np.ndarray, orientation: Literal["horizontal",
     if len(nrm) == 0:
         return None
     d = -np.einsum("ij,ij->i", nrm, a)
-    sample = points if n_pts <= 4000 else points[rng.choice(n_pts, 4000, replace=False)]
+    sample = points if n_pts <= 1500 else points[rng.choice(n_pts, 1500, replace=False)]   # hypotheses scored on a subset
     counts = (np.abs(sample @ nrm.T + d) < threshold).sum(axis=0)
     best = int(np.argmax(counts))
     n, dd = nrm[best], d[best]
