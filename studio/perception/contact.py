@@ -23,8 +23,17 @@ Overlap windows with the refinement use hysteresis (``release_ratio``): a hand b
 carries overlaps it only ~0.3. Pixels for boxes; metres for sizes and points.
 
 Measured (``studio bench perception``, 640x480, 150 frames; parameters chosen on seeds 0-4, checked on
-fresh seeds 10-14): window start/end error median 1 / worst 2 frames (pick_place) and 0 / 2 (box_open)
-on seeds 0-4; 1 / 3 and 0.5 / 2 on seeds 10-14 (figures in the issue report).
+fresh seeds 10-14 and 5): window start/end error |frames| median / worst on seeds 0-4: pick_place 0 / 1,
+box_open 0.5 / 2 (before: 1.5 / 38 and 8 / 27); on seeds 10-14: 1 / 3 and 1 / 2. The thresholds
+(``still_ratio`` 0.12-0.25, ``arrive_m`` 14-22 mm, ``leave_m`` 25-30 mm, ``enclosing_leave_m`` 6-12 mm)
+keep the worst error over those 21 demonstrations at 3 frames (pick_place) and 2 (box_open) anywhere
+in those ranges (``still_ratio`` 0.10 is too low: a noisy rest is missed and a window ends 36 frames late).
+
+Limits: the enclosing / part decision is the object box against the hand box (a toy under the hand vs a
+lid around a handle), so a small object grasped by a part, or a large one held in the whole hand, gets
+the other rule; the anchors need the object box to move while the hand moves it (pressing a button
+or touching without moving falls back to the hand's size); a hand that never rests on the object
+(grabbing on the fly) gives no anchors either.
 """
 
 from __future__ import annotations
