@@ -114,12 +114,14 @@ def plan_demo(trajectory_world: np.ndarray, windows: list[list[int]], fps: float
     # a hinge's withdrawal out of reach or into something: once more with a shorter, steeper one
     bad = [p for p in plan.validity["problems"] if p["kind"] in ("unreachable", "collision")
            and "withdraw turning with the hinge" in str(p.get("segment", ""))]
-    for shorter, steeper, backout in ((0.75, 2.0, 1.0), (0.5, 4.0, 1.0), (0.25, 6.0, 0.6)):
+    r0 = st.retarget
+    for upd in ({"hinge_release_m": 0.75 * r0.hinge_release_m, "hinge_backout_rise": min(1.0, 2 * r0.hinge_backout_rise)},
+                {"hinge_release_m": 0.5 * r0.hinge_release_m, "hinge_backout_rise": min(1.0, 4 * r0.hinge_backout_rise)},
+                {"hinge_release_m": 0.5 * r0.hinge_release_m, "hinge_backout_rise": min(1.0, 4 * r0.hinge_backout_rise),
+                 "hinge_max_sweep_deg": min(r0.hinge_max_sweep_deg, 105.0), "hinge_tilt": "none"}):
         if not bad:
             break
-        rt = st.retarget.model_copy(update={"hinge_release_m": shorter * st.retarget.hinge_release_m,
-                                            "hinge_backout_rise": min(1.0, steeper * st.retarget.hinge_backout_rise),
-                                            "hinge_backout_m": backout * st.retarget.hinge_backout_m})
+        rt = r0.model_copy(update=upd)
         retry = _plan_once(model, st.model_copy(update={"retarget": rt}), trajectory_world, windows, fps,
                            table_height, object_points, obstacles, tcp_poses, grasp, grasp_poses, t_start)
         if len(retry.validity["problems"]) < len(plan.validity["problems"]):

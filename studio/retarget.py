@@ -219,7 +219,7 @@ def hinge_subwindow(path: np.ndarray, settings: RetargetSettings, step: int = 4
         for b in range(n - 1, a + 9, -step):
             arc = fit_arc(path[a:b + 1])
             if arc is not None and is_hinge_motion(arc, path[a:b + 1], settings):
-                if abs(arc.axis[2]) < 0.8 and path[-1, 2] - path[0, 2] <= 0.3 * arc.radius:
+                if abs(arc.axis[2]) < 0.8 and path[-1, 2] - path[0, 2] <= LID_RISE * arc.radius:
                     break    # a lid's window ends above where it starts; a carry's (up, over, down) does not
                 if best is None or arc.sweep > best[2].sweep:
                     best = (a, b, arc)
@@ -265,6 +265,10 @@ def hinge_withdraw(arc: Arc, R0: np.ndarray, p_grasp: np.ndarray, angle_end: flo
     return np.array([T_rel, T1, T2, T3])
 
 
+LID_RISE = 0.15     # a lid's path ends at least this many radii above its start (one opened to ~140 deg
+                    # from a hand held 25 deg above the hinge's plane still ends 0.2 r higher); a carry ends level
+
+
 def is_hinge_motion(arc: Arc | None, path: np.ndarray, settings: RetargetSettings) -> bool:
     """Whether a contact path is a turn about a fixed hinge rather than a carry.
 
@@ -276,7 +280,7 @@ def is_hinge_motion(arc: Arc | None, path: np.ndarray, settings: RetargetSetting
         return False
     if abs(arc.axis[2]) > 0.8:
         return True
-    return abs(arc.axis[2]) < 0.3 and path[-1, 2] - path[0, 2] > 0.3 * arc.radius
+    return abs(arc.axis[2]) < 0.3 and path[-1, 2] - path[0, 2] > LID_RISE * arc.radius
 
 
 def put_down_level(path: np.ndarray, z_release: float, fraction: float = 0.3) -> np.ndarray:

@@ -116,7 +116,6 @@ def bench_robot(seeds: int = 5, robust: int = 20, frames: int = 150, data: str |
     from rich.console import Console
     from rich.table import Table
 
-    rng = np.random.default_rng(2026)
     out = {}
     src = "ground-truth perception" if truth_perception else "perceived"
     t = Table(title=f"studio bench robot (Panda, {src}, {'ground-truth' if use_truth else 'perceived'} object)")
@@ -131,7 +130,8 @@ def bench_robot(seeds: int = 5, robust: int = 20, frames: int = 150, data: str |
             rows = []
             for s in range(start, start + n):
                 off = None
-                if jitter:
+                if jitter:      # the same offset for a seed in every run (and both layers)
+                    rng = np.random.default_rng([2026, s])
                     d = rng.normal(size=3)
                     off = d / np.linalg.norm(d) * rng.uniform(0.0, 0.03)
                 r = run_one(bundles[(task, s)], off, use_truth, truth_perception=truth_perception)

@@ -225,6 +225,9 @@ def plan_sequence(model: RobotModel, segments: Sequence[object], checker: Collis
             continue
         if kind == "free":
             own = getattr(seg, "checker", None) or checker     # a segment may bring its own obstacles
+            if own is not checker and not own.is_valid(q_cur):   # ... unless it starts inside them
+                own = checker
+                seg.checker = None
             q_fixed = getattr(seg, "q_goal", None)
             if q_fixed is not None:
                 q_goal = np.asarray(q_fixed, float)
