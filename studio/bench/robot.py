@@ -13,6 +13,13 @@ Two layers, so the robot side can be judged on its own:
 - perceived (default): the pipeline's :func:`studio.pipeline.extract`.
 
 ``use_truth`` (independently) builds the simulated object from the ground truth instead of the depth.
+
+Measured 2026-12-14 (Panda, ``--truth`` world, load 10-14 on 2 cores; results vary a little between runs:
+OMPL and IK restarts are random): ground-truth perception seeds 0-4: pick 5/5, box 5/5; seeds 100-109 with
+offsets <= 3 cm: pick 10/10, box 8/10. Perceived: seeds 0-4 pick 5/5, box 3/5 (5/5 in an earlier run with
+other grasp proposals); seeds 100-109: pick 8/10, box 7/10. Box failures are mostly the withdrawal from an
+opened lid near the arm's reach (the palm faces away from the robot); planning ~75-100 ms CPU per demo
+(wall 0.1-2 s under load, grasp proposals included), simulation ~100-120x real time CPU.
 """
 
 from __future__ import annotations
