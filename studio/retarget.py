@@ -83,6 +83,8 @@ class RetargetSettings(BaseModel):
                                          "follow starts at the handle and turns the missing part first")
     arc_min_deg: float = Field(30.0, ge=1.0, le=360.0, description="a contact path sweeping at least this angle on "
                                "a circle is treated as an articulated motion (lid, door)")
+    hinge_min_radius_m: float = Field(0.06, ge=0.0, le=1.0, description="smallest hinge radius (m) of a turn: a "
+                                      "handle sits at least this far from its hinge (tighter curves are a hand's wrist)")
     arc_max_rms_m: float = Field(0.012, gt=0.0, le=0.2, description="largest RMS distance of the path from the fitted "
                                  "circle for it to count as an arc")
     same_support_m: float = Field(0.03, ge=0.0, le=0.2, description="a carry that ends within this height of where "
@@ -211,13 +213,16 @@ def hinge_subwindow(path: np.ndarray, settings: RetargetSettings, step: int = 4
                     ) -> tuple[int, int, Arc] | None:
     """The part [a, b] (indices into ``path`` (N, 3), world m) that is a turn about a hinge, with its arc: the
     sub-window with the largest sweep that :func:`is_hinge_motion` accepts (a perceived contact window
-    often includes some reach and withdrawal); None if there is none. A window that ends at the height it
+    often includes some reach and withdrawal; the part must be at least half the window); None if there
+    is none. A window that ends at the height it
     started from (a carry: up, over, down) has no lid in it. Candidates every ``step`` frames."""
     n = len(path)
     best = None
     for a in range(0, max(n - 10, 1), step):
         for b in range(n - 1, a + 9, -step):
             arc = fit_arc(path[a:b + 1])
+            if b - a + 1 < 0.5 * n:
+                break        # most of the window must be the turn (a carry's put-down also curves)
             if arc is not None and is_hinge_motion(arc, path[a:b + 1], settings):
                 if abs(arc.axis[2]) < 0.8 and path[-1, 2] - path[0, 2] <= LID_RISE * arc.radius:
                     break    # a lid's window ends above where it starts; a carry's (up, over, down) does not
@@ -276,7 +281,8 @@ def is_hinge_motion(arc: Arc | None, path: np.ndarray, settings: RetargetSetting
     ends well above where it started. A pick-and-place also traces an arc (up, over, down) but ends at the
     height it started from, so it is not mistaken for a lid.
     """
-    if arc is None or np.degrees(arc.sweep) < settings.arc_min_deg or arc.rms > settings.arc_max_rms_m:
+    if arc is None or np.degrees(arc.sweep) < settings.arc_min_deg or arc.rms > settings.arc_max_rms_m \
+            or arc.radius < settings.hinge_min_radius_m:
         return False
     if abs(arc.axis[2]) > 0.8:
         return True
