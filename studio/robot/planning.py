@@ -195,6 +195,18 @@ def plan_free(model: RobotModel, q_start: np.ndarray, q_goal: np.ndarray, obstac
     return done(path, True, f"{planner}: {len(path)} waypoints", planner)
 
 
+_OMPL_SEEDED = False
+
+
+def _seed_ompl(ou, seed: int) -> None:
+    """OMPL's global seed, once per process before its first planner (it cannot be set later): plans of
+    the same inputs in a fresh process are then the same (benchmarks repeat)."""
+    global _OMPL_SEEDED
+    if not _OMPL_SEEDED:
+        ou.RNG.setSeed(int(seed) + 1)      # 0 means "random" to OMPL
+        _OMPL_SEEDED = True
+
+
 def _ompl_solve(model: RobotModel, chk: CollisionChecker, qs: np.ndarray, qg: np.ndarray, planner: str,
                 timeout_s: float, resolution: float, seed: int) -> np.ndarray | None:
     """Run one OMPL planner; returns the raw path (K, n) or None. All OMPL objects die with this call."""
@@ -203,6 +215,7 @@ def _ompl_solve(model: RobotModel, chk: CollisionChecker, qs: np.ndarray, qg: np
     from ompl import util as ou
 
     ou.setLogLevel(ou.LOG_WARN)
+    _seed_ompl(ou, seed)
     n = model.n_arm
     space = ob.RealVectorStateSpace(n)
     bounds = ob.RealVectorBounds(n)
