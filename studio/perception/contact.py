@@ -371,6 +371,20 @@ def _leave(points: np.ndarray, D: int, radius: float, hi: int) -> int:
     return k
 
 
+def grasp_kind(hand_boxes: Sequence[Box | None], object_boxes: Sequence[Box | None], frame: int,
+               before: int = 10) -> str | None:
+    """``"enclosing"`` when the object's box is smaller than the hand's (median area ratio over ``frame``
+    and the ``before`` frames before it: a toy in the hand), ``"part"`` when larger (a handle on a lid),
+    None when neither box is known there."""
+    ratio = []
+    for k in range(max(0, frame - before), min(len(hand_boxes), frame + 1)):
+        if hand_boxes[k] is not None and object_boxes[k] is not None and box_area(hand_boxes[k]) > 0:
+            ratio.append(box_area(object_boxes[k]) / box_area(hand_boxes[k]))
+    if not ratio:
+        return None
+    return "enclosing" if float(np.median(ratio)) < 1.0 else "part"
+
+
 def refine_window(s: int, e: int, size: np.ndarray | None, points: np.ndarray | None,
                   hand_boxes: Sequence[Box | None], object_boxes: Sequence[Box | None],
                   settings: ContactSettings, min_change: float = 0.006,
@@ -403,11 +417,7 @@ def refine_window(s: int, e: int, size: np.ndarray | None, points: np.ndarray | 
         e2 = _refine_end(size, e - max(third, settings.search), e + 5, level, False)
         return s2, e2, "size"
     A, D = anchors
-    ratio = []
-    for k in range(max(0, A - 10), A + 1):
-        if hand_boxes[k] is not None and object_boxes[k] is not None and box_area(hand_boxes[k]) > 0:
-            ratio.append(box_area(object_boxes[k]) / box_area(hand_boxes[k]))
-    enclosing = bool(ratio) and float(np.median(ratio)) < 1.0
+    enclosing = grasp_kind(hand_boxes, object_boxes, A) == "enclosing"
     s2 = e2 = None
     how = "enclosing" if enclosing else "part"
     if enclosing and size is not None:

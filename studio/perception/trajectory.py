@@ -4,6 +4,17 @@ Lifting is the thesis' ``P_c = Z K^-1 [u v 1]`` and ``P_w = R P_c + t`` with ``T
 the depth Z is read robustly (a quantile of the valid readings in a patch, growing when the patch is a
 hole, then neighbouring frames). Smoothing is zero-phase (Savitzky-Golay fitted per segment, so the
 ends are fitted, not lagged). World frame, metres.
+
+A hand holding a hinged part of a larger object (a lid's handle: :func:`studio.perception.contact.grasp_kind`
+says "part") moves rigidly with it, while the hand detector's grasp point drifts as the hand turns with
+the lid (the visible side of the hand changes). With ``follow_part`` (and the object boxes given), the
+lid is tracked in depth and its hinge fitted (:mod:`studio.perception.object3d`); the grasp point found
+while the lid is still nearly closed (the detector's points back-turned to angle 0 over the frames below
+``part_rest_deg``, their median) is carried along the lid's measured angle. The detector's own points
+stay where the lid is not found, does not turn by ``part_min_turn_deg``, or the carried point disagrees
+with the detector by more than ``part_max_disagreement_m`` (median). Synthetic box_open (seeds 0-4 /
+10-14, 150 frames): grasp RMS inside the contact windows 19.5 / 15.8 mm -> see ``follow_part``'s figures
+in the studio bench.
 """
 
 from __future__ import annotations
@@ -15,7 +26,9 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 from scipy.signal import savgol_filter
 
+from studio.perception.contact import grasp_kind
 from studio.perception.geometry import robust_depth
+from studio.perception.object3d import fit_hinge, track_part_planes
 from studio.transforms import apply, unproject
 
 
@@ -32,6 +45,16 @@ class TrajectorySettings(BaseModel):
     outlier_m: float = Field(0.05, ge=0.001, le=1.0, description="a point this far from its neighbours' median is a jump and dropped")
     smoothing_window: int = Field(7, ge=1, le=61, description="Savitzky-Golay window in frames (1 = no smoothing)")
     smoothing_order: int = Field(2, ge=1, le=5, description="Savitzky-Golay polynomial order")
+    follow_part: bool = Field(True, description="a hand holding a hinged part (a lid) moves with it: carry the "
+                              "grasp point found at the start of contact along the lid's motion measured in depth")
+    part_thickness_m: float = Field(0.008, ge=0.0, le=0.05, description="the lid's assumed thickness (m): its two "
+                                    "faces' distance, a weak prior of the hinge fit")
+    part_min_turn_deg: float = Field(15.0, ge=1.0, le=180.0, description="the lid must turn this much (deg) to be "
+                                     "followed")
+    part_rest_deg: float = Field(15.0, ge=1.0, le=90.0, description="the grasp point is read from the frames "
+                                 "where the lid has turned less than this (deg)")
+    part_max_disagreement_m: float = Field(0.03, ge=0.001, le=0.5, description="the carried grasp point is used "
+                                           "only when its median distance to the detector's is below this (m)")
 
 
 @dataclass
@@ -43,6 +66,7 @@ class Trajectory:
     phase: list[str]
     depth_from_neighbour: list[int]
     jumps: list[int]
+    followed_part: list[list[int]] | None = None     # windows whose grasp point was carried with a hinged part
 
     def frames(self) -> list[int]:
         return [int(k) for k in np.nonzero(np.all(np.isfinite(self.world), axis=1))[0]]
@@ -174,11 +198,74 @@ def phases(n: int, windows: Sequence[Sequence[int]]) -> list[str]:
     return out
 
 
+def _robust_angles(angles: dict[int, float], max_dev: float, half: int = 3) -> dict[int, float]:
+    """Angles (rad) per frame without the ones farther than ``max_dev`` from their neighbours' median."""
+    ks = sorted(angles)
+    out = {}
+    for i, k in enumerate(ks):
+        near = [angles[j] for j in ks[max(0, i - half):i + half + 1]]
+        if len(near) < 3 or abs(angles[k] - float(np.median(near))) <= max_dev:
+            out[k] = angles[k]
+    return out
+
+
+def follow_part(hand_dets: Sequence, depth_at, K: np.ndarray, window: Sequence[int], object_boxes: Sequence,
+                settings: TrajectorySettings) -> tuple[dict[int, np.ndarray], str]:
+    """Camera-frame grasp points (m) per frame of ``window`` carried with the hinged part the hand holds,
+    and why none are given ("" when some are). Pure apart from reading depth through ``depth_at``."""
+    s, e = int(window[0]), int(window[1])
+    hand_boxes = [None if d is None else d.box for d in hand_dets]
+    if grasp_kind(hand_boxes, object_boxes, s) != "part":
+        return {}, "not a part grasp"
+    det = {k: np.asarray(hand_dets[k].grasp_point_camera, float) for k in range(s, e + 1)
+           if hand_dets[k] is not None and getattr(hand_dets[k], "grasp_point_camera", None) is not None}
+    starts = [k for k in range(s, e + 1) if k in det and object_boxes[k] is not None]
+    if not starts:
+        return {}, "no grasp point or object box"
+    s0 = starts[0]
+    early = [det[k] for k in range(s0, min(e, s0 + 4) + 1) if k in det]
+    grasp0 = np.median(early, axis=0)
+    planes = track_part_planes(depth_at, K, list(range(s0, e + 1)), grasp0, hand_boxes, object_boxes,
+                               thickness_m=settings.part_thickness_m)
+    hinge = fit_hinge(planes, grasp0, settings.part_thickness_m, min_span_deg=settings.part_min_turn_deg)
+    if hinge is None:
+        return {}, "no part turning about a hinge"
+    if hinge.residual_m > 0.006 or hinge.planarity > 0.1:
+        return {}, f"the part's planes fit no hinge (residual {hinge.residual_m * 1000:.1f} mm)"
+    d, n0 = hinge.direction, planes[min(planes)].normal
+    ang = {k: float(np.arctan2(np.cross(n0, p.normal) @ d, n0 @ p.normal)) for k, p in planes.items()}
+    ang = _robust_angles(ang, np.radians(6.0))
+    ks = np.array(sorted(ang))
+    frames = np.arange(ks[0], ks[-1] + 1)
+    a_all = dict(zip(frames.tolist(), np.interp(frames, ks, [ang[k] for k in ks]).tolist()))
+    rest = np.radians(settings.part_rest_deg)
+    back = [hinge.carry(det[k], -a) for k, a in a_all.items() if k in det and abs(a) < rest]
+    if not back:
+        return {}, "the part never rests"
+    p_ref = np.median(back, axis=0)
+    out = {k: hinge.carry(p_ref, a) for k, a in a_all.items()}
+    dis = [np.linalg.norm(out[k] - det[k]) for k in out if k in det]
+    if not dis or float(np.median(dis)) > settings.part_max_disagreement_m:
+        return {}, "the carried grasp point disagrees with the hand's"
+    return out, ""
+
+
 def build_trajectory(hand_dets: Sequence, depth_at, K: np.ndarray, T_world_camera: np.ndarray,
-                     windows: Sequence[Sequence[int]], settings: TrajectorySettings) -> Trajectory:
-    """Lift, drop jumps, smooth (segments split at the window ends), and label phases."""
+                     windows: Sequence[Sequence[int]], settings: TrajectorySettings,
+                     object_boxes: Sequence | None = None) -> Trajectory:
+    """Lift, carry grasp points with a held hinged part (``follow_part``, needs ``object_boxes``), drop
+    jumps, smooth (segments split at the window ends), and label phases."""
     pts, borrowed = lift(hand_dets, depth_at, K, T_world_camera, settings)
+    followed: list[list[int]] = []
+    if settings.follow_part and object_boxes is not None and settings.point == "detector":
+        for w in windows:
+            carried, _why = follow_part(hand_dets, depth_at, K, w, object_boxes, settings)
+            for k, p in carried.items():
+                pts[k] = apply(T_world_camera, p)
+            if carried:
+                followed.append([int(w[0]), int(w[1])])
     pts, jumps = drop_jumps(pts, settings.outlier_m)
     cuts = [w[0] for w in windows] + [w[1] + 1 for w in windows]
     pts = smooth(pts, settings.smoothing_window, settings.smoothing_order, cuts)
-    return Trajectory(world=pts, phase=phases(len(hand_dets), windows), depth_from_neighbour=borrowed, jumps=jumps)
+    return Trajectory(world=pts, phase=phases(len(hand_dets), windows), depth_from_neighbour=borrowed, jumps=jumps,
+                      followed_part=followed)
