@@ -225,22 +225,37 @@ SLIDER_MOVED_JS = """() => {
 def _bench_grasp(page, run, store, edits: int, say) -> dict:
     """Grasp edit -> new plan on screen, and the start of the simulation playback (see the module doc)."""
     ctl, out = run.controller, {}
+    # back to the detected contact windows of the default threshold (the threshold edits above end where
+    # the demonstration may have no contact at all)
+    new = run.store.patch("demo", {"settings": {"perception": {"contact": {"threshold": None}}}},
+                          label="bench: threshold back")
+    if ctl.wait_result(version=new["version"], timeout=60) is None:
+        r = ctl.result
+        raise TimeoutError(f"no result for v{new['version']} after 60 s (shown: v{r.version if r else None}, "
+                           f"busy {ctl.busy}, UI jobs pending {ctl.ui.pending_any()})")
     assert run.page.plan_stages.wait_idle(120) and run.page.wait_idle(60)
     _wait(lambda: run.page.grasp.pose is not None and run.page.grasp.contact is not None, 60, "the grasp gizmo")
     row = page.locator("div.mantine-Flex-root", has=page.locator("label", has_text="Offset from contact"))
     box = row.locator("input.mantine-NumberInput-input").nth(2)
     z0 = float(run.page.grasp.pose[2, 3] - run.page.grasp.contact[2])
-    lat, server = [], []
+    lat, server, arrive = [], [], []
     for k in range(edits):
         z = z0 + 0.004 * (1 + k % 5) + 0.0005 * (k // 5)  # new values: a cached plan would not count
         v = store.annotations("demo")["version"] + 1
         t = time.monotonic()
         box.fill(f"{z:.4f}", force=True)
         box.press("Enter")
-        page.wait_for_function(PLAN_SHOWN_JS, arg=v, timeout=60000, polling=5)
+        try:
+            page.wait_for_function(PLAN_SHOWN_JS, arg=v, timeout=60000, polling=5)
+        except Exception:
+            raise TimeoutError(f"the page never showed the plan of v{v} (annotations at "
+                               f"v{store.annotations('demo')['version']}); the grasp panel says: "
+                               f"{run.page.grasp.info.content!r}") from None
         lat.append((time.monotonic() - t) * 1000)
         r = ctl.result
         server.append(r.timings.get("edit_to_plan") or 0.0)
+        if run.page.grasp.edit_at is not None:
+            arrive.append((run.page.grasp.edit_at - t) * 1000)
         run.page.plan_stages.wait_idle(30)
         run.page.wait_idle(10)
         time.sleep(0.15)
@@ -248,8 +263,12 @@ def _bench_grasp(page, run, store, edits: int, say) -> dict:
     out["grasp_edit_to_plan_ms_median"] = round(statistics.median(lat), 1)
     out["grasp_edit_to_plan_ms"] = [round(x, 1) for x in lat]
     out["server_edit_to_plan_ms_median"] = round(statistics.median(server), 1)
+    out["server_edit_to_plan_ms_p95"] = round(_p95(server), 1)
+    out["typed_to_server_ms_median"] = round(statistics.median(arrive), 1) if arrive else None
     say(f"grasp edit -> plan on screen: median {out['grasp_edit_to_plan_ms_median']} ms, p95 "
-        f"{out['grasp_edit_to_plan_ms_p95']} ms (server: edit -> plan drawn {out['server_edit_to_plan_ms_median']} ms)")
+        f"{out['grasp_edit_to_plan_ms_p95']} ms (typing reaches the server after {out['typed_to_server_ms_median']} ms; "
+        f"server: edit -> plan drawn median {out['server_edit_to_plan_ms_median']} ms, p95 "
+        f"{out['server_edit_to_plan_ms_p95']} ms)")
     pp = run.page.plan_panel
     _wait(lambda: pp.playback is not None, 60, "the simulation record")
     starts, server_starts = [], []

@@ -25,6 +25,19 @@ def _plan_source(ctl) -> str | None:
     return ((p.get("grasp") or {}).get("windows") or [{}])[0].get("source")
 
 
+def _screen_point(run, page, p_world) -> tuple[float, float]:
+    """Where the world point ``p_world`` (m) is on the page (px), from the browser's viser camera (OpenCV
+    convention: x right, y down, z forward; ``fov`` vertical)."""
+    import viser.transforms as vtf
+
+    cam = next(iter(run.viser_server.get_clients().values())).camera
+    R = vtf.SO3(np.asarray(cam.wxyz, float)).as_matrix()
+    pc = R.T @ (np.asarray(p_world, float) - np.asarray(cam.position, float))
+    box = page.locator("canvas").first.bounding_box()
+    f = box["height"] / 2 / np.tan(cam.fov / 2)
+    return box["x"] + box["width"] / 2 + f * pc[0] / pc[2], box["y"] + box["height"] / 2 + f * pc[1] / pc[2]
+
+
 def _shot(page, name: str, top: str | None = "Grasp") -> None:
     page.mouse.move(5, 5)
     if top is not None:
@@ -189,7 +202,23 @@ def test_grasp_edit_replans_and_undo_restores(studio, browser):  # noqa: F811
     print(f"3d {time.monotonic() - t0:.1f} s")
     _shot(page, "studio_grasp_side.png")
 
-    # 4. playback of the MuJoCo run: the robot-time slider moves within a second of pressing Play
+    # 4. click a grasp candidate in 3D (the gizmo, drawn on top of everything, is hidden so it cannot take
+    #    the click): that candidate becomes the user grasp
+    assert run.page.plan_stages.wait_idle(60) and run.page.wait_idle(30)
+    grasp.gizmo.visible = False
+    k = len(grasp.candidates) - 1
+    target = grasp.candidates[k].T_world_grasp.copy()
+    time.sleep(1.0)
+    x, y = _screen_point(run, page, target[:3, 3])
+    v = store.annotations("pick")["version"]
+    page.mouse.click(x, y)
+    _wait(lambda: store.annotations("pick")["version"] > v, 15, f"the click on candidate {k + 1} at ({x:.0f}, {y:.0f})")
+    assert store.history("pick")["undo"][-1] == f"grasp candidate {k + 1} of window 1"
+    assert np.allclose(store.annotations("pick")["grasp"]["windows"]["0"], target, atol=1e-5)
+    _wait(lambda: _plan_source(ctl) == "user" and grasp.gizmo.visible, 30, "the plan with the clicked candidate")
+    print(f"candidate {time.monotonic() - t0:.1f} s")
+
+    # 5. playback of the MuJoCo run: the robot-time slider moves within a second of pressing Play
     assert run.page.plan_stages.wait_idle(60)
     _wait(lambda: (ctl.result.stages.get("simulate") or {}).get("_playback") is not None, 30, "the simulation")
     _wait(lambda: run.page.plan_panel.playback is not None, 10, "the simulation record on screen")

@@ -260,6 +260,7 @@ class GraspPanel(Panel):
         self._cand_key = None
         self._cand_nodes: list = []
         self._dragging = False
+        self.edit_at: float | None = None  # monotonic time of the last grasp edit from this panel
         self.gizmo = None
         self._gripper = None
         self._contact_mark = None
@@ -327,6 +328,7 @@ class GraspPanel(Panel):
         self._ensure_nodes()
         n = self._n_windows()
         if s is None or r is None or n == 0:
+            self.pose, self.contact, self.candidates = None, None, []
             self.gizmo.visible = False
             self._contact_mark.visible = False
             self._clear_candidates()

@@ -43,6 +43,7 @@ ROBOT_COLOR = (0.86, 0.86, 0.88, 1.0)  # the simple robot (collision shapes)
 PLAN_TIMEOUT_S = 0.3  # per free-space search: keeps a re-plan after an edit well under a second
 PLAYBACK_HZ = 30.0    # the MuJoCo record is kept at this rate for the robot-time slider
 N_CANDIDATES = 8      # grasp candidates per contact window shown in the grasp panel
+SIM_DELAY_S = 0.3     # a plan's simulation starts this long after the plan was drawn (newest plan only)
 
 
 def _extraction_key(extraction, bundle, robot: str) -> str:
@@ -140,6 +141,7 @@ class PlanStages:
         self._lock = threading.Lock()
         self._worker = LatestWorker(name="studio-plan")
         self._sim_worker = LatestWorker(name="studio-simulate")
+        self._sim_stop = threading.Event()
 
     def _bundle(self):
         s = self.controller.session
@@ -192,10 +194,17 @@ class PlanStages:
     def _sim_job(self, key: str, out: dict, bundle, extraction) -> None:
         from studio.simulate import demo_object, simulate_plan
 
+        # let the plan reach the browser first: the simulation's stepping loop holds the GIL and a CPU
+        # core for a second or so, which slowed the plan's drawing and sending by hundreds of ms
+        if self._sim_stop.wait(SIM_DELAY_S):
+            return
         with self._lock:
             done = self._cache.get(key)
         if done is None or not done[1].get("pending"):
             return  # dropped from the cache meanwhile, or simulated already
+        r = self.controller.result
+        if r is not None and (r.stages.get("plan") or {}).get("_key") not in (key, None):
+            return  # a newer plan is shown: simulate that one (this one is simulated if it is shown again)
         t1 = time.perf_counter()
         try:
             T0, size, place, extra = demo_object(bundle, extraction, use_truth=False)
@@ -251,6 +260,9 @@ class PlanStages:
         with self._lock:
             done = self._cache.get(key)
         if done is not None:
+            if done[1].get("pending") and not done[0].get("error") and "_plan" in done[0]:
+                out = done[0]  # planned, its simulation skipped while a newer plan was shown
+                self._sim_worker.submit("simulate", lambda: self._sim_job(key, out, bundle, extraction))
             return done[0]
         self._worker.submit("plan", lambda: self._plan_job(key, ckey, bundle, extraction, inputs))
         return {"pending": True, "robot": inputs["robot"], "_key": key}
@@ -268,6 +280,7 @@ class PlanStages:
 
     def close(self, timeout: float = 60.0) -> None:
         """Drop queued plans and wait for the running ones (MuJoCo and OMPL must not run at interpreter exit)."""
+        self._sim_stop.set()
         self._worker.stop(timeout)
         self._sim_worker.stop(timeout)
 
@@ -445,9 +458,7 @@ class PlanPanel(Panel):
         self.playback = None
         self._playing = False
         self.play.label = "Play robot"
-        for h in self._simobj.values():
-            h.remove()
-        self._simobj, self._simobj_key = {}, None
+        self._remove_simobj()
         self.validity.content = "planning…" if session is not None else ""
         self.verdict.content = "simulating…" if session is not None else ""
         if session is not None:
@@ -600,6 +611,12 @@ class PlanPanel(Panel):
                 self.first_played_at = self.played_at
                 self.page.timings["play_start_ms"] = (self.played_at - self.play_started_at) * 1000
 
+    def _remove_simobj(self) -> None:
+        f = self._simobj.get("frame")
+        if f is not None:
+            f.remove()  # its children (box, hinge, lid) go with it
+        self._simobj, self._simobj_key = {}, None
+
     def _pose_object(self, k: int | None) -> None:
         """The simulated object at record step ``k`` (hidden without a record or when showing the plan)."""
         pb = self.playback
@@ -610,8 +627,7 @@ class PlanPanel(Panel):
         L, W, H = (float(v) for v in pb["object_size"])
         key = (L, W, H, pb.get("task"))
         if key != self._simobj_key:
-            for h in self._simobj.values():
-                h.remove()
+            self._remove_simobj()
             self._simobj = {"frame": self.scene.add_frame("/s/simobj", show_axes=False)}
             box_open = pb.get("task") == "box_open" and pb.get("lid_angle") is not None
             if box_open:  # an open box (the walls) and the lid hinged at its -x top edge
