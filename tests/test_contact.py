@@ -175,3 +175,117 @@ def test_two_grasps_in_one_video_give_two_windows():
     assert len(wins) == 2, (wins, warn)
     for w, t in zip(wins, truth):
         assert abs(w[0] - t[0]) <= 1 and abs(w[1] - t[1]) <= 1, (wins, truth)
+
+
+# -- a hand holding a hinged part: the lid tracked in depth carries the grasp point ------------------
+
+from studio.perception.contact import grasp_kind  # noqa: E402
+from studio.perception.object3d import PartPlane, fit_hinge, rotation_about, track_part_planes  # noqa: E402
+from studio.perception.trajectory import TrajectorySettings, build_trajectory, follow_part  # noqa: E402
+
+_K = np.array([[500.0, 0, 160], [0, 500.0, 120], [0, 0, 1]])
+_AXIS_P = np.array([0.0, 0.02, 0.75])          # camera frame: the hinge, behind and below the view centre
+_AXIS_D = np.array([1.0, 0.0, 0.0])            # horizontal, left-right
+_N0 = np.array([0.0, -0.6, -0.8])              # the closed lid's top normal, facing the camera
+_U0 = np.cross(_AXIS_D, _N0)                   # in the lid, from the hinge towards its free edge
+_LID = (0.2, 0.16, 0.01)                       # length from the hinge, width along it, thickness (m)
+
+
+def _lid_angle(k: int) -> float:
+    """The lid's angle about ``_AXIS_D`` (rad): negative lifts its free edge (towards the camera) up."""
+    return float(-np.radians(100.0) * _min_jerk(np.array((k - 10) / 30.0)))
+
+
+def _lid_depth(a: float, h: int = 240, w: int = 320) -> np.ndarray:
+    """Depth (m) of a plate turning about the hinge by ``a`` over a far background (ray casting)."""
+    R = rotation_about(_AXIS_D, a)
+    n, u = R @ _N0, R @ _U0
+    v, uu = np.mgrid[0:h, 0:w].astype(float)
+    rays = np.stack([(uu - _K[0, 2]) / _K[0, 0], (v - _K[1, 2]) / _K[1, 1], np.ones_like(uu)], axis=-1)
+    depth = np.full((h, w), 1.2)
+    L, W, t = _LID
+    for off in (t, 0.0):            # the top face (t above the axis) and the underside
+        c = n @ _AXIS_P + off
+        den = rays @ n
+        with np.errstate(divide="ignore", invalid="ignore"):
+            z = c / den
+        P = rays * z[..., None] - _AXIS_P
+        inside = (z > 0) & (np.abs(P @ _AXIS_D) < W / 2) & (P @ u > 0) & (P @ u < L)
+        depth = np.where(inside & (z < depth), z, depth)
+    return depth
+
+
+def _grasp_truth(k: int) -> np.ndarray:
+    """The grasp point: 4 cm above the lid near its free edge, turning with it."""
+    g0 = _AXIS_P + 0.17 * _U0 + (_LID[2] + 0.04) * _N0
+    return _AXIS_P + rotation_about(_AXIS_D, _lid_angle(k)) @ (g0 - _AXIS_P)
+
+
+class _Det:
+    def __init__(self, box, p):
+        self.box, self.grasp_point_camera, self.keypoints = np.asarray(box, float), p, None
+
+
+def _part_demo(n: int = 50):
+    depths = [_lid_depth(_lid_angle(k)) for k in range(n)]
+    hands, boxes = [], []
+    for k in range(n):
+        g = _grasp_truth(k)
+        uv = (_K @ g)[:2] / g[2]
+        hands.append(_Det([uv[0] - 25, uv[1] - 25, uv[0] + 25, uv[1] + 25],
+                          g + np.array([0.0, 0.014, 0.0]) * abs(_lid_angle(k))))   # the detector drifts as it turns
+        boxes.append([40.0, 20.0, 300.0, 230.0])
+    return depths, hands, boxes
+
+
+def test_fit_hinge_recovers_the_axis_and_needs_a_turn():
+    planes = {}
+    for k in range(40):
+        n = rotation_about(_AXIS_D, -np.radians(2.5 * k)) @ _N0
+        c_top = n @ _AXIS_P + _LID[2]
+        c = c_top if -c_top > 0 else n @ _AXIS_P      # the camera sees the top, then (turned past it) the underside
+        planes[k] = PartPlane(n, float(c), 1000, True)
+    assert not all(-p.offset > 0 for p in planes.values())  # both faces are seen
+    hg = fit_hinge(planes, _AXIS_P, thickness_m=_LID[2])
+    assert hg is not None
+    assert abs(abs(hg.direction @ _AXIS_D) - 1.0) < 1e-6
+    assert np.linalg.norm(np.cross(hg.point - _AXIS_P, _AXIS_D)) < 1e-3
+    assert abs(hg.angles[39] - np.radians(97.5)) < 1e-3
+    few = {k: p for k, p in planes.items() if k < 4}        # 7.5 degrees: no hinge
+    assert fit_hinge(few, _AXIS_P, min_planes=3) is None
+
+
+def test_lid_is_tracked_and_the_grasp_point_carried():
+    depths, hands, boxes = _part_demo()
+    hb = [h.box for h in hands]
+    planes = track_part_planes(lambda k: depths[k], _K, list(range(5, 50)), hands[5].grasp_point_camera, hb, boxes)
+    assert len(planes) >= 40
+    assert not all(-p.offset > 0 for p in planes.values())      # the underside is seen once it turned past the view
+    hg = fit_hinge(planes, hands[5].grasp_point_camera, _LID[2])
+    assert hg is not None and np.linalg.norm(np.cross(hg.point - _AXIS_P, _AXIS_D)) < 0.01
+    n0 = planes[min(planes)].normal
+    a = np.arctan2(np.cross(n0, planes[45].normal) @ hg.direction, n0 @ planes[45].normal)
+    assert abs(abs(a) - abs(_lid_angle(45))) < np.radians(2.0)
+    assert grasp_kind(hb, boxes, 5) == "part"
+    carried, why = follow_part(hands, lambda k: depths[k], _K, (5, 49), boxes, TrajectorySettings())
+    assert why == "" and len(carried) >= 40
+    errs = [np.linalg.norm(carried[k] - _grasp_truth(k)) for k in carried]
+    drift = [np.linalg.norm(hands[k].grasp_point_camera - _grasp_truth(k)) for k in carried]
+    assert max(errs) < 0.01 < max(drift)
+    # through build_trajectory (identity extrinsics): the window's points are the carried ones
+    traj = build_trajectory(hands, lambda k: depths[k], _K, np.eye(4), [[5, 49]], TrajectorySettings(), boxes)
+    assert traj.followed_part == [[5, 49]]
+    inside = [np.linalg.norm(traj.world[k] - _grasp_truth(k)) for k in range(12, 45)]
+    assert max(inside) < 0.01
+    off = build_trajectory(hands, lambda k: depths[k], _K, np.eye(4), [[5, 49]],
+                           TrajectorySettings(follow_part=False), boxes)
+    assert off.followed_part == [] and max(np.linalg.norm(off.world[k] - _grasp_truth(k)) for k in range(12, 45)) > 0.02
+
+
+def test_enclosing_grasp_is_not_followed():
+    depths, hands, _ = _part_demo(20)
+    small = [[h.box[0] + 10, h.box[1] + 10, h.box[2] - 10, h.box[3] - 10] for h in hands]   # object inside the hand
+    assert grasp_kind([h.box for h in hands], small, 5) == "enclosing"
+    carried, why = follow_part(hands, lambda k: depths[k], _K, (5, 19), small, TrajectorySettings())
+    assert carried == {} and why == "not a part grasp"
+    assert grasp_kind([None] * 5, [None] * 5, 3) is None

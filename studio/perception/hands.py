@@ -93,7 +93,9 @@ tongs          0.94        0.74       0.987   18 mm       37 mm
 False positives: 2 of the 37 hand-less frames (box_open: the bare forearm at the image corner while
 the hand itself is out of view). The grasp
 error is larger when the hand turns with the lid (box_open) or is a fist seen from its wrist side
-(tongs): the visible surface then moves inside the hand and the centroid model cannot follow.
+(tongs): the visible surface then moves inside the hand and the centroid model cannot follow. The
+trajectory stage corrects box_open: a hand holding a hinged part is carried with the lid tracked in
+depth (:func:`studio.perception.trajectory.follow_part`; 20 -> 8.1 mm on these seeds).
 Speed: 3-5 ms CPU per frame for the detector after a 0.15-0.25 s per-video set-up (one core of this
 machine, frames already decoded; decoding a 640x480 colour + depth PNG pair costs ~10 ms more).
 On the real ViSP RGB-D sequence (33 frames of a table with objects, a skin-coloured anatomical model,

@@ -12,9 +12,18 @@ lid is tracked in depth and its hinge fitted (:mod:`studio.perception.object3d`)
 while the lid is still nearly closed (the detector's points back-turned to angle 0 over the frames below
 ``part_rest_deg``, their median) is carried along the lid's measured angle. The detector's own points
 stay where the lid is not found, does not turn by ``part_min_turn_deg``, or the carried point disagrees
-with the detector by more than ``part_max_disagreement_m`` (median). Synthetic box_open (seeds 0-4 /
-10-14, 150 frames): grasp RMS inside the contact windows 19.5 / 15.8 mm -> see ``follow_part``'s figures
-in the studio bench.
+with the detector by more than ``part_max_disagreement_m`` (median); lid planes seen on few points (edge-on)
+are replaced by interpolating the angle in time.
+
+Measured (synthetic box_open, 150 frames, built-in hand detector, ``studio evaluate`` per bundle): grasp
+RMS inside the true contact windows, RMS over seeds 0-4 19.5 -> 8.1 mm (per seed 9.9 / 10.9 / 5.8 /
+6.5 / 5.7), fresh seeds 10-14 15.8 -> 9.1 mm (7.8 / 10.2 / 7.5 / 10.7 / 9.1); seed 5 18.3 -> 8.1 mm, a
+90-frame demo 11.9 -> 6.6 mm. pick_place (enclosing grasps, never followed) unchanged at 5.5 mm. What is
+left: the detector's grasp point at rest (5-10 mm off, mostly along the handle) is carried as it is,
+and true-window frames the contact stage leaves out (the window's end is often found 1-2 frames early)
+keep the detector's drifted points (25-40 mm). 0.25-0.4 s CPU per followed window.
+Limits: one hinge (a lid, a door), seen as a plate of ``part_thickness_m``; a drawer (sliding), a
+part too small to give a plane (a knob), or a lid hidden by the hand keeps the detector's points.
 """
 
 from __future__ import annotations
@@ -53,6 +62,8 @@ class TrajectorySettings(BaseModel):
                                      "followed")
     part_rest_deg: float = Field(15.0, ge=1.0, le=90.0, description="the grasp point is read from the frames "
                                  "where the lid has turned less than this (deg)")
+    part_min_support: float = Field(0.3, ge=0.0, le=1.0, description="lid planes on fewer points than this "
+                                    "fraction of the median (seen nearly edge-on) are replaced by interpolation")
     part_max_disagreement_m: float = Field(0.03, ge=0.001, le=0.5, description="the carried grasp point is used "
                                            "only when its median distance to the detector's is below this (m)")
 
@@ -233,10 +244,14 @@ def follow_part(hand_dets: Sequence, depth_at, K: np.ndarray, window: Sequence[i
     if hinge.residual_m > 0.006 or hinge.planarity > 0.1:
         return {}, f"the part's planes fit no hinge (residual {hinge.residual_m * 1000:.1f} mm)"
     d, n0 = hinge.direction, planes[min(planes)].normal
-    ang = {k: float(np.arctan2(np.cross(n0, p.normal) @ d, n0 @ p.normal)) for k, p in planes.items()}
+    # planes seen on few points (the lid nearly edge-on) are the least sure: their angles are interpolated
+    few = settings.part_min_support * float(np.median([p.n_points for p in planes.values()]))
+    ang = {k: float(np.arctan2(np.cross(n0, p.normal) @ d, n0 @ p.normal)) for k, p in planes.items()
+           if p.n_points >= few or k == min(planes)}
     ang = _robust_angles(ang, np.radians(6.0))
     ks = np.array(sorted(ang))
-    frames = np.arange(ks[0], ks[-1] + 1)
+    # the lid does not move before the hand holds it: the window's first frames take the first angle found
+    frames = np.arange(s0, ks[-1] + 1)
     a_all = dict(zip(frames.tolist(), np.interp(frames, ks, [ang[k] for k in ks]).tolist()))
     rest = np.radians(settings.part_rest_deg)
     back = [hinge.carry(det[k], -a) for k, a in a_all.items() if k in det and abs(a) < rest]
@@ -260,10 +275,11 @@ def build_trajectory(hand_dets: Sequence, depth_at, K: np.ndarray, T_world_camer
     if settings.follow_part and object_boxes is not None and settings.point == "detector":
         for w in windows:
             carried, _why = follow_part(hand_dets, depth_at, K, w, object_boxes, settings)
+            if not carried:
+                continue
             for k, p in carried.items():
                 pts[k] = apply(T_world_camera, p)
-            if carried:
-                followed.append([int(w[0]), int(w[1])])
+            followed.append([int(w[0]), int(w[1])])
     pts, jumps = drop_jumps(pts, settings.outlier_m)
     cuts = [w[0] for w in windows] + [w[1] + 1 for w in windows]
     pts = smooth(pts, settings.smoothing_window, settings.smoothing_order, cuts)
