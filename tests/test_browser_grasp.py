@@ -13,6 +13,8 @@ import time
 import numpy as np
 import pytest
 
+from app.ui.grasp_panel import GIZMO_SCALE
+
 from test_browser import ARTIFACTS, _body_has, _canvas_drawn, _row, _wait, browser, studio  # noqa: F401
 from test_browser import CHROMIUM
 
@@ -218,7 +220,25 @@ def test_grasp_edit_replans_and_undo_restores(studio, browser):  # noqa: F811
     _wait(lambda: _plan_source(ctl) == "user" and grasp.gizmo.visible, 30, "the plan with the clicked candidate")
     print(f"candidate {time.monotonic() - t0:.1f} s")
 
-    # 5. playback of the MuJoCo run: the robot-time slider moves within a second of pressing Play
+    # 5. drag the gizmo's translation arrow along the grasp's x axis: saved on release as the user grasp
+    assert run.page.plan_stages.wait_idle(60) and run.page.wait_idle(30)
+    T0 = grasp.pose.copy()
+    time.sleep(0.5)
+    a = _screen_point(run, page, T0[:3, 3] + 0.75 * GIZMO_SCALE * T0[:3, 0])
+    b = _screen_point(run, page, T0[:3, 3] + 0.75 * GIZMO_SCALE * T0[:3, 0] + 0.04 * T0[:3, 0])
+    v = store.annotations("pick")["version"]
+    page.mouse.move(*a)
+    page.mouse.down()
+    page.mouse.move(*b, steps=6)
+    page.mouse.up()
+    _wait(lambda: store.annotations("pick")["version"] > v, 15, "the dragged gizmo to be saved")
+    assert store.history("pick")["undo"][-1] == "move grasp of window 1"
+    T1 = np.asarray(store.annotations("pick")["grasp"]["windows"]["0"], float)
+    d = T1[:3, 3] - T0[:3, 3]
+    assert 0.005 < d @ T0[:3, 0] and np.linalg.norm(d - (d @ T0[:3, 0]) * T0[:3, 0]) < 0.005, d
+    print(f"dragged {time.monotonic() - t0:.1f} s: moved {1000 * d @ T0[:3, 0]:.0f} mm along x")
+
+    # 6. playback of the MuJoCo run: the robot-time slider moves within a second of pressing Play
     assert run.page.plan_stages.wait_idle(60)
     _wait(lambda: (ctl.result.stages.get("simulate") or {}).get("_playback") is not None, 30, "the simulation")
     _wait(lambda: run.page.plan_panel.playback is not None, 10, "the simulation record on screen")
