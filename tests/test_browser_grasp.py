@@ -241,7 +241,9 @@ def test_grasp_edit_replans_and_undo_restores(studio, browser):  # noqa: F811
     # 6. playback of the MuJoCo run: the robot-time slider moves within a second of pressing Play
     assert run.page.plan_stages.wait_idle(60)
     _wait(lambda: (ctl.result.stages.get("simulate") or {}).get("_playback") is not None, 30, "the simulation")
-    _wait(lambda: run.page.plan_panel.playback is not None, 10, "the simulation record on screen")
+    _wait(lambda: run.page.plan_panel.playback is not None and run.page.plan_panel.plan is not None
+          and run.page.plan_panel.plan.get("_key") == ctl.result.stages["plan"].get("_key"), 10,
+          "the simulation record of the shown plan on screen")
     page.get_by_text("Plan", exact=True).first.evaluate("el => el.scrollIntoView({block: 'start'})")
     t_play = time.monotonic()
     page.get_by_role("button", name="Play robot", exact=True).click(force=True, timeout=60000)

@@ -505,6 +505,8 @@ class PlanPanel(Panel):
             return
         pb = (sim or {}).get("_playback") if (sim or {}).get("_key") == plan.get("_key") else None
         new_plan = self.plan is None or self.plan.get("_key") != plan.get("_key")
+        if pb is None and not new_plan:
+            pb = self.playback  # a result of the same plan whose simulation was still pending: keep the record
         if not new_plan and pb is self.playback:
             return  # same plan and record: the 3D is up to date
         self.plan, self.playback = plan, pb
