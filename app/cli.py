@@ -299,6 +299,10 @@ def cmd_serve(args) -> int:
 
 
 def cmd_bench(args) -> int:
+    if args.what == "ui":   # the browser benchmark lives with the app (headless Chromium)
+        from app.bench_ui import main as bench_ui_main
+
+        return bench_ui_main(["--runs", str(args.repeats)])
     from studio.bench import run_bench
 
     run_bench(args.what, args)
@@ -411,11 +415,12 @@ def build_parser() -> argparse.ArgumentParser:
 
     s = sub.add_parser("bench", help="benchmarks that print figures",
                        description="Run a benchmark and print its figures (medians over repeats).")
-    s.add_argument("what", choices=["synth", "perception", "tags", "robot", "planning", "sim", "grasps"],
+    s.add_argument("what", choices=["synth", "perception", "tags", "robot", "planning", "sim", "grasps", "ui"],
                    help="what to measure")
-    s.add_argument("--repeats", type=int, default=3, help="repeats per figure (synth)")
+    s.add_argument("--repeats", type=int, default=3, help="repeats per figure (synth), page openings (ui)")
     s.add_argument("--frames", type=int, default=60, help="frames per demonstration (synth: 60, perception: 150)")
-    s.add_argument("--seeds", type=int, default=5, help="seeds per task (perception)")
+    s.add_argument("--seeds", type=int, default=None,
+                   help="seeds per task (default: 5 for perception and robot, 10 for grasps)")
     s.add_argument("--data", default="out/bench", help="folder for generated benchmark demonstrations (reused)")
     s.add_argument("--robust", type=int, default=20, help="robot: seeds run with a random grasp-point offset <= 3 cm")
     s.add_argument("--truth", action="store_true", help="robot: simulate the object from the ground truth")

@@ -5,6 +5,8 @@ from __future__ import annotations
 
 def run_bench(what: str, args) -> None:
     """Dispatch ``studio bench WHAT``."""
+    if getattr(args, "seeds", None) is None:
+        args.seeds = 10 if what == "grasps" else 5
     if what == "synth":
         from studio.bench.synth import bench_synth
 
