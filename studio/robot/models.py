@@ -110,18 +110,23 @@ class RobotModel:
 # placement
 
 
-def default_T_world_robot(table_height: float = DEFAULT_TABLE_HEIGHT, x: float = 0.05, y: float = 0.45,
+def default_T_world_robot(table_height: float = DEFAULT_TABLE_HEIGHT, x: float = 0.05, y: float = 0.40,
                           yaw: float = -math.pi / 2) -> np.ndarray:
     """Robot base pose ``T_world_robot`` (4x4): on the table top at its +y edge, facing the workspace.
 
     The demonstrations happen around x in [-0.25, 0.35], y in [-0.2, 0.2] m (demonstrator at +x, camera
     at -y), so the base sits at ``(x, y, table_height)`` with its x axis turned by ``yaw`` (rad, about
     world z; -pi/2 points the robot's x axis at world -y, across the workspace). The workspace is then
-    0.25-0.72 m from the base. Measured for the Panda (top-down grasps on a 7 x 5 grid over the
+    0.2-0.67 m from the base. Measured for the Panda (top-down grasps on a 7 x 5 grid over the
     workspace, 2 / 10 / 25 cm above the table, 4 yaws): 413/420 reached without collision at y = 0.45
     (the misses: self-collisions right next to the base, joint 7 at two yaws), 419 at y = 0.50, 413 at
-    y = 0.40, 305 from the -x side; but a simulated lid opening (box at y = -0.05, the lid swung open
-    away from the robot) succeeds from y = 0.45 and pushes the box from y = 0.50, so 0.45 it is.
+    y = 0.40, 305 from the -x side. The lid opening decides: the box stands near y = 0 and its lid swings
+    open away from the robot, so the withdrawal from the opened lid's handle (palm facing away) is the
+    farthest pose of any skill. ``studio bench robot --truth`` box_open, seeds 100-109 (grasp offsets
+    <= 3 cm): 9/10 from y = 0.45 (the withdrawal out of reach, the box pushed, the lid closed again),
+    10/10 from y = 0.40 and from 0.35 (perceived: 7/10 -> 9/10 at 0.40); from y = 0.50 it pushes the box
+    on seed 0 already. 0.40 keeps a margin on both sides (pick-and-place close to the base: see the
+    bench). Override per session with ``PlanSettings.base_xy_yaw``.
     """
     return make_T(rot_z(yaw), np.array([x, y, table_height], dtype=float))
 
