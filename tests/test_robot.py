@@ -338,3 +338,16 @@ def test_plan_sequence_free_motion_with_its_own_obstacles(panda, table):
     plan = plan_sequence(panda, [seg], table, q_start=qa)
     assert plan.ok, plan.problems
     assert all(own.is_valid(q) for q in plan.q)
+
+
+def test_bench_window_overlap_names_perception_failures():
+    from studio.bench.robot import _cause, window_overlap
+
+    assert window_overlap([[50, 110]], [[49, 112]]) > 0.9
+    assert window_overlap([[32, 68]], [[49, 112]]) < 0.3          # ends early: most of the turn missed
+    assert window_overlap([[3, 42]], [[46, 115]]) == 0.0
+    assert window_overlap([[0, 20], [50, 110]], [[49, 112]]) > 0.9  # a spurious extra window does not hide a good one
+    assert window_overlap([], [[1, 2]]) == 0.0
+    assert _cause({"reasons": ["the box was pushed 27.5 cm"], "window_overlap": 0.25}).startswith("perceived contact window off")
+    assert _cause({"reasons": ["the box was pushed 27.5 cm"], "window_overlap": 0.95}) == "pushed"
+    assert _cause({"success": True, "reasons": []}) == "ok"

@@ -81,10 +81,29 @@ def run_one(bundle_path: Path, offset: np.ndarray | None = None, use_truth: bool
     v["plan_cpu_ms"] = plan.timing.get("cpu_ms")
     v["plan_valid"] = plan.valid
     v["windows"] = ext.contact_windows
+    gt = None if truth_perception else b.ground_truth()
+    if gt is not None:
+        v["window_overlap"] = window_overlap(ext.contact_windows, gt["contact_windows"])
     if keep_run:
         v["_plan"] = plan
     return v
 
+
+def window_overlap(found: list[list[int]], truth: list[list[int]]) -> float:
+    """How well perceived contact windows cover the true ones: the smallest, over the true windows, of the
+    best intersection-over-union (frames, inclusive ends) with any perceived window; 0 if none."""
+    def iou(a, b) -> float:
+        inter = min(a[1], b[1]) - max(a[0], b[0]) + 1
+        union = max(a[1], b[1]) - min(a[0], b[0]) + 1
+        return max(inter, 0) / max(union, 1)
+
+    if not truth:
+        return 1.0 if not found else 0.0
+    return round(min(max((iou(f, t) for f in found), default=0.0) for t in truth), 3)
+
+
+#: below this :func:`window_overlap` a failure is put down to perception's contact windows
+WINDOW_OVERLAP_MIN = 0.6
 
 CAUSES = ("never grasped", "lifted only", "dropped", "from the demonstrated place", "lid open only", "pushed",
           "never released", "off the demonstrated path", "released early", "unstable", "no contact", "never seen")
@@ -94,10 +113,12 @@ def _cause(v: dict) -> str:
     if not v.get("reasons"):
         return "ok"
     r = v["reasons"][0]
+    prefix = ("perceived contact window off: " if v.get("window_overlap") is not None
+              and v["window_overlap"] < WINDOW_OVERLAP_MIN else "")
     for key in CAUSES:
         if key in r:
-            return key
-    return r[:40]
+            return prefix + key
+    return prefix + r[:40]
 
 
 def _bundles(data: str | Path, seeds, frames: int, task: str) -> dict[tuple[str, int], Path]:
@@ -147,7 +168,9 @@ def bench_robot(seeds: int = 5, robust: int = 20, frames: int = 150, data: str |
                 if verbose:
                     print(f"{task} seed {s}: {'ok' if r.get('success') else 'FAIL'}"
                           f"{'' if off is None else f' offset {np.round(off * 100, 1).tolist()} cm'}"
-                          f"{'' if r.get('success') else ' - ' + '; '.join(r.get('reasons', [])[:2])}", flush=True)
+                          f"{'' if r.get('success') else ' - ' + '; '.join(r.get('reasons', [])[:2])}"
+                          f"{'' if r.get('success') or r.get('window_overlap') is None else ' (contact window overlap with the truth %.2f)' % r['window_overlap']}",
+                          flush=True)
             ok = sum(bool(r.get("success")) for r in rows)
             causes = Counter(_cause(r) for r in rows if not r.get("success"))
             plan_ms = np.median([r["plan_ms"] for r in rows])
@@ -159,7 +182,8 @@ def bench_robot(seeds: int = 5, robust: int = 20, frames: int = 150, data: str |
                       (f"{np.median(rtf):.0f}" + (f" / {np.median(crtf):.0f}" if crtf else "")) if rtf else "-")
             out[f"{task}/{label}"] = {"runs": n, "successes": ok, "causes": dict(causes), "plan_ms": float(plan_ms),
                                       "plan_cpu_ms": float(np.median(cpu)) if cpu else None,
-                                      "per_seed": {r["seed"]: {"success": bool(r.get("success")),
+                                      "per_seed": {r["seed"]: {"success": bool(r.get("success")), "cause": _cause(r),
+                                                               "window_overlap": r.get("window_overlap"),
                                                                "reasons": r.get("reasons", [])} for r in rows}}
     Console(width=max(160, Console().width)).print(t)
     try:        # the figures next to the demonstrations, for the record
