@@ -289,3 +289,26 @@ def test_enclosing_grasp_is_not_followed():
     carried, why = follow_part(hands, lambda k: depths[k], _K, (5, 19), small, TrajectorySettings())
     assert carried == {} and why == "not a part grasp"
     assert grasp_kind([None] * 5, [None] * 5, 3) is None
+
+
+def test_followed_part_is_memoised_per_bundle_and_inputs():
+    depths, hands, boxes = _part_demo()
+
+    class _Src:
+        root = "/nonexistent/demo"
+        calls = 0
+
+        def depth(self, k):
+            _Src.calls += 1
+            return depths[k]
+
+    src = _Src()
+    st = TrajectorySettings()
+    a = build_trajectory(hands, src.depth, _K, np.eye(4), [[5, 49]], st, boxes)
+    n_first = _Src.calls
+    b = build_trajectory(hands, src.depth, _K, np.eye(4), [[5, 49]], st, boxes)
+    assert np.allclose(a.world, b.world, equal_nan=True) and b.followed_part == [[5, 49]]
+    assert _Src.calls - n_first < n_first / 2          # the lid is not tracked again (lifting reads a few)
+    moved = [[x + 1.0 for x in bx] for bx in boxes]     # other object boxes: tracked again
+    build_trajectory(hands, src.depth, _K, np.eye(4), [[5, 49]], st, moved)
+    assert _Src.calls - n_first > n_first / 2

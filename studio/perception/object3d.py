@@ -209,7 +209,7 @@ def track_part_planes(depth_at, K: np.ndarray, frames: list[int], grasp_point: n
             break
     if init is None:
         return out
-    n, c, m, pts = init
+    n, c, _, _ = init
     sel = np.linalg.norm(P - g, axis=1) < radius_m
     inl_mask = np.zeros(len(P), bool)
     inl_mask[sel] = np.abs(P[sel] @ n - c) < threshold_m

@@ -21,13 +21,17 @@ RMS inside the true contact windows, RMS over seeds 0-4 19.5 -> 8.1 mm (per seed
 90-frame demo 11.9 -> 6.6 mm. pick_place (enclosing grasps, never followed) unchanged at 5.5 mm. What is
 left: the detector's grasp point at rest (5-10 mm off, mostly along the handle) is carried as it is,
 and true-window frames the contact stage leaves out (the window's end is often found 1-2 frames early)
-keep the detector's drifted points (25-40 mm). 0.25-0.4 s CPU per followed window.
+keep the detector's drifted points (25-40 mm). 0.25-0.4 s CPU per followed window, memoised per
+bundle and inputs (a contact-threshold edit on box_open: 667 -> ~25 ms).
 Limits: one hinge (a lid, a door), seen as a plate of ``part_thickness_m``; a drawer (sliding), a
 part too small to give a plane (a knob), or a lid hidden by the hand keeps the detector's points.
 """
 
 from __future__ import annotations
 
+import hashlib
+import threading
+from collections import OrderedDict
 from dataclasses import dataclass
 from typing import Literal, Sequence
 
@@ -265,6 +269,49 @@ def follow_part(hand_dets: Sequence, depth_at, K: np.ndarray, window: Sequence[i
     return out, ""
 
 
+_PART_MEMO: "OrderedDict[str, tuple[dict[int, np.ndarray], str]]" = OrderedDict()
+_PART_MEMO_LOCK = threading.Lock()
+
+
+def _part_key(hand_dets: Sequence, depth_at, K: np.ndarray, window: Sequence[int], object_boxes: Sequence,
+              settings: TrajectorySettings) -> str | None:
+    """What :func:`follow_part` depends on, hashed: the depth source (a bundle's folder), the window, the
+    boxes and grasp points from 10 frames before it to its end, K and the settings. None when the depth
+    source is not a bundle's bound method (then nothing is memoised)."""
+    owner = getattr(depth_at, "__self__", None)
+    root = getattr(owner, "root", None)
+    if root is None:
+        return None
+    s, e = int(window[0]), int(window[1])
+    h = hashlib.sha256()
+    h.update(f"{root}|{id(owner)}|{getattr(depth_at, '__name__', '')}|{s}|{e}|{settings.model_dump_json()}".encode())
+    h.update(np.asarray(K, float).tobytes())
+    for k in range(max(0, s - 10), min(len(hand_dets), e + 1)):
+        d = hand_dets[k]
+        for a in (None if d is None else d.box, None if d is None else getattr(d, "grasp_point_camera", None),
+                  object_boxes[k]):
+            h.update(b"-" if a is None else np.asarray(a, float).tobytes())
+    return h.hexdigest()
+
+
+def _follow_part_memo(hand_dets, depth_at, K, window, object_boxes, settings):
+    """:func:`follow_part`, memoised (16 windows) so that an edit that leaves a window alone re-runs in ms."""
+    key = _part_key(hand_dets, depth_at, K, window, object_boxes, settings)
+    if key is not None:
+        with _PART_MEMO_LOCK:
+            if key in _PART_MEMO:
+                _PART_MEMO.move_to_end(key)
+                carried, why = _PART_MEMO[key]
+                return {k: p.copy() for k, p in carried.items()}, why
+    carried, why = follow_part(hand_dets, depth_at, K, window, object_boxes, settings)
+    if key is not None:
+        with _PART_MEMO_LOCK:
+            _PART_MEMO[key] = ({k: p.copy() for k, p in carried.items()}, why)
+            while len(_PART_MEMO) > 16:
+                _PART_MEMO.popitem(last=False)
+    return carried, why
+
+
 def build_trajectory(hand_dets: Sequence, depth_at, K: np.ndarray, T_world_camera: np.ndarray,
                      windows: Sequence[Sequence[int]], settings: TrajectorySettings,
                      object_boxes: Sequence | None = None) -> Trajectory:
@@ -274,7 +321,7 @@ def build_trajectory(hand_dets: Sequence, depth_at, K: np.ndarray, T_world_camer
     followed: list[list[int]] = []
     if settings.follow_part and object_boxes is not None and settings.point == "detector":
         for w in windows:
-            carried, _why = follow_part(hand_dets, depth_at, K, w, object_boxes, settings)
+            carried, _why = _follow_part_memo(hand_dets, depth_at, K, w, object_boxes, settings)
             if not carried:
                 continue
             for k, p in carried.items():
