@@ -353,11 +353,13 @@ def test_controller_newest_edit_wins_and_never_blocks(store):
     gate.set()
     assert c.wait_result(timeout=60) is not None
     gate.clear()
-    t0 = time.perf_counter()
-    for k in range(6):  # six edits while the pipeline is stuck in the slow stage
+    took = []
+    for k in range(6):  # six edits while the pipeline is stuck in the slow stage (blocked up to 5 s)
+        t0 = time.perf_counter()
         c.edit({"robot": ("ur5", "panda")[k % 2]}, label="robot")
+        took.append(time.perf_counter() - t0)
         time.sleep(0.05)
-    assert time.perf_counter() - t0 < 0.6  # edit() only queues: each returned at once
+    assert not gate.is_set() and max(took) < 2.0, took  # edit() only queues: none waited for the stuck stage
     gate.set()
     r = c.wait_result(timeout=60)
     assert c.wait_idle(30)
