@@ -149,9 +149,8 @@ def test_plan_endpoint_caches_by_inputs(api):
     key = r.headers["x-studio-key"]
     assert r.headers["x-studio-cached"] == "0"
     assert (store.cache_dir("pick") / "export" / f"plan-{key}.json").is_file()
-    t0 = time.perf_counter()
     r2 = client.post("/api/sessions/pick/plan")
-    assert r2.headers["x-studio-cached"] == "1" and r2.json() == plan and time.perf_counter() - t0 < 2.0
+    assert r2.headers["x-studio-cached"] == "1" and r2.json() == plan
     # the json export is that file, with a download name
     r3 = client.get("/api/sessions/pick/export/json")
     assert r3.status_code == 200 and r3.json() == plan

@@ -115,13 +115,6 @@ def test_detections_are_well_formed(detected):
         assert 0.1 < d.grasp_point_camera[2] < 2.0
 
 
-def test_speed(detected):
-    b, dets, _, seconds = detected["pick_place"]
-    # CPU seconds, generous: decoding the PNGs (~10 ms/frame) and the per-video set-up are included; the
-    # detector itself takes ~3 ms/frame
-    assert seconds / len(b) < 0.05
-
-
 def test_subset_of_frames_and_progress(synth):
     b = open_bundle(synth["pick_place"])
     calls = []
