@@ -99,16 +99,40 @@ def plan_demo(trajectory_world: np.ndarray, windows: list[list[int]], fps: float
     Never raises for an unreachable or colliding plan: the plan comes back with ``validity.valid``
     False and the problems listed. A robot that does not load raises :class:`studio.robot.RobotError`.
     """
-    from types import SimpleNamespace
-
-    from studio.robot.collision import make_checker
-    from studio.robot.ik import fk_world
-    from studio.robot.sequence import plan_sequence
-
     st = settings or PlanSettings()
     t_start = time.perf_counter()
     c_start = time.thread_time()
     model = _robot(st, table_height)
+    args = (trajectory_world, windows, fps, table_height, object_points, obstacles, tcp_poses, grasp, grasp_poses,
+            t_start)
+    plan = _plan_with_retries(model, st, args)
+    if st.base_xy_yaw is None and _unreachable(plan):
+        # the default base cannot reach some skill pose: once more from a base BASE_NUDGE_M closer to the
+        # workspace (along the robot's facing direction); kept when it has fewer problems
+        T = model.T_world_robot.copy()
+        T[:3, 3] += BASE_NUDGE_M * T[:3, 0]
+        retry = _plan_with_retries(model.with_base(T), st, args)
+        if len(retry.validity["problems"]) < len(plan.validity["problems"]):
+            retry.warnings.append(f"the robot base was moved {BASE_NUDGE_M * 100:.0f} cm closer to the workspace "
+                                  "(a skill pose was out of reach from the default); set base_xy_yaw to choose it")
+            plan = retry
+    plan.timing["cpu_ms"] = round((time.thread_time() - c_start) * 1000, 1)
+    return plan
+
+
+#: how far (m) the default robot base moves towards the workspace when a skill pose is out of its reach
+BASE_NUDGE_M = 0.05
+
+
+def _unreachable(plan: Plan) -> bool:
+    return any(p["kind"] == "unreachable" for p in plan.validity["problems"])
+
+
+def _plan_with_retries(model, st: PlanSettings, args: tuple) -> Plan:
+    """:func:`_plan_once`, and when a hinge's withdrawal is out of reach or blocked, again with shorter,
+    steeper ones (kept when they have fewer problems)."""
+    (trajectory_world, windows, fps, table_height, object_points, obstacles, tcp_poses, grasp, grasp_poses,
+     t_start) = args
     plan = _plan_once(model, st, trajectory_world, windows, fps, table_height, object_points, obstacles, tcp_poses,
                       grasp, grasp_poses, t_start)
     # a hinge's withdrawal out of reach or into something: once more with a shorter, steeper one
@@ -129,7 +153,6 @@ def plan_demo(trajectory_world: np.ndarray, windows: list[list[int]], fps: float
             plan = retry
             bad = [p for p in plan.validity["problems"] if p["kind"] in ("unreachable", "collision")
                    and "withdraw turning with the hinge" in str(p.get("segment", ""))]
-    plan.timing["cpu_ms"] = round((time.thread_time() - c_start) * 1000, 1)
     return plan
 
 

@@ -12,6 +12,7 @@ from studio.robot.ik import fk_world, solve_path, solve_pose
 from studio.robot.planning import motion_step, motion_valid, plan_free
 from studio.robot.sequence import plan_sequence
 from studio.robot.timing import resample, time_parameterize, time_parameterize_full
+from studio.transforms import make_T
 from studio.robot.validity import check_path
 from studio.transforms import is_rigid
 
@@ -351,3 +352,26 @@ def test_bench_window_overlap_names_perception_failures():
     assert _cause({"reasons": ["the box was pushed 27.5 cm"], "window_overlap": 0.25}).startswith("perceived contact window off")
     assert _cause({"reasons": ["the box was pushed 27.5 cm"], "window_overlap": 0.95}) == "pushed"
     assert _cause({"success": True, "reasons": []}) == "ok"
+
+
+def test_plan_moves_the_default_base_closer_when_a_skill_pose_is_out_of_reach(panda):
+    """A carry just beyond the default base's reach is planned from a base BASE_NUDGE_M closer (and says
+    so); a base the user set is never moved."""
+    from studio.plan import BASE_NUDGE_M, PlanSettings, plan_demo
+
+    near = panda.with_base(panda.T_world_robot @ make_T(np.eye(3), [BASE_NUDGE_M, 0.0, 0.0]))
+    x = 0.05
+    y = next(y for y in np.arange(-0.25, -0.7, -0.01)     # the first y out of reach that the nudged base reaches
+             if not solve_pose(panda, top_down([x, y, H + 0.08], 0.0)).reached
+             and solve_pose(near, top_down([x, y - 0.03, H + 0.08], 0.0)).reached)
+    n = 60
+    traj = np.full((n, 3), np.nan)
+    traj[10:50] = np.column_stack([np.full(40, x), np.linspace(y, y - 0.03, 40), np.full(40, H + 0.1)])
+    plan = plan_demo(traj, [[10, 49]], 30.0, H, PlanSettings())
+    assert np.isclose(plan.T_world_robot[1, 3], panda.T_world_robot[1, 3] - BASE_NUDGE_M, atol=1e-9)
+    assert plan.valid, plan.validity["problems"]
+    assert any("base was moved" in w for w in plan.warnings)
+    b = panda.T_world_robot[:3, 3]
+    user = plan_demo(traj, [[10, 49]], 30.0, H, PlanSettings(base_xy_yaw=[float(b[0]), float(b[1]), -90.0]))
+    assert np.allclose(user.T_world_robot[:3, 3], [b[0], b[1], H])
+    assert not user.valid

@@ -296,5 +296,5 @@ def lid_open_plan(sc: SimScene, angle: float = np.radians(118), release: bool = 
         scr.move(T_away, 0.5)
         T_up = T_away.copy()
         T_up[:3, 3] += 0.08 * np.array([-np.cos(yaw_box), -np.sin(yaw_box), 0.0]) + [0, 0, 0.04]
-        scr.move(T_up, 0.8)
+        scr.move(T_up, 1.6)     # slow: the wrist turns fast here (joint 5 near a singularity)
     return scr.plan()
