@@ -68,12 +68,19 @@ def evaluate(result: dict[str, Any], gt: dict[str, Any]) -> dict[str, Any]:
         out[f"{name}_false_positives"] = int(sum(result[f"{name}_boxes"][k] is not None and gt[key][k] is None
                                                 for k in range(n)))
     if result.get("tags") is not None and any(gt["tags"]):
-        found = total = 0
+        # Target set: tags of >= 20 px fully in view (>= 99 % of the printed tag, its white border included,
+        # visible). Tags partly hidden (90-99 % visible: the other arm cuts their white border) are counted
+        # apart: a detector may legitimately miss a tag without its quiet zone.
+        found = total = found_partly = total_partly = 0
         rot, pos = [], []
         for k in range(n):
             det = {t["id"]: t for t in result["tags"][k]}
             for t in gt["tags"][k]:
                 if t["visible_fraction"] < 0.9 or t["side_px"] < 20:
+                    continue
+                if t["visible_fraction"] < 0.99:
+                    total_partly += 1
+                    found_partly += t["id"] in det
                     continue
                 total += 1
                 if t["id"] in det:
@@ -84,6 +91,7 @@ def evaluate(result: dict[str, Any], gt: dict[str, Any]) -> dict[str, Any]:
                         rot.append(rotation_angle(T[:3, :3], Tg[:3, :3]))
                         pos.append(float(np.linalg.norm(T[:3, 3] - Tg[:3, 3])))
         out["tag_detection_rate"] = found / total if total else None
+        out["tag_detection_rate_partly_hidden"] = found_partly / total_partly if total_partly else None
         out["tag_rotation_error_median_rad"] = float(np.median(rot)) if rot else None
         out["tag_position_error_median_m"] = float(np.median(pos)) if pos else None
     out["fps"] = result.get("timing", {}).get("fps")

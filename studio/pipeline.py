@@ -259,6 +259,8 @@ def extract(bundle: Bundle, settings: PerceptionSettings | None = None, annotati
     the same time (the result is the same either way).
     """
     st = settings or PerceptionSettings()
+    if hasattr(st, "perception") and not hasattr(st, "hands"):   # the whole studio Settings: its perception part
+        st = st.perception
     ann = annotations or {}
     cache = cache or StageCache()
     fp = bundle_fingerprint(bundle)

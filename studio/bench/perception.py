@@ -110,7 +110,8 @@ def _summary(rows: list[dict]) -> dict:
     return {"window_median": float(np.median(errs)) if errs else None, "window_worst": max(errs) if errs else None,
             "missed": missed, "extra": extra, "traj_rms_mm": 1000 * float(np.sqrt(np.mean(np.square(traj)))) if traj else None,
             "hand_iou": med("hand_box_iou_median"), "object_iou": med("object_box_iou_median"),
-            "tag_rate": med("tag_detection_rate"), "tag_rot": med("tag_rotation_error_median_rad"),
+            "tag_rate": med("tag_detection_rate"), "tag_rate_partly": med("tag_detection_rate_partly_hidden"),
+            "tag_rot": med("tag_rotation_error_median_rad"),
             "tag_pos_mm": None if med("tag_position_error_median_m") is None else 1000 * med("tag_position_error_median_m"),
             **{k: med(k) for k in ("fps_first", "fps_cached", "fps_again", "cpu_ms_first", "cpu_ms_cached",
                                    "cpu_ms_again", "edit_ms")}}
@@ -134,7 +135,7 @@ def bench_perception(seeds: int = 5, frames: int = 150, data: str | Path = "out/
             results[f"{task} / {name}"] = _summary(rows)
     t = Table(title=f"studio bench perception: {seeds} seeds x {frames} frames at 640x480, medians over seeds")
     cols = ["task / method", "window |err| median (<=1)", "worst (<=3)", "missed/extra", "traj RMS mm",
-            "hand IoU", "object IoU", "tags found", "tag rot rad", "tag pos mm", "fps first (cpu ms/f)",
+            "hand IoU", "object IoU", "tags found (in view / partly hidden)", "tag rot rad", "tag pos mm", "fps first (cpu ms/f)",
             "fps cached frames (cpu ms/f)", "fps again (cpu ms/f)", "edit ms"]
     for c in cols:
         t.add_column(c)
@@ -145,13 +146,13 @@ def bench_perception(seeds: int = 5, frames: int = 150, data: str | Path = "out/
     for name, r in results.items():
         t.add_row(name, f(r["window_median"]), f(r["window_worst"], "{:.0f}"), f"{r['missed']}/{r['extra']}",
                   f(r["traj_rms_mm"]), f(r["hand_iou"], "{:.2f}"), f(r["object_iou"], "{:.2f}"),
-                  f(r["tag_rate"], "{:.3f}"), f(r["tag_rot"], "{:.4f}"), f(r["tag_pos_mm"], "{:.2f}"),
+                  f"{f(r['tag_rate'], '{:.3f}')} / {f(r['tag_rate_partly'], '{:.3f}')}", f(r["tag_rot"], "{:.4f}"), f(r["tag_pos_mm"], "{:.2f}"),
                   *[f"{f(r[f'fps_{c}'], '{:.0f}')} ({f(r[f'cpu_ms_{c}'])})" for c in ("first", "cached", "again")],
                   f(r["edit_ms"], "{:.0f}"))
     Console(width=max(160, Console().width)).print(t)
     print(f"targets: window median <= {TARGETS['window_median']}, worst <= {TARGETS['window_worst']} frames; "
           f"trajectory RMS <= {TARGETS['traj_hand_mm']} mm (hand), <= {TARGETS['traj_tongs_mm']} mm (tongs); "
-          f">= {TARGETS['fps']} frames/s")
+          f">= {TARGETS['fps']} frames/s; tags of >= 20 px in view found in 100 % of frames")
     la, lb = load_before, os.getloadavg()
     print(f"fps = frames / wall seconds of extract(); cpu ms/f = process CPU / frames; {os.cpu_count()} cores, "
           f"load average {la[0]:.1f} before, {lb[0]:.1f} after (wall figures shrink with the load, CPU ones do not). "
