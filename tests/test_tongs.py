@@ -214,3 +214,12 @@ def test_marker_comparison_rows(tongs_bundle):
             continue
         assert 0 <= r["detected_pct"] <= 100 and r["ms_per_frame"] > 0
         assert r["rot_err_rad"] < 0.05 and r["pos_err_mm"] < 50
+
+
+def test_every_tag_in_view_is_found_with_its_pose(tongs_bundle):
+    from studio.evaluate import evaluate
+    from studio.pipeline import extract
+
+    ev = evaluate(extract(tongs_bundle).to_json(), tongs_bundle.ground_truth())
+    assert ev["tag_detection_rate"] == 1.0, ev["tag_detection_rate"]       # tags >= 20 px fully in view
+    assert ev["tag_rotation_error_median_rad"] < 0.02 and ev["tag_position_error_median_m"] < 0.002
