@@ -14,12 +14,15 @@ Two layers, so the robot side can be judged on its own:
 
 ``use_truth`` (independently) builds the simulated object from the ground truth instead of the depth.
 
-Measured 2026-12-14 (Panda, ``--truth`` world, load 10-14 on 2 cores; results vary a little between runs:
-OMPL and IK restarts are random): ground-truth perception seeds 0-4: pick 5/5, box 5/5; seeds 100-109 with
-offsets <= 3 cm: pick 10/10, box 8/10. Perceived: seeds 0-4 pick 5/5, box 3/5 (5/5 in an earlier run with
-other grasp proposals); seeds 100-109: pick 8/10, box 7/10. Box failures are mostly the withdrawal from an
-opened lid near the arm's reach (the palm faces away from the robot); planning ~75-100 ms CPU per demo
-(wall 0.1-2 s under load, grasp proposals included), simulation ~100-120x real time CPU.
+Measured 2026-12-14 21:15-21:30 UTC (Panda, ``--truth`` world, default base at y = 0.40, 2 shared cores):
+perceived: seeds 0-4 pick 5/5, box 5/5; seeds 100-119 with offsets <= 3 cm: pick 20/20, box 17/20, the 3
+failures (107, 112, 119) all with perception's contact window far from the truth's (IoU 0.25, 0, 0: the
+window ends early, or sits before the grasp), named "perceived contact window off" by :func:`_cause`.
+Ground-truth perception: seeds 0-4 pick 5/5, box 5/5; seeds 100-119 pick 20/20, box 20/20 (some box
+plans from the base moved 5 cm closer, see :func:`studio.plan.plan_demo`). Before the base moved (y = 0.45)
+box seeds 100-109 were 9/10 (truth) and 7/10 (perceived), the withdrawal from the opened lid out of
+reach. Planning median 66-173 ms CPU per demo (grasp proposals included; box_open highest, its retries),
+simulation ~105-125x real time CPU.
 """
 
 from __future__ import annotations
