@@ -134,7 +134,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
 from studio.errors import StudioError
-from studio.perception.geometry import depth_to_points, fit_plane_ransac, robust_depth, table_plane
+from studio.perception.geometry import _cross3, depth_to_points, fit_plane_ransac, robust_depth, table_plane
 
 __all__ = ["HandSettings", "HandDetection", "HandResultsError", "detect_hands", "load_hand_results",
            "box_from_keypoints", "lift_box_center"]
@@ -581,6 +581,7 @@ class _Builtin:
         self.Kw = np.array([[K[0, 0] / _S, 0, K[0, 2] / _S], [0, K[1, 1] / _S, K[1, 2] / _S], [0, 0, 1.0]])
         v, u = np.mgrid[0:self.h, 0:self.w].astype(np.float64)
         self.ray = np.stack([(u * _S - K[0, 2]) / K[0, 0], (v * _S - K[1, 2]) / K[1, 1], np.ones_like(u)], axis=-1)
+        self.ray_flat = self.ray.reshape(-1, 3)     # a view: row v * w + u is ray[v, u]
         self.warnings: list[str] = []
         self.frames = list(frames)
         self.use_depth = bundle.has_depth
@@ -763,15 +764,15 @@ class _Builtin:
             t = self.table
             h = self._heights(z)
             fg = (h > st.min_height_m) & (h < st.max_height_m)
-            vv, uu = np.nonzero(fg)
-            if len(vv):
-                zz = z[vv, uu]
-                ga = ((zz * self.ray_e1[vv, uu] - t.origin[0]) / t.cell).astype(np.int64)
-                gb = ((zz * self.ray_e2[vv, uu] - t.origin[1]) / t.cell).astype(np.int64)
+            fi = np.flatnonzero(fg)        # flat indices: faster than 2-D fancy indexing, same pixels
+            if len(fi):
+                zz = z.ravel()[fi]
+                ga = ((zz * self.ray_e1.ravel()[fi] - t.origin[0]) / t.cell).astype(np.int64)
+                gb = ((zz * self.ray_e2.ravel()[fi] - t.origin[1]) / t.cell).astype(np.int64)
                 inside = (ga >= 0) & (gb >= 0) & (ga < t.zone.shape[1]) & (gb < t.zone.shape[0])
-                ok = np.zeros(len(vv), bool)
+                ok = np.zeros(len(fi), bool)
                 ok[inside] = t.zone[gb[inside], ga[inside]] > 0
-                fg[vv[~ok], uu[~ok]] = False
+                fg.ravel()[fi[~ok]] = False
             return fg
         if self.bg is not None:
             small = cv2.cvtColor(hsv, cv2.COLOR_HSV2RGB)
@@ -916,7 +917,8 @@ class _Builtin:
         cv_ = np.bincount(kbin, weights=X[:, 1], minlength=nb) / np.maximum(counts, 1)
         zb = None
         if z is not None:
-            zz = z[gv, gu].astype(np.float64)
+            fi = gv * self.w + gu                       # flat working-image indices (faster than 2-D fancy indexing)
+            zz = z.ravel()[fi].astype(np.float64)
             okz = np.isfinite(zz)
             zn = np.bincount(kbin[okz], minlength=nb)
             if (zn > 0).sum() >= 2:
@@ -938,7 +940,7 @@ class _Builtin:
             # 3D width: spread of the bin's points across the blob's 3D axis (a palm seen obliquely is
             # foreshortened in the image but not in 3D): sqrt(12 * largest variance) (a plate's width)
             kz = kbin[okz]
-            Q = zz[okz, None] * self.ray[gv[okz], gu[okz]]
+            Q = zz[okz, None] * self.ray_flat.take(fi[okz], axis=0)
             Qc = Q - Q.mean(axis=0)
             _, vecs = np.linalg.eigh(Qc.T @ Qc)
             q1, q2 = Qc @ vecs[:, 0], Qc @ vecs[:, 1]          # coordinates across the principal axis
@@ -1052,11 +1054,12 @@ class _Builtin:
         if len(uu) > 4000:      # ~2000-4000 points are plenty for a centroid and normals
             k = len(uu) // 2000
             uu, vv = uu[::k], vv[::k]
-        zz = z[vv, uu].astype(np.float64)
+        fi = vv * self.w + uu
+        zz = z.ravel()[fi].astype(np.float64)
         ok = np.isfinite(zz)
         if ok.sum() < 10:
             return None
-        P = zz[ok, None] * self.ray[vv[ok], uu[ok]]
+        P = zz[ok, None] * self.ray_flat.take(fi[ok], axis=0)
         med = np.median(P[:, 2])
         P = P[np.abs(P[:, 2] - med) < 0.15]
         c = P.mean(axis=0)
@@ -1069,7 +1072,7 @@ class _Builtin:
         ax = np.array([a2[0] / self.Kw[0, 0], a2[1] / self.Kw[1, 1], 0.0])
         ax = ax - (ax @ ray) * ray
         ax /= max(np.linalg.norm(ax), 1e-12)
-        lat = np.cross(ray, ax)
+        lat = _cross3(ray, ax)
         B = np.stack([ray, ax, lat])
         up = self.table.n if self.table is not None else np.array([0.0, -1.0, 0.0])
         Ps = P[::max(1, len(P) // 1500)]          # covariances need no more than ~1500 points
@@ -1084,12 +1087,13 @@ class _Builtin:
         if info is not None and info.get("fore_u") is not None and len(info["fore_u"]) >= 40:
             fu, fv, fD = info["fore_u"], info["fore_v"], info["fore_D"]
             near_w = fD <= info["cut"] + 0.12
-            fz = z[fv, fu].astype(np.float64)
+            ffi = fv * self.w + fu
+            fz = z.ravel()[ffi].astype(np.float64)
             okf = np.isfinite(fz) & near_w
             if okf.sum() > 3000:
                 okf[np.flatnonzero(okf)[1::2]] = False
             if okf.sum() >= 40:
-                F = fz[okf, None] * self.ray[fv[okf], fu[okf]]
+                F = fz[okf, None] * self.ray_flat.take(ffi[okf], axis=0)
                 fc = F.mean(axis=0)
                 u = np.linalg.eigh(np.cov((F - fc).T))[1][:, 2]
                 if (c - fc) @ u < 0:
