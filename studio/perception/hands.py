@@ -504,6 +504,18 @@ def _hull_zone(a: np.ndarray, b: np.ndarray, margin: float, cell: float = 0.01):
     return lo, zone
 
 
+def _nanmedian0(a: np.ndarray) -> np.ndarray:
+    """``np.nanmedian(a, axis=0)`` (same values, same dtype; NaN where a column is all NaN) by one sort,
+    ~4x faster than numpy's masked-array route for a few frames."""
+    s = np.sort(a, axis=0)                          # NaN sorts last
+    n = np.count_nonzero(~np.isnan(a), axis=0)
+    lo = np.take_along_axis(s, np.maximum((n - 1) // 2, 0)[None], 0)[0]
+    hi = np.take_along_axis(s, (n // 2)[None], 0)[0]
+    out = np.where(n % 2 == 1, lo, (lo + hi) / a.dtype.type(2))
+    out[n == 0] = np.nan
+    return out
+
+
 def _chroma(hue_deg: np.ndarray, sat: np.ndarray) -> np.ndarray:
     """(..., 2) chroma-plane coordinates sat * (cos hue, sin hue): pale colours sit close together whatever
     their (then unreliable) hue, unlike in (hue, saturation)."""
@@ -595,10 +607,19 @@ class _Builtin:
         self._refits = 0
         self._n_checked = 0
         self.ray_n = self.ray_e1 = self.ray_e2 = None
+        self._depth_memo: dict[int, np.ndarray | None] | None = None    # set-up only: frames read more than once
 
     # -- per-video set-up --------------------------------------------------------------------
     def _small_depth(self, i: int) -> np.ndarray | None:
         """Working-resolution depth (m, NaN = none): every _S-th pixel of the stored depth."""
+        memo = self._depth_memo
+        if memo is not None:
+            if i not in memo:
+                memo[i] = self._read_small_depth(i)
+            return memo[i]
+        return self._read_small_depth(i)
+
+    def _read_small_depth(self, i: int) -> np.ndarray | None:
         raw = self.b.depth_raw(i) if hasattr(self.b, "depth_raw") else None
         if raw is None:
             d = self.b.depth(i)
@@ -668,6 +689,14 @@ class _Builtin:
                       inlier_fraction=float(np.median(fr)))
 
     def setup(self) -> None:
+        """Table plane, static depth and skin model of the video (each sampled depth frame read once)."""
+        self._depth_memo = {}
+        try:
+            self._setup()
+        finally:
+            self._depth_memo = None
+
+    def _setup(self) -> None:
         st, fr = self.st, self.frames
         n = len(fr)
         T_wc = np.asarray(self.b.meta.T_world_camera, float)
@@ -694,7 +723,7 @@ class _Builtin:
             zs = np.stack([self._small_depth(i) for i in idx])
             with np.errstate(all="ignore"), warnings.catch_warnings():
                 warnings.simplefilter("ignore", RuntimeWarning)
-                zbg = np.nanmedian(zs, axis=0)
+                zbg = _nanmedian0(zs)
                 moved = [np.nanmean(np.abs(zk - zbg) > 0.03) for zk in zs]
                 # static: at the median depth in (nearly) every sampled frame, not only in most of them
                 # (a hand resting at the start and the end of a demonstration is not static)
@@ -897,9 +926,14 @@ class _Builtin:
         gp = self._grasp_point(uu, vv, z, axis_info) if z is not None else None
         mask = None
         if st.keep_masks:
-            m_small = np.zeros((self.h, self.w), np.uint8)
-            m_small[vv, uu] = 1
-            mask = cv2.resize(m_small, (self.W, self.H), interpolation=cv2.INTER_NEAREST) > 0
+            if self.W == _S * self.w and self.H == _S * self.h:
+                # nearest upsampling by _S of the crop only (what cv2.resize does to the whole image)
+                mask = np.zeros((self.H, self.W), bool)
+                mask[_S * y0:_S * y1, _S * x0:_S * x1] = np.repeat(np.repeat(hand, _S, axis=0), _S, axis=1)
+            else:
+                m_small = np.zeros((self.h, self.w), np.uint8)
+                m_small[vv, uu] = 1
+                mask = cv2.resize(m_small, (self.W, self.H), interpolation=cv2.INTER_NEAREST) > 0
         # confidence: visible hand area against a small hand's (~60 cm^2), lower for a blob not tracked
         area_m2 = len(uu) * mpp * mpp if chosen["mpp"] else 0.006
         score = float(np.clip(area_m2 / 0.006, 0.0, 1.0)) * (1.0 if tracked else 0.8)
