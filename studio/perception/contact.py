@@ -281,7 +281,8 @@ def hold_anchors(speed: np.ndarray, object_boxes: Sequence[Box | None], lo: int,
 
     In [lo, hi], the hand is still below ``still_ratio`` x its 90th-percentile speed inside ``core``
     (the overlap window, default [lo, hi]: not the hand leaving the view, where detections jump) for at least
-    ``min_rest`` frames (a single slow frame is noise, not a rest). The manipulation is
+    ``min_rest`` frames (a single slow frame is noise, not a rest), and the rest touches ``core`` (a hand
+    still before it reaches the object is not holding it). The manipulation is
     the run of motion between two still runs over which the object box changes most (the object moves
     with the hand); A is the first frame of the still run before it, D the last of the still run after.
     None when no such motion is seen (the object never moves with the hand).
@@ -299,7 +300,10 @@ def hold_anchors(speed: np.ndarray, object_boxes: Sequence[Box | None], lo: int,
     if not fast > 0:
         return None
     still = np.where(np.isfinite(seg), seg < still_ratio * fast, False)
-    runs = [(a + lo, b + lo) for a, b in _runs(still) if b - a + 1 >= min_rest]
+    # A rest on the object touches the overlap window: the hand resting before it reaches (or after it
+    # left) the object, with no box overlap, is not a hold.
+    runs = [(a + lo, b + lo) for a, b in _runs(still)
+            if b - a + 1 >= min_rest and b + lo >= c_lo and a + lo <= c_hi]
     best, best_change = None, 0.0
     for (a0, b0), (a1, b1) in zip(runs, runs[1:]):
         change = _box_change(object_boxes, b0, a1)
