@@ -18,7 +18,8 @@ session's stage cache (as it is after the first opening):
   the object posed from the MuJoCo run); ``playback_start_server_ms``: from the press reaching the server to
   the first pose sent. Target <= 1000 ms.
 
-Medians of several runs. ``python -m app.bench_ui [--runs N] [--edits N] [--json FILE]``; the CLI runs
+Medians of several runs. ``python -m app.bench_ui [--runs N] [--edits N] [--trace] [--json FILE]`` (``--trace``: also the viser
+messages each edit makes the server send, per type: count and kB per edit); the CLI runs
 :func:`main` as ``studio bench ui``.
 """
 
@@ -30,6 +31,7 @@ import shutil
 import socket
 import statistics
 import tempfile
+import threading
 import time
 from pathlib import Path
 
@@ -95,11 +97,59 @@ READY_JS = """(n) => {
 }"""
 
 
+class MessageTrace:
+    """Every viser message queued by the server (time, type, scene node / GUI element, bytes on the wire
+    before compression), for finding what an edit re-sends. ``start()`` / ``stop()`` patch and restore
+    the websocket server's ``queue_message``; ``since(t)`` summarises the messages queued after ``t``."""
+
+    def __init__(self, viser_server):
+        self.ws = viser_server._websock_server
+        self.log: list[tuple[float, str, str, int, str]] = []
+        self._orig = None
+
+    def start(self) -> None:
+        import msgspec
+
+        orig = self._orig = self.ws.queue_message
+
+        def queue(message):
+            try:
+                bufs: list = []
+                d = message.as_serializable_dict(bufs)
+                n = len(msgspec.msgpack.encode(d)) + sum(b.nbytes for b in bufs)
+            except Exception:
+                d, n = {}, -1
+            who = str(d.get("name") or d.get("uuid") or d.get("label") or d.get("id") or "")
+            self.log.append((time.monotonic(), type(message).__name__, who, n, threading.current_thread().name))
+            orig(message)
+
+        self.ws.queue_message = queue
+
+    def stop(self) -> None:
+        if self._orig is not None:
+            self.ws.queue_message = self._orig
+            self._orig = None
+
+    def summary(self, t0: float, t1: float, edits: int) -> dict[str, list[float]]:
+        """Per message type queued in [t0, t1]: [messages per edit, kB per edit]."""
+        agg: dict[str, list[float]] = {}
+        for x in self.log:
+            if t0 <= x[0] <= t1:
+                a = agg.setdefault(x[1], [0.0, 0.0])
+                a[0] += 1.0
+                a[1] += max(x[3], 0) / 1024.0
+        n = max(1, edits)
+        return {k: [round(c / n, 1), round(b / n, 1)] for k, (c, b) in sorted(agg.items(), key=lambda kv: -kv[1][1])}
+
+    def since(self, t: float, until: float | None = None) -> list[tuple[float, str, str, int, str]]:
+        return [(round((x[0] - t) * 1000, 1),) + x[1:] for x in self.log if x[0] >= t and (until is None or x[0] <= until)]
+
+
 def _p95(xs: list[float]) -> float:
     return float(np.percentile(np.asarray(xs, dtype=float), 95))
 
 
-def bench_ui(frames: int = 300, runs: int = 5, edits: int = 20, verbose: bool = True) -> dict:
+def bench_ui(frames: int = 300, runs: int = 5, edits: int = 20, verbose: bool = True, trace: bool = False) -> dict:
     """Run the measurements described in the module docstring; return the figures (seconds / ms)."""
     import httpx
     from playwright.sync_api import sync_playwright
@@ -173,6 +223,10 @@ def bench_ui(frames: int = 300, runs: int = 5, edits: int = 20, verbose: bool = 
                 row = page.locator("div.mantine-Flex-root",
                                    has=page.locator("label", has_text="Threshold"))
                 box = row.locator("input.mantine-NumberInput-input").last
+                tracer = MessageTrace(run.viser_server) if trace else None
+                if tracer is not None:
+                    tracer.start()
+                t_edits = time.monotonic()
                 lat, server = [], []
                 for k in range(edits):
                     value = (0.32, 0.36, 0.40, 0.44)[k % 4] + 0.005 * (k // 4)
@@ -193,10 +247,16 @@ def bench_ui(frames: int = 300, runs: int = 5, edits: int = 20, verbose: bool = 
                 out["server_pipeline_ms_median"] = round(statistics.median(s["pipeline"] or 0 for s in server), 1)
                 out["server_edit_to_view_ms_median"] = round(statistics.median(s["edit_to_view"] or 0 for s in server), 1)
                 out["dropped_results"] = ctl.dropped
+                if tracer is not None:
+                    out["messages_per_threshold_edit"] = tracer.summary(t_edits, time.monotonic(), edits)
                 say(f"edit -> screen: median {out['edit_to_screen_ms_median']} ms, p95 {out['edit_to_screen_ms_p95']} ms "
                     f"(server: pipeline {out['server_pipeline_ms_median']} ms, edit -> views "
                     f"{out['server_edit_to_view_ms_median']} ms)")
+                t_grasp = time.monotonic()
                 out.update(_bench_grasp(page, run, store, edits, say))
+                if tracer is not None:
+                    out["messages_per_grasp_edit"] = tracer.summary(t_grasp, time.monotonic(), edits)
+                    tracer.stop()
                 browser.close()
         finally:
             run.stop()
@@ -297,9 +357,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--frames", type=int, default=300)
     ap.add_argument("--runs", type=int, default=5)
     ap.add_argument("--edits", type=int, default=20)
+    ap.add_argument("--trace", action="store_true",
+                    help="also count the viser messages (and their bytes) each edit makes the server send")
     ap.add_argument("--json", type=Path, default=None, help="also write the figures to this file")
     a = ap.parse_args(argv)
-    res = bench_ui(frames=a.frames, runs=a.runs, edits=a.edits)
+    res = bench_ui(frames=a.frames, runs=a.runs, edits=a.edits, trace=a.trace)
     print(json.dumps(res, indent=2))
     if a.json:
         a.json.parent.mkdir(parents=True, exist_ok=True)

@@ -239,6 +239,9 @@ def test_grasp_edit_replans_and_undo_restores(studio, browser):  # noqa: F811
     print(f"dragged {time.monotonic() - t0:.1f} s: moved {1000 * d @ T0[:3, 0]:.0f} mm along x")
 
     # 6. playback of the MuJoCo run: the robot-time slider moves within a second of pressing Play
+    # (first the result of the drag's annotations: until it is shown, the plan stages may still be idle and the
+    # previous plan's record on screen, which the new plan would then replace between Play and the check)
+    assert ctl.wait_result(version=store.annotations("pick")["version"], timeout=60) is not None
     assert run.page.plan_stages.wait_idle(60)
     _wait(lambda: (ctl.result.stages.get("simulate") or {}).get("_playback") is not None, 30, "the simulation")
     _wait(lambda: run.page.plan_panel.playback is not None and run.page.plan_panel.plan is not None
@@ -254,7 +257,9 @@ def test_grasp_edit_replans_and_undo_restores(studio, browser):  # noqa: F811
     print(f"click {t_clicked - t_play:.2f} s, press reached the server {pp.play_started_at - t_play:.2f} s after "
           f"the click began, first pose {started:.3f} s later")
     assert started < 1.0, f"playback started {started:.2f} s after Play reached the server"
-    assert run.page.plan_panel.pose_source == "simulation"
+    assert run.page.plan_panel.pose_source == "simulation", (
+        f"posed from {pp.pose_source}: record {'missing' if pp.playback is None else 'present'}, "
+        f"result v{ctl.result.version}")
     time.sleep(1.5)
     page.get_by_role("button", name="Pause robot", exact=True).click(force=True, timeout=60000)
     assert run.page.plan_panel.time.value > 0.5

@@ -399,11 +399,18 @@ class GraspPanel(Panel):
         if not self.show_candidates.value:
             return
         cols = score_colors([c.score for c in self.candidates])
+        # all the candidates' grippers as one line-segments node (one draw call: in software WebGL each node
+        # costs a few ms per frame), coloured per segment; a clickable sphere per candidate
+        segs, seg_cols = [], []
+        for k, c in enumerate(self.candidates):
+            seg = gripper_segments(c.T_world_grasp, opening=min(0.08, c.width + 0.02), finger_depth=0.03, stem=0.03)
+            segs.append(np.asarray(seg, np.float32))
+            seg_cols.append(np.broadcast_to(np.asarray(cols[k], np.uint8)[:3], (len(seg), 2, 3)))
+        self._cand_nodes.append(self.scene.add_line_segments(
+            "/s/grasp/cands/grippers", np.concatenate(segs), np.concatenate(seg_cols), thickness=2.0,
+            thickness_units="screen"))
         for k, c in enumerate(self.candidates):
             col = tuple(int(v) for v in cols[k])
-            seg = gripper_segments(c.T_world_grasp, opening=min(0.08, c.width + 0.02), finger_depth=0.03, stem=0.03)
-            self._cand_nodes.append(self.scene.add_line_segments(
-                f"/s/grasp/cands/c{k}", seg.astype(np.float32), col, thickness=2.0, thickness_units="screen"))
             h = self.scene.add_icosphere(f"/s/grasp/cands/c{k}_handle", radius=CANDIDATE_RADIUS, color=col,
                                          position=tuple(float(v) for v in c.position))
             h.on_click(lambda _e, k=k: self.choose_candidate(k))

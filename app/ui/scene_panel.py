@@ -31,6 +31,13 @@ class ScenePanel(Panel):
         super().__init__(page)
         gui = self.gui
         self.scene.set_up_direction("+z")
+        # No shadow maps: every frame would render the scene once more per shadow-casting light. In software
+        # WebGL (SwiftShader, 916 x 1000 px canvas) that was ~1/3 of a ~300 ms frame (measured under load), and a change is drawn
+        # over several frames, so an edit waited for it ~2-3 times before its result showed.
+        self.scene.configure_default_lights(True, cast_shadow=False)
+        # No environment map (image-based lighting): the default lights light the scene. Sampling the HDRI per
+        # pixel for every standard-material mesh (robot, spheres) was ~40 % of a software-WebGL frame.
+        self.scene.configure_environment_map(None)
         self.folder = gui.add_folder("3D view", expand_by_default=False)
         with self.folder:
             legend = " ".join(f"<span style='color:rgb{c}'>■</span> {p}" for p, c in PHASE_COLORS.items() if p != "none")
