@@ -7,7 +7,11 @@ gripper command is 0 (open) .. 1 (closed).
 
 from __future__ import annotations
 
+import hashlib
+import json
+import threading
 import time
+from collections import OrderedDict
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
@@ -272,12 +276,42 @@ def handle_candidate(candidates: list) -> int:
     return min(ok, key=key)
 
 
+_PROPOSALS: "OrderedDict[str, object]" = OrderedDict()   # newest few proposal results, by their inputs
+_PROPOSALS_LOCK = threading.Lock()
+
+
+def _proposals(bundle, extraction, frame: int, contact, gripper, top: int):
+    """:func:`studio.grasps.propose_grasps` memoised on exactly its inputs (the bundle's frames and camera,
+    the boxes, the contact frame and point, the gripper, ``top``): a re-plan after a grasp, robot base or
+    speed edit reuses the proposals instead of recomputing them (~0.1-0.25 s)."""
+    from studio.grasps import propose_grasps
+
+    h = hashlib.sha1()
+    for part in (str(getattr(bundle, "root", "")), len(bundle), np.asarray(bundle.meta.K, float).tobytes(),
+                 np.asarray(bundle.meta.T_world_camera, float).tobytes(), float(bundle.meta.depth_scale), frame,
+                 None if contact is None else np.asarray(contact, float).tobytes(), gripper.model_dump_json(), top,
+                 json.dumps([None if b is None else [float(v) for v in b] for b in extraction.object_boxes]),
+                 json.dumps([None if b is None else [float(v) for v in b] for b in extraction.hand_boxes])):
+        h.update(repr(part).encode())
+    key = h.hexdigest()
+    with _PROPOSALS_LOCK:
+        if key in _PROPOSALS:
+            _PROPOSALS.move_to_end(key)
+            return _PROPOSALS[key]
+    res = propose_grasps(bundle, extraction.object_boxes, extraction.hand_boxes, frame, contact, gripper, top=top)
+    with _PROPOSALS_LOCK:
+        _PROPOSALS[key] = res
+        while len(_PROPOSALS) > 16:
+            _PROPOSALS.popitem(last=False)
+    return res
+
+
 def choose_grasps(bundle, extraction, settings: PlanSettings, user_grasps: dict | None = None
                   ) -> tuple[list[np.ndarray | None], list[dict], list[str]]:
     """Per contact window: the user's grasp (``user_grasps[str(window index)]`` = 4x4), else the best grasp
     proposal on the object's cloud near the demonstrated contact point, else None (the offset is used).
     Returns the poses, what was used and why (for the plan JSON), and warnings."""
-    from studio.grasps import GripperGeometry, propose_grasps
+    from studio.grasps import GripperGeometry
 
     poses: list[np.ndarray | None] = []
     info: list[dict] = []
@@ -298,8 +332,7 @@ def choose_grasps(bundle, extraction, settings: PlanSettings, user_grasps: dict 
         contact = seg[int(np.argmax(ok))] if ok.any() else None
         hinge = hinge_window(seg, settings.retarget)
         try:
-            res = propose_grasps(bundle, extraction.object_boxes, extraction.hand_boxes, s, contact, gripper,
-                                 top=HINGE_CANDIDATES if hinge else 5)
+            res = _proposals(bundle, extraction, s, contact, gripper, HINGE_CANDIDATES if hinge else 5)
         except Exception as exc:      # a failed proposal must not stop planning
             res = None
             warnings.append(f"window [{s}, {e}]: grasp proposals failed ({exc}); using the grasp offset")
