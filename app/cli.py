@@ -106,6 +106,16 @@ def cmd_extract(args) -> int:
     return 0
 
 
+def _read_json(path: str, what: str, fix: str):
+    """The JSON file at ``path``, or a StudioError naming it, what it should be and ``fix``."""
+    from studio.errors import StudioError
+
+    try:
+        return json.loads(Path(path).read_text())
+    except (OSError, ValueError) as e:
+        raise StudioError(f"{path}: cannot read {what} ({e}); {fix}") from None
+
+
 def cmd_evaluate(args) -> int:
     from studio.errors import StudioError
     from studio.evaluate import evaluate
@@ -117,10 +127,7 @@ def cmd_evaluate(args) -> int:
     if gt is None:
         raise StudioError(f"{args.bundle}: no ground_truth.json; evaluate needs a synthetic bundle ('studio synth')")
     if args.result:
-        try:
-            result = json.loads(Path(args.result).read_text())
-        except (OSError, ValueError) as e:
-            raise StudioError(f"{args.result}: cannot read the extraction result ({e}); write it with 'studio extract --out'") from None
+        result = _read_json(args.result, "the extraction result", "write it with 'studio extract --out'")
     else:
         result = extract(bundle, _perception_settings(args)).to_json()
     metrics = evaluate(result, gt)
@@ -265,10 +272,7 @@ def cmd_export(args) -> int:
     plan = None
     if fmt.name != "npz":
         if args.plan:
-            try:
-                plan = json.loads(Path(args.plan).read_text())
-            except (OSError, ValueError) as e:
-                raise StudioError(f"{args.plan}: cannot read the plan ({e}); write it with 'studio plan --out'") from None
+            plan = _read_json(args.plan, "the plan", "write it with 'studio plan --out'")
         else:
             from studio.export import plan_json
 

@@ -34,30 +34,24 @@ TASKS = ("pick_place", "box_open", "tongs")
 TARGETS = {"window_median": 1, "window_worst": 3, "traj_hand_mm": 10.0, "traj_tongs_mm": 3.0, "fps": 150}
 
 
-def ensure_bundles(data: str | Path, seeds: int, frames: int, tasks=TASKS) -> dict[tuple[str, int], Path]:
-    """Render the benchmark demonstrations that are not in ``data`` yet."""
+def ensure_bundle(path: str | Path, task: str, seed: int, frames: int) -> Path:
+    """The benchmark demonstration at ``path``, rendered first when it is missing or invalid (~20 s)."""
     from studio.io import open_bundle
     from studio.synth import generate
 
-    root = Path(data)
-    out = {}
-    for task in tasks:
-        for seed in range(seeds):
-            p = root / f"{task}_{seed}_{frames}"
-            try:
-                open_bundle(p)
-            except Exception:
-                print(f"rendering {p} ...", flush=True)
-                generate(task, p, seed=seed, frames=frames)
-            out[(task, seed)] = p
-    return out
+    p = Path(path)
+    try:
+        open_bundle(p)
+    except Exception:
+        print(f"rendering {p} ...", flush=True)
+        generate(task, p, seed=seed, frames=frames)
+    return p
 
 
-def _timed(fn) -> tuple[float, float]:
-    """(wall s, process CPU s) of ``fn()``."""
-    t0, c0 = time.perf_counter(), time.process_time()
-    fn()
-    return time.perf_counter() - t0, time.process_time() - c0
+def ensure_bundles(data: str | Path, seeds: int, frames: int, tasks=TASKS) -> dict[tuple[str, int], Path]:
+    """Render the benchmark demonstrations that are not in ``data`` yet."""
+    return {(task, seed): ensure_bundle(Path(data) / f"{task}_{seed}_{frames}", task, seed, frames)
+            for task in tasks for seed in range(seeds)}
 
 
 def _run(bundle_path: Path, settings):

@@ -126,19 +126,9 @@ def _cause(v: dict) -> str:
 
 def _bundles(data: str | Path, seeds, frames: int, task: str) -> dict[tuple[str, int], Path]:
     """The benchmark demonstrations of ``task`` for ``seeds``, rendered when missing (~20 s each)."""
-    from studio.io import open_bundle
-    from studio.synth import generate
+    from studio.bench.perception import ensure_bundle
 
-    out = {}
-    for seed in seeds:
-        p = Path(data) / f"{task}_{seed}_{frames}"
-        try:
-            open_bundle(p)
-        except Exception:
-            print(f"rendering {p} ...", flush=True)
-            generate(task, p, seed=seed, frames=frames)
-        out[(task, seed)] = p
-    return out
+    return {(task, seed): ensure_bundle(Path(data) / f"{task}_{seed}_{frames}", task, seed, frames) for seed in seeds}
 
 
 def bench_robot(seeds: int = 5, robust: int = 20, frames: int = 150, data: str | Path = "out/bench",
