@@ -139,6 +139,7 @@ class PlanStages:
         self._cache: dict[str, tuple[dict, dict]] = {}  # key -> (plan output, simulate output); newest few
         self._cands: dict[str, list] = {}                # candidates key -> per window list of GraspCandidate
         self._lock = threading.Lock()
+        self._done = threading.Condition(self._lock)     # notified whenever a plan or simulation is stored
         self._worker = LatestWorker(name="studio-plan")
         self._sim_worker = LatestWorker(name="studio-simulate")
         self._sim_stop = threading.Event()
@@ -154,6 +155,7 @@ class PlanStages:
             self._cache[key] = (out, sim)
             while len(self._cache) > 8:
                 self._cache.pop(next(iter(self._cache)))
+            self._done.notify_all()
         r = self.controller.result
         if r is not None and (r.stages.get("plan") or {}).get("_key") == key:
             r.stages["plan"], r.stages["simulate"] = out, sim
@@ -266,6 +268,23 @@ class PlanStages:
             return done[0]
         self._worker.submit("plan", lambda: self._plan_job(key, ckey, bundle, extraction, inputs))
         return {"pending": True, "robot": inputs["robot"], "_key": key}
+
+    def wait_plan(self, key: str | None, timeout: float) -> tuple[dict, dict] | None:
+        """Block up to ``timeout`` s until the plan with ``key`` is stored; (plan output, simulate output),
+        or None (still running, or unknown key). Lets the page draw a result and its plan in one update when the plan is
+        quick (the browser applies each update at the start of a 3D frame, ~130 ms in software WebGL)."""
+        if not key:
+            return None
+        end = time.monotonic() + max(0.0, timeout)
+        with self._done:
+            while True:
+                done = self._cache.get(key)
+                if done is not None:
+                    return done
+                left = end - time.monotonic()
+                if left <= 0 or self._sim_stop.is_set():
+                    return None
+                self._done.wait(left)
 
     def simulate(self, extraction, annotations, settings, previous=None) -> dict:
         p = (previous or {}).get("plan") or {}
@@ -521,13 +540,29 @@ class PlanPanel(Panel):
             ee = np.asarray(plan["ee_poses"], float)
             if len(ee) >= 2:
                 pts = ee[:, :3, 3]
-                seg = np.stack([pts[:-1], pts[1:]], 1)
-                self.scene.add_line_segments("/s/plan/path", seg, colors=PATH_COLOR, line_width=3.0)
+                seg = np.stack([pts[:-1], pts[1:]], 1).astype(np.float32)
+                self._draw_path(seg)
             self._draw_problems(plan, result)
             self._load_robot(plan)
             if self.session is not None:
                 self._show_placement(self.session.ann)
         self._pose()
+
+    def _draw_path(self, seg: np.ndarray) -> None:
+        """The planned end-effector path (world, m; ``seg`` (N, 2, 3)): the existing node updated in place
+        (one message, no remove + add of the node), else added."""
+        h = getattr(self, "_path", None)
+        cols = np.broadcast_to(np.asarray(PATH_COLOR, np.uint8), seg.shape).copy()
+        if h is not None and not getattr(h._impl, "removed", False):
+            try:
+                with self.server.atomic():
+                    h.colors = cols
+                    h.points = seg
+                    h.visible = True
+                return
+            except RuntimeError:
+                pass  # removed meanwhile (a session change): add it again
+        self._path = self.scene.add_line_segments("/s/plan/path", seg, colors=cols, line_width=3.0)
 
     def _draw_problems(self, plan, result) -> None:
         for h in getattr(self, "_problem_handles", []):

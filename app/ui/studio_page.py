@@ -35,6 +35,7 @@ from app.ui.video_panel import SPEEDS, VideoPanel
 from app.ui.windows_panel import WindowsPanel
 from studio.session import SessionStore
 
+PLAN_WAIT_S = 0.08  # s a result waits for its re-plan, to be drawn with it in one update (a frame ~0.13 s)
 PANEL_WIDTH = 520  # px: the control panel (docked right) holds the video and the plots, so make it wide
 __all__ = ["StudioPage", "SPEEDS", "PANEL_WIDTH"]
 
@@ -194,19 +195,28 @@ class StudioPage:
         self.timings["open_ms"] = (time.perf_counter() - t0) * 1000
 
     def _on_annotations(self, ann: dict, shown: bool) -> None:
-        for p in self.panels:
-            p.on_annotations(ann, shown)
-        self._update_status()
+        with self.server.atomic():  # one update: the browser applies each at the start of a 3D frame
+            for p in self.panels:
+                p.on_annotations(ann, shown)
+            self._update_status()
 
     def _on_result(self, result: Result) -> None:
         t0 = time.perf_counter()
-        with self.server.atomic():
+        plan = result.stages.get("plan") or {}
+        if plan.get("pending"):  # a quick re-plan: draw the result with its plan, not "planning…" then the plan
+            done = self.plan_stages.wait_plan(plan.get("_key"), PLAN_WAIT_S)
+            if done is not None and self.controller.result is result:
+                result.stages["plan"], result.stages["simulate"] = done
+        with self.server.atomic():  # the result, its plan when ready and the frame: one update
             for p in self.panels:
                 p.on_result(result)
             self.shown_version = result.version
             self._update_status()
-        self._render()
+            self._render()
         self.timings["result_views_ms"] = (time.perf_counter() - t0) * 1000
+        plan = result.stages.get("plan") or {}
+        if result.edit_at is not None and "_plan" in plan:
+            result.timings.setdefault("edit_to_plan", round((time.monotonic() - result.edit_at) * 1000, 1))
 
     def _on_plan_done(self, key: str, plan: dict, sim: dict) -> None:
         """From a planning thread: a plan, its simulation or its grasp candidates are ready; redraw the plan
