@@ -387,8 +387,23 @@ class GraspPanel(Panel):
         key = ((plan or {}).get("_candidates_key"), self.window, bool(self.show_candidates.value))
         if key == self._cand_key:
             return
-        self._clear_candidates()
+        # the nodes already drawn are moved and recoloured in place (no remove + add per sphere); extras removed
+        old, self._cand_nodes = list(self._cand_nodes), []
         self._cand_key = key
+        grip_old = old[0] if old and getattr(old[0], "_cand_kind", None) == "grippers" else None
+        spheres_old = [h for h in old if h is not grip_old]
+        try:
+            self._draw_candidate_nodes(grip_old, spheres_old)
+        finally:
+            used = set(map(id, self._cand_nodes))
+            for h in old:
+                if id(h) not in used:
+                    try:
+                        h.remove()
+                    except Exception:
+                        pass
+
+    def _draw_candidate_nodes(self, grip_old, spheres_old: list) -> None:
         if not self.candidates:
             self.cand_info.content = "no grasp candidate for this window" + (
                 f": {'; '.join(self.cand_warnings)}" if self.cand_warnings else "")
@@ -406,15 +421,28 @@ class GraspPanel(Panel):
             seg = gripper_segments(c.T_world_grasp, opening=min(0.08, c.width + 0.02), finger_depth=0.03, stem=0.03)
             segs.append(np.asarray(seg, np.float32))
             seg_cols.append(np.broadcast_to(np.asarray(cols[k], np.uint8)[:3], (len(seg), 2, 3)))
-        self._cand_nodes.append(self.scene.add_line_segments(
-            "/s/grasp/cands/grippers", np.concatenate(segs), np.concatenate(seg_cols), thickness=2.0,
-            thickness_units="screen"))
-        for k, c in enumerate(self.candidates):
-            col = tuple(int(v) for v in cols[k])
-            h = self.scene.add_icosphere(f"/s/grasp/cands/c{k}_handle", radius=CANDIDATE_RADIUS, color=col,
-                                         position=tuple(float(v) for v in c.position))
-            h.on_click(lambda _e, k=k: self.choose_candidate(k))
-            self._cand_nodes.append(h)
+        pts, pcols = np.concatenate(segs), np.ascontiguousarray(np.concatenate(seg_cols))
+        with self.server.atomic():
+            if grip_old is not None:
+                grip_old.colors = pcols
+                grip_old.points = pts
+                grip = grip_old
+            else:
+                grip = self.scene.add_line_segments("/s/grasp/cands/grippers", pts, pcols, thickness=2.0,
+                                                    thickness_units="screen")
+                grip._cand_kind = "grippers"
+            self._cand_nodes.append(grip)
+            for k, c in enumerate(self.candidates):
+                col = tuple(int(v) for v in cols[k])
+                pos = tuple(float(v) for v in c.position)
+                if k < len(spheres_old):  # its click handler chooses candidate k: still right
+                    h = spheres_old[k]
+                    h.color, h.position = col, pos
+                else:
+                    h = self.scene.add_icosphere(f"/s/grasp/cands/c{k}_handle", radius=CANDIDATE_RADIUS, color=col,
+                                                 position=pos)
+                    h.on_click(lambda _e, k=k: self.choose_candidate(k))
+                self._cand_nodes.append(h)
 
     # -- edits (viser threads: queue and return) ---------------------------------------------
     def _set_grasp(self, T: np.ndarray | None, label: str, coalesce: str | None = None, shown: bool = False) -> None:
