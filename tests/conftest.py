@@ -3,6 +3,7 @@ synthetic demonstration (:func:`synth_bundle`, :func:`synth_store`) for tests th
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import numpy as np
@@ -137,3 +138,15 @@ def synth_store(tmp_path, synth_bundle):
     s = SessionStore(tmp_path / "synth-sessions")
     s.create_from_bundle_folder("pick", synth_bundle)
     return s
+
+
+@pytest.fixture(scope="module")
+def tmp_frame_cache(tmp_path_factory):
+    """Decoded-frame caches of a module's bundles go to a temporary folder (``STUDIO_FRAME_CACHE``)."""
+    old = os.environ.get("STUDIO_FRAME_CACHE")
+    os.environ["STUDIO_FRAME_CACHE"] = str(tmp_path_factory.mktemp("frames"))
+    yield
+    if old is None:
+        os.environ.pop("STUDIO_FRAME_CACHE", None)
+    else:
+        os.environ["STUDIO_FRAME_CACHE"] = old

@@ -135,14 +135,8 @@ def test_a_hand_passing_over_the_object_without_touching_gives_no_window():
 # -- rendered demonstrations (seed 5 of each task: neither a tuning nor a benchmark seed) ----------------
 
 @pytest.fixture(scope="module", autouse=True)
-def _frame_cache(tmp_path_factory):
-    old = os.environ.get("STUDIO_FRAME_CACHE")
-    os.environ["STUDIO_FRAME_CACHE"] = str(tmp_path_factory.mktemp("frames"))
-    yield
-    if old is None:
-        os.environ.pop("STUDIO_FRAME_CACHE", None)
-    else:
-        os.environ["STUDIO_FRAME_CACHE"] = old
+def _frame_cache(tmp_frame_cache):
+    """Decoded-frame caches of this module's bundles go to a temporary folder."""
 
 
 @pytest.mark.parametrize("task", ["pick_place", "box_open"])

@@ -21,15 +21,8 @@ from studio.synth import generate  # noqa: E402
 
 
 @pytest.fixture(scope="module", autouse=True)
-def _frame_cache(tmp_path_factory):
+def _frame_cache(tmp_frame_cache):
     """Decoded-frame caches of this module's bundles go to a temporary folder."""
-    old = os.environ.get("STUDIO_FRAME_CACHE")
-    os.environ["STUDIO_FRAME_CACHE"] = str(tmp_path_factory.mktemp("frames"))
-    yield
-    if old is None:
-        os.environ.pop("STUDIO_FRAME_CACHE", None)
-    else:
-        os.environ["STUDIO_FRAME_CACHE"] = old
 
 
 @pytest.fixture(scope="module")

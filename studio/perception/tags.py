@@ -276,6 +276,19 @@ def _normalized(uv: np.ndarray, K: np.ndarray, dist: np.ndarray | None) -> np.nd
     return cv2.undistortPoints(uv.reshape(-1, 1, 2), K, dist).reshape(-1, 2)
 
 
+def set_image_pose(d, sols: list[tuple[np.ndarray, float]], corner_sigma: float) -> None:
+    """Fill a detection's image-only pose from its IPPE solutions (best first, non-empty): ``T_camera_tag``
+    (= ``T_camera_tag_image``), reprojection error (px), ambiguity (best / second error) and ``pos_sigma``
+    (m: range x max(reprojection error, corner noise) / mean side in pixels)."""
+    T, err = sols[0]
+    d.T_camera_tag = d.T_camera_tag_image = T
+    d.reprojection_error = err
+    d.ambiguity = sols[0][1] / sols[1][1] if len(sols) > 1 and sols[1][1] > 0 else 0.0
+    e = d.corners[[1, 2, 3, 0]] - d.corners
+    side = float(np.sqrt((e * e).sum(axis=1)).mean())
+    d.pos_sigma = float(np.linalg.norm(T[:3, 3]) * max(err, corner_sigma) / max(side, 1.0))
+
+
 def ippe_solutions(corners: np.ndarray, K: np.ndarray, tag_size: float,
                    dist: np.ndarray | None = None) -> list[tuple[np.ndarray, float]]:
     """Both ``cv2.SOLVEPNP_IPPE_SQUARE`` poses of a tag from its corners, lowest reprojection error first.
@@ -587,12 +600,7 @@ class TagDetector:
             sols = ippe_solutions(d.corners, K, s, dist)
             if not sols:
                 continue
-            T, err = sols[0]
-            d.T_camera_tag = d.T_camera_tag_image = T
-            d.reprojection_error = err
-            d.ambiguity = sols[0][1] / sols[1][1] if len(sols) > 1 and sols[1][1] > 0 else 0.0
-            side = float(np.mean(np.linalg.norm(np.roll(d.corners, -1, axis=0) - d.corners, axis=1)))
-            d.pos_sigma = float(np.linalg.norm(T[:3, 3]) * max(err, self._corner_sigma) / max(side, 1.0))
+            set_image_pose(d, sols, self._corner_sigma)
             if depth is None or not refine_depth:
                 d.depth_status = "no depth" if depth is None else "refinement off"
                 continue

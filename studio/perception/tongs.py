@@ -108,6 +108,7 @@ from studio.perception.tags import (
     TagDetector,
     ippe_solutions,
     quad_center,
+    set_image_pose,
     tag_object_points,
 )
 from studio.transforms import invert, make_T, rotation_angle
@@ -466,11 +467,7 @@ def _pose_detections(ds: Sequence[TagDetection], K: np.ndarray, dist: np.ndarray
         sols = _ippe(d.corners, K, size, dist)
         if not sols:
             continue
-        T, err = sols[0]
-        d.T_camera_tag = d.T_camera_tag_image = T
-        d.reprojection_error = err
-        d.ambiguity = sols[0][1] / sols[1][1] if len(sols) > 1 and sols[1][1] > 0 else 0.0
-        d.pos_sigma = float(np.linalg.norm(T[:3, 3]) * max(err, sig) / max(_side_px(d.corners), 1.0))
+        set_image_pose(d, sols, sig)
         if depth_raw is None or not refine:
             d.depth_status = "no depth" if depth_raw is None else "refinement off"
             continue
