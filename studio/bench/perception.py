@@ -54,6 +54,14 @@ def ensure_bundles(data: str | Path, seeds: int, frames: int, tasks=TASKS) -> di
             for task in tasks for seed in range(seeds)}
 
 
+def _timed(fn) -> tuple[float, float]:
+    """(wall s, process CPU s) of ``fn()``."""
+    from studio.robot.bench import _timed as timed
+
+    _, wall, cpu = timed(fn)
+    return wall, cpu
+
+
 def _run(bundle_path: Path, settings):
     from studio.evaluate import evaluate
     from studio.io import open_bundle
