@@ -344,7 +344,8 @@ def extract(bundle: Bundle, settings: PerceptionSettings | None = None, annotati
     t0 = time.perf_counter()
     hand_pts = [None if h is None else h.grasp_point_camera for h in hands]     # camera frame, m
     detected, signals, c_warn = contact_windows(hand_boxes, object_boxes, st.contact, hand_z, bundle.meta.K[0, 0],
-                                                hand_points_m=hand_pts)
+                                                hand_points_m=hand_pts, K=bundle.meta.K,
+                                                depth_at=bundle.depth_view if bundle.has_depth else None)
     timing["contact_s"] = round(time.perf_counter() - t0, 4)
     if st.contact.max_gap_m > 0 and detected and bundle.has_depth and tongs is None:
         t0 = time.perf_counter()

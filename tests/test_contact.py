@@ -306,3 +306,64 @@ def test_followed_part_is_memoised_per_bundle_and_inputs():
     moved = [[x + 1.0 for x in bx] for bx in boxes]     # other object boxes: tracked again
     build_trajectory(hands, src.depth, _K, np.eye(4), [[5, 49]], st, moved)
     assert _Src.calls - n_first > n_first / 2
+
+
+# -- a hand hidden by the lid it opens ------------------------------------------------------------------
+
+def test_a_hand_lost_while_moving_the_part_holds_it_until_the_part_rests():
+    """The part scene with the hand lost from frame 75 (mid-motion, its box on the lid's): without the
+    hidden hold the hand's rest before the grasp and its rest on the handle make the 'motion' and the
+    window ends at 55; with it the lid box still opening until 85 makes the motion, and the unseen release
+    comes ``hidden_release`` x the hold after the lid rests."""
+    hb, ob, z, p, truth = _scene(enclosing=False)
+    n = len(hb)
+    hb = [None if k > 75 else b for k, b in enumerate(hb)]
+    p = [None if k > 75 else q for k, q in enumerate(p)]
+    z = [None if k > 75 else d for k, d in enumerate(z)]
+    wins, sig, _ = contact_windows(hb, ob, ContactSettings(), z, FOCAL, hand_points_m=p)
+    assert sig["refined_by"] == ["hidden"], (wins, sig["refined_by"])
+    rest = max(k for k in range(1, n)                                 # the lid box stops changing (2 px)
+               if np.max(np.abs(np.subtract(ob[k], ob[k - 1]))) > 2.0)
+    assert 76 < rest < 86
+    assert abs(wins[0][0] - truth[0]) <= 1
+    assert wins[0][1] == rest + int(np.floor(0.29 * (rest - wins[0][0]) + 0.5)), (wins, rest)
+    off, sig_off, _ = contact_windows(hb, ob, ContactSettings(hidden_frames=0), z, FOCAL, hand_points_m=p)
+    assert sig_off["refined_by"] != ["hidden"] and (not off or off[0][1] < 76)
+
+
+def test_a_hand_flying_over_the_object_gives_no_window():
+    """The hand crosses the object's box at speed without slowing down (no rest, no anchors), its box
+    shrinking on the way (it turns): the size alone would take that for fingers closing on the object."""
+    n = 60
+    hb, pts, ob = [], [], []
+    for k in range(n):
+        u = 40 + 10.0 * k                           # 10 px / frame, 12 mm / frame at 0.6 m
+        h = 60 - 20 * float(_min_jerk(np.array((k - 26) / 5.0)))
+        hb.append([u - h, 240 - h, u + h, 240 + h])
+        pts.append([(u - 320) * Z / FOCAL, 0.0, Z])
+        ob.append([250.0, 180.0, 390.0, 300.0])
+    wins, sig, warn = contact_windows(hb, ob, ContactSettings(), [Z] * n, FOCAL, hand_points_m=pts)
+    assert wins == [] and any("passes over the object" in w for w in warn), (wins, warn)
+
+
+def test_rendered_demo_hand_hidden_behind_the_opened_lid():
+    """box_open seed 107 (80 frames): the lid, opened past vertical towards the camera, hides the hand
+    holding its handle for the last third of the contact. Before the hidden hold the window was missed
+    (its 'motion' was the descent onto the handle, too short to keep)."""
+    from conftest import synth_bundle_path
+
+    from studio.io import open_bundle
+    from studio.pipeline import extract
+
+    b = open_bundle(synth_bundle_path("box_open", 107, 80))
+    gt = b.ground_truth()
+    lost = [k for k in range(gt["contact_windows"][0][0], gt["contact_windows"][0][1] + 1)
+            if gt["hand_box"][k] is None or (gt["hand_box"][k][2] - gt["hand_box"][k][0]) < 20]
+    assert len(lost) >= 8                           # the demo is the case under test: the hand hidden
+    r = extract(b)
+    ev = evaluate(r.to_json(), gt)
+    assert ev["windows_found"] == ev["windows_true"] == 1 and ev["windows_missed"] == 0, ev
+    errs = [abs(e) for e in ev["window_start_errors"] + ev["window_end_errors"]]
+    assert max(errs) <= 3, (ev["window_start_errors"], ev["window_end_errors"])
+    assert r.signals["refined_by"] == ["hidden"], r.signals["refined_by"]
+    assert ev["trajectory_coverage"] > 0.9 and ev["trajectory_rms_m"] < 0.015, ev

@@ -16,8 +16,17 @@ lasts after they let go, so the studio refines each overlap window with physical
 * a *part* of a larger object (a handle on a lid) is touched as the hand arrives and while it leaves:
   contact starts where the hand is within ``arrive_m`` (3D) of its rest point A and ends once it is
   ``leave_m`` from its rest point D (the fingers' shape changes little, and turns with the lid);
+* a hand *hidden by the part it moves* (a lid opened past vertical towards the camera covers the hand
+  on its handle; :func:`hidden_hold`): the hand is lost for ``hidden_frames`` while moving, its box on the
+  object's. It holds the part until the part comes to rest (R: the lid tracked in depth about its fitted
+  hinge, :mod:`studio.perception.object3d`, its angle within ``part_rest_deg`` of its final angle; else
+  the object box stopping), so the motion runs from its rest before to R (without this the only "motion"
+  seen is the descent onto the handle and the window ends as the lid starts to turn). The release is not
+  seen: it is put ``hidden_release`` x (R - start) after R (the person lets go after a pause in
+  proportion to the demonstration's pace; 0.29 is the median on seeds 0-4, measured with the hand in view);
 * without 3D points, or when the object never moves with the hand, the hand's size alone is searched
-  around the window ends (the strongest shrink, the last growth).
+  around the window ends (the strongest shrink, the last growth); a window in which the hand never slows
+  below ``pass_ratio`` of its fast speed is the hand passing over the object, and is dropped.
 
 Overlap windows with the refinement use hysteresis (``release_ratio``): a hand box larger than the toy it
 carries overlaps it only ~0.3. Pixels for boxes; metres for sizes and points.
@@ -38,6 +47,9 @@ or touching without moving falls back to the hand's size); a hand that never res
 
 from __future__ import annotations
 
+import hashlib
+import threading
+from collections import OrderedDict
 from typing import Literal, Sequence
 
 import numpy as np
@@ -86,6 +98,18 @@ class ContactSettings(BaseModel):
                             "comes to rest on the object")
     leave_m: float = Field(0.025, ge=0.0, le=0.1, description="... and ends when the hand has moved this far "
                            "(m, 3D) from where it rested after moving the object")
+    hidden_frames: int = Field(6, ge=0, le=120, description="a hand lost for at least this many frames where it "
+                               "was moving the object with it (its box on the object's) is taken to be hidden by "
+                               "the part it holds (a lid opened towards the camera): the hold goes on until the "
+                               "part comes to rest (0 = off)")
+    hidden_release: float = Field(0.29, ge=0.0, le=1.0, description="a hidden hand lets go this fraction of its "
+                                  "hold (from contact start to the part coming to rest) after the part rests "
+                                  "(its release is not seen)")
+    pass_ratio: float = Field(0.3, ge=0.0, le=1.0, description="a window without rest anchors in which the "
+                              "hand's 3D speed never drops below this fraction of its fast (90th percentile) speed "
+                              "there is the hand passing over the object, dropped (0 = off)")
+    part_rest_deg: float = Field(2.0, ge=0.1, le=30.0, description="a hinged part tracked in depth is at rest once "
+                                 "its angle stays within this (deg) of its final angle")
 
 
 def box_area(b: Box) -> float:
@@ -276,7 +300,8 @@ def _box_change(boxes: Sequence[Box | None], a: int, b: int) -> float:
 
 
 def hold_anchors(speed: np.ndarray, object_boxes: Sequence[Box | None], lo: int, hi: int,
-                 still_ratio: float, min_rest: int = 2, core: tuple[int, int] | None = None) -> tuple[int, int] | None:
+                 still_ratio: float, min_rest: int = 2, core: tuple[int, int] | None = None,
+                 tail_rest: int | None = None) -> tuple[int, int] | None:
     """Where the hand comes to rest on the object before moving it, and rests again after: (A, D) frames.
 
     In [lo, hi], the hand is still below ``still_ratio`` x its 90th-percentile speed inside ``core``
@@ -286,6 +311,9 @@ def hold_anchors(speed: np.ndarray, object_boxes: Sequence[Box | None], lo: int,
     the run of motion between two still runs over which the object box changes most (the object moves
     with the hand); A is the first frame of the still run before it, D the last of the still run after.
     None when no such motion is seen (the object never moves with the hand).
+
+    ``tail_rest``: the frame where the part a hidden hand holds comes to rest (:func:`hidden_hold`); it
+    counts as a one-frame rest after the last one seen (the hand, holding the part, rests with it).
     """
     n = len(speed)
     lo, hi = max(0, lo), min(n - 1, hi)
@@ -304,6 +332,8 @@ def hold_anchors(speed: np.ndarray, object_boxes: Sequence[Box | None], lo: int,
     # left) the object, with no box overlap, is not a hold.
     runs = [(a + lo, b + lo) for a, b in _runs(still)
             if b - a + 1 >= min_rest and b + lo >= c_lo and a + lo <= c_hi]
+    if tail_rest is not None and (not runs or tail_rest > runs[-1][1]):
+        runs.append((int(tail_rest), int(tail_rest)))
     best, best_change = None, 0.0
     for (a0, b0), (a1, b1) in zip(runs, runs[1:]):
         change = _box_change(object_boxes, b0, a1)
@@ -375,6 +405,141 @@ def _leave(points: np.ndarray, D: int, radius: float, hi: int) -> int:
     return k
 
 
+def hand_lost_on_object(hand_boxes: Sequence[Box | None], object_boxes: Sequence[Box | None], speed: np.ndarray,
+                        moving: float, lo: int, hi: int, min_frames: int, threshold: float,
+                        mode: OverlapMode = "hand") -> int | None:
+    """The last frame L in [lo, hi] where the hand is seen before it is lost for ``min_frames`` frames (or
+    until the video ends, at least 2) while moving (3D speed at least ``moving``, m per frame, in one of its
+    last 3 frames) with its box on the object's (overlap above ``threshold``): a hand hidden by the part it
+    moves, not one that let go (it rests first) or left the object (its box leaves the object's). None if none."""
+    n = len(hand_boxes)
+    lo, hi = max(1, lo), min(n - 1, hi)
+    for k in range(lo, hi + 1):
+        if hand_boxes[k] is not None or hand_boxes[k - 1] is None:
+            continue
+        j = k
+        while j < n and hand_boxes[j] is None:
+            j += 1
+        if j - k < min_frames and not (j == n and j - k >= 2):
+            continue
+        L = k - 1
+        recent = speed[max(0, L - 2):L + 1]
+        recent = recent[np.isfinite(recent)]
+        if (recent.size and float(recent.max()) >= moving
+                and overlap(hand_boxes[L], object_boxes[L], mode) > threshold):
+            return L
+    return None
+
+
+def _box_rest(boxes: Sequence[Box | None], L: int, hi: int, tol_px: float = 2.0) -> int:
+    """The first frame from which the object box stays within ``tol_px`` of the box before (searched in (L, hi])."""
+    rest = L
+    prev = boxes[L]
+    for k in range(L + 1, min(len(boxes) - 1, hi) + 1):
+        b = boxes[k]
+        if b is None:
+            continue
+        if prev is not None and float(np.max(np.abs(np.asarray(b, float) - np.asarray(prev, float)))) > tol_px:
+            rest = k
+        prev = b
+    return rest
+
+
+def part_rest_frame(depth_at, K: np.ndarray, grasp_point: np.ndarray, first: int, L: int, hi: int,
+                    hand_boxes: Sequence[Box | None], object_boxes: Sequence[Box | None],
+                    rest_deg: float) -> tuple[int | None, dict[int, float]]:
+    """Where the hinged part held at ``grasp_point`` (camera frame, m, the hand at rest in frame ``first``)
+    comes to rest: the lid tracked in depth from ``first`` to ``hi`` (:func:`studio.perception.object3d.
+    track_part_planes`), its hinge fitted, the first frame from which its angle stays within ``rest_deg``
+    (deg) of its final angle (the median of the last 5 tracked), at least ``L``. Also the angles (rad) per
+    tracked frame. (None, {}) when no part turning about a hinge is found."""
+    from studio.perception.object3d import fit_hinge, part_angles, track_part_planes
+
+    planes = track_part_planes(depth_at, K, list(range(first, hi + 1)), np.asarray(grasp_point, float),
+                               hand_boxes, object_boxes)
+    hinge = fit_hinge(planes, np.asarray(grasp_point, float))
+    if hinge is None or hinge.residual_m > 0.006 or hinge.planarity > 0.1:
+        return None, {}
+    ang = part_angles(planes, hinge)
+    ks = sorted(ang)
+    if len(ks) < 8 or ks[-1] <= L:
+        return None, {}
+    final = float(np.median([ang[k] for k in ks[-5:]]))
+    tol = np.radians(rest_deg)
+    rest = ks[0]
+    for i, k in enumerate(ks):
+        if abs(ang[k] - final) > tol:
+            rest = ks[i + 1] if i + 1 < len(ks) else k
+    return max(int(rest), L), ang
+
+
+_REST_MEMO: "OrderedDict[str, tuple[int | None, dict[int, float]]]" = OrderedDict()
+_REST_MEMO_LOCK = threading.Lock()
+
+
+def _part_rest_memo(depth_at, K, grasp_point, first, L, hi, hand_boxes, object_boxes, rest_deg):
+    """:func:`part_rest_frame`, memoised (16 calls) on a bundle's depth source and exactly its other inputs,
+    so that an edit re-running the contact stage does not track the lid again; not memoised for other
+    depth sources."""
+    owner = getattr(depth_at, "__self__", None)
+    root = getattr(owner, "root", None)
+    key = None
+    if root is not None:
+        h = hashlib.sha256(f"{root}|{id(owner)}|{getattr(depth_at, '__name__', '')}|{first}|{L}|{hi}|{rest_deg}".encode())
+        h.update(np.asarray(K, float).tobytes())
+        h.update(np.asarray(grasp_point, float).tobytes())
+        for k in range(first, hi + 1):
+            for b in (hand_boxes[k], object_boxes[k]):
+                h.update(b"-" if b is None else np.asarray(b, float).tobytes())
+        key = h.hexdigest()
+        with _REST_MEMO_LOCK:
+            if key in _REST_MEMO:
+                _REST_MEMO.move_to_end(key)
+                R, ang = _REST_MEMO[key]
+                return R, dict(ang)
+    R, ang = part_rest_frame(depth_at, K, grasp_point, first, L, hi, hand_boxes, object_boxes, rest_deg)
+    if key is not None:
+        with _REST_MEMO_LOCK:
+            _REST_MEMO[key] = (R, dict(ang))
+            while len(_REST_MEMO) > 16:
+                _REST_MEMO.popitem(last=False)
+    return R, ang
+
+
+def hidden_hold(hand_boxes: Sequence[Box | None], object_boxes: Sequence[Box | None], points: np.ndarray,
+                speed: np.ndarray, s: int, e: int, lo: int, hi: int, settings: ContactSettings,
+                depth_at=None, K: np.ndarray | None = None) -> tuple[int, int] | None:
+    """A hand hidden by the part it moves: (L, R), the last frame it is seen (moving on the object,
+    :func:`hand_lost_on_object`) and the frame the part comes to rest after it (a hinged part tracked in
+    depth when ``depth_at`` (frame -> depth, m) and ``K`` are given, :func:`part_rest_frame`; else the
+    object box stops changing). None when the hand is not lost on the object in [s, hi]."""
+    if settings.hidden_frames <= 0:
+        return None
+    core = speed[max(lo, s):min(hi, e) + 1]
+    if not np.isfinite(core).any():
+        return None
+    fast = float(np.nanpercentile(core, 90))
+    L = hand_lost_on_object(hand_boxes, object_boxes, speed, settings.still_ratio * fast, s, min(hi, e + 2),
+                            settings.hidden_frames, settings.threshold, settings.overlap)
+    if L is None:
+        return None
+    n = len(hand_boxes)
+    far = min(n - 1, hi + settings.search, L + 2 * settings.search)
+    R = None
+    if depth_at is not None and K is not None:
+        still = np.where(np.isfinite(speed[lo:L + 1]), speed[lo:L + 1] < settings.still_ratio * fast, False)
+        runs = [(a + lo, b + lo) for a, b in _runs(still) if b - a + 1 >= 2]
+        if runs:                                      # the hand's last rest before it moved the part
+            a0, b0 = runs[-1]
+            ok = [k for k in range(a0, b0 + 1) if np.all(np.isfinite(points[k]))]
+            if ok:
+                R, _ = _part_rest_memo(depth_at, K, np.median(points[ok], axis=0), a0, L, far, hand_boxes,
+                                       object_boxes, settings.part_rest_deg)
+    if R is None:
+        R = _box_rest(object_boxes, L, far)
+    return L, int(R)
+
+
 def grasp_kind(hand_boxes: Sequence[Box | None], object_boxes: Sequence[Box | None], frame: int,
                before: int = 10) -> str | None:
     """``"enclosing"`` when the object's box is smaller than the hand's (median area ratio over ``frame``
@@ -392,7 +557,8 @@ def grasp_kind(hand_boxes: Sequence[Box | None], object_boxes: Sequence[Box | No
 def refine_window(s: int, e: int, size: np.ndarray | None, points: np.ndarray | None,
                   hand_boxes: Sequence[Box | None], object_boxes: Sequence[Box | None],
                   settings: ContactSettings, min_change: float = 0.006,
-                  bounds: tuple[int, int] | None = None) -> tuple[int | None, int | None, str]:
+                  bounds: tuple[int, int] | None = None, depth_at=None,
+                  K: np.ndarray | None = None) -> tuple[int | None, int | None, str]:
     """Start and end of the contact inside overlap window [s, e] (None = not found), and how they were found.
 
     ``bounds`` (first, last frame) keeps the search off neighbouring windows; ``min_change`` (m) is the
@@ -405,15 +571,32 @@ def refine_window(s: int, e: int, size: np.ndarray | None, points: np.ndarray | 
     off its rest point. A part of a larger
     object (a handle) is touched as the hand arrives: contact starts within ``arrive_m`` of the rest point
     and ends ``leave_m`` after it (3D). Without 3D points the size alone is used around the window ends.
+
+    A hand lost while it moves the object with it (:func:`hidden_hold`: hidden by the lid it opens) still
+    holds it until the part comes to rest (R, tracked in depth with ``depth_at`` / ``K``, else the object
+    box); when that makes the motion with the largest object change, D is R and the end, not seen, is
+    ``hidden_release`` x (R - start) frames after it ("hidden").
     """
     level = settings.shape_level
     b_lo, b_hi = bounds if bounds is not None else (0, len(hand_boxes) - 1)
     lo, hi = max(b_lo, s - settings.search), min(b_hi, e + settings.search)
     anchors = None
+    hidden = None
     if points is not None:
         speed = rolling_median(hand_speed(points), 3)
         anchors = hold_anchors(speed, object_boxes, lo, hi, settings.still_ratio, core=(s, e))
+        hid = hidden_hold(hand_boxes, object_boxes, points, speed, s, e, lo, hi, settings, depth_at, K)
+        if hid is not None:
+            with_tail = hold_anchors(speed, object_boxes, lo, hi, settings.still_ratio, core=(s, e),
+                                     tail_rest=hid[1])
+            if with_tail is not None and with_tail[1] == hid[1]:
+                anchors, hidden = with_tail, hid
     if anchors is None:
+        if points is not None and settings.pass_ratio > 0:
+            seg = speed[s:e + 1]
+            seg = seg[np.isfinite(seg)]
+            if seg.size >= 3 and float(seg.min()) >= settings.pass_ratio * float(np.percentile(seg, 90)):
+                return None, None, "pass"       # the hand never slows down: it passes over the object
         if size is None:
             return None, None, "none"
         third = max(3, (e - s) // 3)
@@ -424,6 +607,13 @@ def refine_window(s: int, e: int, size: np.ndarray | None, points: np.ndarray | 
     enclosing = grasp_kind(hand_boxes, object_boxes, A) == "enclosing"
     s2 = e2 = None
     how = "enclosing" if enclosing else "part"
+    if hidden is not None:
+        if enclosing and size is not None:
+            s2 = _plateau_start(size, A, level, min_change)
+        if s2 is None:
+            s2 = _arrive(points, A, settings.arrive_m, max(lo, A - settings.search))
+        e2 = D + int(np.floor(settings.hidden_release * (D - s2) + 0.5))
+        return s2, min(max(e2, D), b_hi), "hidden"
     if enclosing and size is not None:
         s2 = _plateau_start(size, A, level, min_change)
         e2 = _plateau_end(size, D, settings.open_level, min_change)
@@ -439,13 +629,16 @@ def refine_window(s: int, e: int, size: np.ndarray | None, points: np.ndarray | 
 def contact_windows(hand_boxes: Sequence[Box | None], object_boxes: Sequence[Box | None],
                     settings: ContactSettings, hand_depths_m: Sequence[float | None] | None = None,
                     focal_px: float | None = None,
-                    hand_points_m: Sequence[Sequence[float] | None] | None = None
+                    hand_points_m: Sequence[Sequence[float] | None] | None = None,
+                    depth_at=None, K: np.ndarray | None = None
                     ) -> tuple[list[list[int]], dict, list[str]]:
     """Contact windows ``[[start, end], ...]`` (inclusive frames), the per-frame signals, and warnings.
 
     ``hand_depths_m`` (camera z of the hand per frame, m) and ``focal_px`` enable the hand-shape
     refinement; ``hand_points_m`` (the hand's 3D point per frame in any fixed frame, e.g. the camera's, m;
-    None = unknown) enables the rest / motion anchors of :func:`refine_window`.
+    None = unknown) enables the rest / motion anchors of :func:`refine_window`; with them, ``depth_at``
+    (frame -> metric depth (H, W) or None) and ``K`` (3x3 intrinsics; hand points then in the camera frame)
+    let a hand hidden by the lid it opens hold it until the lid, tracked in depth, comes to rest.
     """
     warnings: list[str] = []
     sig = overlap_signal(hand_boxes, object_boxes, settings.overlap, settings.gap_fill)
@@ -489,7 +682,12 @@ def contact_windows(hand_boxes: Sequence[Box | None], object_boxes: Sequence[Box
         refined = []
         for i, (s, e) in enumerate(wins):
             bounds = (wins[i - 1][1] + 1 if i else 0, wins[i + 1][0] - 1 if i + 1 < len(wins) else len(hand_boxes) - 1)
-            s2, e2, how = refine_window(s, e, smooth, points, hand_boxes, object_boxes, settings, bounds=bounds)
+            s2, e2, how = refine_window(s, e, smooth, points, hand_boxes, object_boxes, settings, bounds=bounds,
+                                        depth_at=depth_at, K=K)
+            if how == "pass":
+                warnings.append(f"overlap window [{s}, {e}] dropped: the hand passes over the object without "
+                                "slowing down; add it by hand if it is a contact")
+                continue
             if s2 is None and e2 is None:
                 warnings.append(f"overlap window [{s}, {e}] dropped: the hand neither closes nor opens there (its "
                                 "boxes only pass over the object); add it by hand if it is a contact")

@@ -333,3 +333,17 @@ def fit_hinge(planes: dict[int, PartPlane], anchor: np.ndarray, thickness_m: flo
     return Hinge(direction=d, point=sol[:3], face_offsets=sol[3:5].copy(),
                  angles={k: float(a) for k, a in zip(ks, ang)},
                  residual_m=float(np.sqrt(np.mean(res[keep] ** 2))), planarity=float(sv[2] / max(sv[1], 1e-9)))
+
+
+def part_angles(planes: dict[int, PartPlane], hinge: Hinge, min_support: float = 0.3) -> dict[int, float]:
+    """The part's angle (rad, about ``hinge.direction``, 0 at the first tracked frame) per tracked frame.
+
+    Planes on fewer points than ``min_support`` x the median (the plate seen nearly edge-on, the least
+    sure) are left out, the first frame's always kept."""
+    if not planes:
+        return {}
+    k0 = min(planes)
+    d, n0 = hinge.direction, planes[k0].normal
+    few = min_support * float(np.median([p.n_points for p in planes.values()]))
+    return {k: float(np.arctan2(np.cross(n0, p.normal) @ d, n0 @ p.normal)) for k, p in planes.items()
+            if p.n_points >= few or k == k0}

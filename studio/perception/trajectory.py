@@ -41,7 +41,7 @@ from scipy.signal import savgol_filter
 
 from studio.perception.contact import grasp_kind
 from studio.perception.geometry import robust_depth
-from studio.perception.object3d import fit_hinge, track_part_planes
+from studio.perception.object3d import fit_hinge, part_angles, track_part_planes
 from studio.transforms import apply, unproject
 
 
@@ -247,12 +247,8 @@ def follow_part(hand_dets: Sequence, depth_at, K: np.ndarray, window: Sequence[i
         return {}, "no part turning about a hinge"
     if hinge.residual_m > 0.006 or hinge.planarity > 0.1:
         return {}, f"the part's planes fit no hinge (residual {hinge.residual_m * 1000:.1f} mm)"
-    d, n0 = hinge.direction, planes[min(planes)].normal
     # planes seen on few points (the lid nearly edge-on) are the least sure: their angles are interpolated
-    few = settings.part_min_support * float(np.median([p.n_points for p in planes.values()]))
-    ang = {k: float(np.arctan2(np.cross(n0, p.normal) @ d, n0 @ p.normal)) for k, p in planes.items()
-           if p.n_points >= few or k == min(planes)}
-    ang = _robust_angles(ang, np.radians(6.0))
+    ang = _robust_angles(part_angles(planes, hinge, settings.part_min_support), np.radians(6.0))
     ks = np.array(sorted(ang))
     # the lid does not move before the hand holds it: the window's first frames take the first angle found
     frames = np.arange(s0, ks[-1] + 1)
