@@ -367,3 +367,24 @@ def test_rendered_demo_hand_hidden_behind_the_opened_lid():
     assert max(errs) <= 3, (ev["window_start_errors"], ev["window_end_errors"])
     assert r.signals["refined_by"] == ["hidden"], r.signals["refined_by"]
     assert ev["trajectory_coverage"] > 0.9 and ev["trajectory_rms_m"] < 0.015, ev
+
+
+def test_carried_point_kept_when_the_detector_drifts_in_depth_but_the_hand_box_agrees():
+    """The detector's 3D point drifts 6 cm along the camera ray as the lid turns (its box stays on the
+    hand): the carried point disagrees in 3D but projects into the hand's box, so it is kept; a box
+    elsewhere (the tracked part is not the one in the hand) rejects it."""
+    from studio.perception.trajectory import in_box_fraction
+
+    depths, hands, boxes = _part_demo()
+    for k, h in enumerate(hands):
+        g = _grasp_truth(k)
+        h.grasp_point_camera = g * (1.0 + 0.06 / np.linalg.norm(g) * abs(_lid_angle(k)) / np.radians(100.0) * 2)
+    carried, why = follow_part(hands, lambda k: depths[k], _K, (5, 49), boxes, TrajectorySettings())
+    assert why == "" and max(np.linalg.norm(carried[k] - _grasp_truth(k)) for k in carried) < 0.01
+    assert in_box_fraction(carried, [h.box for h in hands], _K) > 0.95
+    strict, why = follow_part(hands, lambda k: depths[k], _K, (5, 49), boxes, TrajectorySettings(part_min_in_box=1.0))
+    assert strict == {} and "disagrees" in why
+    for h in hands:
+        h.box = h.box + np.array([120.0, 0.0, 120.0, 0.0])
+    off, why = follow_part(hands, lambda k: depths[k], _K, (5, 49), boxes, TrajectorySettings())
+    assert off == {} and "disagrees" in why

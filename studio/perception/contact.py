@@ -37,12 +37,20 @@ box_open 0.5 / 2 (before: 1.5 / 38 and 8 / 27); on seeds 10-14: 1 / 3 and 1 / 2.
 (``still_ratio`` 0.12-0.25, ``arrive_m`` 14-22 mm, ``leave_m`` 25-30 mm, ``enclosing_leave_m`` 6-12 mm)
 keep the worst error over those 21 demonstrations at 3 frames (pick_place) and 2 (box_open) anywhere
 in those ranges (``still_ratio`` 0.10 is too low: a noisy rest is missed and a window ends 36 frames late).
+A hand hidden by the lid (box_open seeds 100-119, 4 of 20 hide it; ``hidden_release`` chosen on seeds
+0-4 with the hand in view): start/end error on seeds 104 / 107 / 112 / 119 from +3/-19, -17/-44, -16/-50,
+-34/-19 to -1/0, 0/-1, +1/-4, -1/+2 frames; a 300-frame demonstration (seed 31) from -39/-85 and a
+hand flying over the box taken for a second window to 0/-3, one window; all other seeds unchanged. The
+hidden end is an estimate (the release is not seen): within 3 frames of the truth on the synthetic
+seeds 0-4 and 10-14 when applied with the hand in view, 4 on seed 112 (the longest release).
 
 Limits: the enclosing / part decision is the object box against the hand box (a toy under the hand vs a
 lid around a handle), so a small object grasped by a part, or a large one held in the whole hand, gets
 the other rule; the anchors need the object box to move while the hand moves it (pressing a button
 or touching without moving falls back to the hand's size); a hand that never rests on the object
-(grabbing on the fly) gives no anchors either.
+(grabbing on the fly) gives no anchors either, and one that never slows down is dropped as passing over
+it. A hidden hand's release is timed, not seen; one that lets go while hidden and comes back to the
+part is not told from one that held on.
 """
 
 from __future__ import annotations

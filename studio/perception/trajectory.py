@@ -12,8 +12,13 @@ lid is tracked in depth and its hinge fitted (:mod:`studio.perception.object3d`)
 while the lid is still nearly closed (the detector's points back-turned to angle 0 over the frames below
 ``part_rest_deg``, their median) is carried along the lid's measured angle. The detector's own points
 stay where the lid is not found, does not turn by ``part_min_turn_deg``, or the carried point disagrees
-with the detector by more than ``part_max_disagreement_m`` (median); lid planes seen on few points (edge-on)
-are replaced by interpolating the angle in time.
+with the detector by more than ``part_max_disagreement_m`` (median) *and* falls outside the hand's box in
+more than 1 - ``part_min_in_box`` of the frames (the detector's 3D point can drift 4-5 cm in depth as
+the hand turns while its box stays on the hand: box_open seed 115, 31.1 -> 9.3 mm); lid planes seen on
+few points (edge-on) are replaced by interpolating the angle in time. Frames where the hand is hidden
+by the lid (a window the contact stage holds through, :func:`studio.perception.contact.hidden_hold`)
+get the carried point too: seeds 107 / 112 / 119 16.7 / 29.5 / 24.9 -> 9.2 / 21.5 / 16.9 mm (the rest is
+the detector's point at rest, 16-22 mm off there, carried as it is).
 
 Measured (synthetic box_open, 150 frames, built-in hand detector, ``studio evaluate`` per bundle): grasp
 RMS inside the true contact windows, RMS over seeds 0-4 19.5 -> 8.1 mm (per seed 9.9 / 10.9 / 5.8 /
@@ -69,7 +74,11 @@ class TrajectorySettings(BaseModel):
     part_min_support: float = Field(0.3, ge=0.0, le=1.0, description="lid planes on fewer points than this "
                                     "fraction of the median (seen nearly edge-on) are replaced by interpolation")
     part_max_disagreement_m: float = Field(0.03, ge=0.001, le=0.5, description="the carried grasp point is used "
-                                           "only when its median distance to the detector's is below this (m)")
+                                           "when its median distance to the detector's is below this (m) ...")
+    part_min_in_box: float = Field(0.9, ge=0.0, le=1.0, description="... or when it projects into the hand's box "
+                                   "(widened by 10 %) in at least this fraction of the frames the hand is seen (the "
+                                   "detector's 3D point drifts as the hand turns, its box stays on the hand; "
+                                   "1 = only the distance)")
 
 
 @dataclass
@@ -260,9 +269,26 @@ def follow_part(hand_dets: Sequence, depth_at, K: np.ndarray, window: Sequence[i
     p_ref = np.median(back, axis=0)
     out = {k: hinge.carry(p_ref, a) for k, a in a_all.items()}
     dis = [np.linalg.norm(out[k] - det[k]) for k in out if k in det]
-    if not dis or float(np.median(dis)) > settings.part_max_disagreement_m:
+    if not dis:
+        return {}, "the carried grasp point disagrees with the hand's"
+    if (float(np.median(dis)) > settings.part_max_disagreement_m
+            and (settings.part_min_in_box >= 1.0 or in_box_fraction(out, hand_boxes, K) < settings.part_min_in_box)):
         return {}, "the carried grasp point disagrees with the hand's"
     return out, ""
+
+
+def in_box_fraction(points: dict[int, np.ndarray], hand_boxes: Sequence, K: np.ndarray, margin: float = 0.1) -> float:
+    """The fraction of frames with a hand box in which the camera-frame point (m) of that frame projects
+    into the box widened by ``margin`` of its size on each side (0 without such frames)."""
+    inside = []
+    for k, p in points.items():
+        b = hand_boxes[k] if 0 <= k < len(hand_boxes) else None
+        if b is None or not p[2] > 0:
+            continue
+        u, v = (np.asarray(K, float) @ p)[:2] / p[2]
+        mw, mh = margin * (b[2] - b[0]), margin * (b[3] - b[1])
+        inside.append(b[0] - mw <= u <= b[2] + mw and b[1] - mh <= v <= b[3] + mh)
+    return float(np.mean(inside)) if inside else 0.0
 
 
 _PART_MEMO: "OrderedDict[str, tuple[dict[int, np.ndarray], str]]" = OrderedDict()
