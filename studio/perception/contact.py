@@ -40,9 +40,11 @@ in those ranges (``still_ratio`` 0.10 is too low: a noisy rest is missed and a w
 A hand hidden by the lid (box_open seeds 100-119, 4 of 20 hide it; ``hidden_release`` chosen on seeds
 0-4 with the hand in view): start/end error on seeds 104 / 107 / 112 / 119 from +3/-19, -17/-44, -16/-50,
 -34/-19 to -1/0, 0/-1, +1/-4, -1/+2 frames; a 300-frame demonstration (seed 31) from -39/-85 and a
-hand flying over the box taken for a second window to 0/-3, one window; all other seeds unchanged. The
-hidden end is an estimate (the release is not seen): within 3 frames of the truth on the synthetic
-seeds 0-4 and 10-14 when applied with the hand in view, 4 on seed 112 (the longest release).
+hand flying over the box taken for a second window to 0/-3, one window; all other seeds (and pick_place
+0-4, 100-119) unchanged. The hidden end is an estimate (the release is not seen): applied to 19 seeds
+with the hand in view (0-4, 10-14, 100-110 but 104/107) it is within median 1 / worst 3 frames of the
+true end (0.25 / 0.33 instead of 0.29: median 2, worst 5 / 4); 4 frames early on seed 112 (the longest
+release).
 
 Limits: the enclosing / part decision is the object box against the hand box (a toy under the hand vs a
 lid around a handle), so a small object grasped by a part, or a large one held in the whole hand, gets
