@@ -7,13 +7,19 @@ session's stage cache (as it is after the first opening):
   landing page's Open button does) and loading the page, to the page connected with its controls and the
   video frame of that demonstration showing. Target <= 3 s.
 * ``first_3d_s``: from loading the page to the first 3D frame drawn (SwiftShader renders WebGL on the CPU).
-* ``edit_to_screen_ms``: from typing a new threshold into its number box (Enter) to the page showing the
-  result of that edit (the status line naming the new result's version): saved, re-extracted (the
-  detectors come from the stage cache; only the contact stage and what follows re-run), drawn. p95 and
-  median. Target p95 <= 500 ms.
-* ``grasp_edit_to_plan_ms``: from typing a new grasp offset (the Grasp panel's "Offset from contact" z) to
-  the page showing the new plan (the grasp panel naming the plan of the edit's annotations version): saved,
-  extraction from the cache, re-planned with the user grasp, drawn. p95 and median. Target p95 <= 500 ms.
+* ``edit_to_screen_ms``: from typing a new threshold into its number box (the input event) to the page
+  showing the result of that edit (the status line naming the new result's version), all timed in the
+  page's own clock: saved, re-extracted (the detectors come from the stage cache; only the contact stage
+  and what follows re-run), sent, applied to the page, and painted (the second animation frame after the
+  text entered the page, i.e. the frame that painted it has been produced). p95 and median. Target p95 <= 500 ms.
+* ``grasp_edit_to_plan_ms``: the same from typing a new grasp offset (the Grasp panel's "Offset from
+  contact" z) to the page showing the new plan (the grasp panel naming the plan of the edit's annotations
+  version): saved, extraction from the cache, re-planned with the user grasp, drawn. Target p95 <= 500 ms.
+  ``*_dom_ms``: the same up to the text entering the page (before its paint).
+
+(Timing in the page matters under software WebGL: each 3D frame takes 100-250 ms of the page's main thread
+and Chromium runs frames back to back while the scene settles, so a poll from outside the page, such as
+Playwright's ``wait_for_function``, is answered several frames after the text is there.)
 * ``playback_start_ms``: from clicking "Play robot" to the page's robot-time slider moving (the robot and
   the object posed from the MuJoCo run); ``playback_start_server_ms``: from the press reaching the server to
   the first pose sent. Target <= 1000 ms.
@@ -95,6 +101,39 @@ READY_JS = """(n) => {
   const undo = [...document.querySelectorAll("button")].some(b => b.innerText.trim() === "Undo");
   return img && undo && t.includes("/ " + n) && t.includes("Frame");
 }"""
+
+
+# In-page timing (page clock, ms): the last input event, when the awaited text entered the document, and when
+# the second animation frame after that began (the frame painting the text has then been produced).
+TIMING_INIT_JS = """
+window.__bench = {want: null, input: null, seen: null, painted: null};
+document.addEventListener('input', () => { window.__bench.input = performance.now(); }, true);
+const __benchCheck = () => {
+  const b = window.__bench;
+  if (b.want === null || b.seen !== null || !document.body) return;
+  if (!new RegExp(b.want).test(document.body.textContent)) return;
+  b.seen = performance.now();
+  let k = 0;
+  const f = () => { if (++k >= 2) b.painted = performance.now(); else requestAnimationFrame(f); };
+  requestAnimationFrame(f);
+};
+document.addEventListener('DOMContentLoaded', () => new MutationObserver(__benchCheck).observe(
+  document.body, {subtree: true, childList: true, characterData: true}));
+"""
+ARM_JS = "(re) => { Object.assign(window.__bench, {want: re, input: null, seen: null, painted: null}); }"
+PAINTED_JS = "() => window.__bench.painted !== null"
+
+
+def _timed_edit(page, pattern: str, act, timeout_ms: float = 60000) -> tuple[float, float]:
+    """``act()`` (an edit typed into the page), then wait until text matching ``pattern`` is painted;
+    returns (input -> painted, input -> in the document) in ms of the page's clock."""
+    page.evaluate(ARM_JS, pattern)
+    act()
+    page.wait_for_function(PAINTED_JS, timeout=timeout_ms, polling=20)
+    b = page.evaluate("() => window.__bench")
+    if b["input"] is None:
+        raise RuntimeError("the edit fired no input event in the page")
+    return b["painted"] - b["input"], b["seen"] - b["input"]
 
 
 class MessageTrace:
@@ -188,6 +227,7 @@ def bench_ui(frames: int = 300, runs: int = 5, edits: int = 20, verbose: bool = 
                     _wait(lambda: ctl.session is not None and ctl.session.id == "small", 30, "the small session")
                     run.page.wait_idle(60)
                     page = browser.new_page(viewport={"width": 1440, "height": 1000})
+                    page.add_init_script(TIMING_INIT_JS)
                     t = time.monotonic()
                     httpx.post(f"{run.url}api/sessions/demo/open", timeout=30)
                     page.goto(run.viser_url)
@@ -227,16 +267,18 @@ def bench_ui(frames: int = 300, runs: int = 5, edits: int = 20, verbose: bool = 
                 if tracer is not None:
                     tracer.start()
                 t_edits = time.monotonic()
-                lat, server = [], []
+                lat, lat_dom, server = [], [], []
                 for k in range(edits):
                     value = (0.32, 0.36, 0.40, 0.44)[k % 4] + 0.005 * (k // 4)
                     v = store.annotations("demo")["version"] + 1
-                    t = time.monotonic()
-                    box.fill(f"{value:.3f}")
-                    box.press("Enter")
-                    page.wait_for_function("(v) => document.body.innerText.includes('result v' + v + ' ')", arg=v,
-                                           timeout=30000, polling=5)
-                    lat.append((time.monotonic() - t) * 1000)
+
+                    def act():
+                        box.fill(f"{value:.3f}")
+                        box.press("Enter")
+
+                    painted, dom = _timed_edit(page, f"result v{v} ", act, 30000)
+                    lat.append(painted)
+                    lat_dom.append(dom)
                     r = ctl.result
                     server.append({k2: r.timings.get(k2) for k2 in ("pipeline", "extract", "edit_to_view")})
                     run.page.wait_idle(10)
@@ -244,6 +286,8 @@ def bench_ui(frames: int = 300, runs: int = 5, edits: int = 20, verbose: bool = 
                 out["edit_to_screen_ms_p95"] = round(_p95(lat), 1)
                 out["edit_to_screen_ms_median"] = round(statistics.median(lat), 1)
                 out["edit_to_screen_ms"] = [round(x, 1) for x in lat]
+                out["edit_to_dom_ms_median"] = round(statistics.median(lat_dom), 1)
+                out["edit_to_dom_ms_p95"] = round(_p95(lat_dom), 1)
                 out["server_pipeline_ms_median"] = round(statistics.median(s["pipeline"] or 0 for s in server), 1)
                 out["server_edit_to_view_ms_median"] = round(statistics.median(s["edit_to_view"] or 0 for s in server), 1)
                 out["dropped_results"] = ctl.dropped
@@ -273,7 +317,6 @@ def bench_ui(frames: int = 300, runs: int = 5, edits: int = 20, verbose: bool = 
     return out
 
 
-PLAN_SHOWN_JS = """(v) => new RegExp('plan of v' + v + '(?![0-9])').test(document.body.innerText)"""
 SLIDER_MOVED_JS = """() => {
   const row = [...document.querySelectorAll("div.mantine-Flex-root")].find(
       r => [...r.querySelectorAll("label")].some(l => l.innerText.trim() === "Robot time"));
@@ -298,20 +341,24 @@ def _bench_grasp(page, run, store, edits: int, say) -> dict:
     row = page.locator("div.mantine-Flex-root", has=page.locator("label", has_text="Offset from contact"))
     box = row.locator("input.mantine-NumberInput-input").nth(2)
     z0 = float(run.page.grasp.pose[2, 3] - run.page.grasp.contact[2])
-    lat, server, arrive = [], [], []
+    lat, lat_dom, server, arrive = [], [], [], []
     for k in range(edits):
         z = z0 + 0.004 * (1 + k % 5) + 0.0005 * (k // 5)  # new values: a cached plan would not count
         v = store.annotations("demo")["version"] + 1
         t = time.monotonic()
-        box.fill(f"{z:.4f}", force=True)
-        box.press("Enter")
+
+        def act():
+            box.fill(f"{z:.4f}", force=True)
+            box.press("Enter")
+
         try:
-            page.wait_for_function(PLAN_SHOWN_JS, arg=v, timeout=60000, polling=5)
+            painted, dom = _timed_edit(page, f"plan of v{v}(?![0-9])", act)
         except Exception:
             raise TimeoutError(f"the page never showed the plan of v{v} (annotations at "
                                f"v{store.annotations('demo')['version']}); the grasp panel says: "
                                f"{run.page.grasp.info.content!r}") from None
-        lat.append((time.monotonic() - t) * 1000)
+        lat.append(painted)
+        lat_dom.append(dom)
         r = ctl.result
         server.append(r.timings.get("edit_to_plan") or 0.0)
         if run.page.grasp.edit_at is not None:
@@ -322,6 +369,8 @@ def _bench_grasp(page, run, store, edits: int, say) -> dict:
     out["grasp_edit_to_plan_ms_p95"] = round(_p95(lat), 1)
     out["grasp_edit_to_plan_ms_median"] = round(statistics.median(lat), 1)
     out["grasp_edit_to_plan_ms"] = [round(x, 1) for x in lat]
+    out["grasp_edit_to_dom_ms_median"] = round(statistics.median(lat_dom), 1)
+    out["grasp_edit_to_dom_ms_p95"] = round(_p95(lat_dom), 1)
     out["server_edit_to_plan_ms_median"] = round(statistics.median(server), 1)
     out["server_edit_to_plan_ms_p95"] = round(_p95(server), 1)
     out["typed_to_server_ms_median"] = round(statistics.median(arrive), 1) if arrive else None
