@@ -375,3 +375,18 @@ def test_plan_moves_the_default_base_closer_when_a_skill_pose_is_out_of_reach(pa
     user = plan_demo(traj, [[10, 49]], 30.0, H, PlanSettings(base_xy_yaw=[float(b[0]), float(b[1]), -90.0]))
     assert np.allclose(user.T_world_robot[:3, 3], [b[0], b[1], H])
     assert not user.valid
+
+
+def test_loading_is_memoised_but_an_edited_urdf_loads_again(panda, tmp_path):
+    a = load_robot("panda", T_world_robot=np.eye(4))
+    b = load_robot("panda")
+    assert a is not b and a.q_home is not b.q_home                    # each call its own copy
+    assert np.allclose(a.T_world_robot, np.eye(4)) and not np.allclose(b.T_world_robot, np.eye(4))
+    a.q_home[:] = 0.0                                                  # a caller's change stays its own
+    assert not np.allclose(load_robot("panda").q_home, 0.0)
+    f = tmp_path / "arm.urdf"
+    f.write_text(panda.urdf_text)
+    m1 = load_robot(str(f), ee_frame="panda_hand")
+    f.write_text(panda.urdf_text.replace('name="panda_joint1" type="revolute"', 'name="panda_joint1" type="fixed"'))
+    m2 = load_robot(str(f), ee_frame="panda_hand")                    # edited: loaded again
+    assert m1.n_arm == 7 and m2.n_arm == 6

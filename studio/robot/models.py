@@ -388,6 +388,22 @@ def _frame_names(urdf_root: ET.Element) -> list[str]:
     return [lk.get("name", "") for lk in urdf_root.findall("link")]
 
 
+def _file_stamp(path: str | Path | None) -> tuple | None:
+    """(resolved path, size, mtime ns) of a file, or None: part of the loaded-robot memo's key."""
+    if path is None:
+        return None
+    p = Path(path).expanduser()
+    try:
+        st = p.stat()
+    except OSError:
+        return (str(p), None, None)
+    return (str(p.resolve()), st.st_size, st.st_mtime_ns)
+
+
+_LOADED: dict[tuple, RobotModel] = {}
+_LOADED_MAX = 8
+
+
 def load_robot(name_or_path: str = "panda", ee_frame: str | None = None, T_world_robot: np.ndarray | None = None,
                srdf_path: str | Path | None = None) -> RobotModel:
     """Load ``"panda"``, ``"ur5"`` or a URDF file (then ``ee_frame`` is required) as a :class:`RobotModel`.
@@ -396,7 +412,30 @@ def load_robot(name_or_path: str = "panda", ee_frame: str | None = None, T_world
     :data:`DEFAULT_TABLE_HEIGHT`. For a URDF file, ``srdf_path`` (optional) lists disabled collision pairs
     and a ``default`` home pose (else the middle of the joint ranges); the gripper spec is empty and
     non-arm joints are held at 0 (clipped to their range). Continuous joints become revolute in [-pi, pi]. Raises :class:`RobotError` with the fix.
+
+    Loading (URDF parse, mesh paths, self-collision pairs: ~50 ms for the Panda) is memoised by the robot,
+    the end-effector frame and the files' size and modification time (an edited URDF loads again); each
+    call returns its own copy, placed at ``T_world_robot``.
     """
+    T = default_T_world_robot() if T_world_robot is None else np.asarray(T_world_robot, dtype=float)
+    if T.shape != (4, 4):
+        raise RobotError(f"T_world_robot must be 4x4, got shape {T.shape}")
+    key = (str(name_or_path).lower() if str(name_or_path).lower() in ("panda", "ur5") else _file_stamp(name_or_path),
+           ee_frame, _file_stamp(srdf_path))
+    m = _LOADED.get(key)
+    if m is None or not m.urdf_path.exists():    # (the written robot.urdf may have been cleaned away)
+        m = _load_robot(name_or_path, ee_frame, srdf_path)
+        if len(_LOADED) >= _LOADED_MAX:
+            _LOADED.pop(next(iter(_LOADED)))
+        _LOADED[key] = m
+    return dataclasses.replace(
+        m, T_world_robot=T.copy(), q_home=m.q_home.copy(), q_min=m.q_min.copy(), q_max=m.q_max.copy(),
+        v_max=m.v_max.copy(), a_max=m.a_max.copy(), srdf_disabled_pairs=list(m.srdf_disabled_pairs),
+        fixed_joints=dict(m.fixed_joints))
+
+
+def _load_robot(name_or_path: str, ee_frame: str | None, srdf_path: str | Path | None) -> RobotModel:
+    """:func:`load_robot` without the memo, placed at the default base."""
     key = str(name_or_path)
     srdf_text: str | None = None
     urdf_dir: Path | None
@@ -513,9 +552,7 @@ def load_robot(name_or_path: str = "panda", ee_frame: str | None = None, T_world
     _atomic_write(urdf_path, text)
     _atomic_write(cache / "collisions.json", json.dumps([list(p) for p in pairs]))
 
-    T = default_T_world_robot() if T_world_robot is None else np.asarray(T_world_robot, dtype=float)
-    if T.shape != (4, 4):
-        raise RobotError(f"T_world_robot must be 4x4, got shape {T.shape}")
+    T = default_T_world_robot()
     return RobotModel(name=name, urdf_path=urdf_path, urdf_text=text, ee_frame=ee, base_frame=base,
                       arm_joints=arm, gripper=gripper, q_home=np.asarray(home, dtype=float),
                       q_min=q_min, q_max=q_max, v_max=v_max, a_max=a_max, T_world_robot=T.copy(),
