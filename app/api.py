@@ -52,6 +52,7 @@ from starlette.concurrency import run_in_threadpool
 import studio
 from studio.errors import BundleError, RecordingError, SettingsError, StudioError
 from studio.export import FORMATS, ExportNotAvailable, UnknownFormat
+from studio.pipeline import start_workers
 from studio.session import (AnnotationError, InvalidSessionId, NothingToUndo, SessionExists, SessionNotFound,
                             SessionStore, UploadError, UploadLimits, UploadTooLarge, VersionConflict, validate_id)
 
@@ -148,6 +149,7 @@ def create_app(store: SessionStore, studio_view: StudioView | None = None, viser
     """The FastAPI app serving ``store``. ``studio_view`` (optional) is told which session to show;
     ``limits`` bound uploads (default :class:`studio.session.UploadLimits`)."""
     limits = limits or UploadLimits()
+    start_workers()     # the pipeline's worker process, warm by the first extraction (studio.pipeline)
     app = FastAPI(title="studio", version=studio.__version__, docs_url="/api/docs", openapi_url="/api/openapi.json")
     app.add_middleware(UploadSizeLimit, limit=limits.max_upload_bytes)
 

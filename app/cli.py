@@ -49,7 +49,7 @@ def cmd_synth(args) -> int:
 
     with progress_bar(f"rendering {args.task}", total=args.frames) as advance:
         path = generate(args.task, args.out, seed=args.seed, frames=args.frames, width=args.width,
-                        height=args.height, on_frame=advance)
+                        height=args.height, on_frame=advance, frame_cache=True)
     print(f"wrote {path}")
     return 0
 
@@ -60,7 +60,8 @@ def cmd_import(args) -> int:
 
     with progress_bar("importing", total=None) as advance:
         report = import_recording(args.recording, args.out, color_topic=args.color_topic,
-                                  depth_topic=args.depth_topic, info_topic=args.info_topic, on_frame=advance)
+                                  depth_topic=args.depth_topic, info_topic=args.info_topic, on_frame=advance,
+                                  frame_cache=True)
     for line in report.messages:
         print(line)
     print(f"wrote {report.path} ({report.frames} frames)")

@@ -25,7 +25,9 @@ from __future__ import annotations
 
 import hashlib
 import json
+import os
 import pickle
+import sys
 import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
@@ -88,6 +90,14 @@ class StageCache:
             return True, value
         return False, None
 
+    def has(self, stage: str, key: str) -> bool:
+        """Whether ``stage`` has a result for ``key`` (memory or disk), without counting a hit or a miss."""
+        k = f"{stage}-{key}"
+        with self._lock:
+            if k in self.mem:
+                return True
+        return self.folder is not None and (self.folder / f"{k}.pkl").exists()
+
     def put(self, stage: str, key: str, value: Any) -> None:
         """Store ``value`` as the result of ``stage`` for ``key`` (memory, and disk with a folder)."""
         k = f"{stage}-{key}"
@@ -111,6 +121,87 @@ class StageCache:
         value = fn()
         self.put(stage, key, value)
         return value
+
+
+# -- the worker process -----------------------------------------------------------------------------
+# The detectors are numpy/OpenCV code driven from Python: in threads they hold the GIL most of the time
+# (measured: two threads are no faster than one), so the second core is used by one worker process. It
+# reads the frames from the bundle's decoded-frame cache (memory-mapped files, nothing is copied) and
+# takes the tag stage and part of the hands' per-frame work; results are the same as in one process.
+
+_POOL = None
+_POOL_READY = threading.Event()
+_POOL_LOCK = threading.Lock()
+
+
+def _warm_worker() -> int:
+    """Run in the worker once: import what the stages need (the first real task then starts at once)."""
+    import studio.perception.hands  # noqa: F401
+    import studio.perception.tongs  # noqa: F401
+    return os.getpid()
+
+
+def start_workers(wait: bool = False, timeout: float = 60.0) -> bool:
+    """Start the worker process (once per process; a spawned interpreter that imports the stages, ~1 s)
+    for :func:`extract` to use from then on; ``wait``: until it is ready. Returns whether it is ready.
+    ``STUDIO_WORKERS=0`` turns it off."""
+    global _POOL
+    if os.environ.get("STUDIO_WORKERS", "1").strip().lower() in ("0", "off", "no", "false"):
+        return False
+    with _POOL_LOCK:
+        if _POOL is None:
+            import multiprocessing
+            from concurrent.futures import ProcessPoolExecutor
+
+            _POOL = ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn"))
+            if hasattr(threading, "_register_atexit"):    # shut down before concurrent.futures' own exit hook
+                threading._register_atexit(stop_workers)
+            # the worker is spawned by this first submit; it must not run the caller's main script again
+            # (a script, pytest, the studio CLI): hide it while the process starts
+            main = sys.modules.get("__main__")
+            saved = {k: main.__dict__.pop(k) for k in ("__file__", "__spec__") if main is not None and k in main.__dict__}
+            if main is not None:
+                main.__spec__ = None
+            try:
+                fut = _POOL.submit(_warm_worker)
+            finally:
+                if main is not None:
+                    main.__dict__.pop("__spec__", None)
+                    main.__dict__.update(saved)
+            fut.add_done_callback(lambda f: _POOL_READY.set() if not f.exception() else None)
+    if wait:
+        _POOL_READY.wait(timeout)
+    return _POOL_READY.is_set()
+
+
+def stop_workers() -> None:
+    """Stop the worker process (also done at interpreter exit by concurrent.futures)."""
+    global _POOL
+    with _POOL_LOCK:
+        pool, _POOL = _POOL, None
+        _POOL_READY.clear()
+    if pool is not None:
+        pool.shutdown(wait=True, cancel_futures=True)
+
+
+def worker_pids() -> list[int]:
+    """Process ids of the worker process(es) (empty when none was started)."""
+    pool = _POOL
+    procs = getattr(pool, "_processes", None) or {}
+    return [int(p) for p in list(procs)]
+
+
+def worker_pool():
+    """The worker process's executor when it is ready (:func:`start_workers`), else None."""
+    return _POOL if _POOL_READY.is_set() else None
+
+
+def _tags_in_worker(spec: tuple, st: PerceptionSettings) -> tuple | None:
+    """In the worker process: the tag stage (:func:`_detect_tags`) on the bundle of ``spec``."""
+    from studio.io.bundle import bundle_from_spec
+
+    b = bundle_from_spec(spec)
+    return None if b is None else _detect_tags(b, st, None)
 
 
 def preload(bundle: Bundle, threads: int = 2, frame_cache: bool = True, wait: bool = True) -> None:
@@ -296,17 +387,58 @@ def extract(bundle: Bundle, settings: PerceptionSettings | None = None, annotati
                 timing[f"{name}_cpu_s"] = round(time.thread_time() - c0, 4)   # this thread's CPU only
         return run
 
+    # the worker process (when started and the frames are in the decoded-frame cache) takes the tag stage
+    # and the hands' per-frame work it has time for; without it the tag stage runs in a thread
+    from studio.io.bundle import bundle_spec
+
+    pool = worker_pool() if parallel else None
+    spec = bundle_spec(bundle) if pool is not None else None
+    pool = pool if spec is not None else None
+    wants_tags = _wants_tags(bundle, st)
+    tags_key = _key(fp, st.tongs.model_dump(), st.tag_size)
+    tag_fut = None
+    if wants_tags and pool is not None and not cache.has("tags", tags_key):
+        try:
+            tag_fut = pool.submit(_tags_in_worker, spec, st)
+        except Exception:   # noqa: BLE001 - a broken or shut-down pool: the thread below
+            tag_fut = pool = None
+
+    def tags_stage():
+        def compute():
+            if tag_fut is not None:
+                try:
+                    got = tag_fut.result()
+                except Exception:   # noqa: BLE001 - the worker failed: here instead
+                    got = None
+                if got is not None:
+                    tick = progress("tags")
+                    for _ in range(n):
+                        tick()
+                    return got
+            return _detect_tags(bundle, st, progress("tags"))
+        return cache.get_or_run("tags", tags_key, compute)
+
     run_hands = timed("hands", lambda: cache.get_or_run(
-        "hands", hands_key, lambda: detect_hands(bundle, hand_settings, on_frame=progress("hands"))))
-    run_tags = timed("tags", lambda: cache.get_or_run(
-        "tags", _key(fp, st.tongs.model_dump(), st.tag_size), lambda: _detect_tags(bundle, st, progress("tags"))))
+        "hands", hands_key, lambda: detect_hands(bundle, hand_settings, on_frame=progress("hands"), workers=pool)))
+    run_tags = timed("tags", tags_stage)
     tags = tongs = None
-    if not _wants_tags(bundle, st):
+    if not wants_tags:
         hands, hand_warn = run_hands()
     elif not parallel:
         hands, hand_warn = run_hands()
         tags, tongs, tag_warn = run_tags()
-    else:       # independent stages: the tag detector and OpenCV drop the GIL, so both cores work
+    elif tag_fut is not None:
+        try:
+            hands, hand_warn = run_hands()
+        except BaseException:
+            tag_fut.cancel()
+            try:
+                tag_fut.result()     # nothing of this extraction is left running in the worker
+            except BaseException:   # noqa: BLE001 - the hands' error is the one to report
+                pass
+            raise
+        tags, tongs, tag_warn = run_tags()
+    else:       # independent stages: the tag detector drops the GIL while it runs
         with ThreadPoolExecutor(max_workers=1, thread_name_prefix="studio-tags") as ex:
             fut = ex.submit(run_tags)
             try:
@@ -398,6 +530,7 @@ def extract(bundle: Bundle, settings: PerceptionSettings | None = None, annotati
     timing["table_s"] = round(time.perf_counter() - t0, 4)
     if preload_frames and frame_cache:      # the stages read every frame: the cache is (nearly) complete
         bundle.write_frame_cache()
+    timing["worker"] = 1.0 if pool is not None else 0.0       # the worker process took part
     timing["total_s"] = round(time.perf_counter() - t_all, 4)
     timing["cpu_s"] = round(time.process_time() - c_all, 4)
     timing["fps"] = round(n / max(timing["total_s"], 1e-9), 1)

@@ -805,6 +805,7 @@ class SessionStore:
             shutil.rmtree(tmp, ignore_errors=True)
             raise
         self._finish(session_id, tmp)
+        self._fill_frames(session_id)
         return self.info(session_id)
 
     def create_generated(self, session_id: str, task: str, seed: int = 0, frames: int = 150,
@@ -819,6 +820,7 @@ class SessionStore:
             shutil.rmtree(tmp, ignore_errors=True)
             raise
         self._finish(session_id, tmp)
+        self._fill_frames(session_id)
         return self.info(session_id)
 
     def free_id(self, filename: str) -> str:
@@ -880,7 +882,19 @@ class SessionStore:
             shutil.rmtree(tmp, ignore_errors=True)
             raise
         self._finish(sid, tmp)
+        self._fill_frames(sid)
         return self.info(sid)
+
+    def _fill_frames(self, session_id: str) -> None:
+        """Decode the new session's frames into the decoded-frame cache in the background (ingest), so that
+        its first extraction reads no PNG; the threads stop at interpreter exit
+        (:func:`studio.io.bundle.stop_frame_fills`)."""
+        from studio.io.bundle import fill_frame_cache_background
+
+        try:
+            fill_frame_cache_background(self.bundle_path(session_id))
+        except Exception:   # noqa: BLE001 - the cache is an optimisation: the session is there regardless
+            pass
 
     @staticmethod
     def _import(recording: Path, tmp: Path, object_prompt, color_topic, depth_topic) -> None:

@@ -288,3 +288,61 @@ def test_frame_cache_written_in_the_background_serves_frames_meanwhile(tmp_path:
     assert not c.write_frame_cache() and not c.frame_cache_open
     assert np.array_equal(c.color(8), ref.color(8))
     assert not list((tmp_path / "frames").glob("*.npy")) and not list((tmp_path / "frames").glob(".*.tmp"))
+
+
+def test_writer_fills_the_frame_cache_from_the_frames_it_writes(tmp_path: Path, monkeypatch):
+    """Ingest: BundleWriter(frame_cache=True) leaves a decoded-frame cache equal to what decoding gives,
+    under the bundle's final path (an existing bundle replaced); JPEG colour gets none (lossy)."""
+    monkeypatch.setenv("STUDIO_FRAME_CACHE", str(tmp_path / "frames"))
+    rng = np.random.default_rng(1)
+    frames = [(rng.integers(0, 255, (H, W, 3), dtype=np.uint8), rng.integers(0, 4000, (H, W), dtype=np.uint16))
+              for _ in range(6)]
+    for _ in range(2):          # the second write replaces the bundle: a new key, a new cache
+        w = BundleWriter(tmp_path / "ingest", _meta(), frame_cache=True)
+        for rgb, dep in frames:
+            w.add(rgb, dep)
+        path = w.close()
+        b = open_bundle(path)
+        assert b.frame_cache_open
+        for k, (rgb, dep) in enumerate(frames):
+            assert np.array_equal(b.color(k), rgb) and np.array_equal(b.depth_raw(k), dep)
+    monkeypatch.setenv("STUDIO_FRAME_CACHE", "off")
+    plain = open_bundle(path)
+    assert not plain.frame_cache_open and np.array_equal(plain.color(3), frames[3][0])
+    monkeypatch.setenv("STUDIO_FRAME_CACHE", str(tmp_path / "frames"))
+    assert not list((tmp_path / "frames").glob(".*.tmp"))
+    w = BundleWriter(tmp_path / "jpeg", _meta(), jpeg=True, frame_cache=True)
+    w.add(*frames[0])
+    assert not open_bundle(w.close()).frame_cache_open
+    w = BundleWriter(tmp_path / "aborted", _meta(), frame_cache=True)
+    w.add(*frames[0])
+    w.abort()
+    assert not list((tmp_path / "frames").glob(".*.tmp"))
+
+
+def test_background_fill_is_shared_and_stopped(bundle: Path, tmp_path: Path, monkeypatch):
+    """fill_frame_cache_background (an upload) and a bundle opened meanwhile share one fill; stop_frame_fills
+    abandons fills in progress and joins their threads."""
+    from studio.io.bundle import _FILLS, fill_frame_cache_background, stop_frame_fills
+
+    monkeypatch.setenv("STUDIO_FRAME_CACHE", "off")
+    ref = open_bundle(bundle)
+    monkeypatch.setenv("STUDIO_FRAME_CACHE", str(tmp_path / "frames"))
+    assert fill_frame_cache_background(bundle)
+    other = open_bundle(bundle)
+    if not other.frame_cache_open:
+        assert other.write_frame_cache(wait=False)
+        fill = other._fill
+        assert fill is None or len(fill.bundles) == 2      # joined the fill in progress, no second decode
+    assert all(np.array_equal(other.color(k), ref.color(k)) for k in range(N))
+    assert other.write_frame_cache() and other.frame_cache_open
+    assert not fill_frame_cache_background(bundle)           # there already
+    assert not _FILLS
+    for p in (tmp_path / "frames").glob("*.npy"):
+        p.unlink()
+    c = open_bundle(bundle)
+    assert c.write_frame_cache(threads=1, wait=False)
+    threads = list(c._fill.threads) if c._fill is not None else []
+    stop_frame_fills()
+    assert not _FILLS and not any(t.is_alive() for t in threads)
+    assert np.array_equal(c.color(2), ref.color(2))       # decoded on demand after the abandoned fill

@@ -115,6 +115,60 @@ def test_detections_are_well_formed(detected):
         assert 0.1 < d.grasp_point_camera[2] < 2.0
 
 
+def test_worker_share_gives_the_same_detections(synth, tmp_path, monkeypatch):
+    """detect_hands with workers (here a thread standing in for the worker process) equals the sequential
+    run, also when every guess of the worker is wrong, when it cannot read the frame cache, and when the
+    plane is refitted (the worker's frames prepared with the old plane are redone)."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    import studio.perception.hands as H
+
+    monkeypatch.setenv("STUDIO_FRAME_CACHE", str(tmp_path / "frames"))
+    st = HandSettings(keep_masks=True)
+
+    def same(a, b):
+        if (a is None) or (b is None):
+            return a is None and b is None
+        return (np.array_equal(a.box, b.box) and a.score == b.score and np.array_equal(a.mask, b.mask)
+                and np.array_equal(a.grasp_point_camera, b.grasp_point_camera))
+
+    b = open_bundle(synth["pick_place"])
+    assert b.write_frame_cache()
+    ref, ref_w = detect_hands(b, st)
+    with ThreadPoolExecutor(1) as ex:
+        got, got_w = detect_hands(b, st, workers=ex)
+        assert got_w == ref_w and all(same(x, y) for x, y in zip(ref, got))
+        used = []
+        real = H._worker_prepare
+
+        def wrong_guesses(key, frames, table):
+            out = real(key, frames, table)
+            used.append(out is not None)
+            for p in out or []:
+                p.guess, p.hand = (dict(p.plausible[0]) if p.plausible else None), None   # never the chosen blob
+            return out
+        monkeypatch.setattr(H, "_worker_prepare", wrong_guesses)
+        got, _ = detect_hands(b, st, workers=ex)
+        assert any(used) and all(same(x, y) for x, y in zip(ref, got))
+        monkeypatch.setattr(H, "_worker_prepare", real)
+        real_check = H._Builtin._check_plane
+
+        def refit_once(self, z):
+            if self._n_checked == 21:       # as if the camera had moved: a new (equal) plane
+                self._set_table(self._fit_table([z], np.asarray(self.b.meta.T_world_camera, float)))
+            return real_check(self, z)
+        monkeypatch.setattr(H._Builtin, "_check_plane", refit_once)
+        seq, _ = detect_hands(b, st)
+        got, _ = detect_hands(b, st, workers=ex)
+        assert all(same(x, y) for x, y in zip(seq, got))
+        monkeypatch.setattr(H._Builtin, "_check_plane", real_check)
+        b.close()       # no frame cache open: the worker is not used
+        plain = open_bundle(synth["pick_place"])
+        plain._mm_color = None
+        got, _ = detect_hands(plain, st, workers=ex)
+        assert all(same(x, y) for x, y in zip(ref, got))
+
+
 def test_subset_of_frames_and_progress(synth):
     b = open_bundle(synth["pick_place"])
     calls = []

@@ -161,8 +161,12 @@ def _plain(r) -> dict:
 
 
 def test_fast_paths_give_the_same_extraction(pick: Path, tmp_path: Path):
-    """The decoded-frame cache, the parallel hands/tags stages and the cached steps after the detectors
-    change nothing: the result equals a sequential run that decodes the PNGs itself."""
+    """The decoded-frame cache, the worker process (tags, and a share of the hands' frames), the tag
+    thread and the cached steps after the detectors change nothing: the result equals a sequential run
+    that decodes the PNGs itself."""
+    from studio.pipeline import start_workers
+
+    assert start_workers(wait=True)
     tongs = generate("tongs", tmp_path / "tongs", seed=3, frames=40)
     for path in (pick, tongs):
         os.environ["STUDIO_FRAME_CACHE"] = "off"
@@ -178,6 +182,8 @@ def test_fast_paths_give_the_same_extraction(pick: Path, tmp_path: Path):
         recomputed = extract(reopened, cache=StageCache(), preload_frames=False)
         assert _plain(fast) == _plain(ref) == _plain(again) == _plain(recomputed)
         assert fast.timing["cpu_s"] > 0 and fast.timing["fps"] > 0
+        assert fast.timing["worker"] == 0.0 and recomputed.timing["worker"] == 1.0   # frames cached: the worker
+        assert ref.timing["worker"] == 0.0
         if path == tongs:
             assert ref.tags is not None and any(ref.tags) and "tags_s" in fast.timing
 

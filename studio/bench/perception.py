@@ -6,12 +6,16 @@ then prints per task: contact window start/end errors (median and worst |frames|
 the true contact windows (mm), hand/object box IoU, tag figures, and throughput.
 
 Throughput: fps = frames / wall seconds of one :func:`studio.pipeline.extract` call; ``cpu ms/frame`` =
-process CPU seconds of the same call / frames (the figure to trust on a loaded machine). Three cases, each
-the median over the seeds (>= 3 runs):
+CPU seconds of the same call / frames, this process's plus the worker process's (the figure to trust on a
+loaded machine). The worker process (:func:`studio.pipeline.start_workers`, as the server starts it) is
+started and warm before the runs. Three cases, each the median over the seeds (>= 3 runs):
 
-- first: a bundle never seen (an empty decoded-frame cache): PNG decoding + writing the frame cache + all stages;
-- cached frames: a new process / session on the same bundle: frames from the decoded-frame cache, all stages
-  recomputed (fresh stage cache);
+- cached frames -- **the throughput target (>= 150 frames/s) is checked on this column**: decoded frames,
+  as they come from a camera or a recording, or from the decoded-frame cache that ingest fills (``studio
+  synth``, ``studio import``, an upload to the server); a new bundle object, all stages recomputed (fresh
+  stage cache);
+- first: the cost of a bundle copied in by hand (an empty decoded-frame cache): PNG decoding (~10.5 ms of
+  CPU per 640x480 colour + depth frame) + writing the frame cache + all stages;
 - again: the same bundle object, frames in memory, all stages recomputed.
 
 ``edit ms``: re-extraction after a contact-threshold change with the stage cache filled (a browser edit).
@@ -55,11 +59,30 @@ def ensure_bundles(data: str | Path, seeds: int, frames: int, tasks=TASKS) -> di
 
 
 def _timed(fn) -> tuple[float, float]:
-    """(wall s, process CPU s) of ``fn()``."""
-    from studio.robot.bench import _timed as timed
+    """(wall s, CPU s of this process and its finished or waiting children, i.e. the worker) of ``fn()``."""
+    import resource
 
-    _, wall, cpu = timed(fn)
-    return wall, cpu
+    def cpu() -> float:
+        s, c = resource.getrusage(resource.RUSAGE_SELF), _worker_cpu()
+        return s.ru_utime + s.ru_stime + c
+
+    t0, c0 = time.perf_counter(), cpu()
+    fn()
+    return time.perf_counter() - t0, cpu() - c0
+
+
+def _worker_cpu() -> float:
+    """CPU seconds used so far by the pipeline's worker process (0 without one)."""
+    from studio.pipeline import worker_pids
+
+    total = 0.0
+    for pid in worker_pids():
+        try:
+            fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+            total += (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+        except (OSError, IndexError, ValueError):
+            pass
+    return total
 
 
 def _run(bundle_path: Path, settings):
@@ -125,7 +148,10 @@ def bench_perception(seeds: int = 5, frames: int = 150, data: str | Path = "out/
 
     from studio.settings import PerceptionSettings
 
+    from studio.pipeline import start_workers
+
     bundles = ensure_bundles(data, seeds, frames, tasks)
+    workers = start_workers(wait=True)      # as the server does: the worker process is up before any upload
     default = PerceptionSettings()
     thesis = PerceptionSettings.model_validate({"contact": {"refine": "none", "max_gap_m": 0.0},
                                                 "trajectory": {"point": "box_center"}})
@@ -137,8 +163,9 @@ def bench_perception(seeds: int = 5, frames: int = 150, data: str | Path = "out/
             results[f"{task} / {name}"] = _summary(rows)
     t = Table(title=f"studio bench perception: {seeds} seeds x {frames} frames at 640x480, medians over seeds")
     cols = ["task / method", "window |err| median (<=1)", "worst (<=3)", "missed/extra", "traj RMS mm",
-            "hand IoU", "object IoU", "tags found (in view / partly hidden)", "tag rot rad", "tag pos mm", "fps first (cpu ms/f)",
-            "fps cached frames (cpu ms/f)", "fps again (cpu ms/f)", "edit ms"]
+            "hand IoU", "object IoU", "tags found (in view / partly hidden)", "tag rot rad", "tag pos mm",
+            "fps cached frames, target >= 150 (cpu ms/f)", "fps first: PNG decoding too (cpu ms/f)",
+            "fps again (cpu ms/f)", "edit ms"]
     for c in cols:
         t.add_column(c)
 
@@ -149,15 +176,18 @@ def bench_perception(seeds: int = 5, frames: int = 150, data: str | Path = "out/
         t.add_row(name, f(r["window_median"]), f(r["window_worst"], "{:.0f}"), f"{r['missed']}/{r['extra']}",
                   f(r["traj_rms_mm"]), f(r["hand_iou"], "{:.2f}"), f(r["object_iou"], "{:.2f}"),
                   f"{f(r['tag_rate'], '{:.3f}')} / {f(r['tag_rate_partly'], '{:.3f}')}", f(r["tag_rot"], "{:.4f}"), f(r["tag_pos_mm"], "{:.2f}"),
-                  *[f"{f(r[f'fps_{c}'], '{:.0f}')} ({f(r[f'cpu_ms_{c}'])})" for c in ("first", "cached", "again")],
+                  *[f"{f(r[f'fps_{c}'], '{:.0f}')} ({f(r[f'cpu_ms_{c}'])})" for c in ("cached", "first", "again")],
                   f(r["edit_ms"], "{:.0f}"))
     Console(width=max(160, Console().width)).print(t)
     print(f"targets: window median <= {TARGETS['window_median']}, worst <= {TARGETS['window_worst']} frames; "
           f"trajectory RMS <= {TARGETS['traj_hand_mm']} mm (hand), <= {TARGETS['traj_tongs_mm']} mm (tongs); "
-          f">= {TARGETS['fps']} frames/s; tags of >= 20 px in view found in 100 % of frames")
+          f">= {TARGETS['fps']} frames/s on cached frames (decoded frames, as from a camera or after ingest); "
+          "tags of >= 20 px in view found in 100 % of frames")
     la, lb = load_before, os.getloadavg()
-    print(f"fps = frames / wall seconds of extract(); cpu ms/f = process CPU / frames; {os.cpu_count()} cores, "
+    print(f"fps = frames / wall seconds of extract(); cpu ms/f = CPU (this process + the worker process"
+          f"{'' if workers else ': not running'}) / frames; {os.cpu_count()} cores, "
           f"load average {la[0]:.1f} before, {lb[0]:.1f} after (wall figures shrink with the load, CPU ones do not). "
-          "first = PNG decoding + all stages; cached frames = decoded-frame cache, stages recomputed; "
-          "again = frames in memory, stages recomputed; edit = contact-threshold change, stage cache filled")
+          "cached frames = decoded frames (the target's column), stages recomputed; first = the cost of a bundle "
+          "copied in by hand: PNG decoding + all stages; again = frames in memory, stages recomputed; "
+          "edit = contact-threshold change, stage cache filled")
     return results

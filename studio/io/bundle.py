@@ -283,6 +283,7 @@ class Bundle:
         self._mm_color: np.ndarray | None = None    # decoded-frame cache (memory-mapped), when open
         self._mm_depth: np.ndarray | None = None
         self._fill: _FrameFill | None = None         # a decoded-frame cache being written, when any
+        self._frame_cache_files: tuple[Path, Path | None] | None = None   # the open decoded-frame cache's files
 
     # -- sizes -------------------------------------------------------------------------------
     def __len__(self) -> int:
@@ -407,8 +408,9 @@ class Bundle:
             self._cap.release()
             self._cap = None
         if self._fill is not None:
-            self._fill.cancel()
+            self._fill.detach(self)      # cancelled when no other open bundle of the same frames reads it
         self._mm_color = self._mm_depth = None
+        self._frame_cache_files = None
 
     # -- decoded-frame cache (module docstring) ------------------------------------------------
     def frames_key(self) -> str:
@@ -461,6 +463,7 @@ class Bundle:
         except (OSError, ValueError):   # unreadable or truncated: rebuilt by write_frame_cache
             return False
         self._mm_color, self._mm_depth = np.asarray(mc), (None if md is None else np.asarray(md))
+        self._frame_cache_files = (pc, pd)
         return True
 
     def write_frame_cache(self, folder: str | os.PathLike | None = None, threads: int = 2, wait: bool = True) -> bool:
@@ -481,11 +484,21 @@ class Bundle:
         if folder is None or len(self) == 0 or need > frame_cache_budget():
             return False
         try:
+            paths = self._frame_cache_paths(folder)
+            with _FILLS_LOCK:
+                other = _FILLS.get(str(paths[0]))
+                if other is not None and other.attach(self):   # another bundle object of these frames fills it
+                    self._fill = other
+            if other is not None:
+                if self._fill is other:
+                    return other.join() if wait else True
+                if self.open_frame_cache(folder):     # it has just finished
+                    return True
             folder.mkdir(parents=True, exist_ok=True)
             if shutil.disk_usage(folder).free < need + (1 << 30):
                 return False
             _evict(folder, frame_cache_budget() - need)
-            fill = _FrameFill(self, *self._frame_cache_paths(folder))
+            fill = _FrameFill(self, *paths)
         except (OSError, ValueError):
             return False
         self._fill = fill
@@ -528,6 +541,8 @@ class _FrameFill:
 
     def __init__(self, bundle: "Bundle", color_path: Path, depth_path: Path | None):
         self.b = bundle
+        self.bundles: list[Bundle] = [bundle]     # open bundle objects served by this fill (frames of b's files)
+        self.key = str(color_path)
         n, h, w = len(bundle), bundle.meta.height, bundle.meta.width
         self.n = n
         self.state = bytearray(n)      # 0 to do, 1 being decoded, 2 written
@@ -562,10 +577,33 @@ class _FrameFill:
 
     def start(self, threads: int) -> None:
         workers = max(1, threads) if self.on_demand else 1
-        # plain threads: each ends when no frame is left to claim (or the cache is abandoned)
-        self.threads = [threading.Thread(target=self._work, name=f"studio-frames-{i}") for i in range(workers)]
+        # plain (non-daemon) threads: each ends when no frame is left to claim or the cache is abandoned
+        # (stop_frame_fills, also run at interpreter exit: no decoder is left inside native code)
+        self.threads = [threading.Thread(target=self._work, name=f"studio-frames-{i}", daemon=False)
+                        for i in range(workers)]
+        with _FILLS_LOCK:
+            _FILLS[self.key] = self
         for t in self.threads:
             t.start()
+
+    def attach(self, bundle: "Bundle") -> bool:
+        """Serve ``bundle`` (another object of the same frames) too; False when this fill is over."""
+        with self.cond:
+            if self.failed or self.finishing or self.finished.is_set():
+                return False
+            self.bundles.append(bundle)
+            return True
+
+    def detach(self, bundle: "Bundle") -> None:
+        """``bundle`` was closed: it no longer reads from this fill, which is cancelled when nobody does."""
+        with self.cond:
+            if bundle in self.bundles:
+                self.bundles.remove(bundle)
+            alone = not self.bundles
+        if bundle._fill is self:
+            bundle._fill = None
+        if alone:
+            self.cancel()
 
     def _put(self, j: int, k: int, frame: np.ndarray) -> None:
         o = self.outs[j]
@@ -673,14 +711,24 @@ class _FrameFill:
             self.finishing = False
             self._abandon()
             return
-        b = self.b
-        with b._cache_lock:        # frames are read from the cache from now on (the views follow the rename)
-            b._mm_color = self.outs[0]["view"]
-            b._mm_depth = self.outs[1]["view"] if len(self.outs) > 1 else None
-            b._colors.clear()
-            b._depths.clear()
-            b._fill = None
+        with self.cond:
+            bundles = list(self.bundles)
+        for b in bundles:
+            with b._cache_lock:        # frames are read from the cache from now on (the views follow the rename)
+                b._mm_color = self.outs[0]["view"]
+                b._mm_depth = self.outs[1]["view"] if len(self.outs) > 1 else None
+                b._frame_cache_files = (self.outs[0]["final"], self.outs[1]["final"] if len(self.outs) > 1 else None)
+                b._colors.clear()
+                b._depths.clear()
+                if b._fill is self:
+                    b._fill = None
+        self._unregister()
         self.finished.set()
+
+    def _unregister(self) -> None:
+        with _FILLS_LOCK:
+            if _FILLS.get(self.key) is self:
+                del _FILLS[self.key]
 
     def _abandon(self) -> None:
         with self.cond:
@@ -689,9 +737,96 @@ class _FrameFill:
             self.failed = True
             self.cond.notify_all()
         self._cleanup()
-        if self.b._fill is self:
-            self.b._fill = None
+        with self.cond:
+            bundles = list(self.bundles)
+        for b in bundles:
+            if b._fill is self:
+                b._fill = None
+        self._unregister()
         self.finished.set()
+
+
+def bundle_spec(bundle: Bundle) -> tuple | None:
+    """What another process needs to read ``bundle``'s frames from its open decoded-frame cache (a
+    picklable tuple, with the bundle's meta as it is here, e.g. a camera override), or None when no
+    cache is open."""
+    files = bundle._frame_cache_files
+    if bundle._mm_color is None or files is None:
+        return None
+    return (str(bundle.root), bundle.meta, [str(p) for p in bundle._color_files or []] or None,
+            None if bundle._video is None else str(bundle._video), [str(p) for p in bundle._depth_files or []],
+            str(files[0]), None if files[1] is None else str(files[1]))
+
+
+_SPEC_BUNDLES: dict[str, Bundle] = {}
+
+
+def bundle_from_spec(spec: tuple) -> Bundle | None:
+    """The bundle of :func:`bundle_spec` reading its frames from that decoded-frame cache (kept for the next
+    call with the same spec); None when the cache files cannot be mapped (frames are never decoded here)."""
+    key = repr((spec[0], spec[1].to_json(), spec[5], spec[6], len(spec[2] or []), len(spec[4])))
+    b = _SPEC_BUNDLES.get(key)
+    if b is not None:
+        return b
+    _SPEC_BUNDLES.clear()
+    root, meta, colors, video, depths, pc, pd = spec
+    b = Bundle(Path(root), meta, [Path(p) for p in colors] if colors else None, Path(video) if video else None,
+               [Path(p) for p in depths])
+    n, h, w = len(b), meta.height, meta.width
+    try:
+        mc = np.load(pc, mmap_mode="c")
+        md = np.load(pd, mmap_mode="c") if pd is not None else None
+    except (OSError, ValueError):
+        return None
+    if mc.shape != (n, h, w, 3) or (md is None) != (not b.has_depth) or (md is not None and md.shape != (n, h, w)):
+        return None
+    b._mm_color, b._mm_depth = np.asarray(mc), None if md is None else np.asarray(md)
+    b._frame_cache_files = (Path(pc), None if pd is None else Path(pd))
+    _SPEC_BUNDLES[key] = b
+    return b
+
+
+_FILLS: dict[str, _FrameFill] = {}     # decoded-frame caches being written in this process, by colour file
+_FILLS_LOCK = threading.Lock()
+
+
+def stop_frame_fills(timeout: float = 10.0) -> None:
+    """Abandon every decoded-frame cache being written in this process and wait for its decoder threads
+    (each finishes the frame it is decoding). Run at interpreter exit too (before non-daemon threads are
+    joined), so no decoder is inside native code when the interpreter goes away."""
+    with _FILLS_LOCK:
+        fills = list(_FILLS.values())
+    for f in fills:
+        f.cancel()
+    for f in fills:
+        for t in f.threads:
+            if t is not threading.current_thread():
+                t.join(timeout)
+
+
+if hasattr(threading, "_register_atexit"):     # CPython >= 3.9: runs before threading joins non-daemon threads
+    try:
+        threading._register_atexit(stop_frame_fills)
+    except RuntimeError:        # interpreter already shutting down
+        pass
+
+
+def fill_frame_cache_background(path: str | os.PathLike, threads: int = 2) -> bool:
+    """Start writing the decoded-frame cache of the bundle at ``path`` in the background (ingest: an
+    uploaded, copied or generated bundle), unless it exists; returns whether decoding started. Another
+    :class:`Bundle` of the same frames opened meanwhile reads from the same fill (no second decode); the
+    threads end with the last frame, or at :func:`stop_frame_fills`."""
+    try:
+        b = open_bundle(path)
+    except BundleError:
+        return False
+    if b.frame_cache_open:
+        b.close()
+        return False
+    if not b.write_frame_cache(threads=threads, wait=False):      # off, over budget or no disk
+        b.close()
+        return False
+    return True      # the fill's threads hold the bundle until the last frame is written (never closed here)
 
 
 def _evict(folder: Path, keep_bytes: int) -> None:
@@ -813,14 +948,101 @@ def open_bundle(path: str | os.PathLike, deep: bool = False) -> Bundle:
     return b
 
 
+class _RawFrames:
+    """The decoded-frame cache of a bundle being written, from the frames as given (PNG is lossless): each
+    frame appended raw to a temporary ``.npy`` in the cache folder (its header written at the end), named
+    by the bundle's :meth:`Bundle.frames_key` once the bundle is in place. Best effort: any problem just
+    drops it (the cache is then filled by decoding, as for any bundle)."""
+
+    HEADER = 128        # bytes reserved for the .npy header (numpy pads it to a multiple of 64)
+
+    def __init__(self, folder: Path, meta: BundleMeta):
+        self.folder, self.meta = folder, meta
+        self.frame_bytes = meta.width * meta.height * 3
+        self.files: dict[str, tuple[Path, Any]] = {}
+        self.depth: bool | None = None
+        self.count = 0
+        self.ok = True
+        tag = f"{os.getpid()}.{threading.get_ident()}.{id(self)}"
+        for kind in ("color", "depth"):
+            tmp = folder / f".ingest.{tag}.{kind}.npy.tmp"
+            f = open(tmp, "wb")
+            f.write(b"\0" * self.HEADER)
+            self.files[kind] = (tmp, f)
+
+    def add(self, rgb: np.ndarray, depth: np.ndarray | None) -> None:
+        if not self.ok:
+            return
+        has = depth is not None
+        if self.depth is None:
+            self.depth = has
+        need = (self.count + 1) * (self.frame_bytes + (self.frame_bytes * 2 // 3 if self.depth else 0))
+        if has != self.depth or need > frame_cache_budget():
+            self.abort()
+            return
+        try:
+            self.files["color"][1].write(memoryview(np.ascontiguousarray(rgb)).cast("B"))
+            if has:
+                self.files["depth"][1].write(memoryview(np.ascontiguousarray(depth)).cast("B"))
+        except OSError:
+            self.abort()
+            return
+        self.count += 1
+
+    def finish(self, path: Path) -> bool:
+        """Name the cache after the bundle now at ``path`` and make it the bundle's; False when dropped."""
+        if not self.ok or not self.count:
+            self.abort()
+            return False
+        try:
+            b = open_bundle(path)
+            pc, pd = b._frame_cache_paths(self.folder)
+            if len(b) != self.count or (pd is not None) != bool(self.depth):
+                raise ValueError("frames differ")
+            n, h, w = self.count, self.meta.height, self.meta.width
+            _evict(self.folder, frame_cache_budget() - b.frame_cache_bytes())
+            for kind, final, shape, dtype in (("depth", pd, (n, h, w), np.uint16), ("color", pc, (n, h, w, 3), np.uint8)):
+                tmp, f = self.files[kind]
+                if final is None:
+                    continue
+                import io
+
+                head = io.BytesIO()
+                np.lib.format.write_array_header_1_0(head, {"descr": np.lib.format.dtype_to_descr(np.dtype(dtype)),
+                                                            "fortran_order": False, "shape": shape})
+                if len(head.getvalue()) != self.HEADER:
+                    raise ValueError("unexpected .npy header size")
+                f.seek(0)
+                f.write(head.getvalue())
+                f.close()
+                os.replace(tmp, final)          # depth first: a colour file means a whole cache
+            b.close()
+        except (OSError, ValueError, BundleError):
+            self.abort()
+            return False
+        self.abort()        # closes and removes what is left (the unused depth file)
+        return True
+
+    def abort(self) -> None:
+        self.ok = False
+        for tmp, f in self.files.values():
+            try:
+                f.close()
+            except OSError:
+                pass
+            tmp.unlink(missing_ok=True)
+
+
 class BundleWriter:
     """Writes a bundle atomically: frames go to a hidden sibling folder that is renamed at :meth:`close`.
 
     A crash before ``close`` leaves no half-written bundle at ``path``; an existing bundle there is
-    replaced only when the new one is complete.
+    replaced only when the new one is complete. ``frame_cache``: also write the bundle's decoded-frame
+    cache (module docstring) from the frames as given, so that no one decodes its PNGs (ingest:
+    ``studio synth``, ``studio import``); not for JPEG colour (lossy: the cache must hold what decoding gives).
     """
 
-    def __init__(self, path: str | os.PathLike, meta: BundleMeta, jpeg: bool = False):
+    def __init__(self, path: str | os.PathLike, meta: BundleMeta, jpeg: bool = False, frame_cache: bool = False):
         self.path = Path(path)
         self.meta = meta
         self.jpeg = jpeg
@@ -829,6 +1051,15 @@ class BundleWriter:
         (self._tmp / "color").mkdir()
         (self._tmp / "depth").mkdir()
         self.count = 0
+        self._raw: _RawFrames | None = None
+        folder = frame_cache_dir() if frame_cache and not jpeg else None
+        if folder is not None:
+            try:
+                folder.mkdir(parents=True, exist_ok=True)
+                if shutil.disk_usage(folder).free > (2 << 30):
+                    self._raw = _RawFrames(folder, meta)
+            except OSError:
+                self._raw = None
 
     def add(self, color_rgb: np.ndarray, depth: np.ndarray | None) -> int:
         """Append one frame. ``color_rgb``: uint8 (H, W, 3); ``depth``: uint16 (H, W) in depth units or None."""
@@ -845,6 +1076,8 @@ class BundleWriter:
             if depth.shape != (h, w) or depth.dtype != np.uint16:
                 raise BundleError(f"frame {self.count}: depth must be uint16 {h}x{w}, got {depth.dtype} {depth.shape}")
             cv2.imwrite(str(self._tmp / "depth" / f"{name}.png"), depth, [cv2.IMWRITE_PNG_COMPRESSION, 1])
+        if self._raw is not None:
+            self._raw.add(color_rgb, depth)
         self.count += 1
         return self.count - 1
 
@@ -863,11 +1096,17 @@ class BundleWriter:
             shutil.rmtree(old, ignore_errors=True)
         else:
             self._tmp.rename(self.path)
+        if self._raw is not None:
+            self._raw.finish(self.path)
+            self._raw = None
         return self.path
 
     def abort(self) -> None:
         """Drop everything written so far."""
         shutil.rmtree(self._tmp, ignore_errors=True)
+        if self._raw is not None:
+            self._raw.abort()
+            self._raw = None
 
     def __enter__(self) -> "BundleWriter":
         return self

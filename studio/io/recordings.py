@@ -627,13 +627,16 @@ def _ms(ns: float) -> str:
 def import_recording(recording: str | Path, out: str | Path, color_topic: str | None = None,
                      depth_topic: str | None = None, info_topic: str | None = None,
                      on_frame: Callable[[], Any] | None = None, object_prompt: str = "object",
-                     T_world_camera: np.ndarray | None = None, max_pair_dt: float | None = None) -> ImportReport:
+                     T_world_camera: np.ndarray | None = None, max_pair_dt: float | None = None,
+                     frame_cache: bool = False) -> ImportReport:
     """Convert a ROS 1 bag, ROS 2 bag folder or MCAP file into a bundle at ``out`` (written atomically).
 
     Topics left as None are chosen automatically when unambiguous (see :func:`choose_topics`).
     ``T_world_camera``: camera optical frame -> world (z up), metres; default
     :data:`DEFAULT_T_WORLD_CAMERA`. ``max_pair_dt``: seconds a depth frame may be away from its colour
     frame (default half the colour frame period). ``on_frame()`` is called once per written frame.
+    ``frame_cache``: also write the bundle's decoded-frame cache from the decoded frames (ingest: the
+    first extraction then reads no PNG; :class:`studio.io.bundle.BundleWriter`).
     Raises :class:`RecordingError` with the reason and the fix when the recording cannot be converted.
     """
     src = _source(recording)
@@ -647,7 +650,8 @@ def import_recording(recording: str | Path, out: str | Path, color_topic: str | 
 
     reader = _open_reader(src)
     try:
-        return _convert(reader, src, dst, color_topic, depth_topic, info_topic, on_frame, prompt, pose, max_pair_dt)
+        return _convert(reader, src, dst, color_topic, depth_topic, info_topic, on_frame, prompt, pose, max_pair_dt,
+                        frame_cache)
     finally:
         try:
             reader.close()
@@ -657,7 +661,7 @@ def import_recording(recording: str | Path, out: str | Path, color_topic: str | 
 
 def _convert(reader: Any, src: Path, dst: Path, color_topic: str | None, depth_topic: str | None,
              info_topic: str | None, on_frame: Callable[[], Any] | None, prompt: str,
-             pose: np.ndarray | None, max_pair_dt: float | None) -> ImportReport:
+             pose: np.ndarray | None, max_pair_dt: float | None, frame_cache: bool = False) -> ImportReport:
     """The body of :func:`import_recording` on an open reader."""
     streams = _probe(reader, src)
     if not any(s.kind != "info" for s in streams.values()):
@@ -749,7 +753,7 @@ def _convert(reader: Any, src: Path, dst: Path, color_topic: str | None, depth_t
                           "depth_topic": depth.topic if depth is not None else None,
                           "info_topic": info.topic, "clock": clock}},
     )
-    with BundleWriter(dst, meta) as writer:
+    with BundleWriter(dst, meta, frame_cache=frame_cache) as writer:
         written, bad, lost = _write_frames(reader, src, color, depth, pairs, writer, on_frame)
         if written == 0:
             raise RecordingError(f"none of the {len(pairs)} frames could be decoded ({color.describe()}"

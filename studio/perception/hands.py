@@ -125,9 +125,9 @@ import math
 import os
 import time
 import warnings
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable, Literal, Sequence
+from typing import Any, Callable, Literal, Sequence
 
 import cv2
 import numpy as np
@@ -488,6 +488,54 @@ class _Table:
     cell: float
     zone: np.ndarray         # (gh, gw) uint8, 1 = over the (widened) table
     inlier_fraction: float   # of valid working-resolution pixels within 1.5 cm of the plane
+    # per working-resolution pixel: its viewing ray (z = 1) . n, . e1, . e2 (set by _Builtin._set_table)
+    ray_n: np.ndarray | None = None
+    ray_e1: np.ndarray | None = None
+    ray_e2: np.ndarray | None = None
+    version: int = 0         # 1, 2, ... in the order the detector fitted its planes
+
+
+@dataclass
+class _Prepared:
+    """One frame's part of the built-in detector that does not depend on the tracking (``_Builtin.prepare``).
+
+    z: working-resolution depth (m, NaN = none) or None; hsv: working-resolution HSV image; table: the plane
+    the masks were made with; comps / plausible: the frame's components (largest first) and those of a
+    plausible hand size; lab: their label image; guess / hand: the blob presumed chosen and its hand.
+    """
+
+    z: np.ndarray | None
+    hsv: np.ndarray | None
+    table: "_Table | None"
+    comps: list = field(default_factory=list)
+    plausible: list = field(default_factory=list)
+    lab: np.ndarray | None = None
+    guess: dict | None = None
+    hand: "_HandPart | None" = None
+    seconds: float = 0.0
+    has_z: bool = False
+    table_version: int = -1
+
+    def slim(self) -> "_Prepared":
+        """Without the images (what a worker process sends back): enough for the tracker's choice and the
+        guessed hand; ``_Builtin.finish`` prepares the frame again should it need more."""
+        return _Prepared(z=None, hsv=None, table=None, comps=self.comps, plausible=self.plausible, lab=None,
+                         guess=self.guess, hand=self.hand, seconds=self.seconds, has_z=self.has_z,
+                         table_version=self.table_version)
+
+
+@dataclass
+class _HandPart:
+    """The hand cut from a chosen blob: box (full-image px), grasp point (camera, m) or None, full-size mask
+    or None, its pixel count (working resolution), metres per working pixel, and the merged blob's box
+    (working px) the tracker follows."""
+
+    box: np.ndarray
+    grasp: np.ndarray | None
+    mask: np.ndarray | None
+    n_px: int
+    mpp: float
+    blob_box: np.ndarray
 
 
 def _hull_zone(a: np.ndarray, b: np.ndarray, margin: float, cell: float = 0.01):
@@ -606,7 +654,7 @@ class _Builtin:
         self.times: list[float] = []      # seconds per detect(), excluding reading the frame
         self._refits = 0
         self._n_checked = 0
-        self.ray_n = self.ray_e1 = self.ray_e2 = None
+        self._versions = 0
         self._depth_memo: dict[int, np.ndarray | None] | None = None    # set-up only: frames read more than once
 
     # -- per-video set-up --------------------------------------------------------------------
@@ -776,28 +824,33 @@ class _Builtin:
             return np.abs(z - self.z_bg) < self.st.static_depth_m
 
     def _set_table(self, t: _Table | None) -> None:
-        self.table = t
         if t is not None:   # per-pixel ray . (n, e1, e2): heights and plane coordinates are z * map (+ d)
-            self.ray_n = (self.ray @ t.n).astype(np.float32)
-            self.ray_e1 = (self.ray @ t.e1).astype(np.float32)
-            self.ray_e2 = (self.ray @ t.e2).astype(np.float32)
+            self._versions += 1
+            t.version = self._versions
+            t.ray_n = (self.ray @ t.n).astype(np.float32)
+            t.ray_e1 = (self.ray @ t.e1).astype(np.float32)
+            t.ray_e2 = (self.ray @ t.e2).astype(np.float32)
+        self.table = t
 
-    def _heights(self, z: np.ndarray) -> np.ndarray:
-        return z * self.ray_n + np.float32(self.table.d)
+    @staticmethod
+    def _heights(z: np.ndarray, t: _Table) -> np.ndarray:
+        return z * t.ray_n + np.float32(t.d)
 
-    def _foreground(self, i: int, hsv: np.ndarray, z: np.ndarray | None = None) -> np.ndarray:
-        """bool (h, w) foreground: above the table over its extent (depth), or differing from the background."""
+    def _foreground(self, i: int, hsv: np.ndarray, z: np.ndarray | None = None,
+                    table: _Table | None = None) -> np.ndarray:
+        """bool (h, w) foreground: above ``table`` (default: the current one) over its extent (depth), or
+        differing from the background."""
         st = self.st
         if self.use_depth:
             z = self._small_depth(i) if z is None else z
-            t = self.table
-            h = self._heights(z)
+            t = self.table if table is None else table
+            h = self._heights(z, t)
             fg = (h > st.min_height_m) & (h < st.max_height_m)
             fi = np.flatnonzero(fg)        # flat indices: faster than 2-D fancy indexing, same pixels
             if len(fi):
                 zz = z.ravel()[fi]
-                ga = ((zz * self.ray_e1.ravel()[fi] - t.origin[0]) / t.cell).astype(np.int64)
-                gb = ((zz * self.ray_e2.ravel()[fi] - t.origin[1]) / t.cell).astype(np.int64)
+                ga = ((zz * t.ray_e1.ravel()[fi] - t.origin[0]) / t.cell).astype(np.int64)
+                gb = ((zz * t.ray_e2.ravel()[fi] - t.origin[1]) / t.cell).astype(np.int64)
                 inside = (ga >= 0) & (gb >= 0) & (ga < t.zone.shape[1]) & (gb < t.zone.shape[0])
                 ok = np.zeros(len(fi), bool)
                 ok[inside] = t.zone[gb[inside], ga[inside]] > 0
@@ -810,7 +863,7 @@ class _Builtin:
 
     def _check_plane(self, z: np.ndarray) -> None:
         """Refit the table when the camera moved (the plane explains far fewer pixels than when fitted)."""
-        hh = z[::4, ::4] * self.ray_n[::4, ::4] + self.table.d
+        hh = z[::4, ::4] * self.table.ray_n[::4, ::4] + self.table.d
         ok = np.isfinite(hh)
         if ok.sum() < 100:
             return
@@ -821,19 +874,32 @@ class _Builtin:
             if new is not None:
                 self._set_table(new)
 
-    def detect(self, i: int) -> HandDetection | None:
-        """The hand in frame ``i`` (or None); updates the tracking state."""
-        if self.model is None:
-            return None
+    # The per-frame work is split so that everything but the tracking can run in worker threads
+    # (:func:`detect_hands` with ``threads`` > 1): ``prepare`` (read, masks, components, and the hand of the
+    # blob the tracker will most likely choose) is a pure function of the frame, the table plane and the
+    # per-video models; ``finish`` (the plane check, the tracker's choice, its state) runs in frame order
+    # and recomputes whatever ``prepare`` guessed wrong, so the result is the same either way.
+    def prepare(self, i: int, table: _Table | None = None, predict: bool = True) -> "_Prepared":
+        """Frame ``i``'s masks and blobs with ``table`` (default: the current plane), and with ``predict``
+        the hand of the largest plausible blob (the tracker's usual choice)."""
+        t0 = time.perf_counter()
+        table = self.table if table is None else table
         z = self._small_depth(i) if self.use_depth else None
         rgb = self.b.color(i)
-        t0 = time.perf_counter()
         hsv = cv2.cvtColor(cv2.resize(rgb, (self.w, self.h), interpolation=cv2.INTER_NEAREST), cv2.COLOR_RGB2HSV)
-        if z is not None:
-            self._n_checked += 1
-            if self._n_checked % 10 == 1:
-                self._check_plane(z)
-        fg = self._foreground(i, hsv, z)
+        p = _Prepared(z=z, hsv=hsv, table=table, has_z=z is not None,
+                      table_version=-1 if table is None else table.version)
+        self._blobs(i, p)
+        if predict and p.plausible:
+            p.guess = max(p.plausible, key=lambda c: c["area"])
+            p.hand = self._hand(p, p.guess)
+        p.seconds = time.perf_counter() - t0
+        return p
+
+    def _blobs(self, i: int, p: "_Prepared") -> None:
+        """Candidate hand pixels of frame ``i`` and their plausible components (sets ``p``'s fields)."""
+        st, z, hsv = self.st, p.z, p.hsv
+        fg = self._foreground(i, hsv, z, p.table)
         if self.z_bg is not None:
             fg &= ~self._static(z)
         skin = self.model.mask(hsv)
@@ -843,15 +909,10 @@ class _Builtin:
         else:
             cand = skin & fg
         cand = cv2.morphologyEx(cand.view(np.uint8), cv2.MORPH_OPEN, self.kernel3)
-        det = self._choose(i, cand, z, hsv)
-        self.times.append(time.perf_counter() - t0)
-        return det
-
-    def _choose(self, i: int, cand: np.ndarray, z: np.ndarray | None, hsv) -> HandDetection | None:
-        st = self.st
+        p.comps, p.plausible, p.lab = [], [], None
         nlab, lab, stats, cents = cv2.connectedComponentsWithStats(cand, connectivity=8)
         if nlab <= 1:
-            return None
+            return
         min_px = max(8, st.min_blob_px // (_S * _S))
         order = [k for k in np.argsort(-stats[1:, 4]) + 1 if stats[k, 4] >= min_px][:8]
         comps = []
@@ -871,11 +932,44 @@ class _Builtin:
                 area_m2 = None
             comps.append(dict(k=int(k), box=np.array([x, y, x + w, y + h], float), area=int(area), z=zc, mpp=mpp,
                               area_m2=area_m2, c=cents[k]))
-        if not comps:
-            return None
         plausible = [c for c in comps if c["area_m2"] is None or st.min_area_m2 <= c["area_m2"] <= st.max_area_m2]
         if z is None:
             plausible = [c for c in comps if c["area"] * _S * _S >= 4 * st.min_blob_px]
+        p.comps, p.plausible, p.lab = comps, plausible, lab
+
+    def finish(self, i: int, p: "_Prepared") -> HandDetection | None:
+        """The hand in frame ``i`` from its :meth:`prepare` output; updates the tracking state (frame order)."""
+        if p.has_z:
+            self._n_checked += 1
+            if self._n_checked % 10 == 1:
+                self._check_plane(p.z if p.z is not None else self._small_depth(i))
+        if p.table_version != (-1 if self.table is None else self.table.version):
+            p = self.prepare(i, predict=False)      # prepared with a plane refitted since: redo with this one
+        det = self._choose(i, p)
+        self.times.append(p.seconds)
+        return det
+
+    def worker_state(self) -> dict:
+        """What a worker process needs to :meth:`prepare` frames as this detector does (after :meth:`setup`)."""
+        return {"st": self.st, "frames": self.frames, "use_depth": self.use_depth, "table": self.table,
+                "bg": self.bg, "z_bg": self.z_bg, "model": self.model, "cv2_threads": cv2.getNumThreads()}
+
+    def load_state(self, state: dict) -> None:
+        """The set-up of another detector (:meth:`worker_state`), instead of :meth:`setup`."""
+        if cv2.getNumThreads() != state["cv2_threads"]:     # the same OpenCV code paths as the caller's
+            cv2.setNumThreads(state["cv2_threads"])
+        self.use_depth, self.bg, self.z_bg, self.model = state["use_depth"], state["bg"], state["z_bg"], state["model"]
+        self.table = state["table"]
+
+    def detect(self, i: int) -> HandDetection | None:
+        """The hand in frame ``i`` (or None); updates the tracking state."""
+        if self.model is None:
+            return None
+        return self.finish(i, self.prepare(i, predict=False))
+
+    def _choose(self, i: int, p: "_Prepared") -> HandDetection | None:
+        st = self.st
+        plausible = p.plausible
         if not plausible:
             return None
         chosen = None
@@ -897,6 +991,28 @@ class _Builtin:
         tracked = chosen is not None
         if chosen is None:
             chosen = max(plausible, key=lambda c: c["area_m2"] if c["area_m2"] is not None else c["area"])
+        if p.guess is not None and chosen is p.guess:
+            hp = p.hand
+        elif p.lab is not None:
+            hp = self._hand(p, chosen)
+        else:       # prepared elsewhere without its images: again here (the same components, in the same order)
+            full = self.prepare(i, predict=False)
+            j = next(j for j, c in enumerate(p.plausible) if c is chosen)
+            hp = self._hand(full, full.plausible[j])
+        if hp is None:
+            return None
+        # confidence: visible hand area against a small hand's (~60 cm^2), lower for a blob not tracked
+        area_m2 = hp.n_px * hp.mpp * hp.mpp if chosen["mpp"] else 0.006
+        score = float(np.clip(area_m2 / 0.006, 0.0, 1.0)) * (1.0 if tracked else 0.8)
+        self.last = dict(frame=i, blob_box=hp.blob_box, mpp=hp.mpp)
+        return HandDetection(box=hp.box, score=score, handedness=None, keypoints=None, mask=hp.mask,
+                             grasp_point_camera=hp.grasp)
+
+    def _hand(self, p: "_Prepared", chosen: dict) -> "_HandPart | None":
+        """The hand of blob ``chosen`` (pieces nearby merged in, forearm cut off) with its grasp point; None
+        when too little of it is left. A pure function of the frame's blobs, the choice and the plane."""
+        st, comps, lab, z = self.st, p.comps, p.lab, p.z
+        min_px = max(8, st.min_blob_px // (_S * _S))
         # merge nearby pieces (a finger split off by the held object, the thumb behind a handle)
         ids = [chosen["k"]]
         mpp = chosen["mpp"] or (1.0 / 300.0)
@@ -923,7 +1039,7 @@ class _Builtin:
         h2 = 0.5 * (_S - 1)
         hb = np.array([uu.min() * _S - h2, vv.min() * _S - h2, uu.max() * _S + h2 + 1, vv.max() * _S + h2 + 1])
         hb = np.clip(hb, 0.0, [self.W, self.H, self.W, self.H])
-        gp = self._grasp_point(uu, vv, z, axis_info) if z is not None else None
+        gp = self._grasp_point(uu, vv, z, axis_info, p.table) if z is not None else None
         mask = None
         if st.keep_masks:
             if self.W == _S * self.w and self.H == _S * self.h:
@@ -934,11 +1050,7 @@ class _Builtin:
                 m_small = np.zeros((self.h, self.w), np.uint8)
                 m_small[vv, uu] = 1
                 mask = cv2.resize(m_small, (self.W, self.H), interpolation=cv2.INTER_NEAREST) > 0
-        # confidence: visible hand area against a small hand's (~60 cm^2), lower for a blob not tracked
-        area_m2 = len(uu) * mpp * mpp if chosen["mpp"] else 0.006
-        score = float(np.clip(area_m2 / 0.006, 0.0, 1.0)) * (1.0 if tracked else 0.8)
-        self.last = dict(frame=i, blob_box=box, mpp=mpp)
-        return HandDetection(box=hb, score=score, handedness=None, keypoints=None, mask=mask, grasp_point_camera=gp)
+        return _HandPart(box=hb, grasp=gp, mask=mask, n_px=len(uu), mpp=mpp, blob_box=box)
 
     def _profile(self, X: np.ndarray, z: np.ndarray | None, gu, gv, a: np.ndarray, binw: float = 2.0):
         """Bins along axis ``a`` (pixels, working image): bin of each pixel, counts, arc length S (m), width (m)."""
@@ -1076,7 +1188,8 @@ class _Builtin:
                           P=P_bins, Dbins=D, counts=counts, width=width, w_fa=w_fa,
                           fore_u=gu[fore], fore_v=gv[fore], fore_D=D[kbin][fore])
 
-    def _grasp_features(self, uu: np.ndarray, vv: np.ndarray, z: np.ndarray, info: dict | None):
+    def _grasp_features(self, uu: np.ndarray, vv: np.ndarray, z: np.ndarray, info: dict | None,
+                        table: "_Table | None"):
         """(centroid c, basis rows [ray, axis, lateral], features x) of the hand's depth points, or None.
 
         c: mean of the hand's back-projected points (m, camera frame); ray: unit viewing ray through c;
@@ -1108,7 +1221,7 @@ class _Builtin:
         ax /= max(np.linalg.norm(ax), 1e-12)
         lat = _cross3(ray, ax)
         B = np.stack([ray, ax, lat])
-        up = self.table.n if self.table is not None else np.array([0.0, -1.0, 0.0])
+        up = table.n if table is not None else np.array([0.0, -1.0, 0.0])
         Ps = P[::max(1, len(P) // 1500)]          # covariances need no more than ~1500 points
         Q = Ps[np.sum((Ps - c) ** 2, axis=1) < 0.03**2]
         if len(Q) < 10:
@@ -1136,8 +1249,9 @@ class _Builtin:
         x = np.concatenate([[1.0], B @ up, B @ nl, fdir, [has_f]])
         return c, B, x
 
-    def _grasp_point(self, uu: np.ndarray, vv: np.ndarray, z: np.ndarray, info: dict | None) -> np.ndarray | None:
-        f = self._grasp_features(uu, vv, z, info)
+    def _grasp_point(self, uu: np.ndarray, vv: np.ndarray, z: np.ndarray, info: dict | None,
+                     table: "_Table | None") -> np.ndarray | None:
+        f = self._grasp_features(uu, vv, z, info, table)
         if f is None:
             return None
         c, B, x = f
@@ -1228,13 +1342,93 @@ def _lift_keypoint_or_box(bundle, dets: list[HandDetection | None], frames: Sequ
         d.grasp_point_camera = lift_box_center(bundle.depth(i), K, d.box, uv)
 
 
+_CHUNK = 6      # frames per piece of work handed to a worker process
+
+
+def _run_builtin(det: _Builtin, frames: list[int], on_frame, workers=None) -> list[HandDetection | None]:
+    """The built-in detector over ``frames``. With ``workers`` (a one-process executor of
+    :func:`studio.pipeline.worker_pool`, reading the bundle's decoded-frame cache), :meth:`_Builtin.prepare`
+    of the frames is shared: this process takes chunks from the start, the worker from the end (a chunk it
+    has not started is taken back), and :meth:`_Builtin.finish` consumes them in frame order. Whatever the
+    worker cannot do (no frame cache, a failure) is done here; the result equals the sequential run."""
+    dets: list[HandDetection | None] = []
+    chunks = [frames[a:a + _CHUNK] for a in range(0, len(frames), _CHUNK)]
+    futs: dict[int, Any] = {}
+    if workers is not None and det.model is not None and len(chunks) >= 4:
+        from studio.io.bundle import bundle_spec
+
+        spec = bundle_spec(det.b)
+        if spec is not None:
+            key = f"{os.getpid()}-{id(det)}-{time.time_ns()}"
+            try:
+                workers.submit(_worker_init, key, spec, det.worker_state())
+                for c in range(len(chunks) - 1, 0, -1):      # the worker works backwards from the end
+                    futs[c] = workers.submit(_worker_prepare, key, chunks[c], det.table)
+            except Exception:   # noqa: BLE001 - a broken or shut-down pool: everything here
+                futs = {}
+    try:
+        for c, chunk in enumerate(chunks):
+            got = None
+            fut = futs.pop(c, None)
+            if fut is not None and not fut.cancel():      # started by the worker: wait for it
+                try:
+                    got = fut.result()
+                except Exception:   # noqa: BLE001 - the worker failed: redo it here
+                    got = None
+            for j, f in enumerate(chunk):
+                p = got[j] if got is not None else (det.prepare(f) if det.model is not None else None)
+                dets.append(det.finish(f, p) if p is not None else None)
+                if on_frame is not None:
+                    on_frame()
+    finally:
+        for fut in futs.values():
+            fut.cancel()
+        for fut in futs.values():       # none may still be running when the caller goes on
+            if not fut.cancelled():
+                try:
+                    fut.result()
+                except Exception:   # noqa: BLE001
+                    pass
+    return dets
+
+
+_WORKER: dict[str, _Builtin] = {}
+
+
+def _worker_init(key: str, spec, state: dict) -> bool:
+    """In a worker process: the detector of ``key`` (state from :meth:`_Builtin.worker_state`) on the
+    bundle of ``spec`` read from its decoded-frame cache; False (and nothing kept) when that cache is gone."""
+    from studio.io.bundle import bundle_from_spec
+
+    _WORKER.clear()
+    b = bundle_from_spec(spec)
+    if b is None:
+        return False
+    det = _Builtin(b, state["st"], state["frames"])
+    det.load_state(state)
+    _WORKER[key] = det
+    return True
+
+
+def _worker_prepare(key: str, frames: list[int], table) -> list["_Prepared"] | None:
+    """In a worker process: :meth:`_Builtin.prepare` of ``frames`` with ``table``, without the images."""
+    det = _WORKER.get(key)
+    if det is None:
+        return None
+    return [det.prepare(f, table).slim() for f in frames]
+
+
 def detect_hands(bundle, settings: HandSettings | None = None, frames: Sequence[int] | None = None,
-                 on_frame: Callable[[], None] | None = None) -> tuple[list[HandDetection | None], list[str]]:
+                 on_frame: Callable[[], None] | None = None,
+                 workers=None) -> tuple[list[HandDetection | None], list[str]]:
     """Hands in ``frames`` (default: all) of ``bundle``: one entry per requested frame (None = no hand), and warnings.
 
     Boxes and masks are pixels of the full image; ``grasp_point_camera`` is metres in the camera frame.
-    ``on_frame()`` is called after each frame. Raises :class:`HandResultsError` for unusable imported
-    results or MediaPipe model; never for a video without a hand (that is a warning).
+    ``on_frame()`` is called after each frame. ``workers``: a worker-process executor
+    (:func:`studio.pipeline.worker_pool`) that shares the built-in detector's per-frame work when the
+    bundle's decoded-frame cache is open (the same result, faster on two cores). Raises
+    :class:`HandResultsError` for unusable imported results or MediaPipe model; never for a video without
+    a hand (that is a warning).
     """
     st = settings or HandSettings()
     n = len(bundle)
@@ -1261,11 +1455,7 @@ def detect_hands(bundle, settings: HandSettings | None = None, frames: Sequence[
     else:
         det = _Builtin(bundle, st, frames)
         det.setup()
-        dets = []
-        for f in frames:
-            dets.append(det.detect(f))
-            if on_frame is not None:
-                on_frame()
+        dets = _run_builtin(det, frames, on_frame, workers)
         _smooth_points(dets, frames, st.smooth_frames)
         warnings.extend(det.warnings)
     if all(d is None for d in dets):

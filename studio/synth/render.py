@@ -85,8 +85,12 @@ def _pose(data: mujoco.MjData, body_id: int) -> np.ndarray:
 
 
 def generate(task: str, out: str | os.PathLike, seed: int = 0, frames: int = 150, width: int = 640,
-             height: int = 480, fps: float = 30.0, on_frame: Callable[[], None] | None = None) -> Path:
+             height: int = 480, fps: float = 30.0, on_frame: Callable[[], None] | None = None,
+             frame_cache: bool = False) -> Path:
     """Render ``task`` with ``seed`` into the bundle folder ``out``; returns its path.
+
+    ``frame_cache``: also write the bundle's decoded-frame cache from the rendered frames (ingest: the
+    first extraction then reads no PNG; :class:`studio.io.bundle.BundleWriter`).
 
     The bundle's ``ground_truth.json`` holds, per frame, the hand and object boxes (pixels, visible
     extent), the hand's grasp point in world (m), object pose, lid angle, tags (ids, corners, poses),
@@ -139,7 +143,7 @@ def generate(task: str, out: str | os.PathLike, seed: int = 0, frames: int = 150
     if "T_tool_hand" in sc.info:
         gt["scene"]["T_tool_hand"] = np.asarray(sc.info["T_tool_hand"]).tolist()
     t_render = 0.0
-    writer = BundleWriter(out, meta)
+    writer = BundleWriter(out, meta, frame_cache=frame_cache)
     try:
         for k, st in enumerate(states):
             apply_state(model, data, st)
