@@ -22,6 +22,8 @@ direction (out of the gripper, between the fingers), y = finger closing axis, x 
 
 from __future__ import annotations
 
+import hashlib
+
 from dataclasses import dataclass, field
 from typing import Literal, Sequence
 
@@ -207,6 +209,32 @@ def refine_lid_arc(arc: Arc, path: np.ndarray, p_handle: np.ndarray, object_poin
         axis, ang = -axis, -ang
     r = float(np.median(np.linalg.norm(v, axis=1)))
     return Arc(centre=centre, axis=axis, radius=r, angles=ang, rms=arc.rms)
+
+
+_HINGE_MEMO: dict[str, tuple] = {}
+
+
+def hinge_analysis(raw: np.ndarray, settings: RetargetSettings) -> tuple[Arc | None, bool, tuple | None]:
+    """``(arc, articulated, sub)`` of a window's demonstrated path ``raw`` (N, 3), world m: the circle fitted
+    to it (:func:`fit_arc`), whether it is a turn about a hinge (per ``settings.articulated``), and when it
+    is not but part of it is, that part :func:`hinge_subwindow`'s ``(a, b, arc)`` (else None).
+
+    Depends only on the path and the settings (not on the grasp), so it is memoised: a grasp edit re-plans
+    without fitting again (the sub-window search is ~40 ms on a 10 s demonstration)."""
+    h = hashlib.sha1(np.ascontiguousarray(raw, dtype=np.float64).tobytes())
+    h.update(settings.model_dump_json().encode())
+    key = h.hexdigest()
+    hit = _HINGE_MEMO.get(key)
+    if hit is not None:
+        return hit
+    arc = fit_arc(raw)      # the hinge is where the demonstrated path turns about (not shifted by the grasp)
+    articulated = is_hinge_motion(arc, raw, settings) if settings.articulated == "auto" else \
+        (settings.articulated == "yes" and arc is not None)
+    sub = hinge_subwindow(raw, settings) if not articulated and settings.articulated == "auto" else None
+    if len(_HINGE_MEMO) >= 64:
+        _HINGE_MEMO.pop(next(iter(_HINGE_MEMO)))
+    _HINGE_MEMO[key] = (arc, articulated, sub)
+    return arc, articulated, sub
 
 
 def hinge_subwindow(path: np.ndarray, settings: RetargetSettings, step: int = 4
@@ -438,19 +466,15 @@ def retarget(trajectory_world: np.ndarray, windows: Sequence[Sequence[int]], fps
                 warnings.append(f"skill {i + 1}: {int(low.sum())} contact point(s) below the table top "
                                 f"(+{settings.min_height_m * 1000:.0f} mm) were raised to it; check the grasp offset")
                 path[low, 2] = table_height + settings.min_height_m
-        arc = fit_arc(raw)      # the hinge is where the demonstrated path turns about (not shifted by the grasp)
-        articulated = is_hinge_motion(arc, raw, settings) if settings.articulated == "auto" else \
-            (settings.articulated == "yes" and arc is not None)
-        if not articulated and settings.articulated == "auto":
-            sub = hinge_subwindow(raw, settings)       # a window that also holds reach or withdrawal frames
-            if sub is not None:
-                a, b, arc = sub
-                warnings.append(f"skill {i + 1}: the turn about the hinge spans frames {s + a}..{s + b} of the "
-                                f"window [{s}, {e}]; following that part")
-                path = path[a:b + 1] + (path[0] - path[a])
-                raw = raw[a:b + 1]
-                s, e = s + a, s + b
-                articulated = True
+        arc, articulated, sub = hinge_analysis(raw, settings)
+        if sub is not None:
+            a, b, arc = sub
+            warnings.append(f"skill {i + 1}: the turn about the hinge spans frames {s + a}..{s + b} of the "
+                            f"window [{s}, {e}]; following that part")
+            path = path[a:b + 1] + (path[0] - path[a])
+            raw = raw[a:b + 1]
+            s, e = s + a, s + b
+            articulated = True
         if articulated and abs(arc.axis[2]) < 0.3 and settings.refine_lid:      # a lid: hinge from the box
             arc = refine_lid_arc(arc, raw, path[0], object_points, settings)
         if articulated:

@@ -149,6 +149,7 @@ class Controller:
         self._preloaded: tuple[str, int] | None = None
         self._last_edit_at: float | None = None
         self._json_job: tuple | None = None  # (session id, run) whose extraction.json is written after drawing
+        self._extraction_memo: tuple | None = None  # (session id, extraction key, run) of the last extraction
         self._preloader: threading.Thread | None = None
         self._unsubscribe = store.subscribe(self._on_store_event)
         self._thread = threading.Thread(target=self._compute_loop, name="studio-compute", daemon=True)
@@ -368,9 +369,18 @@ class Controller:
         settings = None
         errors: dict[str, str] = {}
         run = None
+        reused = False
         try:
             settings = self.store.settings(s.id, ann)
-            run = self.store.extract(s.id, bundle=s.bundle, ann=ann, preload=False, write_json=False)
+            # an edit that changes no input of the extraction (a grasp, the robot, its base or speed) keeps
+            # the shown extraction: straight to planning
+            ex_key = self.store.extraction_key(with_camera(s.bundle, ann.get("camera")), settings, ann)
+            memo = self._extraction_memo
+            if memo is not None and memo[:2] == (s.id, ex_key):
+                run, reused = memo[2], True
+            else:
+                run = self.store.extract(s.id, bundle=s.bundle, ann=ann, preload=False, write_json=False)
+                self._extraction_memo = (s.id, ex_key, run)
             extraction = run.extraction
         except StudioError as e:
             errors["extract"] = str(e)
@@ -399,9 +409,12 @@ class Controller:
                      errors=errors, requested_at=want.at, edit_at=want.edit_at,
                      timings={"queued": round((time.monotonic() - want.at) * 1000 - (t2 - t0) * 1000, 1),
                               "extract": round((t1 - t0) * 1000, 1), "stages": round((t2 - t1) * 1000, 1)})
-        if run is not None:
+        if run is not None and not reused:
             res.timings["pipeline"] = round(run.seconds * 1000, 1)
             self._json_job = (s.id, run)
+        elif reused:
+            res.timings["pipeline"] = 0.0
+            res.timings["extraction_reused"] = 1.0
         return res
 
     def _start_depth_preload(self, s: Session) -> None:
