@@ -544,12 +544,39 @@ def _hull_zone(a: np.ndarray, b: np.ndarray, margin: float, cell: float = 0.01):
     gw, gh = int(np.ceil((hi[0] - lo[0]) / cell)) + 1, int(np.ceil((hi[1] - lo[1]) / cell)) + 1
     zone = np.zeros((gh, gw), np.uint8)
     pts = np.stack([(a - lo[0]) / cell, (b - lo[1]) / cell], axis=1).astype(np.float32)
-    hull = cv2.convexHull(pts).astype(np.int32)
+    hull = cv2.convexHull(_hull_candidates(pts)).astype(np.int32)
     cv2.fillConvexPoly(zone, hull, 1)
     r = int(round(margin / cell))
     if r > 0:
         zone = cv2.dilate(zone, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1)))
     return lo, zone
+
+
+def _hull_candidates(pts: np.ndarray) -> np.ndarray:
+    """``pts`` (N, 2) without points strictly inside the convex polygon of their extreme points (min/max
+    of x, y, x + y, x - y; Akl-Toussaint): they cannot be on the convex hull, which is therefore the same
+    (an order of magnitude fewer points for cv2.convexHull). Points within a small margin of that
+    polygon's edges are kept."""
+    if len(pts) < 64:
+        return pts
+    x, y = pts[:, 0].astype(np.float64), pts[:, 1].astype(np.float64)
+    idx = [int(np.argmin(x)), int(np.argmax(x)), int(np.argmin(y)), int(np.argmax(y)),
+           int(np.argmin(x + y)), int(np.argmax(x + y)), int(np.argmin(x - y)), int(np.argmax(x - y))]
+    ext = pts[sorted(set(idx))]
+    if len(ext) < 3:
+        return pts
+    poly = cv2.convexHull(ext).reshape(-1, 2).astype(np.float64)
+    if len(poly) < 3:
+        return pts
+    q0, q1 = poly, np.roll(poly, -1, axis=0)
+    e = q1 - q0
+    area2 = float(np.sum(q0[:, 0] * q1[:, 1] - q1[:, 0] * q0[:, 1]))       # > 0: counter-clockwise (x right, y up)
+    sign = 1.0 if area2 > 0 else -1.0
+    eps = 1e-6 * (1.0 + float(np.abs(poly).max())) ** 2
+    inside = np.ones(len(pts), bool)
+    for (ex, ey), (ox, oy) in zip(e, q0):
+        inside &= sign * (ex * (y - oy) - ey * (x - ox)) > eps
+    return pts[~inside]
 
 
 def _nanmedian0(a: np.ndarray) -> np.ndarray:
