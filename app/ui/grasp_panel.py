@@ -314,7 +314,9 @@ class GraspPanel(Panel):
         self.cand_info.content = ""
 
     def on_annotations(self, ann, shown) -> None:
-        self.refresh()
+        # the controls only: the gizmo, contact mark and candidates move with the result that follows (a
+        # scene change here would start a 3D frame, 100-250 ms in software WebGL, that the result then waits for)
+        self.refresh(scene=False)
 
     def on_result(self, result) -> None:
         try:
@@ -322,8 +324,8 @@ class GraspPanel(Panel):
         except Exception:
             print(f"studio ui: grasp view failed:\n{traceback.format_exc()}")
 
-    def refresh(self) -> None:
-        """Redraw from the shown result and annotations (UI worker)."""
+    def refresh(self, scene: bool = True) -> None:
+        """Redraw from the shown result and annotations (UI worker); ``scene`` False: the GUI controls only."""
         s, r = self.session, self.result
         self._ensure_nodes()
         n = self._n_windows()
@@ -347,14 +349,15 @@ class GraspPanel(Panel):
         T, source, info = grasp_in_use(plan, self.window, s.ann, self.contact)
         if not self._dragging and T is not None:
             self.pose = T
-            wxyz, pos = pose_to_wxyz_position(T)
-            self.gizmo.wxyz, self.gizmo.position = wxyz, pos
-            self.gizmo.visible = True
+            if scene:
+                wxyz, pos = pose_to_wxyz_position(T)
+                self.gizmo.wxyz, self.gizmo.position = wxyz, pos
+                self.gizmo.visible = True
             if self.contact is not None:
                 off = tuple(round(float(v), 4) for v in T[:3, 3] - self.contact)
                 if tuple(round(float(v), 4) for v in self.offset.value) != off:
                     self.offset.value = off
-        if self.contact is not None:
+        if self.contact is not None and scene:
             self._contact_mark.position = tuple(float(v) for v in self.contact)
             self._contact_mark.visible = True
         ready = plan is not None and not plan.get("pending") and not plan.get("error")
@@ -362,7 +365,8 @@ class GraspPanel(Panel):
             self.shown_source = info.get("source")
             self.shown_plan_version = r.version
         self.info.content = self._info_markdown(plan, source, info, r, ex)
-        self._draw_candidates(plan)
+        if scene:
+            self._draw_candidates(plan)
 
     def _info_markdown(self, plan, source, info, r, ex) -> str:
         a, b = ex.contact_windows[self.window]
@@ -449,11 +453,8 @@ class GraspPanel(Panel):
         s = self.session
         if s is None or self._n_windows() == 0:
             return
-        if T is not None:
+        if T is not None:   # the gizmo follows with the re-planned result (one 3D update, not two)
             self.pose = np.asarray(T, float)
-            wxyz, pos = pose_to_wxyz_position(self.pose)
-            if self.gizmo is not None:
-                self.gizmo.wxyz, self.gizmo.position = wxyz, pos
         self.edit_at = time.monotonic()
         self.controller.edit(grasp_edit(s.ann, self.window, T), label=label, coalesce=coalesce, shown=shown)
 
