@@ -4,7 +4,8 @@ Measured on a 300-frame (10 s at 30 fps) synthetic pick-and-place, after one ext
 session's stage cache (as it is after the first opening):
 
 * ``open_s``: from asking the studio to show the demonstration (``POST /api/sessions/{id}/open``, what the
-  landing page's Open button does) and loading the page, to the page connected with its controls and the
+  landing page's Open button does) and loading the page (at the address the landing page gives this
+  browser: with software WebGL, ``fixedDpr=0.6``), to the page connected with its controls and the
   video frame of that demonstration showing. Target <= 3 s.
 * ``first_3d_s``: from loading the page to the first 3D frame drawn (SwiftShader renders WebGL on the CPU).
 * ``edit_to_screen_ms``: from typing a new threshold into its number box (the input event) to the page
@@ -15,7 +16,9 @@ session's stage cache (as it is after the first opening):
 * ``grasp_edit_to_plan_ms``: the same from typing a new grasp offset (the Grasp panel's "Offset from
   contact" z) to the page showing the new plan (the grasp panel naming the plan of the edit's annotations
   version): saved, extraction from the cache, re-planned with the user grasp, drawn. Target p95 <= 500 ms.
-  ``*_dom_ms``: the same up to the text entering the page (before its paint).
+  ``*_dom_ms``: the same up to the text entering the page (before its paint). ``*_with_3d_ms``: up to
+  both that text and the 3D changes sent with it (the plan's path, the robot, the gizmo) painted (the
+  second animation frame after the first scene batch that followed the text); the targets are judged on these.
 
 (Timing in the page matters under software WebGL: each 3D frame takes 100-250 ms of the page's main thread
 and Chromium runs frames back to back while the scene settles, so a poll from outside the page, such as
@@ -106,34 +109,64 @@ READY_JS = """(n) => {
 # In-page timing (page clock, ms): the last input event, when the awaited text entered the document, and when
 # the second animation frame after that began (the frame painting the text has then been produced).
 TIMING_INIT_JS = """
-window.__bench = {want: null, input: null, seen: null, painted: null};
+window.__bench = {want: null, input: null, seen: null, painted: null, textAt: null, sceneAt: null, scenePainted: null};
 document.addEventListener('input', () => { window.__bench.input = performance.now(); }, true);
+const __benchAfterTwoFrames = (key) => {
+  let k = 0;
+  const f = () => { if (++k >= 2) window.__bench[key] = performance.now(); else requestAnimationFrame(f); };
+  requestAnimationFrame(f);
+};
 const __benchCheck = () => {
   const b = window.__bench;
   if (b.want === null || b.seen !== null || !document.body) return;
   if (!new RegExp(b.want).test(document.body.textContent)) return;
   b.seen = performance.now();
-  let k = 0;
-  const f = () => { if (++k >= 2) b.painted = performance.now(); else requestAnimationFrame(f); };
-  requestAnimationFrame(f);
+  __benchAfterTwoFrames('painted');
 };
 document.addEventListener('DOMContentLoaded', () => new MutationObserver(__benchCheck).observe(
   document.body, {subtree: true, childList: true, characterData: true}));
+// the batches viser's worker hands to the page: when the one carrying the awaited text came, and the first
+// batch with 3D scene changes after it (applied at the start of the next 3D frame)
+const __BenchWorker = window.Worker;
+window.Worker = class extends __BenchWorker {
+  constructor(...a) {
+    super(...a);
+    this.addEventListener('message', (e) => {
+      const d = e.data, b = window.__bench;
+      if (!d || d.type !== 'message_batch' || b.want === null) return;
+      const re = new RegExp(b.want);
+      if (b.textAt === null && d.messages.some(m => m.type === 'GuiUpdateMessage' && m.updates &&
+          Object.values(m.updates).some(x => typeof x === 'string' && re.test(x)))) b.textAt = performance.now();
+      if (b.textAt !== null && b.sceneAt === null && d.messages.some(m => !m.type.startsWith('Gui'))) {
+        b.sceneAt = performance.now();
+        __benchAfterTwoFrames('scenePainted');
+      }
+    });
+  }
+};
 """
-ARM_JS = "(re) => { Object.assign(window.__bench, {want: re, input: null, seen: null, painted: null}); }"
+ARM_JS = ("(re) => { Object.assign(window.__bench, {want: re, input: null, seen: null, painted: null, textAt: null, "
+          "sceneAt: null, scenePainted: null}); }")
 PAINTED_JS = "() => window.__bench.painted !== null"
 
 
-def _timed_edit(page, pattern: str, act, timeout_ms: float = 60000) -> tuple[float, float]:
+def _timed_edit(page, pattern: str, act, timeout_ms: float = 60000) -> tuple[float, float, float | None]:
     """``act()`` (an edit typed into the page), then wait until text matching ``pattern`` is painted;
-    returns (input -> painted, input -> in the document) in ms of the page's clock."""
+    returns (input -> painted, input -> in the document, input -> painted with the 3D changes sent after
+    that text, or None when none came within 0.6 s: the edit changed nothing in 3D) in ms of the page's clock."""
     page.evaluate(ARM_JS, pattern)
     act()
     page.wait_for_function(PAINTED_JS, timeout=timeout_ms, polling=20)
+    try:
+        page.wait_for_function("() => window.__bench.sceneAt === null ? performance.now() - window.__bench.painted "
+                               "> 600 : window.__bench.scenePainted !== null", timeout=10000, polling=20)
+    except Exception:
+        pass
     b = page.evaluate("() => window.__bench")
     if b["input"] is None:
         raise RuntimeError("the edit fired no input event in the page")
-    return b["painted"] - b["input"], b["seen"] - b["input"]
+    with_3d = None if b["scenePainted"] is None else max(b["painted"], b["scenePainted"]) - b["input"]
+    return b["painted"] - b["input"], b["seen"] - b["input"], with_3d
 
 
 class MessageTrace:
@@ -220,6 +253,15 @@ def bench_ui(frames: int = 300, runs: int = 5, edits: int = 20, verbose: bool = 
             assert ctl.wait_result(timeout=120) is not None
             with sync_playwright() as p:
                 browser = p.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
+                # the studio's address as the landing page gives it to this browser (software WebGL: the 3D
+                # view at a lower resolution, see static/index.html)
+                lp = browser.new_page()
+                lp.goto(run.url)
+                lp.wait_for_function("() => viserUrl !== null", timeout=30000)
+                studio_url = lp.evaluate("() => studioUrl('demo')")
+                out["studio_url_query"] = studio_url.split("?", 1)[1] if "?" in studio_url else ""
+                lp.close()
+                say(f"studio address from the landing page: {studio_url}")
                 # -- opening -----------------------------------------------------------------
                 opens, first3d, connects = [], [], []
                 for k in range(runs):
@@ -230,7 +272,7 @@ def bench_ui(frames: int = 300, runs: int = 5, edits: int = 20, verbose: bool = 
                     page.add_init_script(TIMING_INIT_JS)
                     t = time.monotonic()
                     httpx.post(f"{run.url}api/sessions/demo/open", timeout=30)
-                    page.goto(run.viser_url)
+                    page.goto(studio_url)
                     _wait(lambda: len(run.viser_server.get_clients()) > 0, 30, "the browser to connect")
                     connects.append(time.monotonic() - t)
                     page.wait_for_function(READY_JS, arg=frames - 1, timeout=60000, polling=20)
@@ -267,7 +309,7 @@ def bench_ui(frames: int = 300, runs: int = 5, edits: int = 20, verbose: bool = 
                 if tracer is not None:
                     tracer.start()
                 t_edits = time.monotonic()
-                lat, lat_dom, server = [], [], []
+                lat, lat_dom, lat_3d, server = [], [], [], []
                 for k in range(edits):
                     value = (0.32, 0.36, 0.40, 0.44)[k % 4] + 0.005 * (k // 4)
                     v = store.annotations("demo")["version"] + 1
@@ -276,9 +318,10 @@ def bench_ui(frames: int = 300, runs: int = 5, edits: int = 20, verbose: bool = 
                         box.fill(f"{value:.3f}")
                         box.press("Enter")
 
-                    painted, dom = _timed_edit(page, f"result v{v} ", act, 30000)
+                    painted, dom, with_3d = _timed_edit(page, f"result v{v} ", act, 30000)
                     lat.append(painted)
                     lat_dom.append(dom)
+                    lat_3d.append(with_3d if with_3d is not None else painted)
                     r = ctl.result
                     server.append({k2: r.timings.get(k2) for k2 in ("pipeline", "extract", "edit_to_view")})
                     run.page.wait_idle(10)
@@ -287,14 +330,17 @@ def bench_ui(frames: int = 300, runs: int = 5, edits: int = 20, verbose: bool = 
                 out["edit_to_screen_ms_median"] = round(statistics.median(lat), 1)
                 out["edit_to_screen_ms"] = [round(x, 1) for x in lat]
                 out["edit_to_dom_ms_median"] = round(statistics.median(lat_dom), 1)
+                out["edit_to_screen_with_3d_ms_p95"] = round(_p95(lat_3d), 1)
+                out["edit_to_screen_with_3d_ms_median"] = round(statistics.median(lat_3d), 1)
                 out["edit_to_dom_ms_p95"] = round(_p95(lat_dom), 1)
                 out["server_pipeline_ms_median"] = round(statistics.median(s["pipeline"] or 0 for s in server), 1)
                 out["server_edit_to_view_ms_median"] = round(statistics.median(s["edit_to_view"] or 0 for s in server), 1)
                 out["dropped_results"] = ctl.dropped
                 if tracer is not None:
                     out["messages_per_threshold_edit"] = tracer.summary(t_edits, time.monotonic(), edits)
-                say(f"edit -> screen: median {out['edit_to_screen_ms_median']} ms, p95 {out['edit_to_screen_ms_p95']} ms "
-                    f"(server: pipeline {out['server_pipeline_ms_median']} ms, edit -> views "
+                say(f"edit -> screen: median {out['edit_to_screen_ms_median']} ms, p95 {out['edit_to_screen_ms_p95']} ms; "
+                    f"with its 3D changes drawn: median {out['edit_to_screen_with_3d_ms_median']} ms, p95 "
+                    f"{out['edit_to_screen_with_3d_ms_p95']} ms (server: pipeline {out['server_pipeline_ms_median']} ms, edit -> views "
                     f"{out['server_edit_to_view_ms_median']} ms)")
                 t_grasp = time.monotonic()
                 out.update(_bench_grasp(page, run, store, edits, say))
@@ -312,7 +358,7 @@ def bench_ui(frames: int = 300, runs: int = 5, edits: int = 20, verbose: bool = 
         out["load_average"] = [round(x, 1) for x in os.getloadavg()]
     except OSError:
         pass
-    out["targets"] = {"open_s": 3.0, "edit_to_screen_ms_p95": 500.0, "grasp_edit_to_plan_ms_p95": 500.0,
+    out["targets"] = {"open_s": 3.0, "edit_to_screen_with_3d_ms_p95": 500.0, "grasp_edit_to_plan_with_3d_ms_p95": 500.0,
                       "playback_start_ms": 1000.0}
     return out
 
@@ -341,7 +387,7 @@ def _bench_grasp(page, run, store, edits: int, say) -> dict:
     row = page.locator("div.mantine-Flex-root", has=page.locator("label", has_text="Offset from contact"))
     box = row.locator("input.mantine-NumberInput-input").nth(2)
     z0 = float(run.page.grasp.pose[2, 3] - run.page.grasp.contact[2])
-    lat, lat_dom, server, arrive = [], [], [], []
+    lat, lat_dom, lat_3d, server, arrive = [], [], [], [], []
     for k in range(edits):
         z = z0 + 0.004 * (1 + k % 5) + 0.0005 * (k // 5)  # new values: a cached plan would not count
         v = store.annotations("demo")["version"] + 1
@@ -352,13 +398,14 @@ def _bench_grasp(page, run, store, edits: int, say) -> dict:
             box.press("Enter")
 
         try:
-            painted, dom = _timed_edit(page, f"plan of v{v}(?![0-9])", act)
+            painted, dom, with_3d = _timed_edit(page, f"plan of v{v}(?![0-9])", act)
         except Exception:
             raise TimeoutError(f"the page never showed the plan of v{v} (annotations at "
                                f"v{store.annotations('demo')['version']}); the grasp panel says: "
                                f"{run.page.grasp.info.content!r}") from None
         lat.append(painted)
         lat_dom.append(dom)
+        lat_3d.append(with_3d if with_3d is not None else painted)
         r = ctl.result
         server.append(r.timings.get("edit_to_plan") or 0.0)
         if run.page.grasp.edit_at is not None:
@@ -370,12 +417,15 @@ def _bench_grasp(page, run, store, edits: int, say) -> dict:
     out["grasp_edit_to_plan_ms_median"] = round(statistics.median(lat), 1)
     out["grasp_edit_to_plan_ms"] = [round(x, 1) for x in lat]
     out["grasp_edit_to_dom_ms_median"] = round(statistics.median(lat_dom), 1)
+    out["grasp_edit_to_plan_with_3d_ms_p95"] = round(_p95(lat_3d), 1)
+    out["grasp_edit_to_plan_with_3d_ms_median"] = round(statistics.median(lat_3d), 1)
     out["grasp_edit_to_dom_ms_p95"] = round(_p95(lat_dom), 1)
     out["server_edit_to_plan_ms_median"] = round(statistics.median(server), 1)
     out["server_edit_to_plan_ms_p95"] = round(_p95(server), 1)
     out["typed_to_server_ms_median"] = round(statistics.median(arrive), 1) if arrive else None
     say(f"grasp edit -> plan on screen: median {out['grasp_edit_to_plan_ms_median']} ms, p95 "
-        f"{out['grasp_edit_to_plan_ms_p95']} ms (typing reaches the server after {out['typed_to_server_ms_median']} ms; "
+        f"{out['grasp_edit_to_plan_ms_p95']} ms; with its 3D changes drawn: median "
+        f"{out['grasp_edit_to_plan_with_3d_ms_median']} ms, p95 {out['grasp_edit_to_plan_with_3d_ms_p95']} ms (typing reaches the server after {out['typed_to_server_ms_median']} ms; "
         f"server: edit -> plan drawn median {out['server_edit_to_plan_ms_median']} ms, p95 "
         f"{out['server_edit_to_plan_ms_p95']} ms)")
     pp = run.page.plan_panel

@@ -652,3 +652,37 @@ def test_json_safe():
 
     assert json_safe({"a": [np.float32(1.5), float("nan"), np.array([1, 2]), (np.int64(3), None)], 2: np.bool_(True)}) \
         == {"a": [1.5, None, [1, 2], [3, None]], "2": True}
+
+
+def test_gui_first_sends_an_updates_gui_part_before_its_scene_part():
+    from app.ui.batching import gui_first, is_gui_only
+
+    server = _viser_server()
+    try:
+        md = server.gui.add_markdown("before")
+        node = server.scene.add_icosphere("/probe", radius=0.01, position=(0.0, 0.0, 0.0))
+        ws = server._websock_server
+        sent: list = []
+        orig = ws.queue_message
+
+        def record(m):
+            sent.append(m)
+            orig(m)
+
+        ws.queue_message = record          # like a message tracer: gui_first must keep it working
+        with gui_first(server):
+            node.position = (0.1, 0.0, 0.0)       # queued first ...
+            md.content = "after"                  # ... shown first
+            with gui_first(server):               # nested blocks join the outer one
+                node.position = (0.2, 0.0, 0.0)
+            assert sent == []                     # held until the block ends
+        kinds = [is_gui_only(m) for m in sent]
+        assert kinds[0] is True and True not in kinds[1:], [type(m).__name__ for m in sent]
+        assert len(sent) >= 2
+        assert ws.queue_message is record         # the tracer is back in place
+        del ws.queue_message
+        with gui_first(server):
+            md.content = "again"
+        assert "queue_message" not in ws.__dict__  # nothing left patched
+    finally:
+        server.stop()

@@ -20,7 +20,10 @@ from app.ui.controller import frame_value
 from app.ui.draw import PHASE_COLORS, TRUTH_COLOR, box_depth, box_segments, lift_box, phase_color, phase_segments
 from app.ui.panel import Panel
 
-CLOUD_STRIDE = 4
+# every 6th depth pixel (107 x 80 points at 640 x 480), each drawn 6 mm wide: looks like the 4th-pixel cloud,
+# and in software WebGL a 3D frame with it takes ~70-85 ms instead of ~85-135 ms (19 k points)
+CLOUD_STRIDE = 6
+CLOUD_POINT_SIZE_M = 0.006
 REVEAL_DELAY_S = 1.0  # the 3D content appears this long after a browser connects
 FRUSTUM_IMAGE_WIDTH = 320
 VIEW_AZIMUTH_DEG, VIEW_ELEVATION_DEG = 40.0, 50.0  # initial viewer camera, relative to the recording camera
@@ -142,7 +145,7 @@ class ScenePanel(Panel):
             return
         self._place_camera()
         self.nodes["cloud"] = self.scene.add_point_cloud(
-            "/s/cloud", points=np.zeros((1, 3), np.float32), colors=np.zeros((1, 3), np.uint8), point_size=0.004,
+            "/s/cloud", points=np.zeros((1, 3), np.float32), colors=np.zeros((1, 3), np.uint8), point_size=CLOUD_POINT_SIZE_M,
             point_shape="square", visible=self.show_cloud.value)
         self._table(session.gt.get("table_height") if session.gt else None)
         if session.gt and session.gt.get("grasp_point_world"):

@@ -23,6 +23,7 @@ import traceback
 import numpy as np
 import viser
 
+from app.ui.batching import gui_first
 from app.ui.boxes_panel import BoxesPanel
 from app.ui.camera_panel import CameraPanel
 from app.ui.controller import Controller, Result, Session
@@ -195,7 +196,7 @@ class StudioPage:
         self.timings["open_ms"] = (time.perf_counter() - t0) * 1000
 
     def _on_annotations(self, ann: dict, shown: bool) -> None:
-        with self.server.atomic():  # one update: the browser applies each at the start of a 3D frame
+        with gui_first(self.server):  # one update; its GUI part applied at once (app/ui/batching.py)
             for p in self.panels:
                 p.on_annotations(ann, shown)
             self._update_status()
@@ -207,7 +208,7 @@ class StudioPage:
             done = self.plan_stages.wait_plan(plan.get("_key"), PLAN_WAIT_S)
             if done is not None and self.controller.result is result:
                 result.stages["plan"], result.stages["simulate"] = done
-        with self.server.atomic():  # the result, its plan when ready and the frame: one update
+        with gui_first(self.server):  # the result, its plan when ready and the frame: one update, GUI first
             for p in self.panels:
                 p.on_result(result)
             self.shown_version = result.version
@@ -226,7 +227,7 @@ class StudioPage:
             if r is None or (r.stages.get("plan") or {}).get("_key") != key:
                 return
             t0 = time.perf_counter()
-            with self.server.atomic():
+            with gui_first(self.server):
                 self.plan_panel.on_result(r)
                 self.grasp.on_result(r)
             self.timings["plan_views_ms"] = (time.perf_counter() - t0) * 1000
