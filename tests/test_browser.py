@@ -244,8 +244,11 @@ def test_landing_page_upload(studio, browser, make_bundle, tmp_path):
     _shot(page, "landing_refused.png")
     row = page.locator("tr[data-session='pick']")
     assert "pick_place" in row.inner_text() and "60" in row.inner_text()
+    # headless Chromium draws WebGL with SwiftShader: the studio link asks viser for a lower resolution
+    assert "fixedDpr=0.6" in page.get_attribute("#studio-link", "href")
+    assert page.evaluate("() => softwareWebGL()") is True
     row.get_by_role("button", name="Open").click()
-    page.wait_for_url(f"http://127.0.0.1:{studio.viser_port}/**", timeout=10000)
+    page.wait_for_url(f"http://127.0.0.1:{studio.viser_port}/?session=pick&fixedDpr=0.6", timeout=10000)
     page.close()
 
 
