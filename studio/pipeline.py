@@ -13,12 +13,19 @@ detector output: a hand box override replaces that frame's box; object box overr
 the object tracker; user contact windows replace the detected ones (which are still reported).
 
 Speed (640x480, 2 cores): frames come from the bundle's decoded-frame cache (:func:`preload`, one PNG decode
-per frame for the life of the bundle's files); the hands and tags stages run at the same time (the tag
-detector and OpenCV release the GIL); the steps after the detectors (table plane, the hand's depth and
-3D point, hand-object gaps) are cached by their inputs too, so an edit re-runs only contact and trajectory.
-``timing`` reports wall seconds per stage (``hands_cpu_s`` / ``tags_cpu_s``: CPU seconds of the thread that
-ran the stage, without its helper threads), ``cpu_s`` (process CPU seconds, all threads) and ``fps`` =
-frames / wall seconds of the whole :func:`extract` call.
+per frame for the life of the bundle's files; ingest fills it: ``studio synth``, ``studio import``, an
+upload). The detectors are numpy/OpenCV driven from Python and hold the GIL most of the time: in threads
+they are no faster than one after another (measured), so the second core is used by one worker process
+(:func:`start_workers`, started by the server and the bench; ~1 s to spawn, then reused). When it is ready
+and the bundle's decoded-frame cache is open, it maps the same cache files and runs the tag stage, then
+the hands' per-frame work from the last frames backwards while this process works forwards
+(:func:`studio.perception.hands.detect_hands`); results are identical to one process (tested). Without it
+the tag stage runs in a thread beside the hands. The steps after the detectors (table plane, the hand's
+depth and 3D point, hand-object gaps) are cached by their inputs too, so an edit re-runs only contact and
+trajectory. ``timing`` reports wall seconds per stage (``hands_cpu_s`` / ``tags_cpu_s``: CPU seconds of
+the thread that ran the stage, without its helper threads or the worker), ``cpu_s`` (this process's CPU
+seconds, all threads), ``worker`` (1 when the worker process took part) and ``fps`` = frames / wall
+seconds of the whole :func:`extract` call.
 """
 
 from __future__ import annotations

@@ -96,8 +96,13 @@ error is larger when the hand turns with the lid (box_open) or is a fist seen fr
 (tongs): the visible surface then moves inside the hand and the centroid model cannot follow. The
 trajectory stage corrects box_open: a hand holding a hinged part is carried with the lid tracked in
 depth (:func:`studio.perception.trajectory.follow_part`; 20 -> 8.1 mm on these seeds).
-Speed: 3-5 ms CPU per frame for the detector after a 0.15-0.25 s per-video set-up (one core of this
-machine, frames already decoded; decoding a 640x480 colour + depth PNG pair costs ~10 ms more).
+Speed: 3-5 ms CPU per frame for the detector after a 0.13-0.2 s per-video set-up (one core of this
+machine, frames already decoded; decoding a 640x480 colour + depth PNG pair costs ~10 ms more). The
+per-frame work is split into ``_Builtin.prepare`` (masks, components and the hand of the blob the tracker
+will most likely choose: a pure function of the frame, the plane and the video's models) and
+``_Builtin.finish`` (plane check, the tracker's choice, in frame order, redoing whatever was guessed
+wrong), so a worker process can prepare frames ahead (``detect_hands(workers=...)``; threads do not help:
+this code holds the GIL most of the time) with the same result.
 On the real ViSP RGB-D sequence (33 frames of a table with objects, a skin-coloured anatomical model,
 no hand in the workspace) it reports no hand (0/33 false positives): the learnt colour (pale beige,
 saturation 0.17) fails the skin-plausibility check, a narrow margin.
