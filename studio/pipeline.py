@@ -199,8 +199,10 @@ def worker_pids() -> list[int]:
 
 
 def worker_pool():
-    """The worker process's executor when it is ready (:func:`start_workers`), else None."""
-    return _POOL if _POOL_READY.is_set() else None
+    """The worker process's executor when it is ready (:func:`start_workers`), else None (also once it
+    broke: a killed worker; extractions then run in this process)."""
+    pool = _POOL
+    return pool if _POOL_READY.is_set() and pool is not None and not getattr(pool, "_broken", False) else None
 
 
 def _tags_in_worker(spec: tuple, st: PerceptionSettings) -> tuple | None:
