@@ -606,8 +606,8 @@ def plan_settings_from_annotations(ann: dict):
 
     g = _grasp_annotation(ann)
     kw: dict[str, Any] = {"robot": ann.get("robot") or "panda"}
-    base = ann.get("base_xy_yaw", g.get("base_xy_yaw"))
-    speed = ann.get("speed", g.get("speed"))
+    base = ann.get("base_xy_yaw") if ann.get("base_xy_yaw") is not None else g.get("base_xy_yaw")
+    speed = ann.get("speed") if ann.get("speed") is not None else g.get("speed")
     if base is not None:
         kw["base_xy_yaw"] = base
     if speed is not None:

@@ -15,7 +15,10 @@ Layout::
      "contact_windows": [[start, end], ...] | null,    inclusive frames; null = use the detected windows
      "box_overrides": {"hand": {"<frame>": [x0, y0, x1, y1]}, "object": {...}},   pixels
      "camera": null | {"K": 3x3, "T_world_camera": 4x4},  calibration override (meta.json is never rewritten)
-     "grasp": null, "robot": "panda",
+     "grasp": null | {"windows": {"<k>": 4x4 T_world_grasp}},   the user's grasp per contact window (0-based k)
+     "robot": "panda",
+     "base_xy_yaw": null | [x, y, yaw],                  robot base on the table top (m, m, deg); null = default
+     "speed": null | s,                                  speed scaling in (0, 1]; null = the default
      "settings": {...}}                                  a partial :class:`studio.settings.Settings`
 
 User edits are inputs of the pipeline, never written into detector output: user contact windows replace
@@ -71,7 +74,8 @@ BUNDLE = "bundle"
 CACHE = "cache"
 EXTRACTION = "extraction.json"
 ROBOTS = ("panda", "ur5", "ur3", "ur10")
-EDITABLE = ("contact_windows", "box_overrides", "camera", "grasp", "robot", "settings")
+EDITABLE = ("contact_windows", "box_overrides", "camera", "grasp", "robot", "base_xy_yaw", "speed", "settings")
+BASE_REACH_M = 3.0  # a robot base farther than this from the world origin is a typo
 BOX_KINDS = ("hand", "object")
 HISTORY_MAX = 500
 COALESCE_S = 2.0  # edits with the same coalesce key this close together are one undo step
@@ -153,10 +157,36 @@ def write_json_atomic(path: Path, obj: Any) -> None:
         pass
 
 
+def _check_base(v: Any) -> list[float]:
+    """A robot base ``[x, y, yaw]`` (m, m, deg about world z) on the table top, checked."""
+    try:
+        x, y, yaw = (float(c) for c in v)
+    except (TypeError, ValueError):
+        raise AnnotationError(f"base_xy_yaw must be [x, y, yaw] (m, m, deg), got {v!r}; null puts the robot "
+                              "back at its default place") from None
+    if not all(np.isfinite([x, y, yaw])):
+        raise AnnotationError("base_xy_yaw must be finite numbers [x, y, yaw] (m, m, deg)")
+    if np.hypot(x, y) > BASE_REACH_M:
+        raise AnnotationError(f"robot base ({x:.2f}, {y:.2f}) m is {np.hypot(x, y):.1f} m from the world origin "
+                              f"(> {BASE_REACH_M:.0f} m): give metres, near the table")
+    return [x, y, float((yaw + 180.0) % 360.0 - 180.0)]
+
+
+def _check_speed(v: Any) -> float:
+    """A speed scaling in (0, 1], checked."""
+    try:
+        s = float(v)
+    except (TypeError, ValueError):
+        raise AnnotationError(f"speed must be a number in (0, 1], got {v!r}") from None
+    if not (np.isfinite(s) and 0.0 < s <= 1.0):
+        raise AnnotationError(f"speed must be in (0, 1] (a fraction of the robot's joint speed limits), got {s}")
+    return s
+
+
 def default_annotations() -> dict[str, Any]:
     """Fresh annotations: no user edits (contact windows null = the detected ones are used)."""
     return {"version": 1, "contact_windows": None, "box_overrides": {}, "camera": None, "grasp": None,
-            "robot": "panda", "settings": {}}
+            "robot": "panda", "base_xy_yaw": None, "speed": None, "settings": {}}
 
 
 def json_safe(obj: Any) -> Any:
@@ -672,6 +702,10 @@ class SessionStore:
             clean["camera"] = check_camera(clean["camera"])
         if "grasp" in clean and clean["grasp"] is not None and not isinstance(clean["grasp"], dict):
             raise AnnotationError("grasp must be a JSON object or null")
+        if clean.get("base_xy_yaw") is not None:
+            clean["base_xy_yaw"] = _check_base(clean["base_xy_yaw"])
+        if clean.get("speed") is not None:
+            clean["speed"] = _check_speed(clean["speed"])
         return clean
 
     @staticmethod

@@ -72,6 +72,14 @@ def test_grasp_annotation_edits_keep_the_other_fields():
     ann.update(placement_edit(ann, base=None, speed=None))
     assert placement(ann) == (None, None)
     assert ann.get("grasp") is None or ann["grasp"] == {}
+    assert "base_xy_yaw" in e2 and "speed" in e2 and "grasp" not in e2          # top-level annotations
+    # a session of an earlier version kept them in the grasp annotation: read, and dropped by the next edit
+    old = {"grasp": {"windows": {"0": T.tolist()}, "base_xy_yaw": [0.2, 0.5, -90.0], "speed": 0.3},
+           "base_xy_yaw": None, "speed": None}
+    assert placement(old) == ([0.2, 0.5, -90.0], 0.3)
+    e3 = placement_edit(old, base=None)
+    old.update(e3)
+    assert placement(old) == (None, 0.3) and set(user_grasps(old)) == {"0"}
 
 
 def test_plan_inputs_reject_bad_annotations_with_a_fix():

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import threading
 
 import pytest
@@ -36,7 +37,7 @@ def test_create_and_list(store, bundle_dir):
     assert info.ground_truth and info.version == 1
     ann = store.annotations("demo")
     assert ann == {"version": 1, "contact_windows": None, "box_overrides": {}, "camera": None, "grasp": None,
-                   "robot": "panda", "settings": {}}
+                   "robot": "panda", "base_xy_yaw": None, "speed": None, "settings": {}}
     with pytest.raises(SessionExists):
         store.create_from_bundle_folder("demo", bundle_dir)
     assert store.open_bundle("demo").color(3).shape == (120, 160, 3)
@@ -308,6 +309,21 @@ def test_old_annotations_get_the_new_fields(store):
                              "robot": "panda", "settings": {}}))
     a = store.annotations("demo")
     assert a["camera"] is None and a["version"] == 3
+    assert a["base_xy_yaw"] is None and a["speed"] is None
+
+
+def test_robot_base_and_speed_are_annotations(store):
+    a = store.patch("demo", {"base_xy_yaw": [0.1, 0.45, 270.0], "speed": 0.5}, label="place robot")
+    assert a["base_xy_yaw"] == [0.1, 0.45, -90.0] and a["speed"] == 0.5      # yaw wrapped to [-180, 180)
+    for bad, words in (({"base_xy_yaw": [0.1, 0.4]}, "[x, y, yaw]"), ({"base_xy_yaw": [10.0, 0.0, 0.0]}, "metres"),
+                       ({"base_xy_yaw": [0.0, float("nan"), 0.0]}, "finite"), ({"speed": 0.0}, "(0, 1]"),
+                       ({"speed": 2}, "(0, 1]"), ({"speed": "fast"}, "number")):
+        with pytest.raises(AnnotationError, match=re.escape(words)):
+            store.patch("demo", bad)
+    assert store.annotations("demo")["version"] == a["version"]               # a refused edit changes nothing
+    b = store.patch("demo", {"base_xy_yaw": None, "speed": None})
+    assert b["base_xy_yaw"] is None and b["speed"] is None
+    assert store.undo("demo")["speed"] == 0.5
 
 
 def test_invalid_bundle_creates_nothing(tmp_path):

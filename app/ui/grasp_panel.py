@@ -17,10 +17,11 @@ Edits (each one annotation edit through the controller: saved, one undo step, re
 
 Annotation format (``annotations["grasp"]``, a JSON object or null)::
 
-    {"windows": {"<window index>": 4x4 T_world_grasp},     world, metres; the end-effector frame of
+    {"windows": {"<window index>": 4x4 T_world_grasp}}     world, metres; the end-effector frame of
                                                            studio.retarget (z approach, y closing)
-     "base_xy_yaw": [x, y, yaw_deg], "speed": 0.6}         robot placement (only while the session store
-                                                           has no top-level fields for them, see placement())
+
+The robot base and speed scaling are the top-level annotations ``base_xy_yaw`` and ``speed`` (sessions of
+an earlier version kept them in ``annotations["grasp"]``: still read, dropped at the next placement edit).
 
 The helpers at the top are pure (no viser) and unit-testable.
 """
@@ -58,42 +59,32 @@ def user_grasps(ann: dict | None) -> dict[str, Any]:
     return dict(w) if isinstance(w, dict) else {}
 
 
-def _top_level_placement() -> bool:
-    """True when the session store accepts ``base_xy_yaw`` and ``speed`` as top-level annotation fields."""
-    from studio.session import EDITABLE
-
-    return "base_xy_yaw" in EDITABLE and "speed" in EDITABLE
-
-
 def placement(ann: dict | None) -> tuple[list[float] | None, float | None]:
     """The robot base ([x, y] m, yaw deg; None = default) and speed scaling (None = default) in ``ann``:
-    top-level ``base_xy_yaw`` / ``speed`` when present, else those of ``annotations["grasp"]``."""
+    top-level ``base_xy_yaw`` / ``speed`` when set, else those of ``annotations["grasp"]`` (where sessions
+    of an earlier version kept them)."""
     ann = ann or {}
     g = grasp_annotation(ann)
-    base = ann.get("base_xy_yaw", g.get("base_xy_yaw"))
-    speed = ann.get("speed", g.get("speed"))
-    return base, speed
+    base = ann.get("base_xy_yaw")
+    speed = ann.get("speed")
+    return (base if base is not None else g.get("base_xy_yaw")), (speed if speed is not None else g.get("speed"))
 
 
 def placement_edit(ann: dict | None, base: Any = _UNSET, speed: Any = _UNSET) -> dict:
     """The annotation edit (fields for :meth:`Controller.edit`) setting the robot ``base`` ([x, y, yaw_deg]
-    or None = default) and / or ``speed`` (or None = default)."""
-    if _top_level_placement():
-        out = {}
-        if base is not _UNSET:
-            out["base_xy_yaw"] = None if base is None else [float(v) for v in base]
-        if speed is not _UNSET:
-            out["speed"] = None if speed is None else float(speed)
-        return out
+    or None = default) and / or ``speed`` (or None = default): top-level ``base_xy_yaw`` / ``speed``; a copy
+    an earlier version kept in ``annotations["grasp"]`` is dropped so that it cannot come back."""
+    out: dict = {}
     g = grasp_annotation(ann)
+    legacy = False
     for k, v in (("base_xy_yaw", base), ("speed", speed)):
         if v is _UNSET:
             continue
-        if v is None:
-            g.pop(k, None)
-        else:
-            g[k] = [float(x) for x in v] if k == "base_xy_yaw" else float(v)
-    return {"grasp": g or None}
+        out[k] = None if v is None else ([float(x) for x in v] if k == "base_xy_yaw" else float(v))
+        legacy = g.pop(k, None) is not None or legacy
+    if legacy:
+        out["grasp"] = g or None
+    return out
 
 
 def grasp_edit(ann: dict | None, window: int, T_world_grasp: np.ndarray | None) -> dict:
