@@ -47,7 +47,7 @@ import numpy as np
 from studio.io.bundle import Bundle
 from studio.perception.contact import contact_windows, filter_by_proximity
 from studio.perception.geometry import robust_depth, table_plane
-from studio.perception.hands import HandDetection, detect_hands
+from studio.perception.hands import HandDetection, detect_hands, hand_stream
 from studio.perception.objects import detect_objects
 from studio.perception.trajectory import build_trajectory
 from studio.perception.trajectory import lift as lift_hands
@@ -203,6 +203,41 @@ def worker_pool():
     broke: a killed worker; extractions then run in this process)."""
     pool = _POOL
     return pool if _POOL_READY.is_set() and pool is not None and not getattr(pool, "_broken", False) else None
+
+
+class _HandsFailed(BaseException):
+    """The hands stage failed while the object detector read a box (a BaseException: its per-frame
+    ``except Exception`` must not swallow it); ``error`` is the original exception."""
+
+    def __init__(self, error: BaseException):
+        super().__init__(str(error))
+        self.error = error
+
+
+class _LazyBoxes:
+    """The hand boxes (as :func:`extract` reports them, overrides applied) of a
+    :class:`studio.perception.hands.HandStream`: ``boxes[k]`` detects the hands up to frame ``k`` first."""
+
+    lazy = True
+
+    def __init__(self, stream, n: int, overrides: dict[int, Any]):
+        self.stream, self.n, self.overrides = stream, n, overrides
+
+    def __len__(self) -> int:
+        return self.n
+
+    def __getitem__(self, k: int):
+        if not isinstance(k, int) or not 0 <= k < self.n:
+            raise IndexError(k)
+        try:
+            det = self.stream.get(k)
+        except Exception as e:  # noqa: BLE001 - re-raised by extract as it was
+            raise _HandsFailed(e) from e
+        box = self.overrides[k] if k in self.overrides else (None if det is None else det.box)
+        return None if box is None else _box_list(np.asarray(box, float))
+
+    def __iter__(self):
+        return (self[k] for k in range(self.n))
 
 
 def _tags_in_worker(spec: tuple, st: PerceptionSettings) -> tuple | None:
@@ -431,7 +466,29 @@ def extract(bundle: Bundle, settings: PerceptionSettings | None = None, annotati
         "hands", hands_key, lambda: detect_hands(bundle, hand_settings, on_frame=progress("hands"), workers=pool)))
     run_tags = timed("tags", tags_stage)
     tags = tongs = None
-    if not wants_tags:
+    early_objects = None
+    if not wants_tags and pool is not None and not cache.has("hands", hands_key):
+        # With the worker preparing hand frames, the object tracker runs here meanwhile: it reads a hand box
+        # only now and then, and such a read detects the hands up to that frame (the same boxes either way)
+        t0, c0 = time.perf_counter(), time.thread_time()
+        stream = hand_stream(bundle, hand_settings, on_frame=progress("hands"), workers=pool)
+        try:
+            hand_over_early = {int(k): v for k, v in (ann.get("box_overrides", {}) or {}).get("hand", {}).items()}
+            obj_over_early = {int(k): v for k, v in (ann.get("box_overrides", {}) or {}).get("object", {}).items()}
+            t1 = time.perf_counter()
+            early_objects = detect_objects(bundle, st.objects, hand_boxes=_LazyBoxes(stream, n, hand_over_early),
+                                           keyframes=obj_over_early or None, tags=None, on_frame=progress("objects"))
+            timing["objects_with_hands_s"] = round(time.perf_counter() - t1, 4)
+            hands, hand_warn = stream.finish()
+        except _HandsFailed as e:
+            raise e.error from None
+        finally:
+            stream.close()
+        cache.misses.append("hands")
+        cache.put("hands", hands_key, (hands, hand_warn))
+        timing["hands_s"] = round(time.perf_counter() - t0, 4)
+        timing["hands_cpu_s"] = round(time.thread_time() - c0, 4)
+    elif not wants_tags:
         hands, hand_warn = run_hands()
     elif not parallel:
         hands, hand_warn = run_hands()
@@ -470,8 +527,9 @@ def extract(bundle: Bundle, settings: PerceptionSettings | None = None, annotati
     t0 = time.perf_counter()
     objects, obj_warn = cache.get_or_run(
         "objects", _key(fp, st.objects.model_dump(), hand_boxes, obj_over, tags is not None),
-        lambda: detect_objects(bundle, st.objects, hand_boxes=hand_boxes, keyframes=obj_over or None,
-                               tags=tags, on_frame=progress("objects")))
+        lambda: early_objects if early_objects is not None else detect_objects(
+            bundle, st.objects, hand_boxes=hand_boxes, keyframes=obj_over or None, tags=tags,
+            on_frame=progress("objects")))
     timing["objects_s"] = round(time.perf_counter() - t0, 4)
     warnings += obj_warn
     object_boxes = [None if o is None else _box_list(o.box) for o in objects]

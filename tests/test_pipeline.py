@@ -184,6 +184,7 @@ def test_fast_paths_give_the_same_extraction(pick: Path, tmp_path: Path):
         assert fast.timing["cpu_s"] > 0 and fast.timing["fps"] > 0
         assert fast.timing["worker"] == 0.0 and recomputed.timing["worker"] == 1.0   # frames cached: the worker
         assert ref.timing["worker"] == 0.0
+        assert ("objects_with_hands_s" in recomputed.timing) == (path == pick)   # the tracker beside the worker
         if path == tongs:
             assert ref.tags is not None and any(ref.tags) and "tags_s" in fast.timing
 
@@ -220,3 +221,26 @@ def test_plane_fit_cross_product_is_numpys_bit_for_bit():
     for _ in range(2000):
         u, v = rng.normal(size=3) * 10 ** rng.uniform(-3, 3), rng.normal(size=3)
         assert np.array_equal(_cross3(u, v), np.cross(u, v))
+
+
+def test_a_hands_failure_beside_the_object_tracker_is_raised(pick: Path, monkeypatch):
+    """With the worker, the object tracker reads hand boxes as they are detected: a failure of the hands
+    stage then is raised as it is, not turned into an object-detection warning; the next run is fine."""
+    import studio.perception.hands as H
+    from studio.pipeline import start_workers
+
+    assert start_workers(wait=True)
+    b = open_bundle(pick)
+    assert b.write_frame_cache()
+    real = H._Builtin.finish
+
+    def broken(self, i, p):
+        if i == 0:
+            raise ValueError("hands broke")
+        return real(self, i, p)
+    monkeypatch.setattr(H._Builtin, "finish", broken)
+    with pytest.raises(ValueError, match="hands broke"):
+        extract(b, cache=StageCache())
+    monkeypatch.setattr(H._Builtin, "finish", real)
+    r = extract(b, cache=StageCache())
+    assert r.timing["worker"] == 1.0 and "objects_with_hands_s" in r.timing and r.contact_windows

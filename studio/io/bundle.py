@@ -492,8 +492,9 @@ class Bundle:
             if other is not None:
                 if self._fill is other:
                     return other.join() if wait else True
-                if self.open_frame_cache(folder):     # it has just finished
-                    return True
+                other.finished.wait(60.0)      # it is finishing (its files about to be in place) or gave up
+            if self.open_frame_cache(folder):      # a fill unregisters after its files are in place
+                return True
             folder.mkdir(parents=True, exist_ok=True)
             if shutil.disk_usage(folder).free < need + (1 << 30):
                 return False

@@ -1378,12 +1378,18 @@ _CHUNK = 6      # frames per piece of work handed to a worker process
 
 
 def _run_builtin(det: _Builtin, frames: list[int], on_frame, workers=None) -> list[HandDetection | None]:
-    """The built-in detector over ``frames``. With ``workers`` (a one-process executor of
-    :func:`studio.pipeline.worker_pool`, reading the bundle's decoded-frame cache), :meth:`_Builtin.prepare`
-    of the frames is shared: this process takes chunks from the start, the worker from the end (a chunk it
-    has not started is taken back), and :meth:`_Builtin.finish` consumes them in frame order. Whatever the
-    worker cannot do (no frame cache, a failure) is done here; the result equals the sequential run."""
-    dets: list[HandDetection | None] = []
+    """The built-in detector over ``frames`` (:func:`_iter_builtin` to the end)."""
+    return list(_iter_builtin(det, frames, on_frame, workers))
+
+
+def _iter_builtin(det: _Builtin, frames: list[int], on_frame, workers=None):
+    """The built-in detector over ``frames``, one detection per frame as it is final (a generator). With
+    ``workers`` (a one-process executor of :func:`studio.pipeline.worker_pool`, reading the bundle's
+    decoded-frame cache), :meth:`_Builtin.prepare` of the frames is shared: this process takes chunks from
+    the start, the worker from the end (a chunk it has not started is taken back), and
+    :meth:`_Builtin.finish` consumes them in frame order. Whatever the worker cannot do (no frame cache, a
+    failure) is done here; the result equals the sequential run. Closing the generator early cancels
+    what the worker has not started and waits for what it has."""
     chunks = [frames[a:a + _CHUNK] for a in range(0, len(frames), _CHUNK)]
     futs: dict[int, Any] = {}
     if workers is not None and det.model is not None and len(chunks) >= 4:
@@ -1409,9 +1415,10 @@ def _run_builtin(det: _Builtin, frames: list[int], on_frame, workers=None) -> li
                     got = None
             for j, f in enumerate(chunk):
                 p = got[j] if got is not None else (det.prepare(f) if det.model is not None else None)
-                dets.append(det.finish(f, p) if p is not None else None)
+                out = det.finish(f, p) if p is not None else None
                 if on_frame is not None:
                     on_frame()
+                yield out
     finally:
         for fut in futs.values():
             fut.cancel()
@@ -1421,7 +1428,40 @@ def _run_builtin(det: _Builtin, frames: list[int], on_frame, workers=None) -> li
                     fut.result()
                 except Exception:   # noqa: BLE001
                     pass
-    return dets
+
+
+class HandStream:
+    """:func:`detect_hands` frame by frame (:func:`hand_stream`): ``get(j)`` is the detection of the j-th
+    requested frame, detecting up to it first (its box is final; its grasp point is smoothed over
+    neighbouring frames only by :meth:`finish`); :meth:`finish` detects the rest and returns what
+    :func:`detect_hands` returns. :meth:`close` abandons the run (the worker's queued work is cancelled)."""
+
+    def __init__(self, dets: list, it, frames: list[int], finish_fn):
+        self._dets, self._it, self.frames, self._finish_fn = dets, it, frames, finish_fn
+        self._result: tuple | None = None
+
+    def get(self, j: int) -> HandDetection | None:
+        while len(self._dets) <= j:
+            if self._it is None:
+                raise IndexError(j)
+            try:
+                self._dets.append(next(self._it))
+            except StopIteration:
+                self._it = None
+        return self._dets[j]
+
+    def finish(self) -> tuple[list[HandDetection | None], list[str]]:
+        if self._result is None:
+            if self._it is not None:
+                self._dets.extend(self._it)
+                self._it = None
+            self._result = self._finish_fn(self._dets)
+        return self._result
+
+    def close(self) -> None:
+        if self._it is not None:
+            self._it.close()
+            self._it = None
 
 
 _WORKER: dict[str, _Builtin] = {}
@@ -1462,6 +1502,14 @@ def detect_hands(bundle, settings: HandSettings | None = None, frames: Sequence[
     :class:`HandResultsError` for unusable imported results or MediaPipe model; never for a video without
     a hand (that is a warning).
     """
+    return hand_stream(bundle, settings, frames, on_frame, workers).finish()
+
+
+def hand_stream(bundle, settings: HandSettings | None = None, frames: Sequence[int] | None = None,
+                on_frame: Callable[[], None] | None = None, workers=None) -> HandStream:
+    """:func:`detect_hands` as a :class:`HandStream`: the built-in detector's frames are detected when
+    asked for (its set-up runs now); imported and MediaPipe results are read at once. Same arguments,
+    errors and results."""
     st = settings or HandSettings()
     n = len(bundle)
     frames = list(range(n)) if frames is None else [int(f) for f in frames]
@@ -1469,8 +1517,15 @@ def detect_hands(bundle, settings: HandSettings | None = None, frames: Sequence[
         if not 0 <= f < n:
             raise IndexError(f"frame {f} is outside 0..{n - 1}")
     warnings: list[str] = []
+
+    def done(dets: list) -> tuple[list[HandDetection | None], list[str]]:
+        if frames and all(d is None for d in dets):
+            warnings.append(f"hands: no hand found in any of the {len(frames)} frames; check that a bare hand is "
+                            "in view (or import hand results)")
+        return dets, warnings
+
     if not frames:
-        return [], warnings
+        return HandStream([], None, frames, lambda dets: (dets, warnings))
     if st.detector == "imported":
         if not st.imported_path:
             raise HandResultsError("detector 'imported' needs HandSettings.imported_path: a .json or .npz file of "
@@ -1481,16 +1536,17 @@ def detect_hands(bundle, settings: HandSettings | None = None, frames: Sequence[
         if on_frame is not None:
             for _ in frames:
                 on_frame()
-    elif st.detector == "mediapipe":
+        return HandStream(dets, None, frames, done)
+    if st.detector == "mediapipe":
         dets = _mediapipe_detect(bundle, st, frames, on_frame)
         _lift_keypoint_or_box(bundle, dets, frames)
-    else:
-        det = _Builtin(bundle, st, frames)
-        det.setup()
-        dets = _run_builtin(det, frames, on_frame, workers)
+        return HandStream(dets, None, frames, done)
+    det = _Builtin(bundle, st, frames)
+    det.setup()
+
+    def done_builtin(dets: list) -> tuple[list[HandDetection | None], list[str]]:
         _smooth_points(dets, frames, st.smooth_frames)
         warnings.extend(det.warnings)
-    if all(d is None for d in dets):
-        warnings.append(f"hands: no hand found in any of the {len(frames)} frames; check that a bare hand is in view "
-                        "(or import hand results)")
-    return dets, warnings
+        return done(dets)
+
+    return HandStream([], _iter_builtin(det, frames, on_frame, workers), frames, done_builtin)

@@ -1522,6 +1522,8 @@ def load_object_results(path: str | Path, n_frames: int, width: int, height: int
 def _per_frame(seq: Any, n: int, name: str, warnings: list[str]) -> list | None:
     if seq is None:
         return None
+    if getattr(seq, "lazy", False) and len(seq) == n:
+        return seq      # computed when read (studio.pipeline: hand boxes detected as the tracker asks for them)
     try:
         seq = list(seq)
     except TypeError:
