@@ -584,7 +584,9 @@ class PlanPanel(Panel):
             self._problem_handles.append(self.scene.add_icosphere(
                 f"/s/plan/problem_{i}", radius=0.012, color=PROBLEM_COLOR, position=tuple(pos)))
             self._problem_handles.append(self.scene.add_label(
-                f"/s/plan/problem_{i}_label", f"{p.get('kind', 'problem')} (frame {f}): {p.get('cause', '')}"[:90],
+                f"/s/plan/problem_{i}_label",
+                (f"{p.get('kind', 'problem')}" + (f" (frame {f})" if f is not None else "")
+                 + f": {p.get('cause', '')}")[:90],
                 position=tuple(pos + np.array([0.0, 0.0, 0.03 + 0.03 * i]))))
 
     def _load_robot(self, plan) -> None:
