@@ -17,10 +17,11 @@ per frame for the life of the bundle's files; ingest fills it: ``studio synth``,
 upload). The detectors are numpy/OpenCV driven from Python and hold the GIL most of the time: in threads
 they are no faster than one after another (measured), so the second core is used by one worker process
 (:func:`start_workers`, started by the server and the bench; ~1 s to spawn, then reused). When it is ready
-and the bundle's decoded-frame cache is open, it maps the same cache files and runs the tag stage, then
-the hands' per-frame work from the last frames backwards while this process works forwards
-(:func:`studio.perception.hands.detect_hands`); results are identical to one process (tested). Without it
-the tag stage runs in a thread beside the hands. The steps after the detectors (table plane, the hand's
+and the bundle's decoded-frame cache is open, it maps the same cache files and runs the tag stage (tongs:
+this process does the hands meanwhile, then the table plane), or else a share of the hands' per-frame
+work from the last frames backwards while this process works forwards and runs the object tracker beside
+it, on hand boxes detected as the tracker reads them (:func:`studio.perception.hands.hand_stream`);
+results are identical to one process (tested). Without it the tag stage runs in a thread beside the hands. The steps after the detectors (table plane, the hand's
 depth and 3D point, hand-object gaps) are cached by their inputs too, so an edit re-runs only contact and
 trajectory. ``timing`` reports wall seconds per stage (``hands_cpu_s`` / ``tags_cpu_s``: CPU seconds of
 the thread that ran the stage, without its helper threads or the worker), ``cpu_s`` (this process's CPU
@@ -432,7 +433,8 @@ def extract(bundle: Bundle, settings: PerceptionSettings | None = None, annotati
         return run
 
     # the worker process (when started and the frames are in the decoded-frame cache) takes the tag stage
-    # and the hands' per-frame work it has time for; without it the tag stage runs in a thread
+    # or the hands' per-frame work it has time for (not both: the tags take it about as long as the hands
+    # take this process); without it the tag stage runs in a thread
     from studio.io.bundle import bundle_spec
 
     pool = worker_pool() if parallel else None
@@ -463,7 +465,8 @@ def extract(bundle: Bundle, settings: PerceptionSettings | None = None, annotati
         return cache.get_or_run("tags", tags_key, compute)
 
     run_hands = timed("hands", lambda: cache.get_or_run(
-        "hands", hands_key, lambda: detect_hands(bundle, hand_settings, on_frame=progress("hands"), workers=pool)))
+        "hands", hands_key, lambda: detect_hands(bundle, hand_settings, on_frame=progress("hands"),
+                                                 workers=pool if tag_fut is None else None)))
     run_tags = timed("tags", tags_stage)
     tags = tongs = None
     early_objects = None
@@ -503,6 +506,8 @@ def extract(bundle: Bundle, settings: PerceptionSettings | None = None, annotati
             except BaseException:   # noqa: BLE001 - the hands' error is the one to report
                 pass
             raise
+        if bundle.has_depth and not tag_fut.done():      # while the worker finishes the tags: the table plane
+            cache.get_or_run("table", _key(fp), lambda: _table(bundle))
         tags, tongs, tag_warn = run_tags()
     else:       # independent stages: the tag detector drops the GIL while it runs
         with ThreadPoolExecutor(max_workers=1, thread_name_prefix="studio-tags") as ex:
