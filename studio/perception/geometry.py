@@ -53,6 +53,21 @@ def _cross3(u: np.ndarray, v: np.ndarray) -> np.ndarray:
     return np.array([u1 * v2 - u2 * v1, u2 * v0 - u0 * v2, u0 * v1 - u1 * v0])
 
 
+def _refine_plane(points: np.ndarray, pts: np.ndarray, n: np.ndarray, d: float, threshold: float
+                  ) -> tuple[np.ndarray, float, np.ndarray]:
+    """Least-squares plane through the inliers (of the finite ``pts``) of hypothesis ``n . p + d = 0``, its
+    normal on the hypothesis' side, and the inlier mask over all ``points`` (N, 3)."""
+    inl = np.abs(pts @ n + d) < threshold
+    centre = pts[inl].mean(axis=0)
+    _, _, vt = np.linalg.svd(pts[inl] - centre, full_matrices=False)
+    n = vt[2] if vt[2] @ n > 0 else -vt[2]
+    d = -n @ centre
+    mask = np.zeros(len(points), bool)
+    finite = np.all(np.isfinite(points), axis=1)
+    mask[finite] = np.abs(points[finite] @ n + d) < threshold
+    return n, float(d), mask
+
+
 def fit_plane_ransac(points: np.ndarray, threshold: float = 0.01, iterations: int = 200,
                      rng: np.random.Generator | None = None) -> tuple[np.ndarray, float, np.ndarray] | None:
     """Best plane through ``points`` (N, 3): (unit normal, d, inlier mask), refined by least squares.
@@ -78,15 +93,36 @@ def fit_plane_ransac(points: np.ndarray, threshold: float = 0.01, iterations: in
     if best is None:
         return None
     n, d = best
-    inl = np.abs(pts @ n + d) < threshold
-    centre = pts[inl].mean(axis=0)
-    _, _, vt = np.linalg.svd(pts[inl] - centre, full_matrices=False)
-    n = vt[2] if vt[2] @ n > 0 else -vt[2]
-    d = -n @ centre
-    mask = np.zeros(len(points), bool)
-    finite = np.all(np.isfinite(points), axis=1)
-    mask[finite] = np.abs(points[finite] @ n + d) < threshold
-    return n, float(d), mask
+    return _refine_plane(points, pts, n, d, threshold)
+
+
+def fit_plane_ransac_batched(points: np.ndarray, threshold: float = 0.01, iterations: int = 100,
+                             rng: np.random.Generator | None = None) -> tuple[np.ndarray, float, np.ndarray] | None:
+    """:func:`fit_plane_ransac` with its hypotheses drawn and scored all at once, on at most ~800 of the
+    points (one array operation: ~0.4 instead of ~2-4 ms for 100 hypotheses on 3000-10000 points), then
+    refined on all of them the same way: for planes fitted in every frame.
+
+    Same contract (unit normal, d, inlier mask; None with fewer than 3 finite points or no proper sample);
+    the samples differ (drawn with replacement, degenerate ones dropped), so it is not bit-identical to it.
+    """
+    pts = points[np.all(np.isfinite(points), axis=1)]
+    if len(pts) < 3:
+        return None
+    rng = rng or np.random.default_rng(0)
+    idx = rng.integers(0, len(pts), size=(iterations, 3))
+    a, b, c = pts[idx[:, 0]], pts[idx[:, 1]], pts[idx[:, 2]]
+    nrm = np.cross(b - a, c - a)
+    ln = np.linalg.norm(nrm, axis=1)
+    ok = ln > 1e-9
+    if not np.any(ok):
+        return None
+    nrm = nrm[ok] / ln[ok, None]
+    off = -np.einsum("ij,ij->i", nrm, a[ok])
+    sub = pts[:: max(1, len(pts) // 800)]          # hypotheses scored on <= ~800 of the points
+    counts = (np.abs(sub @ nrm.T + off) < threshold).sum(axis=0)
+    k = int(np.argmax(counts))
+    n, d = nrm[k], float(off[k])
+    return _refine_plane(points, pts, n, d, threshold)
 
 
 @dataclass(frozen=True)

@@ -28,7 +28,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from studio.perception.geometry import fit_plane_ransac
+from studio.perception.geometry import fit_plane_ransac, fit_plane_ransac_batched
 from studio.transforms import apply, make_T, rot_z
 
 
@@ -234,7 +234,7 @@ def track_part_planes(depth_at, K: np.ndarray, frames: list[int], grasp_point: n
                 & (a2 > b2.min() - 0.03) & (a2 < b2.max() + 0.03))
         found = None
         if cand.sum() >= 60:
-            fit = fit_plane_ransac(P[cand], threshold_m, 100, rng)
+            fit = fit_plane_ransac_batched(P[cand], threshold_m, 100, rng)
             if fit is not None:
                 n2, d2, m2 = fit
                 c2 = -d2
