@@ -142,6 +142,15 @@ _POOL_READY = threading.Event()
 _POOL_LOCK = threading.Lock()
 
 
+def _worker_init() -> None:
+    """In the worker process, first: ignore Ctrl-C. A terminal sends SIGINT to the whole process group;
+    the parent stops the worker itself (:func:`stop_workers`), so the worker must not die on it with a
+    traceback of its own."""
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
 def _warm_worker() -> int:
     """Run in the worker once: import what the stages need (the first real task then starts at once)."""
     import studio.perception.hands  # noqa: F401
@@ -161,7 +170,8 @@ def start_workers(wait: bool = False, timeout: float = 60.0) -> bool:
             import multiprocessing
             from concurrent.futures import ProcessPoolExecutor
 
-            _POOL = ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn"))
+            _POOL = ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn"),
+                                        initializer=_worker_init)
             if hasattr(threading, "_register_atexit"):    # shut down before concurrent.futures' own exit hook
                 threading._register_atexit(stop_workers)
             # the worker is spawned by this first submit; it must not run the caller's main script again
