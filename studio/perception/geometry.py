@@ -96,6 +96,22 @@ def fit_plane_ransac(points: np.ndarray, threshold: float = 0.01, iterations: in
     return _refine_plane(points, pts, n, d, threshold)
 
 
+def plane_hypotheses(pts: np.ndarray, iterations: int, rng: np.random.Generator, min_norm: float
+                     ) -> tuple[np.ndarray, np.ndarray] | None:
+    """``iterations`` random 3-point planes through ``pts`` (N, 3) at once: (unit normals (M, 3), offsets
+    (M,)) with ``normal . p + offset = 0``, the degenerate samples (cross product norm <= ``min_norm``)
+    dropped; None when all are degenerate. Points drawn with replacement by ``rng.integers``."""
+    idx = rng.integers(0, len(pts), size=(iterations, 3))
+    a, b, c = pts[idx[:, 0]], pts[idx[:, 1]], pts[idx[:, 2]]
+    nrm = np.cross(b - a, c - a)
+    ln = np.linalg.norm(nrm, axis=1)
+    ok = ln > min_norm
+    if not np.any(ok):
+        return None
+    nrm = nrm[ok] / ln[ok, None]
+    return nrm, -np.einsum("ij,ij->i", nrm, a[ok])
+
+
 def fit_plane_ransac_batched(points: np.ndarray, threshold: float = 0.01, iterations: int = 100,
                              rng: np.random.Generator | None = None) -> tuple[np.ndarray, float, np.ndarray] | None:
     """:func:`fit_plane_ransac` with its hypotheses drawn and scored all at once, on at most ~800 of the
@@ -108,16 +124,10 @@ def fit_plane_ransac_batched(points: np.ndarray, threshold: float = 0.01, iterat
     pts = points[np.all(np.isfinite(points), axis=1)]
     if len(pts) < 3:
         return None
-    rng = rng or np.random.default_rng(0)
-    idx = rng.integers(0, len(pts), size=(iterations, 3))
-    a, b, c = pts[idx[:, 0]], pts[idx[:, 1]], pts[idx[:, 2]]
-    nrm = np.cross(b - a, c - a)
-    ln = np.linalg.norm(nrm, axis=1)
-    ok = ln > 1e-9
-    if not np.any(ok):
+    hyp = plane_hypotheses(pts, iterations, rng or np.random.default_rng(0), 1e-9)
+    if hyp is None:
         return None
-    nrm = nrm[ok] / ln[ok, None]
-    off = -np.einsum("ij,ij->i", nrm, a[ok])
+    nrm, off = hyp
     sub = pts[:: max(1, len(pts) // 800)]          # hypotheses scored on <= ~800 of the points
     counts = (np.abs(sub @ nrm.T + off) < threshold).sum(axis=0)
     k = int(np.argmax(counts))

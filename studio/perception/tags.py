@@ -57,6 +57,7 @@ import cv2
 import numpy as np
 
 from studio.errors import StudioError
+from studio.perception.geometry import plane_hypotheses
 
 DetectorName = Literal["apriltag", "opencv"]
 CornerRefine = Literal["subpix", "apriltag", "contour", "none"]
@@ -350,15 +351,10 @@ def _fit_plane_ransac(points: np.ndarray, threshold: float, iterations: int = 10
     P = np.asarray(points, dtype=float).reshape(-1, 3)
     if len(P) < 3:
         return None
-    idx = np.random.default_rng(seed).integers(0, len(P), size=(iterations, 3))
-    a, b, c = P[idx[:, 0]], P[idx[:, 1]], P[idx[:, 2]]
-    nrm = np.cross(b - a, c - a)
-    ln = np.linalg.norm(nrm, axis=1)
-    ok = ln > 1e-12
-    if not np.any(ok):
+    hyp = plane_hypotheses(P, iterations, np.random.default_rng(seed), 1e-12)
+    if hyp is None:
         return None
-    nrm = nrm[ok] / ln[ok, None]
-    off = -np.einsum("ij,ij->i", nrm, a[ok])
+    nrm, off = hyp
     S = P[:: max(1, len(P) // 400)]  # hypotheses are scored on <= ~400 points
     counts = (np.abs(S @ nrm.T + off) < threshold).sum(axis=0)
     best = int(np.argmax(counts))
