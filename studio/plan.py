@@ -9,9 +9,7 @@ from __future__ import annotations
 
 import hashlib
 import json
-import threading
 import time
-from collections import OrderedDict
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
@@ -19,6 +17,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
 from studio.errors import StudioError
+from studio.memo import Memo
 from studio.retarget import EEPlan, RetargetSettings, retarget
 
 PLAN_VERSION = 1
@@ -276,8 +275,7 @@ def handle_candidate(candidates: list) -> int:
     return min(ok, key=key)
 
 
-_PROPOSALS: "OrderedDict[str, object]" = OrderedDict()   # newest few proposal results, by their inputs
-_PROPOSALS_LOCK = threading.Lock()
+_PROPOSALS = Memo(16)   # newest few proposal results, by their inputs
 
 
 def _proposals(bundle, extraction, frame: int, contact, gripper, top: int):
@@ -294,15 +292,11 @@ def _proposals(bundle, extraction, frame: int, contact, gripper, top: int):
                  json.dumps([None if b is None else [float(v) for v in b] for b in extraction.hand_boxes])):
         h.update(repr(part).encode())
     key = h.hexdigest()
-    with _PROPOSALS_LOCK:
-        if key in _PROPOSALS:
-            _PROPOSALS.move_to_end(key)
-            return _PROPOSALS[key]
+    hit = _PROPOSALS.get(key)
+    if hit is not None:
+        return hit
     res = propose_grasps(bundle, extraction.object_boxes, extraction.hand_boxes, frame, contact, gripper, top=top)
-    with _PROPOSALS_LOCK:
-        _PROPOSALS[key] = res
-        while len(_PROPOSALS) > 16:
-            _PROPOSALS.popitem(last=False)
+    _PROPOSALS.put(key, res)
     return res
 
 

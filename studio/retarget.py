@@ -28,8 +28,10 @@ from dataclasses import dataclass, field
 from typing import Literal, Sequence
 
 import numpy as np
+
 from pydantic import BaseModel, ConfigDict, Field
 
+from studio.memo import Memo
 from studio.transforms import make_T
 
 
@@ -211,7 +213,7 @@ def refine_lid_arc(arc: Arc, path: np.ndarray, p_handle: np.ndarray, object_poin
     return Arc(centre=centre, axis=axis, radius=r, angles=ang, rms=arc.rms)
 
 
-_HINGE_MEMO: dict[str, tuple] = {}
+_HINGE_MEMO = Memo(64)
 
 
 def hinge_analysis(raw: np.ndarray, settings: RetargetSettings) -> tuple[Arc | None, bool, tuple | None]:
@@ -231,9 +233,7 @@ def hinge_analysis(raw: np.ndarray, settings: RetargetSettings) -> tuple[Arc | N
     articulated = is_hinge_motion(arc, raw, settings) if settings.articulated == "auto" else \
         (settings.articulated == "yes" and arc is not None)
     sub = hinge_subwindow(raw, settings) if not articulated and settings.articulated == "auto" else None
-    if len(_HINGE_MEMO) >= 64:
-        _HINGE_MEMO.pop(next(iter(_HINGE_MEMO)))
-    _HINGE_MEMO[key] = (arc, articulated, sub)
+    _HINGE_MEMO.put(key, (arc, articulated, sub))
     return arc, articulated, sub
 
 

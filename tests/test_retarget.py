@@ -157,3 +157,15 @@ def test_lid_hinge_from_the_box_points():
     r = refine_lid_arc(arc, lid, lid[0], box, RetargetSettings(lid_thickness_m=0.0))
     assert abs(r.centre[0] - 0.0) < 0.01 and abs(r.centre[2] - 0.85) < 0.012 and abs(r.axis[2]) < 1e-9
     assert np.degrees(r.sweep) == pytest.approx(105, abs=3)
+
+
+def test_memo_keeps_the_most_recently_used():
+    from studio.memo import Memo
+
+    m = Memo(2)
+    m.put("a", 1)
+    m.put("b", 2)
+    assert m.get("a") == 1          # "a" is now the newest
+    m.put("c", 3)                   # drops "b", the least recently used
+    assert m.get("b") is None and m.get("a") == 1 and m.get("c") == 3 and len(m) == 2
+    assert m.get("missing", "default") == "default"

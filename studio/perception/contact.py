@@ -58,12 +58,12 @@ part is not told from one that held on.
 from __future__ import annotations
 
 import hashlib
-import threading
-from collections import OrderedDict
 from typing import Literal, Sequence
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
+
+from studio.memo import Memo
 
 Box = Sequence[float]
 
@@ -483,8 +483,7 @@ def part_rest_frame(depth_at, K: np.ndarray, grasp_point: np.ndarray, first: int
     return max(int(rest), L), ang
 
 
-_REST_MEMO: "OrderedDict[str, tuple[int | None, dict[int, float]]]" = OrderedDict()
-_REST_MEMO_LOCK = threading.Lock()
+_REST_MEMO = Memo(16)   # part_rest_frame's (rest frame, angles) by its inputs
 
 
 def _part_rest_memo(depth_at, K, grasp_point, first, L, hi, hand_boxes, object_boxes, rest_deg):
@@ -502,17 +501,12 @@ def _part_rest_memo(depth_at, K, grasp_point, first, L, hi, hand_boxes, object_b
             for b in (hand_boxes[k], object_boxes[k]):
                 h.update(b"-" if b is None else np.asarray(b, float).tobytes())
         key = h.hexdigest()
-        with _REST_MEMO_LOCK:
-            if key in _REST_MEMO:
-                _REST_MEMO.move_to_end(key)
-                R, ang = _REST_MEMO[key]
-                return R, dict(ang)
+        hit = _REST_MEMO.get(key)
+        if hit is not None:
+            return hit[0], dict(hit[1])
     R, ang = part_rest_frame(depth_at, K, grasp_point, first, L, hi, hand_boxes, object_boxes, rest_deg)
     if key is not None:
-        with _REST_MEMO_LOCK:
-            _REST_MEMO[key] = (R, dict(ang))
-            while len(_REST_MEMO) > 16:
-                _REST_MEMO.popitem(last=False)
+        _REST_MEMO.put(key, (R, dict(ang)))
     return R, ang
 
 

@@ -35,8 +35,6 @@ part too small to give a plane (a knob), or a lid hidden by the hand keeps the d
 from __future__ import annotations
 
 import hashlib
-import threading
-from collections import OrderedDict
 from dataclasses import dataclass
 from typing import Literal, Sequence
 
@@ -46,6 +44,7 @@ from scipy.signal import savgol_filter
 
 from studio.perception.contact import grasp_kind
 from studio.perception.geometry import robust_depth
+from studio.memo import Memo
 from studio.perception.object3d import fit_hinge, part_angles, track_part_planes
 from studio.transforms import apply, unproject
 
@@ -291,8 +290,7 @@ def in_box_fraction(points: dict[int, np.ndarray], hand_boxes: Sequence, K: np.n
     return float(np.mean(inside)) if inside else 0.0
 
 
-_PART_MEMO: "OrderedDict[str, tuple[dict[int, np.ndarray], str]]" = OrderedDict()
-_PART_MEMO_LOCK = threading.Lock()
+_PART_MEMO = Memo(16)   # follow_part's (carried points, why) by _part_key
 
 
 def _part_key(hand_dets: Sequence, depth_at, K: np.ndarray, window: Sequence[int], object_boxes: Sequence,
@@ -319,18 +317,12 @@ def _part_key(hand_dets: Sequence, depth_at, K: np.ndarray, window: Sequence[int
 def _follow_part_memo(hand_dets, depth_at, K, window, object_boxes, settings):
     """:func:`follow_part`, memoised (16 windows) so that an edit that leaves a window alone re-runs in ms."""
     key = _part_key(hand_dets, depth_at, K, window, object_boxes, settings)
-    if key is not None:
-        with _PART_MEMO_LOCK:
-            if key in _PART_MEMO:
-                _PART_MEMO.move_to_end(key)
-                carried, why = _PART_MEMO[key]
-                return {k: p.copy() for k, p in carried.items()}, why
+    hit = _PART_MEMO.get(key) if key is not None else None
+    if hit is not None:
+        return {k: p.copy() for k, p in hit[0].items()}, hit[1]
     carried, why = follow_part(hand_dets, depth_at, K, window, object_boxes, settings)
     if key is not None:
-        with _PART_MEMO_LOCK:
-            _PART_MEMO[key] = ({k: p.copy() for k, p in carried.items()}, why)
-            while len(_PART_MEMO) > 16:
-                _PART_MEMO.popitem(last=False)
+        _PART_MEMO.put(key, ({k: p.copy() for k, p in carried.items()}, why))
     return carried, why
 
 

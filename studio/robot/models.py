@@ -26,6 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from studio.errors import StudioError
+from studio.memo import Memo
 from studio.transforms import make_T, rot_z
 
 #: Table height (m) used when none is given (the synthetic tables are 0.72-0.78 m high).
@@ -400,8 +401,7 @@ def _file_stamp(path: str | Path | None) -> tuple | None:
     return (str(p.resolve()), st.st_size, st.st_mtime_ns)
 
 
-_LOADED: dict[tuple, RobotModel] = {}
-_LOADED_MAX = 8
+_LOADED = Memo(8)
 
 
 def load_robot(name_or_path: str = "panda", ee_frame: str | None = None, T_world_robot: np.ndarray | None = None,
@@ -425,9 +425,7 @@ def load_robot(name_or_path: str = "panda", ee_frame: str | None = None, T_world
     m = _LOADED.get(key)
     if m is None or not m.urdf_path.exists():    # (the written robot.urdf may have been cleaned away)
         m = _load_robot(name_or_path, ee_frame, srdf_path)
-        if len(_LOADED) >= _LOADED_MAX:
-            _LOADED.pop(next(iter(_LOADED)))
-        _LOADED[key] = m
+        _LOADED.put(key, m)
     return dataclasses.replace(
         m, T_world_robot=T.copy(), q_home=m.q_home.copy(), q_min=m.q_min.copy(), q_max=m.q_max.copy(),
         v_max=m.v_max.copy(), a_max=m.a_max.copy(), srdf_disabled_pairs=list(m.srdf_disabled_pairs),
