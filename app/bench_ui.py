@@ -150,6 +150,16 @@ ARM_JS = ("(re) => { Object.assign(window.__bench, {want: re, input: null, seen:
 PAINTED_JS = "() => window.__bench.painted !== null"
 
 
+def _latency_figures(name: str, dom_name: str, painted: list[float], dom: list[float], with_3d: list[float]) -> dict:
+    """p95 and median (ms) of the edits' input -> text painted (``name``, with the list), -> painted with its
+    3D changes (``name_with_3d``) and -> text in the document (``dom_name``)."""
+    out = {f"{name}_ms": [round(x, 1) for x in painted]}
+    for key, xs in ((name, painted), (f"{name}_with_3d", with_3d), (dom_name, dom)):
+        out[f"{key}_ms_p95"] = round(_p95(xs), 1)
+        out[f"{key}_ms_median"] = round(statistics.median(xs), 1)
+    return out
+
+
 def _timed_edit(page, pattern: str, act, timeout_ms: float = 60000) -> tuple[float, float, float | None]:
     """``act()`` (an edit typed into the page), then wait until text matching ``pattern`` is painted;
     returns (input -> painted, input -> in the document, input -> painted with the 3D changes sent after
@@ -326,13 +336,7 @@ def bench_ui(frames: int = 300, runs: int = 5, edits: int = 20, verbose: bool = 
                     server.append({k2: r.timings.get(k2) for k2 in ("pipeline", "extract", "edit_to_view")})
                     run.page.wait_idle(10)
                     time.sleep(0.15)
-                out["edit_to_screen_ms_p95"] = round(_p95(lat), 1)
-                out["edit_to_screen_ms_median"] = round(statistics.median(lat), 1)
-                out["edit_to_screen_ms"] = [round(x, 1) for x in lat]
-                out["edit_to_dom_ms_median"] = round(statistics.median(lat_dom), 1)
-                out["edit_to_screen_with_3d_ms_p95"] = round(_p95(lat_3d), 1)
-                out["edit_to_screen_with_3d_ms_median"] = round(statistics.median(lat_3d), 1)
-                out["edit_to_dom_ms_p95"] = round(_p95(lat_dom), 1)
+                out.update(_latency_figures("edit_to_screen", "edit_to_dom", lat, lat_dom, lat_3d))
                 out["server_pipeline_ms_median"] = round(statistics.median(s["pipeline"] or 0 for s in server), 1)
                 out["server_edit_to_view_ms_median"] = round(statistics.median(s["edit_to_view"] or 0 for s in server), 1)
                 out["dropped_results"] = ctl.dropped
@@ -413,13 +417,7 @@ def _bench_grasp(page, run, store, edits: int, say) -> dict:
         run.page.plan_stages.wait_idle(30)
         run.page.wait_idle(10)
         time.sleep(0.15)
-    out["grasp_edit_to_plan_ms_p95"] = round(_p95(lat), 1)
-    out["grasp_edit_to_plan_ms_median"] = round(statistics.median(lat), 1)
-    out["grasp_edit_to_plan_ms"] = [round(x, 1) for x in lat]
-    out["grasp_edit_to_dom_ms_median"] = round(statistics.median(lat_dom), 1)
-    out["grasp_edit_to_plan_with_3d_ms_p95"] = round(_p95(lat_3d), 1)
-    out["grasp_edit_to_plan_with_3d_ms_median"] = round(statistics.median(lat_3d), 1)
-    out["grasp_edit_to_dom_ms_p95"] = round(_p95(lat_dom), 1)
+    out.update(_latency_figures("grasp_edit_to_plan", "grasp_edit_to_dom", lat, lat_dom, lat_3d))
     out["server_edit_to_plan_ms_median"] = round(statistics.median(server), 1)
     out["server_edit_to_plan_ms_p95"] = round(_p95(server), 1)
     out["typed_to_server_ms_median"] = round(statistics.median(arrive), 1) if arrive else None
