@@ -18,7 +18,8 @@ upload). The detectors are numpy/OpenCV driven from Python and hold the GIL most
 they are no faster than one after another (measured), so the second core is used by one worker process
 (:func:`start_workers`, started by the server and the bench; ~1 s to spawn, then reused). When it is ready
 and the bundle's decoded-frame cache is open, it maps the same cache files and runs the tag stage (tongs:
-this process does the hands meanwhile, then the table plane), or else a share of the hands' per-frame
+this process does the hands meanwhile, and the worker, once the tags are done, takes the hands' frames
+from the end that this process has not reached), or else a share of the hands' per-frame
 work from the last frames backwards while this process works forwards and runs the object tracker beside
 it, on hand boxes detected as the tracker reads them (:func:`studio.perception.hands.hand_stream`);
 results are identical to one process (tested). Without it the tag stage runs in a thread beside the hands. The steps after the detectors (table plane, the hand's
@@ -442,9 +443,9 @@ def extract(bundle: Bundle, settings: PerceptionSettings | None = None, annotati
                 timing[f"{name}_cpu_s"] = round(time.thread_time() - c0, 4)   # this thread's CPU only
         return run
 
-    # the worker process (when started and the frames are in the decoded-frame cache) takes the tag stage
-    # or the hands' per-frame work it has time for (not both: the tags take it about as long as the hands
-    # take this process); without it the tag stage runs in a thread
+    # the worker process (when started and the frames are in the decoded-frame cache) takes the tag stage,
+    # then the hands' per-frame work from the last frame backwards until this process, working forwards,
+    # meets it; without it the tag stage runs in a thread
     from studio.io.bundle import bundle_spec
 
     pool = worker_pool() if parallel else None
@@ -476,7 +477,7 @@ def extract(bundle: Bundle, settings: PerceptionSettings | None = None, annotati
 
     run_hands = timed("hands", lambda: cache.get_or_run(
         "hands", hands_key, lambda: detect_hands(bundle, hand_settings, on_frame=progress("hands"),
-                                                 workers=pool if tag_fut is None else None)))
+                                                 workers=pool)))
     run_tags = timed("tags", tags_stage)
     tags = tongs = None
     early_objects = None

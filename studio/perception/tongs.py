@@ -59,10 +59,12 @@ area): around each tag seen in the previous frame, moved by its image velocity (
 its nearest companion's on the tongs); for a lost tag, at its last place, moved on as it was moving, and
 where its companions put it; for a tongs tag not seen, where the tongs' layout puts it from the tags that
 are (also for tags never seen yet). When a tongs tag falls off its crop while others are found (the arms
-open fast) the layout is asked again in the same frame. The whole frame is searched every
-``full_frame_every`` frames, when an object tag or every tongs tag seen in the previous frame is lost, and
-when nothing is tracked; while an object tag is not tracked a half-resolution search runs every
-``scout_every`` frames. With ``rescue_opencv`` tags the library loses are searched near their predicted
+open fast) the layout is asked again in the same frame. The whole frame is searched when an object tag or
+every tongs tag seen in the previous frame is lost and when nothing is tracked; every ``full_frame_every``
+frames it is searched at half resolution (tags of any id; what it finds is found again on a full-resolution
+crop). While an object tag is not tracked a half-resolution search runs every ``scout_every`` frames; each
+such search that finds nothing doubles the interval (up to ``scout_max_every``) as long as every lost tag
+still has crops at its last place (a tag never seen has none: the interval stays). With ``rescue_opencv`` tags the library loses are searched near their predicted
 place with OpenCV's detector, which finds tags whose white margin is partly hidden (as it also does, in
 turn, in the scouting). Depth refinement is a fast, batched variant of
 :func:`studio.perception.tags.refine_pose_with_depth` (the same rules: a plane through the depth of the
@@ -163,6 +165,9 @@ class TongsSettings(BaseModel):
                                 "partly hidden (coarser corners); OpenCV also takes part in the scouting")
     scout_every: int = Field(2, ge=0, le=1000, description="frames between half-resolution whole-frame searches while "
                              "an object tag (or every tongs tag) is not tracked (0 = never)")
+    scout_max_every: int = Field(8, ge=1, le=1000, description="each search that finds nothing doubles the frames "
+                                 "to the next, up to this many (a tag lost behind the tongs stays where it was, "
+                                 "and its crops look there every frame)")
     roi_margin_px: float = Field(8.0, ge=2.0, le=200.0, description="least margin around a predicted tag (px)")
     roi_margin_side: float = Field(0.4, ge=0.1, le=5.0, description="margin around a predicted tag as a fraction of "
                                    "its side (the larger of this and roi_margin_px, plus half its image speed)")
@@ -637,6 +642,8 @@ class DetectionStats:
     rescue_crops: int = 0     # OpenCV searches for lost tags
     rescued: int = 0          # tags found by them
     scouts: int = 0           # half-resolution whole-frame searches
+    sweeps: int = 0           # periodic half-resolution searches (every ``full_frame_every`` frames)
+    scout_found: int = 0      # tags the scouting found
     layout_crops: int = 0     # searches where the layout put a lost tongs tag
     read_s: float = 0.0       # waiting for decoded frames (main thread)
     detect_s: float = 0.0     # detector (corners)
@@ -784,6 +791,7 @@ def detect_tag_sequence(bundle, settings: TongsSettings | None = None,
     scout_det = TagDetector(st.detector, nthreads=1, quad_decimate=2.0) \
         if st.roi_tracking and st.scout_every > 0 and st.detector == "apriltag" else None
     rescued_last: set[int] = set()
+    scout_gap = st.scout_every
     cv_det = TagDetector("opencv", corner_refine="subpix") if st.rescue_opencv else None
 
     def rescue(gray: np.ndarray, ids: set[int], k: int) -> list[TagDetection]:
@@ -798,15 +806,27 @@ def detect_tag_sequence(bundle, settings: TongsSettings | None = None,
         stats.rescued += len(found)
         return found
 
+    def _confirm(d: TagDetection) -> list[TagDetection]:
+        """A tag found at half resolution, found again on a full-resolution crop around it (or nothing)."""
+        box = tracker._box(d.corners, max(st.roi_margin_px, 0.5 * _side_px(d.corners)))
+        return [] if box is None else [e for e in crop_detect(det, gray_now[0], box) if e.id == d.id]
+
+    gray_now: list[np.ndarray] = [np.zeros((1, 1), np.uint8)]
     t_start = time.perf_counter()
     try:
         for k in range(n):
             t0 = time.perf_counter()
             gray, depth_raw = reader.get(k)
+            gray_now[0] = gray
             c1 = time.thread_time()
             t1 = time.perf_counter()
             stats.read_s += t1 - t0
-            full = (not st.roi_tracking) or (k - last_full >= st.full_frame_every) or not tracker.tracks
+            full = (not st.roi_tracking) or not tracker.tracks
+            # the periodic whole-frame search: at half resolution (new finds confirmed on full-resolution
+            # crops) when the scout detector exists, else at full resolution
+            periodic = not full and k - last_full >= st.full_frame_every
+            if periodic and scout_det is None:
+                full = True
             dets: list[TagDetection] = []
             posed: set[int] = set()
             inner_pose = 0.0
@@ -852,16 +872,26 @@ def detect_tag_sequence(bundle, settings: TongsSettings | None = None,
                 dets = det.detect_corners(gray)
                 last_full = k
                 stats.full_frames += 1
+            elif periodic:
+                last_full = k
+                stats.sweeps += 1
+                dets = _dedupe(dets + [e for d in scout_det.detect_corners(gray) if d.id not in {t.id for t in dets}
+                                       for e in _confirm(d)])
             untracked = bool((obj_ids - {d.id for d in dets}) or not (tongs_ids & {d.id for d in dets}))
-            if untracked and scout_det is not None and (k - last_scout >= st.scout_every or (full and cv_det)):
+            if not untracked:
+                scout_gap = st.scout_every
+            if untracked and scout_det is not None and (k - last_scout >= scout_gap
+                                                        or ((full or periodic) and cv_det)):
                 # an object tag (or every tongs tag) is not tracked: a quick look around with the AprilTag
                 # library at half resolution (skipped right after a whole-frame search), then, every other
                 # time and with rescue_opencv, OpenCV's detector, which finds tags whose white margin is partly
                 # hidden (the library misses them)
-                if not full:
+                if not (full or periodic):
                     last_scout = k
                 stats.scouts += 1
-                scouts = ([] if full else [scout_det]) + ([cv_det] if cv_det and (full or stats.scouts % 2) else [])
+                found_before = stats.scout_found
+                scouts = (([] if full or periodic else [scout_det])
+                          + ([cv_det] if cv_det and (full or periodic or stats.scouts % 2) else []))
                 for scout in scouts:
                     have = {d.id for d in dets}
                     if not ((obj_ids - have) or not (tongs_ids & have)):
@@ -874,10 +904,18 @@ def detect_tag_sequence(bundle, settings: TongsSettings | None = None,
                         again = [e for e in crop_detect(det, gray, box) if e.id == d.id]   # full-resolution corners
                         if again:
                             dets += again
+                            stats.scout_found += 1
                         elif is_cv:
                             dets.append(d)
                             scouted_cv.add(d.id)
+                            stats.scout_found += 1
                     dets = _dedupe(dets)
+                # nothing found, and every lost tag still has crops at its last place (it is likely hidden
+                # there): look less often; a tag never seen yet has no crops, so keep looking as often
+                have = {d.id for d in dets}
+                crops_look = tongs_ids & have and all(i in tracker.tracks for i in obj_ids - have)
+                scout_gap = (min(2 * scout_gap, max(st.scout_every, st.scout_max_every))
+                             if crops_look and stats.scout_found == found_before else st.scout_every)
             missing = tracker.expected(k) - {d.id for d in dets}
             rescued_last = set(scouted_cv)
             if missing and st.rescue_opencv:
