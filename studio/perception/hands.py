@@ -596,6 +596,41 @@ def _nanmedian0(a: np.ndarray) -> np.ndarray:
     return out
 
 
+def _mean0(a: np.ndarray) -> np.ndarray:
+    """``a.mean(axis=0)`` of an (N, k) float64 array, bit for bit (the same running column sums, the same
+    division), ~4x faster for a few thousand rows: numpy's axis-0 reduction steps through k-wide rows."""
+    return np.einsum("ij->j", a) / len(a)
+
+
+def _cov0(a: np.ndarray) -> np.ndarray:
+    """``np.cov(a.T)``: the (k, k) covariance of the rows of ``a`` (N, k), bit for bit (the same centring,
+    the same BLAS product, the same 1 / (N - 1) factor) without np.cov's generic argument handling."""
+    c = a - _mean0(a)
+    out = np.dot(c.T, c)
+    out *= np.true_divide(1, len(a) - 1)
+    return out
+
+
+def _components(mask: np.ndarray) -> tuple[int, np.ndarray | None, np.ndarray | None]:
+    """``cv2.connectedComponentsWithStats(mask, connectivity=8)``'s count, labels (``mask``'s shape) and
+    stats (rows 1.. as there; row 0, the background, is not) computed on the bounding box of ``mask``'s
+    pixels only, its corner rounded down to even coordinates (the algorithm scans 2 x 2 blocks from the
+    corner: the same blocks, so the same labels), with 16-bit labels when they cannot overflow."""
+    x, y, w, h = cv2.boundingRect(mask)
+    if w == 0:
+        return 1, None, None
+    x0, y0 = x - x % 2, y - y % 2
+    sub = mask[y0:y + h, x0:x + w]
+    most = ((sub.shape[0] + 1) // 2) * ((sub.shape[1] + 1) // 2) + 1     # isolated pixels, 8-connected
+    ltype = cv2.CV_16U if most < 65535 else cv2.CV_32S
+    nlab, sub_lab, stats, _ = cv2.connectedComponentsWithStats(sub, connectivity=8, ltype=ltype)
+    lab = np.zeros(mask.shape, sub_lab.dtype)
+    lab[y0:y + h, x0:x + w] = sub_lab
+    stats[:, 0] += x0
+    stats[:, 1] += y0
+    return nlab, lab, stats
+
+
 def _chroma(hue_deg: np.ndarray, sat: np.ndarray) -> np.ndarray:
     """(..., 2) chroma-plane coordinates sat * (cos hue, sin hue): pale colours sit close together whatever
     their (then unreliable) hue, unlike in (hue, saturation)."""
@@ -619,12 +654,21 @@ class _SkinModel:
         inv = np.linalg.pinv(self.cov)
         m2 = np.einsum("...i,ij,...j->...", d, inv, d)
         self.lut = np.where(m2 <= sigma**2, 255.0, 0.0).astype(np.float32)
+        self.lut_flat = (self.lut > 0).ravel()       # bool, index 256 * H + S
         self.min_value = int(min_value)
 
     def mask(self, hsv: np.ndarray) -> np.ndarray:
         """bool mask of skin pixels of an HSV (OpenCV 8-bit, H in 0..179) image."""
         bp = cv2.calcBackProject([hsv], [0, 1], self.lut, [0, 180, 0, 256], 1)
         return (bp > 0) & (hsv[..., 2] >= self.min_value)
+
+    def mask_at(self, hsv: np.ndarray, fi: np.ndarray) -> np.ndarray:
+        """:meth:`mask` at the flat pixel indices ``fi`` of a C-ordered (h, w, 3) HSV image only (the same
+        values; a lookup per pixel instead of the whole image's back-projection)."""
+        flat = hsv.reshape(-1)
+        f3 = 3 * fi
+        hs = flat[f3].astype(np.intp) * 256 + flat[f3 + 1]
+        return self.lut_flat[hs] & (flat[f3 + 2] >= self.min_value)
 
 
 def _prior_mask(hsv: np.ndarray, st: HandSettings) -> np.ndarray:
@@ -705,8 +749,8 @@ class _Builtin:
             d = self.b.depth(i)
             return None if d is None else cv2.resize(d, (self.w, self.h), interpolation=cv2.INTER_NEAREST)
         r = cv2.resize(raw, (self.w, self.h), interpolation=cv2.INTER_NEAREST)   # = raw[::_S, ::_S]
-        z = r.astype(np.float32) * np.float32(self.b.meta.depth_scale)
-        z[r == 0] = np.nan
+        z = np.multiply(r, np.float32(self.b.meta.depth_scale), dtype=np.float32)
+        np.copyto(z, np.float32(np.nan), where=r == 0)
         return z
 
     def _small_hsv(self, i: int) -> tuple[np.ndarray, np.ndarray]:
@@ -827,9 +871,7 @@ class _Builtin:
         st = self.st
         seeds, loose = [], []
         for i, (_, hsv) in zip(idx, hsvs):
-            fg = self._foreground(i, hsv)
-            if self.z_bg is not None:
-                fg &= ~self._static(self._small_depth(i))
+            fg = self._foreground(i, hsv, moving=True)
             cand = (fg & _prior_mask(hsv, st)).astype(np.uint8)
             nlab, lab, stats, _ = cv2.connectedComponentsWithStats(cand, connectivity=8)
             if nlab <= 1:
@@ -850,11 +892,6 @@ class _Builtin:
         return model
 
     # -- per frame -------------------------------------------------------------------------
-    def _static(self, z: np.ndarray) -> np.ndarray:
-        """Pixels whose depth equals the still scene's median depth (objects that never move)."""
-        with np.errstate(invalid="ignore"):
-            return np.abs(z - self.z_bg) < self.st.static_depth_m
-
     def _set_table(self, t: _Table | None) -> None:
         if t is not None:   # per-pixel ray . (n, e1, e2): heights and plane coordinates are z * map (+ d)
             self._versions += 1
@@ -869,9 +906,10 @@ class _Builtin:
         return z * t.ray_n + np.float32(t.d)
 
     def _foreground(self, i: int, hsv: np.ndarray, z: np.ndarray | None = None,
-                    table: _Table | None = None) -> np.ndarray:
+                    table: _Table | None = None, moving: bool = False) -> np.ndarray:
         """bool (h, w) foreground: above ``table`` (default: the current one) over its extent (depth), or
-        differing from the background."""
+        differing from the background. ``moving``: without the pixels at the still scene's depth (within
+        ``static_depth_m`` of ``z_bg``: objects that never move), tested at the foreground's pixels only."""
         st = self.st
         if self.use_depth:
             z = self._small_depth(i) if z is None else z
@@ -886,6 +924,8 @@ class _Builtin:
                 inside = (ga >= 0) & (gb >= 0) & (ga < t.zone.shape[1]) & (gb < t.zone.shape[0])
                 ok = np.zeros(len(fi), bool)
                 ok[inside] = t.zone[gb[inside], ga[inside]] > 0
+                if moving and self.z_bg is not None:
+                    ok &= ~(np.abs(zz - self.z_bg.ravel()[fi]) < st.static_depth_m)     # NaN: not static
                 fg.ravel()[fi[~ok]] = False
             return fg
         if self.bg is not None:
@@ -931,18 +971,16 @@ class _Builtin:
     def _blobs(self, i: int, p: "_Prepared") -> None:
         """Candidate hand pixels of frame ``i`` and their plausible components (sets ``p``'s fields)."""
         st, z, hsv = self.st, p.z, p.hsv
-        fg = self._foreground(i, hsv, z, p.table)
-        if self.z_bg is not None:
-            fg &= ~self._static(z)
-        skin = self.model.mask(hsv)
+        fg = self._foreground(i, hsv, z, p.table, moving=True)
         if z is not None:
             near = cv2.dilate(fg.view(np.uint8), self.kernel3, iterations=2) > 0
-            cand = skin & (fg | (np.isnan(z) & near))
-        else:
-            cand = skin & fg
-        cand = cv2.morphologyEx(cand.view(np.uint8), cv2.MORPH_OPEN, self.kernel3)
+            fg |= np.isnan(z) & near
+        fi = np.flatnonzero(fg)          # where a skin-coloured pixel is a candidate: look up only there
+        cand = np.zeros((self.h, self.w), np.uint8)
+        cand.ravel()[fi[self.model.mask_at(hsv, fi)]] = 1
+        cand = cv2.morphologyEx(cand, cv2.MORPH_OPEN, self.kernel3)
         p.comps, p.plausible, p.lab = [], [], None
-        nlab, lab, stats, cents = cv2.connectedComponentsWithStats(cand, connectivity=8)
+        nlab, lab, stats = _components(cand)
         if nlab <= 1:
             return
         min_px = max(8, st.min_blob_px // (_S * _S))
@@ -963,7 +1001,7 @@ class _Builtin:
                 mpp = None
                 area_m2 = None
             comps.append(dict(k=int(k), box=np.array([x, y, x + w, y + h], float), area=int(area), z=zc, mpp=mpp,
-                              area_m2=area_m2, c=cents[k]))
+                              area_m2=area_m2))
         plausible = [c for c in comps if c["area_m2"] is None or st.min_area_m2 <= c["area_m2"] <= st.max_area_m2]
         if z is None:
             plausible = [c for c in comps if c["area"] * _S * _S >= 4 * st.min_blob_px]
@@ -1119,7 +1157,7 @@ class _Builtin:
             # foreshortened in the image but not in 3D): sqrt(12 * largest variance) (a plate's width)
             kz = kbin[okz]
             Q = zz[okz, None] * self.ray_flat.take(fi[okz], axis=0)
-            Qc = Q - Q.mean(axis=0)
+            Qc = Q - _mean0(Q)
             _, vecs = np.linalg.eigh(Qc.T @ Qc)
             q1, q2 = Qc @ vecs[:, 0], Qc @ vecs[:, 1]          # coordinates across the principal axis
             n_ = np.maximum(zn, 1).astype(np.float64)
@@ -1153,8 +1191,8 @@ class _Builtin:
         P_bins = None
         gu, gv = uu + x0, vv + y0
         X = np.stack([gu, gv], axis=1).astype(np.float64)
-        c = X.mean(axis=0)
-        a = np.linalg.eigh(np.cov((X - c).T))[1][:, 1]
+        c = _mean0(X)
+        a = np.linalg.eigh(_cov0(X - c))[1][:, 1]
         _, kbin, counts, S, width, metric, P_bins = self._profile(X, z, gu, gv, a)
         occ = np.flatnonzero(counts >= 2)
         if len(occ) < 3:
@@ -1241,13 +1279,13 @@ class _Builtin:
         P = zz[ok, None] * self.ray_flat.take(fi[ok], axis=0)
         med = np.median(P[:, 2])
         P = P[np.abs(P[:, 2] - med) < 0.15]
-        c = P.mean(axis=0)
+        c = _mean0(P)
         ray = c / np.linalg.norm(c)
         if info is not None:
             a2 = np.asarray(info["axis2d"], float)
         else:
             X = np.stack([uu, vv], axis=1).astype(np.float64)
-            a2 = np.linalg.eigh(np.cov((X - X.mean(axis=0)).T))[1][:, 1]
+            a2 = np.linalg.eigh(_cov0(X - _mean0(X)))[1][:, 1]
         ax = np.array([a2[0] / self.Kw[0, 0], a2[1] / self.Kw[1, 1], 0.0])
         ax = ax - (ax @ ray) * ray
         ax /= max(np.linalg.norm(ax), 1e-12)
@@ -1258,7 +1296,7 @@ class _Builtin:
         Q = Ps[np.sum((Ps - c) ** 2, axis=1) < 0.03**2]
         if len(Q) < 10:
             Q = Ps
-        nl = np.linalg.eigh(np.cov((Q - Q.mean(axis=0)).T))[1][:, 0]
+        nl = np.linalg.eigh(_cov0(Q - _mean0(Q)))[1][:, 0]
         if nl @ c > 0:
             nl = -nl
         # the forearm's direction (towards the hand) next to the wrist: the hand's pitch and yaw
@@ -1273,8 +1311,8 @@ class _Builtin:
                 okf[np.flatnonzero(okf)[1::2]] = False
             if okf.sum() >= 40:
                 F = fz[okf, None] * self.ray_flat.take(ffi[okf], axis=0)
-                fc = F.mean(axis=0)
-                u = np.linalg.eigh(np.cov((F - fc).T))[1][:, 2]
+                fc = _mean0(F)
+                u = np.linalg.eigh(_cov0(F - fc))[1][:, 2]
                 if (c - fc) @ u < 0:
                     u = -u
                 fdir, has_f = B @ u, 1.0
