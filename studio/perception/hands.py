@@ -504,13 +504,12 @@ class _Table:
 class _Prepared:
     """One frame's part of the built-in detector that does not depend on the tracking (``_Builtin.prepare``).
 
-    z: working-resolution depth (m, NaN = none) or None; hsv: working-resolution HSV image; table: the plane
+    z: working-resolution depth (m, NaN = none) or None; table: the plane
     the masks were made with; comps / plausible: the frame's components (largest first) and those of a
     plausible hand size; lab: their label image; guess / hand: the blob presumed chosen and its hand.
     """
 
     z: np.ndarray | None
-    hsv: np.ndarray | None
     table: "_Table | None"
     comps: list = field(default_factory=list)
     plausible: list = field(default_factory=list)
@@ -524,7 +523,7 @@ class _Prepared:
     def slim(self) -> "_Prepared":
         """Without the images (what a worker process sends back): enough for the tracker's choice and the
         guessed hand; ``_Builtin.finish`` prepares the frame again should it need more."""
-        return _Prepared(z=None, hsv=None, table=None, comps=self.comps, plausible=self.plausible, lab=None,
+        return _Prepared(z=None, table=None, comps=self.comps, plausible=self.plausible, lab=None,
                          guess=self.guess, hand=self.hand, seconds=self.seconds, has_z=self.has_z,
                          table_version=self.table_version)
 
@@ -662,13 +661,9 @@ class _SkinModel:
         bp = cv2.calcBackProject([hsv], [0, 1], self.lut, [0, 180, 0, 256], 1)
         return (bp > 0) & (hsv[..., 2] >= self.min_value)
 
-    def mask_at(self, hsv: np.ndarray, fi: np.ndarray) -> np.ndarray:
-        """:meth:`mask` at the flat pixel indices ``fi`` of a C-ordered (h, w, 3) HSV image only (the same
-        values; a lookup per pixel instead of the whole image's back-projection)."""
-        flat = hsv.reshape(-1)
-        f3 = 3 * fi
-        hs = flat[f3].astype(np.intp) * 256 + flat[f3 + 1]
-        return self.lut_flat[hs] & (flat[f3 + 2] >= self.min_value)
+    def mask_px(self, px: np.ndarray) -> np.ndarray:
+        """:meth:`mask` of (N, 3) HSV pixels: (N,) bool, the same values (a lookup per pixel)."""
+        return self.lut_flat[px[:, 0].astype(np.intp) * 256 + px[:, 1]] & (px[:, 2] >= self.min_value)
 
 
 def _prior_mask(hsv: np.ndarray, st: HandSettings) -> np.ndarray:
@@ -718,6 +713,9 @@ class _Builtin:
         v, u = np.mgrid[0:self.h, 0:self.w].astype(np.float64)
         self.ray = np.stack([(u * _S - K[0, 2]) / K[0, 0], (v * _S - K[1, 2]) / K[1, 1], np.ones_like(u)], axis=-1)
         self.ray_flat = self.ray.reshape(-1, 3)     # a view: row v * w + u is ray[v, u]
+        # the full-image pixel (flat index) each working pixel samples, as the nearest resize picks it
+        self.src_px = cv2.resize(np.arange(self.H * self.W, dtype=np.int32).reshape(self.H, self.W), (self.w, self.h),
+                                 interpolation=cv2.INTER_NEAREST).ravel().astype(np.intp)
         self.warnings: list[str] = []
         self.frames = list(frames)
         self.use_depth = bundle.has_depth
@@ -753,10 +751,19 @@ class _Builtin:
         np.copyto(z, np.float32(np.nan), where=r == 0)
         return z
 
-    def _small_hsv(self, i: int) -> tuple[np.ndarray, np.ndarray]:
+    def _small_hsv(self, i: int, rgb: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """Working-resolution RGB and HSV images of frame ``i`` (of its colour ``rgb`` when given)."""
         # nearest sampling: the same pixels as the depth samples (an area average mixes edges)
-        small = cv2.resize(self.b.color(i), (self.w, self.h), interpolation=cv2.INTER_NEAREST)
+        small = cv2.resize(self.b.color(i) if rgb is None else rgb, (self.w, self.h), interpolation=cv2.INTER_NEAREST)
         return small, cv2.cvtColor(small, cv2.COLOR_RGB2HSV)
+
+    def _hsv_at(self, rgb: np.ndarray, fi: np.ndarray) -> np.ndarray:
+        """(N, 3) HSV (OpenCV 8-bit) of the working pixels ``fi`` (flat indices) of the full-size RGB frame
+        ``rgb``: the values of :meth:`_small_hsv`'s image there (a per-pixel conversion of the same samples)."""
+        if len(fi) == 0:
+            return np.zeros((0, 3), np.uint8)
+        px = np.ascontiguousarray(rgb).reshape(-1, 3).take(self.src_px[fi], axis=0)
+        return cv2.cvtColor(px.reshape(1, -1, 3), cv2.COLOR_RGB2HSV).reshape(-1, 3)     # one row: SIMD
 
     def _fit_table(self, depths: list[np.ndarray], T_wc: np.ndarray) -> _Table | None:
         K = self.Kw     # the depths are working-resolution images
@@ -905,10 +912,10 @@ class _Builtin:
     def _heights(z: np.ndarray, t: _Table) -> np.ndarray:
         return z * t.ray_n + np.float32(t.d)
 
-    def _foreground(self, i: int, hsv: np.ndarray, z: np.ndarray | None = None,
+    def _foreground(self, i: int, hsv: np.ndarray | None, z: np.ndarray | None = None,
                     table: _Table | None = None, moving: bool = False) -> np.ndarray:
         """bool (h, w) foreground: above ``table`` (default: the current one) over its extent (depth), or
-        differing from the background. ``moving``: without the pixels at the still scene's depth (within
+        differing from the background (``hsv``: the working-resolution image; not needed with depth). ``moving``: without the pixels at the still scene's depth (within
         ``static_depth_m`` of ``z_bg``: objects that never move), tested at the foreground's pixels only."""
         st = self.st
         if self.use_depth:
@@ -931,7 +938,7 @@ class _Builtin:
         if self.bg is not None:
             small = cv2.cvtColor(hsv, cv2.COLOR_HSV2RGB)
             return np.abs(small.astype(np.int16) - self.bg).max(axis=2) > 30
-        return np.ones(hsv.shape[:2], bool)
+        return np.ones((self.h, self.w), bool)
 
     def _check_plane(self, z: np.ndarray) -> None:
         """Refit the table when the camera moved (the plane explains far fewer pixels than when fitted)."""
@@ -957,27 +964,26 @@ class _Builtin:
         t0 = time.perf_counter()
         table = self.table if table is None else table
         z = self._small_depth(i) if self.use_depth else None
-        rgb = self.b.color(i)
-        hsv = cv2.cvtColor(cv2.resize(rgb, (self.w, self.h), interpolation=cv2.INTER_NEAREST), cv2.COLOR_RGB2HSV)
-        p = _Prepared(z=z, hsv=hsv, table=table, has_z=z is not None,
-                      table_version=-1 if table is None else table.version)
-        self._blobs(i, p)
+        p = _Prepared(z=z, table=table, has_z=z is not None, table_version=-1 if table is None else table.version)
+        self._blobs(i, p, self.b.color(i))
         if predict and p.plausible:
             p.guess = max(p.plausible, key=lambda c: c["area"])
             p.hand = self._hand(p, p.guess)
         p.seconds = time.perf_counter() - t0
         return p
 
-    def _blobs(self, i: int, p: "_Prepared") -> None:
-        """Candidate hand pixels of frame ``i`` and their plausible components (sets ``p``'s fields)."""
-        st, z, hsv = self.st, p.z, p.hsv
+    def _blobs(self, i: int, p: "_Prepared", rgb: np.ndarray) -> None:
+        """Candidate hand pixels of frame ``i`` (full-size colour ``rgb``) and their plausible components
+        (sets ``p``'s fields)."""
+        st, z = self.st, p.z
+        hsv = None if self.use_depth else self._small_hsv(i, rgb)[1]       # colour foreground: the whole image
         fg = self._foreground(i, hsv, z, p.table, moving=True)
         if z is not None:
             near = cv2.dilate(fg.view(np.uint8), self.kernel3, iterations=2) > 0
             fg |= np.isnan(z) & near
         fi = np.flatnonzero(fg)          # where a skin-coloured pixel is a candidate: look up only there
         cand = np.zeros((self.h, self.w), np.uint8)
-        cand.ravel()[fi[self.model.mask_at(hsv, fi)]] = 1
+        cand.ravel()[fi[self.model.mask_px(self._hsv_at(rgb, fi))]] = 1
         cand = cv2.morphologyEx(cand, cv2.MORPH_OPEN, self.kernel3)
         p.comps, p.plausible, p.lab = [], [], None
         nlab, lab, stats = _components(cand)
@@ -1100,11 +1106,9 @@ class _Builtin:
         x0, y0, x1, y1 = box.astype(int)
         sub_lab = lab[y0:y1, x0:x1]
         blob = np.isin(sub_lab, ids) if len(ids) > 1 else sub_lab == ids[0]
-        hand, axis_info = self._cut_forearm(blob, x0, y0, z, mpp)
-        if hand is None or hand.sum() < min_px:
+        hand, axis_info, (vv, uu) = self._cut_forearm(blob, x0, y0, z, mpp)
+        if len(uu) < min_px:
             return None
-        vv, uu = np.nonzero(hand)
-        vv, uu = vv + y0, uu + x0
         # a sampled pixel u stands for full-resolution pixels _S*u - _S/2 + 1/2 .. _S*u + _S/2 - 1/2
         h2 = 0.5 * (_S - 1)
         hb = np.array([uu.min() * _S - h2, vv.min() * _S - h2, uu.max() * _S + h2 + 1, vv.max() * _S + h2 + 1])
@@ -1115,7 +1119,8 @@ class _Builtin:
             if self.W == _S * self.w and self.H == _S * self.h:
                 # nearest upsampling by _S of the crop only (what cv2.resize does to the whole image)
                 mask = np.zeros((self.H, self.W), bool)
-                mask[_S * y0:_S * y1, _S * x0:_S * x1] = np.repeat(np.repeat(hand, _S, axis=0), _S, axis=1)
+                mask[_S * y0:_S * y1, _S * x0:_S * x1] = cv2.resize(
+                    hand.view(np.uint8), (_S * (x1 - x0), _S * (y1 - y0)), interpolation=cv2.INTER_NEAREST).view(bool)
             else:
                 m_small = np.zeros((self.h, self.w), np.uint8)
                 m_small[vv, uu] = 1
@@ -1177,7 +1182,9 @@ class _Builtin:
         return t, kbin, counts, S, width, zb is not None, P
 
     def _cut_forearm(self, blob: np.ndarray, x0: int, y0: int, z: np.ndarray | None, mpp: float):
-        """The hand part of ``blob`` (crop at (x0, y0) of the working image) with the forearm cut off.
+        """The hand part of ``blob`` (crop at (x0, y0) of the working image) with the forearm cut off: that
+        mask, the profile's details (None for a blob too small to cut) and the hand pixels' working-image
+        rows and columns (raster order).
 
         The blob's principal axis gives a centre line; its length (arc length, metres via depth) and width
         per 2-pixel bin form a profile. The distal (hand) end is the end away from the image border where
@@ -1186,17 +1193,17 @@ class _Builtin:
         """
         st = self.st
         vv, uu = np.nonzero(blob)
-        if len(uu) < 20:
-            return blob, None
-        P_bins = None
         gu, gv = uu + x0, vv + y0
+        if len(uu) < 20:
+            return blob, None, (gv, gu)
+        P_bins = None
         X = np.stack([gu, gv], axis=1).astype(np.float64)
         c = _mean0(X)
         a = np.linalg.eigh(_cov0(X - c))[1][:, 1]
         _, kbin, counts, S, width, metric, P_bins = self._profile(X, z, gu, gv, a)
         occ = np.flatnonzero(counts >= 2)
         if len(occ) < 3:
-            return blob, None
+            return blob, None, (gv, gu)
         lo_k, hi_k = int(occ[0]), int(occ[-1])
         if not metric:
             # lengths in units of the forearm: the narrower end's width is the forearm's
@@ -1215,7 +1222,7 @@ class _Builtin:
             distal_hi = near_lo
             D = (S[hi_k] - S) if distal_hi else (S - S[lo_k])
             return blob, dict(axis2d=a if distal_hi else -a, D=D[kbin], cut=float(length), length=float(length),
-                              P=P_bins, Dbins=D, counts=counts, width=width)
+                              P=P_bins, Dbins=D, counts=counts, width=width), (gv, gu)
         if near_lo != near_hi:
             distal_hi = near_lo
         else:
@@ -1236,17 +1243,20 @@ class _Builtin:
             # the blob enters the image with a hand-wide end: the forearm is out of view, keep it all
             return blob, dict(axis2d=a if distal_hi else -a, D=D[kbin], cut=float(length), length=float(length),
                               P=P_bins, Dbins=D, counts=counts, width=width, w_fa=w_fa,
-                              fore_u=gu[:0], fore_v=gv[:0], fore_D=D[kbin][:0])
+                              fore_u=gu[:0], fore_v=gv[:0], fore_D=D[kbin][:0]), (gv, gu)
         cut = None
         bins = np.flatnonzero((counts > 0) & (D <= hi_len) & (D >= lo_len))
         if len(bins):
             bins = bins[np.argsort(-D[bins])]          # from the forearm side towards the fingers
             wide = width[bins] > st.wrist_width_ratio * w_fa
-            run = st.wrist_run
-            for j in range(len(bins) - run + 1):
-                if wide[j:j + run].all():
-                    cut = float(D[bins[j]])
-                    break
+            run, n_start = st.wrist_run, len(bins) - st.wrist_run + 1
+            if n_start > 0:       # the first bin starting wrist_run wide bins in a row
+                starts = wide[:n_start].copy()
+                for r in range(1, run):
+                    starts &= wide[r:r + n_start]
+                hit = np.flatnonzero(starts)
+                if len(hit):
+                    cut = float(D[bins[hit[0]]])
         if cut is None:
             cut = st.hand_length_m * scale if length > hi_len else float(length) + 1.0
         keep = D <= cut
@@ -1256,7 +1266,7 @@ class _Builtin:
         fore = ~sel
         return hand, dict(axis2d=a if distal_hi else -a, D=D[kbin][sel], cut=float(cut), length=float(length),
                           P=P_bins, Dbins=D, counts=counts, width=width, w_fa=w_fa,
-                          fore_u=gu[fore], fore_v=gv[fore], fore_D=D[kbin][fore])
+                          fore_u=gu[fore], fore_v=gv[fore], fore_D=D[kbin][fore]), (gv[sel], gu[sel])
 
     def _grasp_features(self, uu: np.ndarray, vv: np.ndarray, z: np.ndarray, info: dict | None,
                         table: "_Table | None"):
