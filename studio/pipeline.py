@@ -18,8 +18,10 @@ upload). The detectors are numpy/OpenCV driven from Python and hold the GIL most
 they are no faster than one after another (measured), so the second core is used by one worker process
 (:func:`start_workers`, started by the server and the bench; ~1 s to spawn, then reused). When it is ready
 and the bundle's decoded-frame cache is open, it maps the same cache files and runs the tag stage (tongs:
-this process does the hands meanwhile, and the worker, once the tags are done, takes the hands' frames
-from the end that this process has not reached), or else a share of the hands' per-frame
+this process does the hands meanwhile; the worker streams each frame's tags as it finds them, five frames
+to a file in a fresh folder under /dev/shm, and the object detector here reads them as they come, so it
+runs while the worker finishes the tags; a worker that fails or dies leaves the stage to this process, with
+the same result), or else a share of the hands' per-frame
 work from the last frames backwards while this process works forwards and runs the object tracker beside
 it, on hand boxes detected as the tracker reads them (:func:`studio.perception.hands.hand_stream`);
 results are identical to one process (tested). Without it the tag stage runs in a thread beside the hands. The steps after the detectors (table plane, the hand's
@@ -146,16 +148,24 @@ _POOL_LOCK = threading.Lock()
 def _worker_init() -> None:
     """In the worker process, first: ignore Ctrl-C. A terminal sends SIGINT to the whole process group;
     the parent stops the worker itself (:func:`stop_workers`), so the worker must not die on it with a
-    traceback of its own."""
+    traceback of its own. OpenCV runs on this process's thread only: the two processes already use both
+    cores, and its own threads cost ~10 % more CPU in the tag stage for nothing (measured)."""
     import signal
 
+    import cv2
+
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    cv2.setNumThreads(1)
 
 
 def _warm_worker() -> int:
     """Run in the worker once: import what the stages need (the first real task then starts at once)."""
     import studio.perception.hands  # noqa: F401
     import studio.perception.tongs  # noqa: F401
+    from studio.perception.tags import TagDetector
+
+    TagDetector("apriltag", nthreads=1)     # the library's tag-family tables (~0.1 s), made once
+    TagDetector("apriltag", nthreads=1, quad_decimate=2.0)
     return os.getpid()
 
 
@@ -252,12 +262,120 @@ class _LazyBoxes:
         return (self[k] for k in range(self.n))
 
 
-def _tags_in_worker(spec: tuple, st: PerceptionSettings) -> tuple | None:
-    """In the worker process: the tag stage (:func:`_detect_tags`) on the bundle of ``spec``."""
+_TAG_CHUNK = 5      # frames per streamed file of tags
+
+
+def _tags_in_worker(spec: tuple, st: PerceptionSettings, stream_dir: str | None = None
+                    ) -> tuple[tuple | None, float, float] | None:
+    """In the worker process: the tag detection (:func:`_tag_detections`) on the bundle of ``spec``, with its
+    wall and CPU seconds there. With ``stream_dir`` the tags are also streamed as they are known: every
+    ``_TAG_CHUNK`` frames one file ``{first frame:06d}.pkl`` (a list of per-frame tag lists), written whole
+    and then renamed, so a reader never sees a partial one (:class:`_TagStream`); the result then carries
+    only the warnings: ``((None, warnings), wall s, CPU s)``."""
     from studio.io.bundle import bundle_from_spec
 
+    t0, c0 = time.perf_counter(), time.process_time()
     b = bundle_from_spec(spec)
-    return None if b is None else _detect_tags(b, st, None)
+    if b is None:
+        return None
+    chunk: list = []
+    n = len(b)
+
+    def on_tags(k: int, dets: list) -> None:
+        chunk.append(dets)
+        if len(chunk) >= _TAG_CHUNK or k == n - 1:
+            final = Path(stream_dir) / f"{k - len(chunk) + 1:06d}.pkl"
+            part = final.with_suffix(".part")
+            part.write_bytes(pickle.dumps(chunk, protocol=pickle.HIGHEST_PROTOCOL))
+            os.replace(part, final)        # fails once the reader has given up (its folder is gone): stop
+            chunk.clear()
+
+    tags, warn = _tag_detections(b, st, None, on_tags=on_tags if stream_dir is not None else None)
+    got = (None, warn) if stream_dir is not None else (tags, warn)   # the tongs' state: the caller computes it
+    return got, time.perf_counter() - t0, time.process_time() - c0
+
+
+class _TagsFailed(BaseException):
+    """The worker's tag stream broke while the object detector read a frame's tags (a BaseException: the
+    detector's per-frame ``except Exception`` must not swallow it)."""
+
+
+def _stream_root() -> Path:
+    """Where streamed partial results go: memory-backed /dev/shm when there is one."""
+    import tempfile
+
+    shm = Path("/dev/shm")
+    return shm if shm.is_dir() and os.access(shm, os.W_OK) else Path(tempfile.gettempdir())
+
+
+class _TagStream:
+    """The tags of one extraction as the worker streams them (:func:`_tags_in_worker`) into a fresh folder:
+    ``tags[k]`` waits for frame ``k`` and gives it as :func:`extract` reports tags (dicts);
+    :meth:`detections` gives every frame's :class:`TagDetection` list once all are in. Raises
+    :class:`_TagsFailed` when the worker fails or ends without a frame. :meth:`close` removes the folder."""
+
+    lazy = True
+
+    def __init__(self, n: int, on_frame: Callable | None = None):
+        import tempfile
+
+        self.dir = tempfile.mkdtemp(prefix="studio-tags-", dir=_stream_root())
+        self.n, self.on_frame, self.fut = n, on_frame, None
+        self.raw: dict[int, list] = {}
+        self.dicts: dict[int, list[dict]] = {}
+
+    def __len__(self) -> int:
+        return self.n
+
+    def _wait(self, k: int) -> list:
+        while k not in self.raw:
+            k0 = k - k % _TAG_CHUNK
+            path = Path(self.dir) / f"{k0:06d}.pkl"
+            if path.exists():
+                try:
+                    chunk = pickle.loads(path.read_bytes())
+                except Exception as e:  # noqa: BLE001 - an unreadable file
+                    raise _TagsFailed(f"the worker's tags of frame {k}: {e}") from e
+                for j, dets in enumerate(chunk):
+                    self.raw[k0 + j] = dets
+                    if self.on_frame is not None:
+                        self.on_frame()
+            elif self.fut.done():
+                if path.exists():      # written just before the task ended
+                    continue
+                try:
+                    got = self.fut.result()
+                except BaseException as e:  # noqa: BLE001 - the worker failed, died or was cancelled
+                    raise _TagsFailed(str(e)) from e
+                raise _TagsFailed("the worker could not open the bundle's frames" if got is None
+                                  else f"the worker's tags of frame {k} are missing")
+            else:
+                time.sleep(0.002)
+        return self.raw[k]
+
+    def __getitem__(self, k: int) -> list[dict]:
+        if not isinstance(k, int) or not 0 <= k < self.n:
+            raise IndexError(k)
+        if k not in self.dicts:
+            self.dicts[k] = _tag_dicts(self._wait(k))
+        return self.dicts[k]
+
+    def __iter__(self):
+        return (self[k] for k in range(self.n))
+
+    def detections(self) -> tuple[list[list], list[str], tuple[float, float]]:
+        """Every frame's tags, the detection's warnings, and the worker's (wall s, CPU s)."""
+        frames = [self._wait(k) for k in range(self.n)]
+        try:
+            got = self.fut.result()
+        except BaseException as e:  # noqa: BLE001
+            raise _TagsFailed(str(e)) from e
+        return frames, list(got[0][1]), (got[1], got[2])
+
+    def close(self) -> None:
+        import shutil
+
+        shutil.rmtree(self.dir, ignore_errors=True)
 
 
 def preload(bundle: Bundle, threads: int = 2, frame_cache: bool = True, wait: bool = True) -> None:
@@ -332,17 +450,41 @@ def _wants_tags(bundle: Bundle, st: PerceptionSettings) -> bool:
     return bundle.meta.tag_size is not None or st.tag_size is not None or bundle.meta.task == "tongs"
 
 
-def _detect_tags(bundle: Bundle, st: PerceptionSettings, on_frame) -> tuple[list[list[dict]], dict | None, list[str]]:
-    """Tags per frame (ROI-tracked AprilTag detection) and the tongs' state when its tags are seen."""
-    from studio.perception.tongs import tongs_from_bundle
+def _tag_settings(st: PerceptionSettings):
+    return st.tongs if st.tag_size is None else st.tongs.model_copy(update={"tag_size": st.tag_size})
 
-    tst = st.tongs if st.tag_size is None else st.tongs.model_copy(update={"tag_size": st.tag_size})
-    tags, result = tongs_from_bundle(bundle, tst, on_frame=on_frame)
-    out = [[{"id": t.id, "corners": np.round(t.corners, 3).tolist(),
-             "T_camera_tag": None if t.T_camera_tag is None else np.round(t.T_camera_tag, 6).tolist(),
-             "refined_with_depth": bool(t.refined_with_depth)} for t in frame] for frame in tags]
+
+def _tag_detections(bundle: Bundle, st: PerceptionSettings, on_frame, on_tags=None) -> tuple[list[list], list[str]]:
+    """Tags per frame (ROI-tracked AprilTag detection, :class:`TagDetection` lists) and warnings."""
+    from studio.perception.tongs import detect_tag_sequence
+
+    return detect_tag_sequence(bundle, _tag_settings(st), on_frame=on_frame, on_tags=on_tags)
+
+
+def _tags_result(bundle: Bundle, st: PerceptionSettings, detected: tuple[list[list], list[str]]
+                 ) -> tuple[list[list[dict]], dict | None, list[str]]:
+    """The tag stage's result from :func:`_tag_detections`: tags as dicts, the tongs' state (when its tags
+    are seen) and the warnings of both."""
+    from studio.perception.tongs import tongs_state
+
+    tags, warn = detected[0], detected[1]
+    result = tongs_state(tags, _tag_settings(st), bundle.meta.T_world_camera, bundle.meta.fps)
+    warnings = warn + [w for w in result.warnings if w not in warn]
+    out = detected[2] if len(detected) > 2 else [_tag_dicts(frame) for frame in tags]
     seen = result.valid.any()
-    return out, (result.to_json() if seen else None), list(result.warnings)
+    return out, (result.to_json() if seen else None), warnings
+
+
+def _tag_dicts(frame: list) -> list[dict]:
+    """One frame's tags as :func:`extract` reports them (JSON-ready dicts, rounded)."""
+    return [{"id": t.id, "corners": np.round(t.corners, 3).tolist(),
+             "T_camera_tag": None if t.T_camera_tag is None else np.round(t.T_camera_tag, 6).tolist(),
+             "refined_with_depth": bool(t.refined_with_depth)} for t in frame]
+
+
+def _detect_tags(bundle: Bundle, st: PerceptionSettings, on_frame) -> tuple[list[list[dict]], dict | None, list[str]]:
+    """Tags per frame and the tongs' state when its tags are seen (:func:`_tags_result`)."""
+    return _tags_result(bundle, st, _tag_detections(bundle, st, on_frame))
 
 
 def _depth_crop(bundle: Bundle, k: int, x0: int, y0: int, x1: int, y1: int, step: int) -> np.ndarray | None:
@@ -443,9 +585,11 @@ def extract(bundle: Bundle, settings: PerceptionSettings | None = None, annotati
                 timing[f"{name}_cpu_s"] = round(time.thread_time() - c0, 4)   # this thread's CPU only
         return run
 
-    # the worker process (when started and the frames are in the decoded-frame cache) takes the tag stage,
-    # then the hands' per-frame work from the last frame backwards until this process, working forwards,
-    # meets it; without it the tag stage runs in a thread
+    # the worker process (when started and the frames are in the decoded-frame cache) takes the tag stage
+    # (streaming each frame's tags to the object detector here), or else the hands' per-frame work from the
+    # last frame backwards until this process, working forwards, meets it; without it the tag stage runs in
+    # a thread. (Not both: a task queued behind the tags could not be taken back, and this process would
+    # wait for it.)
     from studio.io.bundle import bundle_spec
 
     pool = worker_pool() if parallel else None
@@ -453,31 +597,44 @@ def extract(bundle: Bundle, settings: PerceptionSettings | None = None, annotati
     pool = pool if spec is not None else None
     wants_tags = _wants_tags(bundle, st)
     tags_key = _key(fp, st.tongs.model_dump(), st.tag_size)
-    tag_fut = None
+    tag_fut = tag_stream = None
     if wants_tags and pool is not None and not cache.has("tags", tags_key):
+        # the worker streams each frame's tags: the object detector reads them as they come
+        tag_stream = _TagStream(n, progress("tags"))
         try:
-            tag_fut = pool.submit(_tags_in_worker, spec, st)
+            tag_stream.fut = tag_fut = pool.submit(_tags_in_worker, spec, st, tag_stream.dir)
         except Exception:   # noqa: BLE001 - a broken or shut-down pool: the thread below
-            tag_fut = pool = None
+            tag_stream.close()
+            tag_fut = pool = tag_stream = None
 
     def tags_stage():
         def compute():
-            if tag_fut is not None:
+            if tag_stream is not None:
+                try:
+                    frames, warn, (w_s, c_s) = tag_stream.detections()
+                    timing["tags_worker_s"], timing["tags_worker_cpu_s"] = round(w_s, 4), round(c_s, 4)
+                    return _tags_result(bundle, st, (frames, warn, [tag_stream[k] for k in range(n)]))
+                except _TagsFailed:      # the worker failed: here instead
+                    pass
+                finally:
+                    tag_stream.close()
+            elif tag_fut is not None:
                 try:
                     got = tag_fut.result()
                 except Exception:   # noqa: BLE001 - the worker failed: here instead
                     got = None
                 if got is not None:
+                    detected, timing["tags_worker_s"], timing["tags_worker_cpu_s"] = got[0], round(got[1], 4), round(got[2], 4)
                     tick = progress("tags")
                     for _ in range(n):
                         tick()
-                    return got
+                    return _tags_result(bundle, st, detected)
             return _detect_tags(bundle, st, progress("tags"))
         return cache.get_or_run("tags", tags_key, compute)
 
     run_hands = timed("hands", lambda: cache.get_or_run(
         "hands", hands_key, lambda: detect_hands(bundle, hand_settings, on_frame=progress("hands"),
-                                                 workers=pool)))
+                                                 workers=pool if tag_fut is None else None)))
     run_tags = timed("tags", tags_stage)
     tags = tongs = None
     early_objects = None
@@ -516,10 +673,14 @@ def extract(bundle: Bundle, settings: PerceptionSettings | None = None, annotati
                 tag_fut.result()     # nothing of this extraction is left running in the worker
             except BaseException:   # noqa: BLE001 - the hands' error is the one to report
                 pass
+            if tag_stream is not None:
+                tag_stream.close()
             raise
         if bundle.has_depth and not tag_fut.done():      # while the worker finishes the tags: the table plane
             cache.get_or_run("table", _key(fp), lambda: _table(bundle))
-        tags, tongs, tag_warn = run_tags()
+        if tag_stream is None:
+            tags, tongs, tag_warn = run_tags()
+        # else the object detector reads the streamed tags; the stage is completed after it
     else:       # independent stages: the tag detector drops the GIL while it runs
         with ThreadPoolExecutor(max_workers=1, thread_name_prefix="studio-tags") as ex:
             fut = ex.submit(run_tags)
@@ -529,6 +690,8 @@ def extract(bundle: Bundle, settings: PerceptionSettings | None = None, annotati
                 tag_result = fut.result()      # waits (and re-raises) even when the hands stage failed
         tags, tongs, tag_warn = tag_result
     warnings += hand_warn
+    streamed = tag_stream is not None and tags is None
+    tag_warn_at = len(warnings)       # the tags' warnings go here, as in a run without the stream
     if tags is not None:
         warnings += tag_warn
 
@@ -540,13 +703,28 @@ def extract(bundle: Bundle, settings: PerceptionSettings | None = None, annotati
             hands[k] = HandDetection(box=np.asarray(box, float), score=1.0)   # re-lifted from the box centre
     hand_boxes = [None if h is None else _box_list(h.box) for h in hands]
 
+    def run_objects(tag_list):
+        return cache.get_or_run(
+            "objects", _key(fp, st.objects.model_dump(), hand_boxes, obj_over, tag_list is not None),
+            lambda: early_objects if early_objects is not None else detect_objects(
+                bundle, st.objects, hand_boxes=hand_boxes, keyframes=obj_over or None, tags=tag_list,
+                on_frame=progress("objects")))
+
     t0 = time.perf_counter()
-    objects, obj_warn = cache.get_or_run(
-        "objects", _key(fp, st.objects.model_dump(), hand_boxes, obj_over, tags is not None),
-        lambda: early_objects if early_objects is not None else detect_objects(
-            bundle, st.objects, hand_boxes=hand_boxes, keyframes=obj_over or None, tags=tags,
-            on_frame=progress("objects")))
+    try:
+        objects, obj_warn = run_objects(tag_stream if streamed else tags)
+    except _TagsFailed:          # the worker's stream broke: the tags from this process, then the objects
+        tags, tongs, tag_warn = run_tags()
+        objects, obj_warn = run_objects(tags)
+    except BaseException:
+        if tag_stream is not None:
+            tag_stream.close()
+        raise
     timing["objects_s"] = round(time.perf_counter() - t0, 4)
+    if streamed:
+        if tags is None:
+            tags, tongs, tag_warn = run_tags()
+        warnings[tag_warn_at:tag_warn_at] = tag_warn
     warnings += obj_warn
     object_boxes = [None if o is None else _box_list(o.box) for o in objects]
 

@@ -244,3 +244,47 @@ def test_a_hands_failure_beside_the_object_tracker_is_raised(pick: Path, monkeyp
     monkeypatch.setattr(H._Builtin, "finish", real)
     r = extract(b, cache=StageCache())
     assert r.timing["worker"] == 1.0 and "objects_with_hands_s" in r.timing and r.contact_windows
+
+
+def test_streamed_tags_and_their_failures_give_the_same_extraction(tmp_path: Path, monkeypatch):
+    """Tongs: the worker streams each frame's tags to the object detector here. When the worker cannot
+    write them, or dies during the tags, the stage runs here instead: the same result, no hang."""
+    import signal
+    import threading
+
+    import studio.pipeline as P
+
+    assert P.start_workers(wait=True)
+    path = generate("tongs", tmp_path / "tongs", seed=4, frames=60)
+    b = open_bundle(path)
+    assert b.write_frame_cache()
+    ref = extract(b, cache=StageCache(), parallel=False)
+    streamed = extract(b, cache=StageCache())
+    assert "tags_worker_s" in streamed.timing and streamed.timing["worker"] == 1.0
+    assert _plain(streamed) == _plain(ref)
+
+    # the stream's folder gone: the worker's task fails at its first file
+    real_init = P._TagStream.__init__
+
+    def no_folder(self, *a, **k):
+        real_init(self, *a, **k)
+        os.rmdir(self.dir)
+    monkeypatch.setattr(P._TagStream, "__init__", no_folder)
+    lost = extract(b, cache=StageCache())
+    assert "tags_worker_s" not in lost.timing and _plain(lost) == _plain(ref)
+    monkeypatch.undo()
+
+    # the worker killed while it detects the tags
+    pid = P.worker_pids()[0]
+    timer = threading.Timer(0.15, lambda: os.kill(pid, signal.SIGKILL))
+    timer.start()
+    try:
+        killed = extract(b, cache=StageCache())
+    finally:
+        timer.join()
+        P.stop_workers()
+    assert "tags_worker_s" not in killed.timing and _plain(killed) == _plain(ref)
+    assert P.start_workers(wait=True)          # a new worker for what follows
+    again = extract(b, cache=StageCache())
+    assert "tags_worker_s" in again.timing and _plain(again) == _plain(ref)
+    assert not list(P._stream_root().glob("studio-tags-*"))

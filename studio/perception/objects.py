@@ -1601,8 +1601,7 @@ def detect_objects(bundle, settings: ObjectSettings | None = None, hand_boxes: l
         if not (bundle.has_depth and settings.use_depth):
             warnings.append("the bundle has no depth: the object is found on colour alone (no table plane, "
                             "no size check)")
-        if tags is not None and tag_id is not None and not any(_tag_corners(t, tag_id) is not None for t in tags):
-            warnings.append(f"the object's tag {tag_id} is never seen in the tags given")
+        tag_warning_at = len(warnings)
         runner = _Builtin(bundle, settings, query, hand_boxes, tags, keys, warnings,
                           tag_only=settings.detector == "tag")
         try:
@@ -1612,6 +1611,9 @@ def detect_objects(bundle, settings: ObjectSettings | None = None, hand_boxes: l
         except Exception as e:  # noqa: BLE001 - bad frames or degenerate input must not crash the pipeline
             warnings.append(f"object detection stopped: {type(e).__name__}: {e}")
             dets = [None] * n
+        # checked after the run: the tags may arrive while it runs (studio.pipeline streams them)
+        if tags is not None and tag_id is not None and not any(_tag_corners(t, tag_id) is not None for t in tags):
+            warnings.insert(tag_warning_at, f"the object's tag {tag_id} is never seen in the tags given")
     for k, b in keys.items():
         dets[k] = ObjectDetection(box=b.copy(), score=1.0, source="user")
     if not any(d is not None for d in dets):

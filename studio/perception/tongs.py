@@ -656,13 +656,15 @@ class DetectionStats:
 
 
 class _Reader:
-    """Decodes grey frames (and raw depth) ahead of use in a small thread pool."""
+    """Decodes grey frames (and raw depth) ahead of use in a small thread pool; reads them in place when
+    the bundle's decoded-frame cache is open (a frame then costs ~0.1 ms: threads would cost more)."""
 
     def __init__(self, bundle, want_depth: bool, threads: int, ahead: int = 8):
         self.b = bundle
         self.want_depth = want_depth and bundle.has_depth
         video = getattr(bundle, "_video", None) is not None
-        self.pool = ThreadPoolExecutor(max_workers=1 if video else threads)
+        self.pool = None if getattr(bundle, "frame_cache_open", False) else \
+            ThreadPoolExecutor(max_workers=1 if video else threads)
         self.ahead = ahead
         self.futs: dict[int, Any] = {}
         self.next = 0
@@ -675,6 +677,8 @@ class _Reader:
         return gray, depth
 
     def get(self, k: int):
+        if self.pool is None:
+            return self._read(k)
         while self.next < self.n and self.next <= k + self.ahead:
             self.futs[self.next] = self.pool.submit(self._read, self.next)
             self.next += 1
@@ -683,7 +687,8 @@ class _Reader:
     def close(self) -> None:
         for f in self.futs.values():
             f.cancel()
-        self.pool.shutdown(wait=True)
+        if self.pool is not None:
+            self.pool.shutdown(wait=True)
 
 
 def crop_detect(det: TagDetector, gray: np.ndarray, box: Sequence[int]) -> list[TagDetection]:
@@ -748,7 +753,9 @@ class _LayoutPredictor:
 
 def detect_tag_sequence(bundle, settings: TongsSettings | None = None,
                         on_frame: Callable[[], None] | None = None,
-                        stats: DetectionStats | None = None) -> tuple[list[list[TagDetection]], list[str]]:
+                        stats: DetectionStats | None = None,
+                        on_tags: Callable[[int, list[TagDetection]], None] | None = None
+                        ) -> tuple[list[list[TagDetection]], list[str]]:
     """Tags (with poses) in every frame of ``bundle`` (a :class:`studio.io.Bundle`).
 
     Poses use ``settings.tag_size`` (or ``meta.json``'s ``tag_size``) for every tag but the object's
@@ -759,6 +766,7 @@ def detect_tag_sequence(bundle, settings: TongsSettings | None = None,
     Args:
         bundle: the demonstration; settings: :class:`TongsSettings` (defaults when None).
         on_frame: called after each frame (progress).
+        on_tags: called with each frame's index and final tags as soon as they are known (streaming).
         stats: filled with counts and timings when given.
     Returns:
         ``(tags per frame (lists sorted by id), warnings)``.
@@ -934,6 +942,8 @@ def detect_tag_sequence(bundle, settings: TongsSettings | None = None,
             stats.cpu_s += time.thread_time() - c1
             out.append(dets)
             stats.frames += 1
+            if on_tags is not None:
+                on_tags(k, dets)
             if on_frame is not None:
                 on_frame()
     finally:
