@@ -58,6 +58,9 @@ def ensure_bundles(data: str | Path, seeds: int, frames: int, tasks=TASKS) -> di
             for task in tasks for seed in range(seeds)}
 
 
+CACHED_REPEATS = 3      # runs per bundle of the target's figure (cached frames); the median is reported
+
+
 def _timed(fn) -> tuple[float, float]:
     """(wall s, CPU s of this process and its finished or waiting children, i.e. the worker) of ``fn()``."""
     import resource
@@ -99,8 +102,13 @@ def _run(bundle_path: Path, settings):
         n = len(b)
         res = {}
         first = _timed(lambda: res.setdefault("r", extract(b, settings, cache=StageCache(stages_dir))))
-        b2 = open_bundle(bundle_path)                        # a later session: frames from the cache
-        cached = _timed(lambda: extract(b2, settings, cache=StageCache()))
+        runs, b2 = [], None
+        for _ in range(CACHED_REPEATS):                      # a later session: frames from the cache
+            if b2 is not None:
+                b2.close()
+            b2 = open_bundle(bundle_path)
+            runs.append(_timed(lambda: extract(b2, settings, cache=StageCache())))
+        cached = sorted(runs)[len(runs) // 2]                # the median run (by wall time)
         again = _timed(lambda: extract(b2, settings, cache=StageCache(), preload_frames=False))
         edit_st = settings.model_copy(update={"contact": settings.contact.model_copy(
             update={"threshold": min(0.95, settings.contact.threshold + 0.05)})})
@@ -161,6 +169,7 @@ def bench_perception(seeds: int = 5, frames: int = 150, data: str | Path = "out/
         for task in tasks:
             rows = [_run(bundles[(task, s)], st) for s in range(seeds)]
             results[f"{task} / {name}"] = _summary(rows)
+            results[f"{task} / {name}"]["fps_cached_per_seed"] = [round(r["fps_cached"]) for r in rows]
     t = Table(title=f"studio bench perception: {seeds} seeds x {frames} frames at 640x480, medians over seeds")
     cols = ["task / method", "window |err| median (<=1)", "worst (<=3)", "missed/extra", "traj RMS mm",
             "hand IoU", "object IoU", "tags found (in view / partly hidden)", "tag rot rad", "tag pos mm",
@@ -183,11 +192,14 @@ def bench_perception(seeds: int = 5, frames: int = 150, data: str | Path = "out/
           f"trajectory RMS <= {TARGETS['traj_hand_mm']} mm (hand), <= {TARGETS['traj_tongs_mm']} mm (tongs); "
           f">= {TARGETS['fps']} frames/s on cached frames (decoded frames, as from a camera or after ingest); "
           "tags of >= 20 px in view found in 100 % of frames")
+    print("fps on cached frames per seed: " + "; ".join(
+        f"{name}: {', '.join(map(str, r['fps_cached_per_seed']))}" for name, r in results.items()))
     la, lb = load_before, os.getloadavg()
     print(f"fps = frames / wall seconds of extract(); cpu ms/f = CPU (this process + the worker process"
           f"{'' if workers else ': not running'}) / frames; {os.cpu_count()} cores, "
           f"load average {la[0]:.1f} before, {lb[0]:.1f} after (wall figures shrink with the load, CPU ones do not). "
-          "cached frames = decoded frames (the target's column), stages recomputed; first = the cost of a bundle "
+          f"cached frames = decoded frames (the target's column; median of {CACHED_REPEATS} runs per bundle), "
+          "stages recomputed; first = the cost of a bundle "
           "copied in by hand: PNG decoding + all stages; again = frames in memory, stages recomputed; "
           "edit = contact-threshold change, stage cache filled")
     return results
