@@ -610,6 +610,17 @@ def _cov0(a: np.ndarray) -> np.ndarray:
     return out
 
 
+def _median1(a: np.ndarray) -> float:
+    """``float(np.median(a))`` of a 1-D array without NaN, bit for bit (the middle order statistic(s) of one
+    partition, a pair averaged in the array's precision) without np.median's generic handling."""
+    n = len(a)
+    h = n // 2
+    if n % 2:
+        return float(np.partition(a, h)[h])
+    p = np.partition(a, (h - 1, h))
+    return float((p[h - 1] + p[h]) / 2)
+
+
 def _components(mask: np.ndarray) -> tuple[int, np.ndarray | None, np.ndarray | None]:
     """``cv2.connectedComponentsWithStats(mask, connectivity=8)``'s count, labels (``mask``'s shape) and
     stats (rows 1.. as there; row 0, the background, is not) computed on the bounding box of ``mask``'s
@@ -928,9 +939,10 @@ class _Builtin:
                 zz = z.ravel()[fi]
                 ga = ((zz * t.ray_e1.ravel()[fi] - t.origin[0]) / t.cell).astype(np.int64)
                 gb = ((zz * t.ray_e2.ravel()[fi] - t.origin[1]) / t.cell).astype(np.int64)
-                inside = (ga >= 0) & (gb >= 0) & (ga < t.zone.shape[1]) & (gb < t.zone.shape[0])
+                gh, gw = t.zone.shape
+                inside = (ga >= 0) & (gb >= 0) & (ga < gw) & (gb < gh)
                 ok = np.zeros(len(fi), bool)
-                ok[inside] = t.zone[gb[inside], ga[inside]] > 0
+                ok[inside] = t.zone.ravel()[gb[inside] * gw + ga[inside]] > 0
                 if moving and self.z_bg is not None:
                     ok &= ~(np.abs(zz - self.z_bg.ravel()[fi]) < st.static_depth_m)     # NaN: not static
                 fg.ravel()[fi[~ok]] = False
@@ -998,7 +1010,7 @@ class _Builtin:
             if z is not None:
                 sub = z[y:y + h, x:x + w][lab[y:y + h, x:x + w] == k]
                 sub = sub[np.isfinite(sub)]
-                zc = float(np.median(sub)) if len(sub) >= 5 else None
+                zc = _median1(sub) if len(sub) >= 5 else None
                 if zc is None:
                     continue
                 mpp = zc / self.Kw[0, 0]
@@ -1141,9 +1153,13 @@ class _Builtin:
             fi = gv * self.w + gu                       # flat working-image indices (faster than 2-D fancy indexing)
             zz = z.ravel()[fi].astype(np.float64)
             okz = np.isfinite(zz)
-            zn = np.bincount(kbin[okz], minlength=nb)
+            if not okz.all():                           # the pixels with a depth reading (usually all)
+                kbin_z, zz, fi = kbin[okz], zz[okz], fi[okz]
+            else:
+                kbin_z = kbin
+            zn = np.bincount(kbin_z, minlength=nb)
             if (zn > 0).sum() >= 2:
-                zs = np.bincount(kbin[okz], weights=zz[okz], minlength=nb)
+                zs = np.bincount(kbin_z, weights=zz, minlength=nb)
                 good = zn > 0
                 zb = np.interp(np.arange(nb), np.flatnonzero(good), zs[good] / zn[good])
         if zb is not None:
@@ -1160,8 +1176,8 @@ class _Builtin:
             width = counts / binw * mpp_b            # metres across the axis, in the image plane
             # 3D width: spread of the bin's points across the blob's 3D axis (a palm seen obliquely is
             # foreshortened in the image but not in 3D): sqrt(12 * largest variance) (a plate's width)
-            kz = kbin[okz]
-            Q = zz[okz, None] * self.ray_flat.take(fi[okz], axis=0)
+            kz = kbin_z
+            Q = zz[:, None] * self.ray_flat.take(fi, axis=0)
             Qc = Q - _mean0(Q)
             _, vecs = np.linalg.eigh(Qc.T @ Qc)
             q1, q2 = Qc @ vecs[:, 0], Qc @ vecs[:, 1]          # coordinates across the principal axis
@@ -1264,9 +1280,10 @@ class _Builtin:
         sel = keep[kbin]
         hand[vv[sel], uu[sel]] = True
         fore = ~sel
-        return hand, dict(axis2d=a if distal_hi else -a, D=D[kbin][sel], cut=float(cut), length=float(length),
+        Dk = D[kbin]
+        return hand, dict(axis2d=a if distal_hi else -a, D=Dk[sel], cut=float(cut), length=float(length),
                           P=P_bins, Dbins=D, counts=counts, width=width, w_fa=w_fa,
-                          fore_u=gu[fore], fore_v=gv[fore], fore_D=D[kbin][fore]), (gv[sel], gu[sel])
+                          fore_u=gu[fore], fore_v=gv[fore], fore_D=Dk[fore]), (gv[sel], gu[sel])
 
     def _grasp_features(self, uu: np.ndarray, vv: np.ndarray, z: np.ndarray, info: dict | None,
                         table: "_Table | None"):
@@ -1286,9 +1303,9 @@ class _Builtin:
         ok = np.isfinite(zz)
         if ok.sum() < 10:
             return None
-        P = zz[ok, None] * self.ray_flat.take(fi[ok], axis=0)
-        med = np.median(P[:, 2])
-        P = P[np.abs(P[:, 2] - med) < 0.15]
+        zk = zz[ok]
+        P = zk[:, None] * self.ray_flat.take(fi[ok], axis=0)      # P[:, 2] is zk (rays have z = 1)
+        P = P[np.abs(zk - _median1(zk)) < 0.15]
         c = _mean0(P)
         ray = c / np.linalg.norm(c)
         if info is not None:
@@ -1303,7 +1320,8 @@ class _Builtin:
         B = np.stack([ray, ax, lat])
         up = table.n if table is not None else np.array([0.0, -1.0, 0.0])
         Ps = P[::max(1, len(P) // 1500)]          # covariances need no more than ~1500 points
-        Q = Ps[np.sum((Ps - c) ** 2, axis=1) < 0.03**2]
+        d = Ps - c
+        Q = Ps[(d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1]) + d[:, 2] * d[:, 2] < 0.03**2]     # np.sum(d**2, 1)
         if len(Q) < 10:
             Q = Ps
         nl = np.linalg.eigh(_cov0(Q - _mean0(Q)))[1][:, 0]
@@ -1313,10 +1331,9 @@ class _Builtin:
         fdir, has_f = np.zeros(3), 0.0
         if info is not None and info.get("fore_u") is not None and len(info["fore_u"]) >= 40:
             fu, fv, fD = info["fore_u"], info["fore_v"], info["fore_D"]
-            near_w = fD <= info["cut"] + 0.12
-            ffi = fv * self.w + fu
+            ffi = (fv * self.w + fu)[fD <= info["cut"] + 0.12]      # the forearm next to the wrist
             fz = z.ravel()[ffi].astype(np.float64)
-            okf = np.isfinite(fz) & near_w
+            okf = np.isfinite(fz)
             if okf.sum() > 3000:
                 okf[np.flatnonzero(okf)[1::2]] = False
             if okf.sum() >= 40:
