@@ -618,17 +618,6 @@ def extract(bundle: Bundle, settings: PerceptionSettings | None = None, annotati
                     pass
                 finally:
                     tag_stream.close()
-            elif tag_fut is not None:
-                try:
-                    got = tag_fut.result()
-                except Exception:   # noqa: BLE001 - the worker failed: here instead
-                    got = None
-                if got is not None:
-                    detected, timing["tags_worker_s"], timing["tags_worker_cpu_s"] = got[0], round(got[1], 4), round(got[2], 4)
-                    tick = progress("tags")
-                    for _ in range(n):
-                        tick()
-                    return _tags_result(bundle, st, detected)
             return _detect_tags(bundle, st, progress("tags"))
         return cache.get_or_run("tags", tags_key, compute)
 
@@ -724,6 +713,7 @@ def extract(bundle: Bundle, settings: PerceptionSettings | None = None, annotati
     if streamed:
         if tags is None:
             tags, tongs, tag_warn = run_tags()
+        tag_stream.close()          # (also when another extraction filled the tags' cache first)
         warnings[tag_warn_at:tag_warn_at] = tag_warn
     warnings += obj_warn
     object_boxes = [None if o is None else _box_list(o.box) for o in objects]
