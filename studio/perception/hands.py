@@ -547,7 +547,9 @@ def _hull_zone(a: np.ndarray, b: np.ndarray, margin: float, cell: float = 0.01):
     hi = np.array([a.max(), b.max()]) + margin + cell
     gw, gh = int(np.ceil((hi[0] - lo[0]) / cell)) + 1, int(np.ceil((hi[1] - lo[1]) / cell)) + 1
     zone = np.zeros((gh, gw), np.uint8)
-    pts = np.stack([(a - lo[0]) / cell, (b - lo[1]) / cell], axis=1).astype(np.float32)
+    pts = np.empty((len(a), 2), np.float32)          # grid units (the float64 values rounded, as astype does)
+    pts[:, 0] = (a - lo[0]) / cell
+    pts[:, 1] = (b - lo[1]) / cell
     hull = cv2.convexHull(_hull_candidates(pts)).astype(np.int32)
     cv2.fillConvexPoly(zone, hull, 1)
     r = int(round(margin / cell))
@@ -564,8 +566,9 @@ def _hull_candidates(pts: np.ndarray) -> np.ndarray:
     if len(pts) < 64:
         return pts
     x, y = pts[:, 0].astype(np.float64), pts[:, 1].astype(np.float64)
+    xpy, xmy = x + y, x - y
     idx = [int(np.argmin(x)), int(np.argmax(x)), int(np.argmin(y)), int(np.argmax(y)),
-           int(np.argmin(x + y)), int(np.argmax(x + y)), int(np.argmin(x - y)), int(np.argmax(x - y))]
+           int(np.argmin(xpy)), int(np.argmax(xpy)), int(np.argmin(xmy)), int(np.argmax(xmy))]
     ext = pts[sorted(set(idx))]
     if len(ext) < 3:
         return pts
@@ -578,8 +581,14 @@ def _hull_candidates(pts: np.ndarray) -> np.ndarray:
     sign = 1.0 if area2 > 0 else -1.0
     eps = 1e-6 * (1.0 + float(np.abs(poly).max())) ** 2
     inside = np.ones(len(pts), bool)
+    side, t = np.empty(len(pts)), np.empty(len(pts))
     for (ex, ey), (ox, oy) in zip(e, q0):
-        inside &= sign * (ex * (y - oy) - ey * (x - ox)) > eps
+        np.subtract(y, oy, out=side)             # side = ex * (y - oy) - ey * (x - ox), in place
+        side *= ex
+        np.subtract(x, ox, out=t)
+        t *= ey
+        side -= t
+        inside &= (side > eps) if sign > 0 else (side < -eps)      # sign * side > eps
     return pts[~inside]
 
 
@@ -641,6 +650,13 @@ def _components(mask: np.ndarray) -> tuple[int, np.ndarray | None, np.ndarray | 
     return nlab, lab, stats
 
 
+def _mahalanobis2(d: np.ndarray, inv: np.ndarray) -> np.ndarray:
+    """``np.einsum("...i,ij,...j->...", d, inv, d)`` for 2-vectors ``d`` (..., 2), bit for bit (the same
+    products, summed in the same order) in a few whole-array operations instead of einsum's 3-operand loop."""
+    d0, d1 = d[..., 0], d[..., 1]
+    return (((d0 * inv[0, 0]) * d0 + (d0 * inv[0, 1]) * d1) + (d1 * inv[1, 0]) * d0) + (d1 * inv[1, 1]) * d1
+
+
 def _chroma(hue_deg: np.ndarray, sat: np.ndarray) -> np.ndarray:
     """(..., 2) chroma-plane coordinates sat * (cos hue, sin hue): pale colours sit close together whatever
     their (then unreliable) hue, unlike in (hue, saturation)."""
@@ -662,7 +678,7 @@ class _SkinModel:
         s = np.arange(256, dtype=np.float64)[None, :] / 255.0
         d = _chroma(np.broadcast_to(h, (180, 256)), np.broadcast_to(s, (180, 256))) - self.mean
         inv = np.linalg.pinv(self.cov)
-        m2 = np.einsum("...i,ij,...j->...", d, inv, d)
+        m2 = _mahalanobis2(d, inv)
         self.lut = np.where(m2 <= sigma**2, 255.0, 0.0).astype(np.float32)
         self.lut_flat = (self.lut > 0).ravel()       # bool, index 256 * H + S
         self.min_value = int(min_value)
@@ -698,13 +714,13 @@ def _fit_skin(hsv_pixels: np.ndarray, st: HandSettings) -> _SkinModel | None:
     cov = np.diag([0.08**2, 0.08**2])
     for _ in range(6):
         d = X - mu
-        m2 = np.einsum("ni,ij,nj->n", d, np.linalg.pinv(cov), d)   # pinv: a flat-coloured hand has a singular spread
+        m2 = _mahalanobis2(d, np.linalg.pinv(cov))   # pinv: a flat-coloured hand has a singular spread
         sel = X[m2 <= 2.5**2]
         if len(sel) < 50:
             break
-        mu = sel.mean(axis=0)
+        mu = _mean0(sel)
         # the gate keeps a 2.5-sigma core; rescale its covariance to the full Gaussian's
-        cov = np.cov(sel.T) * 1.25 + np.diag([1e-9, 1e-9])
+        cov = _cov0(sel) * 1.25 + np.diag([1e-9, 1e-9])
     # floor: shading and highlights spread a skin's colour more than a few frames show
     cov = cov + np.eye(2) * st.skin_min_sigma**2
     return _SkinModel(mu, cov, st.skin_sigma, st.min_value)
@@ -821,8 +837,9 @@ class _Builtin:
             ok = np.isfinite(h)
             inl = ok & (np.abs(h) < 0.012)
             fr.append(inl.sum() / max(1, ok.sum()))
-            A.append(P[inl] @ e1)
-            B.append(P[inl] @ e2)
+            P_in = P[inl]
+            A.append(P_in @ e1)
+            B.append(P_in @ e2)
         a, bb = np.concatenate(A), np.concatenate(B)
         if len(a) < 100:
             return None
@@ -889,17 +906,21 @@ class _Builtin:
         st = self.st
         seeds, loose = [], []
         for i, (_, hsv) in zip(idx, hsvs):
-            fg = self._foreground(i, hsv, moving=True)
-            cand = (fg & _prior_mask(hsv, st)).astype(np.uint8)
-            nlab, lab, stats, _ = cv2.connectedComponentsWithStats(cand, connectivity=8)
+            px = hsv.reshape(-1, 3)
+            fi = np.flatnonzero(self._foreground(i, hsv, moving=True))
+            fi = fi[_prior_mask(px.take(fi, axis=0), st)]             # foreground pixels inside the prior
+            cand = np.zeros((self.h, self.w), np.uint8)
+            cand.ravel()[fi] = 1
+            nlab, lab, stats = _components(cand)
             if nlab <= 1:
                 continue
             x0, y0 = stats[1:, 0], stats[1:, 1]
             x1, y1 = x0 + stats[1:, 2], y0 + stats[1:, 3]
             border = (x0 <= 1) | (y0 <= 1) | (x1 >= self.w - 1) | (y1 >= self.h - 1)
             big = stats[1:, 4] >= max(20, st.min_blob_px // (_S * _S))
-            seeds.append(hsv[np.concatenate([[False], border & big])[lab]])
-            loose.append(hsv[np.concatenate([[False], big])[lab]])
+            lab_fi = lab.ravel()[fi]          # each candidate pixel's component (raster order, as hsv[mask])
+            seeds.append(px.take(fi[np.concatenate([[False], border & big])[lab_fi]], axis=0))
+            loose.append(px.take(fi[np.concatenate([[False], big])[lab_fi]], axis=0))
         seed = np.concatenate(seeds) if seeds else np.zeros((0, 3), np.uint8)
         if len(seed) < 300:
             seed = np.concatenate(loose) if loose else seed
