@@ -169,6 +169,75 @@ def test_worker_share_gives_the_same_detections(synth, tmp_path, monkeypatch):
         assert all(same(x, y) for x, y in zip(ref, got))
 
 
+def test_fast_helpers_equal_numpy_bit_for_bit():
+    """The detector's replicas of np.mean(axis=0), np.cov, np.median and the Mahalanobis einsum give
+    numpy's values exactly (the detections must not change when they replace the generic calls)."""
+    import studio.perception.hands as H
+
+    rng = np.random.default_rng(7)
+    for t in range(200):
+        n, k = int(rng.integers(10, 20000)), int(rng.integers(2, 4))
+        a = (rng.integers(0, 320, (n, k)).astype(float) if t % 2 else
+             rng.normal(size=(n, k)) * rng.uniform(1e-3, 1.0) + rng.uniform(-1, 1, k))
+        assert np.array_equal(H._mean0(a), a.mean(axis=0))
+        assert np.array_equal(H._cov0(a - H._mean0(a)), np.cov((a - a.mean(axis=0)).T))
+        m = int(rng.integers(1, 3000))
+        v = (rng.normal(size=m) * 0.2 + 0.8).astype(np.float32 if t % 2 else np.float64)
+        if t % 3 == 0:
+            v = np.round(v, 2)          # ties
+        assert H._median1(v) == float(np.median(v))
+        d = rng.normal(size=(n, 2))
+        inv = np.linalg.pinv(np.cov(rng.normal(size=(2, 30))))
+        assert np.array_equal(H._mahalanobis2(d, inv), np.einsum("ni,ij,nj->n", d, inv, d))
+
+
+def test_components_on_the_bounding_box_equal_the_whole_image():
+    """Labels and stats of _components (the mask's bounding box, 16-bit labels) equal OpenCV's on the
+    whole image, for blobs anywhere (odd offsets, image borders) and for an empty mask."""
+    import cv2
+
+    import studio.perception.hands as H
+
+    rng = np.random.default_rng(3)
+    assert H._components(np.zeros((240, 320), np.uint8))[0] == 1
+    for _ in range(60):
+        m = np.zeros((240, 320), np.uint8)
+        for _ in range(int(rng.integers(1, 12))):
+            cx, cy = int(rng.integers(0, 320)), int(rng.integers(0, 240))
+            cv2.ellipse(m, (cx, cy), (int(rng.integers(1, 60)), int(rng.integers(1, 40))),
+                        float(rng.uniform(0, 180)), 0, 360, 1, -1)
+        m &= (rng.random(m.shape) > 0.05).astype(np.uint8)      # holes and specks: many components
+        n, lab, stats = H._components(m)
+        n2, lab2, stats2, _ = cv2.connectedComponentsWithStats(m, connectivity=8)
+        assert n == n2 and np.array_equal(lab, lab2) and np.array_equal(stats[1:], stats2[1:])
+
+
+def test_per_pixel_colour_and_foreground_equal_the_whole_image(synth):
+    """The skin test on the candidate pixels' own HSV conversion equals the whole working image's
+    back-projection there, and the foreground without static pixels equals the whole-image formula."""
+    import cv2
+
+    import studio.perception.hands as H
+
+    b = open_bundle(synth["tongs"])
+    det = H._Builtin(b, HandSettings(), list(range(len(b))))
+    det.setup()
+    assert det.model is not None and det.z_bg is not None
+    for i in (0, 17, 45):
+        rgb = b.color(i)
+        small, hsv = det._small_hsv(i)
+        assert np.array_equal(small, rgb[::2, ::2])
+        z = det._small_depth(i)
+        fg = det._foreground(i, None, z, moving=True)
+        with np.errstate(invalid="ignore"):
+            static = np.abs(z - det.z_bg) < det.st.static_depth_m
+        assert np.array_equal(fg, det._foreground(i, None, z) & ~static) and fg.any()
+        fi = np.flatnonzero(cv2.dilate(fg.view(np.uint8), np.ones((3, 3), np.uint8), iterations=2))
+        px = det._hsv_at(rgb, fi)
+        assert np.array_equal(px, hsv.reshape(-1, 3)[fi])
+        assert np.array_equal(det.model.mask_px(px), det.model.mask(hsv).ravel()[fi])
+
+
 def test_subset_of_frames_and_progress(synth):
     b = open_bundle(synth["pick_place"])
     calls = []
