@@ -96,8 +96,11 @@ error is larger when the hand turns with the lid (box_open) or is a fist seen fr
 (tongs): the visible surface then moves inside the hand and the centroid model cannot follow. The
 trajectory stage corrects box_open: a hand holding a hinged part is carried with the lid tracked in
 depth (:func:`studio.perception.trajectory.follow_part`; 20 -> 8.1 mm on these seeds).
-Speed: 3-5 ms CPU per frame for the detector after a 0.13-0.2 s per-video set-up (one core of this
-machine, frames already decoded; decoding a 640x480 colour + depth PNG pair costs ~10 ms more). The
+Speed: 1.8-3.2 ms CPU per frame for the detector after a 0.07-0.1 s per-video set-up (thread time on
+one core of this machine, the benchmark's bundles, frames already decoded; decoding a 640x480 colour +
+depth PNG pair costs ~10 ms more): colour is converted and tested only at the depth foreground's pixels,
+components are labelled on the candidates' bounding box, and numpy's generic reductions are replaced
+by bit-for-bit equal ones (``_mean0``, ``_cov0``, ``_median1``, ``_mahalanobis2``). The
 per-frame work is split into ``_Builtin.prepare`` (masks, components and the hand of the blob the tracker
 will most likely choose: a pure function of the frame, the plane and the video's models) and
 ``_Builtin.finish`` (plane check, the tracker's choice, in frame order, redoing whatever was guessed
