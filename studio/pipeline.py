@@ -268,10 +268,9 @@ _TAG_CHUNK = 5      # frames per streamed file of tags
 def _tags_in_worker(spec: tuple, st: PerceptionSettings, stream_dir: str | None = None
                     ) -> tuple[tuple | None, float, float] | None:
     """In the worker process: the tag detection (:func:`_tag_detections`) on the bundle of ``spec``, with its
-    wall and CPU seconds there. With ``stream_dir`` the tags are also streamed as they are known: every
-    ``_TAG_CHUNK`` frames one file ``{first frame:06d}.pkl`` (a list of per-frame tag lists), written whole
-    and then renamed, so a reader never sees a partial one (:class:`_TagStream`); the result then carries
-    only the warnings: ``((None, warnings), wall s, CPU s)``."""
+    wall and CPU seconds there. With ``stream_dir`` the tags are streamed as they are known instead: every ``_TAG_CHUNK`` frames one file ``{first frame:06d}.pkl`` (a list of
+    per-frame tag lists), written whole and then renamed, so a reader never sees a partial one
+    (:class:`_TagStream`); the result then carries only the warnings: ``((None, warnings), wall s, CPU s)``."""
     from studio.io.bundle import bundle_from_spec
 
     t0, c0 = time.perf_counter(), time.process_time()
@@ -310,17 +309,18 @@ def _stream_root() -> Path:
 
 class _TagStream:
     """The tags of one extraction as the worker streams them (:func:`_tags_in_worker`) into a fresh folder:
-    ``tags[k]`` waits for frame ``k`` and gives it as :func:`extract` reports tags (dicts);
+    ``tags[k]`` waits for frame ``k``, has ``finish(k, tags)`` complete it (their final poses) and gives it
+    as :func:`extract` reports tags (dicts);
     :meth:`detections` gives every frame's :class:`TagDetection` list once all are in. Raises
     :class:`_TagsFailed` when the worker fails or ends without a frame. :meth:`close` removes the folder."""
 
     lazy = True
 
-    def __init__(self, n: int, on_frame: Callable | None = None):
+    def __init__(self, n: int, on_frame: Callable | None = None, finish: Callable | None = None):
         import tempfile
 
         self.dir = tempfile.mkdtemp(prefix="studio-tags-", dir=_stream_root())
-        self.n, self.on_frame, self.fut = n, on_frame, None
+        self.n, self.on_frame, self.finish, self.fut = n, on_frame, finish, None
         self.raw: dict[int, list] = {}
         self.dicts: dict[int, list[dict]] = {}
 
@@ -337,6 +337,8 @@ class _TagStream:
                 except Exception as e:  # noqa: BLE001 - an unreadable file
                     raise _TagsFailed(f"the worker's tags of frame {k}: {e}") from e
                 for j, dets in enumerate(chunk):
+                    if self.finish is not None:
+                        self.finish(k0 + j, dets)
                     self.raw[k0 + j] = dets
                     if self.on_frame is not None:
                         self.on_frame()
@@ -454,11 +456,13 @@ def _tag_settings(st: PerceptionSettings):
     return st.tongs if st.tag_size is None else st.tongs.model_copy(update={"tag_size": st.tag_size})
 
 
-def _tag_detections(bundle: Bundle, st: PerceptionSettings, on_frame, on_tags=None) -> tuple[list[list], list[str]]:
-    """Tags per frame (ROI-tracked AprilTag detection, :class:`TagDetection` lists) and warnings."""
+def _tag_detections(bundle: Bundle, st: PerceptionSettings, on_frame, on_tags=None,
+                    poses: bool = True) -> tuple[list[list], list[str]]:
+    """Tags per frame (ROI-tracked AprilTag detection, :class:`TagDetection` lists) and warnings; without
+    ``poses`` the tags have no final poses yet (:class:`studio.perception.tongs.TagPoser` gives them)."""
     from studio.perception.tongs import detect_tag_sequence
 
-    return detect_tag_sequence(bundle, _tag_settings(st), on_frame=on_frame, on_tags=on_tags)
+    return detect_tag_sequence(bundle, _tag_settings(st), on_frame=on_frame, on_tags=on_tags, poses=poses)
 
 
 def _tags_result(bundle: Bundle, st: PerceptionSettings, detected: tuple[list[list], list[str]]
@@ -599,7 +603,8 @@ def extract(bundle: Bundle, settings: PerceptionSettings | None = None, annotati
     tags_key = _key(fp, st.tongs.model_dump(), st.tag_size)
     tag_fut = tag_stream = None
     if wants_tags and pool is not None and not cache.has("tags", tags_key):
-        # the worker streams each frame's tags: the object detector reads them as they come
+        # the worker streams each frame's tags: the object detector reads them as they come (the poses
+        # could be left to this process, TagPoser, but it is the busier one: the hands and objects)
         tag_stream = _TagStream(n, progress("tags"))
         try:
             tag_stream.fut = tag_fut = pool.submit(_tags_in_worker, spec, st, tag_stream.dir)

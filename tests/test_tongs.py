@@ -223,3 +223,26 @@ def test_every_tag_in_view_is_found_with_its_pose(tongs_bundle):
     ev = evaluate(extract(tongs_bundle).to_json(), tongs_bundle.ground_truth())
     assert ev["tag_detection_rate"] == 1.0, ev["tag_detection_rate"]       # tags >= 20 px fully in view
     assert ev["tag_rotation_error_median_rad"] < 0.02 and ev["tag_position_error_median_m"] < 0.002
+
+
+def test_poses_made_later_are_the_same(tongs_bundle, run):
+    """The search uses image-only poses only, so tags detected without their final poses and posed
+    afterwards (TagPoser, as another process may) equal tags posed during the search, field by field."""
+    from studio.perception.tongs import TagPoser
+
+    tags, _, _ = run
+    bare, _ = detect_tag_sequence(tongs_bundle, poses=False)
+    assert [[d.id for d in f] for f in bare] == [[d.id for d in f] for f in tags]
+    assert any(d.T_camera_tag is None for f in bare for d in f)          # really left unposed
+    poser = TagPoser(tongs_bundle.meta, TongsSettings(), tongs_bundle.has_depth)
+    for k, f in enumerate(bare):
+        poser(f, tongs_bundle.depth_raw(k))
+    fields = ("corners", "T_camera_tag", "T_camera_tag_image", "reprojection_error", "ambiguity", "pos_sigma",
+              "refined_with_depth", "depth_status", "solution", "depth_inliers")
+    for f_late, f_now in zip(bare, tags):
+        for a, b in zip(f_late, f_now):
+            for name in fields:
+                x, y = getattr(a, name), getattr(b, name)
+                assert (np.array_equal(x, y, equal_nan=True) if isinstance(x, np.ndarray) or isinstance(y, np.ndarray)
+                        else x == y or (x != x and y != y)), (name, x, y)
+    assert sum(d.refined_with_depth for f in bare for d in f) > 0.8 * sum(len(f) for f in bare)

@@ -53,18 +53,22 @@ the open event until the TCP is ``leave_distance_m`` from where it let go), ``ta
 
 Detection and its speed
 -----------------------
-Frames are decoded ahead in ``read_threads`` threads (PNG decoding releases the GIL). With
+Frames are decoded ahead in ``read_threads`` threads (PNG decoding releases the GIL), or read in place
+from the bundle's decoded-frame cache. With
 ``roi_tracking`` the AprilTag library runs on crops instead of the whole frame (its cost is about its
 area): around each tag seen in the previous frame, moved by its image velocity (a tag found again takes
 its nearest companion's on the tongs); for a lost tag, at its last place, moved on as it was moving, and
 where its companions put it; for a tongs tag not seen, where the tongs' layout puts it from the tags that
-are (also for tags never seen yet). When a tongs tag falls off its crop while others are found (the arms
-open fast) the layout is asked again in the same frame. The whole frame is searched when an object tag or
+are (also for tags never seen yet; the layout is placed by the image-only IPPE poses of the tags found,
+so the search never needs the depth and the final poses can be made anywhere, :class:`TagPoser`). When a
+tongs tag falls off its crop while others are found (the arms open fast) the layout is asked again in the
+same frame. The whole frame is searched when an object tag or
 every tongs tag seen in the previous frame is lost and when nothing is tracked; every ``full_frame_every``
 frames it is searched at half resolution (tags of any id; what it finds is found again on a full-resolution
 crop). While an object tag is not tracked a half-resolution search runs every ``scout_every`` frames; each
 such search that finds nothing doubles the interval (up to ``scout_max_every``) as long as every lost tag
-still has crops at its last place (a tag never seen has none: the interval stays). With ``rescue_opencv`` tags the library loses are searched near their predicted
+still has crops at its last place (a tag never seen has none: the interval stays). With
+``rescue_opencv`` tags the library loses are searched near their predicted
 place with OpenCV's detector, which finds tags whose white margin is partly hidden (as it also does, in
 turn, in the scouting). Depth refinement is a fast, batched variant of
 :func:`studio.perception.tags.refine_pose_with_depth` (the same rules: a plane through the depth of the
@@ -751,11 +755,36 @@ class _LayoutPredictor:
         return res
 
 
+class TagPoser:
+    """The final poses of one frame's tags (IPPE, then the batched depth refinement; module docstring):
+    ``poser(dets, depth_raw)`` fills their pose fields in place. Tags are ``settings.tag_size`` (or
+    ``meta.json``'s ``tag_size``), object tags ``object_tag_size``; ``depth_raw`` is the frame's raw depth
+    (depth units, 0 = missing) or None. Without any tag size it does nothing."""
+
+    def __init__(self, meta, settings: TongsSettings, has_depth: bool):
+        self.st = settings
+        self.size, self.obj_size = _tag_sizes(settings, meta.tag_size)
+        self.K = np.asarray(meta.K, dtype=float)
+        self.dist = _dist_of(meta)
+        self.depth_scale = meta.depth_scale
+        self.obj_ids = set(settings.object_tags)
+        self.corner_sigma = 0.25 if settings.detector == "apriltag" else 0.7  # px (tags.py)
+        self.refine = settings.refine_depth and has_depth
+
+    def __call__(self, dets: Sequence[TagDetection], depth_raw: np.ndarray | None, image_only: bool = False) -> None:
+        """Pose ``dets`` (``image_only``: IPPE alone, as the layout predictor needs it)."""
+        if self.size is None or not dets:
+            return
+        _pose_detections(dets, self.K, self.dist, [self.obj_size if d.id in self.obj_ids else self.size for d in dets],
+                         None if image_only else depth_raw, self.depth_scale, self.refine and not image_only,
+                         [0.7 if d.detector == "opencv" else self.corner_sigma for d in dets])
+
+
 def detect_tag_sequence(bundle, settings: TongsSettings | None = None,
                         on_frame: Callable[[], None] | None = None,
                         stats: DetectionStats | None = None,
-                        on_tags: Callable[[int, list[TagDetection]], None] | None = None
-                        ) -> tuple[list[list[TagDetection]], list[str]]:
+                        on_tags: Callable[[int, list[TagDetection]], None] | None = None,
+                        poses: bool = True) -> tuple[list[list[TagDetection]], list[str]]:
     """Tags (with poses) in every frame of ``bundle`` (a :class:`studio.io.Bundle`).
 
     Poses use ``settings.tag_size`` (or ``meta.json``'s ``tag_size``) for every tag but the object's
@@ -768,6 +797,8 @@ def detect_tag_sequence(bundle, settings: TongsSettings | None = None,
         on_frame: called after each frame (progress).
         on_tags: called with each frame's index and final tags as soon as they are known (streaming).
         stats: filled with counts and timings when given.
+        poses: give the tags their final poses here; when False the caller does, with :class:`TagPoser`
+            (the tags are the same: the search only ever uses image-only poses, for the layout predictor).
     Returns:
         ``(tags per frame (lists sorted by id), warnings)``.
     """
@@ -776,7 +807,7 @@ def detect_tag_sequence(bundle, settings: TongsSettings | None = None,
     meta = bundle.meta
     n = len(bundle)
     warnings: list[str] = []
-    size, obj_size = _tag_sizes(st, meta.tag_size)
+    size, _ = _tag_sizes(st, meta.tag_size)
     if size is None:
         warnings.append("no tag size: set meta.json's tag_size or TongsSettings.tag_size (m); tags have corners "
                         "but no poses")
@@ -786,10 +817,10 @@ def detect_tag_sequence(bundle, settings: TongsSettings | None = None,
     det = TagDetector(st.detector, nthreads=1)
     tongs_ids = {st.left_end, st.right_end, *st.left_fingers, *st.right_fingers}
     known_ids = tongs_ids | obj_ids
-    corner_sigma = 0.25 if st.detector == "apriltag" else 0.7  # px (tags.py)
     if st.refine_depth and not bundle.has_depth:
         warnings.append("the bundle has no depth: tag poses are image-only")
-    reader = _Reader(bundle, st.refine_depth, st.read_threads)
+    poser = TagPoser(meta, st, bundle.has_depth)
+    reader = _Reader(bundle, st.refine_depth and poses, st.read_threads)
     tracker = _RoiTracker((meta.height, meta.width), st.roi_margin_px, lost_frames=st.lost_track_frames,
                           side_frac=st.roi_margin_side)
     tracker.group = set(tongs_ids)
@@ -841,13 +872,10 @@ def detect_tag_sequence(bundle, settings: TongsSettings | None = None,
             scouted_cv: set[int] = set()
 
             def pose_all(ds: list[TagDetection]) -> None:
+                """Image-only poses, for the layout predictor (the final ones come at the frame's end)."""
                 new = [d for d in ds if id(d) not in posed]
-                if size is None or not new:
-                    return
                 posed.update(id(d) for d in new)
-                _pose_detections(new, K, dist, [obj_size if d.id in obj_ids else size for d in new], depth_raw,
-                                 meta.depth_scale, st.refine_depth,
-                                 [0.7 if d.detector == "opencv" else corner_sigma for d in new])
+                poser(new, None, image_only=True)
 
             if not full:
                 for box in tracker.crops(k):
@@ -934,10 +962,14 @@ def detect_tag_sequence(bundle, settings: TongsSettings | None = None,
             stats.detect_s += t2 - t1 - inner_pose
             stats.pose_s += inner_pose
             tracker.update(k, dets)
-            pose_all(dets)
             if size is not None and st.roi_tracking:
+                found = {d.id for d in dets}
+                if found & tongs_ids and tongs_ids - found:      # else the predictor has nothing to place
+                    pose_all(dets)
                 tracker.virtual = predictor.missing_tags(dets, k)
                 tracker.virtual_frame = k
+            if poses:
+                poser(dets, depth_raw)
             stats.pose_s += time.perf_counter() - t2
             stats.cpu_s += time.thread_time() - c1
             out.append(dets)
