@@ -262,6 +262,17 @@ def test_streamed_tags_and_their_failures_give_the_same_extraction(tmp_path: Pat
     streamed = extract(b, cache=StageCache())
     assert "tags_worker_s" in streamed.timing and streamed.timing["worker"] == 1.0
     assert _plain(streamed) == _plain(ref)
+    # the object found by its own tag: the detector reads the streamed tags frame by frame
+    by_tag = PerceptionSettings.model_validate({"objects": {"tag_id": 10}})
+    ref_tag = extract(b, by_tag, cache=StageCache(), parallel=False)
+    read: list[int] = []
+    real_getitem = P._TagStream.__getitem__
+    monkeypatch.setattr(P._TagStream, "__getitem__", lambda self, k: read.append(k) or real_getitem(self, k))
+    streamed_tag = extract(b, by_tag, cache=StageCache())
+    monkeypatch.undo()
+    assert set(range(len(b))) <= set(read)
+    assert "tags_worker_s" in streamed_tag.timing and _plain(streamed_tag) == _plain(ref_tag)
+    assert "tag" in set(ref_tag.object_sources) and ref_tag.object_sources != ref.object_sources
 
     # the stream's folder gone: the worker's task fails at its first file
     real_init = P._TagStream.__init__
