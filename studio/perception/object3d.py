@@ -138,14 +138,18 @@ def _box_points_camera(depth, K: np.ndarray, box, exclude_box=None, step: int = 
     x1, y1 = min(w, int(np.ceil(box[2]))), min(h, int(np.ceil(box[3])))
     if x1 <= x0 or y1 <= y0:
         return np.zeros((0, 3)), np.zeros((0, 2))
-    v, u = np.mgrid[y0:y1:step, x0:x1:step]
-    z = np.asarray(depth[y0:y1, x0:x1], dtype=float)[::step, ::step]
-    ok = np.isfinite(z) & (z > 0)
+    z = np.asarray(depth[y0:y1:step, x0:x1:step], dtype=float)    # (a DepthView converts only these)
+    ok = z > 0                                                       # (False for NaN)
+    us, vs = np.arange(x0, x1, step), np.arange(y0, y1, step)
     if exclude_box is not None:
-        ok &= ~((u >= exclude_box[0]) & (u < exclude_box[2]) & (v >= exclude_box[1]) & (v < exclude_box[3]))
-    zz = z[ok]
-    pc = np.stack([(u[ok] - K[0, 2]) / K[0, 0] * zz, (v[ok] - K[1, 2]) / K[1, 1] * zz, zz], axis=1)
-    return pc, np.stack([u[ok], v[ok]], axis=1).astype(float)
+        cu = (us >= exclude_box[0]) & (us < exclude_box[2])
+        cv = (vs >= exclude_box[1]) & (vs < exclude_box[3])
+        ok &= ~(cv[:, None] & cu[None, :])
+    iv, iu = np.nonzero(ok)
+    zz = z[iv, iu]
+    u, v = us[iu], vs[iv]
+    pc = np.stack([(u - K[0, 2]) / K[0, 0] * zz, (v - K[1, 2]) / K[1, 1] * zz, zz], axis=1)
+    return pc, np.stack([u, v], axis=1).astype(float)
 
 
 def _plane_basis(n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
