@@ -8,10 +8,12 @@ in or out as it needs.
 from __future__ import annotations
 
 import threading
+import weakref
 from collections import OrderedDict
 from typing import Any, Hashable
 
 _MISSING = object()
+_ALL: "weakref.WeakSet[Memo]" = weakref.WeakSet()
 
 
 class Memo:
@@ -21,6 +23,12 @@ class Memo:
         self.maxsize = int(maxsize)
         self._d: OrderedDict[Hashable, Any] = OrderedDict()
         self._lock = threading.Lock()
+        _ALL.add(self)
+
+    def clear(self) -> None:
+        """Forget every entry."""
+        with self._lock:
+            self._d.clear()
 
     def get(self, key: Hashable, default: Any = None) -> Any:
         """The value stored under ``key`` (now the most recently used), else ``default``."""
@@ -41,3 +49,9 @@ class Memo:
 
     def __len__(self) -> int:
         return len(self._d)
+
+
+def clear_all() -> None:
+    """Forget the entries of every :class:`Memo` of this process (a benchmark that must recompute)."""
+    for m in list(_ALL):
+        m.clear()

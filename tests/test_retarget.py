@@ -169,3 +169,15 @@ def test_memo_keeps_the_most_recently_used():
     m.put("c", 3)                   # drops "b", the least recently used
     assert m.get("b") is None and m.get("a") == 1 and m.get("c") == 3 and len(m) == 2
     assert m.get("missing", "default") == "default"
+
+
+def test_every_memo_can_be_emptied():
+    """A benchmark that times recomputed stages empties every memo first (studio.memo.clear_all)."""
+    from studio.memo import Memo, clear_all
+    from studio.perception import trajectory
+
+    m = Memo(4)
+    m.put("a", 1)
+    trajectory._PART_MEMO.put("x", ({}, None))
+    clear_all()
+    assert len(m) == 0 and m.get("a") is None and trajectory._PART_MEMO.get("x") is None

@@ -62,8 +62,14 @@ CACHED_REPEATS = 3      # runs per bundle of the target's figure (cached frames)
 
 
 def _timed(fn) -> tuple[float, float]:
-    """(wall s, CPU s of this process and its finished or waiting children, i.e. the worker) of ``fn()``."""
+    """(wall s, CPU s of this process and its finished or waiting children, i.e. the worker) of ``fn()``,
+    with every in-process memo emptied first (the lid tracking's, the hinge fits': they are for edits, and
+    a run timed as recomputing its stages must not find them)."""
     import resource
+
+    from studio.memo import clear_all
+
+    clear_all()
 
     def cpu() -> float:
         s, c = resource.getrusage(resource.RUSAGE_SELF), _worker_cpu()
@@ -112,7 +118,9 @@ def _run(bundle_path: Path, settings):
         again = _timed(lambda: extract(b2, settings, cache=StageCache(), preload_frames=False))
         edit_st = settings.model_copy(update={"contact": settings.contact.model_copy(
             update={"threshold": min(0.95, settings.contact.threshold + 0.05)})})
-        edit = _timed(lambda: extract(b2, edit_st, cache=StageCache(stages_dir), preload_frames=False))
+        t0 = time.perf_counter()        # an edit: the stage cache and the memos as the earlier runs left them
+        extract(b2, edit_st, cache=StageCache(stages_dir), preload_frames=False)
+        edit = (time.perf_counter() - t0, 0.0)
         b.close()
         b2.close()
     finally:
