@@ -255,6 +255,7 @@ def test_streamed_tags_and_their_failures_give_the_same_extraction(tmp_path: Pat
     import studio.pipeline as P
 
     assert P.start_workers(wait=True)
+    before = set(P._stream_root().glob("studio-tags-*"))       # (another process's may be there)
     path = generate("tongs", tmp_path / "tongs", seed=4, frames=60)
     b = open_bundle(path)
     assert b.write_frame_cache()
@@ -298,4 +299,4 @@ def test_streamed_tags_and_their_failures_give_the_same_extraction(tmp_path: Pat
     assert P.start_workers(wait=True)          # a new worker for what follows
     again = extract(b, cache=StageCache())
     assert "tags_worker_s" in again.timing and _plain(again) == _plain(ref)
-    assert not list(P._stream_root().glob("studio-tags-*"))
+    assert not set(P._stream_root().glob("studio-tags-*")) - before
