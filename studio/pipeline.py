@@ -19,9 +19,10 @@ they are no faster than one after another (measured), so the second core is used
 (:func:`start_workers`, started by the server and the bench; ~1 s to spawn, then reused). When it is ready
 and the bundle's decoded-frame cache is open, it maps the same cache files and runs the tag stage (tongs:
 this process does the hands meanwhile; the worker streams each frame's tags as it finds them, five frames
-to a file in a fresh folder under /dev/shm, and the object detector here reads them as they come, so it
-runs while the worker finishes the tags; a worker that fails or dies leaves the stage to this process, with
-the same result), or else a share of the hands' per-frame
+to a file in a fresh folder under /dev/shm, the object detector here reads them as they come, and the
+tags' final poses are made by whichever process claims a chunk first: the worker from the last chunk
+backwards once it has found them all, this process from the first forwards once its own work is done; a
+worker that fails or dies leaves the stage to this process, with the same result), or else a share of the hands' per-frame
 work from the last frames backwards while this process works forwards and runs the object tracker beside
 it, on hand boxes detected as the tracker reads them (:func:`studio.perception.hands.hand_stream`);
 results are identical to one process (tested). Without it the tag stage runs in a thread beside the hands. The steps after the detectors (table plane, the hand's
@@ -265,33 +266,69 @@ class _LazyBoxes:
 _TAG_CHUNK = 5      # frames per streamed file of tags
 
 
+def _chunk_path(folder: str, k0: int, kind: str) -> Path:
+    return Path(folder) / f"{k0:06d}.{kind}"
+
+
+def _claim(folder: str, k0: int) -> bool:
+    """Take the posing of the chunk starting at frame ``k0`` (atomic across processes: the first caller wins)."""
+    try:
+        os.close(os.open(_chunk_path(folder, k0, "claim"), os.O_CREAT | os.O_EXCL | os.O_WRONLY))
+        return True
+    except FileExistsError:
+        return False
+
+
+def _write_chunk(folder: str, k0: int, kind: str, chunk: list) -> None:
+    """One chunk file, written whole and then renamed: a reader never sees a partial one. Fails once the
+    reader has given up (its folder is gone), which stops the writer."""
+    final = _chunk_path(folder, k0, kind)
+    part = final.with_suffix(".part")
+    part.write_bytes(pickle.dumps(chunk, protocol=pickle.HIGHEST_PROTOCOL))
+    os.replace(part, final)
+
+
 def _tags_in_worker(spec: tuple, st: PerceptionSettings, stream_dir: str | None = None
                     ) -> tuple[tuple | None, float, float] | None:
     """In the worker process: the tag detection (:func:`_tag_detections`) on the bundle of ``spec``, with its
-    wall and CPU seconds there. With ``stream_dir`` the tags are streamed as they are known instead: every ``_TAG_CHUNK`` frames one file ``{first frame:06d}.pkl`` (a list of
-    per-frame tag lists), written whole and then renamed, so a reader never sees a partial one
-    (:class:`_TagStream`); the result then carries only the warnings: ``((None, warnings), wall s, CPU s)``."""
+    wall and CPU seconds there.
+
+    With ``stream_dir`` the tags are streamed instead, as :class:`_TagStream` reads them: every
+    ``_TAG_CHUNK`` frames one file ``{first frame:06d}.raw`` (a list of per-frame tag lists, without their
+    final poses) as they are found; then, from the last chunk backwards, each chunk this process can claim
+    (:func:`_claim`) is posed (:class:`studio.perception.tongs.TagPoser`) into ``{first frame:06d}.posed``,
+    until it meets the chunks the caller claimed (posing them itself, from the first forwards). Whoever poses
+    a chunk, its poses are the same. The result then carries only the warnings: ``((None, warnings), wall s,
+    CPU s)``."""
     from studio.io.bundle import bundle_from_spec
+    from studio.perception.tongs import TagPoser
 
     t0, c0 = time.perf_counter(), time.process_time()
     b = bundle_from_spec(spec)
     if b is None:
         return None
+    if stream_dir is None:
+        tags, warn = _tag_detections(b, st, None)
+        return (tags, warn), time.perf_counter() - t0, time.process_time() - c0
     chunk: list = []
     n = len(b)
 
     def on_tags(k: int, dets: list) -> None:
         chunk.append(dets)
         if len(chunk) >= _TAG_CHUNK or k == n - 1:
-            final = Path(stream_dir) / f"{k - len(chunk) + 1:06d}.pkl"
-            part = final.with_suffix(".part")
-            part.write_bytes(pickle.dumps(chunk, protocol=pickle.HIGHEST_PROTOCOL))
-            os.replace(part, final)        # fails once the reader has given up (its folder is gone): stop
+            _write_chunk(stream_dir, k - len(chunk) + 1, "raw", chunk)
             chunk.clear()
 
-    tags, warn = _tag_detections(b, st, None, on_tags=on_tags if stream_dir is not None else None)
-    got = (None, warn) if stream_dir is not None else (tags, warn)   # the tongs' state: the caller computes it
-    return got, time.perf_counter() - t0, time.process_time() - c0
+    tags, warn = _tag_detections(b, st, None, on_tags=on_tags, poses=False)
+    poser = TagPoser(b.meta, _tag_settings(st), b.has_depth)
+    for k0 in reversed(range(0, n, _TAG_CHUNK)):
+        if not _claim(stream_dir, k0):
+            break                   # the caller has it, and every chunk before it
+        part = tags[k0:k0 + _TAG_CHUNK]
+        for j, dets in enumerate(part):
+            poser(dets, b.depth_raw(k0 + j) if poser.refine else None)
+        _write_chunk(stream_dir, k0, "posed", part)
+    return (None, warn), time.perf_counter() - t0, time.process_time() - c0
 
 
 class _TagsFailed(BaseException):
@@ -309,51 +346,77 @@ def _stream_root() -> Path:
 
 class _TagStream:
     """The tags of one extraction as the worker streams them (:func:`_tags_in_worker`) into a fresh folder:
-    ``tags[k]`` waits for frame ``k``, has ``finish(k, tags)`` complete it (their final poses) and gives it
-    as :func:`extract` reports tags (dicts);
-    :meth:`detections` gives every frame's :class:`TagDetection` list once all are in. Raises
-    :class:`_TagsFailed` when the worker fails or ends without a frame. :meth:`close` removes the folder."""
+    ``tags[k]`` waits for frame ``k`` with its final poses and gives it as :func:`extract` reports tags
+    (dicts); :meth:`detections` gives every frame's :class:`TagDetection` list once all are in. A chunk the
+    worker has not claimed for posing is claimed and posed here with ``poser(tags, k)``: the two processes
+    share the posing, meeting where they do. Raises :class:`_TagsFailed` when the worker fails or ends
+    without a frame. :meth:`close` removes the folder."""
 
     lazy = True
 
-    def __init__(self, n: int, on_frame: Callable | None = None, finish: Callable | None = None):
+    def __init__(self, n: int, poser: Callable[[list, int], None], on_frame: Callable | None = None):
         import tempfile
 
         self.dir = tempfile.mkdtemp(prefix="studio-tags-", dir=_stream_root())
-        self.n, self.on_frame, self.finish, self.fut = n, on_frame, finish, None
-        self.raw: dict[int, list] = {}
+        self.n, self.poser, self.on_frame, self.fut = n, poser, on_frame, None
+        self.frames: dict[int, list] = {}
         self.dicts: dict[int, list[dict]] = {}
+        self.mine: set[int] = set()         # chunks claimed by this process
+        self.posed_here = 0                 # chunks posed here (the rest by the worker)
 
     def __len__(self) -> int:
         return self.n
 
+    def _load(self, path: Path) -> list:
+        try:
+            return pickle.loads(path.read_bytes())
+        except Exception as e:  # noqa: BLE001 - an unreadable file
+            raise _TagsFailed(f"the worker's tags {path.name}: {e}") from e
+
     def _wait(self, k: int) -> list:
-        while k not in self.raw:
-            k0 = k - k % _TAG_CHUNK
-            path = Path(self.dir) / f"{k0:06d}.pkl"
-            if path.exists():
-                try:
-                    chunk = pickle.loads(path.read_bytes())
-                except Exception as e:  # noqa: BLE001 - an unreadable file
-                    raise _TagsFailed(f"the worker's tags of frame {k}: {e}") from e
-                for j, dets in enumerate(chunk):
-                    if self.finish is not None:
-                        self.finish(k0 + j, dets)
-                    self.raw[k0 + j] = dets
-                    if self.on_frame is not None:
-                        self.on_frame()
-            elif self.fut.done():
-                if path.exists():      # written just before the task ended
+        k0 = k - k % _TAG_CHUNK
+        while k not in self.frames:
+            posed, raw = _chunk_path(self.dir, k0, "posed"), _chunk_path(self.dir, k0, "raw")
+            if k0 not in self.mine and posed.exists():
+                chunk = self._load(posed)
+            elif k0 in self.mine or (raw.exists() and _claim(self.dir, k0)):
+                self.mine.add(k0)
+                if not raw.exists():
+                    self._check_worker(k)
+                    time.sleep(0.002)
                     continue
-                try:
-                    got = self.fut.result()
-                except BaseException as e:  # noqa: BLE001 - the worker failed, died or was cancelled
-                    raise _TagsFailed(str(e)) from e
-                raise _TagsFailed("the worker could not open the bundle's frames" if got is None
-                                  else f"the worker's tags of frame {k} are missing")
+                chunk = self._load(raw)
+                for j, dets in enumerate(chunk):
+                    self.poser(dets, k0 + j)
+                self.posed_here += 1
             else:
+                self._check_worker(k)
                 time.sleep(0.002)
-        return self.raw[k]
+                continue
+            for j, dets in enumerate(chunk):
+                self.frames[k0 + j] = dets
+                if self.on_frame is not None:
+                    self.on_frame()
+        return self.frames[k]
+
+    def _check_worker(self, k: int) -> None:
+        """Raise :class:`_TagsFailed` when the worker's task has ended without frame ``k``'s chunk."""
+        if not self.fut.done():
+            return
+        k0 = k - k % _TAG_CHUNK
+        if _chunk_path(self.dir, k0, "posed").exists() or (
+                k0 in self.mine and _chunk_path(self.dir, k0, "raw").exists()):
+            return                  # written just before the task ended
+        try:
+            got = self.fut.result()
+        except BaseException as e:  # noqa: BLE001 - the worker failed, died or was cancelled
+            raise _TagsFailed(str(e)) from e
+        if got is None:
+            raise _TagsFailed("the worker could not open the bundle's frames")
+        if k0 not in self.mine and _chunk_path(self.dir, k0, "raw").exists() and _claim(self.dir, k0):
+            self.mine.add(k0)       # unclaimed after the worker's end: posed here
+            return
+        raise _TagsFailed(f"the worker's tags of frame {k} are missing")
 
     def __getitem__(self, k: int) -> list[dict]:
         if not isinstance(k, int) or not 0 <= k < self.n:
@@ -603,9 +666,13 @@ def extract(bundle: Bundle, settings: PerceptionSettings | None = None, annotati
     tags_key = _key(fp, st.tongs.model_dump(), st.tag_size)
     tag_fut = tag_stream = None
     if wants_tags and pool is not None and not cache.has("tags", tags_key):
-        # the worker streams each frame's tags: the object detector reads them as they come (the poses
-        # could be left to this process, TagPoser, but it is the busier one: the hands and objects)
-        tag_stream = _TagStream(n, progress("tags"))
+        # the worker streams each frame's tags: the object detector reads them as they come, and the
+        # worker and this process share their posing
+        from studio.perception.tongs import TagPoser
+
+        poser = TagPoser(bundle.meta, _tag_settings(st), bundle.has_depth)
+        tag_stream = _TagStream(n, lambda dets, k: poser(dets, bundle.depth_raw(k) if poser.refine else None),
+                                progress("tags"))
         try:
             tag_stream.fut = tag_fut = pool.submit(_tags_in_worker, spec, st, tag_stream.dir)
         except Exception:   # noqa: BLE001 - a broken or shut-down pool: the thread below
@@ -618,6 +685,7 @@ def extract(bundle: Bundle, settings: PerceptionSettings | None = None, annotati
                 try:
                     frames, warn, (w_s, c_s) = tag_stream.detections()
                     timing["tags_worker_s"], timing["tags_worker_cpu_s"] = round(w_s, 4), round(c_s, 4)
+                    timing["tags_posed_here"] = round(tag_stream.posed_here / max(1, -(-n // _TAG_CHUNK)), 3)
                     return _tags_result(bundle, st, (frames, warn, [tag_stream[k] for k in range(n)]))
                 except _TagsFailed:      # the worker failed: here instead
                     pass
