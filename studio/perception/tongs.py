@@ -85,11 +85,13 @@ windows: start and end errors median 0, worst 1 frame; initial/picking boundary 
 reach starts from rest); tags with visible_fraction > 0.9 and >= 20 px: 97.8-100 % found (99.0 %
 overall, one tag fewer than whole-frame AprilTag detection in every frame; the misses are tags whose
 white margin is cut by the other arm or the cube), rotation 0.004 rad / position 0.09 mm (median; p95
-0.013 rad, 0.23 mm). Detection plus poses cost 5.4 ms of CPU per frame with ROI tracking against 16.4 ms
-on whole frames (thread CPU time, a 2-core machine under a load of 8-15); decoding the PNG colour and
-depth images costs another ~11.5 ms of CPU per frame (in the reader threads): that, not the tags, bounds
-the whole extraction (~115 frames/s on 2 idle cores at best). :func:`marker_comparison` gives the
-DeepClaw-style table (ArUco, AprilTag with and without depth).
+0.013 rad, 0.23 mm). Detection plus poses cost 4-5.5 ms of CPU per frame on decoded frames (seeds 0-9;
+thread CPU time on a noisy 2-core machine; 5.4 ms at the first measurement, 16.4 ms on whole frames): about
+45 % the AprilTag library on crops, 20 % the half-resolution searches for a tag not yet seen, 25 % poses.
+In :func:`studio.pipeline.extract` this stage runs in the worker process beside the hands, which makes the
+whole tongs extraction ~200 frames/s (``studio bench perception``). Decoding PNG colour and depth costs
+another ~11 ms of CPU per frame, which is why the studio decodes at ingest. :func:`marker_comparison`
+gives the DeepClaw-style table (ArUco, AprilTag with and without depth).
 """
 
 from __future__ import annotations
