@@ -87,7 +87,8 @@ overall, one tag fewer than whole-frame AprilTag detection in every frame; the m
 white margin is cut by the other arm or the cube), rotation 0.004 rad / position 0.09 mm (median; p95
 0.013 rad, 0.23 mm). Detection plus poses cost 4-5.5 ms of CPU per frame on decoded frames (seeds 0-9;
 thread CPU time on a noisy 2-core machine; 5.4 ms at the first measurement, 16.4 ms on whole frames): about
-45 % the AprilTag library on crops, 20 % the half-resolution searches for a tag not yet seen, 25 % poses.
+half the AprilTag library on crops, 5-30 % the whole-frame searches for tags not tracked (the most where
+the object's tag is hidden from the first frame), about a quarter the poses.
 In :func:`studio.pipeline.extract` this stage runs in the worker process beside the hands, which makes the
 whole tongs extraction ~200 frames/s (``studio bench perception``). Decoding PNG colour and depth costs
 another ~11 ms of CPU per frame, which is why the studio decodes at ingest. :func:`marker_comparison`
