@@ -84,12 +84,17 @@ def _perception_settings(args):
     return st
 
 
+_WORKER_MIN_FRAMES = 300    # from here on the worker process (~1 s to start) pays for itself in one extraction
+
+
 def cmd_extract(args) -> int:
     from studio.io import open_bundle
-    from studio.pipeline import extract
+    from studio.pipeline import extract, start_workers
 
     bundle = open_bundle(args.bundle)
     st = _perception_settings(args)
+    if bundle.frame_cache_open and len(bundle) >= _WORKER_MIN_FRAMES:
+        start_workers(wait=True)        # the second core (it reads the decoded-frame cache)
     from app.progress import progress_bar
 
     with progress_bar("extracting", total=None) as advance:
@@ -102,7 +107,8 @@ def cmd_extract(args) -> int:
         _print_json({k: out[k] for k in ("contact_windows", "warnings", "timing", "table_height")})
     for w in result.warnings:
         print(f"warning: {w}", file=sys.stderr)
-    print(f"{len(bundle)} frames in {result.timing['total_s']:.2f} s ({result.timing['fps']} frames/s); "
+    print(f"{len(bundle)} frames in {result.timing['total_s']:.2f} s ({result.timing['fps']} frames/s"
+          f"{', with the worker process' if result.timing.get('worker') else ''}); "
           f"contact windows {result.contact_windows}", file=sys.stderr)
     return 0
 

@@ -122,6 +122,23 @@ def test_cli_extract_and_evaluate(pick: Path, tmp_path: Path, capsys):
     assert "threshold" in capsys.readouterr().err
 
 
+def test_cli_extract_of_a_long_video_uses_the_worker(pick: Path, tmp_path: Path, capsys, monkeypatch):
+    """`studio extract` starts the worker process for a long video whose frames are decoded already (for a
+    short one its start-up would cost more than it saves); the result is the same either way."""
+    import app.cli as cli
+
+    assert open_bundle(pick).write_frame_cache()
+    short, long_ = tmp_path / "short.json", tmp_path / "long.json"
+    assert main(["extract", str(pick), "--out", str(short)]) == 0
+    monkeypatch.setattr(cli, "_WORKER_MIN_FRAMES", 100)
+    assert main(["extract", str(pick), "--out", str(long_)]) == 0
+    assert "with the worker process" in capsys.readouterr().err
+    a, b = json.loads(short.read_text()), json.loads(long_.read_text())
+    assert b["timing"]["worker"] == 1.0
+    a.pop("timing"), b.pop("timing")
+    assert a == b
+
+
 def test_trajectory_smoothing_has_no_lag_at_window_ends():
     from studio.perception.trajectory import smooth
 
