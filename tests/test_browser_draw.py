@@ -142,5 +142,24 @@ def test_draw_a_box_with_the_mouse(studio, browser):  # noqa: F811
     _body_has(page, "Box not set:")
     _body_has(page, "outside the 640x480 image")
     assert len(store.history(sid)["undo"]) == n_undo and not boxes.drawing
+
+    # 5. the object box the same way (the kind chosen in the panel)
+    boxes.kind.value = "object"
+    page.get_by_role("button", name="Draw box in 3D view").click()
+    _wait(lambda: boxes.drawing, 10, "drawing the object box")
+    _body_has(page, "Drag a box over the object")
+    time.sleep(0.5)
+    page.mouse.move(x0, y0)
+    page.mouse.down()
+    page.mouse.move(x1, y1, steps=6)
+    page.mouse.up()
+    _wait(lambda: (store.annotations(sid)["box_overrides"].get("object") or {}).get(str(FRAME)) is not None, 15,
+          "the drawn object box to be saved")
+    assert store.annotations(sid)["box_overrides"]["object"][str(FRAME)] == got
+    assert store.history(sid)["undo"][-1] == f"object box on frame {FRAME}"
+    _wait(lambda: ctl.result is not None and ctl.result.version == store.annotations(sid)["version"], 30,
+          "the re-run with the object box")
     page.close()
-    store.patch(sid, {"box_overrides": {"hand": {str(FRAME): None}}}, label="test: drawn box off")
+    boxes.kind.value = "hand"
+    store.patch(sid, {"box_overrides": {"hand": {str(FRAME): None}, "object": {str(FRAME): None}}},
+                label="test: drawn boxes off")
