@@ -109,3 +109,28 @@ def test_outside_or_tiny_or_bad_view():
         screen_rect_to_pixel_box((0.2, 0.2), (0.6, 0.6), 1.0, 1.3, np.zeros((3, 3)), W, H)
     with pytest.raises(ValueError, match="behind"):  # a viewer turned 120 degrees away
         screen_rect_to_pixel_box((0.4, 0.4), (0.6, 0.6), 1.0, 1.3, K_CENTRED, W, H, _rot([0, 1, 0], math.radians(120)))
+
+
+def test_centred_view_puts_each_pixel_on_its_ray():
+    """The frustum image: an off-centre principal point and fx != fy are undone, so a pixel lands where a
+    centred square-pixel camera with focal fy sees the same ray (also on a resized image)."""
+    import cv2 as _cv2
+
+    from app.ui.draw import centred_view
+
+    W, H = 640, 480
+    K = np.array([[600.0 * 1.1, 0.0, 319.5 + 20.0], [0.0, 600.0, 239.5 - 12.0], [0.0, 0.0, 1.0]])
+    for scale in (1.0, 0.5):
+        w, h = int(W * scale), int(H * scale)
+        img = np.zeros((h, w, 3), np.uint8)
+        u, v = K[0, 2] + 88.0, K[1, 2] + 40.0           # full-resolution pixel of a test ray
+        _cv2.circle(img, (round((u + 0.5) * scale - 0.5), round((v + 0.5) * scale - 0.5)), 2, (255, 255, 255), -1)
+        out = centred_view(img, K, W, H)
+        ys, xs = np.nonzero(out[..., 0] > 128)
+        # where the ray (u - cx) / fx, (v - cy) / fy falls on a centred camera of focal fy
+        ue = (W - 1) / 2 + (u - K[0, 2]) / K[0, 0] * K[1, 1]
+        ve = (H - 1) / 2 + (v - K[1, 2])
+        assert abs((xs.mean() + 0.5) / scale - 0.5 - ue) < 2.5 / scale and abs((ys.mean() + 0.5) / scale - 0.5 - ve) < 2.5 / scale
+    centred = np.array([[600.0, 0, 319.5], [0, 600.0, 239.5], [0, 0, 1]])
+    img = np.zeros((H, W, 3), np.uint8)
+    assert centred_view(img, centred, W, H) is img

@@ -260,3 +260,22 @@ def overlay_boxes(img: np.ndarray, boxes: Sequence[tuple]) -> np.ndarray:
     for box, color, label, thick in boxes:
         out = draw_box(out, box, color, label, thickness=thick, label_below=label is not None and "object" in label)
     return out
+
+
+def centred_view(img: np.ndarray, K: np.ndarray, width: int, height: int) -> np.ndarray:
+    """``img`` (a frame of a ``width`` x ``height`` camera with intrinsics ``K``, possibly resized) as a
+    centred pinhole with square pixels would see it: the principal point moved to the image centre
+    ((W - 1) / 2, (H - 1) / 2) and x scaled by fy / fx. A camera frustum (viser draws its image centred, with
+    the vertical field of view from fy) then shows each pixel along its true ray. Unchanged (the same
+    array) when ``K`` is centred with square pixels already; uncovered borders are black."""
+    h, w = img.shape[:2]
+    K = np.asarray(K, dtype=float)
+    sx, sy = w / float(width), h / float(height)
+    fx, fy, cx, cy = K[0, 0], K[1, 1], K[0, 2], K[1, 2]
+    s = fy / fx
+    if abs(s - 1.0) < 1e-3 and abs(cx - (width - 1) / 2.0) < 0.25 and abs(cy - (height - 1) / 2.0) < 0.25:
+        return img
+    # in the image's own pixels: u' = s (u - cx_i) + (w - 1) / 2, v' = v - cy_i + (h - 1) / 2
+    cxi, cyi = (cx + 0.5) * sx - 0.5, (cy + 0.5) * sy - 0.5
+    M = np.array([[s, 0.0, (w - 1) / 2.0 - s * cxi], [0.0, 1.0, (h - 1) / 2.0 - cyi]])
+    return cv2.warpAffine(img, M, (w, h), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)

@@ -17,7 +17,8 @@ import viser.transforms as vtf
 from app.ui import (FREE_COLOR, HAND_COLOR, OBJECT_COLOR, camera_fov_aspect, depth_to_world_points, fit_image,
                     pose_wxyz_position)
 from app.ui.controller import frame_value
-from app.ui.draw import PHASE_COLORS, TRUTH_COLOR, box_depth, box_segments, lift_box, phase_color, phase_segments
+from app.ui.draw import (PHASE_COLORS, TRUTH_COLOR, box_depth, box_segments, centred_view, lift_box, phase_color,
+                         phase_segments)
 from app.ui.panel import Panel
 
 # every 6th depth pixel (107 x 80 points at 640 x 480), each drawn 6 mm wide: looks like the 4th-pixel cloud,
@@ -215,8 +216,9 @@ class ScenePanel(Panel):
         rgb = b.color(frame)
         cam = self.nodes.get("camera")
         if cam is not None:
-            cam.image = fit_image(self.page.video.image.image if self.page.video.image.image is not None else rgb,
-                                  FRUSTUM_IMAGE_WIDTH)
+            shown = self.page.video.image.image if self.page.video.image.image is not None else rgb
+            # (viser draws a frustum's image centred: an off-centre principal point is moved to the centre)
+            cam.image = fit_image(centred_view(shown, b.meta.K, b.meta.width, b.meta.height), FRUSTUM_IMAGE_WIDTH)
         depth = b.depth(frame) if b.has_depth else None
         cloud = self.nodes.get("cloud")
         key = (s.id, frame, self._camera_key)
