@@ -81,6 +81,17 @@ def _canvas_drawn(page) -> bool:
     return img is not None and float(img.std()) > 8.0 and len(np.unique(img.reshape(-1, 3)[::97], axis=0)) > 20
 
 
+def _wait_3d(page, timeout: float = 60.0) -> None:
+    """Wait for the first 3D frame (assert within ``timeout`` s), then close a notification over the view."""
+    end = time.monotonic() + timeout
+    while not _canvas_drawn(page):
+        assert time.monotonic() < end, f"no 3D frame after {timeout:.0f} s"
+        time.sleep(0.1)
+    close = page.locator(".mantine-Notification-closeButton")
+    if close.count():
+        close.first.click()
+
+
 def _row(page, label: str):
     """The control row whose label is exactly ``label``."""
     return page.locator("div.mantine-Flex-root", has=page.locator("label", has_text=re.compile(f"^{re.escape(label)}$")))

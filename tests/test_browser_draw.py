@@ -11,7 +11,7 @@ import cv2
 import numpy as np
 
 from app.ui.box_draw import pixel_to_screen, screen_rect_to_pixel_box
-from test_browser import (ARTIFACTS, _body_has, _canvas_drawn, _open_folder, _set_number, _wait, browser,  # noqa: F401
+from test_browser import (ARTIFACTS, _body_has, _wait_3d, _open_folder, _set_number, _wait, browser,  # noqa: F401
                           pytestmark, studio)
 
 FRAME = 20
@@ -38,13 +38,7 @@ def test_draw_a_box_with_the_mouse(studio, browser):  # noqa: F811
     page.goto(run.viser_url)
     _wait(lambda: len(run.viser_server.get_clients()) > 0, 20, "the browser to connect to viser")
     _body_has(page, "up to date", timeout=30000)
-    end = time.monotonic() + 60
-    while not _canvas_drawn(page):
-        assert time.monotonic() < end, "no 3D frame after 60 s"
-        time.sleep(0.1)
-    close = page.locator(".mantine-Notification-closeButton")
-    if close.count():
-        close.first.click()
+    _wait_3d(page, 60)
     _set_number(page, "Frame", str(FRAME))
     _wait(lambda: run.page.rendered_frame == FRAME, 10, "frame 20")
     _open_folder(page, "Fix a box")

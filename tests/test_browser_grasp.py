@@ -15,7 +15,7 @@ import pytest
 
 from app.ui.grasp_panel import GIZMO_SCALE
 
-from test_browser import ARTIFACTS, _body_has, _canvas_drawn, _row, _wait, browser, studio  # noqa: F401
+from test_browser import ARTIFACTS, _body_has, _wait_3d, _row, _wait, browser, studio  # noqa: F401
 from test_browser import CHROMIUM
 
 
@@ -202,13 +202,7 @@ def test_grasp_edit_replans_and_undo_restores(studio, browser):  # noqa: F811
     assert store.history("pick")["undo"][-1] == "side grasp of window 1"
 
     print(f"side {time.monotonic() - t0:.1f} s")
-    end = time.monotonic() + 60
-    while not _canvas_drawn(page):
-        assert time.monotonic() < end, "no 3D frame after 60 s"
-        time.sleep(0.1)
-    close = page.locator(".mantine-Notification-closeButton")
-    if close.count():
-        close.first.click()
+    _wait_3d(page, 60)
     print(f"3d {time.monotonic() - t0:.1f} s")
     _shot(page, "studio_grasp_side.png")
 

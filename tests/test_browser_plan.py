@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import time
 
-from test_browser import (ARTIFACTS, _body_has, _canvas_drawn, _wait, browser, pytestmark,  # noqa: F401
+from test_browser import (ARTIFACTS, _body_has, _wait_3d, _wait, browser, pytestmark,  # noqa: F401
                                 studio)
 
 
@@ -21,13 +21,7 @@ def test_plan_and_verdict_in_the_browser(studio, browser):  # noqa: F811
     _body_has(page, "Plan (panda)", timeout=30000)
     _body_has(page, "Simulation (task", timeout=30000)
     _body_has(page, "lift height")
-    end = time.monotonic() + 40
-    while not _canvas_drawn(page):
-        assert time.monotonic() < end, "no 3D frame after 40 s"
-        time.sleep(0.1)
-    close = page.locator(".mantine-Notification-closeButton")
-    if close.count():
-        close.first.click()
+    _wait_3d(page, 40)
     time.sleep(2.0)  # the robot meshes arrive after the first frame
     page.mouse.move(5, 5)
     page.get_by_text("Plan", exact=True).first.evaluate("el => el.scrollIntoView({block: 'start'})")
