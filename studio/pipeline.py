@@ -413,9 +413,9 @@ class _TagStream:
             raise _TagsFailed(str(e)) from e
         if got is None:
             raise _TagsFailed("the worker could not open the bundle's frames")
-        if k0 not in self.mine and _chunk_path(self.dir, k0, "raw").exists() and _claim(self.dir, k0):
-            self.mine.add(k0)       # unclaimed after the worker's end: posed here
-            return
+        if (k0 not in self.mine and _chunk_path(self.dir, k0, "raw").exists()
+                and not _chunk_path(self.dir, k0, "claim").exists()):
+            return                  # unclaimed: the caller's next look claims and poses it
         raise _TagsFailed(f"the worker's tags of frame {k} are missing")
 
     def __getitem__(self, k: int) -> list[dict]:
