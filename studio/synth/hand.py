@@ -22,6 +22,12 @@ _FLEX = np.array([1.35, 1.55, 1.05])      # finger joint angles at full curl, ra
 _THUMB_FLEX = np.array([0.55, 0.7, 0.75])
 _OPEN = 0.12                                # slight rest curl of a relaxed hand, rad
 
+# MediaPipe's 21 hand landmarks as sites ``<body>_kp<i>`` (see :func:`add_hand`): 0 wrist, 1-4 thumb CMC,
+# MCP, IP, TIP, then MCP, PIP, DIP, TIP of the index (5-8), middle (9-12), ring (13-16) and little (17-20).
+KEYPOINT_NAMES = ("wrist", "thumb_cmc", "thumb_mcp", "thumb_ip", "thumb_tip") + tuple(
+    f"{f}_{j}" for f in ("index", "middle", "ring", "little") for j in ("mcp", "pip", "dip", "tip"))
+_FINGER_KP0 = {"thumb": 1, "index": 5, "middle": 9, "ring": 13, "little": 17}
+
 
 @dataclass(frozen=True)
 class HandModel:
@@ -44,8 +50,23 @@ class HandModel:
         return out
 
 
+def _kp_site(body, name: str, index: int, pos) -> None:
+    """An invisible site ``<name>_kp<index>`` (MediaPipe landmark ``index``) at ``pos`` in ``body``."""
+    body.add_site(name=f"{name}_kp{index}", pos=[float(v) for v in pos], size=[0.002, 0, 0], rgba=[0, 0, 1, 0],
+                  group=5)
+
+
 def add_hand(spec: mujoco.MjSpec, name: str, scale: float, material: str) -> HandModel:
-    """Add a right hand as mocap body ``name`` to ``spec``; ``scale`` 1.0 is an adult hand (~19 cm long)."""
+    """Add a right hand as mocap body ``name`` to ``spec``; ``scale`` 1.0 is an adult hand (~19 cm long).
+
+    MediaPipe's 21 landmarks are sites ``<name>_kp0`` .. ``<name>_kp20`` (:data:`KEYPOINT_NAMES`), placed as
+    MediaPipe places them, at joint centres on the bones' axes: the wrist where the forearm meets the palm
+    (the forearm capsule's start); a finger's MCP, PIP and DIP at the origins of its three phalanx bodies
+    (its hinge joints), its TIP at the end of the distal phalanx's capsule axis (the centre of the rounded
+    tip, one finger radius inside the skin); the thumb's CMC, MCP and IP at its three bodies' origins, its
+    TIP likewise. The model has no separate metacarpal bones, so the MCPs sit at the palm's front edge
+    where the fingers attach.
+    """
     s = scale
     hand = spec.worldbody.add_body(name=name, mocap=True)
     common = dict(material=material, contype=0, conaffinity=0, group=1)
@@ -55,6 +76,7 @@ def add_hand(spec: mujoco.MjSpec, name: str, scale: float, material: str) -> Han
                   pos=[-0.035 * s, -0.003 * s, 0.002 * s], **common)
     hand.add_geom(name=f"{name}_forearm", type=mujoco.mjtGeom.mjGEOM_CAPSULE, size=[0.026 * s, 0, 0],
                   fromto=[-0.06 * s, 0, 0.006 * s, -0.30 * s, 0, 0.13 * s], **common)
+    _kp_site(hand, name, 0, [-0.06 * s, 0, 0.006 * s])
     joints: dict[str, list[str]] = {}
     for finger, y, lf in _FINGERS:
         parent = hand.add_body(name=f"{name}_{finger}0", pos=[0.043 * s, y * s, 0.001 * s])
@@ -66,8 +88,11 @@ def add_hand(spec: mujoco.MjSpec, name: str, scale: float, material: str) -> Han
             parent.add_geom(name=f"{name}_{finger}_g{k}", type=mujoco.mjtGeom.mjGEOM_CAPSULE,
                             size=[_RADIUS[k] * s, 0, 0], fromto=[0, 0, 0, L, 0, 0], **common)
             joints[finger].append(jn)
+            _kp_site(parent, name, _FINGER_KP0[finger] + k, [0, 0, 0])
             if k < 2:
                 parent = parent.add_body(name=f"{name}_{finger}{k + 1}", pos=[L, 0, 0])
+            else:
+                _kp_site(parent, name, _FINGER_KP0[finger] + 3, [L, 0, 0])
     # Thumb: base at the palm's thumb side, pointing forward-out-down; flexion turns it under the palm.
     base = np.array([-0.005, 0.036, -0.008]) * s
     d0 = np.array([0.55, 0.72, -0.42])
@@ -84,8 +109,11 @@ def add_hand(spec: mujoco.MjSpec, name: str, scale: float, material: str) -> Han
         parent.add_geom(name=f"{name}_thumb_g{k}", type=mujoco.mjtGeom.mjGEOM_CAPSULE, size=[r * s, 0, 0],
                         fromto=[0, 0, 0, L * s, 0, 0], **common)
         joints["thumb"].append(jn)
+        _kp_site(parent, name, 1 + k, [0, 0, 0])
         if k < 2:
             parent = parent.add_body(name=f"{name}_thumb{k + 1}", pos=[L * s, 0, 0])
+        else:
+            _kp_site(parent, name, 4, [L * s, 0, 0])
     grasp = np.array([0.030 * s, 0.004 * s, -0.007 * s])
     aperture = np.array([0.040 * s, 0.004 * s, -(0.0155 * s + 0.022)])
     hand.add_site(name=f"{name}_grasp", pos=grasp.tolist(), size=[0.004, 0, 0], rgba=[1, 0, 0, 0], group=5)

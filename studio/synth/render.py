@@ -80,6 +80,27 @@ def noisy_depth(z: np.ndarray, rng: np.random.Generator, level: float) -> np.nda
     return out.clip(0, 65535).astype(np.uint16)
 
 
+def _hand_keypoints(gt: dict, kp_world: np.ndarray, T_camera_world: np.ndarray, K: np.ndarray, z: np.ndarray,
+                    seg_idx: np.ndarray, is_hand: np.ndarray) -> None:
+    """Append one frame's hand landmarks to ``gt``: the 21 MediaPipe points (sites ``hand_kp*``) in world (m)
+    and pixels [u, v]; ``visible`` when the point's pixel is in the image, shows the hand, and the surface
+    seen there lies at most 3 cm in front of the point (a joint is 1-2.6 cm under the skin; more means another
+    part of the hand covers it); and the true pinch (closing) axis: the unit vector from the thumb tip (4)
+    to the index tip (8), world."""
+    pc = apply(T_camera_world, kp_world)
+    uv = project(K, pc)
+    h, w = z.shape
+    vis = []
+    for (u, v), zc in zip(np.round(uv).astype(int), pc[:, 2]):
+        inside = 0 <= u < w and 0 <= v < h and zc > 0
+        vis.append(bool(inside and is_hand[seg_idx[v, u]] and zc - float(z[v, u]) <= 0.03))
+    gt["hand_keypoints_world"].append(np.round(kp_world, 6).tolist())
+    gt["hand_keypoints_px"].append(np.round(uv, 3).tolist())
+    gt["hand_keypoints_visible"].append(vis)
+    axis = kp_world[8] - kp_world[4]
+    gt["pinch_axis_world"].append(np.round(axis / max(np.linalg.norm(axis), 1e-9), 6).tolist())
+
+
 def _pose(data: mujoco.MjData, body_id: int) -> np.ndarray:
     return make_T(data.xmat[body_id].reshape(3, 3).copy(), data.xpos[body_id].copy())
 
@@ -129,6 +150,9 @@ def generate(task: str, out: str | os.PathLike, seed: int = 0, frames: int = 150
     obj_body = model.body("object").id
     lid_q = model.jnt_qposadr[model.joint("lid_hinge").id] if task == "box_open" else None
     grasp_site = model.site("hand_grasp").id
+    kp_sites = np.array([model.site(f"hand_kp{i}").id for i in range(21)])
+    is_hand_any = np.zeros(model.ngeom + 1, bool)     # forearm included: it is what the camera sees at the wrist
+    is_hand_any[[g for g, nm in enumerate(geom_names) if nm.startswith("hand_")]] = True
     tag_geoms = {t["id"]: model.geom(f"tag{t['id']}_geom").id for t in sc.tags}
 
     gt: dict = {"task": task, "seed": seed, "frames": frames, "fps": fps, "width": width, "height": height,
@@ -138,6 +162,8 @@ def generate(task: str, out: str | os.PathLike, seed: int = 0, frames: int = 150
                 "hand_box": [], "object_box": [], "grasp_point_world": [], "T_world_hand": [], "T_world_object": [],
                 "lid_angle": [] if lid_q is not None else None, "tags": [], "phase": [], "contact": [],
                 "hand_object_distance": [], "grasp_pixel_sees": [],
+                "hand_keypoints_world": [], "hand_keypoints_px": [], "hand_keypoints_visible": [],
+                "pinch_axis_world": [],
                 "tongs": {"T_world_tcp": [], "opening_width": [], "d1": [], "d2": [], "d3": [],
                           "end_tag_center_world": []} if tongs else None}
     if "T_tool_hand" in sc.info:
@@ -206,6 +232,7 @@ def generate(task: str, out: str | os.PathLike, seed: int = 0, frames: int = 150
                 else:
                     for key in ("d1", "d2", "d3", "end_tag_center_world"):
                         gt["tongs"][key].append(None)
+            _hand_keypoints(gt, data.site_xpos[kp_sites], T_camera_world, K, z, seg_idx, is_hand_any)
             gp = data.site_xpos[grasp_site].copy()
             gt["grasp_point_world"].append(np.round(gp, 6).tolist())
             u, v = np.round(project(K, apply(T_camera_world, gp))).astype(int)
