@@ -13,7 +13,9 @@ $(STAMP): pyproject.toml constraints.txt
 	$(VENV)/bin/pip install -q -c constraints.txt -e '.[test]'
 	rm -f $(VENV)/.installed-*; touch $@
 
+# MediaPipe Hands' models (palm + landmarks, Apache-2.0) from the pinned wheel, sha256-verified; a no-op when present.
 install: $(STAMP)
+	$(VENV)/bin/python tools/fetch_models.py
 
 # Debian's Chromium for the browser tests (Playwright's own browser download is not used).
 browser:

@@ -1,0 +1,87 @@
+"""Locating and verifying the learned detector's model files (MediaPipe Hands, Apache-2.0).
+
+``tools/fetch_models.py`` (run by ``make install``) puts ``palm_detection_full.tflite``,
+``hand_landmark_full.tflite`` and the licence into ``$STUDIO_MODELS_DIR/mediapipe-hands`` (default: the
+repository's git-ignored ``models/`` folder); their sha256 are kept in ``model_files.json`` beside this
+module. Nothing is downloaded at run time: missing or altered files raise :class:`ModelFilesError` naming
+the command that installs them.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+from dataclasses import dataclass
+from functools import lru_cache
+from pathlib import Path
+
+from studio.perception.hands.detection import HandResultsError
+
+__all__ = ["ModelFilesError", "HandModelFiles", "models_folder", "find_models", "models_available"]
+
+_SPEC_PATH = Path(__file__).with_name("model_files.json")
+_REPO_ROOT = Path(__file__).resolve().parents[4]
+_FIX = "run `make install` (or `python tools/fetch_models.py`) to fetch and verify them"
+
+
+class ModelFilesError(HandResultsError):
+    """The learned hand detector's model files are missing or do not match their pinned sha256."""
+
+
+@dataclass(frozen=True)
+class HandModelFiles:
+    """Paths of the verified model files."""
+
+    palm: Path          # palm_detection_full.tflite: 192x192 RGB -> 2016 anchors' boxes + 7 keypoints, scores
+    landmarks: Path     # hand_landmark_full.tflite: 224x224 RGB crop -> 21 landmarks, presence, handedness
+    licence: Path
+
+
+def _spec() -> dict:
+    return json.loads(_SPEC_PATH.read_text())
+
+
+def models_folder() -> Path:
+    """The folder the model files are read from: ``$STUDIO_MODELS_DIR/mediapipe-hands`` or ``<repo>/models/...``."""
+    base = os.environ.get("STUDIO_MODELS_DIR", "").strip()
+    return (Path(base).expanduser() if base else _REPO_ROOT / "models") / _spec()["folder"]
+
+
+@lru_cache(maxsize=16)
+def _sha256(path: str, size: int, mtime_ns: int) -> str:
+    """sha256 of a file, remembered per (path, size, mtime): verified once per process and version."""
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def _check(folder: Path) -> list[str]:
+    """Problems with the files in ``folder`` (empty when every file is present and verified)."""
+    problems = []
+    for name, f in _spec()["files"].items():
+        p = folder / name
+        if not p.is_file():
+            problems.append(f"{name} is missing")
+            continue
+        st = p.stat()
+        if _sha256(str(p), st.st_size, st.st_mtime_ns) != f["sha256"]:
+            problems.append(f"{name} does not match its pinned sha256 (corrupt or replaced)")
+    return problems
+
+
+def find_models(folder: str | os.PathLike | None = None) -> HandModelFiles:
+    """The verified model files in ``folder`` (default :func:`models_folder`); raises :class:`ModelFilesError`."""
+    d = Path(folder) if folder is not None else models_folder()
+    problems = _check(d)
+    if problems:
+        raise ModelFilesError(f"learned hand detector: {'; '.join(problems)} in {d}; {_FIX}, or choose "
+                              "HandSettings.detector 'builtin'")
+    return HandModelFiles(d / "palm_detection_full.tflite", d / "hand_landmark_full.tflite", d / "LICENSE")
+
+
+def models_available(folder: str | os.PathLike | None = None) -> bool:
+    """True when :func:`find_models` would succeed (detector ``"auto"`` then uses the learned detector)."""
+    return not _check(Path(folder) if folder is not None else models_folder())
