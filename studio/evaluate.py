@@ -49,7 +49,7 @@ def evaluate(result: dict[str, Any], gt: dict[str, Any]) -> dict[str, Any]:
     out["window_start_errors"] = starts
     out["window_end_errors"] = ends
     # trajectory inside the true contact windows
-    traj = {k: np.array(p) for k, p in zip(result["trajectory"]["frames"], result["trajectory"]["world"])}
+    traj = {k: np.array(p) for k, p in zip(result["trajectory"]["frames"], result["trajectory"]["world"], strict=True)}
     inside = [k for s, e in gt["contact_windows"] for k in range(s, e + 1)]
     if gt.get("tongs") and result.get("tongs"):      # the tongs' tool-centre point is the grasp point
         truth = [np.array(T)[:3, 3] for T in gt["tongs"]["T_world_tcp"]]
@@ -94,5 +94,89 @@ def evaluate(result: dict[str, Any], gt: dict[str, Any]) -> dict[str, Any]:
         out["tag_detection_rate_partly_hidden"] = found_partly / total_partly if total_partly else None
         out["tag_rotation_error_median_rad"] = float(np.median(rot)) if rot else None
         out["tag_position_error_median_m"] = float(np.median(pos)) if pos else None
+    out.update(handpose_errors(result.get("handpose"), gt))
     out["fps"] = result.get("timing", {}).get("fps")
     return out
+
+
+def _angle_deg(a: np.ndarray, b: np.ndarray) -> float:
+    c = float(a @ b / max(np.linalg.norm(a) * np.linalg.norm(b), 1e-12))
+    return float(np.degrees(np.arccos(np.clip(c, -1.0, 1.0))))
+
+
+def true_closing_axis(gt: dict[str, Any], k: int, grasp: str) -> np.ndarray:
+    """Frame ``k``'s true closing axis for a ``grasp`` of that type (see
+    :mod:`studio.perception.handpose.gripper`), unit, world: for a power grasp the palm's long axis (the hand
+    frame's x: towards the fingers), else the true pinch axis (thumb tip -> index tip) made square to the
+    true palm normal (the hand frame's -z)."""
+    T = np.asarray(gt["T_world_hand"][k], float)
+    if grasp == "power":
+        return T[:3, 0]
+    a = np.asarray(gt["pinch_axis_world"][k], float)
+    n = -T[:3, 2]
+    y = a - (a @ n) * n
+    return y / max(np.linalg.norm(y), 1e-12)
+
+
+def _keypoint_errors(frames: list, gt: dict[str, Any]) -> tuple[list[float], list[float], list[float]]:
+    """Pixel errors, and 3D errors (m) of measured and of inferred keypoints, over every frame."""
+    px, meas, inf = [], [], []
+    for k, f in enumerate(frames[:gt["frames"]]):
+        if not f:
+            continue
+        if f.get("keypoints_px") is not None:
+            px.extend(np.linalg.norm(np.asarray(f["keypoints_px"], float) - np.asarray(gt["hand_keypoints_px"][k]),
+                                     axis=1).tolist())
+        if f.get("world") is not None:
+            true = np.asarray(gt["hand_keypoints_world"][k], float)
+            for i, (p, src) in enumerate(zip(f["world"], f["source"], strict=True)):
+                if p is not None:
+                    (meas if src == 1 else inf).append(float(np.linalg.norm(np.asarray(p) - true[i])))
+    return px, meas, inf
+
+
+def handpose_errors(handpose: dict[str, Any] | None, gt: dict[str, Any]) -> dict[str, Any]:
+    """Errors of the hand's keypoints and the gripper read from them (``Extraction.to_json()['handpose']``)
+    against the synthetic ground truth ({} without either): keypoint error in pixels and in 3D (m; median,
+    measured and inferred keypoints apart), the gripper's closing axis against the true one (deg, median;
+    inside the true contact windows and in all frames; the true axis of the grasp type the gripper reads;
+    for a pinch only frames whose true pinch axis is at least 30 deg from the palm normal, where a closing
+    axis square to the approach is defined: their share is reported), the raw pinch axis against the true
+    pinch axis, the approach axis against the true palm normal, and the keypoints' grasp point's RMS (m)
+    inside the true contact windows."""
+    if not handpose or not gt.get("hand_keypoints_world"):
+        return {}
+    frames = handpose.get("frames") or []
+    inside = {k for s, e in gt["contact_windows"] for k in range(s, e + 1)}
+    px, d3_meas, d3_inf = _keypoint_errors(frames, gt)
+    close_in, close_all, pinch_in, appr_in, gp = [], [], [], [], []
+    for k, f in enumerate(frames[:gt["frames"]]):
+        g = f.get("gripper") if f else None
+        if g is None:
+            continue
+        a, n = np.asarray(gt["pinch_axis_world"][k], float), -np.asarray(gt["T_world_hand"][k], float)[:3, 2]
+        defined = g["grasp"] == "power" or np.linalg.norm(a - (a @ n) * n) >= np.sin(np.radians(30))
+        err = _angle_deg(np.asarray(g["R"])[:, 1], true_closing_axis(gt, k, g["grasp"]))
+        if defined:
+            close_all.append(err)
+        if k not in inside:
+            continue
+        if defined:
+            close_in.append(err)
+        pinch_in.append(_angle_deg(np.asarray(g["pinch_axis"]), a))
+        appr_in.append(_angle_deg(np.asarray(g["R"])[:, 2], n))
+        gp.append(float(np.linalg.norm(np.asarray(g["point"]) - np.asarray(gt["grasp_point_world"][k]))))
+
+    def med(v):
+        return float(np.median(v)) if v else None
+
+    n3 = len(d3_meas) + len(d3_inf)
+    return {"keypoint_px_error_median": med(px), "keypoint_error_median_m": med(d3_meas + d3_inf),
+            "keypoint_error_measured_median_m": med(d3_meas), "keypoint_error_inferred_median_m": med(d3_inf),
+            "keypoints_measured_fraction": len(d3_meas) / n3 if n3 else None,
+            "closing_axis_error_median_deg": med(close_in),
+            "closing_axis_defined_fraction": len(close_in) / len(pinch_in) if pinch_in else None,
+            "closing_axis_error_all_median_deg": med(close_all),
+            "pinch_axis_error_median_deg": med(pinch_in), "approach_axis_error_median_deg": med(appr_in),
+            "grasp_point_rms_keypoints_m": float(np.sqrt(np.mean(np.square(gp)))) if gp else None,
+            "grasp_point_coverage_keypoints": len(gp) / max(1, len(inside))}

@@ -91,7 +91,7 @@ def _hand_keypoints(gt: dict, kp_world: np.ndarray, T_camera_world: np.ndarray, 
     uv = project(K, pc)
     h, w = z.shape
     vis = []
-    for (u, v), zc in zip(np.round(uv).astype(int), pc[:, 2]):
+    for (u, v), zc in zip(np.round(uv).astype(int), pc[:, 2], strict=True):
         inside = 0 <= u < w and 0 <= v < h and zc > 0
         vis.append(bool(inside and is_hand[seg_idx[v, u]] and zc - float(z[v, u]) <= 0.03))
     gt["hand_keypoints_world"].append(np.round(kp_world, 6).tolist())
