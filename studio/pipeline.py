@@ -481,6 +481,7 @@ class Extraction:
     warnings: list[str]
     timing: dict = field(default_factory=dict)
     tongs: dict | None = None
+    handpose: Any = None        # studio.perception.handpose.stage.HandPoses when the hands have keypoints
 
     def to_json(self) -> dict:
         traj_frames = [k for k in range(self.n_frames) if np.all(np.isfinite(self.trajectory_world[k]))]
@@ -498,6 +499,7 @@ class Extraction:
             "object_sources": self.object_sources,
             "tags": self.tags,
             "tongs": self.tongs,
+            "handpose": None if self.handpose is None else self.handpose.to_json(),
             "signals": self.signals,
             "table_height": self.table_height,
             "warnings": self.warnings,
@@ -798,6 +800,10 @@ def extract(bundle: Bundle, settings: PerceptionSettings | None = None, annotati
     hand_z = cache.get_or_run("hand_z", hands_in, lambda: _hand_depths(bundle, hands))
     timing["hand_depth_s"] = round(time.perf_counter() - t0, 4)
     t0 = time.perf_counter()
+    handpose = cache.get_or_run("handpose", _key(hands_in, st.handpose.model_dump()),
+                                lambda: _hand_poses(bundle, hands, st))
+    timing["handpose_s"] = round(time.perf_counter() - t0, 4)
+    t0 = time.perf_counter()
     hand_pts = [None if h is None else h.grasp_point_camera for h in hands]     # camera frame, m
     detected, signals, c_warn = contact_windows(hand_boxes, object_boxes, st.contact, hand_z, bundle.meta.K[0, 0],
                                                 hand_points_m=hand_pts, K=bundle.meta.K,
@@ -863,7 +869,20 @@ def extract(bundle: Bundle, settings: PerceptionSettings | None = None, annotati
                       contact_windows=windows, detected_contact_windows=detected, signals=signals,
                       trajectory_world=traj.world, phase=traj.phase,
                       table_height=None if plane is None else round(plane.height, 4),
-                      warnings=list(dict.fromkeys(warnings)), timing=timing, tongs=tongs)
+                      warnings=list(dict.fromkeys(warnings)), timing=timing, tongs=tongs, handpose=handpose)
+
+
+def _hand_poses(bundle: Bundle, hands: list[HandDetection | None], st: PerceptionSettings):
+    """The hand-pose stage (:mod:`studio.perception.handpose.stage`) when any hand has keypoints, else None:
+    the keypoints in 3D (world) and the gripper read from them, per frame."""
+    if not st.handpose.enabled or not any(h is not None and h.keypoints is not None for h in hands):
+        return None
+    from studio.perception.handpose.stage import hand_poses
+
+    return hand_poses([None if h is None else h.keypoints for h in hands],
+                      [None if h is None else h.handedness for h in hands],
+                      bundle.depth_view if bundle.has_depth else None, bundle.meta.K, bundle.meta.T_world_camera,
+                      st.handpose)
 
 
 def _hand_depths(bundle: Bundle, hands: list[HandDetection | None]) -> list[float | None]:

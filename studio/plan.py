@@ -39,6 +39,12 @@ class PlanSettings(BaseModel):
                                                   "best grasp on the object's point cloud near the demonstrated contact "
                                                   "(falls back to the offset when none is found), 'offset' = the hand's "
                                                   "grasp point plus retarget.grasp_offset_m")
+    hand: bool = Field(True, description="when the demonstrator's hand keypoints give a gripper pose and no grasp "
+                       "is set: grasp as the hand did (its orientation, and its opening while approaching)")
+    hand_match_deg: float = Field(30.0, ge=0.0, le=180.0, description="a grasp proposal within this angle (deg) of "
+                                  "the hand's orientation gives the exact position; else the hand's own pose is used")
+    hand_power_depth_m: float = Field(0.02, ge=0.0, le=0.2, description="with the hand's own pose for a power grasp, "
+                                      "the gripper's centre goes this far past the palm's grasp point along the approach")
     retarget: RetargetSettings = Field(default_factory=RetargetSettings)
 
 
@@ -167,8 +173,9 @@ def _plan_once(model, st: PlanSettings, trajectory_world, windows, fps, table_he
     from studio.robot.ik import fk_world
     from studio.robot.sequence import plan_sequence
 
+    pre_close = [w.get("pre_close") for w in (grasp or {}).get("windows", [])]
     ee_plan: EEPlan = retarget(trajectory_world, windows, fps, table_height, st.retarget, object_points, tcp_poses,
-                               grasp_poses)
+                               grasp_poses, pre_close=pre_close)
     warnings = list(ee_plan.warnings)
     checker = make_checker(model, obstacles or [], table_height=table_height)
     segments = list(ee_plan.segments)
@@ -300,11 +307,59 @@ def _proposals(bundle, extraction, frame: int, contact, gripper, top: int):
     return res
 
 
+def _hand_window(extraction, s: int, e: int):
+    """The gripper pose the demonstrator's hand shows at the start of window [s, e]
+    (:func:`studio.perception.handpose.gripper.window_gripper`), or None."""
+    hp = getattr(extraction, "handpose", None)
+    if hp is None:
+        return None
+    from studio.perception.handpose.gripper import window_gripper
+
+    return window_gripper(hp.gripper, s, e)
+
+
+def _closest_to_hand(candidates: list, R_hand: np.ndarray) -> tuple[int, float]:
+    """Index of the candidate grasp turned least from the hand's rotation, and that angle (deg); a parallel
+    gripper turned half a turn about its approach axis is the same grasp."""
+    from studio.transforms import rotation_angle
+
+    flip = np.diag([-1.0, -1.0, 1.0])
+    ang = [min(rotation_angle(R_hand, R), rotation_angle(R_hand, R @ flip))
+           for R in (np.asarray(c.T_world_grasp, float)[:3, :3] for c in candidates)]
+    k = int(np.argmin(ang))
+    return k, float(np.degrees(ang[k]))
+
+
+def _hand_grasp(hand, res, settings: PlanSettings, gripper, s: int, e: int) -> tuple[np.ndarray, dict]:
+    """The grasp of a window from the hand's gripper pose ``hand``: the proposal (of ``res``) nearest its
+    orientation when within ``hand_match_deg``, else the hand's own pose; with the plan's record of it."""
+    from studio.transforms import make_T
+
+    pre_close = float(np.clip(1.0 - (hand.opening_m + 0.02) / gripper.max_opening_m, 0.0, 0.8))
+    info = {"window": [s, e], "source": "hand", "hand": {**hand.to_json(), "pre_close": round(pre_close, 3)},
+            "pre_close": pre_close}
+    if res is not None and res.candidates:
+        k, ang = _closest_to_hand(res.candidates, hand.R)
+        if ang <= settings.hand_match_deg:
+            best = res.candidates[k]
+            info.update(why=f"orientation of the demonstrator's hand ({hand.grasp} grasp); the grasp proposal "
+                        f"{ang:.0f} deg from it gives the position", **best.to_json(), rank=k,
+                        angle_to_hand_deg=round(ang, 1))
+            return np.asarray(best.T_world_grasp, float), info
+    depth = settings.hand_power_depth_m if hand.grasp != "pinch" else 0.0
+    p = hand.point + depth * hand.R[:, 2]
+    info["why"] = (f"pose of the demonstrator's hand ({hand.grasp} grasp; no grasp proposal within "
+                   f"{settings.hand_match_deg:.0f} deg of it)")
+    return make_T(hand.R, p), info
+
+
 def choose_grasps(bundle, extraction, settings: PlanSettings, user_grasps: dict | None = None
                   ) -> tuple[list[np.ndarray | None], list[dict], list[str]]:
-    """Per contact window: the user's grasp (``user_grasps[str(window index)]`` = 4x4), else the best grasp
-    proposal on the object's cloud near the demonstrated contact point, else None (the offset is used).
-    Returns the poses, what was used and why (for the plan JSON), and warnings."""
+    """Per contact window: the user's grasp (``user_grasps[str(window index)]`` = 4x4), else the grasp the
+    demonstrator's hand shows (``settings.hand``, from its keypoints; not for a hinge motion, whose handle
+    grasp comes from the object), else the best grasp proposal on the object's cloud near the demonstrated
+    contact point, else None (the offset is used). Returns the poses, what was used and why (for the plan
+    JSON), and warnings."""
     from studio.grasps import GripperGeometry
 
     poses: list[np.ndarray | None] = []
@@ -316,21 +371,31 @@ def choose_grasps(bundle, extraction, settings: PlanSettings, user_grasps: dict 
             poses.append(np.asarray(user_grasps[str(i)], float))
             info.append({"window": [s, e], "source": "user", "why": "set in the studio"})
             continue
+        seg = extraction.trajectory_world[s:e + 1]
+        hinge = hinge_window(seg, settings.retarget)
+        hand = _hand_window(extraction, s, e) if settings.hand and extraction.tongs is None and not hinge else None
+        if hand is not None and settings.grasp != "proposals":
+            T, why = _hand_grasp(hand, None, settings, gripper, s, e)
+            poses.append(T)
+            info.append(why)
+            continue
         if settings.grasp != "proposals" or extraction.tongs is not None:
             poses.append(None)
             why = "the tongs' tool-centre point" if extraction.tongs is not None else "grasp = 'offset' setting"
             info.append({"window": [s, e], "source": "offset", "why": why})
             continue
-        seg = extraction.trajectory_world[s:e + 1]
         ok = np.all(np.isfinite(seg), axis=1)
         contact = seg[int(np.argmax(ok))] if ok.any() else None
-        hinge = hinge_window(seg, settings.retarget)
         try:
             res = _proposals(bundle, extraction, s, contact, gripper, HINGE_CANDIDATES if hinge else 5)
         except Exception as exc:      # a failed proposal must not stop planning
             res = None
             warnings.append(f"window [{s}, {e}]: grasp proposals failed ({exc}); using the grasp offset")
-        if res is not None and res.candidates:
+        if hand is not None:
+            T, why = _hand_grasp(hand, res, settings, gripper, s, e)
+            poses.append(T)
+            info.append(why)
+        elif res is not None and res.candidates:
             k = handle_candidate(res.candidates) if hinge else 0
             best = res.candidates[k]
             why = ("the highest, narrowest well-ranked grasp (a handle) near the demonstrated contact of a hinge motion"

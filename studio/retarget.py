@@ -427,7 +427,8 @@ def _interp_missing(points: np.ndarray) -> np.ndarray:
 def retarget(trajectory_world: np.ndarray, windows: Sequence[Sequence[int]], fps: float, table_height: float | None,
              settings: RetargetSettings, object_points: np.ndarray | None = None,
              tcp_poses: list[np.ndarray | None] | None = None,
-             grasps: Sequence[np.ndarray | None] | None = None) -> EEPlan:
+             grasps: Sequence[np.ndarray | None] | None = None,
+             pre_close: Sequence[float | None] | None = None) -> EEPlan:
     """End-effector segments for every contact window of a demonstration.
 
     ``trajectory_world``: (N, 3) grasp points per frame (NaN = unknown), metres. ``windows``: inclusive
@@ -435,6 +436,8 @@ def retarget(trajectory_world: np.ndarray, windows: Sequence[Sequence[int]], fps
     ``tcp_poses``: per frame T_world_tcp from the tongs (orientation='tongs'). ``grasps``: per window a
     chosen grasp ``T_world_grasp`` (from the object's geometry, or the user's gizmo) or None: it replaces
     the grasp offset (the whole window's path is shifted so it starts at the grasp) and the orientation.
+    ``pre_close``: per window the gripper command (0 open .. 1 closed) while approaching, or None (open; a
+    hinge's handle: ``handle_pre_close``): the demonstrator's hand opening, when the grasp copies the hand.
     """
     warnings: list[str] = []
     segs: list[Segment] = []
@@ -548,6 +551,8 @@ def retarget(trajectory_world: np.ndarray, windows: Sequence[Sequence[int]], fps
         T_pre = T_first.copy()
         T_pre[:3, 3] -= settings.pre_grasp_m * approach_dir
         g_pre = settings.handle_pre_close if articulated else 0.0
+        if not articulated and pre_close is not None and i < len(pre_close) and pre_close[i] is not None:
+            g_pre = float(np.clip(pre_close[i], 0.0, 1.0))
         if articulated:
             retreat = hinge_withdraw(arc, R0, path[0], float(angles[-1]), settings)
             keep_out.append(opened_lid_box(arc, path[0], float(angles[-1])))

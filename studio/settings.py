@@ -15,6 +15,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from studio.errors import SettingsError
 from studio.perception.contact import ContactSettings
+from studio.perception.handpose.stage import HandPoseSettings
 from studio.perception.hands import HandSettings
 from studio.perception.objects import ObjectSettings
 from studio.perception.tongs import TongsSettings
@@ -26,6 +27,7 @@ class PerceptionSettings(BaseModel):
 
     model_config = ConfigDict(extra="forbid")
     hands: HandSettings = Field(default_factory=HandSettings)
+    handpose: HandPoseSettings = Field(default_factory=HandPoseSettings)
     objects: ObjectSettings = Field(default_factory=ObjectSettings)
     contact: ContactSettings = Field(default_factory=ContactSettings)
     trajectory: TrajectorySettings = Field(default_factory=TrajectorySettings)

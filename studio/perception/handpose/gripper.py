@@ -182,3 +182,29 @@ def hand_to_gripper(keypoints: np.ndarray, handedness: str | None = None,
     return GripperPose(grasp=grasp, point=point, R=R, pinch_axis=(kp[8] - kp[4]) / max(aperture, 1e-12),
                        aperture_m=aperture,
                        opening_m=max(0.0, aperture - 2 * TIP_RADIUS_M), flexion_deg=flex)
+
+
+def mean_rotation(Rs: list[np.ndarray]) -> np.ndarray:
+    """Chordal mean of gripper rotations (the rotation nearest their sum). A parallel gripper is the same
+    turned half a turn about its approach axis: each is first turned so its closing axis agrees with the
+    first one's."""
+    flip = np.diag([-1.0, -1.0, 1.0])
+    M = sum((R if R[:, 1] @ Rs[0][:, 1] >= 0 else R @ flip) for R in Rs)
+    U, _, Vt = np.linalg.svd(M)
+    return U @ np.diag([1.0, 1.0, np.linalg.det(U @ Vt)]) @ Vt
+
+
+def window_gripper(poses: list[GripperPose | None], start: int, end: int, frames: int = 6) -> GripperPose | None:
+    """The gripper pose of a contact window [start, end] (inclusive frames): from its first ``frames`` frames
+    that have a pose (the grasp as it is made; later the hand moves the object): the mean rotation, the
+    median point and opening, the commonest grasp type; None when no frame of the window has one."""
+    got = [poses[k] for k in range(max(start, 0), min(end + 1, len(poses))) if poses[k] is not None][:frames]
+    if not got:
+        return None
+    types = [g.grasp for g in got]
+    grasp = max(("power", "pinch", "open"), key=types.count)
+    ap = float(np.median([g.aperture_m for g in got]))
+    return GripperPose(grasp=grasp, point=np.median([g.point for g in got], axis=0),
+                       R=mean_rotation([g.R for g in got]), pinch_axis=got[0].pinch_axis, aperture_m=ap,
+                       opening_m=float(np.median([g.opening_m for g in got])),
+                       flexion_deg={f: float(np.median([g.flexion_deg[f] for g in got])) for f in FINGERS})
