@@ -426,8 +426,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     s = sub.add_parser("bench", help="benchmarks that print figures",
                        description="Run a benchmark and print its figures (medians over repeats).")
-    s.add_argument("what", choices=["synth", "perception", "tags", "robot", "planning", "sim", "grasps", "ui"],
-                   help="what to measure")
+    s.add_argument("what", choices=["synth", "perception", "tags", "robot", "planning", "sim", "grasps", "ui",
+                                    "handpose"], help="what to measure")
     s.add_argument("--repeats", type=int, default=3, help="repeats per figure (synth), page openings (ui)")
     s.add_argument("--frames", type=int, default=60, help="frames per demonstration (synth: 60, perception: 150)")
     s.add_argument("--seeds", type=int, default=None,
@@ -437,6 +437,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--truth", action="store_true", help="robot: simulate the object from the ground truth")
     s.add_argument("--truth-perception", action="store_true", help="robot: plan from the ground truth's contact "
                    "windows and trajectory instead of perception's (judges the robot side on its own)")
+    s.add_argument("--keypoints", choices=["truth", "detector"], default="truth", help="handpose: the synthetic "
+                   "hand's true keypoints with pixel noise, or the hand detector's")
+    s.add_argument("--noise-px", type=float, default=3.0, help="handpose: pixel noise added to the true keypoints")
     s.set_defaults(func=cmd_bench)
     return p
 

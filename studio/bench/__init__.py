@@ -32,6 +32,12 @@ def run_bench(what: str, args) -> None:
         from studio.grasps.bench import bench_grasps
 
         bench_grasps(range(args.seeds), args.data)
+    elif what == "handpose":
+        from studio.bench.handpose import TEST_SEEDS, bench_handpose
+
+        seeds = TEST_SEEDS if args.seeds == 5 else range(100, 100 + args.seeds)
+        bench_handpose(seeds=seeds, frames=args.frames if args.frames != 60 else 150, data=args.data,
+                       source=args.keypoints, noise_px=args.noise_px)
     elif what == "tags":
         from studio.bench.tags import bench_tags_real
 

@@ -50,7 +50,7 @@ class GripperSettings(BaseModel):
     model_config = ConfigDict(extra="forbid")
     flexed_deg: float = Field(60.0, gt=0.0, le=270.0, description="a finger whose three joint bends (MCP, PIP, "
                               "DIP, relative to the palm) add up to this (deg) is flexed")
-    pinch_max_aperture_m: float = Field(0.07, gt=0.0, le=0.3, description="thumb-index tip distance (m) up to which "
+    pinch_max_aperture_m: float = Field(0.055, gt=0.0, le=0.3, description="thumb-index tip distance (m) up to which "
                                         "a hand with its other fingers straight is pinching")
     palm_back: float = Field(0.125, ge=-1.0, le=1.0, description="the palm grasp point lies this fraction of the "
                              "palm's length back from the MCPs towards the wrist")

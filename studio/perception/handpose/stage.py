@@ -62,7 +62,7 @@ def hand_poses(keypoints: Sequence[np.ndarray | None], handedness: Sequence[str 
     """:class:`HandPoses` of a sequence (module docstring). ``depth_at`` None: RGB only (no 3D, no gripper)."""
     st = settings or HandPoseSettings()
     kps = [None if kp is None else np.asarray(kp, float).reshape(21, 2) for kp in keypoints]
-    lifted = lift_sequence(kps, depth_at, K, T_world_camera, st.lift)
+    lifted = lift_sequence(kps, depth_at, K, T_world_camera, st.lift, handedness=list(handedness))
     grippers = [None if p is None else hand_to_gripper(p.world, h, st.gripper)
                 for p, h in zip(lifted, handedness, strict=True)]
     return HandPoses(keypoints_px=kps, pose3d=lifted, gripper=grippers)
