@@ -238,3 +238,34 @@ def test_synthetic_hand_round_trip_through_its_ground_truth(synth_bundle):
 @pytest.mark.parametrize("bad", [np.zeros((21, 3)), np.ones((21, 3))])
 def test_degenerate_hands_give_no_gripper(bad):
     assert hand_to_gripper(bad, "right", GripperSettings()) is None
+
+
+def test_extraction_stores_the_hand_in_3d_and_writes_it(synth_bundle, tmp_path):
+    """Keypoints from a results file (the imported-detector path) go through the extraction: per-frame 3D
+    keypoints with their flags and the gripper, in ``to_json()``, scored by ``evaluate``."""
+    from studio.evaluate import evaluate
+    from studio.io import open_bundle
+    from studio.pipeline import extract
+    from studio.settings import parse_settings
+
+    b = open_bundle(synth_bundle)
+    gt = b.ground_truth()
+    rng = np.random.default_rng(3)
+    frames = [{"frame": k, "box": gt["hand_box"][k], "handedness": "right",
+               "keypoints": (np.asarray(gt["hand_keypoints_px"][k]) + rng.normal(0, 2.0, (21, 2))).tolist()}
+              for k in range(gt["frames"]) if gt["hand_box"][k] is not None]
+    (tmp_path / "hands.json").write_text(json.dumps({"frames": frames}))
+    st = parse_settings({"perception": {"hands": {"detector": "imported",
+                                                  "imported_path": str(tmp_path / "hands.json")}}})
+    ex = extract(b, st.perception, parallel=False, frame_cache=False)
+    assert ex.handpose is not None
+    out = json.loads(json.dumps(ex.to_json()))
+    f = out["handpose"]["frames"][frames[len(frames) // 2]["frame"]]
+    assert len(f["keypoints_px"]) == 21 and len(f["source"]) == 21 and f["gripper"]["grasp"] in ("power", "pinch",
+                                                                                                   "open")
+    assert out["handpose"]["sources"]["1"] == "measured"
+    m = evaluate(out, gt)
+    assert m["keypoint_px_error_median"] < 4 and m["grasp_point_rms_keypoints_m"] < 0.012
+    off = extract(b, parse_settings({"perception": {"hands": {"detector": "imported", "imported_path": str(
+        tmp_path / "hands.json")}, "handpose": {"enabled": False}}}).perception, parallel=False, frame_cache=False)
+    assert off.handpose is None and off.to_json()["handpose"] is None

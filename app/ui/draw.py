@@ -279,3 +279,37 @@ def centred_view(img: np.ndarray, K: np.ndarray, width: int, height: int) -> np.
     cxi, cyi = (cx + 0.5) * sx - 0.5, (cy + 0.5) * sy - 0.5
     M = np.array([[s, 0.0, (w - 1) / 2.0 - s * cxi], [0.0, 1.0, (h - 1) / 2.0 - cyi]])
     return cv2.warpAffine(img, M, (w, h), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+
+
+# the hand's skeleton in MediaPipe's order: thumb, the four fingers, and the palm's outline
+HAND_BONES = ((0, 1), (1, 2), (2, 3), (3, 4), (0, 5), (5, 6), (6, 7), (7, 8), (9, 10), (10, 11), (11, 12),
+              (13, 14), (14, 15), (15, 16), (0, 17), (17, 18), (18, 19), (19, 20), (5, 9), (9, 13), (13, 17))
+KEYPOINT_MEASURED = (60, 220, 80)      # its own depth placed it in 3D
+KEYPOINT_INFERRED = (255, 210, 0)      # placed from its neighbours, bones, frames or the hand's depth
+KEYPOINT_2D = (255, 255, 255)          # pixels only (no depth, or not lifted)
+
+
+def draw_hand_keypoints(img: np.ndarray, keypoints: Sequence | None, sources: Sequence[int] | None = None
+                        ) -> np.ndarray:
+    """``img`` (a copy) with a hand's 21 keypoints (pixels [u, v], MediaPipe order) and its skeleton; each
+    point coloured by how it was placed in 3D (``sources``: :class:`studio.perception.handpose.lift.KeypointSource`
+    codes; measured green, inferred yellow, 2D only white)."""
+    if keypoints is None:
+        return img
+    kp = np.asarray(keypoints, float).reshape(-1, 2)
+    if len(kp) != 21 or not np.isfinite(kp).any():
+        return img
+    out = img.copy()
+    scale = max(1, round(max(img.shape[:2]) / 640))
+    pts = np.round(kp).astype(int)
+    ok = np.all(np.isfinite(kp), axis=1)
+    for a, b in HAND_BONES:
+        if ok[a] and ok[b]:
+            cv2.line(out, tuple(map(int, pts[a])), tuple(map(int, pts[b])), (30, 30, 30), 3 * scale, cv2.LINE_AA)
+            cv2.line(out, tuple(map(int, pts[a])), tuple(map(int, pts[b])), (245, 245, 245), scale, cv2.LINE_AA)
+    for i in np.flatnonzero(ok):
+        s = 0 if sources is None else int(sources[i])
+        color = KEYPOINT_MEASURED if s == 1 else KEYPOINT_INFERRED if s >= 2 else KEYPOINT_2D
+        cv2.circle(out, tuple(map(int, pts[i])), 3 * scale, (30, 30, 30), -1, cv2.LINE_AA)
+        cv2.circle(out, tuple(map(int, pts[i])), 2 * scale, color, -1, cv2.LINE_AA)
+    return out

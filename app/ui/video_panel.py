@@ -1,7 +1,9 @@
 """The video panel: the current frame with what perception found drawn on it, and the playback controls.
 
-Drawn on the frame: the detected hand (orange) and object (blue) boxes (thicker, labelled "yours" where the
-user fixed the box on this frame), the ground truth dashed and thin (optional, synthetic bundles), AprilTag
+Drawn on the frame: the detected hand (orange, labelled with the detector that made it) and object (blue)
+boxes (thicker, labelled "yours" where the user fixed the box on this frame), the hand's 21 keypoints and
+skeleton when the detector gives them (green: placed in 3D by their own depth, yellow: inferred, white:
+2D only), the ground truth dashed and thin (optional, synthetic bundles), AprilTag
 corners with ids, and the reprojection overlay: the table plane's 10 cm grid and the 3D grasp-point
 trajectory drawn back through the (possibly edited) camera, which shows a bad calibration at a glance.
 A bar along the bottom is red while the frame is inside a contact window in use.
@@ -16,7 +18,7 @@ import viser
 
 from app.ui import HAND_COLOR, OBJECT_COLOR, draw_contact_bar, in_windows
 from app.ui.controller import frame_value
-from app.ui.draw import ReprojectionLayer, draw_dashed_box, draw_tags, overlay_boxes
+from app.ui.draw import ReprojectionLayer, draw_dashed_box, draw_hand_keypoints, draw_tags, overlay_boxes
 from app.ui.panel import Panel, user_event
 
 SPEEDS = {"0.25x": 0.25, "0.5x": 0.5, "1x": 1.0, "2x": 2.0, "4x": 4.0}
@@ -112,8 +114,16 @@ class VideoPanel(Panel):
             boxes = []
             hb = frame_value(ex.hand_boxes, frame)
             fixed = str(frame) in (over.get("hand") or {})
+            det = frame_value(getattr(ex, "hand", None), frame)
             if hb is not None:
-                boxes.append((hb, HAND_COLOR, "hand (yours)" if fixed else "hand", 4 if fixed else 2))
+                who = getattr(det, "detector", None)
+                boxes.append((hb, HAND_COLOR, "hand (yours)" if fixed else f"hand ({who})" if who else "hand",
+                              4 if fixed else 2))
+            if det is not None and getattr(det, "keypoints", None) is not None and not fixed:
+                hp = getattr(ex, "handpose", None)
+                p3 = frame_value(hp.pose3d, frame) if hp is not None else None
+                img = draw_hand_keypoints(img, det.keypoints, None if p3 is None else p3.source)
+                labels.append("hand keypoints")
             ob = frame_value(ex.object_boxes, frame)
             ofixed = str(frame) in (over.get("object") or {})
             if ob is not None:
