@@ -803,6 +803,9 @@ def extract(bundle: Bundle, settings: PerceptionSettings | None = None, annotati
     handpose = cache.get_or_run("handpose", _key(hands_in, st.handpose.model_dump()),
                                 lambda: _hand_poses(bundle, hands, st))
     timing["handpose_s"] = round(time.perf_counter() - t0, 4)
+    if handpose is not None and not bundle.has_depth:
+        warnings.append("no depth: the hand's keypoints stay 2D (no 3D keypoints and no gripper pose from the "
+                        "hand); record with a depth camera for them")
     t0 = time.perf_counter()
     hand_pts = [None if h is None else h.grasp_point_camera for h in hands]     # camera frame, m
     detected, signals, c_warn = contact_windows(hand_boxes, object_boxes, st.contact, hand_z, bundle.meta.K[0, 0],
