@@ -72,7 +72,7 @@ def detected(synth):
     for task, path in synth.items():
         b = open_bundle(path)
         t0 = time.process_time()
-        dets, warns = detect_hands(b, HandSettings())
+        dets, warns = detect_hands(b, HandSettings(detector="builtin"))     # the default is "auto" now
         out[task] = (b, dets, warns, time.process_time() - t0)
     return out
 
@@ -277,7 +277,7 @@ def test_without_depth_falls_back_to_colour(synth, tmp_path):
     shutil.rmtree(dst / "depth")
     b = open_bundle(dst)
     assert not b.has_depth
-    dets, warns = detect_hands(b)
+    dets, warns = detect_hands(b, HandSettings(detector="builtin"))
     assert any("no depth" in w for w in warns)
     s = _scores(b, dets)
     assert s["rate"] >= 0.9, s        # measured 1.0

@@ -21,7 +21,7 @@ def _lift_keypoint_or_box(bundle, dets: list[HandDetection | None], frames: Sequ
     if not bundle.has_depth:
         return
     K = np.asarray(bundle.meta.K, float)
-    for d, i in zip(dets, frames):
+    for d, i in zip(dets, frames, strict=True):
         if d is None or d.grasp_point_camera is not None:
             continue
         uv = _keypoint_grasp_pixel(d.keypoints) if d.keypoints is not None else None
@@ -115,12 +115,37 @@ def hand_stream(bundle, settings: HandSettings | None = None, frames: Sequence[i
         dets = _mediapipe_detect(bundle, st, frames, on_frame)
         _lift_keypoint_or_box(bundle, dets, frames)
         return HandStream(dets, None, frames, done)
+    run = None
+    if st.detector in ("auto", "learned"):
+        from studio.perception.hands.learned.models import ModelFilesError
+        from studio.perception.hands.learned.run import LearnedRun, iter_auto, iter_learned
+
+        try:
+            run = LearnedRun(bundle, st)
+        except ModelFilesError as e:
+            if st.detector == "learned":
+                raise
+            warnings.append(f"hands: {e}; using the built-in detector meanwhile")
+        if run is not None and not bundle.has_depth:
+            warnings.append("hands: the bundle has no depth, so hands get boxes and keypoints but no 3D grasp point "
+                            "(record depth aligned to colour for a 3D trajectory)")
+        if run is not None and (st.detector == "learned" or not bundle.has_depth):
+            def done_learned(dets: list) -> tuple[list[HandDetection | None], list[str]]:
+                _lift_keypoint_or_box(bundle, dets, frames)
+                warnings.extend(run.finish_warnings(len(frames)))
+                return done(dets)
+
+            return HandStream([], iter_learned(run, frames, on_frame), frames, done_learned)
     det = _Builtin(bundle, st, frames)
     det.setup()
+    it = _iter_builtin(det, frames, on_frame, workers)
 
     def done_builtin(dets: list) -> tuple[list[HandDetection | None], list[str]]:
+        if run is not None:
+            _lift_keypoint_or_box(bundle, dets, frames)      # the learned detections; built-in ones have theirs
+            warnings.extend(run.finish_warnings(len(frames)))
         _smooth_points(dets, frames, st.smooth_frames)
         warnings.extend(det.warnings)
         return done(dets)
 
-    return HandStream([], _iter_builtin(det, frames, on_frame, workers), frames, done_builtin)
+    return HandStream([], iter_auto(run, frames, it) if run is not None else it, frames, done_builtin)

@@ -29,6 +29,12 @@ class HandDetection:
     mask: (H, W) bool, the hand's pixels (forearm excluded), or None.
     grasp_point_camera: (3,) metres, camera optical frame: the hand's grasp point (inside the palm at the
     finger roots), or None.
+    detector: what made it: "learned", "builtin", "imported", "mediapipe", or "fused" (detector "auto" in
+    RGB-D: the learned keypoints with the built-in detector's box and grasp point); None: a user's box.
+    keypoint_scores: (21,) confidence per keypoint in [0, 1], or None (MediaPipe's landmark model gives
+    one presence score per hand, not per keypoint: None for it).
+    keypoints_metric: (21, 3) metres, the learned model's metric hand shape (origin near the hand's
+    centre, x right / y down in the image, z towards the camera's depth), or None.
     """
 
     box: np.ndarray
@@ -37,6 +43,9 @@ class HandDetection:
     keypoints: np.ndarray | None = None
     mask: np.ndarray | None = None
     grasp_point_camera: np.ndarray | None = None
+    detector: str | None = None
+    keypoint_scores: np.ndarray | None = None
+    keypoints_metric: np.ndarray | None = None
 
 
 # ------------------------------------------------------------------------------------------------

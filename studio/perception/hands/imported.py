@@ -93,7 +93,7 @@ def _parse_entry(path: Path, where: str, e: dict, width: int, height: int) -> Ha
         if gp.shape != (3,) or not np.all(np.isfinite(gp)):
             raise _bad(path, f"{where}: 'grasp_point_camera' must be [x, y, z] metres in the camera frame")
     return HandDetection(box=box, score=float(np.clip(score, 0.0, 1.0)), handedness=hd, keypoints=kp, mask=None,
-                         grasp_point_camera=gp)
+                         grasp_point_camera=gp, detector="imported")
 
 
 def _load_json(path: Path, n_frames: int, width: int, height: int) -> list[HandDetection | None]:

@@ -48,7 +48,8 @@ def _mediapipe_detect(bundle, st: HandSettings, frames: Sequence[int], on_frame)
                     hd = {"left": "right", "right": "left"}.get(cat.category_name.lower())
                 box = box_from_keypoints(kp, W, H)
                 if box is not None and (best is None or score > best.score):
-                    best = HandDetection(box=box, score=score, handedness=hd, keypoints=kp)
+                    best = HandDetection(box=box, score=score, handedness=hd, keypoints=kp,
+                                         detector="mediapipe")
             out.append(best)
             if on_frame is not None:
                 on_frame()

@@ -15,9 +15,22 @@ class HandSettings(BaseModel):
 
     model_config = ConfigDict(extra="forbid")
 
-    detector: Literal["builtin", "imported", "mediapipe"] = Field(
-        "builtin", description="'builtin' (skin colour + depth, no weights), 'imported' (a results file), "
-                               "'mediapipe' (a HandLandmarker .task model file you have)")
+    detector: Literal["auto", "learned", "builtin", "imported", "mediapipe"] = Field(
+        "auto", description="'auto' (the learned detector when its models are installed, fused with depth and "
+                            "the built-in detector; else 'builtin'), 'learned' (MediaPipe Hands' palm + "
+                            "21-landmark models, decoded here), 'builtin' (skin colour + depth, no weights), "
+                            "'imported' (a results file), 'mediapipe' (a HandLandmarker .task model file you have)")
+    # -- learned detector ---------------------------------------------------------------------
+    handedness: Literal["any", "left", "right"] = Field(
+        "any", description="the hand that manipulates when two are seen ('any': the one that moves most)")
+    max_hands: int = Field(2, ge=1, le=4, description="hands tracked at once (the manipulating one is reported)")
+    min_palm_score: float = Field(0.5, ge=0.05, le=0.99, description="palm detections below this score are "
+                                                                    "ignored (MediaPipe's default 0.5)")
+    min_presence: float = Field(0.5, ge=0.05, le=0.99, description="a hand is lost when the landmark model's "
+                                                                  "presence score falls below this")
+    redetect_every: int = Field(10, ge=1, le=1000, description="while hands are tracked, the palm detector "
+                                                               "still runs every this many frames (to find "
+                                                               "another hand or a better crop)")
     imported_path: str | None = Field(None, description="JSON or NPZ hand results for detector='imported' "
                                                         "(format in the module docstring)")
     mediapipe_model: str | None = Field(None, description="path to a MediaPipe hand_landmarker.task file "

@@ -198,7 +198,7 @@ class _Builtin:
         image border, as an arm does), or None when they are too few or not skin-like."""
         st = self.st
         seeds, loose = [], []
-        for i, (_, hsv) in zip(idx, hsvs):
+        for i, (_, hsv) in zip(idx, hsvs, strict=False):
             px = hsv.reshape(-1, 3)
             fi = np.flatnonzero(self._foreground(i, hsv, moving=True))
             fi = fi[_prior_mask(px.take(fi, axis=0), st)]             # foreground pixels inside the prior
@@ -408,7 +408,7 @@ class _Builtin:
         score = float(np.clip(area_m2 / 0.006, 0.0, 1.0)) * (1.0 if tracked else 0.8)
         self.last = dict(frame=i, blob_box=hp.blob_box, mpp=hp.mpp)
         return HandDetection(box=hp.box, score=score, handedness=None, keypoints=None, mask=hp.mask,
-                             grasp_point_camera=hp.grasp)
+                             grasp_point_camera=hp.grasp, detector="builtin")
 
     def _hand(self, p: "_Prepared", chosen: dict) -> "_HandPart | None":
         """The hand of blob ``chosen`` (pieces nearby merged in, forearm cut off) with its grasp point; None

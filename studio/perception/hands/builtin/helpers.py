@@ -133,7 +133,7 @@ def _hull_candidates(pts: np.ndarray) -> np.ndarray:
     eps = 1e-6 * (1.0 + float(np.abs(poly).max())) ** 2
     inside = np.ones(len(pts), bool)
     side, t = np.empty(len(pts)), np.empty(len(pts))
-    for (ex, ey), (ox, oy) in zip(e, q0):
+    for (ex, ey), (ox, oy) in zip(e, q0, strict=False):
         np.subtract(y, oy, out=side)             # side = ex * (y - oy) - ey * (x - ox), in place
         side *= ex
         np.subtract(x, ox, out=t)

@@ -1,0 +1,101 @@
+"""The learned detector over a video: tracker + chooser -> one :class:`HandDetection` per frame.
+
+``detector="learned"``: the models alone. ``detector="auto"`` (:func:`iter_auto`): with depth, the built-in
+detector runs alongside in frame order; its box seeds the landmark crop when the models find no hand, and
+where they still find none its own detection is used (``detector="builtin"`` on it; not a warning:
+each detection says which detector made it, and ``fallback_frames`` counts them). Where both find the hand (boxes overlapping, IoU > ``_FUSE_IOU``) the detection is
+``detector="fused"``: the keypoints and handedness of the models, the box and grasp point of the built-in
+detector (the extent of the hand's skin pixels above the table, and its 3D point inside the palm): the
+landmarks are joints, whose padded extent misses the skin around them, while the skin/depth blob alone
+cannot tell a hand from a forearm or a skin-coloured object (the models can). Without depth: the models
+alone, boxes and keypoints, no 3D (one warning).
+"""
+
+from __future__ import annotations
+
+from typing import Iterator, Sequence
+
+import numpy as np
+
+from studio.perception.hands.detection import HandDetection, box_from_keypoints
+from studio.perception.hands.learned.models import find_models
+from studio.perception.hands.learned.tracker import HandChooser, HandTracker, TrackedHand
+from studio.perception.hands.settings import HandSettings
+
+__all__ = ["LearnedRun", "iter_learned", "iter_auto"]
+
+_FUSE_IOU = 0.3     # boxes of the two detectors overlapping this much are one hand
+
+
+def _iou(a: np.ndarray, b: np.ndarray) -> float:
+    ix = max(0.0, min(a[2], b[2]) - max(a[0], b[0]))
+    iy = max(0.0, min(a[3], b[3]) - max(a[1], b[1]))
+    inter = ix * iy
+    union = (a[2] - a[0]) * (a[3] - a[1]) + (b[2] - b[0]) * (b[3] - b[1]) - inter
+    return inter / union if union > 0 else 0.0
+
+
+class LearnedRun:
+    """The learned detector's state over one video (raises ModelFilesError when its models are missing)."""
+
+    def __init__(self, bundle, st: HandSettings):
+        self.b, self.st = bundle, st
+        self.W, self.H = bundle.meta.width, bundle.meta.height
+        self.tracker = HandTracker(find_models(), max_hands=st.max_hands, min_palm_score=st.min_palm_score,
+                                   min_presence=st.min_presence, redetect_every=st.redetect_every)
+        self.chooser = HandChooser(st.handedness)
+        self.fallback_frames = 0
+        self.fused_frames = 0
+        self.warnings: list[str] = []
+        self._last_frame: int | None = None
+
+    def detect(self, i: int, seed: HandDetection | None = None) -> HandDetection | None:
+        """The manipulating hand in frame ``i`` (frames in increasing order; a jump restarts tracking)."""
+        if self._last_frame is not None and i != self._last_frame + 1:
+            self.tracker.reset()
+        self._last_frame = i
+        rgb = self.b.color(i)
+        hands = self.tracker.step(rgb, [seed.box] if seed is not None else [])
+        pick = self.chooser.choose(i, hands)
+        if pick is None:
+            if seed is not None:
+                self.fallback_frames += 1
+            return seed
+        det = self._detection(pick)
+        if det is not None and seed is not None and _iou(det.box, seed.box) > _FUSE_IOU:
+            det.box, det.mask, det.grasp_point_camera = seed.box, seed.mask, seed.grasp_point_camera
+            det.detector = "fused"
+            self.fused_frames += 1
+        return det
+
+    def _detection(self, h: TrackedHand) -> HandDetection | None:
+        kp = h.landmarks.keypoints
+        box = box_from_keypoints(kp, self.W, self.H)
+        if box is None:
+            return None
+        return HandDetection(box=box, score=float(np.clip(h.landmarks.presence, 0.0, 1.0)),
+                             handedness=h.landmarks.handedness, keypoints=kp.copy(), detector="learned",
+                             keypoints_metric=h.landmarks.metric)
+
+    def finish_warnings(self, n_frames: int) -> list[str]:
+        out = list(self.warnings)
+        w = self.chooser.warning()
+        if w:
+            out.append(w)
+        return out
+
+
+def iter_learned(run: LearnedRun, frames: Sequence[int], on_frame) -> Iterator[HandDetection | None]:
+    """The learned detector alone over ``frames``, one detection per frame (a generator)."""
+    for i in frames:
+        d = run.detect(i)
+        if on_frame is not None:
+            on_frame()
+        yield d
+
+
+def iter_auto(run: LearnedRun, frames: Sequence[int], builtin_iter) -> Iterator[HandDetection | None]:
+    """Learned + built-in: ``builtin_iter`` yields the built-in detection of each of ``frames`` (it calls
+    ``on_frame``); the learned hand is used when found, else the built-in one (and it seeds the crop)."""
+    for i, seed in zip(frames, builtin_iter, strict=True):
+        yield run.detect(i, seed)
