@@ -110,32 +110,38 @@ class VideoPanel(Panel):
                 img = draw_tags(img, tags)
                 labels += [f"tag {t.get('id')}" for t in tags]
         if ex is not None and self.show_detections.value:
-            over = (s.ann.get("box_overrides") or {})
-            boxes = []
-            hb = frame_value(ex.hand_boxes, frame)
-            fixed = str(frame) in (over.get("hand") or {})
-            det = frame_value(getattr(ex, "hand", None), frame)
-            if hb is not None:
-                who = getattr(det, "detector", None)
-                boxes.append((hb, HAND_COLOR, "hand (yours)" if fixed else f"hand ({who})" if who else "hand",
-                              4 if fixed else 2))
-            if det is not None and getattr(det, "keypoints", None) is not None and not fixed:
-                hp = getattr(ex, "handpose", None)
-                p3 = frame_value(hp.pose3d, frame) if hp is not None else None
-                img = draw_hand_keypoints(img, det.keypoints, None if p3 is None else p3.source)
-                labels.append("hand keypoints")
-            ob = frame_value(ex.object_boxes, frame)
-            ofixed = str(frame) in (over.get("object") or {})
-            if ob is not None:
-                src = frame_value(ex.object_sources, frame)
-                lab = "object (yours)" if ofixed else ("object" + (f" ({src})" if src and src != "detected" else ""))
-                boxes.append((ob, OBJECT_COLOR, lab, 4 if ofixed else 2))
-            img = overlay_boxes(img, boxes)
-            labels += [b[2] for b in boxes]
+            img = self._detections(img, s, ex, frame, labels)
         windows = r.windows if r is not None else (s.ann.get("contact_windows") or [])
         img = draw_contact_bar(img, bool(in_windows(frame, windows)), frame, s.n_frames)
         self.last_overlays = labels
         return img
+
+    @staticmethod
+    def _detections(img: np.ndarray, s, ex, frame: int, labels: list[str]) -> np.ndarray:
+        """``img`` with the frame's detected boxes (the hand's labelled with its detector) and the hand's
+        keypoints; their labels are appended to ``labels``."""
+        over = (s.ann.get("box_overrides") or {})
+        boxes = []
+        hb = frame_value(ex.hand_boxes, frame)
+        fixed = str(frame) in (over.get("hand") or {})
+        det = frame_value(getattr(ex, "hand", None), frame)
+        if hb is not None:
+            who = getattr(det, "detector", None)
+            boxes.append((hb, HAND_COLOR, "hand (yours)" if fixed else f"hand ({who})" if who else "hand",
+                          4 if fixed else 2))
+        if det is not None and getattr(det, "keypoints", None) is not None and not fixed:
+            hp = getattr(ex, "handpose", None)
+            p3 = frame_value(hp.pose3d, frame) if hp is not None else None
+            img = draw_hand_keypoints(img, det.keypoints, None if p3 is None else p3.source)
+            labels.append("hand keypoints")
+        ob = frame_value(ex.object_boxes, frame)
+        ofixed = str(frame) in (over.get("object") or {})
+        if ob is not None:
+            src = frame_value(ex.object_sources, frame)
+            lab = "object (yours)" if ofixed else ("object" + (f" ({src})" if src and src != "detected" else ""))
+            boxes.append((ob, OBJECT_COLOR, lab, 4 if ofixed else 2))
+        labels += [b[2] for b in boxes]
+        return overlay_boxes(img, boxes)
 
     def on_frame(self, frame: int) -> None:
         s = self.session
