@@ -37,8 +37,10 @@ FIELDS = (
           lambda v: "hand_shape" if v else "none", lambda v: v == "hand_shape"),
     Field("Smoothing window", ("trajectory", "smoothing_window"), "slider", {"min": 1, "max": 31, "step": 2},
           "Savitzky-Golay window (frames) of the 3D trajectory; 1 = none", int, int),
-    Field("Hand detector", ("hands", "detector"), "dropdown", {"options": ("builtin", "imported", "mediapipe")},
-          "builtin: skin colour + depth; imported: a results file; mediapipe: a .task model you have"),
+    Field("Hand detector", ("hands", "detector"), "dropdown",
+          {"options": ("auto", "learned", "builtin", "imported", "mediapipe")},
+          "auto: learned (fused with depth) when its models are installed, else builtin; learned: MediaPipe Hands' "
+          "models; builtin: skin colour + depth; imported: a results file; mediapipe: a .task model you have"),
     Field("Object detector", ("objects", "detector"), "dropdown", {"options": ("builtin", "imported", "tag")},
           "builtin: prompt colour + depth + tracking; tag: the object's AprilTag; imported: a results file"),
 )
