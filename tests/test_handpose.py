@@ -269,3 +269,15 @@ def test_extraction_stores_the_hand_in_3d_and_writes_it(synth_bundle, tmp_path):
     off = extract(b, parse_settings({"perception": {"hands": {"detector": "imported", "imported_path": str(
         tmp_path / "hands.json")}, "handpose": {"enabled": False}}}).perception, parallel=False, frame_cache=False)
     assert off.handpose is None and off.to_json()["handpose"] is None
+
+
+def test_keypoints_drawn_coloured_by_how_they_were_placed():
+    from app.ui.draw import KEYPOINT_INFERRED, KEYPOINT_MEASURED, draw_hand_keypoints
+
+    img = np.zeros((240, 320, 3), np.uint8)
+    kp = np.column_stack([np.linspace(40, 280, 21), np.full(21, 120.0)])
+    src = np.array([1] * 10 + [2] * 11)
+    out = draw_hand_keypoints(img, kp, src)
+    assert tuple(out[120, 40]) == KEYPOINT_MEASURED and tuple(out[120, 280]) == KEYPOINT_INFERRED
+    assert img.sum() == 0 and out[120, 40:280].any(axis=1).mean() > 0.9      # a copy, with the skeleton drawn
+    assert draw_hand_keypoints(img, None) is img

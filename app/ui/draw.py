@@ -310,6 +310,6 @@ def draw_hand_keypoints(img: np.ndarray, keypoints: Sequence | None, sources: Se
     for i in np.flatnonzero(ok):
         s = 0 if sources is None else int(sources[i])
         color = KEYPOINT_MEASURED if s == 1 else KEYPOINT_INFERRED if s >= 2 else KEYPOINT_2D
-        cv2.circle(out, tuple(map(int, pts[i])), 3 * scale, (30, 30, 30), -1, cv2.LINE_AA)
-        cv2.circle(out, tuple(map(int, pts[i])), 2 * scale, color, -1, cv2.LINE_AA)
+        cv2.circle(out, tuple(map(int, pts[i])), 4 * scale, (30, 30, 30), -1, cv2.LINE_AA)
+        cv2.circle(out, tuple(map(int, pts[i])), 3 * scale, color, -1, cv2.LINE_AA)
     return out
