@@ -427,7 +427,7 @@ def build_parser() -> argparse.ArgumentParser:
     s = sub.add_parser("bench", help="benchmarks that print figures",
                        description="Run a benchmark and print its figures (medians over repeats).")
     s.add_argument("what", choices=["synth", "perception", "tags", "robot", "planning", "sim", "grasps", "ui",
-                                    "handpose"], help="what to measure")
+                                    "handpose", "hands"], help="what to measure")
     s.add_argument("--repeats", type=int, default=3, help="repeats per figure (synth), page openings (ui)")
     s.add_argument("--frames", type=int, default=60, help="frames per demonstration (synth: 60, perception: 150)")
     s.add_argument("--seeds", type=int, default=None,

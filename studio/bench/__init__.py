@@ -32,15 +32,25 @@ def run_bench(what: str, args) -> None:
         from studio.grasps.bench import bench_grasps
 
         bench_grasps(range(args.seeds), args.data)
-    elif what == "handpose":
-        from studio.bench.handpose import TEST_SEEDS, bench_handpose
-
-        seeds = TEST_SEEDS if args.seeds == 5 else range(100, 100 + args.seeds)
-        bench_handpose(seeds=seeds, frames=args.frames if args.frames != 60 else 150, data=args.data,
-                       source=args.keypoints, noise_px=args.noise_px)
+    elif what in ("handpose", "hands"):
+        _bench_hands(what, args)
     elif what == "tags":
         from studio.bench.tags import bench_tags_real
 
         bench_tags_real()
     else:  # argparse restricts the choices
         raise ValueError(what)
+
+
+def _bench_hands(what: str, args) -> None:
+    """``studio bench handpose`` (3D keypoints, gripper) and ``studio bench hands`` (the 2D detectors)."""
+    frames = args.frames if args.frames != 60 else 150
+    if what == "handpose":
+        from studio.bench.handpose import TEST_SEEDS, bench_handpose
+
+        seeds = TEST_SEEDS if args.seeds == 5 else range(100, 100 + args.seeds)
+        bench_handpose(seeds=seeds, frames=frames, data=args.data, source=args.keypoints, noise_px=args.noise_px)
+    else:
+        from studio.bench.hands import bench_hands
+
+        bench_hands(seeds=args.seeds, frames=frames, data=args.data, out=args.data, repeats=args.repeats)

@@ -81,9 +81,9 @@ def detect_hands(bundle, settings: HandSettings | None = None, frames: Sequence[
 
 def hand_stream(bundle, settings: HandSettings | None = None, frames: Sequence[int] | None = None,
                 on_frame: Callable[[], None] | None = None, workers=None) -> HandStream:
-    """:func:`detect_hands` as a :class:`HandStream`: the built-in detector's frames are detected when
-    asked for (its set-up runs now); imported and MediaPipe results are read at once. Same arguments,
-    errors and results."""
+    """:func:`detect_hands` as a :class:`HandStream`: the built-in and learned detectors' frames are
+    detected when asked for (their set-up runs now); imported and MediaPipe results are read at once. Same
+    arguments, errors and results."""
     st = settings or HandSettings()
     n = len(bundle)
     frames = list(range(n)) if frames is None else [int(f) for f in frames]
@@ -100,42 +100,20 @@ def hand_stream(bundle, settings: HandSettings | None = None, frames: Sequence[i
 
     if not frames:
         return HandStream([], None, frames, lambda dets: (dets, warnings))
-    if st.detector == "imported":
-        if not st.imported_path:
-            raise HandResultsError("detector 'imported' needs HandSettings.imported_path: a .json or .npz file of "
-                                   "hand results (format in studio/perception/hands/imported.py)")
-        allr = load_hand_results(st.imported_path, n, bundle.meta.width, bundle.meta.height)
-        dets = [allr[f] for f in frames]
-        _lift_keypoint_or_box(bundle, dets, frames)
-        if on_frame is not None:
-            for _ in frames:
-                on_frame()
-        return HandStream(dets, None, frames, done)
-    if st.detector == "mediapipe":
-        dets = _mediapipe_detect(bundle, st, frames, on_frame)
+    if st.detector in ("imported", "mediapipe"):
+        dets = _read_results(bundle, st, frames, on_frame)
         _lift_keypoint_or_box(bundle, dets, frames)
         return HandStream(dets, None, frames, done)
-    run = None
-    if st.detector in ("auto", "learned"):
-        from studio.perception.hands.learned.models import ModelFilesError
-        from studio.perception.hands.learned.run import LearnedRun, iter_auto, iter_learned
+    run = _learned_run(bundle, st, warnings) if st.detector in ("auto", "learned") else None
+    if run is not None and (st.detector == "learned" or not bundle.has_depth):
+        def done_learned(dets: list) -> tuple[list[HandDetection | None], list[str]]:
+            _lift_keypoint_or_box(bundle, dets, frames)
+            warnings.extend(run.finish_warnings(len(frames)))
+            return done(dets)
 
-        try:
-            run = LearnedRun(bundle, st)
-        except ModelFilesError as e:
-            if st.detector == "learned":
-                raise
-            warnings.append(f"hands: {e}; using the built-in detector meanwhile")
-        if run is not None and not bundle.has_depth:
-            warnings.append("hands: the bundle has no depth, so hands get boxes and keypoints but no 3D grasp point "
-                            "(record depth aligned to colour for a 3D trajectory)")
-        if run is not None and (st.detector == "learned" or not bundle.has_depth):
-            def done_learned(dets: list) -> tuple[list[HandDetection | None], list[str]]:
-                _lift_keypoint_or_box(bundle, dets, frames)
-                warnings.extend(run.finish_warnings(len(frames)))
-                return done(dets)
+        from studio.perception.hands.learned.run import iter_learned
 
-            return HandStream([], iter_learned(run, frames, on_frame), frames, done_learned)
+        return HandStream([], iter_learned(run, frames, on_frame), frames, done_learned)
     det = _Builtin(bundle, st, frames)
     det.setup()
     it = _iter_builtin(det, frames, on_frame, workers)
@@ -148,4 +126,41 @@ def hand_stream(bundle, settings: HandSettings | None = None, frames: Sequence[i
         warnings.extend(det.warnings)
         return done(dets)
 
-    return HandStream([], iter_auto(run, frames, it) if run is not None else it, frames, done_builtin)
+    if run is not None:
+        from studio.perception.hands.learned.run import iter_auto
+
+        it = iter_auto(run, frames, it)
+    return HandStream([], it, frames, done_builtin)
+
+
+def _read_results(bundle, st: HandSettings, frames: list[int], on_frame) -> list[HandDetection | None]:
+    """Detections of the 'imported' (a results file) and 'mediapipe' (MediaPipe Tasks) detectors."""
+    if st.detector == "mediapipe":
+        return _mediapipe_detect(bundle, st, frames, on_frame)
+    if not st.imported_path:
+        raise HandResultsError("detector 'imported' needs HandSettings.imported_path: a .json or .npz file of "
+                               "hand results (format in studio/perception/hands/imported.py)")
+    allr = load_hand_results(st.imported_path, len(bundle), bundle.meta.width, bundle.meta.height)
+    if on_frame is not None:
+        for _ in frames:
+            on_frame()
+    return [allr[f] for f in frames]
+
+
+def _learned_run(bundle, st: HandSettings, warnings: list[str]):
+    """The learned detector's :class:`~studio.perception.hands.learned.run.LearnedRun`, or None for 'auto'
+    when its models are missing (a warning says what to run); 'learned' raises ModelFilesError then."""
+    from studio.perception.hands.learned.models import ModelFilesError
+    from studio.perception.hands.learned.run import LearnedRun
+
+    try:
+        run = LearnedRun(bundle, st)
+    except ModelFilesError as e:
+        if st.detector == "learned":
+            raise
+        warnings.append(f"hands: {e}; using the built-in detector meanwhile")
+        return None
+    if not bundle.has_depth:
+        warnings.append("hands: the bundle has no depth, so hands get boxes and keypoints but no 3D grasp point "
+                        "(record depth aligned to colour for a 3D trajectory)")
+    return run

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 from typing import Iterator, Sequence
 
+import cv2
 import numpy as np
 
 from studio.perception.hands.detection import HandDetection, box_from_keypoints
@@ -35,6 +36,22 @@ def _iou(a: np.ndarray, b: np.ndarray) -> float:
     return inter / union if union > 0 else 0.0
 
 
+_DARK_P99 = 100     # frames whose 99th-percentile value (0..255) is below this are brightened for the models
+
+
+def brighten(rgb: np.ndarray) -> tuple[np.ndarray, bool]:
+    """An under-exposed frame scaled so that its 99th percentile reaches 200 (the models were trained on
+    normally exposed images and miss a hand at a tenth of the light), and whether it was dark; other
+    frames unchanged."""
+    p99 = float(np.percentile(rgb[::8, ::8], 99))
+    if p99 >= _DARK_P99:
+        return rgb, False
+    if p99 <= 2.0:            # black: nothing to bring out
+        return rgb, True
+    lut = np.clip(np.arange(256) * (200.0 / p99), 0, 255).astype(np.uint8)
+    return cv2.LUT(rgb, lut), True
+
+
 class LearnedRun:
     """The learned detector's state over one video (raises ModelFilesError when its models are missing)."""
 
@@ -46,6 +63,7 @@ class LearnedRun:
         self.chooser = HandChooser(st.handedness)
         self.fallback_frames = 0
         self.fused_frames = 0
+        self.dark_frames = 0
         self.warnings: list[str] = []
         self._last_frame: int | None = None
 
@@ -54,7 +72,8 @@ class LearnedRun:
         if self._last_frame is not None and i != self._last_frame + 1:
             self.tracker.reset()
         self._last_frame = i
-        rgb = self.b.color(i)
+        rgb, dark = brighten(self.b.color(i))
+        self.dark_frames += dark
         hands = self.tracker.step(rgb, [seed.box] if seed is not None else [])
         pick = self.chooser.choose(i, hands)
         if pick is None:
@@ -79,6 +98,10 @@ class LearnedRun:
 
     def finish_warnings(self, n_frames: int) -> list[str]:
         out = list(self.warnings)
+        if self.dark_frames:
+            out.append(f"hands: {self.dark_frames} of {n_frames} frames are very dark (99th percentile below "
+                       f"{_DARK_P99} of 255); they were brightened for the hand models, but a hand may still be "
+                       "missed there: add light or raise the camera's exposure")
         w = self.chooser.warning()
         if w:
             out.append(w)
