@@ -158,6 +158,7 @@ def _bench_real_video(out: Path) -> None:
     with tempfile.TemporaryDirectory(prefix="studio-bench-hands-") as tmp:
         b = open_bundle(video_bundle(video, Path(tmp) / "dex"))
         print(f"\nreal video ({video.name}, {len(b)} frames {b.meta.width}x{b.meta.height}, a hand in every frame)")
+        learned = None
         for det in ("auto", "builtin"):
             t0 = time.perf_counter()
             dets, warns = detect_hands(b, HandSettings(detector=det, keep_masks=False))
@@ -165,10 +166,14 @@ def _bench_real_video(out: Path) -> None:
             found = [d for d in dets if d is not None]
             holds = [d for d in found if d.keypoints is not None and np.all(
                 (d.keypoints >= d.box[:2] - 0.5) & (d.keypoints <= d.box[2:] + 0.5))]
+            agree = "" if learned is None else ", IoU >= 0.5 with the learned box in {}/{}".format(
+                sum(_iou(None if d is None else d.box, None if e is None else e.box) >= 0.5
+                    for d, e in zip(dets, learned, strict=True)), len(dets))
             print(f"  {det:<8} found in {len(found)}/{len(dets)} frames ({len(found) / len(dets):.3f}), boxes "
-                  f"holding all 21 keypoints {len(holds)}/{len(found)}, {len(dets) / dt:.0f} frames/s"
+                  f"holding all 21 keypoints {len(holds)}/{len(found)}{agree}, {len(dets) / dt:.0f} frames/s"
                   + (f"; warnings: {' | '.join(warns)}" if warns else ""))
             if det == "auto":
+                learned = dets
                 print(f"  contact sheet: {contact_sheet(b, dets, out / 'hands-real-video.jpg')}")
         b.close()
 
@@ -234,10 +239,12 @@ def _bench_speed(frames: int, data: Path, repeats: int) -> None:
         for _ in range(repeats):
             b = open_bundle(path)
             b.write_frame_cache()
-            runs.append(_timed(lambda b=b, st=st: extract(b, st, cache=StageCache()))[0])
+            runs.append(_timed(lambda b=b, st=st: extract(b, st, cache=StageCache())))
             b.close()
-        wall = statistics.median(runs)
-        print(f"  {det:<8} {frames / wall:6.1f} frames/s  ({1000 * wall / frames:.1f} ms/frame)", flush=True)
+        wall, cpu = sorted(runs)[len(runs) // 2]
+        print(f"  {det:<8} {frames / wall:6.1f} frames/s wall ({1000 * wall / frames:.1f} ms/frame), CPU "
+              f"{1000 * cpu / frames:.1f} ms/frame (both processes; {frames / cpu:.0f} frames/s on an idle core)",
+              flush=True)
     files = find_models()
     rgb = open_bundle(path).color(frames // 2)
     for name, model, x in (("palm", TfliteModel(files.palm), palm_input(rgb)[0]),
