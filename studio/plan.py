@@ -41,8 +41,8 @@ class PlanSettings(BaseModel):
                                                   "grasp point plus retarget.grasp_offset_m")
     hand: bool = Field(True, description="when the demonstrator's hand keypoints give a gripper pose and no grasp "
                        "is set: grasp as the hand did (its orientation, and its opening while approaching)")
-    hand_match_deg: float = Field(30.0, ge=0.0, le=180.0, description="a grasp proposal within this angle (deg) of "
-                                  "the hand's orientation gives the exact position; else the hand's own pose is used")
+    hand_match_deg: float = Field(30.0, ge=0.0, le=180.0, description="the best-ranked grasp proposal within this "
+                                  "angle (deg) of the hand's orientation is used; with none, the hand's own pose")
     hand_power_depth_m: float = Field(0.02, ge=0.0, le=0.2, description="with the hand's own pose for a power grasp, "
                                       "the gripper's centre goes this far past the palm's grasp point along the approach")
     retarget: RetargetSettings = Field(default_factory=RetargetSettings)
@@ -318,29 +318,35 @@ def _hand_window(extraction, s: int, e: int):
     return window_gripper(hp.gripper, s, e)
 
 
-def _closest_to_hand(candidates: list, R_hand: np.ndarray) -> tuple[int, float]:
-    """Index of the candidate grasp turned least from the hand's rotation, and that angle (deg); a parallel
-    gripper turned half a turn about its approach axis is the same grasp."""
+def _agreeing_with_hand(candidates: list, R_hand: np.ndarray, max_deg: float) -> tuple[int, float] | None:
+    """The best-ranked candidate grasp (they come best first) turned at most ``max_deg`` from the hand's
+    rotation, with that angle (deg), or None; a parallel gripper turned half a turn about its approach axis
+    is the same grasp."""
     from studio.transforms import rotation_angle
 
     flip = np.diag([-1.0, -1.0, 1.0])
-    ang = [min(rotation_angle(R_hand, R), rotation_angle(R_hand, R @ flip))
-           for R in (np.asarray(c.T_world_grasp, float)[:3, :3] for c in candidates)]
-    k = int(np.argmin(ang))
-    return k, float(np.degrees(ang[k]))
+    for k, c in enumerate(candidates):
+        R = np.asarray(c.T_world_grasp, float)[:3, :3]
+        ang = float(np.degrees(min(rotation_angle(R_hand, R), rotation_angle(R_hand, R @ flip))))
+        if ang <= max_deg:
+            return k, ang
+    return None
 
 
 def _hand_grasp(hand, res, settings: PlanSettings, gripper, s: int, e: int) -> tuple[np.ndarray, dict]:
-    """The grasp of a window from the hand's gripper pose ``hand``: the proposal (of ``res``) nearest its
-    orientation when within ``hand_match_deg``, else the hand's own pose; with the plan's record of it."""
+    """The grasp of a window from the hand's gripper pose ``hand``: the best-ranked proposal (of ``res``)
+    within ``hand_match_deg`` of its orientation (the hand rules out grasps that contradict it; the object's
+    geometry ranks those that agree and gives the exact position), else the hand's own pose; with the plan's
+    record of it."""
     from studio.transforms import make_T
 
     pre_close = float(np.clip(1.0 - (hand.opening_m + 0.02) / gripper.max_opening_m, 0.0, 0.8))
     info = {"window": [s, e], "source": "hand", "hand": {**hand.to_json(), "pre_close": round(pre_close, 3)},
             "pre_close": pre_close}
     if res is not None and res.candidates:
-        k, ang = _closest_to_hand(res.candidates, hand.R)
-        if ang <= settings.hand_match_deg:
+        found = _agreeing_with_hand(res.candidates, hand.R, settings.hand_match_deg)
+        if found is not None:
+            k, ang = found
             best = res.candidates[k]
             info.update(why=f"orientation of the demonstrator's hand ({hand.grasp} grasp); the grasp proposal "
                         f"{ang:.0f} deg from it gives the position", **best.to_json(), rank=k,

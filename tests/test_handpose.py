@@ -210,6 +210,11 @@ def test_a_proposal_near_the_hand_orientation_gives_the_position():
             SimpleNamespace(T_world_grasp=near, to_json=lambda: {"score": 0.5})]
     T, info = _hand_grasp(g, SimpleNamespace(candidates=cand), PlanSettings(), GripperGeometry.panda(), 0, 5)
     assert np.allclose(T, near) and info["rank"] == 1 and info["angle_to_hand_deg"] < 15
+    # among grasps that agree with the hand, the better-ranked one wins (not the one nearest the hand)
+    ok20 = make_T(g.R @ rot_z(np.radians(20)), [0.2, 0.0, 0.1])
+    both = [SimpleNamespace(T_world_grasp=ok20, to_json=lambda: {"score": 1.0}), cand[1]]
+    T3, info3 = _hand_grasp(g, SimpleNamespace(candidates=both), PlanSettings(), GripperGeometry.panda(), 0, 5)
+    assert np.allclose(T3, ok20) and info3["rank"] == 0
     T2, info2 = _hand_grasp(g, SimpleNamespace(candidates=cand[:1]), PlanSettings(), GripperGeometry.panda(), 0, 5)
     assert np.allclose(T2[:3, :3], g.R) and "no grasp proposal within" in info2["why"]
 
