@@ -495,6 +495,7 @@ class Extraction:
                            "world": [np.round(self.trajectory_world[k], 5).tolist() for k in traj_frames],
                            "phase": [self.phase[k] for k in traj_frames]},
             "hand_boxes": self.hand_boxes,
+            "hand_detectors": [None if h is None else (getattr(h, "detector", None) or "user") for h in self.hand],
             "object_boxes": self.object_boxes,
             "object_sources": self.object_sources,
             "tags": self.tags,

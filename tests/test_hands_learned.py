@@ -288,3 +288,15 @@ def test_auto_in_rgbd_fuses_with_the_builtin_detector(synth_bundle):
     for d in dets:
         if d is not None and d.detector == "fused":
             assert d.keypoints.shape == (21, 2) and d.grasp_point_camera is not None and d.handedness in ("left", "right")
+
+
+@needs_models
+def test_extraction_says_which_detector_made_each_hand_box(synth_bundle):
+    from studio.pipeline import StageCache, extract
+
+    r = extract(open_bundle(synth_bundle), cache=StageCache(),
+                annotations={"box_overrides": {"hand": {"3": [10, 10, 60, 60]}}}).to_json()
+    made = r["hand_detectors"]
+    assert len(made) == len(r["hand_boxes"]) and made[3] == "user"
+    assert all((m is None) == (b is None) for m, b in zip(made, r["hand_boxes"], strict=True))
+    assert set(made) - {None} <= {"fused", "learned", "builtin", "user"} and "fused" in made
