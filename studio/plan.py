@@ -340,8 +340,11 @@ def _hand_grasp(hand, res, settings: PlanSettings, gripper, s: int, e: int) -> t
     record of it."""
     from studio.transforms import make_T
 
-    pre_close = float(np.clip(1.0 - (hand.opening_m + 0.02) / gripper.max_opening_m, 0.0, 0.8))
-    info = {"window": [s, e], "source": "hand", "hand": {**hand.to_json(), "pre_close": round(pre_close, 3)},
+    # a pinch's tips sit across the object: the gripper approaches opened that wide (+2 cm); in a power grasp
+    # the fingers wrap past the thumb (a 2 cm aperture round a 6 cm toy), so the gripper approaches open
+    pre_close = float(np.clip(1.0 - (hand.opening_m + 0.02) / gripper.max_opening_m, 0.0, 0.8)) \
+        if hand.grasp == "pinch" else None
+    info = {"window": [s, e], "source": "hand", "hand": {**hand.to_json(), "pre_close": pre_close},
             "pre_close": pre_close}
     if res is not None and res.candidates:
         found = _agreeing_with_hand(res.candidates, hand.R, settings.hand_match_deg)

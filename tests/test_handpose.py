@@ -217,6 +217,10 @@ def test_a_proposal_near_the_hand_orientation_gives_the_position():
     assert np.allclose(T3, ok20) and info3["rank"] == 0
     T2, info2 = _hand_grasp(g, SimpleNamespace(candidates=cand[:1]), PlanSettings(), GripperGeometry.panda(), 0, 5)
     assert np.allclose(T2[:3, :3], g.R) and "no grasp proposal within" in info2["why"]
+    # a power grasp's thumb-index aperture is not the gripper's opening: it approaches open
+    power = hand_to_gripper(hand_points(curl=0.7), "right")
+    _, info4 = _hand_grasp(power, None, PlanSettings(), GripperGeometry.panda(), 0, 5)
+    assert power.grasp == "power" and info4["pre_close"] is None
 
 
 def test_synthetic_hand_round_trip_through_its_ground_truth(synth_bundle):
