@@ -151,7 +151,7 @@ def test_grasp_edit_replans_and_undo_restores(studio, browser):  # noqa: F811
     _wait(lambda: _plan_source(ctl) is not None, 60, "the first plan")
     print(f"planned {time.monotonic() - t0:.1f} s")
     before = _plan_source(ctl)
-    assert before in ("proposal", "offset"), before
+    assert before in ("proposal", "offset", "hand"), before     # "hand": the learned keypoints
     page = browser.new_page(viewport={"width": 1440, "height": 1000})
     page.goto(run.viser_url)
     _wait(lambda: len(run.viser_server.get_clients()) > 0, 20, "the browser to connect to viser")
