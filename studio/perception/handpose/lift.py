@@ -88,6 +88,8 @@ class LiftSettings(BaseModel):
                                 "against a bone (1 = as strong as one bone)")
     min_bone_samples: int = Field(5, ge=1, le=1000, description="frames in which both ends of a bone are measured "
                                   "needed to use its measured length")
+    min_measured: int = Field(5, ge=1, le=21, description="a frame in which fewer keypoints than this agree with "
+                              "their own depth gets no 3D (its keypoints are off the hand, or the hand is covered)")
     max_hyperextension_deg: float = Field(30.0, ge=0.0, le=90.0, description="a finger's MCP joint (and the thumb's "
                                           "MCP and IP) bends back (away "
                                           "from the palm) at most this far (deg); with the handedness known, a reading "
@@ -257,6 +259,8 @@ def lift_frame(uv: np.ndarray, depth, K: np.ndarray, bones: dict[tuple[int, int]
     X = _surface_points(r, np.nan_to_num(z, nan=zh))
     ok = np.isfinite(z) & (np.abs(z - zh) <= st.hand_band_m)
     ok = _consistent(X, ok, z, bones, st, handedness)
+    if ok.sum() < st.min_measured:       # nothing to build the hand on: no 3D rather than an invented one
+        return np.full((N_KEYPOINTS, 3), np.nan), src, None
     X[~ok] = np.nan
     src[ok] = KeypointSource.MEASURED
     prev_rel = None
