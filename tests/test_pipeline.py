@@ -159,7 +159,7 @@ def test_cli_plan_and_grasps(pick: Path, tmp_path: Path, capsys):
     assert plan["robot"] == "panda" and len(plan["joint_names"]) == 7
     assert len(plan["times"]) == len(plan["positions"]) == len(plan["gripper"]) == len(plan["ee_poses"])
     assert np.all(np.diff(plan["times"]) > 0) and max(plan["gripper"]) == 1.0
-    assert plan["grasp"]["windows"][0]["source"] in ("proposal", "offset")
+    assert plan["grasp"]["windows"][0]["source"] in ("hand", "proposal", "offset")   # hand: from its keypoints
     assert "valid" in plan["validity"]
     capsys.readouterr()
     assert main(["grasps", str(pick), "--top", "2", "--json"]) == 0
