@@ -359,7 +359,9 @@ def _hand_grasp(hand, res, settings: PlanSettings, gripper, s: int, e: int) -> t
     p = hand.point + depth * hand.R[:, 2]
     info["why"] = (f"pose of the demonstrator's hand ({hand.grasp} grasp; no grasp proposal within "
                    f"{settings.hand_match_deg:.0f} deg of it)")
-    return make_T(hand.R, p), info
+    T = make_T(hand.R, p)
+    info["T_world_grasp"] = np.round(T, 6).tolist()       # the grasp panel shows it as the grasp in use
+    return T, info
 
 
 def choose_grasps(bundle, extraction, settings: PlanSettings, user_grasps: dict | None = None
