@@ -27,3 +27,7 @@ class RecordingError(StudioError):
 
 class SettingsError(StudioError):
     """A parameter is outside its meaningful range."""
+
+
+class SessionError(StudioError):
+    """A session operation cannot be done (the message says why and what to do)."""

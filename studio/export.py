@@ -564,24 +564,15 @@ def _hash(*parts: Any) -> str:
     return h.hexdigest()[:24]
 
 
-def _grasp_annotation(ann: dict) -> dict:
-    g = ann.get("grasp")
-    return g if isinstance(g, dict) else {}
-
-
 def user_grasps(ann: dict) -> dict[str, list] | None:
     """The user's grasps in the annotations, in :func:`studio.plan.plan_extraction`'s form ``{"<window
-    index>": 4x4 T_world_grasp}`` (world, m): ``annotations["grasp"]["windows"]`` as the studio's Grasp panel
-    writes it (each value a 4x4, or ``{"T_world_grasp": 4x4}``), or the same mapping directly under
-    ``grasp``. None when there is none; a malformed pose raises :class:`ExportError`."""
-    g = _grasp_annotation(ann)
-    w = g["windows"] if isinstance(g.get("windows"), dict) else {k: v for k, v in g.items() if str(k).isdigit()}
+    index>": 4x4 T_world_grasp}`` (world, m): ``annotations["grasp"]["windows"]`` (earlier forms migrated by
+    :class:`studio.annotations.Annotations`). None when there is none; a malformed pose raises
+    :class:`ExportError`."""
+    from studio.annotations import Annotations
+
     out = {}
-    for k, v in w.items():
-        if not str(k).isdigit():
-            continue
-        if isinstance(v, dict):
-            v = v.get("T_world_grasp")
+    for k, v in Annotations.load(ann).user_grasps.items():
         try:
             T = np.asarray(v, float)
         except (TypeError, ValueError):
@@ -596,22 +587,21 @@ def user_grasps(ann: dict) -> dict[str, list] | None:
 
 
 def plan_settings_from_annotations(ann: dict):
-    """The :class:`studio.plan.PlanSettings` of a session's annotations: ``robot``, the robot base
-    ``base_xy_yaw`` ([x, y] m on the table top, yaw deg) and the ``speed`` scaling, read top-level or from
-    ``annotations["grasp"]`` (where the studio's Plan panel keeps them); the defaults otherwise (those of
-    ``studio plan``). Bad values raise :class:`ExportError` naming the fix."""
+    """The :class:`studio.plan.PlanSettings` of a session's annotations (:class:`studio.annotations.Annotations`):
+    ``robot``, the robot base ``base_xy_yaw`` ([x, y] m on the table top, yaw deg) and the ``speed``
+    scaling; the defaults otherwise (those of ``studio plan``). Bad values raise :class:`ExportError` naming
+    the fix."""
     from pydantic import ValidationError
 
+    from studio.annotations import Annotations
     from studio.plan import PlanSettings
 
-    g = _grasp_annotation(ann)
-    kw: dict[str, Any] = {"robot": ann.get("robot") or "panda"}
-    base = ann.get("base_xy_yaw") if ann.get("base_xy_yaw") is not None else g.get("base_xy_yaw")
-    speed = ann.get("speed") if ann.get("speed") is not None else g.get("speed")
-    if base is not None:
-        kw["base_xy_yaw"] = base
-    if speed is not None:
-        kw["speed"] = speed
+    a = Annotations.load(ann)
+    kw: dict[str, Any] = {"robot": a.robot or "panda"}
+    if a.base_xy_yaw is not None:
+        kw["base_xy_yaw"] = a.base_xy_yaw
+    if a.speed is not None:
+        kw["speed"] = a.speed
     try:
         return PlanSettings(**kw)
     except ValidationError as e:

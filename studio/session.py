@@ -9,17 +9,8 @@ Layout::
                                    last extraction (``extraction.json``, keyed by its inputs)
     <root>/<id>/.lock              the file lock serialising writers across processes
 
-``annotations.json``::
-
-    {"version": int,
-     "contact_windows": [[start, end], ...] | null,    inclusive frames; null = use the detected windows
-     "box_overrides": {"hand": {"<frame>": [x0, y0, x1, y1]}, "object": {...}},   pixels
-     "camera": null | {"K": 3x3, "T_world_camera": 4x4},  calibration override (meta.json is never rewritten)
-     "grasp": null | {"windows": {"<k>": 4x4 T_world_grasp}},   the user's grasp per contact window (0-based k)
-     "robot": "panda",
-     "base_xy_yaw": null | [x, y, yaw],                  robot base on the table top (m, m, deg); null = default
-     "speed": null | s,                                  speed scaling in (0, 1]; null = the default
-     "settings": {...}}                                  a partial :class:`studio.settings.Settings`
+``annotations.json``: the user's edits, described (fields, frames, units), checked and migrated from
+earlier versions in :mod:`studio.annotations`.
 
 User edits are inputs of the pipeline, never written into detector output: user contact windows replace
 the detected ones, a hand box override replaces that frame's detection, object box overrides are keyframes
@@ -65,7 +56,10 @@ from typing import Any, BinaryIO, Callable, Iterator
 
 import numpy as np
 
-from studio.errors import StudioError
+from studio.annotations import (BASE_REACH_M, BOX_KINDS, EDITABLE, ROBOTS, AnnotationError,  # noqa: F401 - old paths
+                                apply_edit, check_camera, check_edit, default_annotations, migrate,
+                                pipeline_annotations)
+from studio.errors import SessionError, StudioError  # noqa: F401 - SessionError's old path
 
 ID_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_-]{0,63}$")
 ANNOTATIONS = "annotations.json"
@@ -73,16 +67,8 @@ HISTORY = "history.json"
 BUNDLE = "bundle"
 CACHE = "cache"
 EXTRACTION = "extraction.json"
-ROBOTS = ("panda", "ur5", "ur3", "ur10")
-EDITABLE = ("contact_windows", "box_overrides", "camera", "grasp", "robot", "base_xy_yaw", "speed", "settings")
-BASE_REACH_M = 3.0  # a robot base farther than this from the world origin is a typo
-BOX_KINDS = ("hand", "object")
 HISTORY_MAX = 500
 COALESCE_S = 2.0  # edits with the same coalesce key this close together are one undo step
-
-
-class SessionError(StudioError):
-    """A session operation cannot be done (the message says why and what to do)."""
 
 
 class InvalidSessionId(SessionError):
@@ -95,10 +81,6 @@ class SessionNotFound(SessionError):
 
 class SessionExists(SessionError):
     """A session with this id exists already."""
-
-
-class AnnotationError(SessionError):
-    """An annotation edit is malformed (unknown field, bad contact window, ...)."""
 
 
 class VersionConflict(SessionError):
@@ -157,38 +139,6 @@ def write_json_atomic(path: Path, obj: Any) -> None:
         pass
 
 
-def _check_base(v: Any) -> list[float]:
-    """A robot base ``[x, y, yaw]`` (m, m, deg about world z) on the table top, checked."""
-    try:
-        x, y, yaw = (float(c) for c in v)
-    except (TypeError, ValueError):
-        raise AnnotationError(f"base_xy_yaw must be [x, y, yaw] (m, m, deg), got {v!r}; null puts the robot "
-                              "back at its default place") from None
-    if not all(np.isfinite([x, y, yaw])):
-        raise AnnotationError("base_xy_yaw must be finite numbers [x, y, yaw] (m, m, deg)")
-    if np.hypot(x, y) > BASE_REACH_M:
-        raise AnnotationError(f"robot base ({x:.2f}, {y:.2f}) m is {np.hypot(x, y):.1f} m from the world origin "
-                              f"(> {BASE_REACH_M:.0f} m): give metres, near the table")
-    return [x, y, float((yaw + 180.0) % 360.0 - 180.0)]
-
-
-def _check_speed(v: Any) -> float:
-    """A speed scaling in (0, 1], checked."""
-    try:
-        s = float(v)
-    except (TypeError, ValueError):
-        raise AnnotationError(f"speed must be a number in (0, 1], got {v!r}") from None
-    if not (np.isfinite(s) and 0.0 < s <= 1.0):
-        raise AnnotationError(f"speed must be in (0, 1] (a fraction of the robot's joint speed limits), got {s}")
-    return s
-
-
-def default_annotations() -> dict[str, Any]:
-    """Fresh annotations: no user edits (contact windows null = the detected ones are used)."""
-    return {"version": 1, "contact_windows": None, "box_overrides": {}, "camera": None, "grasp": None,
-            "robot": "panda", "base_xy_yaw": None, "speed": None, "settings": {}}
-
-
 def json_safe(obj: Any) -> Any:
     """``obj`` with numpy scalars/arrays turned into lists and numbers, and NaN / inf turned into None."""
     if isinstance(obj, dict):
@@ -207,120 +157,6 @@ def json_safe(obj: Any) -> Any:
     return obj
 
 
-def _merge_patch(target: Any, patch: Any) -> Any:
-    """RFC 7386 JSON merge patch: objects merge recursively, ``null`` deletes a key, anything else replaces."""
-    if not isinstance(patch, dict):
-        return copy.deepcopy(patch)
-    out = dict(target) if isinstance(target, dict) else {}
-    for k, v in patch.items():
-        if v is None:
-            out.pop(k, None)
-        else:
-            out[k] = _merge_patch(out.get(k), v)
-    return out
-
-
-def _is_int(x: Any) -> bool:
-    return isinstance(x, int) and not isinstance(x, bool)
-
-
-def _check_windows(windows: Any, n_frames: int | None) -> list[list[int]] | None:
-    if windows is None:
-        return None
-    if not isinstance(windows, list):
-        raise AnnotationError("contact_windows must be a list of [start, end] frame pairs, e.g. [[10, 40]], "
-                              "or null to use the detected windows")
-    out = []
-    for w in windows:
-        if not isinstance(w, (list, tuple)) or len(w) != 2 or not all(_is_int(x) for x in w):
-            raise AnnotationError(f"contact window {w!r}: must be [start, end] with whole frame numbers")
-        s, e = int(w[0]), int(w[1])
-        if s < 0 or e < s:
-            raise AnnotationError(f"contact window {w!r}: needs 0 <= start <= end (inclusive frame indices)")
-        if n_frames is not None and e >= n_frames:
-            raise AnnotationError(f"contact window {w!r}: end is past the last frame {n_frames - 1}")
-        out.append([s, e])
-    out.sort()
-    for a, b in zip(out, out[1:]):
-        if b[0] <= a[1]:
-            raise AnnotationError(f"contact windows {a} and {b} overlap; merge them or move one")
-    return out
-
-
-def _frame_key(k: Any, n_frames: int | None) -> str:
-    f = int(k) if _is_int(k) or (isinstance(k, str) and k.strip().isdigit()) else None
-    if f is None or f < 0 or (n_frames is not None and f >= n_frames):
-        last = "" if n_frames is None else f" 0..{n_frames - 1}"
-        raise AnnotationError(f"box override frame {k!r}: must be a frame number{last}")
-    return str(f)
-
-
-def _check_box_patch(patch: Any, n_frames: int | None, size: tuple[int, int] | None) -> dict:
-    """Normalise a ``box_overrides`` merge patch: frame keys as strings, boxes as 4 floats (null deletes)."""
-    if not isinstance(patch, dict):
-        raise AnnotationError('box_overrides must be a JSON object such as {"hand": {"12": [x0, y0, x1, y1]}}')
-    out: dict[str, Any] = {}
-    for kind, frames in patch.items():
-        if kind not in BOX_KINDS:
-            raise AnnotationError(f"box_overrides: unknown kind {kind!r}; use 'hand' or 'object'")
-        if frames is None:
-            out[kind] = None
-            continue
-        if not isinstance(frames, dict):
-            raise AnnotationError(f"box_overrides.{kind} must map frame numbers to [x0, y0, x1, y1] boxes")
-        clean: dict[str, Any] = {}
-        for k, box in frames.items():
-            key = _frame_key(k, n_frames)
-            if box is None:
-                clean[key] = None
-                continue
-            if (not isinstance(box, (list, tuple)) or len(box) != 4
-                    or not all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in box)):
-                raise AnnotationError(f"box_overrides.{kind}[{key}]: {box!r} must be [x0, y0, x1, y1] in pixels")
-            x0, y0, x1, y1 = (float(v) for v in box)
-            if x1 <= x0 or y1 <= y0:
-                raise AnnotationError(f"box_overrides.{kind}[{key}]: {box!r} needs x0 < x1 and y0 < y1 (pixels)")
-            if size is not None:
-                w, h = size
-                if x0 < 0 or y0 < 0 or x1 > w or y1 > h:
-                    raise AnnotationError(f"box_overrides.{kind}[{key}]: {box!r} leaves the {w}x{h} image; "
-                                          f"keep 0 <= x <= {w} and 0 <= y <= {h}")
-            clean[key] = [round(x0, 2), round(y0, 2), round(x1, 2), round(y1, 2)]
-        out[kind] = clean
-    return out
-
-
-def check_camera(camera: Any) -> dict | None:
-    """Validate a camera override ``{"K": 3x3, "T_world_camera": 4x4}`` (either key may be left out)."""
-    from studio.transforms import is_rigid
-
-    if camera is None:
-        return None
-    if not isinstance(camera, dict) or set(camera) - {"K", "T_world_camera"}:
-        raise AnnotationError('camera must be null or {"K": [[fx, 0, cx], [0, fy, cy], [0, 0, 1]], '
-                              '"T_world_camera": 4x4} (either key optional)')
-    out: dict[str, Any] = {}
-    if camera.get("K") is not None:
-        try:
-            K = np.asarray(camera["K"], dtype=float)
-        except (TypeError, ValueError):
-            K = np.zeros(0)
-        if K.shape != (3, 3) or not np.all(np.isfinite(K)) or K[0, 0] <= 0 or K[1, 1] <= 0 \
-                or not np.allclose(K[2], [0, 0, 1]):
-            raise AnnotationError("camera.K must be [[fx, 0, cx], [0, fy, cy], [0, 0, 1]] with fx, fy > 0 (pixels)")
-        out["K"] = K.tolist()
-    if camera.get("T_world_camera") is not None:
-        try:
-            T = np.asarray(camera["T_world_camera"], dtype=float)
-        except (TypeError, ValueError):
-            T = np.zeros(0)
-        if T.shape != (4, 4) or not np.all(np.isfinite(T)) or not is_rigid(T, tol=1e-3):
-            raise AnnotationError("camera.T_world_camera must be a rigid 4x4 transform (camera optical frame -> "
-                                  "world, metres)")
-        out["T_world_camera"] = T.tolist()
-    return out or None
-
-
 def with_camera(bundle, camera: dict | None):
     """``bundle`` seen through a camera override: a shallow copy whose ``meta`` is
     ``dataclasses.replace(bundle.meta, K=..., T_world_camera=...)``; the copy shares the frame caches.
@@ -335,11 +171,6 @@ def with_camera(bundle, camera: dict | None):
     out = copy.copy(bundle)
     out.meta = dataclasses.replace(bundle.meta, **changes)
     return out
-
-
-def pipeline_annotations(ann: dict) -> dict:
-    """The part of the annotations that :func:`studio.pipeline.extract` reads."""
-    return {"contact_windows": ann.get("contact_windows"), "box_overrides": ann.get("box_overrides") or {}}
 
 
 def _hash(*parts: Any) -> str:
@@ -625,16 +456,30 @@ class SessionStore:
         d["history"] = self.history(session_id)
         return d
 
-    def annotations(self, session_id: str) -> dict[str, Any]:
-        """The session's current annotations (a copy)."""
+    def _read_annotations(self, session_id: str) -> tuple[dict[str, Any], bool]:
+        """The stored annotations in the current form (:func:`studio.annotations.migrate`), and whether the
+        file holds an earlier form."""
         p = self._existing(session_id)
         try:
-            ann = json.loads((p / ANNOTATIONS).read_text())
+            raw = json.loads((p / ANNOTATIONS).read_text())
         except ValueError as e:
             raise SessionError(f"session {session_id!r}: annotations.json is corrupt ({e}); delete the session "
                                "or restore the file") from None
-        for k, v in default_annotations().items():  # sessions made by older versions lack newer fields
-            ann.setdefault(k, v)
+        if not isinstance(raw, dict):
+            raise SessionError(f"session {session_id!r}: annotations.json is not a JSON object; delete the session "
+                               "or restore the file")
+        ann = migrate(raw)
+        return ann, ann != raw
+
+    def annotations(self, session_id: str) -> dict[str, Any]:
+        """The session's current annotations (a copy), in the current form: a file written by an earlier
+        version is migrated (:func:`studio.annotations.migrate`) and rewritten once, its version kept."""
+        ann, old = self._read_annotations(session_id)
+        if old:
+            with self._locked(session_id) as p:
+                ann, old = self._read_annotations(session_id)   # a writer may have been first
+                if old:
+                    write_json_atomic(p / ANNOTATIONS, ann)
         return ann
 
     def open_bundle(self, session_id: str):
@@ -680,52 +525,11 @@ class SessionStore:
 
     # -- writing -----------------------------------------------------------------------------
     def _validate(self, session_id: str, fields: Any) -> dict[str, Any]:
-        if not isinstance(fields, dict):
-            raise AnnotationError("an annotation edit must be a JSON object such as {\"contact_windows\": [[10, 40]]}")
-        unknown = sorted(set(fields) - set(EDITABLE))
-        if unknown:
-            raise AnnotationError(f"unknown annotation field(s) {', '.join(unknown)}; editable: {', '.join(EDITABLE)}")
-        clean = dict(fields)
-        n = self._n_frames(session_id)
-        if "contact_windows" in clean:
-            clean["contact_windows"] = _check_windows(clean["contact_windows"], n)
-        if "robot" in clean and clean["robot"] not in ROBOTS:
-            raise AnnotationError(f"robot {clean['robot']!r} is not known; choose one of {', '.join(ROBOTS)}")
-        if "settings" in clean and not isinstance(clean["settings"], dict):
-            raise AnnotationError("settings must be a JSON object (a partial settings file), e.g. "
-                                  '{"perception": {"contact": {"threshold": 0.4}}}')
-        if "box_overrides" in clean:
-            meta = self._meta(session_id)
-            size = (int(meta["width"]), int(meta["height"])) if "width" in meta and "height" in meta else None
-            clean["box_overrides"] = _check_box_patch(clean["box_overrides"], n, size)
-        if "camera" in clean:
-            clean["camera"] = check_camera(clean["camera"])
-        if "grasp" in clean and clean["grasp"] is not None and not isinstance(clean["grasp"], dict):
-            raise AnnotationError("grasp must be a JSON object or null")
-        if clean.get("base_xy_yaw") is not None:
-            clean["base_xy_yaw"] = _check_base(clean["base_xy_yaw"])
-        if clean.get("speed") is not None:
-            clean["speed"] = _check_speed(clean["speed"])
-        return clean
+        meta = self._meta(session_id)
+        size = (int(meta["width"]), int(meta["height"])) if "width" in meta and "height" in meta else None
+        return check_edit(fields, self._n_frames(session_id), size)
 
-    @staticmethod
-    def _apply(ann: dict, clean: dict) -> dict:
-        from studio.settings import parse_settings
-
-        new = copy.deepcopy(ann)
-        for k, v in clean.items():
-            if k in ("settings", "box_overrides"):
-                new[k] = _merge_patch(new.get(k, {}), v)
-            else:
-                new[k] = copy.deepcopy(v)
-        if "box_overrides" in clean:
-            new["box_overrides"] = {k: v for k, v in new["box_overrides"].items() if v}
-        if "settings" in clean:
-            try:
-                parse_settings(new["settings"])
-            except StudioError as e:
-                raise AnnotationError(str(e)) from None
-        return new
+    _apply = staticmethod(apply_edit)
 
     def patch(self, session_id: str, fields: dict[str, Any], base_version: int | None = None,
               label: str | None = None, coalesce: str | None = None) -> dict[str, Any]:
@@ -740,7 +544,7 @@ class SessionStore:
         """
         clean = self._validate(session_id, fields)
         with self._locked(session_id) as p:
-            ann = self.annotations(session_id)
+            ann = self._read_annotations(session_id)[0]
             if base_version is not None and int(base_version) != ann.get("version"):
                 raise VersionConflict(
                     f"session {session_id!r}: annotations are at version {ann.get('version')}, the edit was based on "
@@ -776,7 +580,7 @@ class SessionStore:
             if not hist[src]:
                 raise NothingToUndo(f"session {session_id!r}: nothing to {src}")
             entry = hist[src].pop()
-            ann = self.annotations(session_id)
+            ann = self._read_annotations(session_id)[0]
             new = copy.deepcopy(ann)
             for k, v in entry[side].items():
                 new[k] = copy.deepcopy(v)

@@ -21,14 +21,13 @@ Annotation format (``annotations["grasp"]``, a JSON object or null)::
                                                            studio.retarget (z approach, y closing)
 
 The robot base and speed scaling are the top-level annotations ``base_xy_yaw`` and ``speed`` (sessions of
-an earlier version kept them in ``annotations["grasp"]``: still read, dropped at the next placement edit).
+an earlier version kept them in ``annotations["grasp"]``: :func:`studio.annotations.migrate` moves them).
 
 The helpers at the top are pure (no viser) and unit-testable.
 """
 
 from __future__ import annotations
 
-import copy
 import time
 import traceback
 from typing import Any
@@ -38,6 +37,7 @@ import viser
 import viser.transforms as vtf
 
 from app.ui.panel import Panel, user_event
+from studio.annotations import Annotations, migrate
 
 GIZMO_SCALE = 0.12           # m
 CANDIDATE_RADIUS = 0.007     # m, the clickable sphere at a candidate's centre
@@ -48,34 +48,32 @@ _UNSET: Any = object()
 
 # -- annotations ---------------------------------------------------------------------------------
 def grasp_annotation(ann: dict | None) -> dict:
-    """A copy of ``annotations["grasp"]`` as a dict (``{}`` when null or not a dict)."""
-    g = (ann or {}).get("grasp")
-    return copy.deepcopy(g) if isinstance(g, dict) else {}
+    """A copy of ``annotations["grasp"]`` in its current form (:func:`studio.annotations.migrate`) as a
+    dict (``{}`` when null)."""
+    g = migrate(ann or {}).get("grasp")
+    return g if isinstance(g, dict) else {}
 
 
 def user_grasps(ann: dict | None) -> dict[str, Any]:
     """The user's grasp per contact window: ``{str(window index): 4x4 T_world_grasp (list)}``."""
-    w = grasp_annotation(ann).get("windows")
-    return dict(w) if isinstance(w, dict) else {}
+    return Annotations.load(ann).user_grasps
 
 
 def placement(ann: dict | None) -> tuple[list[float] | None, float | None]:
-    """The robot base ([x, y] m, yaw deg; None = default) and speed scaling (None = default) in ``ann``:
-    top-level ``base_xy_yaw`` / ``speed`` when set, else those of ``annotations["grasp"]`` (where sessions
-    of an earlier version kept them)."""
-    ann = ann or {}
-    g = grasp_annotation(ann)
-    base = ann.get("base_xy_yaw")
-    speed = ann.get("speed")
-    return (base if base is not None else g.get("base_xy_yaw")), (speed if speed is not None else g.get("speed"))
+    """The robot base ([x, y] m, yaw deg; None = default) and speed scaling (None = default) in ``ann``
+    (:class:`studio.annotations.Annotations`: sessions of an earlier version, which kept them in
+    ``annotations["grasp"]``, are migrated)."""
+    a = Annotations.load(ann)
+    return a.base_xy_yaw, a.speed
 
 
 def placement_edit(ann: dict | None, base: Any = _UNSET, speed: Any = _UNSET) -> dict:
     """The annotation edit (fields for :meth:`Controller.edit`) setting the robot ``base`` ([x, y, yaw_deg]
     or None = default) and / or ``speed`` (or None = default): top-level ``base_xy_yaw`` / ``speed``; a copy
-    an earlier version kept in ``annotations["grasp"]`` is dropped so that it cannot come back."""
+    that an unmigrated ``ann`` still keeps in ``annotations["grasp"]`` is dropped so that it cannot come back."""
     out: dict = {}
-    g = grasp_annotation(ann)
+    raw = (ann or {}).get("grasp")
+    g = dict(raw) if isinstance(raw, dict) else {}
     legacy = False
     for k, v in (("base_xy_yaw", base), ("speed", speed)):
         if v is _UNSET:

@@ -78,11 +78,11 @@ def plan_inputs(annotations: dict | None) -> dict:
     """What the plan depends on in the annotations: ``robot``, ``base_xy_yaw`` ([x, y] m + yaw deg, or None
     = the default at the table's edge), ``speed`` (0..1, or None = the default), ``user_grasps``
     (``{str(window index): 4x4 T_world_grasp}``). Bad values raise :class:`StudioError` saying how to fix."""
-    from app.ui.grasp_panel import placement, user_grasps
+    from studio.annotations import Annotations
 
-    ann = annotations or {}
-    robot = ann.get("robot") or "panda"
-    base, speed = placement(ann)
+    a = Annotations.load(annotations)       # sessions of earlier versions migrated
+    robot = a.robot or "panda"
+    base, speed = a.base_xy_yaw, a.speed
     if base is not None:
         try:
             base = [float(v) for v in base]
@@ -98,7 +98,7 @@ def plan_inputs(annotations: dict | None) -> dict:
         if not 0.0 < speed <= 1.0:
             raise StudioError(f"the speed scaling must be in (0, 1], got {speed}; set it in the Plan panel")
     grasps = {str(k): _check_pose(T, f"the grasp of contact window {int(k) + 1}").tolist()
-              for k, T in user_grasps(ann).items() if str(k).isdigit()}
+              for k, T in a.user_grasps.items()}
     return {"robot": robot, "base_xy_yaw": base, "speed": speed, "user_grasps": grasps}
 
 
