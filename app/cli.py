@@ -69,10 +69,9 @@ def cmd_import(args) -> int:
 
 
 def _write_json_atomic(path: Path, obj) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(json.dumps(obj))
-    tmp.replace(path)
+    from studio.io.atomic import write_json_atomic
+
+    write_json_atomic(path, obj, indent=None)
 
 
 def _perception_settings(args):
@@ -155,7 +154,6 @@ def cmd_evaluate(args) -> int:
 
 def _plan_settings(args):
     from studio.plan import PlanSettings
-    from studio.settings import load_settings
 
     data = {}
     if getattr(args, "plan_settings", None):
@@ -263,7 +261,6 @@ def cmd_grasps(args) -> int:
 
 def cmd_export(args) -> int:
     from app.progress import progress_bar
-    from studio.errors import StudioError
     from studio.export import check_format, write_export
     from studio.io import open_bundle
     from studio.pipeline import extract

@@ -14,13 +14,11 @@ from studio.transforms import rotation_angle
 
 
 def box_iou(a, b) -> float:
-    if a is None or b is None:
-        return float("nan")
-    iw = max(0.0, min(a[2], b[2]) - max(a[0], b[0]))
-    ih = max(0.0, min(a[3], b[3]) - max(a[1], b[1]))
-    inter = iw * ih
-    union = (a[2] - a[0]) * (a[3] - a[1]) + (b[2] - b[0]) * (b[3] - b[1]) - inter
-    return inter / union if union > 0 else 0.0
+    """:func:`studio.geometry.boxes.box_iou`, but NaN when either box is missing: a frame without a box is
+    left out of the IoU statistics (counted by the detection rates instead)."""
+    from studio.geometry.boxes import box_iou as iou
+
+    return float("nan") if a is None or b is None else iou(a, b)
 
 
 def match_windows(found: list[list[int]], truth: list[list[int]]) -> list[tuple[list[int], list[int] | None]]:

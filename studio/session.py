@@ -37,7 +37,6 @@ from __future__ import annotations
 import copy
 import dataclasses
 import fcntl
-import hashlib
 import json
 import math
 import os
@@ -60,6 +59,8 @@ from studio.annotations import (BASE_REACH_M, BOX_KINDS, EDITABLE, ROBOTS, Annot
                                 apply_edit, check_camera, check_edit, default_annotations, migrate,
                                 pipeline_annotations)
 from studio.errors import SessionError, StudioError  # noqa: F401 - SessionError's old path
+from studio.hashing import cache_key
+from studio.io.atomic import write_json_atomic  # noqa: F401 - also its old path studio.session.write_json_atomic
 
 ID_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_-]{0,63}$")
 ANNOTATIONS = "annotations.json"
@@ -108,37 +109,6 @@ def validate_id(session_id: Any) -> str:
     return session_id
 
 
-def write_json_atomic(path: Path, obj: Any) -> None:
-    """Write ``obj`` as JSON to ``path`` atomically: temp file in the same folder, fsync, ``os.replace``.
-
-    A crash at any point leaves either the old file or the new one, never a mix; the temp file is removed
-    on failure.
-    """
-    path = Path(path)
-    data = json.dumps(obj, indent=2).encode()  # serialise first: a bad object never touches the disk
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except FileNotFoundError:
-            pass
-        raise
-    try:  # make the rename itself durable
-        dfd = os.open(path.parent, os.O_RDONLY)
-        try:
-            os.fsync(dfd)
-        finally:
-            os.close(dfd)
-    except OSError:
-        pass
-
-
 def json_safe(obj: Any) -> Any:
     """``obj`` with numpy scalars/arrays turned into lists and numbers, and NaN / inf turned into None."""
     if isinstance(obj, dict):
@@ -171,13 +141,6 @@ def with_camera(bundle, camera: dict | None):
     out = copy.copy(bundle)
     out.meta = dataclasses.replace(bundle.meta, **changes)
     return out
-
-
-def _hash(*parts: Any) -> str:
-    h = hashlib.sha256()
-    for p in parts:
-        h.update(json.dumps(p, sort_keys=True, default=str).encode())
-    return h.hexdigest()[:24]
 
 
 # -- uploads ---------------------------------------------------------------------------------------
@@ -765,7 +728,7 @@ class SessionStore:
         """A hash of exactly what an extraction depends on: bundle content, perception settings, user edits."""
         from studio.pipeline import RESULT_VERSION, bundle_fingerprint
 
-        return _hash(RESULT_VERSION, bundle_fingerprint(bundle), settings.perception.model_dump(),
+        return cache_key(RESULT_VERSION, bundle_fingerprint(bundle), settings.perception.model_dump(),
                      pipeline_annotations(ann))
 
     def extract(self, session_id: str, bundle=None, ann: dict | None = None, preload: bool = True,

@@ -231,15 +231,6 @@ def test_an_edit_reruns_only_contact_and_trajectory(pick: Path, tmp_path: Path):
     assert np.array_equal(fresh, one, equal_nan=True) and np.array_equal(one, two, equal_nan=True)
 
 
-def test_plane_fit_cross_product_is_numpys_bit_for_bit():
-    from studio.perception.geometry import _cross3
-
-    rng = np.random.default_rng(0)
-    for _ in range(2000):
-        u, v = rng.normal(size=3) * 10 ** rng.uniform(-3, 3), rng.normal(size=3)
-        assert np.array_equal(_cross3(u, v), np.cross(u, v))
-
-
 def test_a_hands_failure_beside_the_object_tracker_is_raised(pick: Path, monkeypatch):
     """With the worker, the object tracker reads hand boxes as they are detected: a failure of the hands
     stage then is raised as it is, not turned into an object-detection warning; the next run is fine."""

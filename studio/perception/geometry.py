@@ -10,6 +10,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from studio.perception._fast import cross3
+
 from studio.transforms import apply
 
 
@@ -46,11 +48,7 @@ def robust_depth(depth: np.ndarray, u: float, v: float, radius: int = 4, box: np
     return None
 
 
-def _cross3(u: np.ndarray, v: np.ndarray) -> np.ndarray:
-    """``np.cross`` of two 3-vectors, the same operations (bit for bit) without its axis handling."""
-    u0, u1, u2 = u.tolist()
-    v0, v1, v2 = v.tolist()
-    return np.array([u1 * v2 - u2 * v1, u2 * v0 - u0 * v2, u0 * v1 - u1 * v0])
+_cross3 = cross3     # its old private name (imported by the hand detector)
 
 
 def _refine_plane(points: np.ndarray, pts: np.ndarray, n: np.ndarray, d: float, threshold: float
