@@ -77,10 +77,21 @@ def _write_json_atomic(path: Path, obj) -> None:
 def _perception_settings(args):
     from studio.settings import load_settings
 
+    from studio.perception.tag_sizes import parse_tag_size_args
+
     st = load_settings(getattr(args, "settings", None)).perception
-    if getattr(args, "tag_size", None) is not None:
-        st = st.model_copy(update={"tag_size": args.tag_size})
+    every, per_id = parse_tag_size_args(getattr(args, "tag_size", None))
+    if every is not None:
+        st = st.model_copy(update={"tag_size": every})
+    if per_id:
+        st = st.model_copy(update={"tongs": st.tongs.model_copy(update={"tag_sizes": {**st.tongs.tag_sizes, **per_id}}),
+                                   "tags": True if st.tags is None else st.tags})   # sizes given: tags wanted
     return st
+
+
+_TAG_SIZE_ARG = dict(action="append", default=None, metavar="[ID=]M",
+                     help="AprilTag black square in metres: for every id (--tag-size 0.053) or one id (--tag-size "
+                          "10=0.034; repeat it); beats meta.json's tag_sizes / tag_size")
 
 
 _WORKER_MIN_FRAMES = 300    # from here on the worker process (~1 s to start) pays for itself in one extraction
@@ -352,7 +363,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("bundle", help="bundle folder")
     s.add_argument("--out", default=None, help="result JSON to write (default: print a summary)")
     s.add_argument("--settings", default=None, help="settings JSON (see studio.settings; defaults otherwise)")
-    s.add_argument("--tag-size", type=float, default=None, help="AprilTag side in metres (else meta.json's tag_size)")
+    s.add_argument("--tag-size", **_TAG_SIZE_ARG)
     s.set_defaults(func=cmd_extract)
 
     s = sub.add_parser("evaluate", help="compare an extraction with the bundle's ground truth",
@@ -360,7 +371,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("bundle", help="synthetic bundle folder (with ground_truth.json)")
     s.add_argument("--result", default=None, help="an extraction JSON (default: extract now)")
     s.add_argument("--settings", default=None, help="settings JSON used when extracting now")
-    s.add_argument("--tag-size", type=float, default=None)
+    s.add_argument("--tag-size", **_TAG_SIZE_ARG)
     s.add_argument("--json", action="store_true", help="print JSON")
     s.set_defaults(func=cmd_evaluate)
 
@@ -373,7 +384,7 @@ def build_parser() -> argparse.ArgumentParser:
         s.add_argument("--speed", type=float, default=None, help="speed scaling in (0, 1]")
         s.add_argument("--settings", default=None, help="perception settings JSON")
         s.add_argument("--plan-settings", default=None, help="plan settings JSON (studio.plan.PlanSettings)")
-        s.add_argument("--tag-size", type=float, default=None)
+        s.add_argument("--tag-size", **_TAG_SIZE_ARG)
         if name == "plan":
             s.add_argument("--out", default=None, help="plan JSON to write")
         else:
@@ -389,7 +400,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--top", type=int, default=5, help="grasps to list per contact window")
     s.add_argument("--robot", default="panda", help="panda or ur5 (gripper geometry)")
     s.add_argument("--settings", default=None, help="perception settings JSON")
-    s.add_argument("--tag-size", type=float, default=None)
+    s.add_argument("--tag-size", **_TAG_SIZE_ARG)
     s.add_argument("--json", action="store_true", help="print JSON")
     s.set_defaults(func=cmd_grasps)
 
@@ -407,7 +418,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--speed", type=float, default=None, help="speed scaling in (0, 1]")
     s.add_argument("--settings", default=None, help="perception settings JSON")
     s.add_argument("--plan-settings", default=None, help="plan settings JSON (studio.plan.PlanSettings)")
-    s.add_argument("--tag-size", type=float, default=None)
+    s.add_argument("--tag-size", **_TAG_SIZE_ARG)
     s.add_argument("--task", default=None, help="mp4: pick_place, box_open or tongs (default: meta.json's task)")
     s.add_argument("--gripper", action="store_true", help="ros: add the finger joints (m) to the trajectory")
     s.set_defaults(func=cmd_export)

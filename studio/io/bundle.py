@@ -86,6 +86,7 @@ class BundleMeta:
     distortion: list[float] | None = None
     tag_size: float | None = None
     extra: dict[str, Any] = field(default_factory=dict)
+    tag_sizes: dict[int, float] | None = None     # per tag id (m), beats tag_size (studio.perception.tag_sizes)
 
     def to_json(self) -> dict[str, Any]:
         """The ``meta.json`` dictionary (plain lists, no numpy)."""
@@ -104,6 +105,8 @@ class BundleMeta:
             out["distortion"] = list(self.distortion)
         if self.tag_size is not None:
             out["tag_size"] = float(self.tag_size)
+        if self.tag_sizes:
+            out["tag_sizes"] = {str(int(k)): float(v) for k, v in sorted(self.tag_sizes.items())}
         out.update(self.extra)
         return out
 
@@ -173,19 +176,42 @@ def parse_meta(d: Any) -> tuple[BundleMeta | None, list[str]]:
     tag_size = d.get("tag_size")
     if tag_size is not None and (isinstance(tag_size, bool) or not isinstance(tag_size, (int, float)) or tag_size <= 0):
         problems.append(f"meta.json: 'tag_size' must be a positive length in metres, got {tag_size!r}")
+    tag_sizes = _parse_tag_sizes(d.get("tag_sizes"), problems)
     task = d.get("task")
     if task is not None and not isinstance(task, str):
         problems.append("meta.json: 'task' must be a text such as \"pick_place\"")
     if problems:
         return None, problems
-    known = {"fps", "width", "height", "K", "depth_scale", "T_world_camera", "object_prompt", "task", "distortion", "tag_size"}
+    known = {"fps", "width", "height", "K", "depth_scale", "T_world_camera", "object_prompt", "task", "distortion", "tag_size",
+             "tag_sizes"}
     meta = BundleMeta(
         fps=fps, width=width, height=height, K=K, depth_scale=depth_scale, T_world_camera=T,
         object_prompt=prompt.strip(), task=task, distortion=distortion,
         tag_size=float(tag_size) if tag_size is not None else None,
-        extra={k: v for k, v in d.items() if k not in known},
+        extra={k: v for k, v in d.items() if k not in known}, tag_sizes=tag_sizes,
     )
     return meta, []
+
+
+def _parse_tag_sizes(v: Any, problems: list[str]) -> dict[int, float] | None:
+    """``meta.json``'s ``tag_sizes`` (``{"10": 0.034}``: tag id -> black square in metres), or None; each
+    bad entry is added to ``problems`` with the fix."""
+    if v is None:
+        return None
+    fix = 'give the black square of each tag id in metres, e.g. "tag_sizes": {"10": 0.034}'
+    if not isinstance(v, dict):
+        problems.append(f"meta.json: 'tag_sizes' must map tag ids to sizes; {fix}")
+        return None
+    out: dict[int, float] = {}
+    for k, size in v.items():
+        ok_id = isinstance(k, str) and k.strip().isdigit()
+        ok_size = isinstance(size, (int, float)) and not isinstance(size, bool) and 0 < size <= 1
+        if not (ok_id and ok_size):
+            problems.append(f"meta.json: 'tag_sizes' entry {k!r}: {size!r} is not a tag id and a size in metres "
+                            f"(0 < size <= 1); {fix}")
+            continue
+        out[int(k)] = float(size)
+    return out or None
 
 
 def _list_frames(folder: Path, problems: list[str], label: str) -> list[Path]:

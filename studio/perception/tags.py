@@ -124,6 +124,10 @@ class TagDetection:
             times range over the tag's side in pixels for an image-only pose; plane-fit noise and a
             ``DEPTH_SCALE_SIGMA`` scale error for a depth-refined one. NaN without a pose.
         detector: the back-end that found the tag ("apriltag" or "opencv").
+        tag_size: the side (m) its pose was made with (NaN without a pose; :mod:`studio.perception.tag_sizes`).
+        depth_range_m: the range (m) at which the depth plane on the tag meets the ray through its centre,
+            also when the refinement then refused the depth (NaN when the depth gave no plane); against the
+            image pose's range it tells whether ``tag_size`` is right.
     """
 
     id: int
@@ -141,6 +145,8 @@ class TagDetection:
     depth_inliers: int = 0
     pos_sigma: float = float("nan")
     detector: str = DEFAULT_DETECTOR
+    tag_size: float = float("nan")
+    depth_range_m: float = float("nan")
 
 
 @dataclass
@@ -153,6 +159,8 @@ class DepthFit:
         solution: index of the IPPE solution kept (into the ``solutions`` passed in).
         normal: (3,) unit normal of the depth plane in the camera frame, towards the camera (or None).
         inliers: depth pixels on the plane; rms: their RMS distance to it (m); valid: depth pixels sampled.
+        range_m: where the plane meets the ray through the tag centre (m from the camera), also when the
+            range change or the tilt then refused it; NaN before that point.
     """
 
     T_camera_tag: np.ndarray | None
@@ -162,6 +170,7 @@ class DepthFit:
     inliers: int = 0
     rms: float = float("nan")
     valid: int = 0
+    range_m: float = float("nan")
 
 
 # --------------------------------------------------------------------------------------------------
@@ -446,6 +455,7 @@ def refine_pose_with_depth(solutions: Sequence[np.ndarray], corners: np.ndarray,
     k = int(np.argmin(tilts))
     T_img = solutions[k]
     r_img, r_dep = float(np.linalg.norm(solutions[0][:3, 3])), float(np.linalg.norm(t))
+    base["range_m"] = r_dep
     if abs(r_dep - r_img) > max_range_change * r_img:
         return DepthFit(None, f"the depth puts the tag at {r_dep:.3f} m and the image at {r_img:.3f} m: "
                               "occluded, or a wrong tag size?", k, **base)
@@ -597,12 +607,14 @@ class TagDetector:
             if not sols:
                 continue
             set_image_pose(d, sols, self._corner_sigma)
+            d.tag_size = s
             if depth is None or not refine_depth:
                 d.depth_status = "no depth" if depth is None else "refinement off"
                 continue
             fit = refine_pose_with_depth([S for S, _ in sols], d.corners, K, depth, dist,
                                          depth_normal=self.depth_normal)
             d.depth_status = fit.status
+            d.depth_range_m = fit.range_m
             if fit.T_camera_tag is not None:
                 d.T_camera_tag = fit.T_camera_tag
                 d.refined_with_depth = True

@@ -109,7 +109,8 @@ def generate(task: str, out: str | os.PathLike, seed: int = 0, frames: int = 150
     T_camera_world = invert(T_world_camera)
     meta = BundleMeta(fps=fps, width=width, height=height, K=K, depth_scale=DEPTH_SCALE,
                       T_world_camera=T_world_camera, object_prompt=prompt, task=task,
-                      tag_size=sc.info.get("tongs", {}).get("tag_size"))
+                      tag_size=sc.info.get("tongs", {}).get("tag_size"),
+                      tag_sizes={int(t["id"]): float(t["size"]) for t in sc.tags} or None)   # each tag's own size
     renderer = mujoco.Renderer(model, height=height, width=width)
     rng = np.random.default_rng(seed + 7919)
     noise_level = float(rng.uniform(0.7, 1.4))

@@ -29,7 +29,7 @@ def marker_comparison(bundles: Sequence[Any], max_frames: int | None = None,
     """DeepClaw-style marker comparison on synthetic tongs bundles (paths or :class:`studio.io.Bundle`).
 
     Every method runs on whole frames (``max_frames`` first frames of each bundle, all when None) with
-    per-id tag sizes (tongs tags from ``meta.json``, object tags ``object_tag_size``), against the
+    per-id tag sizes (:mod:`studio.perception.tag_sizes`), against the
     ground truth's ``T_camera_tag``:
 
     - ArUco: OpenCV ``cv2.aruco`` on ``DICT_APRILTAG_36h11``, no corner refinement, image-only IPPE pose;
@@ -70,8 +70,7 @@ def marker_comparison(bundles: Sequence[Any], max_frames: int | None = None,
             meta = b.meta
             K = np.asarray(meta.K, dtype=float)
             dist = _dist_of(meta)
-            size, obj_size = _tag_sizes(st, meta.tag_size)
-            size = size or 0.024
+            sizes = _tag_sizes(st, meta)
             t0, c0 = time.perf_counter(), time.thread_time()
             dets = det.detect_corners(gray)
             depth_m = None
@@ -79,7 +78,7 @@ def marker_comparison(bundles: Sequence[Any], max_frames: int | None = None,
                 depth_m = raw.astype(np.float32) * np.float32(meta.depth_scale)
                 depth_m[raw == 0] = np.nan
             for d in dets:
-                s_i = obj_size if d.id in st.object_tags else size
+                s_i = sizes.of(d.id) or 0.024      # a size-less id: the synthetic tongs' (this compares methods)
                 if depth_mode == "tags":
                     sols = ippe_solutions(d.corners, K, s_i, dist)
                     if not sols:

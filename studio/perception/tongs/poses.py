@@ -11,6 +11,7 @@ from typing import Sequence
 import cv2
 import numpy as np
 
+from studio.perception.tag_sizes import TagSizes
 from studio.perception.tags import (
     DEPTH_SCALE_SIGMA,
     TagDetection,
@@ -20,10 +21,10 @@ from studio.perception.tags import (
 from studio.perception.tongs.settings import TongsSettings
 
 
-def _tag_sizes(settings: TongsSettings, meta_tag_size: float | None) -> tuple[float | None, float | None]:
-    s = settings.tag_size if settings.tag_size is not None else meta_tag_size
-    so = settings.object_tag_size if settings.object_tag_size is not None else s
-    return s, so
+def _tag_sizes(settings: TongsSettings, meta) -> TagSizes:
+    """The run's tag sizes per id (:meth:`studio.perception.tag_sizes.TagSizes.resolve`; ``meta`` a
+    :class:`studio.io.BundleMeta`)."""
+    return TagSizes.resolve(settings, meta, settings.object_tags)
 
 
 _GRID = np.linspace(0.1, 0.9, 10)   # the tag's inner 80 %, 10 x 10 samples
@@ -56,12 +57,12 @@ def _dist_of(meta) -> np.ndarray | None:
 def _depth_fit_batch(items: list[tuple[list[tuple[np.ndarray, float]], np.ndarray]], K: np.ndarray,
                      dist: np.ndarray | None, depth_raw: np.ndarray, depth_scale: float,
                      max_range_change: float = 0.15,
-                     max_tilt_deg: float = 40.0) -> list[tuple[np.ndarray | None, str, int, int, float]]:
+                     max_tilt_deg: float = 40.0) -> list[tuple[np.ndarray | None, str, int, int, float, float]]:
     """Fast ViSP-style depth refinement (:mod:`studio.perception.tongs`) of several tags at once.
 
     ``items``: per tag, its IPPE poses (best first) and corners (4, 2) px; ``depth_raw`` in depth units
     (0 = missing), times ``depth_scale`` = metres. Returns per tag ``(T_camera_tag or None, status,
-    solution index, inliers, plane rms m)``, with the rules of :func:`studio.perception.tags.refine_pose_with_depth`.
+    solution index, inliers, plane rms m, range m where the plane meets the centre ray or NaN)``, with the rules of :func:`studio.perception.tags.refine_pose_with_depth`.
     """
     nt = len(items)
     if nt == 0:
@@ -110,14 +111,14 @@ def _depth_fit_batch(items: list[tuple[list[tuple[np.ndarray, float]], np.ndarra
     for t, (sols, corners) in enumerate(items):
         nv, ni, rm = int(n_valid[t]), int(n_in[t]), float(rms[t])
         if not inside[t].any():
-            out.append((None, "tag outside the depth image", 0, 0, float("nan")))
+            out.append((None, "tag outside the depth image", 0, 0, float("nan"), float("nan")))
             continue
         if nv < 12 or nv < 0.3 * ns:
-            out.append((None, f"too few depth pixels on the tag ({nv} of {ns})", 0, 0, float("nan")))
+            out.append((None, f"too few depth pixels on the tag ({nv} of {ns})", 0, 0, float("nan"), float("nan")))
             continue
         if ni < 0.5 * nv:
             out.append((None, f"the depth on the tag is not planar ({ni} of {nv} pixels on a plane): occluded?", 0,
-                        ni, rm))
+                        ni, rm, float("nan")))
             continue
         c = quad_center(corners)
         if dist is None:
@@ -128,7 +129,8 @@ def _depth_fit_batch(items: list[tuple[list[tuple[np.ndarray, float]], np.ndarra
         den = float(nt_ @ ray)
         lam = -ot / den if abs(den) > 1e-9 else -1.0
         if lam <= 0:
-            out.append((None, "the depth plane does not cross the ray through the tag centre", 0, ni, rm))
+            out.append((None, "the depth plane does not cross the ray through the tag centre", 0, ni, rm,
+                        float("nan")))
             continue
         tvec = lam * ray
         cosines = [float(nt_ @ T[:3, 2]) for T, _ in sols]
@@ -136,15 +138,16 @@ def _depth_fit_batch(items: list[tuple[list[tuple[np.ndarray, float]], np.ndarra
         r_img, r_dep = float(np.linalg.norm(sols[0][0][:3, 3])), float(np.linalg.norm(tvec))
         if abs(r_dep - r_img) > max_range_change * r_img:
             out.append((None, f"the depth puts the tag at {r_dep:.3f} m and the image at {r_img:.3f} m: occluded, "
-                              "or a wrong tag size?", k, ni, rm))
+                              "or a wrong tag size?", k, ni, rm, r_dep))
             continue
         tilt = float(np.degrees(np.arccos(np.clip(cosines[k], -1.0, 1.0))))
         if tilt > max_tilt_deg:
-            out.append((None, f"the depth plane is tilted {tilt:.0f} deg from the image pose: occluded?", k, ni, rm))
+            out.append((None, f"the depth plane is tilted {tilt:.0f} deg from the image pose: occluded?", k, ni, rm,
+                        r_dep))
             continue
         T = sols[k][0].copy()
         T[:3, 3] = tvec
-        out.append((T, "ok", k, ni, rm))
+        out.append((T, "ok", k, ni, rm, r_dep))
     return out
 
 
@@ -182,6 +185,7 @@ def _pose_detections(ds: Sequence[TagDetection], K: np.ndarray, dist: np.ndarray
         if not sols:
             continue
         set_image_pose(d, sols, sig)
+        d.tag_size = float(size)
         if depth_raw is None or not refine:
             d.depth_status = "no depth" if depth_raw is None else "refinement off"
             continue
@@ -189,8 +193,9 @@ def _pose_detections(ds: Sequence[TagDetection], K: np.ndarray, dist: np.ndarray
     if not todo:
         return
     fits = _depth_fit_batch([(sols, d.corners) for d, sols in todo], K, dist, depth_raw, depth_scale)
-    for (d, _), (Td, status, k, n_in, rms) in zip(todo, fits):
+    for (d, _), (Td, status, k, n_in, rms, r_dep) in zip(todo, fits):
         d.depth_status = status
+        d.depth_range_m = r_dep
         if Td is not None:
             d.T_camera_tag = Td
             d.refined_with_depth = True

@@ -224,13 +224,13 @@ def crop_detect(det: TagDetector, gray: np.ndarray, box: Sequence[int]) -> list[
 
 class TagPoser:
     """The final poses of one frame's tags (IPPE, then the batched depth refinement; package docstring):
-    ``poser(dets, depth_raw)`` fills their pose fields in place. Tags are ``settings.tag_size`` (or
-    ``meta.json``'s ``tag_size``), object tags ``object_tag_size``; ``depth_raw`` is the frame's raw depth
-    (depth units, 0 = missing) or None. Without any tag size it does nothing."""
+    ``poser(dets, depth_raw)`` fills their pose fields in place. Each tag is posed with its id's size
+    (:mod:`studio.perception.tag_sizes`: the settings', else ``meta.json``'s); a tag of an id without a size
+    keeps its corners only. ``depth_raw`` is the frame's raw depth (depth units, 0 = missing) or None."""
 
     def __init__(self, meta, settings: TongsSettings, has_depth: bool):
         self.st = settings
-        self.size, self.obj_size = _tag_sizes(settings, meta.tag_size)
+        self.sizes = _tag_sizes(settings, meta)
         self.K = np.asarray(meta.K, dtype=float)
         self.dist = _dist_of(meta)
         self.depth_scale = meta.depth_scale
@@ -240,11 +240,12 @@ class TagPoser:
 
     def __call__(self, dets: Sequence[TagDetection], depth_raw: np.ndarray | None, image_only: bool = False) -> None:
         """Pose ``dets`` (``image_only``: IPPE alone, as the layout predictor needs it)."""
-        if self.size is None or not dets:
+        sized = [d for d in dets if self.sizes.of(d.id) is not None]
+        if not sized:
             return
-        _pose_detections(dets, self.K, self.dist, [self.obj_size if d.id in self.obj_ids else self.size for d in dets],
+        _pose_detections(sized, self.K, self.dist, [self.sizes.of(d.id) for d in sized],
                          None if image_only else depth_raw, self.depth_scale, self.refine and not image_only,
-                         [0.7 if d.detector == "opencv" else self.corner_sigma for d in dets])
+                         [0.7 if d.detector == "opencv" else self.corner_sigma for d in sized])
 
 
 # Over 80 lines: the per-frame search loop and its closures share the tracker, the reader and the
@@ -256,8 +257,8 @@ def detect_tag_sequence(bundle, settings: TongsSettings | None = None,
                         poses: bool = True) -> tuple[list[list[TagDetection]], list[str]]:
     """Tags (with poses) in every frame of ``bundle`` (a :class:`studio.io.Bundle`).
 
-    Poses use ``settings.tag_size`` (or ``meta.json``'s ``tag_size``) for every tag but the object's
-    (``object_tag_size``); with depth and ``refine_depth`` they are depth-refined (:mod:`studio.perception.tongs`).
+    Poses use each id's size (:mod:`studio.perception.tag_sizes`); with depth and ``refine_depth`` they are
+    depth-refined (:mod:`studio.perception.tongs`).
     ``T_camera_tag`` is in the bundle's camera frame (m). Without any tag size the tags are returned with
     corners only (``T_camera_tag`` None) and a warning.
 
@@ -276,8 +277,9 @@ def detect_tag_sequence(bundle, settings: TongsSettings | None = None,
     meta = bundle.meta
     n = len(bundle)
     warnings: list[str] = []
-    size, _ = _tag_sizes(st, meta.tag_size)
-    if size is None:
+    sizes = _tag_sizes(st, meta)
+    size = sizes.of(st.left_end)        # the tongs' tags (one size: the layout predictor's)
+    if not sizes.any:
         warnings.append("no tag size: set meta.json's tag_size or TongsSettings.tag_size (m); tags have corners "
                         "but no poses")
     K = np.asarray(meta.K, dtype=float)

@@ -3,7 +3,7 @@ search, state filtering and event detection."""
 
 from __future__ import annotations
 
-from typing import Literal
+from typing import Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
@@ -25,9 +25,13 @@ class TongsSettings(BaseModel):
                                      description="tags on the right finger, facing left_fingers in order")
     object_tags: list[int] = Field([10], description="tags on the manipulated object")
     tag_size: float | None = Field(None, gt=0.0, le=1.0,
-                                   description="tongs tags' black square (m); None = meta.json's tag_size")
-    object_tag_size: float | None = Field(0.034, gt=0.0, le=1.0,
-                                          description="object tags' black square (m); None = the tongs tags' size")
+                                   description="every tag's black square (m; --tag-size 0.053); None = meta.json's "
+                                   "tag_sizes / tag_size")
+    tag_sizes: dict[int, Annotated[float, Field(gt=0.0, le=1.0)]] = Field(
+        default_factory=dict, description="black square (m) per tag id (--tag-size 10=0.034); beats tag_size")
+    object_tag_size: float | None = Field(None, gt=0.0, le=1.0,
+                                          description="object tags' black square (m); None = their id's size as "
+                                          "any other tag's (tag_sizes, tag_size, meta.json)")
     # layout
     tcp_offset: list[float] = Field([0.0526, 0.0, -0.0091], min_length=3, max_length=3,
                                     description="TCP from the end tags' midpoint, tongs frame (m; module docstring)")

@@ -9,6 +9,7 @@ import numpy as np
 from scipy.interpolate import CubicSpline
 from scipy.spatial.transform import Rotation, Slerp
 
+from studio.perception.tag_sizes import depth_size_warnings
 from studio.perception.tongs.layout import _drop_inconsistent, _frame_from_axes, _Layout, _mean_rotation, _tag_pose
 from studio.perception.tongs.result import TongsResult, _empty_result
 from studio.perception.tongs.settings import TongsSettings
@@ -288,6 +289,7 @@ def tongs_state(tags_per_frame: Sequence[Sequence[Any]], settings: TongsSettings
         warnings.append(f"no tongs tag in {len(interp_frames)} frames ({_frames_text(interp_frames)}): interpolated")
     if missing:
         warnings.append(f"no tongs tag in {len(missing)} frames ({_frames_text(missing)}): no TCP there")
+    warnings += depth_size_warnings(tags_per_frame)     # a tag size the depth contradicts: the user's fix
 
     res = TongsResult(fps, T_tcp, src, width, wsrc, d123[:, 0].copy(), d123[:, 1].copy(), d123[:, 2].copy(), obj,
                       warnings=warnings, smoothing_window=st.smoothing_window)
