@@ -320,6 +320,60 @@ def cmd_bench(args) -> int:
     return 0
 
 
+def _batch_settings(args) -> dict:
+    """``{"settings": ..., "plan": ...}`` for every demo of a batch from --settings / --plan-settings / --robot."""
+    from studio.settings import load_settings
+
+    out: dict = {}
+    if getattr(args, "settings", None):
+        load_settings(args.settings)    # validates, naming the file
+        out["settings"] = _read_json(args.settings, "the settings", "see studio/settings.py")
+    plan = {}
+    if getattr(args, "plan_settings", None):
+        plan = _read_json(args.plan_settings, "the plan settings", "see studio.plan.PlanSettings")
+    if getattr(args, "robot", None):
+        plan["robot"] = args.robot
+    if plan:
+        _plan_settings(argparse.Namespace(plan_settings=args.plan_settings, robot=args.robot))  # validates
+        out["plan"] = plan
+    return out
+
+
+def cmd_batch(args) -> int:
+    from rich.console import Console
+
+    from app.progress import progress_bar
+    from studio.dataset.runner import run_batch
+    from studio.dataset.report import write_report
+
+    from studio.dataset.folder import DatasetError, scan_dataset
+
+    try:
+        total = len(scan_dataset(args.dataset).demos)
+    except DatasetError:
+        total = None    # run_batch writes the summary with the problem, then raises it
+    with progress_bar("demos", total=total) as advance:
+        res = run_batch(args.dataset, args.out, workers=args.workers, address=args.address,
+                        settings=_batch_settings(args), on_row=lambda r: advance(), max_calls=args.max_calls)
+    s, run = res.summary, res.run
+    c = s["counts"]
+    con = Console(stderr=True)
+    for d in s["demos"]:
+        if d["error"]:
+            con.print(f"[red]{d['id']}[/red]: {d['error']}", highlight=False, soft_wrap=True)
+        elif d["flags"]:
+            con.print(f"[yellow]{d['id']}[/yellow]: {', '.join(d['flags'])}"
+                      + (f" ({d['warnings'][-1]})" if d["warnings"] else ""), highlight=False, soft_wrap=True)
+    for w in s["warnings"]:
+        con.print(f"warning: {w}", highlight=False, soft_wrap=True)
+    report = write_report(args.out)
+    print(f"{c['demos']} demo(s): {c['ok']} processed, {c['errors']} error(s), {c['success']} simulated "
+          f"successfully, {c['no_contact']} without contact; {run['jobs']} run now in {run['jobs_s']:.1f} s "
+          f"({run['workers']} worker(s){', cluster ' + run['address'] if run['address'] else ''}); wrote "
+          f"{Path(args.out) / 'summary.json'}, summary.csv, {report.name}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="studio", description="Turn one human RGB-D demonstration into a robot plan.")
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
@@ -414,6 +468,21 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--task", default=None, help="mp4: pick_place, box_open or tongs (default: meta.json's task)")
     s.add_argument("--gripper", action="store_true", help="ros: add the finger joints (m) to the trajectory")
     s.set_defaults(func=cmd_export)
+
+    s = sub.add_parser("batch", help="extract, plan and simulate every demonstration of a dataset (Ray)",
+                       description="Run every demonstration of DATASET (a folder of bundles, sessions or recordings) "
+                                   "through extraction, planning and simulation on Ray; write OUT/summary.json, "
+                                   "summary.csv, report.html and per-demo results. Finished demos are skipped on "
+                                   "a rerun (cached by their inputs).")
+    s.add_argument("dataset", help="dataset folder (bundles, session folders, .bag/.mcap recordings)")
+    s.add_argument("--out", required=True, help="output folder")
+    s.add_argument("--workers", type=int, default=1, help="demos at once on local Ray (its CPUs)")
+    s.add_argument("--address", default=None, help="a running Ray cluster (ray start --head ...) instead of local Ray")
+    s.add_argument("--max-calls", type=int, default=25, help="demos per Ray worker process before it is replaced")
+    s.add_argument("--settings", default=None, help="perception settings JSON for every demo")
+    s.add_argument("--plan-settings", default=None, help="plan settings JSON (studio.plan.PlanSettings)")
+    s.add_argument("--robot", default=None, help="panda (default), ur5 or a URDF path")
+    s.set_defaults(func=cmd_batch)
 
     s = sub.add_parser("serve", help="serve the studio in the browser",
                        description="Start the FastAPI app (landing page, /api) and the viser studio.")
