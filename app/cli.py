@@ -374,6 +374,36 @@ def cmd_batch(args) -> int:
     return 0
 
 
+def cmd_generalize(args) -> int:
+    from app.progress import progress_bar
+    from studio.dataset.generalize import GeneralizeSettings, generalize
+    from studio.dataset.model_plan import load_paths, plan_model
+
+    work = Path(args.work) if args.work else Path(args.out).with_name(Path(args.out).stem + "-work")
+    settings = _batch_settings(args)
+    with progress_bar("reading demos", total=None) as advance:
+        paths, task, skipped = load_paths(args.dataset, work, args.task, tuple(args.exclude or ()), settings,
+                                          on_demo=lambda _i: advance())
+    for line in skipped:
+        print(f"left out {line}", file=sys.stderr)
+    gst = GeneralizeSettings(align=args.align, max_components=args.max_components, aperture=args.aperture)
+    model = generalize(paths, gst, task=task)
+    out = model.to_json()
+    print(f"{task}: {len(paths)} demo(s) aligned by {args.align} onto {model.reference}; BIC chose "
+          f"{model.n_components} Gaussian(s) (of {min(model.bic)}..{max(model.bic)})")
+    if model.outliers:
+        print(f"far from the others: {', '.join(model.outliers)} (exclude with --exclude ID)")
+    if not args.no_plan:
+        with progress_bar("planning and simulating the mean", total=None):
+            out["robot"] = plan_model(model, args.dataset, work, settings)
+        r = out["robot"]
+        print(f"the GMR mean planned: valid {r['plan_valid']}, simulated success {r['success']}"
+              + "".join(f"; {w}" for w in r["warnings"][:4]))
+    _write_json_atomic(Path(args.out), out)
+    print(f"wrote {args.out}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="studio", description="Turn one human RGB-D demonstration into a robot plan.")
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
@@ -483,6 +513,25 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--plan-settings", default=None, help="plan settings JSON (studio.plan.PlanSettings)")
     s.add_argument("--robot", default=None, help="panda (default), ur5 or a URDF path")
     s.set_defaults(func=cmd_batch)
+
+    s = sub.add_parser("generalize", help="one motion from several demonstrations of a task (DTW, GMM/BIC, GMR)",
+                       description="Align the demos of one task in time, fit a GMM on (t, x, y, z) with k-means "
+                                   "initialisation and BIC model selection, regress the mean path and covariance "
+                                   "with GMR, and plan and simulate the mean like one demonstration.")
+    s.add_argument("dataset", help="dataset folder (as for 'studio batch')")
+    s.add_argument("--out", required=True, help="model JSON to write")
+    s.add_argument("--task", default=None, help="the task to generalise (needed when the dataset mixes tasks)")
+    s.add_argument("--align", default="dtw", choices=["dtw", "phases"], help="time alignment")
+    s.add_argument("--exclude", action="append", metavar="ID", help="leave out this demo (repeatable)")
+    s.add_argument("--max-components", type=int, default=12, help="most Gaussians BIC may choose")
+    s.add_argument("--aperture", action="store_true", help="also model the tongs' opening width")
+    s.add_argument("--work", default=None, help="work folder (a 'studio batch --out' folder is reused; default "
+                   "MODEL-work next to the model)")
+    s.add_argument("--no-plan", action="store_true", help="fit only; do not plan and simulate the mean")
+    s.add_argument("--settings", default=None, help="perception settings JSON for every demo")
+    s.add_argument("--plan-settings", default=None, help="plan settings JSON (studio.plan.PlanSettings)")
+    s.add_argument("--robot", default=None, help="panda (default), ur5 or a URDF path")
+    s.set_defaults(func=cmd_generalize)
 
     s = sub.add_parser("serve", help="serve the studio in the browser",
                        description="Start the FastAPI app (landing page, /api) and the viser studio.")

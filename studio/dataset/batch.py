@@ -19,8 +19,9 @@ import json
 import os
 import time
 import traceback
+from contextlib import contextmanager
 from pathlib import Path
-from typing import Any
+from typing import Any, Iterator
 
 from studio.dataset.folder import Demo
 from studio.errors import BundleError, StudioError
@@ -124,23 +125,72 @@ def _bundle_of(demo: Demo, folder: Path):
     return open_bundle(dest)
 
 
-def _process(demo: Demo, settings: dict, folder: Path) -> dict:
-    """extract -> plan -> simulate one demo; the row (raises StudioError for bad input)."""
-    from studio.export import plan_json, plan_settings_from_annotations, simulate_json, user_grasps
-    from studio.pipeline import StageCache, extract
-    from studio.plan import PlanSettings, plan_extraction
-    from studio.session import json_safe, pipeline_annotations, with_camera
+@contextmanager
+def opened_demo(demo: Demo, settings: dict, folder: Path) -> Iterator[tuple[Any, dict, Any]]:
+    """(bundle seen through the session's camera override, annotations, studio Settings) of ``demo``;
+    closes the bundle afterwards. ``folder`` receives an imported recording."""
+    from studio.session import with_camera
     from studio.settings import parse_settings
 
     ann = demo_annotations(demo)
     st = parse_settings(deep_merge(settings.get("settings") or {}, ann.get("settings") or {}))
     base = _bundle_of(demo, folder)
     try:
-        bundle = with_camera(base, ann.get("camera"))
+        yield with_camera(base, ann.get("camera")), ann, st
+    finally:
+        base.close()
+
+
+def extract_demo(bundle, ann: dict, st, folder: Path):
+    """:func:`studio.pipeline.extract` with the session's edits and a stage cache in ``folder/cache``;
+    writes ``folder/extraction.json``."""
+    from studio.pipeline import StageCache, extract
+    from studio.session import json_safe, pipeline_annotations
+
+    ext = extract(bundle, st.perception, pipeline_annotations(ann), cache=StageCache(folder / "cache"),
+                  frame_cache=False)
+    _write(folder / "extraction.json", json_safe(ext.to_json()))
+    return ext
+
+
+def plan_settings_of(ann: dict, settings: dict):
+    """The session's plan settings (robot, base, speed), else the batch's ``settings["plan"]``."""
+    from studio.export import plan_settings_from_annotations
+    from studio.plan import PlanSettings
+
+    return plan_settings_from_annotations(ann) if ann else PlanSettings.model_validate(settings.get("plan") or {})
+
+
+def plan_and_simulate(bundle, ext, ann: dict, settings: dict, task: str | None, folder: Path,
+                      row: dict) -> dict:
+    """Plan ``ext`` (retargeting, IK, OMPL, timing) and simulate it; write plan.json and verdict.json in
+    ``folder``; fill ``row``'s plan_valid, success, flags and warnings. Returns the verdict."""
+    from studio.export import plan_json, simulate_json, user_grasps
+    from studio.plan import plan_extraction
+    from studio.session import json_safe
+
+    plan = plan_json(plan_extraction(bundle, ext, plan_settings_of(ann, settings), user_grasps(ann)), ext)
+    _write(folder / "plan.json", json_safe(plan))
+    row["plan_valid"] = bool(plan["validity"]["valid"])
+    if not row["plan_valid"]:
+        row["flags"].append("plan_invalid")
+    row["warnings"] += [f"plan: {w}" for w in plan.get("warnings", [])]
+    verdict = json_safe(simulate_json(bundle, ext, plan, task=task))
+    _write(folder / "verdict.json", verdict)
+    row["success"] = bool(verdict.get("success"))
+    if not row["success"]:
+        row["flags"].append("sim_failed")
+        row["warnings"] += [f"simulation: {r}" for r in verdict.get("reasons", [])]
+    if verdict.get("task_assumed"):
+        row["warnings"].append(verdict["task_assumed"])
+    return verdict
+
+
+def _process(demo: Demo, settings: dict, folder: Path) -> dict:
+    """extract -> plan -> simulate one demo; the row (raises StudioError for bad input)."""
+    with opened_demo(demo, settings, folder) as (bundle, ann, st):
         task = demo.task or bundle.meta.task
-        ext = extract(bundle, st.perception, pipeline_annotations(ann), cache=StageCache(folder / "cache"),
-                      frame_cache=False)
-        _write(folder / "extraction.json", json_safe(ext.to_json()))
+        ext = extract_demo(bundle, ann, st, folder)
         row = _row(demo, task=task, ok=True, frames=ext.n_frames, contact_windows=ext.contact_windows,
                    warnings=list(ext.warnings))
         if not ext.contact_windows:
@@ -148,24 +198,8 @@ def _process(demo: Demo, settings: dict, folder: Path) -> dict:
             row["warnings"].append("no contact window was found: nothing to plan; draw one on the timeline in the "
                                    "studio (or fix the hand/object box) and run the batch again")
             return row
-        pst = plan_settings_from_annotations(ann) if ann else PlanSettings.model_validate(settings.get("plan") or {})
-        plan = plan_json(plan_extraction(bundle, ext, pst, user_grasps(ann)), ext)
-        _write(folder / "plan.json", json_safe(plan))
-        row["plan_valid"] = bool(plan["validity"]["valid"])
-        if not row["plan_valid"]:
-            row["flags"].append("plan_invalid")
-        row["warnings"] += [f"plan: {w}" for w in plan.get("warnings", [])]
-        verdict = json_safe(simulate_json(bundle, ext, plan, task=task))
-        _write(folder / "verdict.json", verdict)
-        row["success"] = bool(verdict.get("success"))
-        if not row["success"]:
-            row["flags"].append("sim_failed")
-            row["warnings"] += [f"simulation: {r}" for r in verdict.get("reasons", [])]
-        if verdict.get("task_assumed"):
-            row["warnings"].append(verdict["task_assumed"])
+        plan_and_simulate(bundle, ext, ann, settings, task, folder, row)
         return row
-    finally:
-        base.close()
 
 
 def run_job(demo: Demo, settings: dict, out: str | Path, key: str) -> dict:
