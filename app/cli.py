@@ -404,6 +404,33 @@ def cmd_generalize(args) -> int:
     return 0
 
 
+def cmd_export_dataset(args) -> int:
+    from app.progress import progress_bar
+    from studio.dataset.folder import DatasetError, scan_dataset
+    from studio.dataset.lerobot import export_lerobot
+    from studio.dataset.runner import run_batch
+    from studio.errors import StudioError
+
+    if args.format != "lerobot":
+        raise StudioError(f"unknown dataset format {args.format!r}; choose lerobot")
+    work = Path(args.work) if args.work else Path(args.out).with_name(Path(args.out).name + "-work")
+    settings = _batch_settings(args)
+    try:
+        total = len(scan_dataset(args.dataset).demos)
+    except DatasetError:
+        total = None
+    with progress_bar("batch (cached demos are skipped)", total=total) as advance:
+        run_batch(args.dataset, work, workers=args.workers, settings=settings, on_row=lambda r: advance())
+    with progress_bar("episodes", total=total) as advance:
+        info, skipped = export_lerobot(args.dataset, args.out, work, task=args.task, fps=args.fps,
+                                       video=not args.no_video, settings=settings, on_episode=advance)
+    for line in skipped:
+        print(f"left out {line}", file=sys.stderr)
+    print(f"wrote {args.out}: LeRobot {info['codebase_version']}, {info['total_episodes']} episode(s), "
+          f"{info['total_frames']} frames at {info['fps']} fps, {info['total_tasks']} task(s), robot {info['robot_type']}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="studio", description="Turn one human RGB-D demonstration into a robot plan.")
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
@@ -532,6 +559,23 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--plan-settings", default=None, help="plan settings JSON (studio.plan.PlanSettings)")
     s.add_argument("--robot", default=None, help="panda (default), ur5 or a URDF path")
     s.set_defaults(func=cmd_generalize)
+
+    s = sub.add_parser("export-dataset", help="every planned demonstration as one LeRobot v3 dataset",
+                       description="Batch the dataset (finished demos are cached), then write one LeRobot v3 episode "
+                                   "per planned demo: state = planned joints + gripper (+ tongs opening width), "
+                                   "action = the next commanded target, the simulated execution as H.264 video.")
+    s.add_argument("dataset", help="dataset folder (as for 'studio batch')")
+    s.add_argument("--format", default="lerobot", help="lerobot")
+    s.add_argument("--out", required=True, help="dataset folder to write (replaced)")
+    s.add_argument("--work", default=None, help="batch output folder (default OUT-work)")
+    s.add_argument("--task", default=None, help="export only this task")
+    s.add_argument("--fps", type=float, default=30.0, help="frames per second of the episodes")
+    s.add_argument("--no-video", action="store_true", help="state and action only")
+    s.add_argument("--workers", type=int, default=1, help="local Ray workers for the batch")
+    s.add_argument("--settings", default=None, help="perception settings JSON for every demo")
+    s.add_argument("--plan-settings", default=None, help="plan settings JSON (studio.plan.PlanSettings)")
+    s.add_argument("--robot", default=None, help="panda (default), ur5 or a URDF path")
+    s.set_defaults(func=cmd_export_dataset)
 
     s = sub.add_parser("serve", help="serve the studio in the browser",
                        description="Start the FastAPI app (landing page, /api) and the viser studio.")
