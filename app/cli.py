@@ -328,6 +328,117 @@ def cmd_bench(args) -> int:
     return 0
 
 
+def _batch_settings(args) -> dict:
+    """``{"settings": ..., "plan": ...}`` for every demo of a batch from --settings / --plan-settings / --robot."""
+    from studio.settings import load_settings
+
+    out: dict = {}
+    if getattr(args, "settings", None):
+        load_settings(args.settings)    # validates, naming the file
+        out["settings"] = _read_json(args.settings, "the settings", "see studio/settings.py")
+    plan = {}
+    if getattr(args, "plan_settings", None):
+        plan = _read_json(args.plan_settings, "the plan settings", "see studio.plan.PlanSettings")
+    if getattr(args, "robot", None):
+        plan["robot"] = args.robot
+    if plan:
+        _plan_settings(argparse.Namespace(plan_settings=args.plan_settings, robot=args.robot))  # validates
+        out["plan"] = plan
+    return out
+
+
+def cmd_batch(args) -> int:
+    from rich.console import Console
+
+    from app.progress import progress_bar
+    from studio.dataset.runner import run_batch
+    from studio.dataset.report import write_report
+
+    from studio.dataset.folder import DatasetError, scan_dataset
+
+    try:
+        total = len(scan_dataset(args.dataset).demos)
+    except DatasetError:
+        total = None    # run_batch writes the summary with the problem, then raises it
+    with progress_bar("demos", total=total) as advance:
+        res = run_batch(args.dataset, args.out, workers=args.workers, address=args.address,
+                        settings=_batch_settings(args), on_row=lambda r: advance(), max_calls=args.max_calls)
+    s, run = res.summary, res.run
+    c = s["counts"]
+    con = Console(stderr=True)
+    for d in s["demos"]:
+        if d["error"]:
+            con.print(f"[red]{d['id']}[/red]: {d['error']}", highlight=False, soft_wrap=True)
+        elif d["flags"]:
+            con.print(f"[yellow]{d['id']}[/yellow]: {', '.join(d['flags'])}"
+                      + (f" ({d['warnings'][-1]})" if d["warnings"] else ""), highlight=False, soft_wrap=True)
+    for w in s["warnings"]:
+        con.print(f"warning: {w}", highlight=False, soft_wrap=True)
+    report = write_report(args.out)
+    print(f"{c['demos']} demo(s): {c['ok']} processed, {c['errors']} error(s), {c['success']} simulated "
+          f"successfully, {c['no_contact']} without contact; {run['jobs']} run now in {run['jobs_s']:.1f} s "
+          f"({run['workers']} worker(s){', cluster ' + run['address'] if run['address'] else ''}); wrote "
+          f"{Path(args.out) / 'summary.json'}, summary.csv, {report.name}")
+    return 0
+
+
+def cmd_generalize(args) -> int:
+    from app.progress import progress_bar
+    from studio.dataset.generalize import GeneralizeSettings, generalize
+    from studio.dataset.model_plan import load_paths, plan_model
+
+    work = Path(args.work) if args.work else Path(args.out).with_name(Path(args.out).stem + "-work")
+    settings = _batch_settings(args)
+    with progress_bar("reading demos", total=None) as advance:
+        paths, task, skipped = load_paths(args.dataset, work, args.task, tuple(args.exclude or ()), settings,
+                                          on_demo=lambda _i: advance())
+    for line in skipped:
+        print(f"left out {line}", file=sys.stderr)
+    gst = GeneralizeSettings(align=args.align, max_components=args.max_components, aperture=args.aperture)
+    model = generalize(paths, gst, task=task)
+    out = model.to_json()
+    print(f"{task}: {len(paths)} demo(s) aligned by {args.align} onto {model.reference}; BIC chose "
+          f"{model.n_components} Gaussian(s) (of {min(model.bic)}..{max(model.bic)})")
+    if model.outliers:
+        print(f"far from the others: {', '.join(model.outliers)} (exclude with --exclude ID)")
+    if not args.no_plan:
+        with progress_bar("planning and simulating the mean", total=None):
+            out["robot"] = plan_model(model, args.dataset, work, settings)
+        r = out["robot"]
+        print(f"the GMR mean planned: valid {r['plan_valid']}, simulated success {r['success']}"
+              + "".join(f"; {w}" for w in r["warnings"][:4]))
+    _write_json_atomic(Path(args.out), out)
+    print(f"wrote {args.out}")
+    return 0
+
+
+def cmd_export_dataset(args) -> int:
+    from app.progress import progress_bar
+    from studio.dataset.folder import DatasetError, scan_dataset
+    from studio.dataset.lerobot import export_lerobot
+    from studio.dataset.runner import run_batch
+    from studio.errors import StudioError
+
+    if args.format != "lerobot":
+        raise StudioError(f"unknown dataset format {args.format!r}; choose lerobot")
+    work = Path(args.work) if args.work else Path(args.out).with_name(Path(args.out).name + "-work")
+    settings = _batch_settings(args)
+    try:
+        total = len(scan_dataset(args.dataset).demos)
+    except DatasetError:
+        total = None
+    with progress_bar("batch (cached demos are skipped)", total=total) as advance:
+        run_batch(args.dataset, work, workers=args.workers, settings=settings, on_row=lambda r: advance())
+    with progress_bar("episodes", total=total) as advance:
+        info, skipped = export_lerobot(args.dataset, args.out, work, task=args.task, fps=args.fps,
+                                       video=not args.no_video, settings=settings, on_episode=advance)
+    for line in skipped:
+        print(f"left out {line}", file=sys.stderr)
+    print(f"wrote {args.out}: LeRobot {info['codebase_version']}, {info['total_episodes']} episode(s), "
+          f"{info['total_frames']} frames at {info['fps']} fps, {info['total_tasks']} task(s), robot {info['robot_type']}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="studio", description="Turn one human RGB-D demonstration into a robot plan.")
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
@@ -422,6 +533,57 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--task", default=None, help="mp4: pick_place, box_open or tongs (default: meta.json's task)")
     s.add_argument("--gripper", action="store_true", help="ros: add the finger joints (m) to the trajectory")
     s.set_defaults(func=cmd_export)
+
+    s = sub.add_parser("batch", help="extract, plan and simulate every demonstration of a dataset (Ray)",
+                       description="Run every demonstration of DATASET (a folder of bundles, sessions or recordings) "
+                                   "through extraction, planning and simulation on Ray; write OUT/summary.json, "
+                                   "summary.csv, report.html and per-demo results. Finished demos are skipped on "
+                                   "a rerun (cached by their inputs).")
+    s.add_argument("dataset", help="dataset folder (bundles, session folders, .bag/.mcap recordings)")
+    s.add_argument("--out", required=True, help="output folder")
+    s.add_argument("--workers", type=int, default=1, help="demos at once on local Ray (its CPUs)")
+    s.add_argument("--address", default=None, help="a running Ray cluster (ray start --head ...) instead of local Ray")
+    s.add_argument("--max-calls", type=int, default=25, help="demos per Ray worker process before it is replaced")
+    s.add_argument("--settings", default=None, help="perception settings JSON for every demo")
+    s.add_argument("--plan-settings", default=None, help="plan settings JSON (studio.plan.PlanSettings)")
+    s.add_argument("--robot", default=None, help="panda (default), ur5 or a URDF path")
+    s.set_defaults(func=cmd_batch)
+
+    s = sub.add_parser("generalize", help="one motion from several demonstrations of a task (DTW, GMM/BIC, GMR)",
+                       description="Align the demos of one task in time, fit a GMM on (t, x, y, z) with k-means "
+                                   "initialisation and BIC model selection, regress the mean path and covariance "
+                                   "with GMR, and plan and simulate the mean like one demonstration.")
+    s.add_argument("dataset", help="dataset folder (as for 'studio batch')")
+    s.add_argument("--out", required=True, help="model JSON to write")
+    s.add_argument("--task", default=None, help="the task to generalise (needed when the dataset mixes tasks)")
+    s.add_argument("--align", default="dtw", choices=["dtw", "phases"], help="time alignment")
+    s.add_argument("--exclude", action="append", metavar="ID", help="leave out this demo (repeatable)")
+    s.add_argument("--max-components", type=int, default=12, help="most Gaussians BIC may choose")
+    s.add_argument("--aperture", action="store_true", help="also model the tongs' opening width")
+    s.add_argument("--work", default=None, help="work folder (a 'studio batch --out' folder is reused; default "
+                   "MODEL-work next to the model)")
+    s.add_argument("--no-plan", action="store_true", help="fit only; do not plan and simulate the mean")
+    s.add_argument("--settings", default=None, help="perception settings JSON for every demo")
+    s.add_argument("--plan-settings", default=None, help="plan settings JSON (studio.plan.PlanSettings)")
+    s.add_argument("--robot", default=None, help="panda (default), ur5 or a URDF path")
+    s.set_defaults(func=cmd_generalize)
+
+    s = sub.add_parser("export-dataset", help="every planned demonstration as one LeRobot v3 dataset",
+                       description="Batch the dataset (finished demos are cached), then write one LeRobot v3 episode "
+                                   "per planned demo: state = planned joints + gripper (+ tongs opening width), "
+                                   "action = the next commanded target, the simulated execution as H.264 video.")
+    s.add_argument("dataset", help="dataset folder (as for 'studio batch')")
+    s.add_argument("--format", default="lerobot", help="lerobot")
+    s.add_argument("--out", required=True, help="dataset folder to write (replaced)")
+    s.add_argument("--work", default=None, help="batch output folder (default OUT-work)")
+    s.add_argument("--task", default=None, help="export only this task")
+    s.add_argument("--fps", type=float, default=30.0, help="frames per second of the episodes")
+    s.add_argument("--no-video", action="store_true", help="state and action only")
+    s.add_argument("--workers", type=int, default=1, help="local Ray workers for the batch")
+    s.add_argument("--settings", default=None, help="perception settings JSON for every demo")
+    s.add_argument("--plan-settings", default=None, help="plan settings JSON (studio.plan.PlanSettings)")
+    s.add_argument("--robot", default=None, help="panda (default), ur5 or a URDF path")
+    s.set_defaults(func=cmd_export_dataset)
 
     s = sub.add_parser("serve", help="serve the studio in the browser",
                        description="Start the FastAPI app (landing page, /api) and the viser studio.")
