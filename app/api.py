@@ -23,9 +23,10 @@ Routes::
                                                the plan JSON as 'studio plan --out' writes it (cached by its
                                                inputs in <id>/cache/export/; X-Studio-Cached, X-Studio-Key)
     POST   /api/sessions/{id}/simulate         simulate that plan in MuJoCo -> the verdict JSON (cached)
-    GET    /api/sessions/{id}/export/{format}  download: json | csv | ros | npz | mp4 | html (see
-                                               studio.export.FORMATS; file name <id>-plan.json, ...);
-                                               ros?gripper=1 adds the finger joints; 404 lists the formats,
+    GET    /api/sessions/{id}/export/{format}  download: json | csv | ros | npz | mp4 | html | mcap | rosbag2
+                                               | rrd (see studio.export.FORMATS; file name <id>-plan.json,
+                                               ...); ros?gripper=1 adds the gripper's own trajectory,
+                                               ros?ros=1 writes ROS 1 field names; 404 lists the formats,
                                                409 when it does not apply (npz without tongs, empty plan)
 
 Safe by default: the server binds 127.0.0.1 (``app.serve``); ids are validated (no path escapes); uploads are
@@ -279,12 +280,12 @@ def create_app(store: SessionStore, studio_view: StudioView | None = None, viser
         return JSONResponse(r.json, headers=_headers(r))
 
     @app.get("/api/sessions/{session_id}/export/{fmt}")
-    def export(session_id: str, fmt: str, gripper: bool = False) -> FileResponse:
+    def export(session_id: str, fmt: str, gripper: bool = False, ros: int = 2) -> FileResponse:
         from studio.export import check_format, session_export
 
         f = check_format(fmt)
         store.info(validate_id(session_id))  # 404 for an unknown session before any work
-        out = session_export(store, session_id, f.name, include_gripper=gripper)
+        out = session_export(store, session_id, f.name, include_gripper=gripper, ros=ros)
         return FileResponse(out.path, media_type=out.media_type, filename=out.filename,
                             headers={"X-Studio-Cached": "1" if out.cached else "0", "Cache-Control": "no-cache"})
 

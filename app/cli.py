@@ -61,7 +61,8 @@ def cmd_import(args) -> int:
     with progress_bar("importing", total=None) as advance:
         report = import_recording(args.recording, args.out, color_topic=args.color_topic,
                                   depth_topic=args.depth_topic, info_topic=args.info_topic, on_frame=advance,
-                                  frame_cache=True)
+                                  frame_cache=True, max_pair_dt=args.max_pair_dt,
+                                  depth_info_topic=args.depth_info_topic)
     for line in report.messages:
         print(line)
     print(f"wrote {report.path} ({report.frames} frames)")
@@ -265,6 +266,7 @@ def cmd_export(args) -> int:
     from app.progress import progress_bar
     from studio.errors import StudioError
     from studio.export import check_format, write_export
+    from studio.export.write import PLAN_ONLY
     from studio.io import open_bundle
     from studio.pipeline import extract
     from studio.plan import plan_extraction
@@ -273,7 +275,7 @@ def cmd_export(args) -> int:
     bundle = open_bundle(args.bundle)
     st = _perception_settings(args)
     ext = None
-    if not (args.plan and fmt.name in ("json", "csv", "ros")):   # those need only the plan
+    if not (args.plan and fmt.name in PLAN_ONLY):   # those need only the plan
         with progress_bar("extracting", total=None) as advance:
             ext = extract(bundle, st, on_progress=lambda stage, k: advance())
     plan = None
@@ -288,12 +290,17 @@ def cmd_export(args) -> int:
     total = None
     if fmt.name == "html" and plan is not None and plan.get("times"):
         total = int(float(plan["times"][-1]) * 20.0) + 1
-    label = {"mp4": "simulating and recording", "html": "recording the 3D replay"}.get(fmt.name, f"writing {fmt.name}")
+    if fmt.name in ("mcap", "rosbag2", "rrd"):
+        total = len(bundle)
+    label = {"mp4": "simulating and recording", "html": "recording the 3D replay"}.get(
+        fmt.name, "simulating and writing frames" if fmt.name in ("mcap", "rosbag2", "rrd") else f"writing {fmt.name}")
     with progress_bar(label, total=total) as advance:
         info = write_export(fmt.name, args.out, plan, bundle=bundle, extraction=ext, task=args.task,
                             include_gripper=args.gripper, smoothing_window=st.tongs.smoothing_window,
-                            on_step=advance)
+                            on_step=advance, ros=args.ros)
     print(f"wrote {info['path']} ({info['bytes']} bytes, {fmt.description})")
+    if info.get("note"):
+        print(info["note"], file=sys.stderr)
     if "verdict" in info:
         v = info["verdict"]
         print(f"simulation: {'success' if v.get('success') else 'failure'}"
@@ -341,13 +348,19 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--height", type=int, default=480)
     s.set_defaults(func=cmd_synth)
 
-    s = sub.add_parser("import", help="convert a ROS 1/2 bag or MCAP file into a bundle",
-                       description="Convert sensor_msgs Image/CompressedImage/CameraInfo topics into a bundle.")
-    s.add_argument("recording", help=".bag file, ROS 2 bag folder or .mcap file")
+    s = sub.add_parser("import", help="convert a ROS 1/2 bag, MCAP file or TUM RGB-D folder into a bundle",
+                       description="Convert sensor_msgs Image/CompressedImage/CameraInfo topics (ROS 1 bag, ROS 2 "
+                                   "bag, MCAP with ROS 2 or Foxglove schemas) or a TUM RGB-D folder into a bundle; "
+                                   "depth in its own camera (RealSense) is registered to the colour camera.")
+    s.add_argument("recording", help=".bag file, ROS 2 bag folder, .mcap file or TUM RGB-D folder (rgb.txt, depth.txt)")
     s.add_argument("--out", required=True, help="bundle folder to write")
     s.add_argument("--color-topic", default=None)
     s.add_argument("--depth-topic", default=None)
     s.add_argument("--info-topic", default=None)
+    s.add_argument("--depth-info-topic", default=None, help="CameraInfo of the depth camera when depth is not "
+                   "registered to colour (default: chosen by the depth topic's namespace)")
+    s.add_argument("--max-pair-dt", type=float, default=None, metavar="S",
+                   help="seconds a depth frame may be from its colour frame (default: half a colour frame period)")
     s.set_defaults(func=cmd_import)
 
     s = sub.add_parser("extract", help="find hands, objects, tags, contact windows and the 3D trajectory",
@@ -396,13 +409,17 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--json", action="store_true", help="print JSON")
     s.set_defaults(func=cmd_grasps)
 
-    s = sub.add_parser("export", help="export the plan (JSON, CSV, ROS YAML), tongs arrays, video or 3D replay",
+    s = sub.add_parser("export", help="export the plan (JSON, CSV, ROS YAML), tongs arrays, video, 3D replay, "
+                       "MCAP, ROS 2 bag or rerun recording",
                        description="Extract and plan the demonstration, then write one export: json (the plan as "
                                    "'studio plan' writes it), csv (time, joint positions, gripper), ros "
-                                   "(trajectory_msgs/JointTrajectory YAML), npz (tongs state-action arrays), mp4 "
-                                   "(MuJoCo simulation) or html (standalone 3D replay, opens without a server).")
+                                   "(trajectory_msgs/JointTrajectory YAML for 'ros2 topic pub'), npz (tongs "
+                                   "state-action arrays), mp4 (MuJoCo simulation, H.264), html (standalone 3D "
+                                   "replay, opens without a server), mcap / rosbag2 (plan, simulated joint states "
+                                   "and TF, the demonstration's images, the grasp path; rosbag2 is a folder, or a "
+                                   "zip when --out ends in .zip) or rrd (rerun recording).")
     s.add_argument("bundle", help="bundle folder")
-    s.add_argument("--format", required=True, help="json, csv, ros, npz, mp4 or html")
+    s.add_argument("--format", required=True, help="json, csv, ros, npz, mp4, html, mcap, rosbag2 or rrd")
     s.add_argument("--out", required=True, help="file to write")
     s.add_argument("--plan", default=None, help="use this plan JSON ('studio plan --out') instead of planning")
     s.add_argument("--robot", default=None, help="panda (default), ur5 or a URDF path")
@@ -412,7 +429,10 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--plan-settings", default=None, help="plan settings JSON (studio.plan.PlanSettings)")
     s.add_argument("--tag-size", type=float, default=None)
     s.add_argument("--task", default=None, help="mp4: pick_place, box_open or tongs (default: meta.json's task)")
-    s.add_argument("--gripper", action="store_true", help="ros: add the finger joints (m) to the trajectory")
+    s.add_argument("--gripper", action="store_true", help="ros: add the gripper's own JointTrajectory (its actuated "
+                   "joint, m) as a second YAML document")
+    s.add_argument("--ros", type=int, choices=(1, 2), default=2, help="ros: ROS 2 (Humble, Jazzy; default) or ROS 1 "
+                   "field names")
     s.set_defaults(func=cmd_export)
 
     s = sub.add_parser("serve", help="serve the studio in the browser",

@@ -50,18 +50,18 @@ def test_csv_parses_back_to_the_plan():
     assert len(rows) == len(plan["times"]) and float(rows[5]["panda_joint3"]) == 1e-5
 
 
-def test_joint_trajectory_yaml_loads_as_a_joint_trajectory():
+def test_joint_trajectory_yaml_loads_as_a_ros2_joint_trajectory():
     plan = toy_plan()
     d = yaml.safe_load(E.joint_trajectory_yaml(plan, frame_id="world"))
     assert set(d) == {"header", "joint_names", "points"}
-    assert d["header"] == {"seq": 0, "stamp": {"secs": 0, "nsecs": 0}, "frame_id": "world"}
+    assert d["header"] == {"stamp": {"sec": 0, "nanosec": 0}, "frame_id": "world"}     # ROS 2: no seq
     assert d["joint_names"] == plan["joint_names"]
     assert len(d["points"]) == len(plan["times"])
-    times = [p["time_from_start"]["secs"] + p["time_from_start"]["nsecs"] * 1e-9 for p in d["points"]]
+    times = [p["time_from_start"]["sec"] + p["time_from_start"]["nanosec"] * 1e-9 for p in d["points"]]
     assert np.all(np.diff(times) > 0)
     assert np.allclose(times, plan["times"], atol=1e-9)
     for p in d["points"]:
-        assert isinstance(p["time_from_start"]["secs"], int) and 0 <= p["time_from_start"]["nsecs"] < 10 ** 9
+        assert isinstance(p["time_from_start"]["sec"], int) and 0 <= p["time_from_start"]["nanosec"] < 10 ** 9
         assert all(isinstance(x, float) for x in p["positions"] + p["velocities"])
         assert p["accelerations"] == [] and p["effort"] == []
     q = np.array([p["positions"] for p in d["points"]])
@@ -70,6 +70,14 @@ def test_joint_trajectory_yaml_loads_as_a_joint_trajectory():
     assert np.all(v[0] == 0) and np.all(v[-1] == 0)
     # the YAML equals the dict form
     assert d == json.loads(json.dumps(E.joint_trajectory(plan)))
+
+
+def test_ros1_yaml_uses_ros1_field_names():
+    d = yaml.safe_load(E.joint_trajectory_yaml(toy_plan(), ros=1))
+    assert d["header"] == {"seq": 0, "stamp": {"secs": 0, "nsecs": 0}, "frame_id": "world"}
+    assert set(d["points"][3]["time_from_start"]) == {"secs", "nsecs"}
+    with pytest.raises(E.ExportError, match="--ros 2"):
+        E.joint_trajectory_yaml(toy_plan(), ros=3)
 
 
 def test_velocities_are_finite_differences():
@@ -82,14 +90,18 @@ def test_velocities_are_finite_differences():
     assert np.allclose(E.joint_velocities(t, q2)[1:-1, 0], 2 * t[1:-1])
 
 
-def test_gripper_joints_in_the_ros_export():
+def test_gripper_is_its_own_trajectory_of_the_actuated_joint():
     plan = toy_plan()
-    d = E.joint_trajectory(plan, include_gripper=True)
-    assert d["joint_names"][:7] == plan["joint_names"] and "panda_finger_joint1" in d["joint_names"]
-    j = d["joint_names"].index("panda_finger_joint1")
-    w = np.array([p["positions"][j] for p in d["points"]])
+    docs = list(yaml.safe_load_all(E.joint_trajectory_yaml(plan, include_gripper=True)))
+    assert len(docs) == 2
+    arm, grip = docs
+    assert arm["joint_names"] == plan["joint_names"]                 # the arm's trajectory has no finger joints
+    assert grip["joint_names"] == ["panda_finger_joint1"]            # joint2 mimics joint1 in the URDF: left out
+    w = np.array([p["positions"][0] for p in grip["points"]])
     g = np.array(plan["gripper"])
     assert np.isclose(w[g == 0].max(), 0.04) and np.isclose(w[np.argmax(g)], 0.04 * (1 - g.max()))
+    assert [p["time_from_start"] for p in grip["points"]] == [p["time_from_start"] for p in arm["points"]]
+    assert yaml.safe_load(E.joint_trajectory_yaml(plan))["joint_names"] == plan["joint_names"]
 
 
 def test_bad_plans_and_formats_are_clear_errors():
@@ -103,9 +115,10 @@ def test_bad_plans_and_formats_are_clear_errors():
     empty.update(times=[], positions=[], gripper=[])
     with pytest.raises(E.ExportNotAvailable, match="add a contact window"):
         E.plan_csv(empty)
-    with pytest.raises(E.UnknownFormat, match="json, csv, ros, npz, mp4, html"):
+    with pytest.raises(E.UnknownFormat, match="json, csv, ros, npz, mp4, html, mcap, rosbag2, rrd"):
         E.check_format("pdf")
     assert E.export_filename("demo", "json") == "demo-plan.json"
+    assert E.export_filename("../a b/ü", "mcap") == "a_b_-plan.mcap"      # no path, no spaces, no hidden file
     with pytest.raises(E.ExportNotAvailable, match="no tongs"):
         E.tongs_arrays(None)
 
@@ -161,8 +174,11 @@ def test_plan_endpoint_caches_by_inputs(api):
     names, t, q, g = E.read_plan_csv(r4.text)
     assert names == plan["joint_names"] and np.array_equal(q, plan["positions"]) and np.array_equal(t, plan["times"])
     r5 = client.get("/api/sessions/pick/export/ros?gripper=1")
-    d = yaml.safe_load(r5.text)
-    assert d["joint_names"][-2:] == ["panda_finger_joint1", "panda_finger_joint2"]
+    arm, grip = yaml.safe_load_all(r5.text)
+    assert arm["joint_names"] == plan["joint_names"] and grip["joint_names"] == ["panda_finger_joint1"]
+    assert "sec" in arm["points"][1]["time_from_start"]                       # ROS 2 by default
+    assert "secs" in yaml.safe_load(client.get("/api/sessions/pick/export/ros?ros=1").text)["points"][1][
+        "time_from_start"]
     assert 'pick-joint_trajectory.yaml' in r5.headers["content-disposition"]
     # a changed input (the robot) is a new plan
     assert client.patch("/api/sessions/pick/annotations", json={"robot": "ur5"}).status_code == 200
@@ -176,7 +192,7 @@ def test_plan_endpoint_caches_by_inputs(api):
 def test_export_errors(api):
     _store, client = api
     r = client.get("/api/sessions/pick/export/pdf")
-    assert r.status_code == 404 and "json, csv, ros, npz, mp4, html" in r.json()["detail"]
+    assert r.status_code == 404 and "json, csv, ros, npz, mp4, html, mcap, rosbag2, rrd" in r.json()["detail"]
     r = client.get("/api/sessions/nope/export/json")
     assert r.status_code == 404 and "no session" in r.json()["detail"]
     assert client.post("/api/sessions/nope/plan").status_code == 404
@@ -225,6 +241,10 @@ def test_simulate_and_mp4(api):
     path = ARTIFACTS / "export_simulation.mp4"
     ARTIFACTS.mkdir(exist_ok=True)
     path.write_bytes(r.content)
+    from studio.export.video import probe
+
+    info = probe(path)                    # FFmpeg (PyAV) reads the codec: H.264 in yuv420p, what browsers play
+    assert (info.codec, info.pix_fmt) == ("h264", "yuv420p") and info.width % 2 == 0 and info.height % 2 == 0
     cap = cv2.VideoCapture(str(path))
     n, ok, frame = int(cap.get(cv2.CAP_PROP_FRAME_COUNT)), *cap.read()
     cap.release()
@@ -341,4 +361,5 @@ def test_cli_export_from_a_plan(api, synth_bundle, tmp_path, capsys):
     assert np.array_equal([p["positions"] for p in d["points"]], json.loads(plan_path.read_text())["positions"])
     assert main(["export", str(synth_bundle), "--format", "pdf", "--out", str(tmp_path / "x")]) == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert err == ["studio export: unknown export format 'pdf'; choose one of json, csv, ros, npz, mp4, html"]
+    assert err == ["studio export: unknown export format 'pdf'; choose one of json, csv, ros, npz, mp4, html, mcap, "
+                   "rosbag2, rrd"]
