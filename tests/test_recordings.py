@@ -332,27 +332,44 @@ def test_raw_preferred_over_its_compressed_copy(tmp_path):
     assert_roundtrip(report.path)
 
 
-def test_realsense_sdk_bag(tmp_path):
-    """realsense-viewer layout: mono16 depth at another size, Infrared mono8, Depth_Units option."""
+def realsense_sdk_topics(units_name: str = "Depth_Units", depth_k: np.ndarray = K) -> Topics:
+    """realsense-viewer layout: mono16 depth, Infrared mono8, the depth-units option, a depth CameraInfo."""
     base = rgbd_topics(TS1, depth_enc="mono16")
-    topics: Topics = {
+    return {
         "/device_0/sensor_1/Color_0/image/data": base["/camera/color/image_raw"],
         "/device_0/sensor_1/Color_0/info/camera_info": base["/camera/color/camera_info"],
         "/device_0/sensor_0/Depth_0/image/data": base["/camera/aligned_depth_to_color/image_raw"],
         "/device_0/sensor_0/Infrared_1/image/data": ("sensor_msgs/msg/Image",
                                                      [(T0, image_msg(TS1, T0, "mono8", color_frame(0)[..., 0]))]),
         "/device_0/sensor_0/Depth_0/info/camera_info": ("sensor_msgs/msg/CameraInfo",
-                                                        [(T0, info_msg(TS1, T0, k=K * 0.5, frame_id="depth"))]),
-        "/device_0/sensor_0/option/Depth_Units/value": ("std_msgs/msg/Float32",
-                                                        [(T0, TS1.types["std_msgs/msg/Float32"](data=0.0001))]),
+                                                        [(T0, info_msg(TS1, T0, k=depth_k, frame_id="depth"))]),
+        f"/device_0/sensor_0/option/{units_name}/value": ("std_msgs/msg/Float32",
+                                                          [(T0, TS1.types["std_msgs/msg/Float32"](data=0.0001))]),
     }
-    report = import_recording(write_ros1(tmp_path / "rec.bag", topics), tmp_path / "b")
+
+
+@pytest.mark.parametrize("units_name", ["Depth_Units", "Depth Units"])     # pre-2019 recordings: with a space
+def test_realsense_sdk_bag(tmp_path, units_name):
+    """Depth with the colour camera's intrinsics and size is taken as aligned; the depth unit is read in either
+    spelling."""
+    report = import_recording(write_ros1(tmp_path / "rec.bag", realsense_sdk_topics(units_name)), tmp_path / "b")
     assert report.color_topic.endswith("Color_0/image/data")
     assert report.depth_topic.endswith("Depth_0/image/data")
     assert report.info_topic.endswith("Color_0/info/camera_info")
+    assert any(f"option/{units_name}/value" in m for m in report.messages)
     b = open_bundle(report.path)
     assert b.meta.depth_scale == pytest.approx(0.0001)
     np.testing.assert_array_equal(b.depth_raw(2), depth_frame(2))
+
+
+def test_depth_in_its_own_camera_without_extrinsics_is_refused(tmp_path):
+    bag = write_ros1(tmp_path / "rec.bag", realsense_sdk_topics(depth_k=K * 0.5 + np.diag([0, 0, 0.5])))
+    with pytest.raises(RecordingError) as e:
+        import_recording(bag, tmp_path / "b")
+    msg = str(e.value)
+    assert str(bag) in msg and "/device_0/sensor_0/Depth_0/image/data" in msg and "in its own camera" in msg
+    assert "fx 30.0" in msg and "fx 60.0" in msg and "align_depth.enable:=true" in msg
+    assert not (tmp_path / "b").exists()
 
 
 # ------------------------------------------------------------------------------------------------
