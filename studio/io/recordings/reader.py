@@ -84,11 +84,17 @@ def _reading(src: Path) -> Iterator[None]:
 
 
 def _open_reader(src: Path):
-    """An open :class:`AnyReader` on ``src`` (types from the bag, ROS 2 Humble types as fallback)."""
+    """An open reader on ``src``: :class:`AnyReader` (types from the bag, ROS 2 Humble types as fallback), or
+    :class:`~studio.io.recordings.mcap_foxglove.McapReader` for an MCAP with non-ROS (e.g. Foxglove protobuf)
+    schemas."""
     from rosbags.highlevel import AnyReader
     from rosbags.typesys import Stores, get_typestore
 
+    from studio.io.recordings.mcap_foxglove import McapReader, needs_mcap_reader
+
     with _reading(src):
+        if src.is_file() and src.suffix.lower() == ".mcap" and needs_mcap_reader(src):
+            return McapReader(src)
         reader = AnyReader([src], default_typestore=get_typestore(Stores.ROS2_HUMBLE))
         reader.open()
     return reader

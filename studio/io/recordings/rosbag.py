@@ -170,15 +170,19 @@ def _convert(reader: Any, src: Path, dst: Path, topics: tuple, on_frame: Callabl
     streams = _probe(reader, src)
     if not any(s.kind != "info" for s in streams.values()):
         raise RecordingError(f"{src}: no sensor_msgs/Image or CompressedImage messages; topics: {_other_topics(reader)}")
-    choice = choose_topics(streams, *topics[:3])
-    color, depth, info = choice.color, choice.depth, choice.info
-    msgs = list(choice.messages)
-    K, dist = _colour_intrinsics(info, color, msgs)
-    depth_scale, reg = 0.001, None
-    if depth is not None:
-        depth_scale = _depth_scale(reader, src, depth, msgs)
-        dinfo = choose_depth_info(streams, depth, info, topics[3], msgs)
-        reg = _registration(reader, src, color, depth, dinfo, K, dist, depth_scale, msgs)
+    try:   # every refusal names the file
+        choice = choose_topics(streams, *topics[:3])
+        color, depth, info = choice.color, choice.depth, choice.info
+        msgs = list(choice.messages)
+        K, dist = _colour_intrinsics(info, color, msgs)
+        depth_scale, reg = 0.001, None
+        if depth is not None:
+            depth_scale = _depth_scale(reader, src, depth, msgs)
+            dinfo = choose_depth_info(streams, depth, info, topics[3], msgs)
+            reg = _registration(reader, src, color, depth, dinfo, K, dist, depth_scale, msgs)
+    except RecordingError as e:
+        text = str(e)
+        raise RecordingError(text if text.startswith(str(src)) else f"{src}: {text}") from None
 
     times, clock = _read_times(reader, src, [s for s in (color, depth) if s is not None])
     if clock == "log":
