@@ -94,19 +94,26 @@ def demo_messages(bundle, extraction, plan: dict, start_ns: int,
             on_frame()
 
 
+def simulated_or_planned_states(plan: dict, bundle, extraction, task: str | None = None
+                                ) -> tuple[RobotStates, dict[str, Any]]:
+    """The robot's joint states from MuJoCo's simulation of the plan, or (when the scene cannot be simulated,
+    e.g. no table plane) the plan's own joints, said in ``facts["note"]``; ``facts`` also holds the verdict."""
+    from studio.export.simulation import simulated_run
+
+    facts: dict[str, Any] = {}
+    try:
+        run, verdict = simulated_run(bundle, extraction, plan, task)
+        facts["verdict"] = {k: verdict.get(k) for k in ("success", "reasons")}
+        return simulated_states(plan, run), facts
+    except ExportError as e:
+        facts["note"] = f"joint states are the plan's commanded joints, not simulated: {e}"
+        return planned_states(plan), facts
+
+
 def recording_messages(plan: dict, bundle, extraction, task: str | None = None, start_ns: int = START_NS,
                        on_step: Callable[[], None] | None = None) -> tuple[list[Message], dict[str, Any]]:
     """Every message of the recording in log-time order, and facts (the joint states' source, the verdict)."""
-    facts: dict[str, Any] = {}
-    try:
-        from studio.export.simulation import simulated_run
-
-        run, verdict = simulated_run(bundle, extraction, plan, task)
-        states = simulated_states(plan, run)
-        facts["verdict"] = {k: verdict.get(k) for k in ("success", "reasons")}
-    except ExportError as e:   # no table plane, ...: the plan's own joints, said so
-        states = planned_states(plan)
-        facts["note"] = f"joint states are the plan's commanded joints, not simulated: {e}"
+    states, facts = simulated_or_planned_states(plan, bundle, extraction, task)
     facts["joint_states"] = states.source
     msgs = list(robot_messages(plan, states, start_ns)) + list(demo_messages(bundle, extraction, plan, start_ns, on_step))
     msgs.sort(key=lambda m: m[2])
