@@ -215,7 +215,8 @@ def test_bad_state_is_409(store):
     assert not plan["validity"]["valid"] and len(plan["times"]) == 1 and plan["skills"] == []
     assert client.get("/api/sessions/demo/export/json").status_code == 200
     for r in (client.get("/api/sessions/demo/export/csv"), client.post("/api/sessions/demo/simulate"),
-              client.get("/api/sessions/demo/export/html")):
+              client.get("/api/sessions/demo/export/html"), client.get("/api/sessions/demo/export/mcap"),
+              client.get("/api/sessions/demo/export/rrd")):
         assert r.status_code == 409 and "add a contact window" in r.json()["detail"]
     # planning / simulation errors about the session's state become 409; other errors keep their class
     with pytest.raises(E.ExportNotAvailable, match="never seen"):
@@ -251,6 +252,34 @@ def test_simulate_and_mp4(api):
     duration = client.post("/api/sessions/pick/plan").json()["times"][-1]
     assert ok and frame.shape == (480, 640, 3) and frame.std() > 5
     assert n >= int(duration * 30)        # 30 frames per simulated second, the plan and the hold after it
+
+
+def test_recording_exports_over_the_api(api, tmp_path):
+    """mcap, rosbag2 (a zip of the bag folder) and rrd downloads: named, typed, 0644, read by their own readers."""
+    import stat
+    import zipfile
+
+    from mcap.reader import make_reader
+
+    store, client = api
+    r = client.get("/api/sessions/pick/export/mcap")
+    assert r.status_code == 200, r.text
+    assert 'pick-plan.mcap' in r.headers["content-disposition"] and r.headers["x-studio-cached"] == "0"
+    summary = make_reader(io.BytesIO(r.content)).get_summary()
+    assert "/joint_states" in {c.topic for c in summary.channels.values()}
+    assert client.get("/api/sessions/pick/export/mcap").headers["x-studio-cached"] == "1"
+    cached = sorted((store.cache_dir("pick") / "export").glob("mcap-*.mcap"))
+    assert len(cached) == 1 and stat.S_IMODE(cached[0].stat().st_mode) == E.file_mode()
+    r = client.get("/api/sessions/pick/export/rosbag2")
+    assert r.status_code == 200 and r.headers["content-type"] == "application/zip"
+    names = zipfile.ZipFile(io.BytesIO(r.content)).namelist()
+    assert any(n.endswith("/metadata.yaml") for n in names) and any(n.endswith(".db3") for n in names)
+    r = client.get("/api/sessions/pick/export/rrd")
+    assert r.status_code == 200 and 'pick-recording.rrd' in r.headers["content-disposition"]
+    (tmp_path / "x.rrd").write_bytes(r.content)
+    import rerun as rr
+
+    assert len(rr.chunk.RrdReader(tmp_path / "x.rrd").recordings()) == 1
 
 
 @pytest.fixture(scope="module")

@@ -3,7 +3,6 @@ video, boxes, keypoints, paths and robot joints on one ``time`` timeline."""
 
 from __future__ import annotations
 
-import numpy as np
 import pytest
 
 from studio import export as E

@@ -50,34 +50,7 @@ def write_export(fmt: str, out: str | Path, plan: dict | None = None, bundle=Non
         _write_atomic(out, plan_json_text(plan))
         return _done(info, out)
     require_motion(plan)
-    if f.name == "csv":
-        text = plan_csv(plan)
-        _write_atomic(out, text)
-        info["rows"] = text.count("\n") - 1
-    elif f.name == "ros":
-        _write_atomic(out, joint_trajectory_yaml(plan, include_gripper=include_gripper, ros=ros))
-        info["ros"] = ros
-    elif f.name == "mp4":
-        from studio.export.simulation import simulate_json
-
-        _need_demo(f.name, bundle, extraction)
-        info["verdict"] = _video_to(out, lambda p: simulate_json(bundle, extraction, plan, task, video=p))
-    elif f.name == "html":
-        from studio.export.html import scene_html, scene_html_for_demo
-
-        html = scene_html(plan, on_step=on_step) if bundle is None else \
-            scene_html_for_demo(bundle, extraction, plan, on_step=on_step)
-        _write_atomic(out, html)
-    elif f.name in ("mcap", "rosbag2"):
-        from studio.export.bag import write_bag
-
-        _need_demo(f.name, bundle, extraction)
-        info.update(write_bag(f.name, out, plan, bundle, extraction, task=task, on_step=on_step))
-    elif f.name == "rrd":
-        _need_demo(f.name, bundle, extraction)
-        from studio.export.rerun import write_rrd
-
-        info.update(write_rrd(out, plan, bundle, extraction, task=task, on_step=on_step))
+    _write_motion(f.name, out, plan, bundle, extraction, task, include_gripper, on_step, ros, info)
     return _done(info, out)
 
 
@@ -85,3 +58,36 @@ def _done(info: dict[str, Any], out: Path) -> dict[str, Any]:
     info["path"] = str(out)
     info["bytes"] = out.stat().st_size if out.is_file() else sum(p.stat().st_size for p in out.rglob("*") if p.is_file())
     return info
+
+
+def _write_motion(fmt: str, out: Path, plan: dict, bundle, extraction, task: str | None, include_gripper: bool,
+                  on_step: Callable[[], None] | None, ros: int, info: dict[str, Any]) -> None:
+    """The exports of a plan with motion (all but json and npz); facts go into ``info``."""
+    if fmt == "csv":
+        text = plan_csv(plan)
+        _write_atomic(out, text)
+        info["rows"] = text.count("\n") - 1
+    elif fmt == "ros":
+        _write_atomic(out, joint_trajectory_yaml(plan, include_gripper=include_gripper, ros=ros))
+        info["ros"] = ros
+    elif fmt == "mp4":
+        from studio.export.simulation import simulate_json
+
+        _need_demo(fmt, bundle, extraction)
+        info["verdict"] = _video_to(out, lambda p: simulate_json(bundle, extraction, plan, task, video=p))
+    elif fmt == "html":
+        from studio.export.html import scene_html, scene_html_for_demo
+
+        html = scene_html(plan, on_step=on_step) if bundle is None else \
+            scene_html_for_demo(bundle, extraction, plan, on_step=on_step)
+        _write_atomic(out, html)
+    elif fmt in ("mcap", "rosbag2"):
+        from studio.export.bag import write_bag
+
+        _need_demo(fmt, bundle, extraction)
+        info.update(write_bag(fmt, out, plan, bundle, extraction, task=task, on_step=on_step))
+    elif fmt == "rrd":
+        _need_demo(fmt, bundle, extraction)
+        from studio.export.rerun import write_rrd
+
+        info.update(write_rrd(out, plan, bundle, extraction, task=task, on_step=on_step))
