@@ -128,3 +128,22 @@ def test_bag_exports_need_the_demonstration(demo, tmp_path):
         with pytest.raises(E.ExportError, match=f"the {fmt} export needs the bundle"):
             E.write_export(fmt, tmp_path / f"x.{fmt}", plan)
     assert not list(tmp_path.iterdir())
+
+
+def test_rerun_opens_the_mcap(demo, tmp_path):
+    """rerun's own MCAP loader (``rerun.chunk.McapReader``, its ROS 2 decoders) turns the images, the depth and the
+    joint states into rerun's image, depth and scalar archetypes."""
+    import rerun as rr
+
+    b, ext, plan = demo
+    out = tmp_path / "demo-plan.mcap"
+    E.write_export("mcap", out, plan, bundle=b, extraction=ext)
+    comps: dict[str, set] = {}
+    rows: dict[str, int] = {}
+    for c in rr.chunk.McapReader(out).stream().collect().stream():
+        comps.setdefault(c.entity_path, set()).update(f.name for f in c.to_record_batch().schema)
+        rows[c.entity_path] = rows.get(c.entity_path, 0) + c.num_rows
+    assert any("EncodedImage:blob" in x for x in comps["/camera/color/image_raw/compressed"])
+    assert any("DepthImage:buffer" in x for x in comps["/camera/depth/image_raw"])
+    assert any("Scalars:scalars" in x for x in comps["/joint_states/position"])
+    assert rows["/joint_states/position"] >= 50 * plan["times"][-1]
