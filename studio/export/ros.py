@@ -194,7 +194,9 @@ def joint_trajectory_yaml(plan: dict, frame_id: str = "world", include_gripper: 
     names, t, _q, _g = _plan_arrays(plan)
     kind = "trajectory_msgs/msg/JointTrajectory" if ros == 2 else "trajectory_msgs/JointTrajectory"
     pub = "ros2 topic pub --once TOPIC trajectory_msgs/msg/JointTrajectory \"$(cat FILE)\"" if ros == 2 else \
-        "rostopic pub -1 -f FILE TOPIC trajectory_msgs/JointTrajectory"
+        "rostopic pub -1 TOPIC trajectory_msgs/JointTrajectory -f FILE"
+    if include_gripper:
+        pub += " (one document per file: the gripper's is after ---)"
     robot = json.dumps(str(plan.get("robot")))
     text = message_yaml(joint_trajectory_msg(plan, frame_id, ros), ros,
                         f"{kind} (ROS {ros}) for {ARM_TOPIC}: robot {robot} arm, {len(t)} points; positions rad "

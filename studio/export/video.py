@@ -18,7 +18,7 @@ from studio.export.formats import ExportError
 
 CODEC = "libx264"
 PIX_FMT = "yuv420p"
-CRF = 20   # visually lossless for rendered scenes; ~10x smaller than mp4v at the same look
+CRF = 20   # visually lossless for rendered scenes (size against mp4v: docs/interop.md)
 
 
 def even_size(width: int, height: int) -> tuple[int, int]:
