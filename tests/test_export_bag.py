@@ -113,7 +113,12 @@ def test_rosbag2_reads_back_with_rosbags(demo, tmp_path):
     # a folder too, when the name does not end in .zip; a folder that is not a bag is not replaced
     folder = tmp_path / "bag"
     E.write_export("rosbag2", folder, plan, bundle=b, extraction=ext)
+    from studio.export.files import process_umask
+
     assert (folder / "metadata.yaml").is_file()
+    assert stat.S_IMODE(folder.stat().st_mode) == 0o777 & ~process_umask()       # 0755 under umask 022
+    E.write_export("rosbag2", folder, plan, bundle=b, extraction=ext)      # an older export is replaced
+    assert sorted(p.name for p in tmp_path.iterdir() if p.name.startswith(".")) == []
     other = tmp_path / "other"
     other.mkdir()
     (other / "x.txt").write_text("keep")

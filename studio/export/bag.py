@@ -154,6 +154,22 @@ def write_rosbag2(folder: Path, messages: list[Message]) -> None:
             w.write(conns[topic], t_ns, bytes(ts.serialize_cdr(msg, typ)))
 
 
+def _write_folder_atomic(out: Path, msgs: list[Message]) -> None:
+    """Write the bag into a hidden sibling folder, then swap it in place of ``out`` (an older bag there is
+    removed only once the new one is complete)."""
+    import tempfile
+
+    out.parent.mkdir(parents=True, exist_ok=True)
+    stage = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
+    try:
+        write_rosbag2(stage / "bag", msgs)     # folders made by mkdir / sqlite: modes through the umask
+        if out.exists():
+            out.rename(stage / "old")
+        (stage / "bag").rename(out)
+    finally:
+        shutil.rmtree(stage, ignore_errors=True)
+
+
 def write_bag(fmt: str, out: Path, plan: dict, bundle, extraction, task: str | None = None,
               on_step: Callable[[], None] | None = None) -> dict[str, Any]:
     """Write the recording as ``fmt`` ("mcap" or "rosbag2") to ``out`` (atomically); a rosbag2 is a folder, or
@@ -174,11 +190,9 @@ def write_bag(fmt: str, out: Path, plan: dict, bundle, extraction, task: str | N
             finally:
                 shutil.rmtree(stage, ignore_errors=True)
     else:
-        if out.exists():
-            if not (out / "metadata.yaml").is_file():
-                raise ExportError(f"--out {out}: exists and is not a ROS 2 bag; give a new folder (or a .zip)")
-            shutil.rmtree(out)
-        write_rosbag2(out, msgs)     # created by mkdir / sqlite: modes through the umask already
+        if out.exists() and not (out / "metadata.yaml").is_file():
+            raise ExportError(f"--out {out}: exists and is not a ROS 2 bag; give a new folder (or a .zip)")
+        _write_folder_atomic(out, msgs)
     facts["topics"] = sorted({m[0] for m in msgs})
     facts["messages"] = len(msgs)
     return facts

@@ -47,7 +47,8 @@ def _source(recording: str | Path) -> Path:
             return p
         inside = sorted(x.name for x in p.iterdir() if x.suffix in (".mcap", ".db3", ".bag"))
         hint = f"; it holds {', '.join(inside)}: pass that file directly" if inside else ""
-        raise RecordingError(f"{p}: a folder without metadata.yaml is not a ROS 2 bag{hint} (or run 'ros2 bag reindex')")
+        raise RecordingError(f"{p}: a folder without metadata.yaml is not a ROS 2 bag{hint} (or run 'ros2 bag reindex'), "
+                             "and without rgb.txt and depth.txt it is not a TUM RGB-D folder")
     with p.open("rb") as f:
         head = f.read(16)
     suffix = p.suffix.lower()
