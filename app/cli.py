@@ -264,7 +264,6 @@ def cmd_grasps(args) -> int:
 
 def cmd_export(args) -> int:
     from app.progress import progress_bar
-    from studio.errors import StudioError
     from studio.export import check_format, write_export
     from studio.export.write import PLAN_ONLY
     from studio.io import open_bundle
