@@ -61,7 +61,8 @@ def cmd_import(args) -> int:
     with progress_bar("importing", total=None) as advance:
         report = import_recording(args.recording, args.out, color_topic=args.color_topic,
                                   depth_topic=args.depth_topic, info_topic=args.info_topic, on_frame=advance,
-                                  frame_cache=True)
+                                  frame_cache=True, max_pair_dt=args.max_pair_dt,
+                                  depth_info_topic=args.depth_info_topic)
     for line in report.messages:
         print(line)
     print(f"wrote {report.path} ({report.frames} frames)")
@@ -69,19 +70,29 @@ def cmd_import(args) -> int:
 
 
 def _write_json_atomic(path: Path, obj) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(json.dumps(obj))
-    tmp.replace(path)
+    from studio.io.atomic import write_json_atomic
+
+    write_json_atomic(path, obj, indent=None)
 
 
 def _perception_settings(args):
     from studio.settings import load_settings
 
+    from studio.perception.tag_sizes import parse_tag_size_args
+
     st = load_settings(getattr(args, "settings", None)).perception
-    if getattr(args, "tag_size", None) is not None:
-        st = st.model_copy(update={"tag_size": args.tag_size})
+    every, per_id = parse_tag_size_args(getattr(args, "tag_size", None))
+    if every is not None:
+        st = st.model_copy(update={"tag_size": every})
+    if per_id:
+        st = st.model_copy(update={"tongs": st.tongs.model_copy(update={"tag_sizes": {**st.tongs.tag_sizes, **per_id}}),
+                                   "tags": True if st.tags is None else st.tags})   # sizes given: tags wanted
     return st
+
+
+_TAG_SIZE_ARG = dict(action="append", default=None, metavar="[ID=]M",
+                     help="AprilTag black square in metres: for every id (--tag-size 0.053) or one id (--tag-size "
+                          "10=0.034; repeat it); beats meta.json's tag_sizes / tag_size")
 
 
 _WORKER_MIN_FRAMES = 300    # from here on the worker process (~1 s to start) pays for itself in one extraction
@@ -155,7 +166,6 @@ def cmd_evaluate(args) -> int:
 
 def _plan_settings(args):
     from studio.plan import PlanSettings
-    from studio.settings import load_settings
 
     data = {}
     if getattr(args, "plan_settings", None):
@@ -263,8 +273,8 @@ def cmd_grasps(args) -> int:
 
 def cmd_export(args) -> int:
     from app.progress import progress_bar
-    from studio.errors import StudioError
     from studio.export import check_format, write_export
+    from studio.export.write import PLAN_ONLY
     from studio.io import open_bundle
     from studio.pipeline import extract
     from studio.plan import plan_extraction
@@ -273,7 +283,7 @@ def cmd_export(args) -> int:
     bundle = open_bundle(args.bundle)
     st = _perception_settings(args)
     ext = None
-    if not (args.plan and fmt.name in ("json", "csv", "ros")):   # those need only the plan
+    if not (args.plan and fmt.name in PLAN_ONLY):   # those need only the plan
         with progress_bar("extracting", total=None) as advance:
             ext = extract(bundle, st, on_progress=lambda stage, k: advance())
     plan = None
@@ -288,12 +298,17 @@ def cmd_export(args) -> int:
     total = None
     if fmt.name == "html" and plan is not None and plan.get("times"):
         total = int(float(plan["times"][-1]) * 20.0) + 1
-    label = {"mp4": "simulating and recording", "html": "recording the 3D replay"}.get(fmt.name, f"writing {fmt.name}")
+    if fmt.name in ("mcap", "rosbag2", "rrd"):
+        total = len(bundle)
+    label = {"mp4": "simulating and recording", "html": "recording the 3D replay"}.get(
+        fmt.name, "simulating and writing frames" if fmt.name in ("mcap", "rosbag2", "rrd") else f"writing {fmt.name}")
     with progress_bar(label, total=total) as advance:
         info = write_export(fmt.name, args.out, plan, bundle=bundle, extraction=ext, task=args.task,
                             include_gripper=args.gripper, smoothing_window=st.tongs.smoothing_window,
-                            on_step=advance)
+                            on_step=advance, ros=args.ros)
     print(f"wrote {info['path']} ({info['bytes']} bytes, {fmt.description})")
+    if info.get("note"):
+        print(info["note"], file=sys.stderr)
     if "verdict" in info:
         v = info["verdict"]
         print(f"simulation: {'success' if v.get('success') else 'failure'}"
@@ -320,6 +335,117 @@ def cmd_bench(args) -> int:
     return 0
 
 
+def _batch_settings(args) -> dict:
+    """``{"settings": ..., "plan": ...}`` for every demo of a batch from --settings / --plan-settings / --robot."""
+    from studio.settings import load_settings
+
+    out: dict = {}
+    if getattr(args, "settings", None):
+        load_settings(args.settings)    # validates, naming the file
+        out["settings"] = _read_json(args.settings, "the settings", "see studio/settings.py")
+    plan = {}
+    if getattr(args, "plan_settings", None):
+        plan = _read_json(args.plan_settings, "the plan settings", "see studio.plan.PlanSettings")
+    if getattr(args, "robot", None):
+        plan["robot"] = args.robot
+    if plan:
+        _plan_settings(argparse.Namespace(plan_settings=args.plan_settings, robot=args.robot))  # validates
+        out["plan"] = plan
+    return out
+
+
+def cmd_batch(args) -> int:
+    from rich.console import Console
+
+    from app.progress import progress_bar
+    from studio.dataset.runner import run_batch
+    from studio.dataset.report import write_report
+
+    from studio.dataset.folder import DatasetError, scan_dataset
+
+    try:
+        total = len(scan_dataset(args.dataset).demos)
+    except DatasetError:
+        total = None    # run_batch writes the summary with the problem, then raises it
+    with progress_bar("demos", total=total) as advance:
+        res = run_batch(args.dataset, args.out, workers=args.workers, address=args.address,
+                        settings=_batch_settings(args), on_row=lambda r: advance(), max_calls=args.max_calls)
+    s, run = res.summary, res.run
+    c = s["counts"]
+    con = Console(stderr=True)
+    for d in s["demos"]:
+        if d["error"]:
+            con.print(f"[red]{d['id']}[/red]: {d['error']}", highlight=False, soft_wrap=True)
+        elif d["flags"]:
+            con.print(f"[yellow]{d['id']}[/yellow]: {', '.join(d['flags'])}"
+                      + (f" ({d['warnings'][-1]})" if d["warnings"] else ""), highlight=False, soft_wrap=True)
+    for w in s["warnings"]:
+        con.print(f"warning: {w}", highlight=False, soft_wrap=True)
+    report = write_report(args.out)
+    print(f"{c['demos']} demo(s): {c['ok']} processed, {c['errors']} error(s), {c['success']} simulated "
+          f"successfully, {c['no_contact']} without contact; {run['jobs']} run now in {run['jobs_s']:.1f} s "
+          f"({run['workers']} worker(s){', cluster ' + run['address'] if run['address'] else ''}); wrote "
+          f"{Path(args.out) / 'summary.json'}, summary.csv, {report.name}")
+    return 0
+
+
+def cmd_generalize(args) -> int:
+    from app.progress import progress_bar
+    from studio.dataset.generalize import GeneralizeSettings, generalize
+    from studio.dataset.model_plan import load_paths, plan_model
+
+    work = Path(args.work) if args.work else Path(args.out).with_name(Path(args.out).stem + "-work")
+    settings = _batch_settings(args)
+    with progress_bar("reading demos", total=None) as advance:
+        paths, task, skipped = load_paths(args.dataset, work, args.task, tuple(args.exclude or ()), settings,
+                                          on_demo=lambda _i: advance())
+    for line in skipped:
+        print(f"left out {line}", file=sys.stderr)
+    gst = GeneralizeSettings(align=args.align, max_components=args.max_components, aperture=args.aperture)
+    model = generalize(paths, gst, task=task)
+    out = model.to_json()
+    print(f"{task}: {len(paths)} demo(s) aligned by {args.align} onto {model.reference}; BIC chose "
+          f"{model.n_components} Gaussian(s) (of {min(model.bic)}..{max(model.bic)})")
+    if model.outliers:
+        print(f"far from the others: {', '.join(model.outliers)} (exclude with --exclude ID)")
+    if not args.no_plan:
+        with progress_bar("planning and simulating the mean", total=None):
+            out["robot"] = plan_model(model, args.dataset, work, settings)
+        r = out["robot"]
+        print(f"the GMR mean planned: valid {r['plan_valid']}, simulated success {r['success']}"
+              + "".join(f"; {w}" for w in r["warnings"][:4]))
+    _write_json_atomic(Path(args.out), out)
+    print(f"wrote {args.out}")
+    return 0
+
+
+def cmd_export_dataset(args) -> int:
+    from app.progress import progress_bar
+    from studio.dataset.folder import DatasetError, scan_dataset
+    from studio.dataset.lerobot import export_lerobot
+    from studio.dataset.runner import run_batch
+    from studio.errors import StudioError
+
+    if args.format != "lerobot":
+        raise StudioError(f"unknown dataset format {args.format!r}; choose lerobot")
+    work = Path(args.work) if args.work else Path(args.out).with_name(Path(args.out).name + "-work")
+    settings = _batch_settings(args)
+    try:
+        total = len(scan_dataset(args.dataset).demos)
+    except DatasetError:
+        total = None
+    with progress_bar("batch (cached demos are skipped)", total=total) as advance:
+        run_batch(args.dataset, work, workers=args.workers, settings=settings, on_row=lambda r: advance())
+    with progress_bar("episodes", total=total) as advance:
+        info, skipped = export_lerobot(args.dataset, args.out, work, task=args.task, fps=args.fps,
+                                       video=not args.no_video, settings=settings, on_episode=advance)
+    for line in skipped:
+        print(f"left out {line}", file=sys.stderr)
+    print(f"wrote {args.out}: LeRobot {info['codebase_version']}, {info['total_episodes']} episode(s), "
+          f"{info['total_frames']} frames at {info['fps']} fps, {info['total_tasks']} task(s), robot {info['robot_type']}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="studio", description="Turn one human RGB-D demonstration into a robot plan.")
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
@@ -341,13 +467,19 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--height", type=int, default=480)
     s.set_defaults(func=cmd_synth)
 
-    s = sub.add_parser("import", help="convert a ROS 1/2 bag or MCAP file into a bundle",
-                       description="Convert sensor_msgs Image/CompressedImage/CameraInfo topics into a bundle.")
-    s.add_argument("recording", help=".bag file, ROS 2 bag folder or .mcap file")
+    s = sub.add_parser("import", help="convert a ROS 1/2 bag, MCAP file or TUM RGB-D folder into a bundle",
+                       description="Convert sensor_msgs Image/CompressedImage/CameraInfo topics (ROS 1 bag, ROS 2 "
+                                   "bag, MCAP with ROS 2 or Foxglove schemas) or a TUM RGB-D folder into a bundle; "
+                                   "depth in its own camera (RealSense) is registered to the colour camera.")
+    s.add_argument("recording", help=".bag file, ROS 2 bag folder, .mcap file or TUM RGB-D folder (rgb.txt, depth.txt)")
     s.add_argument("--out", required=True, help="bundle folder to write")
     s.add_argument("--color-topic", default=None)
     s.add_argument("--depth-topic", default=None)
     s.add_argument("--info-topic", default=None)
+    s.add_argument("--depth-info-topic", default=None, help="CameraInfo of the depth camera when depth is not "
+                   "registered to colour (default: chosen by the depth topic's namespace)")
+    s.add_argument("--max-pair-dt", type=float, default=None, metavar="S",
+                   help="seconds a depth frame may be from its colour frame (default: half a colour frame period)")
     s.set_defaults(func=cmd_import)
 
     s = sub.add_parser("extract", help="find hands, objects, tags, contact windows and the 3D trajectory",
@@ -355,7 +487,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("bundle", help="bundle folder")
     s.add_argument("--out", default=None, help="result JSON to write (default: print a summary)")
     s.add_argument("--settings", default=None, help="settings JSON (see studio.settings; defaults otherwise)")
-    s.add_argument("--tag-size", type=float, default=None, help="AprilTag side in metres (else meta.json's tag_size)")
+    s.add_argument("--tag-size", **_TAG_SIZE_ARG)
     s.set_defaults(func=cmd_extract)
 
     s = sub.add_parser("evaluate", help="compare an extraction with the bundle's ground truth",
@@ -363,7 +495,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("bundle", help="synthetic bundle folder (with ground_truth.json)")
     s.add_argument("--result", default=None, help="an extraction JSON (default: extract now)")
     s.add_argument("--settings", default=None, help="settings JSON used when extracting now")
-    s.add_argument("--tag-size", type=float, default=None)
+    s.add_argument("--tag-size", **_TAG_SIZE_ARG)
     s.add_argument("--json", action="store_true", help="print JSON")
     s.set_defaults(func=cmd_evaluate)
 
@@ -376,7 +508,7 @@ def build_parser() -> argparse.ArgumentParser:
         s.add_argument("--speed", type=float, default=None, help="speed scaling in (0, 1]")
         s.add_argument("--settings", default=None, help="perception settings JSON")
         s.add_argument("--plan-settings", default=None, help="plan settings JSON (studio.plan.PlanSettings)")
-        s.add_argument("--tag-size", type=float, default=None)
+        s.add_argument("--tag-size", **_TAG_SIZE_ARG)
         if name == "plan":
             s.add_argument("--out", default=None, help="plan JSON to write")
         else:
@@ -392,17 +524,21 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--top", type=int, default=5, help="grasps to list per contact window")
     s.add_argument("--robot", default="panda", help="panda or ur5 (gripper geometry)")
     s.add_argument("--settings", default=None, help="perception settings JSON")
-    s.add_argument("--tag-size", type=float, default=None)
+    s.add_argument("--tag-size", **_TAG_SIZE_ARG)
     s.add_argument("--json", action="store_true", help="print JSON")
     s.set_defaults(func=cmd_grasps)
 
-    s = sub.add_parser("export", help="export the plan (JSON, CSV, ROS YAML), tongs arrays, video or 3D replay",
+    s = sub.add_parser("export", help="export the plan (JSON, CSV, ROS YAML), tongs arrays, video, 3D replay, "
+                       "MCAP, ROS 2 bag or rerun recording",
                        description="Extract and plan the demonstration, then write one export: json (the plan as "
                                    "'studio plan' writes it), csv (time, joint positions, gripper), ros "
-                                   "(trajectory_msgs/JointTrajectory YAML), npz (tongs state-action arrays), mp4 "
-                                   "(MuJoCo simulation) or html (standalone 3D replay, opens without a server).")
+                                   "(trajectory_msgs/JointTrajectory YAML for 'ros2 topic pub'), npz (tongs "
+                                   "state-action arrays), mp4 (MuJoCo simulation, H.264), html (standalone 3D "
+                                   "replay, opens without a server), mcap / rosbag2 (plan, simulated joint states "
+                                   "and TF, the demonstration's images, the grasp path; rosbag2 is a folder, or a "
+                                   "zip when --out ends in .zip) or rrd (rerun recording).")
     s.add_argument("bundle", help="bundle folder")
-    s.add_argument("--format", required=True, help="json, csv, ros, npz, mp4 or html")
+    s.add_argument("--format", required=True, help="json, csv, ros, npz, mp4, html, mcap, rosbag2 or rrd")
     s.add_argument("--out", required=True, help="file to write")
     s.add_argument("--plan", default=None, help="use this plan JSON ('studio plan --out') instead of planning")
     s.add_argument("--robot", default=None, help="panda (default), ur5 or a URDF path")
@@ -410,10 +546,64 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--speed", type=float, default=None, help="speed scaling in (0, 1]")
     s.add_argument("--settings", default=None, help="perception settings JSON")
     s.add_argument("--plan-settings", default=None, help="plan settings JSON (studio.plan.PlanSettings)")
-    s.add_argument("--tag-size", type=float, default=None)
+    s.add_argument("--tag-size", **_TAG_SIZE_ARG)
     s.add_argument("--task", default=None, help="mp4: pick_place, box_open or tongs (default: meta.json's task)")
-    s.add_argument("--gripper", action="store_true", help="ros: add the finger joints (m) to the trajectory")
+    s.add_argument("--gripper", action="store_true", help="ros: add the gripper's own JointTrajectory (its actuated "
+                   "joint, m) as a second YAML document")
+    s.add_argument("--ros", type=int, choices=(1, 2), default=2, help="ros: ROS 2 (Humble, Jazzy; default) or ROS 1 "
+                   "field names")
     s.set_defaults(func=cmd_export)
+
+    s = sub.add_parser("batch", help="extract, plan and simulate every demonstration of a dataset (Ray)",
+                       description="Run every demonstration of DATASET (a folder of bundles, sessions or recordings) "
+                                   "through extraction, planning and simulation on Ray; write OUT/summary.json, "
+                                   "summary.csv, report.html and per-demo results. Finished demos are skipped on "
+                                   "a rerun (cached by their inputs).")
+    s.add_argument("dataset", help="dataset folder (bundles, session folders, .bag/.mcap recordings)")
+    s.add_argument("--out", required=True, help="output folder")
+    s.add_argument("--workers", type=int, default=1, help="demos at once on local Ray (its CPUs)")
+    s.add_argument("--address", default=None, help="a running Ray cluster (ray start --head ...) instead of local Ray")
+    s.add_argument("--max-calls", type=int, default=25, help="demos per Ray worker process before it is replaced")
+    s.add_argument("--settings", default=None, help="perception settings JSON for every demo")
+    s.add_argument("--plan-settings", default=None, help="plan settings JSON (studio.plan.PlanSettings)")
+    s.add_argument("--robot", default=None, help="panda (default), ur5 or a URDF path")
+    s.set_defaults(func=cmd_batch)
+
+    s = sub.add_parser("generalize", help="one motion from several demonstrations of a task (DTW, GMM/BIC, GMR)",
+                       description="Align the demos of one task in time, fit a GMM on (t, x, y, z) with k-means "
+                                   "initialisation and BIC model selection, regress the mean path and covariance "
+                                   "with GMR, and plan and simulate the mean like one demonstration.")
+    s.add_argument("dataset", help="dataset folder (as for 'studio batch')")
+    s.add_argument("--out", required=True, help="model JSON to write")
+    s.add_argument("--task", default=None, help="the task to generalise (needed when the dataset mixes tasks)")
+    s.add_argument("--align", default="dtw", choices=["dtw", "phases"], help="time alignment")
+    s.add_argument("--exclude", action="append", metavar="ID", help="leave out this demo (repeatable)")
+    s.add_argument("--max-components", type=int, default=12, help="most Gaussians BIC may choose")
+    s.add_argument("--aperture", action="store_true", help="also model the tongs' opening width")
+    s.add_argument("--work", default=None, help="work folder (a 'studio batch --out' folder is reused; default "
+                   "MODEL-work next to the model)")
+    s.add_argument("--no-plan", action="store_true", help="fit only; do not plan and simulate the mean")
+    s.add_argument("--settings", default=None, help="perception settings JSON for every demo")
+    s.add_argument("--plan-settings", default=None, help="plan settings JSON (studio.plan.PlanSettings)")
+    s.add_argument("--robot", default=None, help="panda (default), ur5 or a URDF path")
+    s.set_defaults(func=cmd_generalize)
+
+    s = sub.add_parser("export-dataset", help="every planned demonstration as one LeRobot v3 dataset",
+                       description="Batch the dataset (finished demos are cached), then write one LeRobot v3 episode "
+                                   "per planned demo: state = planned joints + gripper (+ tongs opening width), "
+                                   "action = the next commanded target, the simulated execution as H.264 video.")
+    s.add_argument("dataset", help="dataset folder (as for 'studio batch')")
+    s.add_argument("--format", default="lerobot", help="lerobot")
+    s.add_argument("--out", required=True, help="dataset folder to write (replaced)")
+    s.add_argument("--work", default=None, help="batch output folder (default OUT-work)")
+    s.add_argument("--task", default=None, help="export only this task")
+    s.add_argument("--fps", type=float, default=30.0, help="frames per second of the episodes")
+    s.add_argument("--no-video", action="store_true", help="state and action only")
+    s.add_argument("--workers", type=int, default=1, help="local Ray workers for the batch")
+    s.add_argument("--settings", default=None, help="perception settings JSON for every demo")
+    s.add_argument("--plan-settings", default=None, help="plan settings JSON (studio.plan.PlanSettings)")
+    s.add_argument("--robot", default=None, help="panda (default), ur5 or a URDF path")
+    s.set_defaults(func=cmd_export_dataset)
 
     s = sub.add_parser("serve", help="serve the studio in the browser",
                        description="Start the FastAPI app (landing page, /api) and the viser studio.")
