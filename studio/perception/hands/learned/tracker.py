@@ -6,7 +6,8 @@ the hand is lost when its presence score falls below ``min_presence``. The palm 
 part: a whole-frame pass) runs only when no hand is tracked, or every ``redetect_every`` frames while
 fewer than ``max_hands`` are; a palm whose crop overlaps a tracked hand is that hand. When neither finds a
 hand, boxes from another detector (the built-in depth/skin blob, in RGB-D) seed crops: the box's square
-tried at four rotations (the hand's direction is unknown), the best presence kept.
+tried at four rotations (the hand's direction is unknown), the best presence kept; after a seeding that
+found nothing, the next one waits ``seed_every`` frames (the other detector's box is used meanwhile).
 
 Which hand manipulates (:class:`HandChooser`): the one of the ``handedness`` setting when set, else the one
 chosen before while it stays tracked, else the one whose wrist moved most since it was first seen.
@@ -75,11 +76,13 @@ class HandTracker:
     """Hands frame after frame (call :meth:`step` in frame order). Pixels [u, v] of the given frames."""
 
     def __init__(self, files: HandModelFiles, max_hands: int = 2, min_palm_score: float = 0.5,
-                 min_presence: float = 0.5, redetect_every: int = 10):
+                 min_presence: float = 0.5, redetect_every: int = 10, seed_every: int = 5):
         self.palm_model = TfliteModel(files.palm)
         self.landmark_model = TfliteModel(files.landmarks)
         self.max_hands, self.min_palm_score = max_hands, min_palm_score
         self.min_presence, self.redetect_every = min_presence, redetect_every
+        self.seed_every = seed_every          # after a failed seeding (4 landmark calls), frames before the next
+        self._seed_wait = 0
         self.tracks: list[_Track] = []
         self.stats = TrackerStats()
         self._next_id = 0
@@ -115,8 +118,11 @@ class HandTracker:
         out = self._dedupe(out)
         if not out or (len(out) < self.max_hands and self._since_palm >= self.redetect_every):
             out = self._from_palms(rgb, out)
-        if not out and seed_boxes:
+        self._seed_wait -= 1
+        if not out and seed_boxes and self._seed_wait <= 0:
             out = self._from_seeds(rgb, seed_boxes)
+            if not out:                  # the models do not see this hand: try again only every seed_every frames
+                self._seed_wait = self.seed_every
         self.tracks = [_Track(h.id, rect_from_landmarks(h.landmarks.keypoints), h.landmarks, h.travel_px) for h in out]
         return out
 
