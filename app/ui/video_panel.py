@@ -156,7 +156,7 @@ class VideoPanel(Panel):
             phase = f" · {frame_value(r.extraction.phase, frame)}"
         self.image.image = img
         self.status.content = (f"frame **{frame}** / {s.n_frames - 1} · {fmt_s(frame, s.fps)} · "
-                               + (f"<span style='color:#e61e28'>**in contact**</span>" if contact else "no contact")
+                               + ("<span style='color:#e61e28'>**in contact**</span>" if contact else "no contact")
                                + phase)
         if int(self.frame_slider.value) != frame:
             self.frame_slider.value = frame  # fires on_update without a client: ignored
