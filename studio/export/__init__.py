@@ -22,7 +22,7 @@ One concept per module:
 """
 
 from studio.errors import StudioError
-from studio.export.annotations import _grasp_annotation, plan_settings_from_annotations, user_grasps
+from studio.export.annotations import plan_settings_from_annotations, user_grasps
 from studio.export.files import _video_to, _write_atomic, atomic_path, file_mode, safe_name
 from studio.export.formats import (
     EXPORT_VERSION,
@@ -80,5 +80,5 @@ __all__ = [
     "require_motion", "safe_name", "scene_html", "scene_html_for_demo", "serialize", "session_export",
     "session_inputs", "session_plan", "session_simulation", "side_view", "simulate_json", "tongs_arrays",
     "tongs_result_from_json", "user_grasps", "write_export",
-    "_grasp_annotation", "_num", "_plan_arrays", "_state_errors", "_video_to", "_write_atomic",
+    "_num", "_plan_arrays", "_state_errors", "_video_to", "_write_atomic",
 ]
