@@ -78,3 +78,25 @@ def test_ur5_gripper_and_the_actuated_joints():
 
     names, o, c = actuated_gripper_joints("panda")
     assert names == ["panda_finger_joint1"] and o[0] == pytest.approx(0.04) and c[0] == 0.0
+
+
+def test_cli_ros1_with_gripper(synth_bundle, tmp_path, capsys):
+    import json
+
+    from app.cli import main
+
+    from studio.export.files import process_umask
+
+    plan = toy_plan()
+    plan["skills"] = [{"name": "follow"}]          # a plan with motion (toy_plan has no skills)
+    (tmp_path / "plan.json").write_text(json.dumps(plan))
+    out = tmp_path / "t.yaml"
+    assert main(["export", str(synth_bundle), "--format", "ros", "--plan", str(tmp_path / "plan.json"), "--ros", "1",
+                 "--gripper", "--out", str(out)]) == 0
+    arm, grip = yaml.safe_load_all(out.read_text())
+    assert "seq" in arm["header"] and grip["joint_names"] == ["panda_finger_joint1"]
+    assert out.stat().st_mode & 0o777 == 0o666 & ~process_umask()
+    capsys.readouterr()
+    with pytest.raises(SystemExit) as e:
+        main(["export", str(synth_bundle), "--format", "ros", "--ros", "3", "--out", str(out)])
+    assert e.value.code == 2 and "invalid choice: 3" in capsys.readouterr().err
