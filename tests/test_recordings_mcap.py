@@ -39,8 +39,8 @@ def write_foxglove_mcap(path, compressed: bool = False, with_calibration: bool =
                                                        encoding="rgb8", step=3 * W, data=rgb.tobytes()),
                                 log_time=t, publish_time=t)
             d = depth_frame(i)
-            w.write_message("/cam/depth", RawImage(timestamp=_ts(t), frame_id="cam", width=W, height=H,
-                                                   encoding="16UC1", step=2 * W, data=d.astype("<u2").tobytes()),
+            w.write_message("/cam/depth", RawImage(timestamp=_ts(t), frame_id="cam", width=W, height=H,   # step unset
+                                                   encoding="16UC1", data=d.astype("<u2").tobytes()),
                             log_time=t, publish_time=t)
             if with_calibration:
                 w.write_message("/cam/calibration", CameraCalibration(

@@ -20,7 +20,7 @@ from typing import Any
 
 import numpy as np
 
-from studio.io.recordings.decode import CAMERA_INFO, COMPRESSED, IMAGE
+from studio.io.recordings.decode import _LAYOUT, CAMERA_INFO, COMPRESSED, IMAGE
 
 #: Foxglove schema name -> the ROS type it stands in for
 FOXGLOVE_TYPES = {"foxglove.RawImage": IMAGE, "foxglove.CompressedImage": COMPRESSED,
@@ -71,8 +71,12 @@ def from_foxglove(schema: str, m: Any) -> NS:
     """A decoded Foxglove protobuf message as a ROS-shaped object (see the module docstring)."""
     h = _header(m.timestamp.seconds, m.timestamp.nanos, m.frame_id)
     if schema == "foxglove.RawImage":
+        step = int(m.step)
+        if step == 0 and str(m.encoding).lower() in _LAYOUT:   # some writers leave step unset: rows unpadded
+            dtype, channels, _kind = _LAYOUT[str(m.encoding).lower()]
+            step = int(m.width) * channels * np.dtype(dtype).itemsize
         return NS(header=h, height=int(m.height), width=int(m.width), encoding=str(m.encoding), is_bigendian=0,
-                  step=int(m.step), data=_bytes(m.data))
+                  step=step, data=_bytes(m.data))
     if schema == "foxglove.CompressedImage":
         return NS(header=h, format=str(m.format), data=_bytes(m.data))
     return NS(header=h, height=int(m.height), width=int(m.width), distortion_model=str(m.distortion_model),
