@@ -13,7 +13,7 @@ from studio import export as E
 
 TOPICS = {"/arm_controller/joint_trajectory", "/gripper_controller/joint_trajectory", "/joint_states", "/tf",
           "/tf_static", "/camera/color/image_raw/compressed", "/camera/depth/image_raw", "/camera/color/camera_info",
-          "/grasp_path", "/grasp_point"}
+          "/grasp_path", "/grasp_point", "/robot_description"}
 
 
 @pytest.fixture(scope="module")
@@ -62,6 +62,7 @@ def test_mcap_reads_back_with_the_ros2_decoder(demo, tmp_path):
     t_end = js[0][0] + int(plan["times"][-1] * 1e9)
     q_end = min(js, key=lambda m: abs(m[0] - t_end))[1].position[:7]
     assert np.abs(np.asarray(q_end) - plan["positions"][-1]).max() < 0.05
+    assert "<robot" in seen["/robot_description"][0][1].data
     tf = seen["/tf"][0][1]
     assert {t.child_frame_id for t in tf.transforms} >= {"panda_link1", "panda_link7", "panda_leftfinger"}
     static = {t.child_frame_id: t for _t, m in seen["/tf_static"] for t in m.transforms}

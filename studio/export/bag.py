@@ -10,6 +10,8 @@ k / fps s, the plan's time t at t s: the robot replays while the video plays):
   :data:`~studio.export.robot_state.RATE_HZ`; ``/tf`` ``tf2_msgs/TFMessage``: every URDF joint's
   ``T_parent_child`` at those joints; ``/tf_static``: ``world`` -> the robot's root link (``T_world_robot``) and
   ``world`` -> ``camera_color_optical_frame`` (``T_world_camera``);
+* ``/robot_description`` ``std_msgs/String``: the robot's URDF (Foxglove's 3D panel draws the robot from it and TF;
+  its meshes are ``file://`` paths of the machine that exported, so elsewhere the links show without meshes);
 * ``/camera/color/image_raw/compressed`` JPEG, ``/camera/depth/image_raw`` 16UC1 mm (registered to colour, so
   it shares ``/camera/color/camera_info``), one per demonstration frame;
 * ``/grasp_path`` ``visualization_msgs/MarkerArray``: the demonstrated grasp-point path (orange) and the
@@ -18,6 +20,7 @@ k / fps s, the plan's time t at t s: the robot replays while the video plays):
 
 from __future__ import annotations
 
+import re
 import shutil
 import zipfile
 from collections.abc import Callable, Iterator
@@ -50,6 +53,8 @@ def robot_messages(plan: dict, states: RobotStates, start_ns: int) -> Iterator[M
     if model.gripper.joints:
         yield GRIPPER_TOPIC, jt, start_ns, gripper_trajectory_msg(plan, "world")
     frames = LinkFrames(model.urdf_path)
+    urdf = re.sub(r'filename="(/[^"]+)"', r'filename="file://\1"', Path(model.urdf_path).read_text())
+    yield "/robot_description", "std_msgs/msg/String", start_ns, M.make("std_msgs/msg/String", data=urdf)
     T_wr = np.asarray(plan.get("T_world_robot") or np.eye(4), float)
     yield "/tf_static", "tf2_msgs/msg/TFMessage", start_ns, M.tf_message(
         [M.transform(start_ns, M.WORLD, frames.root_link, T_wr)])
