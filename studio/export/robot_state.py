@@ -75,10 +75,15 @@ class LinkFrames:
         self.model = pin.buildModelFromUrdf(str(urdf_path))
         self.data = self.model.createData()
         root = ET.parse(str(urdf_path)).getroot()
-        self.edges = [(j.find("parent").get("link"), j.find("child").get("link"))
-                      for j in root.iter("joint") if j.find("parent") is not None and j.find("child") is not None]
+        self.edges: list[tuple[str, str]] = []
+        for j in root.iter("joint"):
+            parent, child = j.find("parent"), j.find("child")
+            if parent is not None and child is not None:
+                self.edges.append((str(parent.get("link")), str(child.get("link"))))
         links = {c for _p, c in self.edges}
-        self.root_link = next((p for p, _c in self.edges if p not in links), root.find("link").get("name"))
+        first = root.find("link")
+        self.root_link: str = next((p for p, _c in self.edges if p not in links),
+                                   str(first.get("name")) if first is not None else "base_link")
         self._frame = {f.name: i for i, f in enumerate(self.model.frames)}
         self.edges = [(p, c) for p, c in self.edges if p in self._frame and c in self._frame]
 

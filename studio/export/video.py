@@ -11,6 +11,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from fractions import Fraction
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -35,7 +36,7 @@ class H264Writer:
         self.width, self.height = even_size(width, height)
         self._c = av.open(str(path), "w", format="mp4", options={"movflags": "+faststart"})
         rate = Fraction(float(fps)).limit_denominator(1001)
-        self._s = self._c.add_stream(CODEC, rate=rate, options={"crf": str(crf), "preset": "veryfast"})
+        self._s: Any = self._c.add_stream(CODEC, rate=rate, options={"crf": str(crf), "preset": "veryfast"})
         self._s.width, self._s.height, self._s.pix_fmt = self.width, self.height, PIX_FMT
         self.frames = 0
 

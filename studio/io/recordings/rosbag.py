@@ -107,10 +107,10 @@ def _registration(reader: Any, src: Path, color: Stream, depth: Stream, dinfo: S
     """None when depth is aligned to colour pixel for pixel; the registration when it is in its own camera;
     raises when it is in its own camera and the recording does not say where that camera is."""
     same_size = (depth.width, depth.height) == (color.width, color.height)
-    Kd, dist_d, _note = intrinsics(dinfo.first) if dinfo is not None else (None, None, None)
+    Kd, dist_d, _note = intrinsics(dinfo.first) if dinfo is not None else (np.zeros((3, 3)), None, None)
     own_camera = dinfo is not None and Kd[0, 0] > 0 and (
         (dinfo.width, dinfo.height) != (color.width, color.height) or not np.allclose(Kd, K, rtol=1e-3, atol=0.5))
-    if not own_camera:
+    if dinfo is None or not own_camera:
         if not same_size:
             raise RecordingError(
                 f"{src}: depth {depth.topic} is {depth.width}x{depth.height} but colour {color.topic} is "
