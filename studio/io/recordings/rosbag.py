@@ -224,6 +224,17 @@ def _convert(reader: Any, src: Path, dst: Path, topics: tuple, on_frame: Callabl
 _FAILED = object()
 
 
+def _depth_frame(msg: Any, msgtype: str, shape: tuple[int, int], reg: Registration | None) -> tuple[Any, int]:
+    """(uint16 depth in the colour camera's pixels, or _FAILED; pixels lost to the uint16 range)."""
+    try:
+        dimg, n_lost = decode_depth(msg, msgtype)
+    except ValueError:
+        return _FAILED, 0
+    if reg is not None and dimg.shape == (reg.depth_size[1], reg.depth_size[0]):
+        dimg = register_depth(dimg, reg)
+    return (dimg if dimg.shape == shape else _FAILED), n_lost
+
+
 def _write_frames(reader: Any, src: Path, color: Stream, depth: Stream | None, pairs: list[tuple[int, int | None]],
                   writer: BundleWriter, on_frame: Callable[[], Any] | None,
                   reg: Registration | None = None) -> tuple[int, int, int]:
@@ -255,14 +266,8 @@ def _write_frames(reader: Any, src: Path, color: Stream, depth: Stream | None, p
         else:
             if idx not in want_depth:
                 continue
-            try:
-                dimg, n_lost = decode_depth(msg, depth.msgtype)
-                if reg is not None and dimg.shape == (reg.depth_size[1], reg.depth_size[0]):
-                    dimg = register_depth(dimg, reg)
-                dbuf[idx] = dimg if dimg.shape == shape else _FAILED
-                lost += n_lost
-            except ValueError:
-                dbuf[idx] = _FAILED
+            dbuf[idx], n_lost = _depth_frame(msg, depth.msgtype, shape, reg)
+            lost += n_lost
         while k < len(pairs):
             c, d = pairs[k]
             if c not in cbuf or (d is not None and d not in dbuf):
