@@ -32,6 +32,7 @@ TRANSFORM = "geometry_msgs/msg/Transform"
 TF_MESSAGE = "tf2_msgs/msg/TFMessage"
 #: librealsense writes the depth unit option as ``Depth_Units``; recordings made before mid-2019 as ``Depth Units``
 DEPTH_UNITS_NAMES = ("Depth_Units", "Depth Units")
+Z_STEP_M, Z_BITS = 1e-5, 24   # z-buffer keys: 0.01 mm steps up to 167 m (finer than any depth unit)
 MAX_FOOTPRINT_PX = 4   # a depth pixel covers at most this many colour pixels across (grazing surfaces are clipped)
 
 
@@ -154,11 +155,12 @@ def register_depth(depth: np.ndarray, reg: Registration) -> np.ndarray:
                 sel = good & (xs <= x1) & (ys <= y1) & (xs >= 0) & (ys >= 0) & (xs < wc) & (ys < hc)
                 idx.append(ys[sel] * wc + xs[sel])
                 zs.append(zc[sel])
-        flat, zf = np.concatenate(idx), np.concatenate(zs)
-        order = np.lexsort((zf, flat))                   # by pixel, nearest first: the nearest surface wins
-        flat, zf = flat[order], zf[order]
-        first = np.r_[True, flat[1:] != flat[:-1]]
-        out[flat[first]] = zf[first]
+        # one int64 sort of (pixel, z in 0.01 mm) keys, nearest first per pixel: the nearest surface wins
+        zq = np.clip(np.rint(np.concatenate(zs) / Z_STEP_M), 0, (1 << Z_BITS) - 1).astype(np.int64)
+        key = np.sort((np.concatenate(idx).astype(np.int64) << Z_BITS) | zq)
+        pix = key >> Z_BITS
+        first = np.r_[True, pix[1:] != pix[:-1]]
+        out[pix[first]] = (key[first] & ((1 << Z_BITS) - 1)) * Z_STEP_M
     out = out.reshape(hc, wc)
     units = np.where(np.isfinite(out), np.rint(out / reg.depth_scale), 0)
     return np.clip(units, 0, 65535).astype(np.uint16)
