@@ -5,7 +5,7 @@ PYTHON ?= python3
 STAMP := $(VENV)/.installed-$(shell cat pyproject.toml constraints.txt | cksum | cut -d' ' -f1)
 export MUJOCO_GL ?= egl
 
-.PHONY: install serve test bench browser
+.PHONY: install serve test bench browser lint
 
 $(STAMP): pyproject.toml constraints.txt
 	$(PYTHON) -m venv $(VENV)
@@ -22,7 +22,12 @@ browser:
 serve: install
 	$(VENV)/bin/studio serve
 
-test: install browser
+# ruff (pyflakes, bugbear, complexity) and mypy, configured in pyproject.toml; `make test` runs it first
+lint: install
+	$(VENV)/bin/ruff check studio app tests examples
+	$(VENV)/bin/mypy
+
+test: install browser lint
 	$(VENV)/bin/python tests/run_suite.py
 
 bench: install

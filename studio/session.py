@@ -34,6 +34,7 @@ Nothing here imports ``app``.
 
 from __future__ import annotations
 
+import builtins
 import copy
 import dataclasses
 import fcntl
@@ -402,7 +403,7 @@ class SessionStore:
             modified=(p / ANNOTATIONS).stat().st_mtime,
         )
 
-    def list(self) -> list[SessionInfo]:
+    def list(self) -> builtins.list[SessionInfo]:   # builtins: the method's name shadows the type here
         """Every session's :class:`SessionInfo`, sorted by id."""
         out = []
         for sid in self.ids():
@@ -480,7 +481,7 @@ class SessionStore:
             pass
         return {"undo": [], "redo": []}
 
-    def history(self, session_id: str) -> dict[str, list[str]]:
+    def history(self, session_id: str) -> dict[str, builtins.list[str]]:
         """Labels of the steps undo and redo would take, oldest first: ``{"undo": [...], "redo": [...]}``."""
         h = self._read_history(self._existing(session_id))
         return {"undo": [e.get("label") or "edit" for e in h["undo"]],

@@ -59,8 +59,10 @@ def unproject(K: np.ndarray, uv: np.ndarray, z: np.ndarray) -> np.ndarray:
     return np.stack([x * z, y * z, z], axis=-1)
 
 
-def look_at(eye: np.ndarray, target: np.ndarray, up: np.ndarray = np.array([0.0, 0.0, 1.0])) -> np.ndarray:
-    """``T_world_camera`` of an OpenCV camera at ``eye`` looking at ``target`` (world, m), image-up near ``up``."""
+def look_at(eye: np.ndarray, target: np.ndarray, up: np.ndarray | None = None) -> np.ndarray:
+    """``T_world_camera`` of an OpenCV camera at ``eye`` looking at ``target`` (world, m), image-up near ``up``
+    (default world +z)."""
+    up = np.array([0.0, 0.0, 1.0]) if up is None else up
     eye = np.asarray(eye, dtype=float)
     z = np.asarray(target, dtype=float) - eye
     z /= np.linalg.norm(z)

@@ -293,7 +293,7 @@ class Bundle:
         self._color_files = color_files
         self._video = video
         self._depth_files = depth_files
-        self._cap = None
+        self._cap: Any = None      # cv2.VideoCapture of color.mp4, opened on first read
         self._cap_next = 0
         self._n_video = 0
         if video is not None:

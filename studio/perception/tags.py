@@ -22,11 +22,8 @@ Detectors
 ---------
 ``"apriltag"`` (default) is the AprilTag 3 library (pupil-apriltags) at full resolution
 (``quad_decimate=1``) with edge refinement; ``"opencv"`` is ``cv2.aruco.ArucoDetector`` with SUBPIX
-corners. Measured with ``studio.bench.tags.bench_tags_real`` on the real photos in ``../shared/data``:
-the AprilTag library finds 60/60 tags of the dt photos (OpenCV 58), matches 45/47 reference corners of
-the umich photos within 1.5 px (OpenCV 24), and its poses on the ViSP sequence are 1.5 mm / 0.005 rad
-from ViSP's (OpenCV 7.7 mm / 0.009 rad); on rendered tags its worst corner is 0.07 px off (median;
-OpenCV 0.35 px). OpenCV is ~2-3x faster (8 vs 26 ms per 640x480 frame, on a loaded 2-core machine).
+corners. The AprilTag library is the more complete and accurate of the two on real photos, OpenCV the
+faster; the figures (``studio bench tags``, real photos in ``../shared/data``) are in ``docs/tags.md``.
 
 Depth refinement
 ----------------
@@ -34,16 +31,14 @@ ViSP-style, when a depth image is given: the depth pixels inside the tag quad (s
 centre, keeping the tag's blurred edge out) are back-projected, ``P_c = Z K^-1 [u v 1]``; a plane is
 fitted (RANSAC, then least squares on its inliers); the tag centre goes where the ray through the image
 of the tag centre meets that plane. The orientation stays IPPE's, but the depth plane picks which of
-IPPE's two solutions is right (the one whose normal is closer to the plane's): on the real RGB-D
-sequence a single tag's depth normal is 5x noisier than IPPE's (median 6.8 vs 1.4 deg from the board's
-normal), yet it removes the pose flips (worst normal error 48 -> 13 deg). ``depth_normal=True`` sets z to
+IPPE's two solutions is right (the one whose normal is closer to the plane's): a single tag's depth
+normal is noisier than IPPE's, yet it removes the pose flips (``docs/tags.md``). ``depth_normal=True`` sets z to
 the plane's normal instead (in-plane rotation kept from IPPE). When the depth is missing, too sparse, not
 planar, or disagrees with the image (an occluder in front of the tag), the image-only pose is kept and
-``depth_status`` says why. The position then has the depth sensor's scale: on the ViSP sequence the
-depth puts the tags 1.8 % further than the image does with the nominal tag size. It pays off where the
-image-only range is weak (small tags, OpenCV corners: 28.6 -> 19.3 mm from ViSP with ~17 px tags;
-synthetic 17 px tag at 1.7 m: ~70 mm -> <2 mm) and keeps tag positions consistent with the rest of the
-depth-based geometry; pass ``refine_depth=False`` for image-only poses.
+``depth_status`` says why. The position then has the depth sensor's scale (a few percent from a tag
+pose with the true size; more than that means a wrong tag size: :mod:`studio.perception.tag_sizes`). It
+pays off where the image-only range is weak (small tags, OpenCV corners) and keeps tag positions
+consistent with the rest of the depth-based geometry; pass ``refine_depth=False`` for image-only poses.
 """
 
 from __future__ import annotations
@@ -51,7 +46,7 @@ from __future__ import annotations
 import functools
 import threading
 from dataclasses import dataclass
-from typing import Literal, Sequence
+from typing import Any, Literal, Sequence
 
 import cv2
 import numpy as np
@@ -480,7 +475,7 @@ def refine_pose_with_depth(solutions: Sequence[np.ndarray], corners: np.ndarray,
 
 @functools.cache
 def _pupil_detector(family: str, nthreads: int, quad_decimate: float, quad_sigma: float, refine_edges: bool,
-                    decode_sharpening: float) -> tuple[object, threading.Lock]:
+                    decode_sharpening: float) -> tuple[Any, threading.Lock]:
     """A process-wide AprilTag library detector per configuration, with a lock for its ``detect``.
 
     Kept for the life of the process, and destroyed safely: pupil-apriltags 1.0.4's ``Detector.__del__``

@@ -112,7 +112,7 @@ class _RoiTracker:
         if self.virtual_frame == k - 1 and self.virtual:
             vs = [fresh[j]["vel"] for j in fresh if j in self.group]
             v = np.mean(vs, axis=0) if vs else np.zeros(2)
-            for i, (c, side) in self.virtual.items():
+            for _tag_id, (c, side) in self.virtual.items():
                 m = max(self.margin, self.side_frac * side) + 0.5 * float(np.linalg.norm(v)) + 0.15 * side
                 boxes.append(self._box(c + v, m))
         return _merge_boxes([b for b in boxes if b is not None])
@@ -344,8 +344,8 @@ def detect_tag_sequence(bundle, settings: TongsSettings | None = None,
 
             def pose_all(ds: list[TagDetection]) -> None:
                 """Image-only poses, for the layout predictor (the final ones come at the frame's end)."""
-                new = [d for d in ds if id(d) not in posed]
-                posed.update(id(d) for d in new)
+                new = [d for d in ds if id(d) not in posed]   # noqa: B023 - called in this iteration only
+                posed.update(id(d) for d in new)               # noqa: B023
                 poser(new, None, image_only=True)
 
             if not full:
