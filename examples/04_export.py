@@ -13,11 +13,11 @@ import argparse
 from pathlib import Path
 
 import studio
-from _demo import demo_bundle
+from _demo import OUT, demo_bundle
 
 parser = argparse.ArgumentParser(description="export a demonstration's plan")
 parser.add_argument("bundle", nargs="?", help="bundle folder (default: a rendered demo)")
-parser.add_argument("--out", default="out/examples/export", help="folder for the exports")
+parser.add_argument("--out", default=str(OUT / "export"), help="folder for the exports")
 args = parser.parse_args()
 out = Path(args.out)
 bundle = studio.open_bundle(demo_bundle([args.bundle] if args.bundle else []))
