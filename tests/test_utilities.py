@@ -66,3 +66,22 @@ def test_atomic_writes_leave_the_old_file_on_failure(tmp_path):
     assert p.read_text() == "text"
     write_json_atomic(p, [1], indent=None)
     assert p.read_text() == "[1]"
+
+
+def test_atomic_writes_give_the_mode_open_would(tmp_path):
+    """Bundles, sessions and exports are readable by the group/others as a plain open() makes them (0644
+    under umask 022), not mkstemp's 0600."""
+    import os
+    import stat
+
+    from studio.io.atomic import atomic_path, file_mode
+
+    old = os.umask(0o022)
+    try:
+        a = write_atomic(tmp_path / "a.json", "{}", fsync=False)
+        with atomic_path(tmp_path / "b.bin") as tmp:
+            tmp.write_bytes(b"x")
+        for p in (a, tmp_path / "b.bin"):
+            assert stat.S_IMODE(p.stat().st_mode) == 0o644 == file_mode()
+    finally:
+        os.umask(old)

@@ -2,17 +2,56 @@
 
 The content goes to a temporary file in the same folder (so the rename stays on one file system), which is
 flushed, optionally fsync'ed, then renamed over the target with ``os.replace``; on any failure the
-temporary file is removed and the target is untouched.
+temporary file is removed and the target is untouched. The new file gets the mode a plain ``open()`` would
+give (0666 through the process umask, so 0644 under the usual umask 022): ``mkstemp`` alone gives 0600,
+which other users of a shared robot machine cannot read.
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import tempfile
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any, BinaryIO, Iterator
+
+
+def process_umask() -> int:
+    """The process umask, read from ``/proc/self/status`` (Linux) without changing it; else by setting and
+    restoring it (not thread-safe, hence only the fallback)."""
+    with contextlib.suppress(OSError, ValueError):
+        for line in Path("/proc/self/status").read_text().splitlines():
+            if line.startswith("Umask:"):
+                return int(line.split()[1], 8)
+    m = os.umask(0o022)
+    os.umask(m)
+    return m
+
+
+def file_mode() -> int:
+    """The mode a new regular file gets from ``open()``: 0666 without the umask's bits."""
+    return 0o666 & ~process_umask()
+
+
+@contextmanager
+def atomic_path(path: str | os.PathLike, suffix: str = ".tmp") -> Iterator[Path]:
+    """A temporary path beside ``path`` for a writer that wants a file name (a library writing the file
+    itself); on success it gets :func:`file_mode` and replaces ``path``; on failure it is removed.
+    ``suffix``: the temporary file's ending (a writer may choose the format by it)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=suffix, dir=path.parent)
+    os.close(fd)
+    try:
+        yield Path(tmp)
+        os.chmod(tmp, file_mode())
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            os.unlink(tmp)
+        raise
 
 
 @contextmanager
@@ -26,6 +65,7 @@ def atomic_file(path: str | os.PathLike, fsync: bool = True) -> Iterator[BinaryI
         with os.fdopen(fd, "wb") as f:
             yield f
             f.flush()
+            os.fchmod(f.fileno(), file_mode())
             if fsync:
                 os.fsync(f.fileno())
         os.replace(tmp, path)
