@@ -143,8 +143,8 @@ def _load_npz(path: Path, n_frames: int, width: int, height: int) -> list[HandDe
     try:
         z = np.load(path, allow_pickle=False)
         files = set(z.files)
-    except Exception as e:   # noqa: BLE001 - any unreadable archive is the user's file problem
-        raise _bad(path, f"cannot be read as an .npz archive ({type(e).__name__}); save it with numpy.savez") from None
+    except Exception as err:   # noqa: BLE001 - any unreadable archive is the user's file problem
+        raise _bad(path, f"cannot be read as an .npz archive ({type(err).__name__}); save it with numpy.savez") from None
     if "boxes" not in files and "keypoints" not in files:
         raise _bad(path, f"has no 'boxes' array (found {sorted(files)}); save boxes=(N, 4) with NaN rows for no hand")
     try:
@@ -152,8 +152,8 @@ def _load_npz(path: Path, n_frames: int, width: int, height: int) -> list[HandDe
         kps = np.asarray(z["keypoints"], dtype=float) if "keypoints" in files else None
         scores = np.asarray(z["scores"], dtype=float) if "scores" in files else None
         hands = np.asarray(z["handedness"]).astype(str) if "handedness" in files else None
-    except (ValueError, TypeError) as e:
-        raise _bad(path, f"arrays must be numeric ({e})") from None
+    except (ValueError, TypeError) as err:
+        raise _bad(path, f"arrays must be numeric ({err})") from None
     if boxes.shape != (n_frames, 4):
         raise _bad(path, f"'boxes' must have shape ({n_frames}, 4) (one row per frame of the bundle, NaN = no hand), "
                          f"got {boxes.shape}")
