@@ -3,8 +3,10 @@
 Cut from the grasp-point (or tongs TCP) path and the contact windows, by rules that hold for geometric
 reasons rather than fitted thresholds:
 
-- initial state: from the first frame until the grasp point starts moving (its speed first exceeds
-  ``rest_speed_mps``, a speed no hand at rest reaches through depth noise after the mean filter);
+- initial state: from the first frame until the grasp point has left a sphere of ``rest_radius_m``
+  around where it started (the median of its first three observed frames): a distance, not a speed,
+  because depth noise differentiated gives speeds a resting hand seems to have, while its position
+  stays within a few millimetres;
 - picking: from there to the first contact (the reach and the grasp);
 - manipulation: in contact, until the placing begins;
 - placing: the end of the contact once the grasp point stays within ``place_radius_m`` of where it lets
@@ -27,7 +29,8 @@ class PhaseSettings(BaseModel):
     """How phases are cut (see the module docstring)."""
 
     model_config = ConfigDict(extra="forbid")
-    rest_speed_mps: float = Field(0.05, gt=0.0, description="speed above which the grasp point counts as moving")
+    rest_radius_m: float = Field(0.015, gt=0.0, description="distance from the start beyond which the grasp point "
+                                 "counts as moving")
     place_radius_m: float = Field(0.03, gt=0.0, description="distance from the release point within which the "
                                   "end of the contact counts as placing")
     mean_filter_frames: int = Field(5, ge=1, le=31, description="width of the centred moving average (frames)")
@@ -74,9 +77,12 @@ def split_phases(path: np.ndarray, windows: list[list[int]], fps: float,
     s = max(0, min(int(windows[0][0]), n - 1))
     e = max(s, min(int(windows[-1][1]), n - 1))
     p = mean_filter(fill_gaps(path), st.mean_filter_frames)
-    speed = np.linalg.norm(np.gradient(p, axis=0), axis=1) * fps if n > 1 else np.zeros(n)
-    moving = np.flatnonzero(np.nan_to_num(speed[:s]) > st.rest_speed_mps)
-    move = int(moving[0]) if moving.size else s
+    seen = np.flatnonzero(np.all(np.isfinite(p), axis=1))
+    move = s
+    if seen.size:
+        start = np.median(p[seen[:3]], axis=0)
+        away = np.flatnonzero(np.linalg.norm(p[:s] - start, axis=1) > st.rest_radius_m)   # NaN: not away
+        move = int(away[0]) if away.size else s
     release = p[e]
     place = e
     if np.all(np.isfinite(release)):

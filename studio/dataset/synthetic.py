@@ -1,5 +1,6 @@
-"""Synthetic grasp-point paths for checking the generalisation: one noise-free pick-and-place path, and
-demos of it with their own timing and measurement noise (world metres, z up; 30 fps).
+"""Synthetic data for datasets: grasp-point paths for checking the generalisation (one noise-free
+pick-and-place path, and demos of it with their own timing and measurement noise; world metres, z up;
+30 fps), and folders of small rendered demonstrations for batches (:func:`render_dataset`).
 
 The noise-free path: rest, a minimum-jerk reach to the object with a final descent, a carry on an arc
 to the place, a descent, a withdraw. A demo plays it at its own speed with a smooth time warp
@@ -8,6 +9,9 @@ every demo's ground truth is known exactly: :func:`truth_at` of its phase ``s``.
 """
 
 from __future__ import annotations
+
+from pathlib import Path
+from typing import Callable
 
 import numpy as np
 
@@ -62,3 +66,47 @@ def gmr_error(n: int = 5, noise_m: float = 0.005, seed: int = 0, **settings) -> 
     return {"rms_m": float(np.sqrt(np.mean(err**2))), "max_m": float(err.max()), "n_components": model.n_components,
             "bic": model.bic, "raw_rms_m": float(np.sqrt(np.mean(raw**2))), "reference": model.reference,
             "mean_sigma_m": float(np.mean(np.sqrt(np.trace(model.cov, axis1=1, axis2=2) / 3)))}
+
+
+def render_demo(folder: str | Path, task: str = "pick_place", seed: int = 0, frames: int = 40, width: int = 320,
+                height: int = 240) -> Path:
+    """A rendered synthetic demonstration at ``folder`` (``studio synth``), reused when one is already
+    there and opens (rendered into a temporary folder first, so an interrupted render leaves nothing)."""
+    import shutil
+
+    from studio.errors import BundleError
+    from studio.io import open_bundle
+    from studio.synth import generate
+
+    folder = Path(folder)
+    if (folder / "meta.json").exists():
+        try:
+            open_bundle(folder).close()
+            return folder
+        except BundleError:
+            shutil.rmtree(folder)
+    tmp = folder.with_name(f".{folder.name}.tmp")
+    shutil.rmtree(tmp, ignore_errors=True)
+    generate(task, tmp, seed=seed, frames=frames, width=width, height=height)
+    tmp.rename(folder)
+    return folder
+
+
+def render_dataset(folder: str | Path, n: int, task: str = "pick_place", frames: int = 40, width: int = 320,
+                   height: int = 240, processes: int = 2, on_demo: Callable[[], None] | None = None) -> Path:
+    """``n`` synthetic demos ``{task}-{seed:03d}`` (seeds 0..n-1) in ``folder``, rendered with
+    ``processes`` processes; demos already there are kept."""
+    from concurrent.futures import ProcessPoolExecutor
+
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    jobs = [(folder / f"{task}-{i:03d}", task, i, frames, width, height) for i in range(n)]
+    with ProcessPoolExecutor(max_workers=max(1, processes)) as ex:
+        for _ in ex.map(_render_job, jobs):
+            if on_demo:
+                on_demo()
+    return folder
+
+
+def _render_job(job: tuple) -> str:
+    return str(render_demo(*job))
