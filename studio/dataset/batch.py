@@ -207,7 +207,7 @@ def run_job(demo: Demo, settings: dict, out: str | Path, key: str) -> dict:
 
     Never raises for anything the demo causes: bad input becomes ``error``; an unexpected exception too
     (its last traceback line, the full one in ``OUT/demos/<id>/error.txt``). ``row["run"]`` holds this
-    run's figures (``seconds``, ``rss_mb`` of the process after the job, ``pid``, ``cached``).
+    run's figures (``seconds``, ``rss_mb`` of the process after the job, ``pid``, Ray ``node``, ``cached``).
     """
     import psutil
 
@@ -232,5 +232,15 @@ def run_job(demo: Demo, settings: dict, out: str | Path, key: str) -> dict:
     row["key"] = key
     _write(folder / "row.json", row)
     row["run"] = {"seconds": round(time.perf_counter() - t0, 3), "pid": os.getpid(), "cached": False,
-                  "rss_mb": round(psutil.Process().memory_info().rss / 2**20, 1)}
+                  "rss_mb": round(psutil.Process().memory_info().rss / 2**20, 1), "node": _ray_node()}
     return row
+
+
+def _ray_node() -> str | None:
+    """The Ray node id this job runs on (None outside Ray)."""
+    try:
+        import ray
+
+        return ray.get_runtime_context().get_node_id() if ray.is_initialized() else None
+    except Exception:   # Ray missing or not in a worker: not needed for the result
+        return None
