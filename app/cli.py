@@ -588,7 +588,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     s = sub.add_parser("bench", help="benchmarks that print figures",
                        description="Run a benchmark and print its figures (medians over repeats).")
-    s.add_argument("what", choices=["synth", "perception", "tags", "robot", "planning", "sim", "grasps", "ui"],
+    s.add_argument("what", choices=["synth", "perception", "tags", "robot", "planning", "sim", "grasps", "ui", "dataset"],
                    help="what to measure")
     s.add_argument("--repeats", type=int, default=3, help="repeats per figure (synth), page openings (ui)")
     s.add_argument("--frames", type=int, default=60, help="frames per demonstration (synth: 60, perception: 150)")
@@ -599,6 +599,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--truth", action="store_true", help="robot: simulate the object from the ground truth")
     s.add_argument("--truth-perception", action="store_true", help="robot: plan from the ground truth's contact "
                    "windows and trajectory instead of perception's (judges the robot side on its own)")
+    s.add_argument("--demos", type=int, default=250, help="dataset: demos in the one batch")
+    s.add_argument("--throughput-demos", type=int, default=16, help="dataset: demos timed with 1 and 2 workers")
     s.set_defaults(func=cmd_bench)
     return p
 

@@ -32,6 +32,11 @@ def run_bench(what: str, args) -> None:
         from studio.grasps.bench import bench_grasps
 
         bench_grasps(range(args.seeds), args.data)
+    elif what == "dataset":
+        from studio.bench.dataset import bench_dataset
+
+        bench_dataset(n=getattr(args, "demos", 250), k=getattr(args, "throughput_demos", 16), data=args.data,
+                      seeds=args.seeds)
     elif what == "tags":
         from studio.bench.tags import bench_tags_real
 
