@@ -23,6 +23,10 @@ Routes::
                                                the plan JSON as 'studio plan --out' writes it (cached by its
                                                inputs in <id>/cache/export/; X-Studio-Cached, X-Studio-Key)
     POST   /api/sessions/{id}/simulate         simulate that plan in MuJoCo -> the verdict JSON (cached)
+    GET    /api/dataset                        the sessions as a dataset: each with its last 'studio batch' row
+                                               (flags, contact windows, plan validity, success) and ``stale``
+                                               when edited since (studio.dataset.view)
+    GET    /api/dataset/report                 the batch's report.html (404 with the command until it ran)
     GET    /api/sessions/{id}/export/{format}  download: json | csv | ros | npz | mp4 | html (see
                                                studio.export.FORMATS; file name <id>-plan.json, ...);
                                                ros?gripper=1 adds the finger joints; 404 lists the formats,
@@ -287,5 +291,20 @@ def create_app(store: SessionStore, studio_view: StudioView | None = None, viser
         out = session_export(store, session_id, f.name, include_gripper=gripper)
         return FileResponse(out.path, media_type=out.media_type, filename=out.filename,
                             headers={"X-Studio-Cached": "1" if out.cached else "0", "Cache-Control": "no-cache"})
+
+    @app.get("/api/dataset")
+    def dataset() -> dict[str, Any]:
+        from studio.dataset.view import dataset_view
+
+        return dataset_view(store.root)
+
+    @app.get("/api/dataset/report")
+    def dataset_report() -> FileResponse:
+        from studio.dataset.view import BATCH_DIR, batch_command
+
+        path = store.root / BATCH_DIR / "report.html"
+        if not path.is_file():
+            raise HTTPException(404, detail=f"no batch report yet; run '{batch_command(store.root)}'")
+        return FileResponse(path, media_type="text/html", headers={"Cache-Control": "no-cache"})
 
     return app

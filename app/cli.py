@@ -344,7 +344,6 @@ def cmd_batch(args) -> int:
 
     from app.progress import progress_bar
     from studio.dataset.runner import run_batch
-    from studio.dataset.report import write_report
 
     from studio.dataset.folder import DatasetError, scan_dataset
 
@@ -366,11 +365,10 @@ def cmd_batch(args) -> int:
                       + (f" ({d['warnings'][-1]})" if d["warnings"] else ""), highlight=False, soft_wrap=True)
     for w in s["warnings"]:
         con.print(f"warning: {w}", highlight=False, soft_wrap=True)
-    report = write_report(args.out)
     print(f"{c['demos']} demo(s): {c['ok']} processed, {c['errors']} error(s), {c['success']} simulated "
           f"successfully, {c['no_contact']} without contact; {run['jobs']} run now in {run['jobs_s']:.1f} s "
           f"({run['workers']} worker(s){', cluster ' + run['address'] if run['address'] else ''}); wrote "
-          f"{Path(args.out) / 'summary.json'}, summary.csv, {report.name}")
+          f"{Path(args.out) / 'summary.json'}, summary.csv, report.html")
     return 0
 
 

@@ -21,10 +21,12 @@ from typing import Callable
 
 from studio.dataset.batch import cached_row, error_row, job_key, run_job
 from studio.dataset.folder import DatasetError, scan_dataset
+from studio.dataset.report import write_report
 from studio.dataset.summary import write_summary
 from studio.errors import BundleError, StudioError
 
 DEFAULT_MAX_CALLS = 25
+START_ATTEMPTS = 3
 
 
 @dataclass
@@ -52,14 +54,22 @@ def start_ray(workers: int, address: str | None):
     if ray.is_initialized():
         return False
     kw = dict(runtime_env=_runtime_env(), logging_level=logging.WARNING, log_to_driver=False)
-    try:
-        if address:
+    if address:
+        try:
             ray.init(address=address, **kw)
-        else:
+        except ConnectionError as e:
+            raise StudioError(f"cannot connect to the Ray cluster at {address} ({e}); start it with 'ray start "
+                              "--head' or leave out --address to run locally") from None
+        return True
+    for attempt in range(START_ATTEMPTS):
+        try:
             ray.init(num_cpus=workers, include_dashboard=False, object_store_memory=80 * 2**20, **kw)
-    except ConnectionError as e:
-        raise StudioError(f"cannot connect to the Ray cluster at {address} ({e}); start it with 'ray start "
-                          "--head' or leave out --address to run locally") from None
+            break
+        except Exception as e:  # Ray gives its raylet 30 s to register: a heavily loaded machine can miss that
+            ray.shutdown()
+            if attempt == START_ATTEMPTS - 1:
+                raise StudioError(f"local Ray did not start ({e}); the machine may be overloaded: run the batch "
+                                  "again (finished demos are kept)") from None
     return True
 
 
@@ -72,7 +82,8 @@ def stop_ray() -> None:
 def run_batch(dataset: str | Path, out: str | Path, workers: int = 1, address: str | None = None,
               settings: dict | None = None, on_row: Callable[[dict], None] | None = None,
               on_total: Callable[[int], None] | None = None, max_calls: int = DEFAULT_MAX_CALLS) -> BatchResult:
-    """Extract, plan and simulate every demo of ``dataset``; write ``OUT/summary.json`` and its CSV.
+    """Extract, plan and simulate every demo of ``dataset``; write ``OUT/summary.json``, its CSV and
+    ``OUT/report.html``.
 
     ``settings``: ``{"settings": partial studio Settings, "plan": PlanSettings fields}`` for every demo
     (a session's own annotations take precedence). ``on_total(n)`` once the number of demos is known,
@@ -100,6 +111,7 @@ def run_batch(dataset: str | Path, out: str | Path, workers: int = 1, address: s
            "jobs_s": round(time.perf_counter() - t_jobs, 3),
            "demos_per_s": round(len(todo) / max(time.perf_counter() - t_jobs, 1e-9), 4) if todo else None}
     summary = write_summary(out, rows, ds.warnings, run)
+    write_report(out)
     return BatchResult(summary, run)
 
 
