@@ -144,6 +144,10 @@ def test_rerun_skips_finished_demos_and_a_correction_reruns_its_demo(batch, data
         assert rows["pick-0"] == {d["id"]: d for d in first.summary["demos"]}["pick-0"]
     finally:
         ann.write_text(old)
+    # an interrupted batch: a demo whose job never finished (no row.json) is the only one run again
+    (out / "demos" / "pick-1" / "row.json").unlink()
+    fourth = run_batch(dataset, out, workers=1)
+    assert fourth.run["jobs"] == 2       # pick-1, and sess-0 back to its old annotations
 
 
 @pytest.mark.slow
@@ -272,3 +276,21 @@ def test_lerobot_export(batch, dataset, tmp_path):
         s = c.streams.video[0]
         assert s.codec_context.name == "h264" and s.codec_context.pix_fmt == "yuv420p"
         assert sum(1 for _ in c.decode(video=0)) == eps[0]["length"]
+
+
+def test_a_recording_in_a_dataset_is_imported_by_its_job(tmp_path):
+    """A .mcap among the demos: imported into OUT/demos/<id>/bundle by its job; its row says what happened."""
+    from test_recordings import TS2, rgbd_topics, write_mcap_file
+
+    from studio.dataset.batch import job_key, run_job
+
+    ds = tmp_path / "ds"
+    ds.mkdir()
+    write_mcap_file(tmp_path, rgbd_topics(TS2)).rename(ds / "take 1.mcap")
+    (demo,) = scan_dataset(ds).demos
+    assert demo.kind == "recording" and demo.id == "take_1"
+    row = run_job(demo, {}, tmp_path / "out", job_key(demo, {}))
+    assert (tmp_path / "out" / "demos" / "take_1" / "bundle" / "meta.json").exists()
+    assert row["id"] == "take_1" and row["kind"] == "recording"
+    assert row["ok"] or (row["error"] and "\n" not in row["error"] and "internal error" not in row["error"])
+    assert run_job(demo, {}, tmp_path / "out", job_key(demo, {}))["run"]["cached"]
