@@ -57,7 +57,11 @@ def demo_annotations(demo: Demo) -> dict:
     except (OSError, ValueError) as e:
         raise StudioError(f"{demo.path / 'annotations.json'}: unreadable ({e}); undo the last edit in the studio "
                           "or delete the file to use the detections") from None
-    return ann if isinstance(ann, dict) else {}
+    if not isinstance(ann, dict):
+        return {}
+    from studio.annotations import migrate
+
+    return migrate(ann)     # earlier files read as the store reads them (never rewritten here)
 
 
 def _file_stats(p: Path) -> list:
