@@ -172,7 +172,7 @@ def test_phases_match_the_synthetic_ground_truth():
 
     gt = json.loads((small_demo("pick_place", 0) / "ground_truth.json").read_text())
     path = np.array(gt["grasp_point_world"], float)
-    ph = split_phases(path, gt["contact_windows"], gt["fps"])
+    ph = split_phases(path, gt["contact_windows"])
     assert list(ph) == list(PHASES)
     s, e = gt["contact_windows"][0]
     assert ph["manipulation"][0] == s and ph["placing"][1] == e and ph["target"][0] == e + 1
@@ -182,7 +182,7 @@ def test_phases_match_the_synthetic_ground_truth():
     assert labels[0] == "initial" and labels[-1] == "target" and labels.count("placing") >= 1
     carry = [k for k, p in enumerate(gt["phase"]) if p == "carry"]
     assert labels[carry[len(carry) // 3]] == "manipulation"
-    assert split_phases(path, [], 30.0)["initial"] == (0, len(path) - 1)
+    assert split_phases(path, [])["initial"] == (0, len(path) - 1)
 
 
 def test_mean_filter_keeps_nan_rows_and_averages():

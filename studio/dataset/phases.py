@@ -67,7 +67,7 @@ def mean_filter(x: np.ndarray, frames: int) -> np.ndarray:
     return out
 
 
-def split_phases(path: np.ndarray, windows: list[list[int]], fps: float,
+def split_phases(path: np.ndarray, windows: list[list[int]],
                  settings: PhaseSettings | None = None) -> dict[str, tuple[int, int]]:
     """The five phases of a demo (see the module docstring); without a contact window all is 'initial'."""
     st = settings or PhaseSettings()

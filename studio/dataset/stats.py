@@ -56,7 +56,7 @@ def demo_stats(extraction: dict, settings: PhaseSettings | None = None) -> dict:
     st = settings or PhaseSettings()
     fps = float(extraction.get("fps") or 30.0)
     path = demo_path(extraction)
-    phases = split_phases(path, extraction.get("contact_windows") or [], fps, st)
+    phases = split_phases(path, extraction.get("contact_windows") or [], st)
     kin = kinematics(path, fps, st.mean_filter_frames)
     out = {"t": np.round(np.arange(len(path)) / fps, 4).tolist(), "fps": fps,
            "phases": {k: [int(a), int(b)] for k, (a, b) in phases.items()}}
