@@ -294,3 +294,17 @@ def test_a_recording_in_a_dataset_is_imported_by_its_job(tmp_path):
     assert row["id"] == "take_1" and row["kind"] == "recording"
     assert row["ok"] or (row["error"] and "\n" not in row["error"] and "internal error" not in row["error"])
     assert run_job(demo, {}, tmp_path / "out", job_key(demo, {}))["run"]["cached"]
+
+
+def test_an_address_without_a_cluster_is_one_line_not_a_hang():
+    import socket
+
+    from studio.dataset.runner import start_ray
+    from studio.errors import StudioError
+
+    s = socket.socket()
+    s.bind(("127.0.0.1", 0))
+    port = s.getsockname()[1]
+    s.close()                       # nothing listens there now
+    with pytest.raises(StudioError, match=f"no Ray cluster answers at 127.0.0.1:{port}.*ray start --head"):
+        start_ray(1, f"127.0.0.1:{port}")

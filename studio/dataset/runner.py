@@ -55,6 +55,7 @@ def start_ray(workers: int, address: str | None):
         return False
     kw = dict(runtime_env=_runtime_env(), logging_level=logging.WARNING, log_to_driver=False)
     if address:
+        _check_reachable(address)
         try:
             ray.init(address=address, **kw)
         except ConnectionError as e:
@@ -71,6 +72,20 @@ def start_ray(workers: int, address: str | None):
                 raise StudioError(f"local Ray did not start ({e}); the machine may be overloaded: run the batch "
                                   "again (finished demos are kept)") from None
     return True
+
+
+def _check_reachable(address: str, timeout_s: float = 5.0) -> None:
+    """A StudioError unless ``host:port`` accepts a TCP connection (Ray itself retries for minutes)."""
+    import socket
+
+    host, _, port = address.rpartition(":")
+    if "://" in address or not host or not port.isdigit():
+        return           # 'auto', 'ray://...': left to Ray
+    try:
+        socket.create_connection((host, int(port)), timeout=timeout_s).close()
+    except OSError as e:
+        raise StudioError(f"no Ray cluster answers at {address} ({e}); start one with 'ray start --head "
+                          f"--port={port}' or leave out --address to run locally") from None
 
 
 def stop_ray() -> None:
