@@ -88,7 +88,7 @@ def simulate(bundle: "Bundle | str | Path", extraction: "Extraction", plan: "Pla
 def export(plan: "Plan | dict | None", fmt: str, out: str | Path, bundle: "Bundle | str | Path | None" = None,
            extraction: "Extraction | None" = None, task: str | None = None,
            include_gripper: bool = False) -> dict[str, Any]:
-    """Write the plan as ``fmt`` (``json``, ``csv``, ``ros``, ``npz``, ``mp4``, ``html``; see ``studio
+    """Write the plan as ``fmt`` (``json``, ``csv``, ``ros``, ``npz``, ``mp4``, ``html``, ``mcap``, ``rosbag2``, ``rrd``; see ``studio
     export``) to ``out`` atomically; returns what was written (``path``, ``bytes``, ...). ``npz`` needs
     only the (tongs) extraction; ``mp4`` the bundle and extraction."""
     from studio.export import write_export

@@ -1,4 +1,5 @@
-"""What a session's annotations say about planning: the user's grasps, robot, robot base and speed."""
+"""What a session's annotations say about planning: the user's grasps, robot, robot base and speed (read
+through :class:`studio.annotations.Annotations`)."""
 
 from __future__ import annotations
 
