@@ -359,7 +359,6 @@ def cmd_batch(args) -> int:
 
     from app.progress import progress_bar
     from studio.dataset.runner import run_batch
-    from studio.dataset.report import write_report
 
     from studio.dataset.folder import DatasetError, scan_dataset
 
@@ -381,11 +380,10 @@ def cmd_batch(args) -> int:
                       + (f" ({d['warnings'][-1]})" if d["warnings"] else ""), highlight=False, soft_wrap=True)
     for w in s["warnings"]:
         con.print(f"warning: {w}", highlight=False, soft_wrap=True)
-    report = write_report(args.out)
     print(f"{c['demos']} demo(s): {c['ok']} processed, {c['errors']} error(s), {c['success']} simulated "
           f"successfully, {c['no_contact']} without contact; {run['jobs']} run now in {run['jobs_s']:.1f} s "
           f"({run['workers']} worker(s){', cluster ' + run['address'] if run['address'] else ''}); wrote "
-          f"{Path(args.out) / 'summary.json'}, summary.csv, {report.name}")
+          f"{Path(args.out) / 'summary.json'}, summary.csv, report.html")
     return 0
 
 
@@ -617,7 +615,7 @@ def build_parser() -> argparse.ArgumentParser:
     s = sub.add_parser("bench", help="benchmarks that print figures",
                        description="Run a benchmark and print its figures (medians over repeats).")
     s.add_argument("what", choices=["synth", "perception", "tags", "robot", "planning", "sim", "grasps", "ui",
-                                    "handpose", "hands"], help="what to measure")
+                                    "handpose", "hands", "dataset"], help="what to measure")
     s.add_argument("--repeats", type=int, default=3, help="repeats per figure (synth), page openings (ui)")
     s.add_argument("--frames", type=int, default=60, help="frames per demonstration (synth: 60, perception: 150)")
     s.add_argument("--seeds", type=int, default=None,
@@ -630,6 +628,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--keypoints", choices=["truth", "detector"], default="truth", help="handpose: the synthetic "
                    "hand's true keypoints with pixel noise, or the hand detector's")
     s.add_argument("--noise-px", type=float, default=3.0, help="handpose: pixel noise added to the true keypoints")
+    s.add_argument("--demos", type=int, default=250, help="dataset: demos in the one batch")
+    s.add_argument("--throughput-demos", type=int, default=16, help="dataset: demos timed with 1 and 2 workers")
     s.set_defaults(func=cmd_bench)
     return p
 

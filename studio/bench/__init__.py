@@ -34,6 +34,11 @@ def run_bench(what: str, args) -> None:
         bench_grasps(range(args.seeds), args.data)
     elif what in ("handpose", "hands"):
         _bench_hands(what, args)
+    elif what == "dataset":
+        from studio.bench.dataset import bench_dataset
+
+        bench_dataset(n=getattr(args, "demos", 250), k=getattr(args, "throughput_demos", 16), data=args.data,
+                      seeds=args.seeds)
     elif what == "tags":
         from studio.bench.tags import bench_tags_real
 

@@ -57,7 +57,11 @@ def demo_annotations(demo: Demo) -> dict:
     except (OSError, ValueError) as e:
         raise StudioError(f"{demo.path / 'annotations.json'}: unreadable ({e}); undo the last edit in the studio "
                           "or delete the file to use the detections") from None
-    return ann if isinstance(ann, dict) else {}
+    if not isinstance(ann, dict):
+        return {}
+    from studio.annotations import migrate
+
+    return migrate(ann)     # earlier files read as the store reads them (never rewritten here)
 
 
 def _file_stats(p: Path) -> list:
@@ -207,7 +211,7 @@ def run_job(demo: Demo, settings: dict, out: str | Path, key: str) -> dict:
 
     Never raises for anything the demo causes: bad input becomes ``error``; an unexpected exception too
     (its last traceback line, the full one in ``OUT/demos/<id>/error.txt``). ``row["run"]`` holds this
-    run's figures (``seconds``, ``rss_mb`` of the process after the job, ``pid``, ``cached``).
+    run's figures (``seconds``, ``rss_mb`` of the process after the job, ``pid``, Ray ``node``, ``cached``).
     """
     import psutil
 
@@ -232,5 +236,15 @@ def run_job(demo: Demo, settings: dict, out: str | Path, key: str) -> dict:
     row["key"] = key
     _write(folder / "row.json", row)
     row["run"] = {"seconds": round(time.perf_counter() - t0, 3), "pid": os.getpid(), "cached": False,
-                  "rss_mb": round(psutil.Process().memory_info().rss / 2**20, 1)}
+                  "rss_mb": round(psutil.Process().memory_info().rss / 2**20, 1), "node": _ray_node()}
     return row
+
+
+def _ray_node() -> str | None:
+    """The Ray node id this job runs on (None outside Ray)."""
+    try:
+        import ray
+
+        return ray.get_runtime_context().get_node_id() if ray.is_initialized() else None
+    except Exception:   # Ray missing or not in a worker: not needed for the result
+        return None
