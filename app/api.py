@@ -48,7 +48,7 @@ import json
 from pathlib import Path
 from typing import Any, Protocol
 
-from fastapi import Body, FastAPI, Header, Request, Response
+from fastapi import APIRouter, Body, FastAPI, Header, Request, Response
 from fastapi.exceptions import HTTPException
 from fastapi.responses import FileResponse, JSONResponse
 from fastapi.staticfiles import StaticFiles
@@ -293,13 +293,21 @@ def create_app(store: SessionStore, studio_view: StudioView | None = None, viser
         return FileResponse(out.path, media_type=out.media_type, filename=out.filename,
                             headers={"X-Studio-Cached": "1" if out.cached else "0", "Cache-Control": "no-cache"})
 
-    @app.get("/api/dataset")
+    app.include_router(_dataset_routes(store))
+    return app
+
+
+def _dataset_routes(store: SessionStore) -> APIRouter:
+    """``/api/dataset``: the store's sessions as one dataset, with each session's last ``studio batch`` row."""
+    router = APIRouter()
+
+    @router.get("/api/dataset")
     def dataset() -> dict[str, Any]:
         from studio.dataset.view import dataset_view
 
         return dataset_view(store.root)
 
-    @app.get("/api/dataset/report")
+    @router.get("/api/dataset/report")
     def dataset_report() -> FileResponse:
         from studio.dataset.view import BATCH_DIR, batch_command
 
@@ -308,4 +316,4 @@ def create_app(store: SessionStore, studio_view: StudioView | None = None, viser
             raise HTTPException(404, detail=f"no batch report yet; run '{batch_command(store.root)}'")
         return FileResponse(path, media_type="text/html", headers={"Cache-Control": "no-cache"})
 
-    return app
+    return router
