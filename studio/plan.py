@@ -19,6 +19,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from studio.errors import StudioError
 from studio.memo import Memo
 from studio.retarget import EEPlan, RetargetSettings, retarget
+from studio.robot.placement import BaseSearchSettings
 
 PLAN_VERSION = 1
 
@@ -40,6 +41,8 @@ class PlanSettings(BaseModel):
                                                   "(falls back to the offset when none is found), 'offset' = the hand's "
                                                   "grasp point plus retarget.grasp_offset_m")
     retarget: RetargetSettings = Field(default_factory=RetargetSettings)
+    base_search: BaseSearchSettings = Field(default_factory=BaseSearchSettings,
+                                            description="where the base stands when base_xy_yaw is None")
 
 
 @dataclass
@@ -108,18 +111,76 @@ def plan_demo(trajectory_world: np.ndarray, windows: list[list[int]], fps: float
     model = _robot(st, table_height)
     args = (trajectory_world, windows, fps, table_height, object_points, obstacles, tcp_poses, grasp, grasp_poses,
             t_start)
+    if st.base_xy_yaw is not None:      # the user's base: never moved
+        plan = _plan_with_retries(model, st, args)
+        plan.validity["base"] = {"source": "user", "base_xy_yaw": [float(v) for v in st.base_xy_yaw],
+                                 "why": "set by the user (never moved)"}
+    elif st.base_search.enabled:
+        plan = _plan_searched_base(model, st, args)
+    else:
+        plan = _plan_nudged_default(model, st, args)
+    plan.timing["cpu_ms"] = round((time.thread_time() - c_start) * 1000, 1)
+    return plan
+
+
+def _blocking(plan: Plan) -> int:
+    return sum(p["kind"] in ("unreachable", "collision", "segment", "empty") for p in plan.validity["problems"])
+
+
+def _plan_searched_base(model, st: PlanSettings, args: tuple) -> Plan:
+    """Plan from the base :func:`studio.robot.placement.search_base` ranks first; when that plan has
+    blocking problems, from up to ``replan_candidates`` runner-ups too, keeping the fewest problems. The
+    validity report's ``base`` says which base was chosen, why, and the runner-ups' scores."""
+    from studio.robot.placement import Candidate, base_xy_yaw, search_base
+
+    trajectory_world, windows, fps, table_height, object_points, obstacles, tcp_poses, _, grasp_poses, _ = args
+    t0 = time.perf_counter()
+    ee_plan = retarget(trajectory_world, windows, fps, table_height, st.retarget, object_points, tcp_poses,
+                       grasp_poses)
+    T_nudge = model.T_world_robot.copy()
+    T_nudge[:3, 3] += BASE_NUDGE_M * T_nudge[:3, 0]
+    placement = search_base(model, ee_plan.segments, table_height, model.T_world_robot, st.base_search,
+                            object_points, obstacles,
+                            extra=[Candidate(base_xy_yaw(T_nudge), f"default, {BASE_NUDGE_M * 100:.0f} cm closer")])
+    search_ms = (time.perf_counter() - t0) * 1000
+    best, chosen, why = None, None, placement.why
+    for k, cand in enumerate(placement.ranked[:1 + st.base_search.replan_candidates]):
+        p = _plan_with_retries(model.with_base(cand.T(table_height)), st, args)
+        if best is None or _blocking(p) < _blocking(best):
+            if best is not None:
+                why = (f"the best-scored base ({placement.ranked[0].origin}) planned with {_blocking(best)} "
+                       f"problem(s); {cand.origin} (rank {k + 1}) with {_blocking(p)}")
+            best, chosen = p, cand
+        if _blocking(p) == 0:
+            break
+    info = placement.to_json()
+    info.update({"source": "search", "base_xy_yaw": chosen.to_json()["base_xy_yaw"], "chosen": chosen.to_json(),
+                 "why": why, "runner_ups": [c.to_json() for c in placement.ranked if c is not chosen][:3]})
+    best.validity["base"] = info
+    best.timing["base_search_ms"] = round(search_ms, 1)
+    if chosen.origin != "default":
+        best.warnings.append(f"the robot base was placed at x {chosen.xy_yaw[0]:.2f} m, y {chosen.xy_yaw[1]:.2f} m, "
+                             f"yaw {chosen.xy_yaw[2]:.0f} deg ({chosen.origin}): {why}; set base_xy_yaw to choose it")
+    return best
+
+
+def _plan_nudged_default(model, st: PlanSettings, args: tuple) -> Plan:
+    """The fixed default base (search disabled); once more from BASE_NUDGE_M closer when a skill pose is
+    out of its reach, kept when it has fewer problems."""
+    from studio.robot.placement import base_xy_yaw
+
     plan = _plan_with_retries(model, st, args)
-    if st.base_xy_yaw is None and _unreachable(plan):
-        # the default base cannot reach some skill pose: once more from a base BASE_NUDGE_M closer to the
-        # workspace (along the robot's facing direction); kept when it has fewer problems
+    source = "default"
+    if _unreachable(plan):
         T = model.T_world_robot.copy()
         T[:3, 3] += BASE_NUDGE_M * T[:3, 0]
         retry = _plan_with_retries(model.with_base(T), st, args)
         if len(retry.validity["problems"]) < len(plan.validity["problems"]):
             retry.warnings.append(f"the robot base was moved {BASE_NUDGE_M * 100:.0f} cm closer to the workspace "
                                   "(a skill pose was out of reach from the default); set base_xy_yaw to choose it")
-            plan = retry
-    plan.timing["cpu_ms"] = round((time.thread_time() - c_start) * 1000, 1)
+            plan, source = retry, "default, nudged"
+    plan.validity["base"] = {"source": source, "base_xy_yaw": [round(v, 3) for v in base_xy_yaw(plan.T_world_robot)],
+                             "why": "the base search is off (plan.base_search.enabled)"}
     return plan
 
 

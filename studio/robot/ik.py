@@ -311,3 +311,62 @@ def fk_world(model: RobotModel, q: np.ndarray) -> np.ndarray:
     if q.ndim == 1:
         return model.T_world_robot @ s.fk(q)
     return np.stack([model.T_world_robot @ s.fk(qi) for qi in q])
+
+
+def jacobian(model: RobotModel, q: np.ndarray) -> np.ndarray:
+    """The end-effector's (6, n_arm) Jacobian at ``q`` (n_arm,) rad: rows [linear m/rad; angular rad/rad]
+    in the robot base's axes (placo's ``local_world_aligned`` frame at the ee origin)."""
+    s = ik_solver(model)
+    s._set_q(np.asarray(q, float))
+    s.robot.update_kinematics()
+    J = np.array(s.robot.frame_jacobian(model.ee_frame, "local_world_aligned"))
+    v_idx = getattr(s, "_v_idx", None)
+    if v_idx is None:
+        v_idx = s._v_idx = np.array([s.robot.get_joint_v_offset(n) for n in model.arm_joints])
+    return J[:, v_idx]
+
+
+def manipulability(model: RobotModel, q: np.ndarray) -> float:
+    """Yoshikawa's manipulability ``sqrt(det(J J^T))`` of the end effector at ``q`` (n_arm,) rad: 0 at a
+    singularity, larger where the arm moves the gripper freely in every direction (the Panda's home: 0.08)."""
+    J = jacobian(model, q)
+    return float(np.sqrt(max(np.linalg.det(J @ J.T), 0.0)))
+
+
+def limit_gradient(model: RobotModel, q: np.ndarray, margin_rad: float = 0.5) -> np.ndarray:
+    """(n_arm,) descent direction of a joint-limit cost that is zero while every joint is farther than
+    ``margin_rad`` from its limits and grows quadratically inside that band (pushes joints away from
+    the limit they approach; rad)."""
+    q = np.asarray(q, float)
+    lo = q - model.q_min
+    hi = model.q_max - q
+    g = np.zeros_like(q)
+    near_lo = lo < margin_rad
+    near_hi = hi < margin_rad
+    g[near_lo] += (margin_rad - lo[near_lo])
+    g[near_hi] -= (margin_rad - hi[near_hi])
+    return g
+
+
+def away_from_limits(model: RobotModel, T_world_ee: np.ndarray, q: np.ndarray, margin_rad: float = 0.5,
+                     gain: float = 0.5, steps: int = 3) -> np.ndarray:
+    """``q`` (n_arm,) moved in the Jacobian's null space away from joint limits (the arm's redundancy:
+    the Panda's elbow can swing without moving the gripper), then polished back onto ``T_world_ee``
+    (world) with the IK. Returns ``q`` unchanged when it is not near a limit or when the moved
+    configuration no longer reaches the pose or is closer to a limit."""
+    q0 = np.asarray(q, float)
+    if limit_margin(q0, model.q_min, model.q_max) >= margin_rad:
+        return q0
+    s = ik_solver(model)
+    T = _to_robot(model, T_world_ee)
+    q_new = q0.copy()
+    for _ in range(steps):
+        g = limit_gradient(model, q_new, margin_rad)
+        if not g.any():
+            break
+        J = jacobian(model, q_new)
+        N = np.eye(len(q_new)) - np.linalg.pinv(J, rcond=1e-4) @ J
+        q_new = np.clip(q_new + gain * (N @ g), model.q_min, model.q_max)
+    q_new, pe, re = s.solve(T, q_new)
+    better = limit_margin(q_new, model.q_min, model.q_max) > limit_margin(q0, model.q_min, model.q_max) + 1e-4
+    return q_new if (pe < REACH_POS_M and re < REACH_ROT_RAD and better) else q0
