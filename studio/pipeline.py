@@ -50,7 +50,8 @@ from typing import Any, Callable
 import numpy as np
 
 from studio.io.bundle import Bundle
-from studio.perception.contact import contact_windows, filter_by_proximity
+from studio.perception.contact import (CameraPlane, ContactInputs, DepthBlobHands, ObjectMask, contact_windows,
+                                       contacts_3d, filter_by_proximity, proximity_track)
 from studio.perception.geometry import robust_depth, table_plane
 from studio.perception.hands import HandDetection, detect_hands, hand_stream
 from studio.perception.objects import detect_objects
@@ -640,6 +641,9 @@ def extract(bundle: Bundle, settings: PerceptionSettings | None = None, annotati
         timing["decode_s"] = round(time.perf_counter() - t0, 4)
 
     hand_settings = st.hands.model_copy(update={"keep_masks": False})
+    # the 3D contact model reads the object's pixels (its mask over the box: box-sized, kept with each detection)
+    obj_settings = st.objects.model_copy(update={"keep_masks": True}) if (
+        st.contact.model == "3d" and bundle.has_depth) else st.objects
     hands_key = _key(fp, hand_settings.model_dump())
 
     def timed(name: str, fn: Callable[[], Any]) -> Callable[[], Any]:
@@ -709,7 +713,7 @@ def extract(bundle: Bundle, settings: PerceptionSettings | None = None, annotati
             hand_over_early = {int(k): v for k, v in (ann.get("box_overrides", {}) or {}).get("hand", {}).items()}
             obj_over_early = {int(k): v for k, v in (ann.get("box_overrides", {}) or {}).get("object", {}).items()}
             t1 = time.perf_counter()
-            early_objects = detect_objects(bundle, st.objects, hand_boxes=_LazyBoxes(stream, n, hand_over_early),
+            early_objects = detect_objects(bundle, obj_settings, hand_boxes=_LazyBoxes(stream, n, hand_over_early),
                                            keyframes=obj_over_early or None, tags=None, on_frame=progress("objects"))
             timing["objects_with_hands_s"] = round(time.perf_counter() - t1, 4)
             hands, hand_warn = stream.finish()
@@ -767,9 +771,9 @@ def extract(bundle: Bundle, settings: PerceptionSettings | None = None, annotati
 
     def run_objects(tag_list):
         return cache.get_or_run(
-            "objects", _key(fp, st.objects.model_dump(), hand_boxes, obj_over, tag_list is not None),
+            "objects", _key(fp, obj_settings.model_dump(), hand_boxes, obj_over, tag_list is not None),
             lambda: early_objects if early_objects is not None else detect_objects(
-                bundle, st.objects, hand_boxes=hand_boxes, keyframes=obj_over or None, tags=tag_list,
+                bundle, obj_settings, hand_boxes=hand_boxes, keyframes=obj_over or None, tags=tag_list,
                 on_frame=progress("objects")))
 
     t0 = time.perf_counter()
@@ -799,11 +803,21 @@ def extract(bundle: Bundle, settings: PerceptionSettings | None = None, annotati
     timing["hand_depth_s"] = round(time.perf_counter() - t0, 4)
     t0 = time.perf_counter()
     hand_pts = [None if h is None else h.grasp_point_camera for h in hands]     # camera frame, m
-    detected, signals, c_warn = contact_windows(hand_boxes, object_boxes, st.contact, hand_z, bundle.meta.K[0, 0],
-                                                hand_points_m=hand_pts, K=bundle.meta.K,
-                                                depth_at=bundle.depth_view if bundle.has_depth else None)
+    use_3d = st.contact.model == "3d" and bundle.has_depth and tongs is None
+    if use_3d:      # the 3D contact model: the proximity cue from depth, cached by its inputs
+        track = cache.get_or_run("proximity", _key(hands_in, hand_boxes, object_boxes, _proximity_settings(st)),
+                                 lambda: _proximity(bundle, cache, fp, hand_boxes, object_boxes, objects, hand_z, st))
+        timing["proximity_s"] = round(time.perf_counter() - t0, 4)
+        detected, signals, c_warn = contacts_3d(ContactInputs(
+            hand_boxes, object_boxes, hand_z, bundle.meta.K[0, 0], hand_pts, track,
+            depth_at=bundle.depth_view, K=bundle.meta.K), st.contact)
+    else:
+        detected, signals, c_warn = contact_windows(hand_boxes, object_boxes, st.contact, hand_z,
+                                                    bundle.meta.K[0, 0], hand_points_m=hand_pts, K=bundle.meta.K,
+                                                    depth_at=bundle.depth_view if bundle.has_depth else None)
+        signals["model"] = "boxes"
     timing["contact_s"] = round(time.perf_counter() - t0, 4)
-    if st.contact.max_gap_m > 0 and detected and bundle.has_depth and tongs is None:
+    if st.contact.max_gap_m > 0 and detected and bundle.has_depth and tongs is None and not use_3d:
         t0 = time.perf_counter()
         lift_key = _key(hands_in, st.trajectory.model_dump())
         pts = cache.get_or_run("hand_points", lift_key, lambda: lift_hands(
@@ -864,6 +878,26 @@ def extract(bundle: Bundle, settings: PerceptionSettings | None = None, annotati
                       trajectory_world=traj.world, phase=traj.phase,
                       table_height=None if plane is None else round(plane.height, 4),
                       warnings=list(dict.fromkeys(warnings)), timing=timing, tongs=tongs)
+
+
+def _proximity_settings(st: PerceptionSettings) -> dict:
+    c = st.contact
+    return {"band": c.hand_band_m, "clear": c.table_clear_m, "step": c.sample_px}
+
+
+def _proximity(bundle: Bundle, cache: StageCache, fp: dict, hand_boxes, object_boxes, objects, hand_z,
+               st: PerceptionSettings):
+    """The 3D contact model's proximity track (:func:`studio.perception.contact.proximity_track`): the hand's
+    depth blob against the object's surface points above the table plane."""
+    plane = cache.get_or_run("table", _key(fp), lambda: _table(bundle))
+    cam_plane = None if plane is None else CameraPlane.from_world(plane, bundle.meta.T_world_camera)
+    c = st.contact
+    hands = DepthBlobHands(bundle.depth_view, bundle.meta.K, hand_boxes, hand_z, cam_plane, c.hand_band_m,
+                           c.table_clear_m, c.sample_px)
+    masks = [None if o is None or o.mask is None else
+             ObjectMask(np.asarray(o.mask, bool), int(np.floor(o.box[0])), int(np.floor(o.box[1]))) for o in objects]
+    return proximity_track(bundle.depth_view, bundle.meta.K, hands, hand_boxes, object_boxes, cam_plane,
+                           c.table_clear_m, c.sample_px, object_masks=masks)
 
 
 def _hand_depths(bundle: Bundle, hands: list[HandDetection | None]) -> list[float | None]:

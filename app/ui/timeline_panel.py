@@ -1,5 +1,6 @@
-"""The timeline panel: the contact signal over time, the tongs' opening width and d1..d3, quality flags,
-and the pipeline's warnings.
+"""The timeline panel: the contact signal over time, the 3D contact cues with each window's deciding cue and
+confidence (:mod:`app.ui.cue_plot`), the tongs' opening width and d1..d3, quality flags, and the pipeline's
+warnings.
 
 Plots are images (:mod:`app.ui.plots`): drawn once per result, then only the frame marker is added per
 frame. While a contact-window edit is being computed the "yours" strip already shows the edited windows.
@@ -9,6 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from app.ui.cue_plot import cue_plot, cue_summary
 from app.ui.draw import quality_flags
 from app.ui.panel import Panel
 from app.ui.plots import FLAG_LABELS, contact_plot, tongs_plot
@@ -36,15 +38,21 @@ class TimelinePanel(Panel):
         with self.folder:
             self.contact_image = gui.add_image(np.full((40, 480, 3), 255, np.uint8), format="jpeg", jpeg_quality=92)
             self.flags_text = gui.add_markdown("")
+            self.cue_image = gui.add_image(np.full((40, 480, 3), 255, np.uint8), format="jpeg", jpeg_quality=92,
+                                           visible=False)
+            self.cue_text = gui.add_markdown("")
             self.tongs_image = gui.add_image(np.full((40, 480, 3), 255, np.uint8), format="jpeg", jpeg_quality=92,
                                             visible=False)
             self.warnings = gui.add_markdown("")
         self.plot = None
         self.tongs = None
+        self.cues = None
         self.timings: dict[str, float] = {}
 
     def on_session(self, session) -> None:
-        self.plot = self.tongs = None
+        self.plot = self.tongs = self.cues = None
+        self.cue_image.visible = False
+        self.cue_text.content = ""
         self.flags_text.content = ""
         self.warnings.content = ""
         self.tongs_image.visible = False
@@ -86,6 +94,7 @@ class TimelinePanel(Panel):
         s = self.session
         self._draw_plot(result, result.annotations)
         ex = result.extraction
+        self._draw_cues(result)
         series = tongs_series(getattr(ex, "tongs", None)) if ex is not None else None
         if series:
             self.tongs = tongs_plot(s.n_frames, s.fps, series, result.windows)
@@ -100,8 +109,21 @@ class TimelinePanel(Panel):
             lines.append(f"- {w}")
         self.warnings.content = ("**Warnings**\n\n" + "\n".join(lines)) if lines else ""
 
+    def _draw_cues(self, result) -> None:
+        """The 3D model's cues and per-window cue / confidence (hidden for the box model)."""
+        ex = result.extraction
+        st = result.settings.perception.contact if result.settings is not None else None
+        sig = ex.signals if ex is not None else {}
+        self.cues = cue_plot(self.session.n_frames, self.session.fps, sig, st.touch_m if st else 0.02,
+                             st.release_m if st else 0.035) if sig.get("gap_m") is not None else None
+        self.cue_image.visible = self.cues is not None
+        summary = cue_summary(sig) if self.cues is not None else ""
+        self.cue_text.content = ("**Contacts (3D model)**\n\n" + summary) if summary else ""
+
     def on_frame(self, frame: int) -> None:
         if self.plot is not None:
             self.contact_image.image = self.plot.at(frame)
+        if self.cues is not None:
+            self.cue_image.image = self.cues.at(frame)
         if self.tongs is not None:
             self.tongs_image.image = self.tongs.at(frame)

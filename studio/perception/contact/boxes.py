@@ -1,4 +1,5 @@
-"""Contact windows from hand and object boxes, the hand's size and its 3D point.
+"""The thesis' box-overlap contact model (``contact.model = "boxes"``) and its refinement of window ends
+with the hand's size and its 3D point; also the first stage of the 3D model (:mod:`.decide`).
 
 The thesis' rule: a frame is in contact when the hand box and the object box overlap by more than a
 threshold (0.3); a rolling median keeps only sustained contact. Box overlap starts before the fingers
@@ -58,68 +59,13 @@ part is not told from one that held on.
 from __future__ import annotations
 
 import hashlib
-from typing import Literal, Sequence
+from typing import Sequence
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field
-
 from studio.memo import Memo
+from studio.perception.contact.settings import ContactSettings, OverlapMode
 
 Box = Sequence[float]
-
-OverlapMode = Literal["hand", "iou", "min"]
-
-
-class ContactSettings(BaseModel):
-    """How contact windows are found. Frames are indices of the bundle's frames."""
-
-    model_config = ConfigDict(extra="forbid")
-    overlap: OverlapMode = Field("hand", description="overlap measure: 'hand' = intersection over the hand box's "
-                                 "area (default), 'iou' = intersection over union, 'min' = over the smaller box")
-    threshold: float = Field(0.3, ge=0.01, le=1.0, description="overlap above which a frame is in contact")
-    median_window: int = Field(5, ge=1, le=61, description="rolling-median window in frames (odd; even is rounded up)")
-    min_window: int = Field(8, ge=1, le=300, description="windows shorter than this many frames are dropped "
-                            "(a grasp lasts longer than a quarter of a second)")
-    refine: Literal["none", "hand_shape"] = Field("hand_shape", description="refine window ends with the hand's "
-                                                  "closing and opening ('none' = the thesis' rule alone)")
-    merge_gap: int = Field(10, ge=0, le=120, description="overlap windows separated by at most this many frames are "
-                           "one contact (the overlap dips while the hand turns a lid)")
-    max_missing: float = Field(0.3, ge=0.0, le=1.0, description="windows in which the hand is missing in more than "
-                               "this fraction of frames are dropped (the boxes overlap by chance)")
-    shape_level: float = Field(0.15, ge=0.0, le=1.0, description="fraction of the way from the holding size to "
-                               "the open-hand size at which the fingers count as touching")
-    search: int = Field(20, ge=0, le=120, description="frames around each end searched by the refinement")
-    max_gap_m: float = Field(0.08, ge=0.0, le=2.0, description="a window is kept only if, in some frame, the hand's "
-                             "3D point comes this close to the object's visible 3D points (0 = no check)")
-    gap_fill: int = Field(8, ge=0, le=120, description="frames without an object box (hidden by the hand) "
-                          "bridged when the overlap before and after is above threshold")
-    open_level: float = Field(0.5, ge=0.0, le=1.0, description="an enclosing grasp ends when the hand's size "
-                              "has gone this fraction of the way from its holding size to its open size")
-    enclosing_leave_m: float = Field(0.01, ge=0.0, le=0.1, description="an enclosing grasp ends no earlier than "
-                                     "when the hand has moved this far (m, 3D) from its rest point (0 = off)")
-    release_ratio: float = Field(0.5, ge=0.1, le=1.0, description="with the refinement: once above threshold, "
-                                 "a frame stays in the overlap window while the overlap is above this fraction "
-                                 "of the threshold (hysteresis: a hand box larger than a carried toy overlaps "
-                                 "it only ~0.3)")
-    still_ratio: float = Field(0.15, ge=0.01, le=0.5, description="the hand is still when its 3D speed is below "
-                               "this fraction of its fast (90th percentile) speed around the window")
-    arrive_m: float = Field(0.018, ge=0.0, le=0.1, description="grasping a part of an object larger than the "
-                            "hand (a handle): contact starts when the hand is this close (m, 3D) to where it "
-                            "comes to rest on the object")
-    leave_m: float = Field(0.025, ge=0.0, le=0.1, description="... and ends when the hand has moved this far "
-                           "(m, 3D) from where it rested after moving the object")
-    hidden_frames: int = Field(6, ge=0, le=120, description="a hand lost for at least this many frames where it "
-                               "was moving the object with it (its box on the object's) is taken to be hidden by "
-                               "the part it holds (a lid opened towards the camera): the hold goes on until the "
-                               "part comes to rest (0 = off)")
-    hidden_release: float = Field(0.29, ge=0.0, le=1.0, description="a hidden hand lets go this fraction of its "
-                                  "hold (from contact start to the part coming to rest) after the part rests "
-                                  "(its release is not seen)")
-    pass_ratio: float = Field(0.3, ge=0.0, le=1.0, description="a window without rest anchors in which the "
-                              "hand's 3D speed never drops below this fraction of its fast (90th percentile) speed "
-                              "there is the hand passing over the object, dropped (0 = off)")
-    part_rest_deg: float = Field(2.0, ge=0.1, le=30.0, description="a hinged part tracked in depth is at rest once "
-                                 "its angle stays within this (deg) of its final angle")
 
 
 def box_area(b: Box) -> float:
@@ -677,6 +623,7 @@ def contact_windows(hand_boxes: Sequence[Box | None], object_boxes: Sequence[Box
     size = None
     refined = [list(w) for w in wins]
     how_list: list[str] = []
+    refined_how: list[list] = []    # [start, end, how] per refined window, before merging
     if refine:
         size = metric_hand_size(hand_boxes, hand_depths_m, focal_px)
         smooth = rolling_median(size, 3)
@@ -700,6 +647,7 @@ def contact_windows(hand_boxes: Sequence[Box | None], object_boxes: Sequence[Box
             e2 = e if e2 is None else e2
             how_list.append(how)
             refined.append([int(s2), int(e2)] if e2 - s2 + 1 >= settings.min_window else [s, e])
+            refined_how.append([*refined[-1], how])
         # refinement may make neighbours touch: merge
         merged: list[list[int]] = []
         for w in sorted(refined):
@@ -710,5 +658,5 @@ def contact_windows(hand_boxes: Sequence[Box | None], object_boxes: Sequence[Box
         refined = merged
     signals = {"overlap": sig.tolist(), "raw": raw.astype(bool).tolist(), "filtered": filt.tolist(),
                "overlap_windows": wins, "hand_size_m": None if size is None else size.tolist(),
-               "refined_by": how_list}
+               "refined_by": how_list, "refined": refined_how}
     return refined, signals, warnings

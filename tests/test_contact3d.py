@@ -1,0 +1,205 @@
+"""The 3D contact model: the hand-object gap from depth, the touch states, and the judged kinds (grasp /
+push / pass-over) with their cue and confidence, on hand-made depth and signals; and on a rendered
+demonstration against the box model."""
+
+from __future__ import annotations
+
+import os
+
+import numpy as np
+import pytest
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+from studio.perception.contact import (CameraPlane, ContactInputs, ContactSettings, DepthBlobHands,  # noqa: E402
+                                       ObjectMask, ProximityTrack, contact_windows, contacts_3d,
+                                       proximity_track)
+from studio.perception.contact.decide import candidate_windows, kind_of, touch_states  # noqa: E402
+
+F = 500.0
+K = np.array([[F, 0, 320.0], [0, F, 240.0], [0, 0, 1]])
+TABLE_Z = 1.0            # a camera looking straight down at a table 1 m away
+
+
+def _scene_depth(hand_z: float, hand_u: float, obj_h: float = 0.05):
+    """A top-down depth image: the table at 1 m, a 40 px object ``obj_h`` tall at [300, 220, 340, 260], and a
+    hand block 60 px wide at camera depth ``hand_z`` centred at column ``hand_u`` (covering the object's left
+    half when near it). Returns depth, hand box, object box and the object's mask."""
+    d = np.full((480, 640), TABLE_Z, np.float32)
+    ob = [300.0, 220.0, 340.0, 260.0]
+    d[220:260, 300:340] = TABLE_Z - obj_h
+    hb = [hand_u - 30, 210.0, hand_u + 30, 270.0]
+    hx0, hx1 = int(hand_u - 30), int(hand_u + 30)
+    d[210:270, hx0:hx1] = hand_z
+    mask = np.zeros((40, 40), bool)
+    vis = np.ones(640, bool)
+    vis[hx0:hx1] = False
+    mask[:, vis[300:340]] = True
+    return d, hb, ob, ObjectMask(mask, 300, 220)
+
+
+PLANE = CameraPlane(normal=np.array([0.0, 0.0, -1.0]), d=TABLE_Z)     # height = 1 m - z
+
+
+def _gap(hand_z: float, hand_u: float, with_mask: bool = True) -> float:
+    d, hb, ob, m = _scene_depth(hand_z, hand_u)
+    hands = DepthBlobHands(lambda k: d, K, [hb], [hand_z], PLANE, 0.08, 0.008, 2)
+    tr = proximity_track(lambda k: d, K, hands, [hb], [ob], PLANE, 0.008, 2, object_masks=[m if with_mask else None])
+    return float(tr.gap_m[0])
+
+
+def test_camera_plane_from_world_gives_heights_above_the_table():
+    from studio.perception.geometry import TablePlane
+
+    T = np.eye(4)
+    T[:3, :3] = np.diag([1.0, -1.0, -1.0])         # camera looking down: its z is world -z
+    T[2, 3] = 1.0
+    plane = CameraPlane.from_world(TablePlane(np.array([0.0, 0, 1]), 0.0, 0.0, 1.0), T)
+    assert plane.height(np.array([0.0, 0.0, 0.95])) == pytest.approx(0.05)
+
+
+def test_gap_is_the_metric_distance_between_hand_and_object_points():
+    # the hand resting on the object's top (same depth as its top): touching
+    assert _gap(TABLE_Z - 0.05, 300.0) < 0.005
+    # 4 cm above it: the gap is ~4 cm whatever the boxes' overlap in the image
+    assert _gap(TABLE_Z - 0.09, 300.0) == pytest.approx(0.04, abs=0.004)
+    # beside the object in the image, far in x: the boxes are apart
+    assert np.isinf(_gap(TABLE_Z - 0.05, 100.0))
+
+
+def test_without_a_mask_a_hand_covering_the_object_leaves_the_gap_unknown():
+    assert np.isnan(_gap(TABLE_Z - 0.05, 300.0, with_mask=False))
+
+
+def _track(gaps, centre, top):
+    return ProximityTrack(np.asarray(gaps, float), np.asarray(centre, float), np.asarray(top, float))
+
+
+def _boxes(n, hand_u=None):
+    hb = [[300.0, 200.0, 400.0, 300.0]] * n
+    ob = [[330.0, 230.0, 360.0, 260.0]] * n      # a small object: overlap over the hand box 0.09
+    return hb, ob
+
+
+def test_touch_states_use_hysteresis_and_mark_covered_frames():
+    hb, ob = _boxes(8)
+    tr = _track([0.05, 0.015, 0.03, np.nan, 0.03, 0.04, np.inf, 0.01], np.zeros((8, 3)), np.zeros(8))
+    st = touch_states(tr, hb, ob, ContactSettings())
+    assert st.tolist() == [0.0, 1.0, 1.0, 0.5, 1.0, 0.0, 0.0, 1.0]   # covered: the touch goes on
+
+
+def _demo(n=120, lift=True, touch=True, seed=0):
+    """Signals of a reach (frames 0-40: the fingers close on the object over 34-40), contact 40-90 while the
+    hand moves 20 cm (50-80) with the object (lifted 6 cm, or slid along the table with an open hand), the
+    fingers opening (87-93, half open at 90) and a withdrawal. Hand points in the camera frame (m)."""
+    rng = np.random.default_rng(seed)
+    t = np.arange(n)
+    s = np.clip((t - 50) / 30.0, 0, 1)
+    move = 0.2 * (10 * s**3 - 15 * s**4 + 6 * s**5)
+    hand = np.stack([move, np.zeros(n), np.full(n, 0.9)], axis=1)
+    hand[:40, 1] = -0.1 * (1 - t[:40] / 40.0)              # descends onto it
+    hand[90:, 1] = -0.1 * (t[90:] - 90) / 30.0              # and leaves
+    obj = np.stack([move, np.zeros(n), np.full(n, 0.92)], axis=1)
+    rise = (0.06 * np.clip((t - 50) / 10.0, 0, 1) * np.clip((85 - t) / 5.0, 0, 1)) if lift else np.zeros(n)
+    top = 0.05 + rise + rng.normal(0, 0.001, n)
+    gaps = np.where((t >= 40) & (t <= 90), 0.004, 0.08) + rng.normal(0, 0.001, n)
+    if not touch:
+        gaps = np.full(n, 0.06) + rng.normal(0, 0.001, n)
+        obj[:] = obj[0]
+        top[:] = 0.05
+    def mj(x):
+        x = np.clip(x, 0, 1)
+        return 10 * x**3 - 15 * x**4 + 6 * x**5
+    size_px = 100.0 - ((30.0 * mj((t - 34) / 6.0) - 30.0 * mj((t - 87) / 6.0)) if lift else np.zeros(n))
+    hb = [[350 + 500 * m - h / 2, 200.0, 350 + 500 * m + h / 2, 200.0 + h] for m, h in zip(move, size_px)]
+    ob = [[330 + 500 * m, 230.0, 360 + 500 * m, 260.0] for m in move]
+    return ContactInputs(hb, ob, [0.9] * n, F, [list(p) for p in hand], _track(gaps, obj, top))
+
+
+def test_a_small_lifted_object_is_a_grasp_the_box_rule_misses():
+    inp = _demo()
+    boxes, _, _ = contact_windows(inp.hand_boxes, inp.object_boxes, ContactSettings(refine="none"))
+    assert boxes == []                                     # overlap 0.09 never passes 0.3
+    wins, sig, warn = contacts_3d(inp, ContactSettings())
+    assert len(wins) == 1 and abs(wins[0][0] - 40) <= 2 and abs(wins[0][1] - 90) <= 2, (wins, warn)
+    cue = sig["window_cues"][0]
+    assert cue["kind"] == "grasp" and cue["cue"] and 0.5 <= cue["confidence"] <= 1.0, cue
+    assert sig["model"] == "3d" and len(sig["gap_m"]) == 120
+
+
+def test_an_object_slid_along_the_table_is_a_push_without_a_window():
+    wins, sig, warn = contacts_3d(_demo(lift=False), ContactSettings())
+    assert wins == [] and [c["kind"] for c in sig["contacts"]] == ["push"], sig["contacts"]
+    assert any("push" in w for w in warn), warn
+
+
+def test_a_hand_passing_above_the_object_gives_no_window():
+    wins, sig, warn = contacts_3d(_demo(touch=False), ContactSettings())
+    assert wins == [] and sig["contacts"] == [], (wins, sig["contacts"])
+
+
+def test_kinds_from_the_cues():
+    st = ContactSettings()
+    base = {"touching": 1.0, "min_gap_m": 0.002, "comotion": 0.95, "moved_m": 0.2, "rise_m": 0.08, "closing": 0.0}
+    assert kind_of(base, st) == "grasp"
+    assert kind_of(base | {"rise_m": 0.0}, st) == "push"
+    assert kind_of(base | {"rise_m": 0.0, "closing": 0.3}, st) == "grasp"      # a closed hand sliding it
+    assert kind_of(base | {"moved_m": 0.0, "comotion": 0.0}, st) == "pass-over"
+    assert kind_of(base | {"comotion": 0.1}, st) == "pass-over"               # it moved, but not with the hand
+
+
+def test_candidates_need_the_minimum_length():
+    st = ContactSettings()
+    states = np.zeros(60)
+    states[10:14] = 1.0            # 4 frames: a brush
+    states[30:50] = 1.0
+    assert candidate_windows(states, st) == [[30, 49]]
+
+
+def test_without_proximity_the_3d_model_is_the_box_model():
+    inp = _demo()
+    inp.proximity = None
+    wins, sig, _ = contacts_3d(inp, ContactSettings())
+    assert sig["model"] == "boxes" and wins == contact_windows(inp.hand_boxes, inp.object_boxes, ContactSettings(),
+                                                               inp.hand_z, F, hand_points_m=inp.hand_points)[0]
+
+
+def test_model_setting_is_validated():
+    from studio.errors import SettingsError
+    from studio.settings import parse_settings
+
+    assert parse_settings({"perception": {"contact": {"model": "boxes"}}}).perception.contact.model == "boxes"
+    with pytest.raises(SettingsError, match="perception.contact.model"):
+        parse_settings({"perception": {"contact": {"model": "2d"}}})
+
+
+def test_rendered_demo_3d_and_boxes_models(tmp_path_factory):
+    """pick_place seed 5: the 3D model keeps the box model's window (within 3 frames of the truth), says
+    which cue decided it with a confidence, and writes its cues into the result JSON."""
+    from conftest import synth_bundle_path
+
+    from studio.evaluate import evaluate
+    from studio.io import open_bundle
+    from studio.pipeline import StageCache, extract
+    from studio.settings import PerceptionSettings
+
+    b = open_bundle(synth_bundle_path("pick_place", 5, 150))
+    gt = b.ground_truth()
+    cache = StageCache()
+    r3 = extract(b, cache=cache)
+    st = PerceptionSettings()
+    st.contact.model = "boxes"
+    rb = extract(b, st, cache=cache)
+    for r in (r3, rb):
+        ev = evaluate(r.to_json(), gt)
+        assert ev["windows_missed"] == 0 and ev["windows_found"] == ev["windows_true"], ev
+        assert max(abs(e) for e in ev["window_start_errors"] + ev["window_end_errors"]) <= 3, ev
+    js = r3.to_json()
+    assert js["signals"]["model"] == "3d" and rb.signals["model"] == "boxes"
+    wc = js["signals"]["window_cues"]
+    assert [w["window"] for w in wc] == js["contact_windows"] and all(w["kind"] == "grasp" for w in wc)
+    assert all(0.0 <= w["confidence"] <= 1.0 and w["cue"] for w in wc)
+    gap = np.array([np.nan if g is None else g for g in js["signals"]["gap_m"]], float)
+    s, e = gt["contact_windows"][0]
+    assert np.nanmedian(gap[s:e + 1]) < 0.02                  # touching in 3D while held
+    assert np.nanmin(gap[:max(1, s - 15)]) > 0.03               # apart before the reach ends
