@@ -299,10 +299,26 @@ def plan_extraction(bundle, extraction, settings: PlanSettings | None = None, us
         tcp = [None if T is None else np.asarray(T) for T in extraction.tongs["T_world_tcp"]]
     st = settings or PlanSettings()
     poses, info, warnings = choose_grasps(bundle, extraction, st, user_grasps)
+    _seat(poses, info, pts, extraction.table_height, st)
     plan = plan_demo(extraction.trajectory_world, extraction.contact_windows, extraction.fps, extraction.table_height,
                      st, object_points=pts, tcp_poses=tcp, grasp={"windows": info}, grasp_poses=poses)
     plan.warnings = warnings + plan.warnings
     return plan
+
+
+def _seat(poses: list, info: list[dict], object_points, table_height: float, st: PlanSettings) -> None:
+    """Proposed top-down grasps (not a hinge's, not the user's) lowered so the pads straddle the object's
+    mid-height (:func:`studio.grasps.depth.seat_grasp`); ``info[k]["lowered_m"]`` says by how much."""
+    from studio.grasps import GripperGeometry
+    from studio.grasps.depth import seat_grasp
+
+    g = GripperGeometry.ur() if st.robot == "ur5" else GripperGeometry.panda()
+    for k, (T, inf) in enumerate(zip(poses, info)):
+        if T is None or inf.get("source") != "proposal" or inf.get("hinge"):
+            continue
+        poses[k], lowered = seat_grasp(T, object_points, table_height, g)
+        if lowered > 0:
+            inf["lowered_m"] = round(lowered, 4)
 
 
 HINGE_CANDIDATES = 10
@@ -398,7 +414,7 @@ def choose_grasps(bundle, extraction, settings: PlanSettings, user_grasps: dict 
                    if hinge else "best-ranked grasp on the object's points near the demonstrated contact")
             poses.append(np.asarray(best.T_world_grasp, float))
             info.append({"window": [s, e], "source": "proposal", "why": why, **best.to_json(), "rank": k,
-                         "alternatives": len(res.candidates) - 1})
+                         "alternatives": len(res.candidates) - 1, "hinge": bool(hinge)})
         else:
             poses.append(None)
             why = "; ".join(res.warnings) if res is not None and res.warnings else "no grasp found"

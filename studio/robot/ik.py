@@ -271,13 +271,16 @@ def solve_pose(model: RobotModel, T_world_ee: np.ndarray, q_seed: np.ndarray | N
 
 
 def solve_path(model: RobotModel, T_world_ee: np.ndarray, q_seed: np.ndarray | None = None, *,
-               self_collision: bool = False, restart_first: bool = True) -> IKPath:
+               self_collision: bool = False, restart_first: bool = True, avoid_limits_rad: float = 0.0) -> IKPath:
     """IK along a path of poses ``T_world_ee`` (N, 4, 4, world), each seeded with the previous solution.
 
     Seeding with the previous waypoint keeps the arm on one IK branch (no joint jumps on a smooth path).
     The first waypoint starts from ``q_seed`` (default ``q_home``); with ``restart_first`` it falls back
     to :func:`solve_pose`'s restarts when the seed does not reach it. A waypoint that is not reached keeps
-    its closest configuration; the next one is seeded from the last reached one.
+    its closest configuration; the next one is seeded from the last reached one. ``avoid_limits_rad`` > 0:
+    each reached waypoint within that margin of a joint limit is moved along the arm's null space away
+    from it (:func:`away_from_limits`; the next waypoint is seeded from there, so the whole path drifts
+    smoothly to the safer branch).
     """
     Ts = np.asarray(T_world_ee, dtype=float).reshape(-1, 4, 4)
     n = len(Ts)
@@ -295,6 +298,8 @@ def solve_path(model: RobotModel, T_world_ee: np.ndarray, q_seed: np.ndarray | N
         if not ok and i == 0 and restart_first:
             r = solve_pose(model, Ts[0], q_prev, self_collision=self_collision)
             q, pe[i], re[i], ok = r.q, r.pos_err_m, r.rot_err_rad, r.reached
+        if ok and avoid_limits_rad > 0:
+            q = away_from_limits(model, Ts[i], q, avoid_limits_rad)
         qs[i], reached[i] = q, ok
         if ok:
             q_last_good = q

@@ -34,6 +34,9 @@ from studio.robot.timing import Trajectory, time_parameterize_full
 from studio.robot.validity import LIMIT_MARGIN_RAD, check_path
 
 DEFAULT_DWELL_S = 0.4
+#: while turning with a hinge (a segment whose note names the hinge), joints closer than this (rad) to a
+#: limit are moved away from it in the arm's null space (:func:`studio.robot.ik.away_from_limits`)
+TURN_LIMIT_BAND_RAD = 0.35
 KINDS = ("free", "approach", "retreat", "follow", "dwell")
 
 
@@ -119,7 +122,7 @@ def densify_poses(poses: np.ndarray, max_step_m: float = 0.01, max_step_rad: flo
 
 def _copy(seg: object, **changes: object) -> SimpleNamespace:
     d = {k: getattr(seg, k, None) for k in ("kind", "poses", "gripper", "speed", "times", "frames", "q_goal",
-                                             "checker")}
+                                             "checker", "note")}
     d.update(changes)
     return SimpleNamespace(**d)
 
@@ -265,7 +268,8 @@ def plan_sequence(model: RobotModel, segments: Sequence[object], checker: Collis
         else:
             # straight lines between the given poses (a 2-pose approach descends straight onto the object)
             dposes, src = densify_poses(poses, max_step_m, max_step_rad)
-            ik = solve_path(model, dposes, q_cur)
+            turning = kind in ("follow", "retreat") and "hinge" in str(getattr(seg, "note", "") or "")
+            ik = solve_path(model, dposes, q_cur, avoid_limits_rad=TURN_LIMIT_BAND_RAD if turning else 0.0)
             tm["ik"] += (time.perf_counter() - t0) * 1e3
             path = ik.q
             ok = ik.ok

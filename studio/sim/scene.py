@@ -354,6 +354,8 @@ def _set_mass(geoms: list, total: float) -> None:
             vol.append(8 * s[0] * s[1] * s[2])
         elif g.type == mujoco.mjtGeom.mjGEOM_CYLINDER:
             vol.append(np.pi * s[0] ** 2 * 2 * s[1])
+        elif g.type == mujoco.mjtGeom.mjGEOM_SPHERE:
+            vol.append(4 / 3 * np.pi * s[0] ** 3)
         elif g.type == mujoco.mjtGeom.mjGEOM_CAPSULE:
             vol.append(np.pi * s[0] ** 2 * (2 * s[1] + 4 / 3 * s[0]))
         else:
@@ -413,6 +415,55 @@ def _add_cube(body, size, mass: float, spec, off=(0.0, 0.0)) -> list:
     return [g]
 
 
+#: the rigid shapes a pick-and-place object can have (``extra["shape"]``; synth's names mapped by
+#: :data:`SHAPE_ALIASES`); "plush" is the soft toy (the default)
+RIGID_SHAPES = ("cube", "cylinder", "cup", "bottle", "sphere")
+SHAPE_ALIASES = {"toy": "plush", "box": "cube"}
+RIGID_FRICTION = [0.6, 0.005, 0.0001]        # smooth plastic / ceramic against the finger pads
+RIGID_DENSITY = {"cube": 500.0, "cylinder": 500.0, "cup": 300.0, "bottle": 350.0, "sphere": 350.0}   # kg/m^3
+RIGID_MASS_RANGE = (0.03, 0.6)                # kg
+
+
+def rigid_mass(shape: str, size) -> float:
+    """A plausible mass (kg) of a rigid ``shape`` of extent ``size`` [x, y, z] m: its bounding volume times
+    :data:`RIGID_DENSITY` (a mug or bottle counts as partly hollow), clipped to :data:`RIGID_MASS_RANGE`."""
+    L, W, H = (float(v) for v in size)
+    vol = {"sphere": np.pi / 6 * L ** 3, "cube": L * W * H}.get(shape, np.pi / 4 * W * W * H)
+    return float(np.clip(RIGID_DENSITY[shape] * vol, *RIGID_MASS_RANGE))
+
+
+def _add_rigid(body, shape: str, size, mass: float, spec, off=(0.0, 0.0)) -> list:
+    """A rigid, smooth object: a cube (box of ``size``), a cylinder (diameter ``size[1]``, height
+    ``size[2]``), a cup (that cylinder plus a loop handle along +x filling ``size[0]``), a bottle (body,
+    shoulder and a narrower neck), a sphere (diameter ``size[0]``). Stiff contacts; its friction
+    (:data:`RIGID_FRICTION`) wins over the finger pads' (geom priority), so a grasp must hold by squeeze,
+    not by a sticky pad."""
+    L, W, H = (float(v) for v in size)
+    ox, oy = off
+    _material(spec, "rigid", [0.85, 0.55, 0.2, 1], specular=0.5, shininess=0.6)
+    kw = _obj_col(material="rigid", friction=RIGID_FRICTION, priority=1)
+    C, B = mujoco.mjtGeom.mjGEOM_CYLINDER, mujoco.mjtGeom.mjGEOM_BOX
+    if shape == "cube":
+        geoms = [body.add_geom(name="object_collision", type=B, size=[L / 2, W / 2, H / 2], pos=[ox, oy, H / 2], **kw)]
+    elif shape == "sphere":
+        geoms = [body.add_geom(name="object_collision", type=mujoco.mjtGeom.mjGEOM_SPHERE, size=[L / 2, 0, 0],
+                               pos=[ox, oy, L / 2], **kw)]
+    elif shape == "bottle":
+        r, hb = W / 2, 0.72 * H
+        geoms = [body.add_geom(name="object_collision", type=C, size=[r, hb / 2, 0], pos=[ox, oy, hb / 2], **kw),
+                 body.add_geom(name="object_neck", type=C, size=[0.45 * r, (H - hb) / 2, 0],
+                               pos=[ox, oy, hb + (H - hb) / 2], **kw)]
+    else:                                       # cylinder, cup
+        r = W / 2
+        geoms = [body.add_geom(name="object_collision", type=C, size=[r, H / 2, 0], pos=[ox, oy, H / 2], **kw)]
+        if shape == "cup" and L > W + 0.01:
+            hw = L - W                             # the handle: a loop outside the wall along +x
+            geoms.append(body.add_geom(name="object_handle", type=B, size=[hw / 2, 0.006, 0.26 * H],
+                                       pos=[ox + r + hw / 2 - 0.003, oy, 0.52 * H], **kw))
+    _set_mass(geoms, mass)
+    return geoms
+
+
 def _add_box(body, size, mass: float, spec, extra: dict) -> tuple[list, Any, Any]:
     """The box of ``studio.synth.tasks.add_box``: 6 mm walls, a lid hinged at -x, a bar handle near +x."""
     L, W, H = size
@@ -455,6 +506,24 @@ def _add_box(body, size, mass: float, spec, extra: dict) -> tuple[list, Any, Any
     return geoms + lid_geoms, lid, hinge
 
 
+def _add_object(spec: mujoco.MjSpec, body, task: str, size: list[float], extra: dict) -> None:
+    """The demonstrated object's geoms on ``body`` (see :func:`build_sim_scene` for ``extra``)."""
+    shape = SHAPE_ALIASES.get(str(extra.get("shape", "plush")), str(extra.get("shape", "plush")))
+    if task == "pick_place" and shape not in ("plush", *RIGID_SHAPES):
+        raise SettingsError(f"unknown object shape {shape!r}: use plush or one of {', '.join(RIGID_SHAPES)}")
+    rigid = task == "pick_place" and shape in RIGID_SHAPES
+    mass = float(extra.get("mass", rigid_mass(shape, size) if rigid else OBJECT_MASS[task]))
+    off = [float(v) for v in np.asarray(extra.get("object_offset", [0.0, 0.0]), float).reshape(-1)[:2]]
+    if rigid:
+        _add_rigid(body, shape, size, mass, spec, off)
+    elif task == "pick_place":
+        _add_plush(body, size, mass, spec, off)
+    elif task == "tongs":
+        _add_cube(body, size, mass, spec, off)
+    else:
+        _add_box(body, size, mass, spec, extra)
+
+
 # --------------------------------------------------------------------------------------------------
 # the scene
 # --------------------------------------------------------------------------------------------------
@@ -468,6 +537,8 @@ def build_sim_scene(robot: Any, task: str, table_height: float, T_world_object: 
     z up); only its yaw is kept, the object is stood upright on the table top. ``object_size``: [x, y, z]
     extent (m). ``extra``: optional ``table_center`` [x, y], ``table_size`` [x, y], ``mass`` (kg),
     ``object_offset`` [dx, dy] (the extent's centre in the object frame, m; pick_place and tongs),
+    ``shape`` (pick_place: ``plush``, the default, or a rigid ``cube``, ``cylinder``, ``cup``, ``bottle``,
+    ``sphere``: see :func:`_add_rigid`; mass from :func:`rigid_mass` unless ``mass`` is given),
     ``lid_mass`` (kg), ``box`` (synth's ``sc.info["object"]`` for ``box_open``: ``handle_in_lid``),
     ``lid_angle`` (initial, rad), ``lid_max`` (the hinge's stop, rad, default 125 deg), ``width`` /
     ``height`` (largest video size, default 640x480).
@@ -512,14 +583,7 @@ def build_sim_scene(robot: Any, task: str, table_height: float, T_world_object: 
     pos, q = _pose(T0)
     body = spec.worldbody.add_body(name="object", pos=pos, quat=q)
     body.add_freejoint(name="object_free")
-    mass = float(extra.get("mass", OBJECT_MASS[task]))
-    off = [float(v) for v in np.asarray(extra.get("object_offset", [0.0, 0.0]), float).reshape(-1)[:2]]
-    if task == "pick_place":
-        _add_plush(body, size, mass, spec, off)
-    elif task == "tongs":
-        _add_cube(body, size, mass, spec, off)
-    else:
-        _add_box(body, size, mass, spec, extra)
+    _add_object(spec, body, task, size, extra)
 
     sensors = _add_sensors(spec, robot, gripper_joints, info["finger_bodies"], task)
     q_home = np.asarray(getattr(robot, "q_home", np.zeros(len(robot.arm_joints))), float)
@@ -653,7 +717,9 @@ def scene_args_from_ground_truth(gt: dict) -> dict:
         raise SettingsError("ground truth without task, object size or object poses: not a synthetic bundle")
     size = [float(v) for v in obj["size"]]
     extra: dict = {}
-    if task == "pick_place" and "scale" in obj:
+    if task == "pick_place" and obj.get("shape") not in (None, "toy", "plush"):
+        extra["shape"] = str(obj["shape"])      # a rigid shape of the wide distribution, its true extent
+    elif task == "pick_place" and "scale" in obj:
         s = float(obj["scale"])                      # studio.synth.tasks.add_plush: body +-bx, head to bx + 1.2 hr
         bx, hr = 0.052 * s, 0.029 * s
         size[0] = 2 * bx + 1.2 * hr
