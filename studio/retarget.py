@@ -44,7 +44,8 @@ class RetargetSettings(BaseModel):
         "the robot), 'tongs' (from the tongs' tags when present)")
     grasp_offset_m: list[float] = Field([0.0, 0.0, -0.02], min_length=3, max_length=3,
                                         description="added to every contact point (world, m): from the hand's grasp "
-                                        "point to where the gripper's centre should be")
+                                        "point to where the gripper's centre should be (not to a tongs' "
+                                        "tool-centre point, already between the pads)")
     yaw_deg: float | None = Field(None, ge=-180, le=180, description="gripper yaw about world z for top-down grasps; "
                                   "None = close across the object's narrow side (or across a hinge's handle)")
     pre_grasp_m: float = Field(0.10, ge=0.0, le=0.5, description="pre-grasp distance back along the approach axis")
@@ -94,8 +95,9 @@ class RetargetSettings(BaseModel):
     same_support_m: float = Field(0.03, ge=0.0, le=0.2, description="a carry that ends within this height of where "
                                   "it started puts the object down on the same support: the last part of the "
                                   "path is bent so the release happens at the grasp's height (0 = off)")
-    min_height_m: float = Field(0.005, ge=0.0, le=0.2, description="contact points are kept at least this far "
-                                "above the table (trajectories through the table are clipped and reported)")
+    min_height_m: float = Field(0.015, ge=0.0, le=0.2, description="contact points are kept at least this far "
+                                "above the table (trajectories through the table are clipped and reported): the Panda's "
+                                "finger tips reach 1 cm below the gripper's centre, plus 5 mm")
 
 
 @dataclass
@@ -458,8 +460,8 @@ def retarget(trajectory_world: np.ndarray, windows: Sequence[Sequence[int]], fps
         T_grasp = None if grasps is None or i >= len(grasps) else grasps[i]
         if T_grasp is not None:
             path = path + (np.asarray(T_grasp)[:3, 3] - path[0])
-        else:
-            path = path + offset
+        elif tcp_poses is None or tcp_poses[s] is None:    # a tongs' tool-centre point is already between
+            path = path + offset                            # the pads: the hand's offset is not added to it
         if table_height is not None:
             low = path[:, 2] < table_height + settings.min_height_m
             if low.any():

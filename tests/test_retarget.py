@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from studio.retarget import RetargetSettings, fit_arc, is_hinge_motion, retarget, rodrigues, top_down_rotation
+from studio.transforms import make_T
 
 
 def _lid_path(n=40, sweep=np.radians(105), r=0.2):
@@ -73,7 +74,7 @@ def test_carry_keeps_orientation_and_closes_across_the_narrow_side():
     carry = _carry_path()
     rng = np.random.default_rng(0)
     toy = np.column_stack([rng.normal(0, 0.05, 200), rng.normal(0, 0.015, 200), np.full(200, 0.8)])  # long along x
-    plan = retarget(_demo(carry, 10), [[10, 49]], 30.0, 0.75, RetargetSettings(), object_points=toy)
+    plan = retarget(_demo(carry, 10), [[10, 49]], 30.0, 0.74, RetargetSettings(), object_points=toy)
     follow = plan.segments[3]
     assert follow.note == "follow the demonstration"
     assert np.allclose(follow.poses[0][:3, :3], follow.poses[-1][:3, :3])
@@ -181,3 +182,23 @@ def test_every_memo_can_be_emptied():
     trajectory._PART_MEMO.put("x", ({}, None))
     clear_all()
     assert len(m) == 0 and m.get("a") is None and trajectory._PART_MEMO.get("x") is None
+
+
+def test_tongs_tool_centre_point_gets_no_hand_offset_and_the_fingers_stay_off_the_table():
+    """Tongs seed 3: a 4.8 cm cube held at its centre (2.4 cm up) planned 2 cm lower by the hand's grasp
+    offset put the finger tips into the table. The tongs' tool-centre point is between the pads already."""
+    table = 0.725
+    n = 40
+    path = np.column_stack([np.linspace(0.0, -0.2, n), np.zeros(n), np.full(n, table + 0.024)])
+    R = np.array([[0, 0, -1], [0, 1, 0], [1, 0, 0]], float)      # tongs pointing down (approach = -x_tcp)
+    tcp = [make_T(R, p) for p in path]
+    ee = retarget(path, [[0, n - 1]], 30.0, table, RetargetSettings(), tcp_poses=tcp)
+    follow = next(s for s in ee.segments if s.kind == "follow")
+    idx = list(range(0, n, 2)) + [n - 1]                            # follow_decimate 2, the last frame kept
+    np.testing.assert_allclose(follow.poses[:, :3, 3], path[idx], atol=1e-9)
+    assert follow.poses[0, 2, 3] == pytest.approx(table + 0.024)
+    # a hand's grasp point as low is offset, then kept 15 mm above the table (the tips 1 cm below the centre)
+    ee = retarget(path, [[0, n - 1]], 30.0, table, RetargetSettings())
+    follow = next(s for s in ee.segments if s.kind == "follow")
+    assert follow.poses[:, 2, 3].min() == pytest.approx(table + 0.015)
+    assert any("below the table top" in w for w in ee.warnings)
