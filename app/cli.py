@@ -47,10 +47,19 @@ def cmd_synth(args) -> int:
         raise SystemExit(f"studio synth: unknown task {args.task!r}; choose one of {', '.join(TASKS)}")
     from app.progress import progress_bar
 
+    from studio.synth.conditions import parse_names
+
     with progress_bar(f"rendering {args.task}", total=args.frames) as advance:
         path = generate(args.task, args.out, seed=args.seed, frames=args.frames, width=args.width,
-                        height=args.height, on_frame=advance, frame_cache=True)
+                        height=args.height, on_frame=advance, frame_cache=True, wide=args.wide,
+                        conditions=parse_names(args.condition))
     print(f"wrote {path}")
+    if args.wide or args.condition:
+        import json
+
+        gt = json.loads((path / "ground_truth.json").read_text())
+        print(f"conditions: {', '.join(gt['conditions']['names'])}; interaction {gt['interaction']}, "
+              f"contact windows {gt['contact_windows']}")
     return 0
 
 
@@ -339,6 +348,15 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--frames", type=int, default=150, help="number of frames (at 30 fps)")
     s.add_argument("--width", type=int, default=640)
     s.add_argument("--height", type=int, default=480)
+    s.add_argument("--wide", action="store_true",
+                   help="draw from the wide distribution (pick_place, box_open): object size 0.3-1.5 x the hand, "
+                        "toy/cup/cube/bottle of any colour, camera elevation 15-85 deg, azimuth, distance 0.5-1.5 m, "
+                        "field of view, approach side, grasp/push/pass, idle hand, distractors, sleeve, lighting, "
+                        "depth noise and holes, box size/handle/position/height; tuning seeds 1000-1199, "
+                        "test seeds 2000-2199 (docs/synth.md)")
+    s.add_argument("--condition", default=None, metavar="NAMES",
+                   help="force named conditions of the wide distribution (implies --wide), comma-separated, e.g. "
+                        "small_object,steep_camera,approach_left,push; the list is in docs/synth.md")
     s.set_defaults(func=cmd_synth)
 
     s = sub.add_parser("import", help="convert a ROS 1/2 bag or MCAP file into a bundle",

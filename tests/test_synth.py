@@ -35,10 +35,10 @@ def test_same_seed_same_ground_truth(tmp_path: Path):
     a = generate("pick_place", tmp_path / "a", seed=11, frames=30, width=160, height=120)
     b = generate("pick_place", tmp_path / "b", seed=11, frames=30, width=160, height=120)
     c = generate("pick_place", tmp_path / "c", seed=12, frames=30, width=160, height=120)
-    ga, gb, gc = (json.loads((p / "ground_truth.json").read_text()) for p in (a, b, c))
-    for g in (ga, gb, gc):
-        g.pop("render_seconds")
-    assert ga == gb
+    assert (a / "ground_truth.json").read_bytes() == (b / "ground_truth.json").read_bytes()   # no timing inside
+    ga, gc = (json.loads((p / "ground_truth.json").read_text()) for p in (a, c))
+    assert "render_seconds" not in ga and json.loads((a / "render_stats.json").read_text())["frames"] == 30
+    assert ga["interaction"] == "grasp" and "conditions" not in ga      # the default distribution
     assert ga["grasp_point_world"] != gc["grasp_point_world"]
     assert (a / "depth" / "000015.png").read_bytes() == (b / "depth" / "000015.png").read_bytes()
     assert (a / "color" / "000015.png").read_bytes() == (b / "color" / "000015.png").read_bytes()

@@ -8,10 +8,11 @@ missing pixels at depth edges and in random blobs, millimetre quantisation.
 
 from __future__ import annotations
 
+import json
 import os
 import time
 from pathlib import Path
-from typing import Callable
+from typing import Callable, Sequence
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
@@ -21,9 +22,11 @@ import numpy as np  # noqa: E402
 
 from studio.errors import SettingsError  # noqa: E402
 from studio.io.bundle import BundleMeta, BundleWriter  # noqa: E402
+from studio.synth.conditions import draw as draw_conditions  # noqa: E402
 from studio.synth.mjutil import min_distance  # noqa: E402
 from studio.synth.scene import SceneSpec, base_scene  # noqa: E402
 from studio.synth.tasks import CONTACT_DISTANCE, TASKS, FrameState, apply_state  # noqa: E402
+from studio.synth.wide import build_wide  # noqa: E402
 from studio.transforms import apply, invert, make_T, project  # noqa: E402
 
 DEPTH_SCALE = 0.001  # m per unit: depth PNGs hold millimetres
@@ -62,8 +65,9 @@ def _box(mask: np.ndarray, min_pixels: int = 30) -> list[float] | None:
     return [float(xs.min()), float(ys.min()), float(xs.max() + 1), float(ys.max() + 1)]
 
 
-def noisy_depth(z: np.ndarray, rng: np.random.Generator, level: float) -> np.ndarray:
-    """uint16 depth (mm, 0 = missing) from metric z (m): z^2 noise, edge dropouts, random holes."""
+def noisy_depth(z: np.ndarray, rng: np.random.Generator, level: float, holes: float = 1.0) -> np.ndarray:
+    """uint16 depth (mm, 0 = missing) from metric z (m): z^2 noise, edge dropouts, random holes (``holes``
+    multiplies the share of missing blobs)."""
     h, w = z.shape
     sigma = level * (0.0006 + 0.0016 * z**2)
     noisy = z + rng.standard_normal(z.shape).astype(np.float32) * sigma
@@ -73,7 +77,7 @@ def noisy_depth(z: np.ndarray, rng: np.random.Generator, level: float) -> np.nda
     edge = (gx + gy) > 0.08
     missing |= edge & (rng.random(z.shape) < 0.6 * level)
     blobs = cv2.resize(rng.random((h // 12 + 1, w // 12 + 1)).astype(np.float32), (w, h), interpolation=cv2.INTER_LINEAR)
-    missing |= blobs > (1.0 - 0.012 * level)
+    missing |= blobs > (1.0 - 0.012 * level * holes)
     missing |= rng.random(z.shape) < 0.003 * level
     out = np.round(noisy / DEPTH_SCALE)
     out[missing] = 0
@@ -86,11 +90,16 @@ def _pose(data: mujoco.MjData, body_id: int) -> np.ndarray:
 
 def generate(task: str, out: str | os.PathLike, seed: int = 0, frames: int = 150, width: int = 640,
              height: int = 480, fps: float = 30.0, on_frame: Callable[[], None] | None = None,
-             frame_cache: bool = False) -> Path:
+             frame_cache: bool = False, wide: bool = False, conditions: Sequence[str] = ()) -> Path:
     """Render ``task`` with ``seed`` into the bundle folder ``out``; returns its path.
 
     ``frame_cache``: also write the bundle's decoded-frame cache from the rendered frames (ingest: the
     first extraction then reads no PNG; :class:`studio.io.bundle.BundleWriter`).
+
+    ``wide`` / ``conditions``: draw the scene from the wide distribution (:mod:`studio.synth.conditions`), with
+    the named conditions forced; what was drawn goes to ``ground_truth.json`` (``conditions``) and
+    ``meta.json`` (``synth_conditions``). The render time goes to ``render_stats.json``, so that
+    ``ground_truth.json`` is byte-identical for the same arguments.
 
     The bundle's ``ground_truth.json`` holds, per frame, the hand and object boxes (pixels, visible
     extent), the hand's grasp point in world (m), object pose, lid angle, tags (ids, corners, poses),
@@ -100,19 +109,25 @@ def generate(task: str, out: str | os.PathLike, seed: int = 0, frames: int = 150
         raise SettingsError(f"--frames must be between 30 and 3000, got {frames}")
     if not (64 <= width <= 1920 and 48 <= height <= 1080):
         raise SettingsError(f"image size {width}x{height} is outside 64x48 .. 1920x1080")
-    sc, model = build(task, seed, width, height)
+    cond = draw_conditions(task, seed, conditions) if (wide or conditions) else None
+    if cond is None:
+        sc, model = build(task, seed, width, height)
+        _, script, prompt = TASKS[task]
+    else:
+        sc, model, script, prompt = build_wide(task, seed, width, height, cond)
     data = mujoco.MjData(model)
-    _, script, prompt = TASKS[task]
     states: list[FrameState] = script(sc, model, data, frames, fps)
     K = sc.K
     T_world_camera = sc.T_world_camera
     T_camera_world = invert(T_world_camera)
     meta = BundleMeta(fps=fps, width=width, height=height, K=K, depth_scale=DEPTH_SCALE,
                       T_world_camera=T_world_camera, object_prompt=prompt, task=task,
-                      tag_size=sc.info.get("tongs", {}).get("tag_size"))
+                      tag_size=sc.info.get("tongs", {}).get("tag_size"),
+                      extra={} if cond is None else {"synth_conditions": cond.names()})
     renderer = mujoco.Renderer(model, height=height, width=width)
     rng = np.random.default_rng(seed + 7919)
-    noise_level = float(rng.uniform(0.7, 1.4))
+    noise_level = float(rng.uniform(0.7, 1.4)) * (1.0 if cond is None else cond.depth_noise)
+    holes = 1.0 if cond is None else cond.depth_holes
 
     hand_body = model.body(sc.hand.body).id
     hand_geoms = np.array([g for g in range(model.ngeom) if (model.geom(g).name or "").startswith("hand_")
@@ -158,7 +173,7 @@ def generate(task: str, out: str | os.PathLike, seed: int = 0, frames: int = 150
             renderer.disable_segmentation_rendering()
             t_render += time.perf_counter() - t0
             seg_idx = np.where(seg >= 0, seg, model.ngeom)
-            writer.add(rgb, noisy_depth(z, rng, noise_level))
+            writer.add(rgb, noisy_depth(z, rng, noise_level, holes))
             gt["hand_box"].append(_box(is_hand[seg_idx]))
             gt["object_box"].append(_box(is_obj[seg_idx]))
             gt["T_world_hand"].append(np.round(_pose(data, hand_body), 6).tolist())
@@ -216,8 +231,11 @@ def generate(task: str, out: str | os.PathLike, seed: int = 0, frames: int = 150
             if on_frame is not None:
                 on_frame()
         gt["contact_windows"] = contact_windows(np.array(gt["contact"]))
-        gt["render_seconds"] = round(t_render, 3)
+        gt["interaction"] = "grasp" if cond is None else cond.interaction
+        if cond is not None:
+            gt["conditions"] = cond.to_json()
         path = writer.close(gt)
+        (path / "render_stats.json").write_text(json.dumps({"render_seconds": round(t_render, 3), "frames": frames}))
     except BaseException:
         writer.abort()
         raise

@@ -16,6 +16,7 @@ from studio.synth import textures
 from studio.synth.mjutil import add_material, add_quad_mesh, min_distance, quat
 from studio.synth.motion import Phase, Timeline, interp_pose, min_jerk
 from studio.synth.scene import SceneSpec
+from studio.synth.shapes import plush_geoms
 from studio.transforms import invert, make_T, rot_y, rot_z
 
 CONTACT_DISTANCE = 0.0005   # m: a hand geom this close to the object touches it
@@ -70,21 +71,7 @@ def add_plush(sc: SceneSpec) -> None:
     dark = add_material(spec, "plush_eye", rgba=[0.05, 0.05, 0.05, 1], specular=0.6, shininess=0.8)
     s = float(rng.uniform(0.9, 1.1))
     toy = spec.worldbody.add_body(name="object", mocap=True)
-    E = mujoco.mjtGeom.mjGEOM_ELLIPSOID
-    nc = dict(contype=0, conaffinity=0, group=2)
-    bx, by, bz = 0.052 * s, 0.032 * s, 0.031 * s     # at most 7 cm wide: a Panda (8 cm) can close across it
-    toy.add_geom(name="object_body", type=E, size=[bx, by, bz], pos=[0, 0, bz], material=mat, **nc)
-    hr = 0.029 * s
-    hx, hz = bx + 0.2 * hr, 2 * bz - 0.004
-    toy.add_geom(name="object_head", type=mujoco.mjtGeom.mjGEOM_SPHERE, size=[hr, 0, 0], pos=[hx, 0, hz], material=mat, **nc)
-    for sy in (-1, 1):
-        toy.add_geom(name=f"object_ear{sy}", type=E, size=[0.007 * s, 0.012 * s, 0.016 * s],
-                     pos=[hx - 0.004, sy * 0.017 * s, hz + hr * 0.9], material=mat, **nc)
-        toy.add_geom(name=f"object_eye{sy}", type=mujoco.mjtGeom.mjGEOM_SPHERE, size=[0.0045 * s, 0, 0],
-                     pos=[hx + hr * 0.9, sy * 0.011 * s, hz + 0.006], material=dark, **nc)
-        for sx in (-1, 1):
-            toy.add_geom(name=f"object_leg{sx}{sy}", type=E, size=[0.014 * s, 0.012 * s, 0.010 * s],
-                         pos=[sx * 0.032 * s, sy * 0.022 * s, 0.009 * s], material=mat, **nc)
+    bx, by, bz, hr, hx, hz = plush_geoms(toy, "object", s, mat, dark)     # at most 7 cm wide: a Panda closes across it
     sc.object_bodies.append("object")
     sc.info["object"] = {"name": "green plush toy", "size": [2 * (bx + 2 * hr), 2 * by, hz + hr], "scale": s,
                          "grasp_height": 2 * bz}
@@ -329,6 +316,16 @@ def script_box_open(sc: SceneSpec, model, data, n_frames: int, fps: float) -> li
     h = sc.table_height
     x0, y0 = rng.uniform(-0.06, 0.04), rng.uniform(-0.06, 0.06)
     T_box = _yaw_pose(x0, y0, h, rng.uniform(-0.25, 0.25))
+    return box_script(sc, model, data, n_frames, fps, T_box, lambda T: _hand_start(sc, T[:3, 3] + [0.1, 0, 0]))
+
+
+def box_script(sc: SceneSpec, model, data, n_frames: int, fps: float, T_box: np.ndarray,
+               hand_start) -> list[FrameState]:
+    """Reach the box at ``T_box`` (world, its base), grasp the handle, open the lid, release, withdraw.
+
+    ``hand_start(T_box)`` gives the hand's pose before and after (4x4 world).
+    """
+    rng = sc.rng
     hinge = np.array(sc.info["object"]["hinge_in_box"])
     handle = np.array(sc.info["object"]["handle_in_lid"])
     hand = sc.hand
@@ -346,7 +343,7 @@ def script_box_open(sc: SceneSpec, model, data, n_frames: int, fps: float) -> li
     T_grasp = T_world_lid(0.0) @ T_lid_hand
     T_pre = T_grasp.copy()
     T_pre[2, 3] += float(rng.uniform(0.05, 0.08))
-    start = _hand_start(sc, T_box[:3, 3] + [0.1, 0, 0])
+    start = hand_start(T_box)
     grasp_state = FrameState({hand.body: T_grasp, "object": T_box}, {"lid_hinge": 0.0})
     curls = _close_to_contact(model, data, grasp_state, hand, _obj_geoms(model, "object"),
                               ["index", "middle", "ring", "little", "thumb"])
@@ -355,7 +352,7 @@ def script_box_open(sc: SceneSpec, model, data, n_frames: int, fps: float) -> li
     T_release = _away(T_open, float(rng.uniform(0.03, 0.045)))
     # Withdraw over the top of the opened lid, turning the palm back down on the way up.
     L, H = sc.info["object"]["size"][0], sc.info["object"]["size"][2]
-    T_away = make_T(start[:3, :3], [T_release[0, 3] - 0.04, T_release[1, 3], h + H + L + 0.16])
+    T_away = make_T(start[:3, :3], [T_release[0, 3] - 0.04, T_release[1, 3], T_box[2, 3] + H + L + 0.16])
     poses = _SkillPoses(start, T_pre, T_grasp, T_open, T_release, T_away, start)
     states = []
     for k in range(n_frames):
