@@ -14,7 +14,8 @@ def run_bench(what: str, args) -> None:
     elif what == "perception":
         from studio.bench.perception import bench_perception
 
-        bench_perception(seeds=args.seeds, frames=args.frames if args.frames != 60 else 150, data=args.data)
+        bench_perception(seeds=args.seeds, frames=args.frames if args.frames != 60 else 150, data=args.data,
+                         wide=getattr(args, "wide", False), demos=getattr(args, "demos", 60))
     elif what == "robot":
         from studio.bench.robot import bench_robot
 

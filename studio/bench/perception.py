@@ -20,6 +20,9 @@ started and warm before the runs. Three cases, each the median over the seeds (>
 
 ``edit ms``: re-extraction after a contact-threshold change with the stage cache filled (a browser edit).
 The load average (``os.getloadavg``) before and after is printed with the table.
+
+``--wide``: per-condition figures on the wide synthetic distribution's test seeds instead
+(:mod:`studio.bench.wide`).
 """
 
 from __future__ import annotations
@@ -158,7 +161,14 @@ def _summary(rows: list[dict]) -> dict:
                                    "cpu_ms_again", "edit_ms")}}
 
 
-def bench_perception(seeds: int = 5, frames: int = 150, data: str | Path = "out/bench", tasks=TASKS) -> dict:
+def bench_perception(seeds: int = 5, frames: int = 150, data: str | Path = "out/bench", tasks=TASKS,
+                     wide: bool = False, demos: int = 60) -> dict:
+    """The figures above on the default seeds, or with ``wide`` the per-condition figures on ``demos`` wide
+    test demonstrations (:mod:`studio.bench.wide`; its rows go to ``data``/wide_perception.json)."""
+    if wide:
+        from studio.bench.wide import bench_wide
+
+        return bench_wide(demos, out_json=Path(data) / "wide_perception.json")
     from rich.console import Console
     from rich.table import Table
 
