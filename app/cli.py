@@ -461,6 +461,10 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--truth", action="store_true", help="robot: simulate the object from the ground truth")
     s.add_argument("--truth-perception", action="store_true", help="robot: plan from the ground truth's contact "
                    "windows and trajectory instead of perception's (judges the robot side on its own)")
+    s.add_argument("--moves", default=None, help="robot: also run the seeds with the demonstration moved on the "
+                   "table ('all' or comma-separated names of studio.bench.robot.MOVES)")
+    s.add_argument("--fixed-base", action="store_true", help="robot: plan from the fixed default base (no search)")
+    s.add_argument("--tasks", default=None, help="robot: comma-separated tasks (default pick_place,box_open)")
     s.set_defaults(func=cmd_bench)
     return p
 

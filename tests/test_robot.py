@@ -355,8 +355,9 @@ def test_bench_window_overlap_names_perception_failures():
 
 
 def test_plan_moves_the_default_base_closer_when_a_skill_pose_is_out_of_reach(panda):
-    """A carry just beyond the default base's reach is planned from a base BASE_NUDGE_M closer (and says
-    so); a base the user set is never moved."""
+    """With the base search off, a carry just beyond the default base's reach is planned from a base
+    BASE_NUDGE_M closer (and says so); with it on (the default) a base that reaches it is found; a base
+    the user set is never moved."""
     from studio.plan import BASE_NUDGE_M, PlanSettings, plan_demo
 
     near = panda.with_base(panda.T_world_robot @ make_T(np.eye(3), [BASE_NUDGE_M, 0.0, 0.0]))
@@ -367,10 +368,13 @@ def test_plan_moves_the_default_base_closer_when_a_skill_pose_is_out_of_reach(pa
     n = 60
     traj = np.full((n, 3), np.nan)
     traj[10:50] = np.column_stack([np.full(40, x), np.linspace(y, y - 0.03, 40), np.full(40, H + 0.1)])
-    plan = plan_demo(traj, [[10, 49]], 30.0, H, PlanSettings())
+    plan = plan_demo(traj, [[10, 49]], 30.0, H, PlanSettings(base_search={"enabled": False}))
     assert np.isclose(plan.T_world_robot[1, 3], panda.T_world_robot[1, 3] - BASE_NUDGE_M, atol=1e-9)
     assert plan.valid, plan.validity["problems"]
     assert any("base was moved" in w for w in plan.warnings)
+    searched = plan_demo(traj, [[10, 49]], 30.0, H, PlanSettings())
+    assert searched.valid, searched.validity["problems"]
+    assert searched.validity["base"]["source"] == "search" and searched.validity["base"]["chosen"]["failures"] == 0
     b = panda.T_world_robot[:3, 3]
     user = plan_demo(traj, [[10, 49]], 30.0, H, PlanSettings(base_xy_yaw=[float(b[0]), float(b[1]), -90.0]))
     assert np.allclose(user.T_world_robot[:3, 3], [b[0], b[1], H])

@@ -19,8 +19,19 @@ def run_bench(what: str, args) -> None:
     elif what == "robot":
         from studio.bench.robot import bench_robot
 
+        from studio.bench.robot import MOVES, TASKS
+
+        moves = getattr(args, "moves", None) or ""
+        moves = tuple(MOVES) if moves == "all" else tuple(m.strip() for m in moves.split(",") if m.strip())
+        bad = [m for m in moves if m not in MOVES]
+        if bad:
+            from studio.errors import StudioError
+
+            raise StudioError(f"unknown --moves {', '.join(bad)}: use 'all' or some of {', '.join(MOVES)}")
+        tasks = tuple(t.strip() for t in (getattr(args, "tasks", None) or ",".join(TASKS)).split(",") if t.strip())
         bench_robot(seeds=args.seeds, robust=args.robust, frames=args.frames if args.frames != 60 else 150,
-                    data=args.data, use_truth=args.truth, truth_perception=getattr(args, "truth_perception", False))
+                    data=args.data, use_truth=args.truth, truth_perception=getattr(args, "truth_perception", False),
+                    moves=moves, base_search=not getattr(args, "fixed_base", False), tasks=tasks)
     elif what == "planning":
         from studio.robot.bench import bench_planning
 

@@ -37,6 +37,67 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 
 TASKS = ("pick_place", "box_open")
 
+#: the demonstration moved on the table (x m, y m, yaw deg about the workspace centre at the origin), so
+#: the default robot base is no longer placed for it: the base search has to find one
+MOVES = {"far -x": (-0.30, -0.05, 0.0), "towards the camera": (0.05, -0.15, 0.0), "turned 90": (0.0, -0.05, 90.0),
+         "-x, turned -45": (-0.20, 0.0, -45.0)}
+
+
+def move_T(move: tuple[float, float, float]) -> np.ndarray:
+    """``T_world'_world`` (4x4) of a move (x m, y m, yaw deg): a turn about world z, then a shift."""
+    from studio.transforms import make_T, rot_z
+
+    x, y, yaw = move
+    return make_T(rot_z(np.radians(yaw)), [x, y, 0.0])
+
+
+class MovedBundle:
+    """A bundle whose whole demonstration stands elsewhere on the table: its camera pose and its ground
+    truth's world poses and points moved by ``T`` (4x4, rigid, about world z; the table height stays).
+    Frames, depth and pixels are the original bundle's (what a camera moved with the scene would see)."""
+
+    def __init__(self, bundle, T: np.ndarray):
+        import dataclasses
+
+        self._b = bundle
+        self.T = np.asarray(T, float)
+        self.meta = dataclasses.replace(bundle.meta, T_world_camera=self.T @ np.asarray(bundle.meta.T_world_camera))
+
+    def __getattr__(self, name):
+        return getattr(self._b, name)
+
+    def __len__(self) -> int:
+        return len(self._b)
+
+    def ground_truth(self) -> dict | None:
+        import copy
+
+        gt = copy.deepcopy(self._b.ground_truth())
+        if gt is None:
+            return None
+        for key in ("T_world_object", "T_world_hand", "T_world_tcp"):
+            if gt.get(key):
+                gt[key] = [None if T is None else (self.T @ np.asarray(T, float)).tolist() for T in gt[key]]
+        for key in ("grasp_point_world", "end_tag_center_world"):
+            if gt.get(key):
+                gt[key] = [None if p is None else (self.T[:3, :3] @ np.asarray(p, float) + self.T[:3, 3]).tolist()
+                           for p in gt[key]]
+        return gt
+
+
+def move_extraction(ext, T: np.ndarray):
+    """A perceived extraction moved with :class:`MovedBundle`'s ``T``: the grasp-point trajectory and the
+    tongs' tool-centre poses (the boxes are pixels; the table height stays)."""
+    import copy
+
+    out = copy.copy(ext)
+    out.trajectory_world = ext.trajectory_world @ T[:3, :3].T + T[:3, 3]
+    if ext.tongs and ext.tongs.get("T_world_tcp"):
+        out.tongs = dict(ext.tongs)
+        out.tongs["T_world_tcp"] = [None if M is None else (T @ np.asarray(M, float)).tolist()
+                                    for M in ext.tongs["T_world_tcp"]]
+    return out
+
 
 def truth_extraction(bundle):
     """An :class:`studio.pipeline.Extraction` made of a synthetic bundle's ground truth: contact windows,
@@ -58,23 +119,30 @@ def truth_extraction(bundle):
 
 
 def run_one(bundle_path: Path, offset: np.ndarray | None = None, use_truth: bool = False, robot: str = "panda",
-            truth_perception: bool = False, video: str | Path | None = None, keep_run: bool = False) -> dict:
+            truth_perception: bool = False, video: str | Path | None = None, keep_run: bool = False,
+            move: tuple[float, float, float] | None = None, base_search: bool = True) -> dict:
     """Extract (or take the ground truth), plan and simulate one bundle; returns the verdict plus plan
-    figures (``keep_run``: also the plan and the :class:`studio.sim.execute.SimRun` under ``_plan``/``_run``)."""
+    figures (``keep_run``: also the plan and the :class:`studio.sim.execute.SimRun` under ``_plan``/``_run``).
+    ``move``: the demonstration moved on the table first (:data:`MOVES`); ``base_search`` False plans
+    from the fixed default base (the comparison)."""
     from studio.io import open_bundle
     from studio.plan import PlanSettings, plan_extraction
     from studio.simulate import demo_object, simulate_plan
 
-    b = open_bundle(bundle_path)
+    b0 = open_bundle(bundle_path)
+    T_move = None if move is None or not any(move) else move_T(move)
+    b = b0 if T_move is None else MovedBundle(b0, T_move)
     if truth_perception:
         ext = truth_extraction(b)
     else:
         from studio.pipeline import extract
 
-        ext = extract(b)
+        ext = extract(b0)
+        if T_move is not None:
+            ext = move_extraction(ext, T_move)
     if offset is not None:
         ext.trajectory_world = ext.trajectory_world + offset
-    plan = plan_extraction(b, ext, PlanSettings(robot=robot))
+    plan = plan_extraction(b, ext, PlanSettings(robot=robot, base_search={"enabled": base_search}))
     try:
         T0, size, place, extra = demo_object(b, ext, use_truth=use_truth)
     except Exception as e:     # the object was never seen clearly
@@ -84,6 +152,7 @@ def run_one(bundle_path: Path, offset: np.ndarray | None = None, use_truth: bool
     v["plan_cpu_ms"] = plan.timing.get("cpu_ms")
     v["plan_valid"] = plan.valid
     v["windows"] = ext.contact_windows
+    v["base"] = plan.validity.get("base", {}).get("base_xy_yaw")
     gt = None if truth_perception else b.ground_truth()
     if gt is not None:
         v["window_overlap"] = window_overlap(ext.contact_windows, gt["contact_windows"])
@@ -133,17 +202,23 @@ def _bundles(data: str | Path, seeds, frames: int, task: str) -> dict[tuple[str,
 
 def bench_robot(seeds: int = 5, robust: int = 20, frames: int = 150, data: str | Path = "out/bench",
                 use_truth: bool = False, truth_perception: bool = False, tasks: tuple[str, ...] = TASKS,
-                verbose: bool = True) -> dict:
+                verbose: bool = True, moves: tuple[str, ...] = (), base_search: bool = True) -> dict:
+    """Plan and simulate ``seeds`` seeds per task, ``robust`` more with grasp-point offsets, and the
+    ``seeds`` seeds again with the demonstration moved by each of ``moves`` (names of :data:`MOVES`);
+    prints a table and returns the figures per group (see the module docstring)."""
     from rich.console import Console
     from rich.table import Table
 
     out = {}
     src = "ground-truth perception" if truth_perception else "perceived"
-    t = Table(title=f"studio bench robot (Panda, {src}, {'ground-truth' if use_truth else 'perceived'} object)")
+    t = Table(title=f"studio bench robot (Panda, {src}, {'ground-truth' if use_truth else 'perceived'} object, "
+                    f"base {'searched' if base_search else 'fixed default'})")
     for c in ("task", "runs", "successes", "failure causes", "plan ms wall / CPU (median)", "sim x real time wall / CPU (median)"):
         t.add_column(c)
     for task in tasks:
-        for label, n, jitter in (("5 seeds", seeds, False), (f"{robust} seeds, offset <= 3 cm", robust, True)):
+        groups = [(f"{seeds} seeds", seeds, False, None), (f"{robust} seeds, offset <= 3 cm", robust, True, None)]
+        groups += [(f"{seeds} seeds, moved {m}", seeds, False, MOVES[m]) for m in moves]
+        for label, n, jitter, move in groups:
             if n <= 0:
                 continue
             start = 0 if not jitter else 100
@@ -155,11 +230,13 @@ def bench_robot(seeds: int = 5, robust: int = 20, frames: int = 150, data: str |
                     rng = np.random.default_rng([2026, s])
                     d = rng.normal(size=3)
                     off = d / np.linalg.norm(d) * rng.uniform(0.0, 0.03)
-                r = run_one(bundles[(task, s)], off, use_truth, truth_perception=truth_perception)
+                r = run_one(bundles[(task, s)], off, use_truth, truth_perception=truth_perception, move=move,
+                            base_search=base_search)
                 r["seed"] = s
                 rows.append(r)
                 if verbose:
-                    print(f"{task} seed {s}: {'ok' if r.get('success') else 'FAIL'}"
+                    print(f"{task} seed {s}{'' if move is None else ' ' + label.split(', ', 1)[1]}: "
+                      f"{'ok' if r.get('success') else 'FAIL'} base {r.get('base')}"
                           f"{'' if off is None else f' offset {np.round(off * 100, 1).tolist()} cm'}"
                           f"{'' if r.get('success') else ' - ' + '; '.join(r.get('reasons', [])[:2])}"
                           f"{'' if r.get('success') or r.get('window_overlap') is None else ' (contact window overlap with the truth %.2f)' % r['window_overlap']}",
@@ -177,12 +254,14 @@ def bench_robot(seeds: int = 5, robust: int = 20, frames: int = 150, data: str |
                                       "plan_cpu_ms": float(np.median(cpu)) if cpu else None,
                                       "per_seed": {r["seed"]: {"success": bool(r.get("success")), "cause": _cause(r),
                                                                "window_overlap": r.get("window_overlap"),
-                                                               "reasons": r.get("reasons", [])} for r in rows}}
+                                                               "reasons": r.get("reasons", []), "base": r.get("base")}
+                                                  for r in rows}}
     Console(width=max(160, Console().width)).print(t)
     try:        # the figures next to the demonstrations, for the record
         import json
 
-        name = f"robot_bench_{'truth' if truth_perception else 'perceived'}_{seeds}_{robust}.json"
+        name = (f"robot_bench_{'truth' if truth_perception else 'perceived'}_{seeds}_{robust}"
+                f"{'_moved' if moves else ''}{'' if base_search else '_fixed'}.json")
         (Path(data) / name).write_text(json.dumps(out, indent=1, default=str))
     except OSError:
         pass

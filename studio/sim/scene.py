@@ -540,7 +540,8 @@ def build_sim_scene(robot: Any, task: str, table_height: float, T_world_object: 
     ``shape`` (pick_place: ``plush``, the default, or a rigid ``cube``, ``cylinder``, ``cup``, ``bottle``,
     ``sphere``: see :func:`_add_rigid`; mass from :func:`rigid_mass` unless ``mass`` is given),
     ``lid_mass`` (kg), ``box`` (synth's ``sc.info["object"]`` for ``box_open``: ``handle_in_lid``),
-    ``lid_angle`` (initial, rad), ``lid_max`` (the hinge's stop, rad, default 125 deg), ``width`` /
+    ``lid_angle`` (initial, rad), ``lid_max`` (the hinge's stop, rad, default 125 deg), ``riser_m`` (the
+    object stands on a block this high, fixed to the table; m), ``width`` /
     ``height`` (largest video size, default 640x480).
     """
     extra = dict(extra or {})
@@ -578,8 +579,16 @@ def build_sim_scene(robot: Any, task: str, table_height: float, T_world_object: 
     c, s = np.cos(yaw), np.sin(yaw)
     T0 = np.eye(4)
     T0[:3, :3] = [[c, -s, 0], [s, c, 0], [0, 0, 1]]
-    T0[:3, 3] = [T_obj[0, 3], T_obj[1, 3], table_height + 0.001]
+    riser = float(extra.get("riser_m", 0.0) or 0.0)
+    T0[:3, 3] = [T_obj[0, 3], T_obj[1, 3], table_height + riser + 0.001]
     _add_environment(spec, table_height, T_robot, T0[:2, 3], extra)
+    if riser > 0:                    # the object stands on a block fixed to the table
+        _material(spec, "riser", [0.55, 0.5, 0.42, 1], specular=0.1)
+        spec.worldbody.add_geom(name="riser", type=mujoco.mjtGeom.mjGEOM_BOX,
+                                size=[size[0] / 2 + 0.03, size[1] / 2 + 0.03, riser / 2],
+                                pos=[T0[0, 3], T0[1, 3], table_height + riser / 2], quat=_quat(T0[:3, :3]).tolist(),
+                                material="riser", friction=[0.6, 0.005, 0.0001], contype=WORLD_CONTYPE,
+                                conaffinity=WORLD_CONAFFINITY)
     pos, q = _pose(T0)
     body = spec.worldbody.add_body(name="object", pos=pos, quat=q)
     body.add_freejoint(name="object_free")
@@ -726,5 +735,7 @@ def scene_args_from_ground_truth(gt: dict) -> dict:
         extra["object_offset"] = [0.6 * hr, 0.0]
     if task == "box_open":
         extra["box"] = {k: obj[k] for k in ("handle_in_lid", "hinge_in_box") if k in obj}
+    if float(obj.get("riser_m", 0.0) or 0.0) > 0:
+        extra["riser_m"] = float(obj["riser_m"])        # the wide distribution's box on a block
     return {"task": task, "table_height": float(gt["table_height"]),
             "T_world_object": np.asarray(gt["T_world_object"][0], float), "object_size": size, "extra": extra}

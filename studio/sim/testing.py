@@ -298,3 +298,43 @@ def lid_open_plan(sc: SimScene, angle: float = np.radians(118), release: bool = 
         T_up[:3, 3] += 0.08 * np.array([-np.cos(yaw_box), -np.sin(yaw_box), 0.0]) + [0, 0, 0.04]
         scr.move(T_up, 1.6)     # slow: the wrist turns fast here (joint 5 near a singularity)
     return scr.plan()
+
+
+def lid_demo(box_size, T_world_box: np.ndarray, table_height: float, handle_in_lid_x: float | None = None,
+             riser_m: float = 0.0, sweep_deg: float = 108.0, n: int = 120, s0: int = 30, k: int = 60,
+             seed: int = 0) -> dict:
+    """A demonstrated lid opening as perception would hand it to the planner, for a box of ``box_size``
+    [L, W, H] m standing at ``T_world_box`` (its bottom-face centre; only x, y and yaw are used) on a block
+    ``riser_m`` high, its handle ``handle_in_lid_x`` m from the hinge (default L - 3.5 cm, as
+    :func:`studio.sim.scene._add_box`): the hand's grasp point 3.5 cm above the bar turning by a
+    minimum-jerk ``sweep_deg`` about the hinge (the box's -x top edge, axis -y of the box) during frames
+    [s0, s0 + k - 1] of ``n``; the lid's and the +x wall's points (as the depth shows them before the
+    grasp) and the grasp at the handle. Returns ``trajectory`` (n, 3; NaN outside the window),
+    ``windows``, ``object_points``, ``grasp`` (4x4), ``T_world_object`` and ``extra`` for the scene."""
+    L, W, Hb = (float(v) for v in box_size)
+    hx = L - 0.035 if handle_in_lid_x is None else float(handle_in_lid_x)
+    T = np.asarray(T_world_box, float).copy()
+    yaw = float(np.arctan2(T[1, 0], T[0, 0]))
+    T = make_T(rot_z(yaw), [T[0, 3], T[1, 3], table_height + riser_m])
+
+    def world(p):
+        p = np.asarray(p, float)
+        return p @ T[:3, :3].T + T[:3, 3]
+
+    hinge = np.array([-L / 2, 0.0, Hb])
+    handle = np.array([-L / 2 + hx, 0.0, Hb + 0.01 + 0.032])
+    u = np.linspace(0, 1, k)
+    ang = np.radians(sweep_deg) * (10 * u ** 3 - 15 * u ** 4 + 6 * u ** 5)
+    r = handle + [0.0, 0.0, 0.035] - hinge
+    path = np.stack([hinge + [c * r[0] - s * r[2], r[1], s * r[0] + c * r[2]] for c, s in zip(np.cos(ang), np.sin(ang))])
+    traj = np.full((n, 3), np.nan)
+    traj[s0:s0 + k] = world(path)
+    rng = np.random.default_rng(seed)
+    top = np.column_stack([rng.uniform(-L / 2, L / 2, 2000), rng.uniform(-W / 2, W / 2, 2000), np.full(2000, Hb + 0.01)])
+    side = np.column_stack([np.full(800, L / 2), rng.uniform(-W / 2, W / 2, 800), rng.uniform(0, Hb, 800)])
+    extra = {"box": {"handle_in_lid": [hx, 0.0, 0.042]}}
+    if riser_m > 0:
+        extra["riser_m"] = float(riser_m)
+    return {"trajectory": traj, "windows": [[s0, s0 + k - 1]], "object_points": world(np.vstack([top, side])),
+            "grasp": make_T(T[:3, :3], world(handle)), "T_world_object": make_T(rot_z(yaw), [T[0, 3], T[1, 3], table_height]),
+            "extra": extra}
