@@ -454,7 +454,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--wide", action="store_true",
                    help="perception: figures per condition (small object, steep camera, push, pass, distractor, "
                         "...) on the wide synthetic distribution's TEST seeds 2000-2199 (2/3 pick_place, 1/3 "
-                        "box_open; 90 frames at 640x480, rendered once into ~/.cache/studio/synth); the tuning "
+                        "box_open; 90 frames at 480x360, rendered once into ~/.cache/studio/synth); the tuning "
                         "seeds 1000-1199 are for tuning only (docs/synth.md)")
     s.add_argument("--demos", type=int, default=60, help="perception --wide: number of test demonstrations")
     s.add_argument("--robust", type=int, default=20, help="robot: seeds run with a random grasp-point offset <= 3 cm")

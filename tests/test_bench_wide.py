@@ -6,15 +6,16 @@ import pytest
 
 from studio.bench.wide import bundle_path, demo_list, expected_windows, judge, per_condition
 from studio.errors import SettingsError
-from studio.synth.conditions import TEST_SEEDS, TUNING_SEEDS
+from studio.synth.conditions import TEST_SEEDS, TUNING_SEEDS, Conditions
 
 N = 12
 
 
-def _gt(windows, interaction="grasp", names=("small_object",)) -> dict:
+def _gt(windows, interaction="grasp", **cond) -> dict:
     box = [10.0, 10.0, 50.0, 50.0]
+    c = Conditions("pick_place", 2001, interaction=interaction, **cond).to_json()
     return {"task": "pick_place", "seed": 2001, "frames": N, "contact_windows": windows, "interaction": interaction,
-            "conditions": {"names": list(names)}, "hand_box": [box] * N, "object_box": [box] * N,
+            "conditions": c, "hand_box": [box] * N, "object_box": [box] * N,
             "grasp_point_world": [[0.0, 0.0, 1.0]] * N, "tags": [[] for _ in range(N)], "tongs": None}
 
 
@@ -62,8 +63,10 @@ def test_judge_names_failures_with_their_cue():
 
 
 def test_per_condition_puts_the_worst_first():
-    good = judge(_result([[3, 6]]), _gt([[3, 6]], names=("cup",)))
-    bad = judge(_result([]), _gt([[3, 6]], names=("steep_camera",)))
+    good = judge(_result([[3, 6]]), _gt([[3, 6]], shape="cup"))
+    bad = judge(_result([]), _gt([[3, 6]], elevation_deg=80.0))
+    assert "cup" in good["conditions"] and "steep_camera" in bad["conditions"] and "cup" not in bad["conditions"]
     table = per_condition([good, bad, good])
-    assert [c["condition"] for c in table] == ["all", "steep_camera", "cup"]
+    assert [c["condition"] for c in table][:2] == ["all", "steep_camera"]
+    assert {c["condition"]: c["windows_ok"] for c in table}["cup"] == 1.0
     assert table[0]["demos"] == 3 and table[0]["missed"] == 1 and table[1]["windows_ok"] == 0

@@ -2,7 +2,8 @@
 
 Renders (once; cached on disk) ``--demos`` TEST demonstrations of :mod:`studio.synth.conditions` (seeds
 2000.. of :data:`~studio.synth.conditions.TEST_SEEDS`: two thirds ``pick_place``, one third ``box_open``;
-the tuning seeds 1000-1199 are never used here), 90 frames at 640x480 and 30 fps each. Each is extracted
+the tuning seeds 1000-1199 are never used here), 90 frames at 480x360 and 30 fps each (3 s; the size keeps 60
+demonstrations renderable in about an hour on two shared cores). Each is extracted
 with today's default settings and with the thesis' box-overlap contact model (``contact.model = boxes``),
 and compared with the ground truth. The expected contact windows are the ground truth's for a grasp and
 none for a push or a pass (the issue: no window for a hand that only passes over or pushes).
@@ -27,7 +28,7 @@ from multiprocessing import get_context
 from pathlib import Path
 
 WIDE_VERSION = 1          # bump when the wide generator changes what it renders (invalidates the cache)
-FRAMES, WIDTH, HEIGHT = 90, 640, 480
+FRAMES, WIDTH, HEIGHT = 90, 480, 360   # 3 s at 30 fps; 480x360 keeps 60 demos renderable in ~1 h on 2 busy cores
 
 
 def cache_dir() -> Path:
@@ -118,6 +119,7 @@ def judge(result: dict, gt: dict) -> dict:
     import numpy as np
 
     from studio.evaluate import evaluate, match_windows
+    from studio.synth.conditions import Conditions
 
     truth = expected_windows(gt)
     ev = evaluate(result, {**gt, "contact_windows": truth})
@@ -134,7 +136,7 @@ def judge(result: dict, gt: dict) -> dict:
         kinds = [c.get("kind") for c in (result.get("signals") or {}).get("contacts") or []]
         ev["push_named"] = "push" in kinds
     errs = [abs(e) for e in ev["window_start_errors"] + ev["window_end_errors"]]
-    ev.update(conditions=gt["conditions"]["names"], interaction=gt.get("interaction"), failures=failures,
+    ev.update(conditions=Conditions.from_json(gt["conditions"]).names(), interaction=gt.get("interaction"), failures=failures,
               extra=sum(tuple(f) not in matched for f in found),
               windows_ok=not any(f is None for _, f in pairs) and all(tuple(f) in matched for f in found),
               timing_ok=all(e <= WORST_OK for e in errs), worst=max(errs) if errs else None,

@@ -63,6 +63,18 @@ class Conditions:
         d["names"] = self.names()
         return {k: (list(v) if isinstance(v, tuple) else v) for k, v in d.items()}
 
+    @property
+    def side_deg(self) -> float:
+        """How far the camera is turned to either side (|azimuth|, degrees)."""
+        return abs(self.azimuth_deg)
+
+    @classmethod
+    def from_json(cls, d: dict) -> "Conditions":
+        """The conditions :meth:`to_json` wrote (``names`` is recomputed, so renamed conditions apply)."""
+        fields = {k: (tuple(v) if isinstance(v, list) else v) for k, v in d.items()
+                  if k in cls.__dataclass_fields__}
+        return cls(**fields)
+
     def names(self) -> list[str]:
         """The named conditions this draw falls into (what the bench groups by)."""
         out = [n for n, c in CONDITIONS.items() if c.tasks_ok(self.task) and c.holds(self)]
@@ -107,7 +119,7 @@ CONDITIONS: dict[str, _Cond] = {
     "table_colour": _Cond("colour", value="table", tasks=PICK, help="object coloured like the table"),
     "low_camera": _Cond("elevation_deg", 15, 30, help="camera 15-30 deg above the table"),
     "steep_camera": _Cond("elevation_deg", 65, 85.001, help="camera 65-85 deg above the table"),
-    "side_camera": _Cond("azimuth_deg", 40, 70.001, help="camera turned 40-70 deg to the side"),
+    "side_camera": _Cond("side_deg", 40, 70.001, help="camera turned 40-70 deg to either side"),
     "near_camera": _Cond("distance_m", 0.5, 0.7, help="camera 0.5-0.7 m away"),
     "far_camera": _Cond("distance_m", 1.15, 1.5001, help="camera 1.15-1.5 m away"),
     "wide_fov": _Cond("fovy_deg", 58, 65.001, help="vertical field of view 58-65 deg"),
@@ -178,6 +190,8 @@ def _impose(c: Conditions, name: str, rng: np.random.Generator) -> Conditions:
         return replace(c, sleeve_rgb=_hue_rgb(rng))
     if name == "distractor":
         return replace(c, distractors=int(rng.integers(1, 3)))
+    if name == "side_camera":
+        return replace(c, azimuth_deg=float(rng.choice([-1, 1]) * rng.uniform(40, 70)))
     if name in ("skin_colour", "table_colour"):
         fam = _SKIN if name == "skin_colour" else _TABLE
         rgb = fam[rng.integers(len(fam))] * rng.uniform(0.92, 1.06)
