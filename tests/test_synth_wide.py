@@ -36,6 +36,8 @@ def test_draw_is_deterministic_and_varies():
     # every named condition that applies to pick_place occurs among the test seeds
     seen = {n for c in many for n in c.names()}
     assert {n for n, c in CONDITIONS.items() if "pick_place" in c.tasks} <= seen
+    boxes = {n for s in TEST_SEEDS for n in draw("box_open", s).names()}
+    assert {n for n, c in CONDITIONS.items() if "box_open" in c.tasks} <= boxes
 
 
 def test_forced_conditions_hold():
@@ -143,3 +145,16 @@ def test_same_wide_seed_gives_identical_files(wide, tmp_path):
     assert (again / "ground_truth.json").read_bytes() == (wide["push"] / "ground_truth.json").read_bytes()
     assert (again / "meta.json").read_bytes() == (wide["push"] / "meta.json").read_bytes()
     assert (again / "depth" / "000020.png").read_bytes() == (wide["push"] / "depth" / "000020.png").read_bytes()
+
+
+def test_cli_forces_conditions_and_refuses_bad_ones(tmp_path, capsys):
+    from app.cli import main
+
+    assert main(["synth", "pick_place", "--out", str(tmp_path / "bad"), "--condition", "small_object,huge"]) == 2
+    err = capsys.readouterr()
+    assert "unknown condition 'huge'" in err.out + err.err and not (tmp_path / "bad").exists()
+    assert main(["synth", "pick_place", "--out", str(tmp_path / "ok"), "--seed", "1007", "--frames", "30",
+                 "--width", "160", "--height", "120", "--condition", "pass,far_camera"]) == 0
+    gt = _gt(tmp_path / "ok")
+    assert gt["interaction"] == "pass" and gt["contact_windows"] == [] and "far_camera" in gt["conditions"]["names"]
+    assert "conditions:" in capsys.readouterr().out

@@ -101,6 +101,8 @@ def _cue_of(result: dict, window: list[int]) -> str:
         if list(c.get("window", [])) == list(window):
             conf = c.get("confidence")
             return f"cue {c.get('cue')}" + ("" if conf is None else f", confidence {conf:.2f}")
+    if (result.get("signals") or {}).get("model") == "boxes":
+        return "cue box overlap"            # the box model's only cue; it gives no confidence
     return "cue not given"
 
 

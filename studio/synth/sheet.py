@@ -38,10 +38,11 @@ def _tile(path: Path, size: tuple[int, int]) -> np.ndarray:
             line = ""
         line += ("" if not line else ", ") + n
     lines.append(line)
-    for i, text in enumerate(lines[:4]):
-        y = 13 + 13 * i
-        cv2.putText(img, text, (4, y), cv2.FONT_HERSHEY_SIMPLEX, 0.38, (0, 0, 0), 3, cv2.LINE_AA)
-        cv2.putText(img, text, (4, y), cv2.FONT_HERSHEY_SIMPLEX, 0.38, (255, 255, 255), 1, cv2.LINE_AA)
+    lines = [t for t in lines[:4] if t]
+    band = img[:4 + 13 * len(lines)]
+    band[:] = (0.45 * band).astype(np.uint8)          # a dark band under the text
+    for i, text in enumerate(lines):
+        cv2.putText(img, text, (4, 13 + 13 * i), cv2.FONT_HERSHEY_SIMPLEX, 0.38, (255, 255, 255), 1, cv2.LINE_AA)
     return img
 
 
