@@ -319,6 +319,45 @@ def is_hinge_motion(arc: Arc | None, path: np.ndarray, settings: RetargetSetting
     return abs(arc.axis[2]) < 0.3 and path[-1, 2] - path[0, 2] > LID_RISE * arc.radius
 
 
+#: a lid's fitted hinge lies within these (m) of the object's top (height) and of its far top edge seen
+#: from the handle (horizontally)
+LID_TOP_TOL_M = 0.025
+LID_EDGE_TOL_M = 0.035
+
+
+def lid_by_geometry(arc: Arc | None, path: np.ndarray, object_points: np.ndarray | None,
+                    settings: RetargetSettings) -> bool:
+    """Whether a level-ending arc (a handle near its hinge: the hand ends about as high as it started, so
+    :func:`is_hinge_motion`'s rise test misses it) is a lid turning about the object's top edge.
+
+    From the object's points (world, m, before the contact): the arc's axis is horizontal, it sweeps at
+    least ``arc_min_deg`` within ``arc_max_rms_m`` and ``hinge_min_radius_m``, the path starts and ends
+    above its centre, and that centre lies on the object: within ``LID_TOP_TOL_M`` of the points' top
+    (``lid_top_quantile``) and within ``LID_EDGE_TOL_M`` (horizontally) of the far top edge seen from the
+    path's start (``hinge_edge_quantile``), where :func:`refine_lid_arc` puts the hinge. A carry's arc is
+    centred between its start and end, below the object's top, far from its edge."""
+    if arc is None or object_points is None or len(object_points) < 50 or abs(arc.axis[2]) >= 0.3 \
+            or np.degrees(arc.sweep) < settings.arc_min_deg or arc.rms > settings.arc_max_rms_m \
+            or arc.radius < settings.hinge_min_radius_m:
+        return False
+    if min(path[0, 2], path[-1, 2]) <= arc.centre[2]:
+        return False
+    pts = np.asarray(object_points, float).reshape(-1, 3)
+    z_top = float(np.quantile(pts[:, 2], settings.lid_top_quantile)) - settings.lid_thickness_m
+    if abs(arc.centre[2] - z_top) > LID_TOP_TOL_M:
+        return False
+    d = np.cross(arc.axis, [0.0, 0.0, 1.0])
+    d[2] = 0.0
+    if np.linalg.norm(d) < 1e-6:
+        return False
+    d /= np.linalg.norm(d)
+    if (arc.centre - path[0]) @ d < 0:
+        d = -d                                     # from the start (the handle) towards the fitted centre
+    q_edge = float(np.quantile((pts - path[0]) @ d, settings.hinge_edge_quantile))
+    q_centre = float((arc.centre - path[0]) @ d)
+    return abs(q_centre - q_edge) <= LID_EDGE_TOL_M
+
+
 def put_down_level(path: np.ndarray, z_release: float, fraction: float = 0.3) -> np.ndarray:
     """Bend the last ``fraction`` of ``path`` (N, 3) so it ends at height ``z_release`` (smoothly, from zero
     correction at the start of that part): the object is set down where it was picked up from, not
@@ -399,14 +438,32 @@ class EEPlan:
     keep_out: list[dict] = field(default_factory=list)   # boxes the motions after the skills must avoid
 
 
+def lid_extent(arc: Arc, p_grasp: np.ndarray, object_points: np.ndarray | None) -> tuple[float, float] | None:
+    """(length m from the hinge line towards and past the handle, width m along the axis) of the lid,
+    from the object's points (world, m; the 98th percentiles), or None without enough points."""
+    if object_points is None or len(object_points) < 50:
+        return None
+    pts = np.asarray(object_points, float).reshape(-1, 3) - arc.centre
+    d = p_grasp - arc.centre
+    d = d - (d @ arc.axis) * arc.axis
+    d[2] = 0.0
+    if np.linalg.norm(d) < 1e-6:
+        return None
+    d /= np.linalg.norm(d)
+    along = pts @ arc.axis
+    return (float(np.quantile(pts @ d, 0.98)),
+            float(np.quantile(along, 0.99) - np.quantile(along, 0.01)))
+
+
 def opened_lid_box(arc: Arc, p_grasp: np.ndarray, angle: float, width_m: float = 0.3, thickness_m: float = 0.04,
-                   margin_m: float = 0.03) -> dict:
+                   margin_m: float = 0.03, length_m: float | None = None) -> dict:
     """A keep-out box {center, size, R, name} (world, m) for a lid left open at ``angle`` (rad about
-    ``arc.axis`` from the grasp): from the hinge line out to the handle plus ``margin_m``, ``width_m``
-    along the axis, ``thickness_m`` across the lid's plane."""
+    ``arc.axis`` from the grasp): from the hinge line out to the handle, or to ``length_m`` when the lid
+    reaches farther (a handle halfway along a long lid), plus ``margin_m``; ``width_m`` along the axis,
+    ``thickness_m`` across the lid's plane."""
     r = p_grasp - arc.centre
     u0 = r - (r @ arc.axis) * arc.axis
-    radius = float(np.linalg.norm(u0)) + margin_m
+    radius = max(float(np.linalg.norm(u0)), float(length_m or 0.0)) + margin_m
     u0 /= max(np.linalg.norm(u0), 1e-9)
     u = rodrigues(arc.axis, angle) @ u0
     n = np.cross(arc.axis, u)
@@ -469,6 +526,10 @@ def retarget(trajectory_world: np.ndarray, windows: Sequence[Sequence[int]], fps
                                 f"(+{settings.min_height_m * 1000:.0f} mm) were raised to it; check the grasp offset")
                 path[low, 2] = table_height + settings.min_height_m
         arc, articulated, sub = hinge_analysis(raw, settings)
+        if not articulated and sub is None and settings.articulated == "auto" \
+                and lid_by_geometry(arc, raw, object_points, settings):
+            articulated = True
+            warnings.append(f"skill {i + 1}: a turn about the object's top edge (a handle near its hinge)")
         if sub is not None:
             a, b, arc = sub
             warnings.append(f"skill {i + 1}: the turn about the hinge spans frames {s + a}..{s + b} of the "
@@ -552,7 +613,9 @@ def retarget(trajectory_world: np.ndarray, windows: Sequence[Sequence[int]], fps
         g_pre = settings.handle_pre_close if articulated else 0.0
         if articulated:
             retreat = hinge_withdraw(arc, R0, path[0], float(angles[-1]), settings)
-            keep_out.append(opened_lid_box(arc, path[0], float(angles[-1])))
+            ext = lid_extent(arc, path[0], object_points)
+            keep_out.append(opened_lid_box(arc, path[0], float(angles[-1]), width_m=max(0.3, ext[1] + 0.04) if ext
+                                           else 0.3, length_m=None if ext is None else ext[0]))
             note = "withdraw turning with the hinge, then clear the opened lid"
         else:
             T_post = T_last.copy()

@@ -202,3 +202,31 @@ def test_tongs_tool_centre_point_gets_no_hand_offset_and_the_fingers_stay_off_th
     follow = next(s for s in ee.segments if s.kind == "follow")
     assert follow.poses[:, 2, 3].min() == pytest.approx(table + 0.015)
     assert any("below the table top" in w for w in ee.warnings)
+
+
+def test_a_handle_near_its_hinge_is_a_lid_by_the_boxs_geometry_and_a_carry_is_not():
+    """A handle 9 cm from the hinge of an 8 cm high box, the hand 3.5 cm above the bar: opened 108 deg the
+    hand ends lower than it started, so the rise test misses the lid; the fitted centre on the box's top
+    far edge says it is one. A carry over the same box's points is not."""
+    from studio.retarget import is_hinge_motion, lid_by_geometry
+    from studio.sim.testing import lid_demo
+
+    H = 0.75
+    d = lid_demo((0.16, 0.12, 0.08), make_T(np.eye(3), [0.0, -0.05, H]), H, handle_in_lid_x=0.088)
+    s, e = d["windows"][0]
+    path = d["trajectory"][s:e + 1]
+    rs = RetargetSettings()
+    arc = fit_arc(path)
+    assert not is_hinge_motion(arc, path, rs) and path[-1, 2] < path[0, 2]
+    assert lid_by_geometry(arc, path, d["object_points"], rs)
+    ee = retarget(d["trajectory"], d["windows"], 30.0, H, rs, object_points=d["object_points"],
+                  grasps=[d["grasp"]])
+    assert ee.arcs[0] is not None and any(sg.note == "turn with the hinge" for sg in ee.segments)
+    np.testing.assert_allclose(ee.arcs[0].centre[[0, 2]], [-0.08, H + 0.08], atol=0.012)   # the box's -x top edge
+    # the opened lid's keep-out box reaches the lid's far edge, not just the handle
+    lid = ee.keep_out[0]
+    assert lid["size"][0] >= 0.16
+    # a carry lifted over the same points: not a lid
+    carry = _carry_path() + [0.0, -0.05, H + 0.05 - 0.78]
+    assert not lid_by_geometry(fit_arc(carry), carry, d["object_points"], rs)
+    assert not lid_by_geometry(arc, path, None, rs)
