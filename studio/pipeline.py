@@ -882,7 +882,7 @@ def extract(bundle: Bundle, settings: PerceptionSettings | None = None, annotati
 
 def _proximity_settings(st: PerceptionSettings) -> dict:
     c = st.contact
-    return {"band": c.hand_band_m, "clear": c.table_clear_m, "step": c.sample_px}
+    return {"band": c.hand_band_m, "clear": c.table_clear_m, "step": c.sample_px, "touch": c.touch_m}
 
 
 def _proximity(bundle: Bundle, cache: StageCache, fp: dict, hand_boxes, object_boxes, objects, hand_z,
@@ -897,7 +897,7 @@ def _proximity(bundle: Bundle, cache: StageCache, fp: dict, hand_boxes, object_b
     masks = [None if o is None or o.mask is None else
              ObjectMask(np.asarray(o.mask, bool), int(np.floor(o.box[0])), int(np.floor(o.box[1]))) for o in objects]
     return proximity_track(bundle.depth_view, bundle.meta.K, hands, hand_boxes, object_boxes, cam_plane,
-                           c.table_clear_m, c.sample_px, object_masks=masks)
+                           c.table_clear_m, c.sample_px, object_masks=masks, touch_within_m=c.touch_m)
 
 
 def _hand_depths(bundle: Bundle, hands: list[HandDetection | None]) -> list[float | None]:

@@ -71,8 +71,9 @@ def test_without_a_mask_a_hand_covering_the_object_leaves_the_gap_unknown():
     assert np.isnan(_gap(TABLE_Z - 0.05, 300.0, with_mask=False))
 
 
-def _track(gaps, centre, top):
-    return ProximityTrack(np.asarray(gaps, float), np.asarray(centre, float), np.asarray(top, float))
+def _track(gaps, centre, top, enclosure=None):
+    return ProximityTrack(np.asarray(gaps, float), np.asarray(centre, float), np.asarray(top, float),
+                          None if enclosure is None else np.asarray(enclosure, float))
 
 
 def _boxes(n, hand_u=None):
@@ -113,7 +114,8 @@ def _demo(n=120, lift=True, touch=True, seed=0):
     size_px = 100.0 - ((30.0 * mj((t - 34) / 6.0) - 30.0 * mj((t - 87) / 6.0)) if lift else np.zeros(n))
     hb = [[350 + 500 * m - h / 2, 200.0, 350 + 500 * m + h / 2, 200.0 + h] for m, h in zip(move, size_px)]
     ob = [[330 + 500 * m, 230.0, 360 + 500 * m, 260.0] for m in move]
-    return ContactInputs(hb, ob, [0.9] * n, F, [list(p) for p in hand], _track(gaps, obj, top))
+    enc = np.full(n, 0.7 if lift else 0.15)          # a hand round the object, or pushing one side of it
+    return ContactInputs(hb, ob, [0.9] * n, F, [list(p) for p in hand], _track(gaps, obj, top, enc))
 
 
 def test_a_small_lifted_object_is_a_grasp_the_box_rule_misses():
@@ -140,12 +142,16 @@ def test_a_hand_passing_above_the_object_gives_no_window():
 
 def test_kinds_from_the_cues():
     st = ContactSettings()
-    base = {"touching": 1.0, "min_gap_m": 0.002, "comotion": 0.95, "moved_m": 0.2, "rise_m": 0.08, "closing": 0.0}
+    base = {"touching": 1.0, "min_gap_m": 0.002, "comotion": 0.95, "moved_m": 0.2, "rise_m": 0.08, "closing": 0.0,
+            "enclosure": 0.2}
     assert kind_of(base, st) == "grasp"
     assert kind_of(base | {"rise_m": 0.0}, st) == "push"
-    assert kind_of(base | {"rise_m": 0.0, "closing": 0.3}, st) == "grasp"      # a closed hand sliding it
-    assert kind_of(base | {"moved_m": 0.0, "comotion": 0.0}, st) == "pass-over"
-    assert kind_of(base | {"comotion": 0.1}, st) == "pass-over"               # it moved, but not with the hand
+    assert kind_of(base | {"rise_m": 0.0, "enclosure": 0.7}, st) == "grasp"    # a hand round it sliding it
+    assert kind_of(base | {"rise_m": 0.0, "closing": 0.3}, st) == "push"       # closing alone: the box size lies
+    assert kind_of(base | {"moved_m": 0.0, "comotion": 0.0, "rise_m": 0.0}, st) == "pass-over"
+    assert kind_of(base | {"comotion": 0.1, "rise_m": 0.0}, st) == "pass-over"  # it moved, not with the hand
+    assert kind_of(base | {"min_gap_m": 0.05, "comotion": 0.1}, st) == "pass-over"   # it rose, never touched
+    assert kind_of(base | {"min_gap_m": 0.05, "rise_m": 0.0}, st) == "push"   # 5 cm off, moving with the hand
 
 
 def test_candidates_need_the_minimum_length():
@@ -203,3 +209,17 @@ def test_rendered_demo_3d_and_boxes_models(tmp_path_factory):
     s, e = gt["contact_windows"][0]
     assert np.nanmedian(gap[s:e + 1]) < 0.02                  # touching in 3D while held
     assert np.nanmin(gap[:max(1, s - 15)]) > 0.03               # apart before the reach ends
+
+
+def test_enclosure_tells_a_hand_round_the_object_from_one_on_its_side():
+    from studio.perception.contact.proximity import enclosure
+
+    ang = np.linspace(0, 2 * np.pi, 40, endpoint=False)
+    obj = np.stack([0.03 * np.cos(ang), 0.03 * np.sin(ang), np.full(40, 1.0)], axis=1)
+    ring = np.stack([0.04 * np.cos(ang), 0.04 * np.sin(ang), np.full(40, 1.0)], axis=1)
+    side = ring[(ang > 2.5) & (ang < 3.8)]                      # touching the left side only
+    g, e_round = enclosure(ring, obj, 0.02)
+    _, e_side = enclosure(side, obj, 0.02)
+    assert g == pytest.approx(0.01, abs=1e-6)
+    assert e_round > 0.9 and e_side < 0.25
+    assert enclosure(ring + [0.0, 0.0, 0.1], obj, 0.02)[1] == 0.0      # 10 cm behind it: not touching

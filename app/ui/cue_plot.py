@@ -64,7 +64,7 @@ def cue_plot(n_frames: int, fps: float, signals: dict, touch_m: float, release_m
         yt = y_gap(1000.0 * thr)
         for xs in range(int(x0), x1, 16):
             cv2.line(c.img, (xs, yt), (min(x1, xs + 9), yt), col, 2)
-        c.text((x1 - 4, yt - 3), f"{label} {1000 * thr:.0f} mm", 16, col, "rb")
+        c.text((int(x0) + (4 if label == "touch" else 110), yt - 3), f"{label} {1000 * thr:.0f} mm", 16, col, "lb")
     gap_plot = np.where(np.isinf(gap), GAP_MAX_MM, gap)        # apart in the image: off the top
     _line(c, gap_plot, x0, dx, y_gap, GAP_COLOR)
     y = y1 + sgap

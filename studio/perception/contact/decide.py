@@ -1,14 +1,17 @@
 """The 3D contact model: cues fused into contact windows, each with its kind, confidence and deciding cue.
 
 Per frame the proximity cue (:mod:`.proximity`) says whether the hand touches the object in 3D (gap <=
-``touch_m``, kept while <= ``release_m``), is apart from it, or covers it (the object hidden behind the
+``touch_m``, kept while <= ``release_m``; or within ``near_m`` while the object moves with the hand, for
+touching surfaces the camera cannot see), is apart from it, or covers it (the object hidden behind the
 hand: unknown). Candidate contacts are the runs of touching or covered frames. Each candidate is then
 judged by what happened to the object and the hand (:mod:`.motion`, :mod:`.aperture`):
 
-* **grasp** (a window): the object moved with the hand (co-motion) and rose off the table (lifted, or a
-  lid opened), or the hand closed on it; also a touch in which the hand closed on an object that stayed;
-* **push** (no window, reported): the object moved along the table without rising, and the hand did not
-  close on it -- a push or slide is not a grasp the robot should copy as one;
+* **grasp** (a window): the object rose off the table while the hand touched it (lifted, or a lid
+  opened), or it moved with the hand (co-motion) held round (a slide); also a touch in which the hand
+  closed round an object that stayed;
+* **push** (no window, reported): the object moved with the hand along the table without rising, and the
+  hand touched it on one side only (its enclosure, :func:`.proximity.enclosure`, below ``ENCLOSED``): a
+  push is not a grasp the robot should copy as one; a hand round it sliding it is a grasp;
 * **pass-over** (no window, reported): the object did not move and the hand neither touched it in 3D
   nor closed (a hand covering the object in the image on its way past it).
 
@@ -35,7 +38,7 @@ import numpy as np
 from studio.perception.contact.aperture import closing_fraction, metric_hand_size
 from studio.perception.contact.boxes import (contact_windows as box_windows, overlap, refine_window,
                                              rolling_median, windows_from_flags)
-from studio.perception.contact.motion import comotion_ratio, object_moved_m, object_rise_m
+from studio.perception.contact.motion import comotion_ratio, moving_together, object_moved_m, object_rise_m
 from studio.perception.contact.proximity import ProximityTrack
 from studio.perception.contact.settings import ContactSettings
 
@@ -44,6 +47,7 @@ Box = Sequence[float]
 CUE_OF_REFINEMENT = {"enclosing": "aperture", "part": "arrival", "hidden": "hidden", "size": "aperture",
                      "none": "boxes"}
 CLOSED_FRACTION = 0.15      # the hand's size shrinks by this share when fingers close on an object
+ENCLOSED = 0.4              # a hand holding an object touches it round this share of the turn (a push: one side)
 
 
 @dataclass
@@ -86,16 +90,19 @@ class Contact:
                          for k, v in self.cues.items()}}
 
 
-def touch_states(track: ProximityTrack, hand_boxes, object_boxes, settings: ContactSettings) -> np.ndarray:
-    """Per frame: 1 = touching in 3D (gap within ``touch_m``, or within ``release_m`` after touching),
-    0.5 = the hand covers the object (gap unknown, the boxes overlap), 0 = apart or unknown otherwise."""
+def touch_states(track: ProximityTrack, hand_boxes, object_boxes, settings: ContactSettings,
+                 together: np.ndarray | None = None) -> np.ndarray:
+    """Per frame: 1 = touching in 3D (gap within ``touch_m``, or within ``release_m`` after touching, or
+    within ``near_m`` while the object moves with the hand: ``together``), 0.5 = the hand covers the
+    object (gap unknown, the boxes overlap), 0 = apart or unknown otherwise."""
     n = len(track.gap_m)
     out = np.zeros(n)
     on = False
     for k in range(n):
         g = track.gap_m[k]
         if np.isfinite(g):
-            on = g <= settings.touch_m or (on and g <= settings.release_m)
+            on = g <= settings.touch_m or (on and g <= settings.release_m) or \
+                bool(together is not None and together[k] and g <= settings.near_m)
             out[k] = 1.0 if on else 0.0
         elif np.isnan(g) and hand_boxes[k] is not None and object_boxes[k] is not None \
                 and overlap(hand_boxes[k], object_boxes[k], "min") > 0:
@@ -130,7 +137,10 @@ def judge(s: int, e: int, inp: ContactInputs, states: np.ndarray, aperture: np.n
     g = tr.gap_m[s:e + 1]
     g = g[np.isfinite(g)]
     hand = points if points is not None else np.full((len(states), 3), np.nan)
+    enc = tr.enclosure[s:e + 1] if tr.enclosure is not None else np.zeros(0)
+    enc = enc[np.isfinite(enc) & (np.nan_to_num(tr.gap_m[s:e + 1], nan=1.0) <= settings.touch_m)] if enc.size else enc
     return {"touching": float(np.mean(known == 1.0)) if known.size else float("nan"),
+            "enclosure": float(np.median(enc)) if enc.size else float("nan"),
             "min_gap_m": float(g.min()) if g.size else float("nan"),
             "comotion": comotion_ratio(hand, tr.object_centre, s, e, settings.move_m),
             "moved_m": object_moved_m(tr.object_centre, s, e),
@@ -139,15 +149,23 @@ def judge(s: int, e: int, inp: ContactInputs, states: np.ndarray, aperture: np.n
 
 
 def kind_of(c: dict, settings: ContactSettings) -> str:
-    """grasp / push / pass-over from :func:`judge`'s cues (see the module docstring)."""
+    """grasp / push / pass-over from :func:`judge`'s cues (see the module docstring): an object that rose
+    while the hand touched it was lifted (or its lid opened); one moved with the hand along the table was
+    held (slid) when the hand touched it round at least ``ENCLOSED`` of the turn, else pushed; a touch
+    that moved nothing is a grasp only when the hand closed on the object and held it round."""
+    touched = not np.isfinite(c["min_gap_m"]) or c["min_gap_m"] <= settings.touch_m or \
+        (c["min_gap_m"] <= settings.near_m and np.isfinite(c["comotion"]) and c["comotion"] >= settings.comotion_ratio)
+    lifted = np.isfinite(c["rise_m"]) and c["rise_m"] >= settings.lift_m
     moved = np.isfinite(c["moved_m"]) and c["moved_m"] >= settings.move_m and \
         (not np.isfinite(c["comotion"]) or c["comotion"] >= settings.comotion_ratio)
-    lifted = np.isfinite(c["rise_m"]) and c["rise_m"] >= settings.lift_m
+    enc = c.get("enclosure", float("nan"))
+    held = not np.isfinite(enc) or enc >= ENCLOSED
     closed = np.isfinite(c["closing"]) and c["closing"] >= CLOSED_FRACTION
-    touched = np.isfinite(c["min_gap_m"]) and c["min_gap_m"] <= settings.touch_m
-    if moved:
-        return "grasp" if lifted or closed or not np.isfinite(c["rise_m"]) else "push"
-    return "grasp" if closed and (touched or not np.isfinite(c["min_gap_m"])) else "pass-over"
+    if lifted and touched:
+        return "grasp"
+    if moved and touched:
+        return "grasp" if held or not np.isfinite(c["rise_m"]) else "push"
+    return "grasp" if closed and held and touched else "pass-over"
 
 
 def confidence(c: dict, refined_by: str, settings: ContactSettings) -> float:
@@ -228,9 +246,11 @@ def contacts_3d(inp: ContactInputs, settings: ContactSettings) -> tuple[list[lis
         sig["window_cues"] = [{"window": w, "kind": "grasp", "cue": "boxes:" + str(hows.get(tuple(w), "overlap")),
                                "confidence": None} for w in wins_b]
         return wins_b, sig, warn
-    states = touch_states(inp.proximity, inp.hand_boxes, inp.object_boxes, settings)
-    cands = candidate_windows(states, settings)
     points = _as_points(inp.hand_points, n)
+    together = None if points is None else moving_together(points, inp.proximity.object_centre,
+                                                           settings.comotion_ratio, settings.move_m / 4)
+    states = touch_states(inp.proximity, inp.hand_boxes, inp.object_boxes, settings, together)
+    cands = candidate_windows(states, settings)
     aperture = inp.aperture_m
     size = None
     if aperture is None and inp.hand_z is not None and inp.focal_px:

@@ -25,22 +25,26 @@ def slowest_ratio(points: np.ndarray, s: int, e: int) -> float:
     return float(sp.min() / fast) if fast > 0 else float("nan")
 
 
-def comotion_ratio(hand: np.ndarray, obj: np.ndarray, s: int, e: int, min_move_m: float) -> float:
-    """How much of the hand's displacement the object shares over [s, e]: the median over frames where the
-    hand has moved at least ``min_move_m`` from its position at the first known frame of the projection of
-    the object centre's displacement on the hand's, divided by the hand's (1 = moves with the hand, 0 = stays).
-    NaN when the hand never moves that far or either is unknown."""
-    idx = [k for k in range(s, e + 1) if np.all(np.isfinite(hand[k])) and np.all(np.isfinite(obj[k]))]
-    if len(idx) < 3:
+def _median_near(x: np.ndarray, lo: int, hi: int) -> np.ndarray | None:
+    """Median of the known rows of x[lo:hi + 1] (clipped), None without any."""
+    seg = x[max(0, lo):min(len(x), hi + 1)]
+    seg = seg[np.all(np.isfinite(seg), axis=1)]
+    return np.median(seg, axis=0) if len(seg) else None
+
+
+def comotion_ratio(hand: np.ndarray, obj: np.ndarray, s: int, e: int, min_move_m: float, pad: int = 5) -> float:
+    """How much of the hand's displacement over [s, e] the object shares: the object centre's net
+    displacement (from around s to around e, ``pad`` frames) projected on the hand's, over the hand's
+    (1 = it moved with the hand, 0 = it stayed). NaN when the hand moved less than ``min_move_m`` or either
+    is unknown there. Net displacements: the descent onto the object and the lift off it do not count
+    against it, only where the hand took it."""
+    h0, h1 = _median_near(hand, s, s + 2), _median_near(hand, e - 2, e)
+    o0, o1 = _median_near(obj, s - pad, s), _median_near(obj, e, e + pad)
+    if h0 is None or h1 is None or o0 is None or o1 is None:
         return float("nan")
-    h0, o0 = hand[idx[0]], obj[idx[0]]
-    ratios = []
-    for k in idx[1:]:
-        dh, do = hand[k] - h0, obj[k] - o0
-        n2 = float(dh @ dh)
-        if n2 >= min_move_m ** 2:
-            ratios.append(float(do @ dh) / n2)
-    return float(np.median(ratios)) if ratios else float("nan")
+    dh, do = h1 - h0, o1 - o0
+    n2 = float(dh @ dh)
+    return float(do @ dh) / n2 if n2 >= min_move_m ** 2 else float("nan")
 
 
 def object_moved_m(obj: np.ndarray, s: int, e: int, pad: int = 10) -> float:
@@ -66,3 +70,18 @@ def object_rise_m(top: np.ndarray, s: int, e: int, pad: int = 10) -> float:
     if not before.size or not inside.size:
         return float("nan")
     return float(np.percentile(inside, 90) - np.median(before))
+
+
+def moving_together(hand: np.ndarray, obj: np.ndarray, ratio: float, min_move_m: float, half: int = 3) -> np.ndarray:
+    """Per frame: the object moves with the hand there -- over frames k - ``half`` .. k + ``half`` the hand
+    moved at least ``min_move_m`` and the object's centre moved at least ``ratio`` of the hand's displacement
+    along it. False where either is unknown."""
+    n = len(hand)
+    out = np.zeros(n, bool)
+    for k in range(half, n - half):
+        dh, do = hand[k + half] - hand[k - half], obj[k + half] - obj[k - half]
+        if not (np.all(np.isfinite(dh)) and np.all(np.isfinite(do))):
+            continue
+        n2 = float(dh @ dh)
+        out[k] = n2 >= min_move_m ** 2 and float(do @ dh) / n2 >= ratio
+    return out

@@ -146,28 +146,48 @@ def gap(hand_pts: np.ndarray, obj_pts: np.ndarray) -> float:
     return float(np.min(d))
 
 
+def enclosure(hand_pts: np.ndarray, obj_pts: np.ndarray, within_m: float) -> tuple[float, float]:
+    """(gap, enclosure): the smallest hand-object distance (m) and how far round the object the hand touches
+    it: the share of the full turn, around the object's centre as the camera sees it (directions x/z, y/z),
+    covered by the hand points within ``within_m`` of an object point (0 = none; a hand touching one side
+    ~0.25 or less, fingers and thumb on both sides or a hand over it ~0.5 or more)."""
+    d, _ = cKDTree(obj_pts).query(hand_pts, k=1)
+    g = float(np.min(d))
+    near = hand_pts[d <= within_m]
+    if len(near) < 3:
+        return g, 0.0
+    c = np.median(obj_pts, axis=0)
+    ang = np.sort(np.arctan2(near[:, 1] / near[:, 2] - c[1] / c[2], near[:, 0] / near[:, 2] - c[0] / c[2]))
+    gaps = np.diff(np.concatenate([ang, ang[:1] + 2 * np.pi]))
+    return g, float(1.0 - gaps.max() / (2 * np.pi))
+
+
 @dataclass
 class ProximityTrack:
     """Per frame: ``gap_m`` (hand-object gap, m; NaN = unknown, inf = apart in the image),
     ``object_centre`` (median object surface point, camera frame, m; NaN rows = unknown) and
-    ``object_top_m`` (95th percentile of the object points' height above the table, m; NaN = unknown)."""
+    ``object_top_m`` (95th percentile of the object points' height above the table, m; NaN = unknown) and
+    ``enclosure`` (:func:`enclosure`, 0..1; NaN = unknown)."""
 
     gap_m: np.ndarray
     object_centre: np.ndarray
     object_top_m: np.ndarray
+    enclosure: np.ndarray | None = None
 
 
 def proximity_track(depth_at: DepthAt, K: np.ndarray, hands: HandPointSource, hand_boxes: Sequence[Box | None],
                     object_boxes: Sequence[Box | None], plane: CameraPlane | None, clear_m: float, step: int,
                     object_masks: Sequence[ObjectMask | None] | None = None,
-                    near_margin: float = 0.5) -> ProximityTrack:
+                    near_margin: float = 0.5, touch_within_m: float = 0.02) -> ProximityTrack:
     """The proximity cue over a demonstration. The gap is measured where the boxes are near in the image
     (within ``near_margin`` x the hand box's larger side); apart boxes are ``inf`` without reading depth.
-    ``object_masks``: the object's pixels per frame (None = unknown: see the module docstring)."""
+    ``object_masks``: the object's pixels per frame (None = unknown: see the module docstring);
+    ``touch_within_m``: the hand points this close to the object count for the enclosure."""
     n = len(hand_boxes)
     gaps = np.full(n, np.nan)
     centre = np.full((n, 3), np.nan)
     top = np.full(n, np.nan)
+    enc = np.full(n, np.nan)
     K = np.asarray(K, float)
     for k in range(n):
         hb, ob = hand_boxes[k], object_boxes[k]
@@ -191,5 +211,5 @@ def proximity_track(depth_at: DepthAt, K: np.ndarray, hands: HandPointSource, ha
             continue
         hp = hands(k, om)
         if hp is not None and obj is not None:
-            gaps[k] = gap(hp, obj)
-    return ProximityTrack(gap_m=gaps, object_centre=centre, object_top_m=top)
+            gaps[k], enc[k] = enclosure(hp, obj, touch_within_m)
+    return ProximityTrack(gap_m=gaps, object_centre=centre, object_top_m=top, enclosure=enc)

@@ -24,6 +24,9 @@ class ContactSettings(BaseModel):
                            "RealSense at 1 m is ~5 mm)")
     release_m: float = Field(0.035, ge=0.002, le=0.3, description="3d: once touching, the hand stays in contact "
                              "while its points are within this (m) of the object's (hysteresis over depth noise)")
+    near_m: float = Field(0.08, ge=0.0, le=0.5, description="3d: a hand within this (m) of the object that moves "
+                          "it with it touches it (the touching surfaces may be hidden from the camera: a hand "
+                          "pushing the far side of an object)")
     hand_band_m: float = Field(0.08, ge=0.01, le=0.5, description="3d: the hand's depth blob is its box's pixels "
                                "within this (m) of the hand's depth, in front of the table")
     table_clear_m: float = Field(0.008, ge=0.0, le=0.05, description="3d: points within this (m) of the table "
