@@ -158,3 +158,26 @@ def test_cli_forces_conditions_and_refuses_bad_ones(tmp_path, capsys):
     gt = _gt(tmp_path / "ok")
     assert gt["interaction"] == "pass" and gt["contact_windows"] == [] and "far_camera" in gt["conditions"]["names"]
     assert "conditions:" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("seed, shape", [(1020, "cube"), (1021, "cup"), (1022, "bottle")])
+def test_a_large_object_is_never_touched_by_a_pass_nor_before_a_grasp(seed, shape):
+    """The hand waits above a large object, not inside it (poses only, no rendering)."""
+    import mujoco
+
+    from studio.synth.interactions import _geoms_of, _obj_geoms
+    from studio.synth.mjutil import min_distance
+    from studio.synth.tasks import apply_state
+    from studio.synth.wide import build_wide
+
+    for interaction in ("pass", "grasp"):
+        c = draw("pick_place", seed, [interaction, "large_object", shape])
+        sc, model, script, _ = build_wide("pick_place", seed, 160, 120, c)
+        data = mujoco.MjData(model)
+        states = script(sc, model, data, 60, 30.0)
+        hand = [g for g in _geoms_of(model, "hand_") if model.geom(g).name != "hand_forearm"]
+        obj = _obj_geoms(model, "object")
+        for st in states:
+            if interaction == "pass" or st.phase in ("rest", "reach", "withdraw", "rest2"):
+                apply_state(model, data, st)
+                assert min_distance(model, data, hand, obj, 0.1) > 0.002, (interaction, st.phase)

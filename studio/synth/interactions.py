@@ -34,13 +34,38 @@ def _heading(v: np.ndarray) -> float:
     return float(np.arctan2(v[1], v[0]))
 
 
-def _start_pose(sc: SceneSpec, near: np.ndarray, side: np.ndarray) -> np.ndarray:
-    """Where the hand waits before and after: towards ``side`` of ``near`` (world xyz), raised, palm down,
+def _start_pose(sc: SceneSpec, near: np.ndarray, side: np.ndarray, top_z: float) -> np.ndarray:
+    """Where the hand waits before and after: towards ``side`` of ``near`` (world xyz), raised (and at least
+    10 cm above the object's top ``top_z``, so that it never starts inside a large object), palm down,
     fingers pointing at the workspace."""
     rng = sc.rng
     perp = np.array([-side[1], side[0]])
     p = near + _xy3(side * rng.uniform(0.22, 0.3) + perp * rng.uniform(-0.08, 0.08), rng.uniform(0.16, 0.24))
+    p[2] = max(p[2], top_z + 0.10)
     return make_T(rot_z(_heading(-side) + rng.uniform(-0.3, 0.3)) @ rot_y(rng.uniform(-0.25, 0.05)), p)
+
+
+def _seated(model, data, T: np.ndarray, T0: np.ndarray, hand, joints: dict) -> np.ndarray:
+    """``T`` raised until the open hand no longer sinks into the object at ``T0`` (a top far wider than the
+    hand: the fingers rest on it instead of passing through); unchanged when it does not."""
+    geoms = [g for g in _geoms_of(model, f"{hand.body}_") if model.geom(g).name != f"{hand.body}_forearm"]
+    obj = _obj_geoms(model, "object")
+
+    def dist(dz: float) -> float:
+        Tz = T.copy()
+        Tz[2, 3] += dz
+        apply_state(model, data, FrameState({hand.body: Tz, "object": T0}, joints))
+        return min_distance(model, data, geoms, obj, distmax=0.05)
+
+    if dist(0.0) > -0.002:
+        return T
+    lo, hi = 0.0, 0.2
+    for _ in range(18):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if dist(mid) <= -0.0002 else (lo, mid)
+    out = T.copy()
+    out[2, 3] += hi
+    return out
 
 
 def _grasp_pose(sc: SceneSpec, obj: dict, T0: np.ndarray, side: np.ndarray) -> np.ndarray:
@@ -50,7 +75,7 @@ def _grasp_pose(sc: SceneSpec, obj: dict, T0: np.ndarray, side: np.ndarray) -> n
     if obj["grasp"] == "top":
         R = rot_z(_heading(a) + rng.uniform(-0.2, 0.2)) @ rot_y(rng.uniform(-0.15, 0.05))
         ap = T0[:3, 3] + [0.0, 0.0, max(obj["height"] - 0.018, 0.45 * obj["height"])]
-        return make_T(R, ap - R @ hand.aperture_H)
+        return make_T(R, ap - R @ hand.aperture_H)     # seated by the caller (:func:`_seated`)
     # side grasp of a right hand, thumb up: fingers along a (turned about the object's axis), palm facing
     # R_z(+90 deg) a, fingers tilted down by beta so the forearm rises behind the hand
     x = _xy3(np.array([np.cos(_heading(a) + rng.uniform(-0.35, 0.35)), np.sin(_heading(a) + rng.uniform(-0.35, 0.35))]))
@@ -134,7 +159,7 @@ def _grasp_or_push(sc, model, data, n, fps, c: Conditions, lay: Layout, obj: dic
     T0 = pose_xy(lay.start, lay.base_z, lay.yaw)
     turn = rng.uniform(-0.5, 0.5) if c.interaction == "grasp" else rng.uniform(-0.15, 0.15)
     T1 = pose_xy(lay.goal, lay.base_z, lay.yaw + turn)
-    start = _start_pose(sc, T0[:3, 3], lay.side)
+    start = _start_pose(sc, T0[:3, 3], lay.side, lay.base_z + obj["height"])
     start[2, 3] += 2 * extra
     end = start.copy()
     end[:3, 3] += rng.uniform([-0.05, -0.05, -0.03], [0.05, 0.05, 0.03])
@@ -150,6 +175,8 @@ def _grasp_or_push(sc, model, data, n, fps, c: Conditions, lay: Layout, obj: dic
         lift = 0.0
     else:
         T_grasp = _grasp_pose(sc, obj, T0, lay.side)
+        if obj["grasp"] == "top":
+            T_grasp = _seated(model, data, T_grasp, T0, hand, opened)
         curls = _close_to_contact(model, data, FrameState({hand.body: T_grasp, "object": T0}, {}), hand,
                                   _obj_geoms(model, "object"), _FINGERS)
         closed = hand.finger_angles(curls)
@@ -175,7 +202,7 @@ def _pass_over(sc, model, data, n, fps, c: Conditions, lay: Layout, obj: dict) -
     """The hand reaches over the object, passes beyond it, pauses and withdraws; never touches it."""
     rng, hand = sc.rng, sc.hand
     T0 = pose_xy(lay.start, lay.base_z, lay.yaw)
-    start = _start_pose(sc, T0[:3, 3], lay.side)
+    start = _start_pose(sc, T0[:3, 3], lay.side, lay.base_z + obj["height"])
     opened = hand.finger_angles(_RELAXED)
     phases = [Phase("rest", rng.uniform(0.2, 0.45)), Phase("reach", rng.uniform(0.9, 1.3)),
               Phase("pass", rng.uniform(0.8, 1.3)), Phase("hover", rng.uniform(0.3, 0.6)),
@@ -198,7 +225,7 @@ def _pass_over(sc, model, data, n, fps, c: Conditions, lay: Layout, obj: dict) -
                     "withdraw": (past, start)}.get(name, (start, start))
             T = interp_pose(a, b, m)
             states.append(FrameState({hand.body: T, "object": T0}, dict(opened), name))
-        closest = min(_dist(model, data, st, hand_geoms, obj_geoms) for st in states[::2])
+        closest = min(_dist(model, data, st, hand_geoms, obj_geoms) for st in states)
         if closest > 0.01:
             break
         clearance += 0.03
@@ -230,7 +257,8 @@ def script_wide(sc: SceneSpec, model, data, n_frames: int, fps: float, cond: Con
     if cond.task == "box_open":
         T_box = pose_xy(lay.start, lay.base_z, lay.yaw)
         states = box_script(sc, model, data, n_frames, fps, T_box,
-                            lambda T: _start_pose(sc, T[:3, 3] + _xy3(0.1 * lay.side), lay.side))
+                            lambda T: _start_pose(sc, T[:3, 3] + _xy3(0.1 * lay.side), lay.side,
+                                                  lay.base_z + cond.box_size_m[2] + 0.045))
         top = lay.base_z + cond.box_size_m[2]
         half = 0.5 * max(cond.box_size_m[:2])
     elif cond.interaction == "pass":
