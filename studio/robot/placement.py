@@ -1,7 +1,7 @@
 """Where the robot's base stands when the user has not placed it: a search over the table's edges.
 
 Candidates are base poses on the table top, ``inset_m`` inside the edges the robot can stand at
-(``edges``; the synthetic scenes' demonstrator is at +x and the camera at -y, so +y and -x), spaced
+(``edges``; the synthetic scenes' camera is at -y, so +y, -x and +x, where the demonstrator stood), spaced
 ``step_m`` along each edge, facing the demonstrated path (yaw turned to its centroid) and facing
 square to the edge. Each is scored on the end-effector poses of the WHOLE retargeted plan (pre-grasps,
 approaches, the followed path including a hinge turn, withdrawals; at most ``max_poses`` of them), each
@@ -49,18 +49,21 @@ class BaseSearchSettings(BaseModel):
 
     model_config = ConfigDict(extra="forbid")
     enabled: bool = Field(True, description="search the base over the table's edges; False = the fixed default")
-    edges: list[Edge] = Field(["+y", "-x"], min_length=1, description="table edges the robot can stand at "
-                              "(world axes; the synthetic demonstrator stands at +x, the camera at -y)")
+    edges: list[Edge] = Field(["+y", "-x", "+x"], min_length=1, description="table edges the robot can stand "
+                              "at (world axes; the synthetic camera stands at -y; the demonstrator's side, +x, is "
+                              "free once the demonstration is recorded)")
     table_center_xy: list[float] = Field([0.0, 0.0], min_length=2, max_length=2, description="table centre (m)")
     table_size_xy: list[float] = Field([1.4, 0.9], min_length=2, max_length=2, description="table size (m)")
     inset_m: float = Field(0.05, ge=0.0, le=0.5, description="base centre this far inside the table's edge")
     step_m: float = Field(0.15, gt=0.02, le=1.0, description="spacing of candidates along an edge")
-    reach_m: float = Field(0.60, gt=0.1, le=3.0, description="candidates only within this distance (m, in the "
+    reach_m: float = Field(0.75, gt=0.1, le=3.0, description="candidates only within this distance (m, in the "
                            "table plane) of the path's centroid")
     min_clearance_m: float = Field(0.15, ge=0.0, le=1.0, description="a base at least this far (m, in the table "
                                    "plane) from every object point and path pose")
     arm_reach_m: float = Field(0.855, gt=0.1, le=3.0, description="a pose farther than this from the shoulder "
                                "(Panda: 0.855 m) counts as unreachable without IK")
+    coarse_poses: int = Field(10, ge=4, le=100, description="poses per candidate in the first, coarse round")
+    finalists: int = Field(4, ge=1, le=50, description="candidates scored again on max_poses poses")
     max_poses: int = Field(28, ge=4, le=400, description="end-effector poses scored per candidate")
     manipulability_ref: float = Field(0.06, gt=0.0, description="Yoshikawa index counted as fully manipulable")
     margin_ref_rad: float = Field(0.35, gt=0.0, description="joint-limit margin (rad) counted as fully safe")
@@ -128,6 +131,13 @@ def candidate_bases(centroid_xy: np.ndarray, keep_out_xy: np.ndarray, st: BaseSe
             if abs((aimed - square + 180) % 360 - 180) > 5:
                 out.append(Candidate([float(p[0]), float(p[1]), aimed], f"edge {edge}, aimed at the path"))
     return out
+
+
+def segments_of(skills: list[np.ndarray]) -> list:
+    """:func:`_skill_poses`' input made of its output (to subsample the poses again)."""
+    from types import SimpleNamespace
+
+    return [SimpleNamespace(kind="follow", poses=P, skill=k) for k, P in enumerate(skills)]
 
 
 def _skill_poses(segments, max_poses: int) -> list[np.ndarray]:
@@ -256,12 +266,21 @@ def _search(model, skills, table_height, default_T, st, object_points, obstacles
     tol = solver.tol_pos_m, solver.tol_rot_rad
     # scoring needs "reached" (2 mm / 0.02 rad), not the planner's 20 um: 4x looser stops the loop earlier
     solver.tol_pos_m, solver.tol_rot_rad = SCORE_TOL_POS_M, SCORE_TOL_ROT_RAD
-    try:
+    try:        # coarse on a few poses, then the finalists (and the default) on all of them
+        coarse = _skill_poses(segments_of(skills), st.coarse_poses)
         for c in cands:
+            score_base(model, c, coarse, table_height, obstacles, st)
+        finalists = sorted(cands, key=lambda c: (c.failures, -c.quality))[:st.finalists]
+        for c in {id(c): c for c in [default, *finalists]}.values():
             score_base(model, c, skills, table_height, obstacles, st)
+        rest = [c for c in cands if c is not default and c not in finalists]
+        for c in rest:                  # only scored coarsely: ranked after the finalists
+            c.origin += " (coarse)"
     finally:
         solver.tol_pos_m, solver.tol_rot_rad = tol
-    ranked = sorted(cands, key=lambda c: (c.failures, -c.quality))
+    full = [c for c in cands if not c.origin.endswith("(coarse)")]
+    ranked = sorted(full, key=lambda c: (c.failures, -c.quality)) + \
+        sorted([c for c in cands if c.origin.endswith("(coarse)")], key=lambda c: (c.failures, -c.quality))
     best = ranked[0]
     if best is not default and default.failures <= best.failures \
             and default.quality >= best.quality - st.keep_default_margin:

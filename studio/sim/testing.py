@@ -326,7 +326,7 @@ def lid_demo(box_size, T_world_box: np.ndarray, table_height: float, handle_in_l
     u = np.linspace(0, 1, k)
     ang = np.radians(sweep_deg) * (10 * u ** 3 - 15 * u ** 4 + 6 * u ** 5)
     r = handle + [0.0, 0.0, 0.035] - hinge
-    path = np.stack([hinge + [c * r[0] - s * r[2], r[1], s * r[0] + c * r[2]] for c, s in zip(np.cos(ang), np.sin(ang))])
+    path = np.stack([hinge + [c * r[0] - s * r[2], r[1], s * r[0] + c * r[2]] for c, s in zip(np.cos(ang), np.sin(ang), strict=True)])
     traj = np.full((n, 3), np.nan)
     traj[s0:s0 + k] = world(path)
     rng = np.random.default_rng(seed)
