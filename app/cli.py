@@ -465,6 +465,8 @@ def build_parser() -> argparse.ArgumentParser:
                    "table ('all' or comma-separated names of studio.bench.robot.MOVES)")
     s.add_argument("--fixed-base", action="store_true", help="robot: plan from the fixed default base (no search)")
     s.add_argument("--tasks", default=None, help="robot: comma-separated tasks (default pick_place,box_open)")
+    s.add_argument("--wide-demos", type=int, default=0, help="robot: also the grasps among the first N wide test "
+                   "demonstrations already rendered (bench perception --wide renders them)")
     s.set_defaults(func=cmd_bench)
     return p
 

@@ -31,7 +31,8 @@ def run_bench(what: str, args) -> None:
         tasks = tuple(t.strip() for t in (getattr(args, "tasks", None) or ",".join(TASKS)).split(",") if t.strip())
         bench_robot(seeds=args.seeds, robust=args.robust, frames=args.frames if args.frames != 60 else 150,
                     data=args.data, use_truth=args.truth, truth_perception=getattr(args, "truth_perception", False),
-                    moves=moves, base_search=not getattr(args, "fixed_base", False), tasks=tasks)
+                    moves=moves, base_search=not getattr(args, "fixed_base", False), tasks=tasks,
+                    wide=int(getattr(args, "wide_demos", 0) or 0))
     elif what == "planning":
         from studio.robot.bench import bench_planning
 

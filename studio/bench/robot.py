@@ -193,6 +193,35 @@ def _cause(v: dict) -> str:
     return prefix + r[:40]
 
 
+def wide_grasp_bundles(task: str, demos: int) -> dict[tuple[str, int], Path]:
+    """The wide distribution's TEST demonstrations of ``task`` (:mod:`studio.bench.wide`, seeds 2000..)
+    among the first ``demos`` that are already rendered in its cache and are grasps (a push or a pass has
+    nothing for the robot to do: no window is the right answer there, judged by ``bench perception``)."""
+    import json
+
+    from studio.bench.wide import bundle_path, demo_list
+
+    out = {}
+    for t, seed in demo_list(demos):
+        p = bundle_path(t, seed)
+        if t != task or not (p / "ground_truth.json").is_file():
+            continue
+        gt = json.loads((p / "ground_truth.json").read_text())
+        if gt.get("interaction", "grasp") == "grasp" and gt.get("contact_windows"):
+            out[(t, seed)] = p
+    return out
+
+
+def _conditions(bundle_path: Path) -> list[str]:
+    import json
+
+    try:
+        return list(json.loads((Path(bundle_path) / "ground_truth.json").read_text()).get("conditions", {})
+                    .get("names", []))
+    except (OSError, ValueError):
+        return []
+
+
 def _bundles(data: str | Path, seeds, frames: int, task: str) -> dict[tuple[str, int], Path]:
     """The benchmark demonstrations of ``task`` for ``seeds``, rendered when missing (~20 s each)."""
     from studio.bench.perception import ensure_bundle
@@ -202,10 +231,11 @@ def _bundles(data: str | Path, seeds, frames: int, task: str) -> dict[tuple[str,
 
 def bench_robot(seeds: int = 5, robust: int = 20, frames: int = 150, data: str | Path = "out/bench",
                 use_truth: bool = False, truth_perception: bool = False, tasks: tuple[str, ...] = TASKS,
-                verbose: bool = True, moves: tuple[str, ...] = (), base_search: bool = True) -> dict:
+                verbose: bool = True, moves: tuple[str, ...] = (), base_search: bool = True, wide: int = 0) -> dict:
     """Plan and simulate ``seeds`` seeds per task, ``robust`` more with grasp-point offsets, and the
-    ``seeds`` seeds again with the demonstration moved by each of ``moves`` (names of :data:`MOVES`);
-    prints a table and returns the figures per group (see the module docstring)."""
+    ``seeds`` seeds again with the demonstration moved by each of ``moves`` (names of :data:`MOVES`), and
+    the grasp demonstrations among the first ``wide`` wide test demonstrations already rendered
+    (:func:`wide_grasp_bundles`); prints a table and returns the figures per group."""
     from rich.console import Console
     from rich.table import Table
 
@@ -218,13 +248,17 @@ def bench_robot(seeds: int = 5, robust: int = 20, frames: int = 150, data: str |
     for task in tasks:
         groups = [(f"{seeds} seeds", seeds, False, None), (f"{robust} seeds, offset <= 3 cm", robust, True, None)]
         groups += [(f"{seeds} seeds, moved {m}", seeds, False, MOVES[m]) for m in moves]
+        wide_b = wide_grasp_bundles(task, wide) if wide else {}
+        if wide_b:
+            groups.append((f"wide test grasps ({len(wide_b)})", len(wide_b), False, None))
         for label, n, jitter, move in groups:
             if n <= 0:
                 continue
             start = 0 if not jitter else 100
-            bundles = _bundles(data, range(start, start + n), frames, task)
+            is_wide = label.startswith("wide")
+            bundles = wide_b if is_wide else _bundles(data, range(start, start + n), frames, task)
             rows = []
-            for s in range(start, start + n):
+            for s in ([seed for _, seed in wide_b] if is_wide else range(start, start + n)):
                 off = None
                 if jitter:      # the same offset for a seed in every run (and both layers)
                     rng = np.random.default_rng([2026, s])
@@ -233,12 +267,15 @@ def bench_robot(seeds: int = 5, robust: int = 20, frames: int = 150, data: str |
                 r = run_one(bundles[(task, s)], off, use_truth, truth_perception=truth_perception, move=move,
                             base_search=base_search)
                 r["seed"] = s
+                if is_wide:
+                    r["conditions"] = _conditions(bundles[(task, s)])
                 rows.append(r)
                 if verbose:
                     print(f"{task} seed {s}{'' if move is None else ' ' + label.split(', ', 1)[1]}: "
                       f"{'ok' if r.get('success') else 'FAIL'} base {r.get('base')}"
                           f"{'' if off is None else f' offset {np.round(off * 100, 1).tolist()} cm'}"
                           f"{'' if r.get('success') else ' - ' + '; '.join(r.get('reasons', [])[:2])}"
+                      f"{' [' + ', '.join(r['conditions']) + ']' if r.get('conditions') else ''}"
                           f"{'' if r.get('success') or r.get('window_overlap') is None else ' (contact window overlap with the truth %.2f)' % r['window_overlap']}",
                           flush=True)
             ok = sum(bool(r.get("success")) for r in rows)
@@ -254,14 +291,15 @@ def bench_robot(seeds: int = 5, robust: int = 20, frames: int = 150, data: str |
                                       "plan_cpu_ms": float(np.median(cpu)) if cpu else None,
                                       "per_seed": {r["seed"]: {"success": bool(r.get("success")), "cause": _cause(r),
                                                                "window_overlap": r.get("window_overlap"),
-                                                               "reasons": r.get("reasons", []), "base": r.get("base")}
+                                                               "reasons": r.get("reasons", []), "base": r.get("base"),
+                                                               "conditions": r.get("conditions")}
                                                   for r in rows}}
     Console(width=max(160, Console().width)).print(t)
     try:        # the figures next to the demonstrations, for the record
         import json
 
         name = (f"robot_bench_{'truth' if truth_perception else 'perceived'}_{seeds}_{robust}"
-                f"{'_moved' if moves else ''}{'' if base_search else '_fixed'}.json")
+                f"{'_moved' if moves else ''}{f'_wide{wide}' if wide else ''}{'' if base_search else '_fixed'}.json")
         (Path(data) / name).write_text(json.dumps(out, indent=1, default=str))
     except OSError:
         pass

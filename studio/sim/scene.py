@@ -422,6 +422,8 @@ SHAPE_ALIASES = {"toy": "plush", "box": "cube"}
 RIGID_FRICTION = [0.6, 0.005, 0.0001]        # smooth plastic / ceramic against the finger pads
 RIGID_DENSITY = {"cube": 500.0, "cylinder": 500.0, "cup": 300.0, "bottle": 350.0, "sphere": 350.0}   # kg/m^3
 RIGID_MASS_RANGE = (0.03, 0.6)                # kg
+CUP_WALL_M = 0.004                             # a mug's wall and bottom (m)
+CUP_SEGMENTS = 16                              # flat staves making its round wall
 
 
 def rigid_mass(shape: str, size) -> float:
@@ -434,7 +436,8 @@ def rigid_mass(shape: str, size) -> float:
 
 def _add_rigid(body, shape: str, size, mass: float, spec, off=(0.0, 0.0)) -> list:
     """A rigid, smooth object: a cube (box of ``size``), a cylinder (diameter ``size[1]``, height
-    ``size[2]``), a cup (that cylinder plus a loop handle along +x filling ``size[0]``), a bottle (body,
+    ``size[2]``), a cup (hollow: that cylinder's bottom and wall, open at the top, so a finger can go
+    inside its rim, plus a handle along +x filling ``size[0]``), a bottle (body,
     shoulder and a narrower neck), a sphere (diameter ``size[0]``). Stiff contacts; its friction
     (:data:`RIGID_FRICTION`) wins over the finger pads' (geom priority), so a grasp must hold by squeeze,
     not by a sticky pad."""
@@ -453,13 +456,21 @@ def _add_rigid(body, shape: str, size, mass: float, spec, off=(0.0, 0.0)) -> lis
         geoms = [body.add_geom(name="object_collision", type=C, size=[r, hb / 2, 0], pos=[ox, oy, hb / 2], **kw),
                  body.add_geom(name="object_neck", type=C, size=[0.45 * r, (H - hb) / 2, 0],
                                pos=[ox, oy, hb + (H - hb) / 2], **kw)]
-    else:                                       # cylinder, cup
-        r = W / 2
-        geoms = [body.add_geom(name="object_collision", type=C, size=[r, H / 2, 0], pos=[ox, oy, H / 2], **kw)]
-        if shape == "cup" and L > W + 0.01:
+    elif shape == "cup":                        # hollow: a bottom and a wall of CUP_SEGMENTS staves
+        r, t = W / 2, CUP_WALL_M
+        geoms = [body.add_geom(name="object_collision", type=C, size=[r, t / 2, 0], pos=[ox, oy, t / 2], **kw)]
+        half = r * np.tan(np.pi / CUP_SEGMENTS) + 0.001
+        for k in range(CUP_SEGMENTS):
+            a = 2 * np.pi * k / CUP_SEGMENTS
+            geoms.append(body.add_geom(name=f"object_wall{k}", type=B, size=[t / 2, half, H / 2],
+                                       pos=[ox + (r - t / 2) * np.cos(a), oy + (r - t / 2) * np.sin(a), H / 2],
+                                       quat=[np.cos(a / 2), 0.0, 0.0, np.sin(a / 2)], **kw))
+        if L > W + 0.01:
             hw = L - W                             # the handle: a loop outside the wall along +x
             geoms.append(body.add_geom(name="object_handle", type=B, size=[hw / 2, 0.006, 0.26 * H],
                                        pos=[ox + r + hw / 2 - 0.003, oy, 0.52 * H], **kw))
+    else:                                       # cylinder: a can
+        geoms = [body.add_geom(name="object_collision", type=C, size=[W / 2, H / 2, 0], pos=[ox, oy, H / 2], **kw)]
     _set_mass(geoms, mass)
     return geoms
 
