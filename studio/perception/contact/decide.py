@@ -47,7 +47,7 @@ Box = Sequence[float]
 CUE_OF_REFINEMENT = {"enclosing": "aperture", "part": "arrival", "hidden": "hidden", "size": "aperture",
                      "none": "boxes"}
 CLOSED_FRACTION = 0.15      # the hand's size shrinks by this share when fingers close on an object
-ENCLOSED = 0.4              # a hand holding an object touches it round this share of the turn (a push: one side)
+ENCLOSED = 0.25             # a hand on one side of an object touches it round at most a quarter turn (a push)
 
 
 @dataclass
