@@ -112,7 +112,7 @@ def _demo(n=120, lift=True, touch=True, seed=0):
         x = np.clip(x, 0, 1)
         return 10 * x**3 - 15 * x**4 + 6 * x**5
     size_px = 100.0 - ((30.0 * mj((t - 34) / 6.0) - 30.0 * mj((t - 87) / 6.0)) if lift else np.zeros(n))
-    hb = [[350 + 500 * m - h / 2, 200.0, 350 + 500 * m + h / 2, 200.0 + h] for m, h in zip(move, size_px)]
+    hb = [[350 + 500 * m - h / 2, 200.0, 350 + 500 * m + h / 2, 200.0 + h] for m, h in zip(move, size_px, strict=True)]
     ob = [[330 + 500 * m, 230.0, 360 + 500 * m, 260.0] for m in move]
     enc = np.full(n, 0.7 if lift else 0.15)          # a hand round the object, or pushing one side of it
     return ContactInputs(hb, ob, [0.9] * n, F, [list(p) for p in hand], _track(gaps, obj, top, enc))

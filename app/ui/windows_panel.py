@@ -85,8 +85,13 @@ class WindowsPanel(Panel):
         pending = r is None or r.version < s.ann.get("version", 0)
         lines = [f"**{len(used)} contact window{'s' if len(used) != 1 else ''} in use** ({source}"
                  + ("; updating…" if pending else "") + ")"]
+        cues = {} if user is not None or r is None or r.extraction is None else {
+            tuple(c["window"]): c for c in (r.extraction.signals.get("window_cues") or [])}
         for k, (a, b) in enumerate(used):
-            lines.append(f"{k + 1}. frames **{a}–{b}** ({fmt_s(a, s.fps)} – {fmt_s(b, s.fps)})")
+            c = cues.get((a, b))
+            why = "" if c is None or c.get("confidence") is None else \
+                f" · {c['kind']} by *{c['cue']}*, confidence {c['confidence']:.2f}"
+            lines.append(f"{k + 1}. frames **{a}–{b}** ({fmt_s(a, s.fps)} – {fmt_s(b, s.fps)}){why}")
         if not used:
             lines.append("No contact found: add a window at the current frame, or change the detection settings.")
         extra = []
