@@ -160,14 +160,14 @@ def test_cli_forces_conditions_and_refuses_bad_ones(tmp_path, capsys):
     assert "conditions:" in capsys.readouterr().out
 
 
-@pytest.mark.parametrize("seed, shape", [(1020, "cube"), (1021, "cup"), (1022, "bottle")])
+@pytest.mark.parametrize("seed, shape", [(1020, "cube"), (1021, "cup"), (1022, "bottle"), (1023, "toy"), (1024, "toy")])
 def test_a_large_object_is_never_touched_by_a_pass_nor_before_a_grasp(seed, shape):
     """The hand waits above a large object, not inside it (poses only, no rendering)."""
     import mujoco
 
     from studio.synth.interactions import _geoms_of, _obj_geoms
     from studio.synth.mjutil import min_distance
-    from studio.synth.tasks import apply_state
+    from studio.synth.tasks import CONTACT_DISTANCE, apply_state
     from studio.synth.wide import build_wide
 
     for interaction in ("pass", "grasp"):
@@ -178,6 +178,9 @@ def test_a_large_object_is_never_touched_by_a_pass_nor_before_a_grasp(seed, shap
         hand = [g for g in _geoms_of(model, "hand_") if model.geom(g).name != "hand_forearm"]
         obj = _obj_geoms(model, "object")
         for st in states:
+            apply_state(model, data, st)
+            d = min_distance(model, data, hand, obj, 0.1)
             if interaction == "pass" or st.phase in ("rest", "reach", "withdraw", "rest2"):
-                apply_state(model, data, st)
-                assert min_distance(model, data, hand, obj, 0.1) > 0.002, (interaction, st.phase)
+                assert d > 0.002, (interaction, st.phase)
+            elif st.phase in ("settle", "carry", "settle2"):
+                assert d <= CONTACT_DISTANCE, (st.phase, d)         # held all the way

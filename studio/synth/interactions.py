@@ -68,6 +68,36 @@ def _seated(model, data, T: np.ndarray, T0: np.ndarray, hand, joints: dict) -> n
     return out
 
 
+def _holding(model, data, T: np.ndarray, T0: np.ndarray, hand, closed: dict) -> tuple[np.ndarray, dict]:
+    """The closed hand touches the object (signed distance <= the contact distance): else (fingers that curled
+    through a part of a large object and out again) each finger stops at its first touch found by scanning
+    its curl, and when none touches the hand moves 2 mm at a time towards the object (palm side) until it does."""
+    from studio.synth.tasks import CONTACT_DISTANCE
+
+    geoms = [g for g in _geoms_of(model, f"{hand.body}_") if model.geom(g).name != f"{hand.body}_forearm"]
+    obj = _obj_geoms(model, "object")
+
+    def dist(Th, joints, gs=geoms) -> float:
+        apply_state(model, data, FrameState({hand.body: Th, "object": T0}, joints))
+        return min_distance(model, data, gs, obj, distmax=0.05)
+
+    if dist(T, closed) <= CONTACT_DISTANCE:
+        return T, closed
+    curls = {}
+    for f in _FINGERS:
+        fg = _geoms_of(model, f"{hand.body}_{f}_g")
+        touch = [c for c in np.linspace(0, 1, 41) if dist(T, hand.finger_angles({f: c}), fg) <= 0]
+        curls[f] = float(touch[0]) if touch else 0.8
+    closed = hand.finger_angles(curls)
+    step = T[:3, :3] @ np.array([0.0, 0.0, -0.002])           # towards the palm side
+    for _ in range(40):
+        if dist(T, closed) <= CONTACT_DISTANCE:
+            break
+        T = T.copy()
+        T[:3, 3] += step
+    return T, closed
+
+
 def _grasp_pose(sc: SceneSpec, obj: dict, T0: np.ndarray, side: np.ndarray) -> np.ndarray:
     """The hand's world pose holding the object at ``T0``: palm on top (``top``) or against its side (``side``)."""
     rng, hand = sc.rng, sc.hand
@@ -180,6 +210,7 @@ def _grasp_or_push(sc, model, data, n, fps, c: Conditions, lay: Layout, obj: dic
         curls = _close_to_contact(model, data, FrameState({hand.body: T_grasp, "object": T0}, {}), hand,
                                   _obj_geoms(model, "object"), _FINGERS)
         closed = hand.finger_angles(curls)
+        T_grasp, closed = _holding(model, data, T_grasp, T0, hand, closed)
         T_pre = T_grasp.copy()
         if obj["grasp"] == "side":   # back off from the object along the palm's normal and the fingers
             R = T_grasp[:3, :3]
