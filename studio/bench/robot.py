@@ -14,15 +14,16 @@ Two layers, so the robot side can be judged on its own:
 
 ``use_truth`` (independently) builds the simulated object from the ground truth instead of the depth.
 
-Measured 2026-12-14 21:15-21:30 UTC (Panda, ``--truth`` world, default base at y = 0.40, 2 shared cores):
-perceived: seeds 0-4 pick 5/5, box 5/5; seeds 100-119 with offsets <= 3 cm: pick 20/20, box 17/20, the 3
-failures (107, 112, 119) all with perception's contact window far from the truth's (IoU 0.25, 0, 0: the
-window ends early, or sits before the grasp), named "perceived contact window off" by :func:`_cause`.
-Ground-truth perception: seeds 0-4 pick 5/5, box 5/5; seeds 100-119 pick 20/20, box 20/20 (some box
-plans from the base moved 5 cm closer, see :func:`studio.plan.plan_demo`). Before the base moved (y = 0.45)
-box seeds 100-109 were 9/10 (truth) and 7/10 (perceived), the withdrawal from the opened lid out of
-reach. Planning median 66-173 ms CPU per demo (grasp proposals included; box_open highest, its retries),
-simulation ~105-125x real time CPU.
+``--moves``: the seeds again with the whole demonstration moved on the table (:class:`MovedBundle`: its
+camera pose and ground truth moved, so perception's 3D output moves with it), so the default base no longer
+suits it and the base search (:mod:`studio.robot.placement`) must find one; ``--fixed-base`` is the
+comparison. ``--wide-demos N``: the grasp demonstrations among the wide distribution's first N test
+demonstrations already rendered (rigid cups, cubes, bottles; boxes of other sizes, handle places, on risers).
+
+Figures (before and after issue 12's robot work, moved and wide scenes): docs/robot.md. Earlier, measured
+2026-12-14 (default base at y = 0.40): seeds 0-4 pick 5/5, box 5/5 perceived and with ground-truth
+perception; seeds 100-119 with offsets <= 3 cm: pick 20/20, box 17/20 perceived (the 3 failures with
+perception's contact window far from the truth's), 20/20 with ground-truth perception.
 """
 
 from __future__ import annotations

@@ -73,6 +73,10 @@ class GraspSettings(BaseModel):
     weight_level: float = Field(0.5, ge=0.0, le=10.0, description="weight of a horizontal closing axis (an "
                                 "object on a table is held by friction against its weight, and a tilted squeeze "
                                 "pushes a curved object out of the pads)")
+    weight_balance: float = Field(0.5, ge=0.0, le=10.0, description="weight of a balanced grasp: the object's "
+                                  "centroid near the plane of the closing and approach axes (no lever arm)")
+    balance_sigma_m: float = Field(0.03, gt=0.0, le=0.5, description="centroid offset (m) at which the balance "
+                                   "part falls to 1/e")
     narrow_scale_m: float = Field(0.005, gt=0.0, le=0.1, description="extra width (over the narrowest nearby "
                                   "closing direction) at which the narrowness part falls to 0.37")
     contact_sigma_m: float = Field(0.02, gt=0.0, le=0.5, description="distance to the contact point at which its "
@@ -166,7 +170,9 @@ def _sampler_config(settings: GraspSettings) -> SamplerConfig:
         max_collision_points=settings.max_collision_points, min_region_points=settings.min_points_between_pads,
         weights={"antipodal": settings.weight_antipodal, "contact": settings.weight_contact,
                  "axis": settings.weight_axis, "centring": settings.weight_centring,
-                 "narrow": settings.weight_narrow, "level": settings.weight_level}, narrow_scale_m=settings.narrow_scale_m,
+                 "narrow": settings.weight_narrow, "level": settings.weight_level,
+                 "balance": settings.weight_balance}, narrow_scale_m=settings.narrow_scale_m,
+        balance_sigma_m=settings.balance_sigma_m,
         contact_sigma_m=settings.contact_sigma_m, contact_depth_weight=settings.contact_depth_weight,
         normal_k=settings.normal_neighbours, antipodal_cone_deg=settings.antipodal_cone_deg, nms_distance_m=settings.nms_distance_m,
         nms_angle_deg=settings.nms_angle_deg, seed=settings.seed)

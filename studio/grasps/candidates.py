@@ -17,7 +17,8 @@ Ranking (each part in [0, 1], weighted mean): ``antipodal`` (surface normals at 
 along the closing axis), ``contact`` (closeness to the demonstrated contact point, the depth along the
 approach counting less), ``axis`` (approach against the preferred axis), ``narrow`` (closing where the
 object is locally narrowest), ``centring`` (contacts at the middle of the pads, the extremes between them:
-a deep grasp), ``level`` (a horizontal closing axis). Sampling is two-stage:
+a deep grasp), ``level`` (a horizontal closing axis), ``balance`` (the cluster's centroid near the plane of
+the closing and approach axes: no lever arm for the object's weight about the closing axis). Sampling is two-stage:
 every hypothesis on a sparser cloud, the best ones turned a little about their approach and evaluated
 again on the full cloud.
 """
@@ -135,8 +136,9 @@ class SamplerConfig:
     normal_k: int = 12
     weights: dict[str, float] = field(default_factory=lambda: {"antipodal": 1.0, "contact": 1.0, "axis": 0.5,
                                                                "centring": 0.25,
-                                                               "narrow": 0.5, "level": 0.5})
+                                                               "narrow": 0.5, "level": 0.5, "balance": 0.5})
     contact_sigma_m: float = 0.02
+    balance_sigma_m: float = 0.03
     contact_depth_weight: float = 0.6
     narrow_scale_m: float = 0.005
     nms_distance_m: float = 0.01
@@ -632,6 +634,10 @@ def sample_candidates(points: np.ndarray, normals: np.ndarray, obstacles: np.nda
         # a level closing axis: the squeeze has no vertical part that pushes a curved object out of the
         # pads (down onto the table or up past the tips) and friction alone holds its weight
         parts["level"] = np.exp(-(R[:, 2, 1] / LEVEL_SCALE) ** 2)
+        # balanced: the object's centroid near the plane of the closing and approach axes, so its weight
+        # has no lever arm about the closing axis (a mug held at its rim, a toy by one end turn out)
+        off = np.einsum("ij,ij->i", centroid[None] - e.centres, R[:, :, 0])
+        parts["balance"] = np.exp(-(off / cfg.balance_sigma_m) ** 2)
         total_w = sum(wts.get(k, 0.0) for k in parts) or 1.0
         return sum(wts.get(k, 0.0) * p for k, p in parts.items()) / total_w, parts
 

@@ -6,10 +6,15 @@ at ``table_height``) and the object as a free rigid body:
 
 - ``pick_place``: a plush-like toy: a box-shaped collision body of the given size with soft contacts
   (the fingers sink a few mm into it), 0.1 kg, high friction; drawn as green ellipsoids.
+- ``pick_place`` with ``extra["shape"]`` (the wide distribution's ground truth gives it): a rigid, smooth
+  cube, can (cylinder), hollow mug with a handle, bottle or ball, mass from its size, stiff contacts whose
+  friction (0.6) wins over the finger pads' (:func:`_add_rigid`).
 - ``box_open``: a box base (free body, 0.5 kg, so it can be pushed) with a lid (0.12 kg) hinged at the
   box's -x edge (axis -y, as in ``studio.synth.tasks.add_box``), small damping (0.01 N m s/rad) and
   friction (0.005 N m), a stop at 125 degrees, and a bar handle on posts.
 - ``tongs``: the tagged cube, 0.08 kg.
+
+``extra["riser_m"]``: the object stands on a block of that height fixed to the table.
 
 Object frame (``T_world_object``): origin at the centre of the object's bottom face (on the table), z up,
 x along ``object_size[0]``; the same convention as the synthetic demonstrations' ``T_world_object``.
