@@ -239,3 +239,17 @@ def test_studio_planner_opens_the_lid_from_a_demonstration():
     v = simulate_plan(plan, "box_open", H, T_obj, BOX)
     assert v["success"], v["reasons"]
     assert v["lid_angle_deg"] > 90 and v["base_displacement"] < 0.02
+
+
+def test_a_slide_is_judged_against_its_demonstration(pick_scene):
+    """The wide distribution's 'slide': grasped and slid along the table. Its demonstrated path never
+    rises, so no lift is asked for; the same motion against a lifted demonstration is 'lifted only'."""
+    (t, q, g), demo = pick_place_plan(pick_scene, PLACE, lift=0.0)
+    run = execute(pick_scene, t, q, g)
+    v = judge(run, "pick_place", demo)
+    assert v.grasped and v.lift_height < 0.05
+    assert not any("lifted only" in r for r in v.reasons), v.reasons
+    assert v.success, v.reasons
+    lifted = dict(demo, object_path=(np.asarray(demo["object_path"]) + [0.0, 0.0, 0.0]).tolist())
+    lifted["object_path"][len(lifted["object_path"]) // 2][2] += 0.12
+    assert any("lifted only" in r for r in judge(run, "pick_place", lifted).reasons)

@@ -15,7 +15,8 @@ Pick-and-place (and tongs) criteria, all of which must hold:
 - grasped: every finger touches the object while the gripper is commanded closed; it counts as held
   while every finger touches it (gaps under 50 ms ignored) and it stays within ``SLIP_MAX`` = 2 cm of
   where it sat in the hand (``slip`` reports the largest such drift);
-- lifted: the object rises at least ``LIFT_MIN`` = 5 cm above its settled start height;
+- lifted: the object rises at least ``LIFT_MIN`` = 5 cm above its settled start height (not when the
+  demonstration slides it along the table: its ``object_path`` never rises that much);
 - carried along the demonstrated path: the mean distance from the object's positions while held to the
   demonstrated path (a polyline) is within ``PATH_TOL`` = 4 cm (only when ``object_path`` is given);
 - not dropped: the object does not leave the fingers while the gripper is still closed, nor is it let go
@@ -197,7 +198,9 @@ def _judge_pick(run: SimRun, demo: dict, v: Verdict) -> None:
     else:
         v.grasp_time = float(run.t[k_g])
         stop = end if k_r is None else k_r
-        if v.lift_height < LIFT_MIN:
+        # a demonstration that slides the object along the table (its path never rises LIFT_MIN) needs no lift
+        slid = path is not None and len(path) > 1 and float(np.max(path[:, 2]) - path[0, 2]) < LIFT_MIN
+        if v.lift_height < LIFT_MIN and not slid:
             v.reasons.append(f"lifted only {100 * v.lift_height:.1f} cm (needs {100 * LIFT_MIN:.0f} cm)")
         if path is not None and len(path):
             carried = p[k_g:stop + 1]
