@@ -184,3 +184,27 @@ def test_a_large_object_is_never_touched_by_a_pass_nor_before_a_grasp(seed, shap
                 assert d > 0.002, (interaction, st.phase)
             elif st.phase in ("settle", "carry", "settle2"):
                 assert d <= CONTACT_DISTANCE, (st.phase, d)         # held all the way
+
+
+@pytest.mark.parametrize("seed, shape, size", [(1030, "toy", "small_object"), (1031, "cup", "small_object"),
+                                               (1032, "cube", "large_object"), (1033, "bottle", "large_object")])
+def test_a_push_touches_during_the_whole_push(seed, shape, size):
+    """The open hand meets the object's back and stays on it while both move (poses only, no rendering)."""
+    import mujoco
+
+    from studio.synth.interactions import _geoms_of, _obj_geoms
+    from studio.synth.mjutil import min_distance
+    from studio.synth.tasks import CONTACT_DISTANCE, apply_state
+    from studio.synth.wide import build_wide
+
+    c = draw("pick_place", seed, ["push", shape, size])
+    sc, model, script, _ = build_wide("pick_place", seed, 160, 120, c)
+    data = mujoco.MjData(model)
+    states = script(sc, model, data, 60, 30.0)
+    hand = [g for g in _geoms_of(model, "hand_") if model.geom(g).name != "hand_forearm"]
+    obj = _obj_geoms(model, "object")
+    pushing = [st for st in states if st.phase == "push"]
+    assert pushing
+    for st in pushing:
+        apply_state(model, data, st)
+        assert min_distance(model, data, hand, obj, 0.1) <= CONTACT_DISTANCE

@@ -151,6 +151,14 @@ def _push_pose(sc: SceneSpec, model, data, base: dict, T0: np.ndarray, push: np.
     for _ in range(22):
         mid = 0.5 * (lo + hi)
         lo, hi = (mid, hi) if dist(mid) <= 0 else (lo, mid)
+    if dist(lo) > 0:                           # no contact at -0.1 (a thin object): come from behind, 1 cm steps
+        bs = np.arange(0.5, -0.3, -0.01)
+        first = next((k for k, b in enumerate(bs) if dist(b) <= 0), None)
+        if first is not None and first > 0:
+            lo, hi = float(bs[first]), float(bs[first - 1])
+            for _ in range(16):
+                mid = 0.5 * (lo + hi)
+                lo, hi = (mid, hi) if dist(mid) <= 0 else (lo, mid)
     return at(lo)                              # just touching (signed distance <= 0)
 
 
