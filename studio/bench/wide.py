@@ -170,6 +170,7 @@ def per_condition(rows: list[dict]) -> list[dict]:
                     "start_worst": max(starts) if starts else None,
                     "end_median": float(np.median(ends)) if ends else None, "end_worst": max(ends) if ends else None,
                     "traj_rms_mm": 1000 * float(np.sqrt(np.mean(np.square(traj)))) if traj else None,
+                    "traj_median_mm": 1000 * float(np.median(traj)) if traj else None,
                     "hand_iou": med("hand_box_iou_median"), "object_iou": med("object_box_iou_median")})
     head, rest = out[0], out[1:]
     rest.sort(key=lambda c: (c["windows_ok"], c["timing_ok"], -(c["traj_rms_mm"] or 0.0)))
@@ -257,7 +258,8 @@ def condition_table(conds: list[dict], title: str):
 
     t = Table(title=title)
     for c in ("condition", "demos", "no missed/extra (>=95%)", f"ends within {WORST_OK} f (>=90%)", "missed/extra",
-              "start |err| med/worst", "end |err| med/worst", "grasp-pt RMS mm", "hand IoU", "object IoU"):
+              "start |err| med/worst", "end |err| med/worst", "grasp-pt RMS mm (median demo)", "hand IoU",
+              "object IoU"):
         t.add_column(c)
 
     def f(v, fmt="{:.1f}"):
@@ -266,6 +268,7 @@ def condition_table(conds: list[dict], title: str):
     for c in conds:
         t.add_row(c["condition"], str(c["demos"]), f"{100 * c['windows_ok']:.0f} %", f"{100 * c['timing_ok']:.0f} %",
                   f"{c['missed']}/{c['extra']}", f"{f(c['start_median'])} / {f(c['start_worst'], '{:.0f}')}",
-                  f"{f(c['end_median'])} / {f(c['end_worst'], '{:.0f}')}", f(c["traj_rms_mm"]),
+                  f"{f(c['end_median'])} / {f(c['end_worst'], '{:.0f}')}",
+                  f"{f(c['traj_rms_mm'])} ({f(c['traj_median_mm'])})",
                   f(c["hand_iou"], "{:.2f}"), f(c["object_iou"], "{:.2f}"))
     return t
