@@ -60,7 +60,7 @@ def test_camera_plane_from_world_gives_heights_above_the_table():
 
 def test_gap_is_the_metric_distance_between_hand_and_object_points():
     # the hand resting on the object's top (same depth as its top): touching
-    assert _gap(TABLE_Z - 0.05, 300.0) < 0.005
+    assert _gap(TABLE_Z - 0.05, 300.0) < 0.01             # the points are thinned to ~1 cm apart
     # 4 cm above it: the gap is ~4 cm whatever the boxes' overlap in the image
     assert _gap(TABLE_Z - 0.09, 300.0) == pytest.approx(0.04, abs=0.004)
     # beside the object in the image, far in x: the boxes are apart

@@ -25,6 +25,7 @@ Box = Sequence[float]
 DepthAt = Callable[[int], "np.ndarray | None"]     # frame -> metric depth (H, W) (array or DepthView), NaN = none
 
 FAR = float("inf")     # the boxes are apart in the image: the hand is nowhere near the object
+AROUND = 15            # frames around the hand's visits to the object in which the object is read
 
 
 @dataclass(frozen=True)
@@ -140,23 +141,42 @@ def _boxes_near(a: Box, b: Box, margin: float) -> bool:
     return not (a[2] + ma < b[0] or b[2] + ma < a[0] or a[3] + ma < b[1] or b[3] + ma < a[1])
 
 
+GAP_MAX_M = 0.1       # gaps are measured up to this (m); farther is reported as this (the search is pruned there)
+MAX_POINTS = 500      # points per side kept for the nearest-point search (evenly strided; ~1 cm apart on a hand)
+
+
+def _thin(pts: np.ndarray, cap: int = MAX_POINTS) -> np.ndarray:
+    return pts if len(pts) <= cap else pts[::int(np.ceil(len(pts) / cap))]
+
+
 def gap(hand_pts: np.ndarray, obj_pts: np.ndarray) -> float:
-    """The smallest distance (m) between any hand point and any object point."""
-    d, _ = cKDTree(obj_pts).query(hand_pts, k=1)
-    return float(np.min(d))
+    """The smallest distance (m) between any hand point and any object point, at most ``GAP_MAX_M``."""
+    return enclosure(hand_pts, obj_pts, 0.0)[0]
 
 
 def enclosure(hand_pts: np.ndarray, obj_pts: np.ndarray, within_m: float) -> tuple[float, float]:
-    """(gap, enclosure): the smallest hand-object distance (m) and how far round the object the hand touches
-    it: the share of the full turn, around the object's centre as the camera sees it (directions x/z, y/z),
-    covered by the hand points within ``within_m`` of an object point (0 = none; a hand touching one side
-    ~0.25 or less, fingers and thumb on both sides or a hand over it ~0.5 or more)."""
-    d, _ = cKDTree(obj_pts).query(hand_pts, k=1)
-    g = float(np.min(d))
+    """(gap, enclosure): the smallest hand-object distance (m, at most ``GAP_MAX_M``) and how far round the
+    object the hand touches it: the share of the full turn, around the object's centre as the camera sees it
+    (directions x/z, y/z), covered by the hand points within ``within_m`` of an object point (0 = none; a
+    hand touching one side ~0.25 or less, fingers and thumb on both sides or a hand over it ~0.5 or more).
+    Only points within ``GAP_MAX_M`` of the other side's bounding box take part; each side is then thinned
+    to ``MAX_POINTS`` (about a centimetre apart on a hand: finer than ``touch_m``)."""
+    c = np.median(obj_pts, axis=0)
+    lo, hi = obj_pts.min(axis=0) - GAP_MAX_M, obj_pts.max(axis=0) + GAP_MAX_M
+    hand_pts = hand_pts[np.all((hand_pts >= lo) & (hand_pts <= hi), axis=1)]
+    if not len(hand_pts):
+        return GAP_MAX_M, 0.0
+    lo, hi = hand_pts.min(axis=0) - GAP_MAX_M, hand_pts.max(axis=0) + GAP_MAX_M
+    obj_pts = obj_pts[np.all((obj_pts >= lo) & (obj_pts <= hi), axis=1)]
+    if not len(obj_pts):
+        return GAP_MAX_M, 0.0
+    obj_pts, hand_pts = _thin(obj_pts), _thin(hand_pts)
+    d, _ = cKDTree(obj_pts, balanced_tree=False, compact_nodes=False).query(
+        hand_pts, k=1, distance_upper_bound=GAP_MAX_M)
+    g = float(min(np.min(d), GAP_MAX_M))
     near = hand_pts[d <= within_m]
     if len(near) < 3:
         return g, 0.0
-    c = np.median(obj_pts, axis=0)
     ang = np.sort(np.arctan2(near[:, 1] / near[:, 2] - c[1] / c[2], near[:, 0] / near[:, 2] - c[0] / c[2]))
     gaps = np.diff(np.concatenate([ang, ang[:1] + 2 * np.pi]))
     return g, float(1.0 - gaps.max() / (2 * np.pi))
@@ -180,7 +200,8 @@ def proximity_track(depth_at: DepthAt, K: np.ndarray, hands: HandPointSource, ha
                     object_masks: Sequence[ObjectMask | None] | None = None,
                     near_margin: float = 0.5, touch_within_m: float = 0.02) -> ProximityTrack:
     """The proximity cue over a demonstration. The gap is measured where the boxes are near in the image
-    (within ``near_margin`` x the hand box's larger side); apart boxes are ``inf`` without reading depth.
+    (within ``near_margin`` x the hand box's larger side); apart boxes are ``inf`` without reading depth, and
+    the object is read only within ``AROUND`` frames of a near frame (NaN elsewhere).
     ``object_masks``: the object's pixels per frame (None = unknown: see the module docstring);
     ``touch_within_m``: the hand points this close to the object count for the enclosure."""
     n = len(hand_boxes)
@@ -189,25 +210,26 @@ def proximity_track(depth_at: DepthAt, K: np.ndarray, hands: HandPointSource, ha
     top = np.full(n, np.nan)
     enc = np.full(n, np.nan)
     K = np.asarray(K, float)
-    for k in range(n):
+    near = np.array([hand_boxes[k] is not None and object_boxes[k] is not None
+                     and _boxes_near(hand_boxes[k], object_boxes[k], near_margin) for k in range(n)])
+    # the object is read around the hand's visits only (its motion and height before and after them)
+    around = np.zeros(n, bool)
+    for k in np.nonzero(near)[0]:
+        around[max(0, k - AROUND):k + AROUND + 1] = True
+    gaps[[k for k in range(n) if hand_boxes[k] is not None and object_boxes[k] is not None and not near[k]]] = FAR
+    for k in np.nonzero(around)[0]:
         hb, ob = hand_boxes[k], object_boxes[k]
-        if ob is None:
-            continue
-        d = depth_at(k)
+        d = depth_at(k) if ob is not None else None
         if d is None:
             continue
-        near = hb is not None and _boxes_near(hb, ob, near_margin)
         om = object_masks[k] if object_masks is not None else None
-        covered = near and om is None and _boxes_near(hb, ob, 0.0)    # box pixels may be the hand's
-        obj = None if covered else object_surface(d, K, ob, hb if near else None, plane, clear_m, step, om)
+        covered = near[k] and om is None and _boxes_near(hb, ob, 0.0)    # box pixels may be the hand's
+        obj = None if covered else object_surface(d, K, ob, hb if near[k] else None, plane, clear_m, step, om)
         if obj is not None:
             centre[k] = np.median(obj, axis=0)
             if plane is not None:
                 top[k] = float(np.percentile(plane.height(obj), 95))
-        if hb is None:
-            continue
-        if not near:
-            gaps[k] = FAR
+        if not near[k]:
             continue
         hp = hands(k, om)
         if hp is not None and obj is not None:
