@@ -8,8 +8,9 @@ grasp centre) must stay ``palm_clear_m`` above the object's top, and the finger 
 (``tip_offset_m`` below the centre) ``table_clear_m`` above the table.
 
 Frames: world z up, metres; ``T_world_grasp`` as in :mod:`studio.grasps.candidates` (z = approach,
-y = closing axis). Only lowers a grasp; a grasp that does not point down (more than ``max_tilt_deg`` off
-vertical) is left as it is.
+y = closing axis). Only lowers a grasp, along its approach axis; a grasp more than ``max_tilt_deg`` off
+vertical is left as it is (a tilted grasp holds an edge or a corner: pushed deeper it presses into the
+object, as on a 7.75 cm cube of the wide distribution).
 """
 
 from __future__ import annotations
@@ -20,7 +21,7 @@ from studio.grasps.candidates import GripperGeometry
 
 PALM_CLEAR_M = 0.005
 TABLE_CLEAR_M = 0.005
-MAX_TILT_DEG = 30.0
+MAX_TILT_DEG = 10.0
 TOP_QUANTILE = 0.95
 
 
@@ -53,5 +54,5 @@ def seat_grasp(T_world_grasp: np.ndarray, object_points: np.ndarray | None, tabl
     if T[2, 3] <= z:
         return T, 0.0
     lowered = float(T[2, 3] - z)
-    T[2, 3] = z
+    T[:3, 3] += (lowered / max(-T[2, 2], 1e-6)) * T[:3, 2]     # along the approach, down by ``lowered``
     return T, lowered
