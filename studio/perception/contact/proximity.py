@@ -73,8 +73,9 @@ class HandPointSource(Protocol):
 
 
 def lift_box(depth, K: np.ndarray, box: Box, step: int, exclude: Box | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """Pixels of ``box`` (every ``step``-th, without those inside ``exclude``) with a depth reading, lifted to
-    3D: ((N, 3) camera points in m, (N, 2) their [u, v] pixels)."""
+    """Pixels of ``box`` (every ``step``-th, or coarser so that at most ``MAX_SAMPLES`` are read, without those
+    inside ``exclude``) with a depth reading, lifted to 3D: ((N, 3) camera points in m, (N, 2) their [u, v])."""
+    step = max(int(step), int(np.ceil(np.sqrt(max(0.0, (box[2] - box[0]) * (box[3] - box[1])) / MAX_SAMPLES))))
     h, w = depth.shape[:2]
     x0, y0 = max(0, int(np.floor(box[0]))), max(0, int(np.floor(box[1])))
     x1, y1 = min(w, int(np.ceil(box[2]))), min(h, int(np.ceil(box[3])))
@@ -142,6 +143,7 @@ def _boxes_near(a: Box, b: Box, margin: float) -> bool:
 
 
 GAP_MAX_M = 0.1       # gaps are measured up to this (m); farther is reported as this (the search is pruned there)
+MAX_SAMPLES = 1200    # pixels read per box at most (a large box is sampled more coarsely)
 MAX_POINTS = 500      # points per side kept for the nearest-point search (evenly strided; ~1 cm apart on a hand)
 
 
@@ -228,7 +230,8 @@ def proximity_track(depth_at: DepthAt, K: np.ndarray, hands: HandPointSource, ha
         if obj is not None:
             centre[k] = np.median(obj, axis=0)
             if plane is not None:
-                top[k] = float(np.percentile(plane.height(obj), 95))
+                hgt = plane.height(obj)
+                top[k] = float(np.partition(hgt, int(0.95 * (len(hgt) - 1)))[int(0.95 * (len(hgt) - 1))])
         if not near[k]:
             continue
         hp = hands(k, om)
