@@ -136,7 +136,7 @@ class SamplerConfig:
     normal_k: int = 12
     weights: dict[str, float] = field(default_factory=lambda: {"antipodal": 1.0, "contact": 1.0, "axis": 0.5,
                                                                "centring": 0.25,
-                                                               "narrow": 0.5, "level": 0.5, "balance": 0.5})
+                                                               "narrow": 0.5, "level": 0.5, "balance": 0.0})
     contact_sigma_m: float = 0.02
     balance_sigma_m: float = 0.03
     contact_depth_weight: float = 0.6
