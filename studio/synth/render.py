@@ -123,7 +123,8 @@ def generate(task: str, out: str | os.PathLike, seed: int = 0, frames: int = 150
     meta = BundleMeta(fps=fps, width=width, height=height, K=K, depth_scale=DEPTH_SCALE,
                       T_world_camera=T_world_camera, object_prompt=prompt, task=task,
                       tag_size=sc.info.get("tongs", {}).get("tag_size"),
-                      extra={} if cond is None else {"synth_conditions": cond.names()})
+                      extra={} if cond is None else {"synth_conditions": cond.names()},
+                      tag_sizes={int(t["id"]): float(t["size"]) for t in sc.tags} or None)   # each tag's own size
     renderer = mujoco.Renderer(model, height=height, width=width)
     rng = np.random.default_rng(seed + 7919)
     noise_level = float(rng.uniform(0.7, 1.4)) * (1.0 if cond is None else cond.depth_noise)
