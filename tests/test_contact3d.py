@@ -223,3 +223,19 @@ def test_enclosure_tells_a_hand_round_the_object_from_one_on_its_side():
     assert g == pytest.approx(0.01, abs=1e-6)
     assert e_round > 0.9 and e_side < 0.25
     assert enclosure(ring + [0.0, 0.0, 0.1], obj, 0.02)[1] == 0.0      # 10 cm behind it: not touching
+
+
+def test_timeline_cue_plot_shows_the_3d_cues_and_nothing_for_the_box_model():
+    from app.ui.cue_plot import cue_plot, cue_summary
+
+    inp = _demo()
+    wins, sig, _ = contacts_3d(inp, ContactSettings())
+    plot = cue_plot(120, 30.0, sig, 0.02, 0.035)
+    img = plot.at(60)
+    assert img.ndim == 3 and img.shape[2] == 3 and img.shape[1] == 720
+    assert (img != 255).any(axis=2).mean() > 0.05                     # lines, strips and labels drawn
+    line = cue_summary(sig)
+    assert line.startswith(f"- [{wins[0][0]}, {wins[0][1]}] **grasp** by *") and "confidence" in line
+    inp.proximity = None
+    _, sig_boxes, _ = contacts_3d(inp, ContactSettings())
+    assert cue_plot(120, 30.0, sig_boxes, 0.02, 0.035) is None
