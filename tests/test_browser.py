@@ -48,7 +48,11 @@ def studio(tmp_path_factory, synth_bundle):
     from studio.session import SessionStore
 
     root = tmp_path_factory.mktemp("browser")
-    SessionStore(root / "sessions").create_from_bundle_folder("pick", synth_bundle)
+    store = SessionStore(root / "sessions")
+    store.create_from_bundle_folder("pick", synth_bundle)
+    # the box-overlap contact model: the threshold edit below must be able to remove every window (the 3D
+    # model, the default, does not depend on the box threshold; tests/test_contact3d.py covers it)
+    store.patch("pick", {"settings": {"perception": {"contact": {"model": "boxes"}}}})
     run = start(root / "sessions", port=_free_port(), viser_port=_free_port(), sample=False)
     assert run.controller.wait_result(timeout=90) is not None, "the first extraction did not finish"
     assert run.page.wait_idle(30)
