@@ -47,10 +47,19 @@ def cmd_synth(args) -> int:
         raise SystemExit(f"studio synth: unknown task {args.task!r}; choose one of {', '.join(TASKS)}")
     from app.progress import progress_bar
 
+    from studio.synth.conditions import parse_names
+
     with progress_bar(f"rendering {args.task}", total=args.frames) as advance:
         path = generate(args.task, args.out, seed=args.seed, frames=args.frames, width=args.width,
-                        height=args.height, on_frame=advance, frame_cache=True)
+                        height=args.height, on_frame=advance, frame_cache=True, wide=args.wide,
+                        conditions=parse_names(args.condition))
     print(f"wrote {path}")
+    if args.wide or args.condition:
+        import json
+
+        gt = json.loads((path / "ground_truth.json").read_text())
+        print(f"conditions: {', '.join(gt['conditions']['names'])}; interaction {gt['interaction']}, "
+              f"contact windows {gt['contact_windows']}")
     return 0
 
 
@@ -463,6 +472,15 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--frames", type=int, default=150, help="number of frames (at 30 fps)")
     s.add_argument("--width", type=int, default=640)
     s.add_argument("--height", type=int, default=480)
+    s.add_argument("--wide", action="store_true",
+                   help="draw from the wide distribution (pick_place, box_open): object size 0.3-1.5 x the hand, "
+                        "toy/cup/cube/bottle of any colour, camera elevation 15-85 deg, azimuth, distance 0.5-1.5 m, "
+                        "field of view, approach side, grasp/push/pass, idle hand, distractors, sleeve, lighting, "
+                        "depth noise and holes, box size/handle/position/height; tuning seeds 1000-1199, "
+                        "test seeds 2000-2199 (docs/synth.md)")
+    s.add_argument("--condition", default=None, metavar="NAMES",
+                   help="force named conditions of the wide distribution (implies --wide), comma-separated, e.g. "
+                        "small_object,steep_camera,approach_left,push; the list is in docs/synth.md")
     s.set_defaults(func=cmd_synth)
 
     s = sub.add_parser("import", help="convert a ROS 1/2 bag, MCAP file or TUM RGB-D folder into a bundle",
@@ -621,6 +639,13 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--seeds", type=int, default=None,
                    help="seeds per task (default: 5 for perception and robot, 10 for grasps)")
     s.add_argument("--data", default="out/bench", help="folder for generated benchmark demonstrations (reused)")
+    s.add_argument("--wide", action="store_true",
+                   help="perception: figures per condition (small object, steep camera, push, pass, distractor, "
+                        "...) on the wide synthetic distribution's TEST seeds 2000-2199 (2/3 pick_place, 1/3 "
+                        "box_open; 90 frames at 480x360, rendered once into ~/.cache/studio/synth); the tuning "
+                        "seeds 1000-1199 are for tuning only (docs/synth.md)")
+    s.add_argument("--demos", type=int, default=None, help="perception --wide: number of test demonstrations "
+                   "(default 60); dataset: demos in the one batch (default 250)")
     s.add_argument("--robust", type=int, default=20, help="robot: seeds run with a random grasp-point offset <= 3 cm")
     s.add_argument("--truth", action="store_true", help="robot: simulate the object from the ground truth")
     s.add_argument("--truth-perception", action="store_true", help="robot: plan from the ground truth's contact "
@@ -628,8 +653,13 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--keypoints", choices=["truth", "detector"], default="truth", help="handpose: the synthetic "
                    "hand's true keypoints with pixel noise, or the hand detector's")
     s.add_argument("--noise-px", type=float, default=3.0, help="handpose: pixel noise added to the true keypoints")
-    s.add_argument("--demos", type=int, default=250, help="dataset: demos in the one batch")
     s.add_argument("--throughput-demos", type=int, default=16, help="dataset: demos timed with 1 and 2 workers")
+    s.add_argument("--moves", default=None, help="robot: also run the seeds with the demonstration moved on the "
+                   "table ('all' or comma-separated names of studio.bench.robot.MOVES)")
+    s.add_argument("--fixed-base", action="store_true", help="robot: plan from the fixed default base (no search)")
+    s.add_argument("--tasks", default=None, help="robot: comma-separated tasks (default pick_place,box_open)")
+    s.add_argument("--wide-demos", type=int, default=0, help="robot: also the grasps among the first N wide test "
+                   "demonstrations already rendered (bench perception --wide renders them)")
     s.set_defaults(func=cmd_bench)
     return p
 

@@ -44,7 +44,8 @@ class RetargetSettings(BaseModel):
         "the robot), 'tongs' (from the tongs' tags when present)")
     grasp_offset_m: list[float] = Field([0.0, 0.0, -0.02], min_length=3, max_length=3,
                                         description="added to every contact point (world, m): from the hand's grasp "
-                                        "point to where the gripper's centre should be")
+                                        "point to where the gripper's centre should be (not to a tongs' "
+                                        "tool-centre point, already between the pads)")
     yaw_deg: float | None = Field(None, ge=-180, le=180, description="gripper yaw about world z for top-down grasps; "
                                   "None = close across the object's narrow side (or across a hinge's handle)")
     pre_grasp_m: float = Field(0.10, ge=0.0, le=0.5, description="pre-grasp distance back along the approach axis")
@@ -94,8 +95,9 @@ class RetargetSettings(BaseModel):
     same_support_m: float = Field(0.03, ge=0.0, le=0.2, description="a carry that ends within this height of where "
                                   "it started puts the object down on the same support: the last part of the "
                                   "path is bent so the release happens at the grasp's height (0 = off)")
-    min_height_m: float = Field(0.005, ge=0.0, le=0.2, description="contact points are kept at least this far "
-                                "above the table (trajectories through the table are clipped and reported)")
+    min_height_m: float = Field(0.015, ge=0.0, le=0.2, description="contact points are kept at least this far "
+                                "above the table (trajectories through the table are clipped and reported): the Panda's "
+                                "finger tips reach 1 cm below the gripper's centre, plus 5 mm")
 
 
 @dataclass
@@ -317,6 +319,45 @@ def is_hinge_motion(arc: Arc | None, path: np.ndarray, settings: RetargetSetting
     return abs(arc.axis[2]) < 0.3 and path[-1, 2] - path[0, 2] > LID_RISE * arc.radius
 
 
+#: a lid's fitted hinge lies within these (m) of the object's top (height) and of its far top edge seen
+#: from the handle (horizontally)
+LID_TOP_TOL_M = 0.025
+LID_EDGE_TOL_M = 0.035
+
+
+def lid_by_geometry(arc: Arc | None, path: np.ndarray, object_points: np.ndarray | None,
+                    settings: RetargetSettings) -> bool:
+    """Whether a level-ending arc (a handle near its hinge: the hand ends about as high as it started, so
+    :func:`is_hinge_motion`'s rise test misses it) is a lid turning about the object's top edge.
+
+    From the object's points (world, m, before the contact): the arc's axis is horizontal, it sweeps at
+    least ``arc_min_deg`` within ``arc_max_rms_m`` and ``hinge_min_radius_m``, the path starts and ends
+    above its centre, and that centre lies on the object: within ``LID_TOP_TOL_M`` of the points' top
+    (``lid_top_quantile``) and within ``LID_EDGE_TOL_M`` (horizontally) of the far top edge seen from the
+    path's start (``hinge_edge_quantile``), where :func:`refine_lid_arc` puts the hinge. A carry's arc is
+    centred between its start and end, below the object's top, far from its edge."""
+    if arc is None or object_points is None or len(object_points) < 50 or abs(arc.axis[2]) >= 0.3 \
+            or np.degrees(arc.sweep) < settings.arc_min_deg or arc.rms > settings.arc_max_rms_m \
+            or arc.radius < settings.hinge_min_radius_m:
+        return False
+    if min(path[0, 2], path[-1, 2]) <= arc.centre[2]:
+        return False
+    pts = np.asarray(object_points, float).reshape(-1, 3)
+    z_top = float(np.quantile(pts[:, 2], settings.lid_top_quantile)) - settings.lid_thickness_m
+    if abs(arc.centre[2] - z_top) > LID_TOP_TOL_M:
+        return False
+    d = np.cross(arc.axis, [0.0, 0.0, 1.0])
+    d[2] = 0.0
+    if np.linalg.norm(d) < 1e-6:
+        return False
+    d /= np.linalg.norm(d)
+    if (arc.centre - path[0]) @ d < 0:
+        d = -d                                     # from the start (the handle) towards the fitted centre
+    q_edge = float(np.quantile((pts - path[0]) @ d, settings.hinge_edge_quantile))
+    q_centre = float((arc.centre - path[0]) @ d)
+    return abs(q_centre - q_edge) <= LID_EDGE_TOL_M
+
+
 def put_down_level(path: np.ndarray, z_release: float, fraction: float = 0.3) -> np.ndarray:
     """Bend the last ``fraction`` of ``path`` (N, 3) so it ends at height ``z_release`` (smoothly, from zero
     correction at the start of that part): the object is set down where it was picked up from, not
@@ -397,14 +438,32 @@ class EEPlan:
     keep_out: list[dict] = field(default_factory=list)   # boxes the motions after the skills must avoid
 
 
+def lid_extent(arc: Arc, p_grasp: np.ndarray, object_points: np.ndarray | None) -> tuple[float, float] | None:
+    """(length m from the hinge line towards and past the handle, width m along the axis) of the lid,
+    from the object's points (world, m; the 98th percentiles), or None without enough points."""
+    if object_points is None or len(object_points) < 50:
+        return None
+    pts = np.asarray(object_points, float).reshape(-1, 3) - arc.centre
+    d = p_grasp - arc.centre
+    d = d - (d @ arc.axis) * arc.axis
+    d[2] = 0.0
+    if np.linalg.norm(d) < 1e-6:
+        return None
+    d /= np.linalg.norm(d)
+    along = pts @ arc.axis
+    return (float(np.quantile(pts @ d, 0.98)),
+            float(np.quantile(along, 0.99) - np.quantile(along, 0.01)))
+
+
 def opened_lid_box(arc: Arc, p_grasp: np.ndarray, angle: float, width_m: float = 0.3, thickness_m: float = 0.04,
-                   margin_m: float = 0.03) -> dict:
+                   margin_m: float = 0.03, length_m: float | None = None) -> dict:
     """A keep-out box {center, size, R, name} (world, m) for a lid left open at ``angle`` (rad about
-    ``arc.axis`` from the grasp): from the hinge line out to the handle plus ``margin_m``, ``width_m``
-    along the axis, ``thickness_m`` across the lid's plane."""
+    ``arc.axis`` from the grasp): from the hinge line out to the handle, or to ``length_m`` when the lid
+    reaches farther (a handle halfway along a long lid), plus ``margin_m``; ``width_m`` along the axis,
+    ``thickness_m`` across the lid's plane."""
     r = p_grasp - arc.centre
     u0 = r - (r @ arc.axis) * arc.axis
-    radius = float(np.linalg.norm(u0)) + margin_m
+    radius = max(float(np.linalg.norm(u0)), float(length_m or 0.0)) + margin_m
     u0 /= max(np.linalg.norm(u0), 1e-9)
     u = rodrigues(arc.axis, angle) @ u0
     n = np.cross(arc.axis, u)
@@ -422,6 +481,38 @@ def _interp_missing(points: np.ndarray) -> np.ndarray:
     for d in range(3):
         out[:, d] = np.interp(idx, idx[ok], out[ok, d])
     return out
+
+
+def _first_rotation(settings: RetargetSettings, arc: Arc | None, tilt: float, T_grasp: np.ndarray | None,
+                    tcp_pose: np.ndarray | None, p0: np.ndarray, object_points: np.ndarray | None) -> np.ndarray:
+    """The gripper's rotation ``R_world_gripper`` at a window's first contact. ``arc``: the hinge for an
+    articulated motion (else None), ``tilt`` (rad) how far the handle is turned about it there; ``T_grasp``:
+    a chosen grasp; ``tcp_pose``: the tongs' T_world_tcp at that frame; ``p0``: the first contact point (m)."""
+    if arc is not None and settings.yaw_deg is None and settings.orientation == "top_down":
+        # a handle turning about a hinge: grip it from above (the lid's normal at the start), closing
+        # across the handle, i.e. square to the hinge axis; the grasp gives only where the handle is
+        h = np.array([arc.axis[0], arc.axis[1], 0.0])
+        closing = np.cross([0.0, 0.0, 1.0], h) if np.linalg.norm(h) > 1e-6 else np.array([1.0, 0, 0])
+        return rodrigues(arc.axis, -tilt) @ top_down_rotation(closing)
+    if T_grasp is not None:
+        R0 = np.asarray(T_grasp)[:3, :3]
+        return rodrigues(arc.axis, -tilt) @ R0 if arc is not None else R0
+    if settings.orientation == "tongs" and tcp_pose is not None:
+        return np.asarray(tcp_pose)[:3, :3] @ np.array([[0, 0, 1], [0, 1, 0], [-1, 0, 0]], float)
+    if settings.orientation == "side":
+        return side_rotation(p0[:2] - np.zeros(2) if np.linalg.norm(p0[:2]) > 1e-6 else np.array([1.0, 0, 0]))
+    if settings.yaw_deg is not None:
+        a = np.radians(settings.yaw_deg)
+        closing = np.array([-np.sin(a), np.cos(a), 0.0])
+    elif arc is not None:
+        h = np.array([arc.axis[0], arc.axis[1], 0.0])
+        closing = np.cross([0.0, 0.0, 1.0], h) if np.linalg.norm(h) > 1e-6 else np.array([1.0, 0, 0])
+    else:
+        closing = narrow_axis(object_points)
+        if closing is None:
+            closing = np.array([0.0, 1.0, 0.0])
+    R0 = top_down_rotation(closing)
+    return rodrigues(arc.axis, -tilt) @ R0 if arc is not None else R0
 
 
 def retarget(trajectory_world: np.ndarray, windows: Sequence[Sequence[int]], fps: float, table_height: float | None,
@@ -461,8 +552,8 @@ def retarget(trajectory_world: np.ndarray, windows: Sequence[Sequence[int]], fps
         T_grasp = None if grasps is None or i >= len(grasps) else grasps[i]
         if T_grasp is not None:
             path = path + (np.asarray(T_grasp)[:3, 3] - path[0])
-        else:
-            path = path + offset
+        elif tcp_poses is None or tcp_poses[s] is None:    # a tongs' tool-centre point is already between
+            path = path + offset                            # the pads: the hand's offset is not added to it
         if table_height is not None:
             low = path[:, 2] < table_height + settings.min_height_m
             if low.any():
@@ -470,6 +561,10 @@ def retarget(trajectory_world: np.ndarray, windows: Sequence[Sequence[int]], fps
                                 f"(+{settings.min_height_m * 1000:.0f} mm) were raised to it; check the grasp offset")
                 path[low, 2] = table_height + settings.min_height_m
         arc, articulated, sub = hinge_analysis(raw, settings)
+        if not articulated and sub is None and settings.articulated == "auto" \
+                and lid_by_geometry(arc, raw, object_points, settings):
+            articulated = True
+            warnings.append(f"skill {i + 1}: a turn about the object's top edge (a handle near its hinge)")
         if sub is not None:
             a, b, arc = sub
             warnings.append(f"skill {i + 1}: the turn about the hinge spans frames {s + a}..{s + b} of the "
@@ -480,6 +575,7 @@ def retarget(trajectory_world: np.ndarray, windows: Sequence[Sequence[int]], fps
             articulated = True
         if articulated and abs(arc.axis[2]) < 0.3 and settings.refine_lid:      # a lid: hinge from the box
             arc = refine_lid_arc(arc, raw, path[0], object_points, settings)
+        tilt = 0.0
         if articulated:
             angles = hinge_angles(arc, np.radians(settings.hinge_max_sweep_deg))
             tilt = hinge_tilt(arc, path[0], settings)
@@ -501,35 +597,8 @@ def retarget(trajectory_world: np.ndarray, windows: Sequence[Sequence[int]], fps
         if not articulated and settings.same_support_m > 0 and 0 < abs(dz) <= settings.same_support_m:
             path = put_down_level(path, path[0, 2])
         arcs.append(arc if articulated else None)
-        # grasp orientation at the first contact
-        if articulated and settings.yaw_deg is None and settings.orientation == "top_down":
-            # a handle turning about a hinge: grip it from above (the lid's normal at the start), closing
-            # across the handle, i.e. square to the hinge axis; the grasp gives only where the handle is
-            h = np.array([arc.axis[0], arc.axis[1], 0.0])
-            closing = np.cross([0.0, 0.0, 1.0], h) if np.linalg.norm(h) > 1e-6 else np.array([1.0, 0, 0])
-            R0 = rodrigues(arc.axis, -tilt) @ top_down_rotation(closing)
-        elif T_grasp is not None:
-            R0 = np.asarray(T_grasp)[:3, :3]
-            if articulated:
-                R0 = rodrigues(arc.axis, -tilt) @ R0
-        elif settings.orientation == "tongs" and tcp_poses is not None and tcp_poses[s] is not None:
-            R0 = np.asarray(tcp_poses[s])[:3, :3] @ np.array([[0, 0, 1], [0, 1, 0], [-1, 0, 0]], float)
-        elif settings.orientation == "side":
-            R0 = side_rotation(path[0, :2] - np.zeros(2) if np.linalg.norm(path[0, :2]) > 1e-6 else np.array([1.0, 0, 0]))
-        else:
-            if settings.yaw_deg is not None:
-                a = np.radians(settings.yaw_deg)
-                closing = np.array([-np.sin(a), np.cos(a), 0.0])
-            elif articulated:
-                h = np.array([arc.axis[0], arc.axis[1], 0.0])
-                closing = np.cross([0.0, 0.0, 1.0], h) if np.linalg.norm(h) > 1e-6 else np.array([1.0, 0, 0])
-            else:
-                closing = narrow_axis(object_points)
-                if closing is None:
-                    closing = np.array([0.0, 1.0, 0.0])
-            R0 = top_down_rotation(closing)
-            if articulated:
-                R0 = rodrigues(arc.axis, -tilt) @ R0
+        tcp0 = tcp_poses[s] if settings.orientation == "tongs" and tcp_poses is not None else None
+        R0 = _first_rotation(settings, arc if articulated else None, tilt, T_grasp, tcp0, path[0], object_points)
         # follow: rotate with the arc for articulated motions, else keep the grasp orientation
         idx = list(range(0, len(path), settings.follow_decimate))
         if idx[-1] != len(path) - 1:
@@ -555,7 +624,9 @@ def retarget(trajectory_world: np.ndarray, windows: Sequence[Sequence[int]], fps
             g_pre = float(np.clip(pre_close[i], 0.0, 1.0))
         if articulated:
             retreat = hinge_withdraw(arc, R0, path[0], float(angles[-1]), settings)
-            keep_out.append(opened_lid_box(arc, path[0], float(angles[-1])))
+            ext = lid_extent(arc, path[0], object_points)
+            keep_out.append(opened_lid_box(arc, path[0], float(angles[-1]), width_m=max(0.3, ext[1] + 0.04) if ext
+                                           else 0.3, length_m=None if ext is None else ext[0]))
             note = "withdraw turning with the hinge, then clear the opened lid"
         else:
             T_post = T_last.copy()

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from studio.retarget import RetargetSettings, fit_arc, is_hinge_motion, retarget, rodrigues, top_down_rotation
+from studio.transforms import make_T
 
 
 def _lid_path(n=40, sweep=np.radians(105), r=0.2):
@@ -73,7 +74,7 @@ def test_carry_keeps_orientation_and_closes_across_the_narrow_side():
     carry = _carry_path()
     rng = np.random.default_rng(0)
     toy = np.column_stack([rng.normal(0, 0.05, 200), rng.normal(0, 0.015, 200), np.full(200, 0.8)])  # long along x
-    plan = retarget(_demo(carry, 10), [[10, 49]], 30.0, 0.75, RetargetSettings(), object_points=toy)
+    plan = retarget(_demo(carry, 10), [[10, 49]], 30.0, 0.74, RetargetSettings(), object_points=toy)
     follow = plan.segments[3]
     assert follow.note == "follow the demonstration"
     assert np.allclose(follow.poses[0][:3, :3], follow.poses[-1][:3, :3])
@@ -181,3 +182,51 @@ def test_every_memo_can_be_emptied():
     trajectory._PART_MEMO.put("x", ({}, None))
     clear_all()
     assert len(m) == 0 and m.get("a") is None and trajectory._PART_MEMO.get("x") is None
+
+
+def test_tongs_tool_centre_point_gets_no_hand_offset_and_the_fingers_stay_off_the_table():
+    """Tongs seed 3: a 4.8 cm cube held at its centre (2.4 cm up) planned 2 cm lower by the hand's grasp
+    offset put the finger tips into the table. The tongs' tool-centre point is between the pads already."""
+    table = 0.725
+    n = 40
+    path = np.column_stack([np.linspace(0.0, -0.2, n), np.zeros(n), np.full(n, table + 0.024)])
+    R = np.array([[0, 0, -1], [0, 1, 0], [1, 0, 0]], float)      # tongs pointing down (approach = -x_tcp)
+    tcp = [make_T(R, p) for p in path]
+    ee = retarget(path, [[0, n - 1]], 30.0, table, RetargetSettings(), tcp_poses=tcp)
+    follow = next(s for s in ee.segments if s.kind == "follow")
+    idx = list(range(0, n, 2)) + [n - 1]                            # follow_decimate 2, the last frame kept
+    np.testing.assert_allclose(follow.poses[:, :3, 3], path[idx], atol=1e-9)
+    assert follow.poses[0, 2, 3] == pytest.approx(table + 0.024)
+    # a hand's grasp point as low is offset, then kept 15 mm above the table (the tips 1 cm below the centre)
+    ee = retarget(path, [[0, n - 1]], 30.0, table, RetargetSettings())
+    follow = next(s for s in ee.segments if s.kind == "follow")
+    assert follow.poses[:, 2, 3].min() == pytest.approx(table + 0.015)
+    assert any("below the table top" in w for w in ee.warnings)
+
+
+def test_a_handle_near_its_hinge_is_a_lid_by_the_boxs_geometry_and_a_carry_is_not():
+    """A handle 9 cm from the hinge of an 8 cm high box, the hand 3.5 cm above the bar: opened 108 deg the
+    hand ends lower than it started, so the rise test misses the lid; the fitted centre on the box's top
+    far edge says it is one. A carry over the same box's points is not."""
+    from studio.retarget import is_hinge_motion, lid_by_geometry
+    from studio.sim.testing import lid_demo
+
+    H = 0.75
+    d = lid_demo((0.16, 0.12, 0.08), make_T(np.eye(3), [0.0, -0.05, H]), H, handle_in_lid_x=0.088)
+    s, e = d["windows"][0]
+    path = d["trajectory"][s:e + 1]
+    rs = RetargetSettings()
+    arc = fit_arc(path)
+    assert not is_hinge_motion(arc, path, rs) and path[-1, 2] < path[0, 2]
+    assert lid_by_geometry(arc, path, d["object_points"], rs)
+    ee = retarget(d["trajectory"], d["windows"], 30.0, H, rs, object_points=d["object_points"],
+                  grasps=[d["grasp"]])
+    assert ee.arcs[0] is not None and any(sg.note == "turn with the hinge" for sg in ee.segments)
+    np.testing.assert_allclose(ee.arcs[0].centre[[0, 2]], [-0.08, H + 0.08], atol=0.012)   # the box's -x top edge
+    # the opened lid's keep-out box reaches the lid's far edge, not just the handle
+    lid = ee.keep_out[0]
+    assert lid["size"][0] >= 0.16
+    # a carry lifted over the same points: not a lid
+    carry = _carry_path() + [0.0, -0.05, H + 0.05 - 0.78]
+    assert not lid_by_geometry(fit_arc(carry), carry, d["object_points"], rs)
+    assert not lid_by_geometry(arc, path, None, rs)

@@ -14,12 +14,25 @@ def run_bench(what: str, args) -> None:
     elif what == "perception":
         from studio.bench.perception import bench_perception
 
-        bench_perception(seeds=args.seeds, frames=args.frames if args.frames != 60 else 150, data=args.data)
+        bench_perception(seeds=args.seeds, frames=args.frames if args.frames != 60 else 150, data=args.data,
+                         wide=getattr(args, "wide", False), demos=getattr(args, "demos", None) or 60)
     elif what == "robot":
         from studio.bench.robot import bench_robot
 
+        from studio.bench.robot import MOVES, TASKS
+
+        moves = getattr(args, "moves", None) or ""
+        moves = tuple(MOVES) if moves == "all" else tuple(m.strip() for m in moves.split(",") if m.strip())
+        bad = [m for m in moves if m not in MOVES]
+        if bad:
+            from studio.errors import StudioError
+
+            raise StudioError(f"unknown --moves {', '.join(bad)}: use 'all' or some of {', '.join(MOVES)}")
+        tasks = tuple(t.strip() for t in (getattr(args, "tasks", None) or ",".join(TASKS)).split(",") if t.strip())
         bench_robot(seeds=args.seeds, robust=args.robust, frames=args.frames if args.frames != 60 else 150,
-                    data=args.data, use_truth=args.truth, truth_perception=getattr(args, "truth_perception", False))
+                    data=args.data, use_truth=args.truth, truth_perception=getattr(args, "truth_perception", False),
+                    moves=moves, base_search=not getattr(args, "fixed_base", False), tasks=tasks,
+                    wide=int(getattr(args, "wide_demos", 0) or 0))
     elif what == "planning":
         from studio.robot.bench import bench_planning
 
@@ -37,7 +50,7 @@ def run_bench(what: str, args) -> None:
     elif what == "dataset":
         from studio.bench.dataset import bench_dataset
 
-        bench_dataset(n=getattr(args, "demos", 250), k=getattr(args, "throughput_demos", 16), data=args.data,
+        bench_dataset(n=getattr(args, "demos", None) or 250, k=getattr(args, "throughput_demos", 16), data=args.data,
                       seeds=args.seeds)
     elif what == "tags":
         from studio.bench.tags import bench_tags_real

@@ -137,6 +137,7 @@ class IKSolver:
         for name, v in model.joint_positions(model.q_home, 0.0).items():
             self.robot.set_joint(name, v)
         self._q_idx = np.array([self.robot.get_joint_offset(n) for n in model.arm_joints])
+        self._v_idx = np.array([self.robot.get_joint_v_offset(n) for n in model.arm_joints])   # Jacobian columns
         self.frame_task = self.solver.add_frame_task(model.ee_frame, np.eye(4))
         self.frame_task.configure("ee", "soft", 1.0, 1.0)
         self.posture = self.solver.add_joints_task()
@@ -271,13 +272,16 @@ def solve_pose(model: RobotModel, T_world_ee: np.ndarray, q_seed: np.ndarray | N
 
 
 def solve_path(model: RobotModel, T_world_ee: np.ndarray, q_seed: np.ndarray | None = None, *,
-               self_collision: bool = False, restart_first: bool = True) -> IKPath:
+               self_collision: bool = False, restart_first: bool = True, avoid_limits_rad: float = 0.0) -> IKPath:
     """IK along a path of poses ``T_world_ee`` (N, 4, 4, world), each seeded with the previous solution.
 
     Seeding with the previous waypoint keeps the arm on one IK branch (no joint jumps on a smooth path).
     The first waypoint starts from ``q_seed`` (default ``q_home``); with ``restart_first`` it falls back
     to :func:`solve_pose`'s restarts when the seed does not reach it. A waypoint that is not reached keeps
-    its closest configuration; the next one is seeded from the last reached one.
+    its closest configuration; the next one is seeded from the last reached one. ``avoid_limits_rad`` > 0:
+    each reached waypoint within that margin of a joint limit is moved along the arm's null space away
+    from it (:func:`away_from_limits`; the next waypoint is seeded from there, so the whole path drifts
+    smoothly to the safer branch).
     """
     Ts = np.asarray(T_world_ee, dtype=float).reshape(-1, 4, 4)
     n = len(Ts)
@@ -295,6 +299,8 @@ def solve_path(model: RobotModel, T_world_ee: np.ndarray, q_seed: np.ndarray | N
         if not ok and i == 0 and restart_first:
             r = solve_pose(model, Ts[0], q_prev, self_collision=self_collision)
             q, pe[i], re[i], ok = r.q, r.pos_err_m, r.rot_err_rad, r.reached
+        if ok and avoid_limits_rad > 0:
+            q = away_from_limits(model, Ts[i], q, avoid_limits_rad)
         qs[i], reached[i] = q, ok
         if ok:
             q_last_good = q
@@ -311,3 +317,59 @@ def fk_world(model: RobotModel, q: np.ndarray) -> np.ndarray:
     if q.ndim == 1:
         return model.T_world_robot @ s.fk(q)
     return np.stack([model.T_world_robot @ s.fk(qi) for qi in q])
+
+
+def jacobian(model: RobotModel, q: np.ndarray) -> np.ndarray:
+    """The end-effector's (6, n_arm) Jacobian at ``q`` (n_arm,) rad: rows [linear m/rad; angular rad/rad]
+    in the robot base's axes (placo's ``local_world_aligned`` frame at the ee origin)."""
+    s = ik_solver(model)
+    s._set_q(np.asarray(q, float))
+    s.robot.update_kinematics()
+    J = np.array(s.robot.frame_jacobian(model.ee_frame, "local_world_aligned"))
+    return J[:, s._v_idx]
+
+
+def manipulability(model: RobotModel, q: np.ndarray) -> float:
+    """Yoshikawa's manipulability ``sqrt(det(J J^T))`` of the end effector at ``q`` (n_arm,) rad: 0 at a
+    singularity, larger where the arm moves the gripper freely in every direction (the Panda's home: 0.08)."""
+    J = jacobian(model, q)
+    return float(np.sqrt(max(np.linalg.det(J @ J.T), 0.0)))
+
+
+def limit_gradient(model: RobotModel, q: np.ndarray, margin_rad: float = 0.5) -> np.ndarray:
+    """(n_arm,) descent direction of a joint-limit cost that is zero while every joint is farther than
+    ``margin_rad`` from its limits and grows quadratically inside that band (pushes joints away from
+    the limit they approach; rad)."""
+    q = np.asarray(q, float)
+    lo = q - model.q_min
+    hi = model.q_max - q
+    g = np.zeros_like(q)
+    near_lo = lo < margin_rad
+    near_hi = hi < margin_rad
+    g[near_lo] += (margin_rad - lo[near_lo])
+    g[near_hi] -= (margin_rad - hi[near_hi])
+    return g
+
+
+def away_from_limits(model: RobotModel, T_world_ee: np.ndarray, q: np.ndarray, margin_rad: float = 0.5,
+                     gain: float = 0.5, steps: int = 3) -> np.ndarray:
+    """``q`` (n_arm,) moved in the Jacobian's null space away from joint limits (the arm's redundancy:
+    the Panda's elbow can swing without moving the gripper), then polished back onto ``T_world_ee``
+    (world) with the IK. Returns ``q`` unchanged when it is not near a limit or when the moved
+    configuration no longer reaches the pose or is closer to a limit."""
+    q0 = np.asarray(q, float)
+    if limit_margin(q0, model.q_min, model.q_max) >= margin_rad:
+        return q0
+    s = ik_solver(model)
+    T = _to_robot(model, T_world_ee)
+    q_new = q0.copy()
+    for _ in range(steps):
+        g = limit_gradient(model, q_new, margin_rad)
+        if not g.any():
+            break
+        J = jacobian(model, q_new)
+        N = np.eye(len(q_new)) - np.linalg.pinv(J, rcond=1e-4) @ J
+        q_new = np.clip(q_new + gain * (N @ g), model.q_min, model.q_max)
+    q_new, pe, re = s.solve(T, q_new)
+    better = limit_margin(q_new, model.q_min, model.q_max) > limit_margin(q0, model.q_min, model.q_max) + 1e-4
+    return q_new if (pe < REACH_POS_M and re < REACH_ROT_RAD and better) else q0

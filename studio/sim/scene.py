@@ -6,10 +6,15 @@ at ``table_height``) and the object as a free rigid body:
 
 - ``pick_place``: a plush-like toy: a box-shaped collision body of the given size with soft contacts
   (the fingers sink a few mm into it), 0.1 kg, high friction; drawn as green ellipsoids.
+- ``pick_place`` with ``extra["shape"]`` (the wide distribution's ground truth gives it): a rigid, smooth
+  cube, can (cylinder), hollow mug with a handle, bottle or ball, mass from its size, stiff contacts whose
+  friction (0.6) wins over the finger pads' (:func:`_add_rigid`).
 - ``box_open``: a box base (free body, 0.5 kg, so it can be pushed) with a lid (0.12 kg) hinged at the
   box's -x edge (axis -y, as in ``studio.synth.tasks.add_box``), small damping (0.01 N m s/rad) and
   friction (0.005 N m), a stop at 125 degrees, and a bar handle on posts.
 - ``tongs``: the tagged cube, 0.08 kg.
+
+``extra["riser_m"]``: the object stands on a block of that height fixed to the table.
 
 Object frame (``T_world_object``): origin at the centre of the object's bottom face (on the table), z up,
 x along ``object_size[0]``; the same convention as the synthetic demonstrations' ``T_world_object``.
@@ -354,6 +359,8 @@ def _set_mass(geoms: list, total: float) -> None:
             vol.append(8 * s[0] * s[1] * s[2])
         elif g.type == mujoco.mjtGeom.mjGEOM_CYLINDER:
             vol.append(np.pi * s[0] ** 2 * 2 * s[1])
+        elif g.type == mujoco.mjtGeom.mjGEOM_SPHERE:
+            vol.append(4 / 3 * np.pi * s[0] ** 3)
         elif g.type == mujoco.mjtGeom.mjGEOM_CAPSULE:
             vol.append(np.pi * s[0] ** 2 * (2 * s[1] + 4 / 3 * s[0]))
         else:
@@ -413,6 +420,66 @@ def _add_cube(body, size, mass: float, spec, off=(0.0, 0.0)) -> list:
     return [g]
 
 
+#: the rigid shapes a pick-and-place object can have (``extra["shape"]``; synth's names mapped by
+#: :data:`SHAPE_ALIASES`); "plush" is the soft toy (the default)
+RIGID_SHAPES = ("cube", "cylinder", "cup", "bottle", "sphere")
+SHAPE_ALIASES = {"toy": "plush", "box": "cube"}
+RIGID_FRICTION = [0.6, 0.005, 0.0001]        # smooth plastic / ceramic against the finger pads
+RIGID_DENSITY = {"cube": 500.0, "cylinder": 500.0, "cup": 300.0, "bottle": 350.0, "sphere": 350.0}   # kg/m^3
+RIGID_MASS_RANGE = (0.03, 0.6)                # kg
+CUP_WALL_M = 0.004                             # a mug's wall and bottom (m)
+CUP_SEGMENTS = 16                              # flat staves making its round wall
+
+
+def rigid_mass(shape: str, size) -> float:
+    """A plausible mass (kg) of a rigid ``shape`` of extent ``size`` [x, y, z] m: its bounding volume times
+    :data:`RIGID_DENSITY` (a mug or bottle counts as partly hollow), clipped to :data:`RIGID_MASS_RANGE`."""
+    L, W, H = (float(v) for v in size)
+    vol = {"sphere": np.pi / 6 * L ** 3, "cube": L * W * H}.get(shape, np.pi / 4 * W * W * H)
+    return float(np.clip(RIGID_DENSITY[shape] * vol, *RIGID_MASS_RANGE))
+
+
+def _add_rigid(body, shape: str, size, mass: float, spec, off=(0.0, 0.0)) -> list:
+    """A rigid, smooth object: a cube (box of ``size``), a cylinder (diameter ``size[1]``, height
+    ``size[2]``), a cup (hollow: that cylinder's bottom and wall, open at the top, so a finger can go
+    inside its rim, plus a handle along +x filling ``size[0]``), a bottle (body,
+    shoulder and a narrower neck), a sphere (diameter ``size[0]``). Stiff contacts; its friction
+    (:data:`RIGID_FRICTION`) wins over the finger pads' (geom priority), so a grasp must hold by squeeze,
+    not by a sticky pad."""
+    L, W, H = (float(v) for v in size)
+    ox, oy = off
+    _material(spec, "rigid", [0.85, 0.55, 0.2, 1], specular=0.5, shininess=0.6)
+    kw = _obj_col(material="rigid", friction=RIGID_FRICTION, priority=1)
+    C, B = mujoco.mjtGeom.mjGEOM_CYLINDER, mujoco.mjtGeom.mjGEOM_BOX
+    if shape == "cube":
+        geoms = [body.add_geom(name="object_collision", type=B, size=[L / 2, W / 2, H / 2], pos=[ox, oy, H / 2], **kw)]
+    elif shape == "sphere":
+        geoms = [body.add_geom(name="object_collision", type=mujoco.mjtGeom.mjGEOM_SPHERE, size=[L / 2, 0, 0],
+                               pos=[ox, oy, L / 2], **kw)]
+    elif shape == "bottle":
+        r, hb = W / 2, 0.72 * H
+        geoms = [body.add_geom(name="object_collision", type=C, size=[r, hb / 2, 0], pos=[ox, oy, hb / 2], **kw),
+                 body.add_geom(name="object_neck", type=C, size=[0.45 * r, (H - hb) / 2, 0],
+                               pos=[ox, oy, hb + (H - hb) / 2], **kw)]
+    elif shape == "cup":                        # hollow: a bottom and a wall of CUP_SEGMENTS staves
+        r, t = W / 2, CUP_WALL_M
+        geoms = [body.add_geom(name="object_collision", type=C, size=[r, t / 2, 0], pos=[ox, oy, t / 2], **kw)]
+        half = r * np.tan(np.pi / CUP_SEGMENTS) + 0.001
+        for k in range(CUP_SEGMENTS):
+            a = 2 * np.pi * k / CUP_SEGMENTS
+            geoms.append(body.add_geom(name=f"object_wall{k}", type=B, size=[t / 2, half, H / 2],
+                                       pos=[ox + (r - t / 2) * np.cos(a), oy + (r - t / 2) * np.sin(a), H / 2],
+                                       quat=[np.cos(a / 2), 0.0, 0.0, np.sin(a / 2)], **kw))
+        if L > W + 0.01:
+            hw = L - W                             # the handle: a loop outside the wall along +x
+            geoms.append(body.add_geom(name="object_handle", type=B, size=[hw / 2, 0.006, 0.26 * H],
+                                       pos=[ox + r + hw / 2 - 0.003, oy, 0.52 * H], **kw))
+    else:                                       # cylinder: a can
+        geoms = [body.add_geom(name="object_collision", type=C, size=[W / 2, H / 2, 0], pos=[ox, oy, H / 2], **kw)]
+    _set_mass(geoms, mass)
+    return geoms
+
+
 def _add_box(body, size, mass: float, spec, extra: dict) -> tuple[list, Any, Any]:
     """The box of ``studio.synth.tasks.add_box``: 6 mm walls, a lid hinged at -x, a bar handle near +x."""
     L, W, H = size
@@ -455,6 +522,24 @@ def _add_box(body, size, mass: float, spec, extra: dict) -> tuple[list, Any, Any
     return geoms + lid_geoms, lid, hinge
 
 
+def _add_object(spec: mujoco.MjSpec, body, task: str, size: list[float], extra: dict) -> None:
+    """The demonstrated object's geoms on ``body`` (see :func:`build_sim_scene` for ``extra``)."""
+    shape = SHAPE_ALIASES.get(str(extra.get("shape", "plush")), str(extra.get("shape", "plush")))
+    if task == "pick_place" and shape not in ("plush", *RIGID_SHAPES):
+        raise SettingsError(f"unknown object shape {shape!r}: use plush or one of {', '.join(RIGID_SHAPES)}")
+    rigid = task == "pick_place" and shape in RIGID_SHAPES
+    mass = float(extra.get("mass", rigid_mass(shape, size) if rigid else OBJECT_MASS[task]))
+    off = [float(v) for v in np.asarray(extra.get("object_offset", [0.0, 0.0]), float).reshape(-1)[:2]]
+    if rigid:
+        _add_rigid(body, shape, size, mass, spec, off)
+    elif task == "pick_place":
+        _add_plush(body, size, mass, spec, off)
+    elif task == "tongs":
+        _add_cube(body, size, mass, spec, off)
+    else:
+        _add_box(body, size, mass, spec, extra)
+
+
 # --------------------------------------------------------------------------------------------------
 # the scene
 # --------------------------------------------------------------------------------------------------
@@ -468,8 +553,11 @@ def build_sim_scene(robot: Any, task: str, table_height: float, T_world_object: 
     z up); only its yaw is kept, the object is stood upright on the table top. ``object_size``: [x, y, z]
     extent (m). ``extra``: optional ``table_center`` [x, y], ``table_size`` [x, y], ``mass`` (kg),
     ``object_offset`` [dx, dy] (the extent's centre in the object frame, m; pick_place and tongs),
+    ``shape`` (pick_place: ``plush``, the default, or a rigid ``cube``, ``cylinder``, ``cup``, ``bottle``,
+    ``sphere``: see :func:`_add_rigid`; mass from :func:`rigid_mass` unless ``mass`` is given),
     ``lid_mass`` (kg), ``box`` (synth's ``sc.info["object"]`` for ``box_open``: ``handle_in_lid``),
-    ``lid_angle`` (initial, rad), ``lid_max`` (the hinge's stop, rad, default 125 deg), ``width`` /
+    ``lid_angle`` (initial, rad), ``lid_max`` (the hinge's stop, rad, default 125 deg), ``riser_m`` (the
+    object stands on a block this high, fixed to the table; m), ``width`` /
     ``height`` (largest video size, default 640x480).
     """
     extra = dict(extra or {})
@@ -507,19 +595,20 @@ def build_sim_scene(robot: Any, task: str, table_height: float, T_world_object: 
     c, s = np.cos(yaw), np.sin(yaw)
     T0 = np.eye(4)
     T0[:3, :3] = [[c, -s, 0], [s, c, 0], [0, 0, 1]]
-    T0[:3, 3] = [T_obj[0, 3], T_obj[1, 3], table_height + 0.001]
+    riser = float(extra.get("riser_m", 0.0) or 0.0)
+    T0[:3, 3] = [T_obj[0, 3], T_obj[1, 3], table_height + riser + 0.001]
     _add_environment(spec, table_height, T_robot, T0[:2, 3], extra)
+    if riser > 0:                    # the object stands on a block fixed to the table
+        _material(spec, "riser", [0.55, 0.5, 0.42, 1], specular=0.1)
+        spec.worldbody.add_geom(name="riser", type=mujoco.mjtGeom.mjGEOM_BOX,
+                                size=[size[0] / 2 + 0.03, size[1] / 2 + 0.03, riser / 2],
+                                pos=[T0[0, 3], T0[1, 3], table_height + riser / 2], quat=_quat(T0[:3, :3]).tolist(),
+                                material="riser", friction=[0.6, 0.005, 0.0001], contype=WORLD_CONTYPE,
+                                conaffinity=WORLD_CONAFFINITY)
     pos, q = _pose(T0)
     body = spec.worldbody.add_body(name="object", pos=pos, quat=q)
     body.add_freejoint(name="object_free")
-    mass = float(extra.get("mass", OBJECT_MASS[task]))
-    off = [float(v) for v in np.asarray(extra.get("object_offset", [0.0, 0.0]), float).reshape(-1)[:2]]
-    if task == "pick_place":
-        _add_plush(body, size, mass, spec, off)
-    elif task == "tongs":
-        _add_cube(body, size, mass, spec, off)
-    else:
-        _add_box(body, size, mass, spec, extra)
+    _add_object(spec, body, task, size, extra)
 
     sensors = _add_sensors(spec, robot, gripper_joints, info["finger_bodies"], task)
     q_home = np.asarray(getattr(robot, "q_home", np.zeros(len(robot.arm_joints))), float)
@@ -653,12 +742,16 @@ def scene_args_from_ground_truth(gt: dict) -> dict:
         raise SettingsError("ground truth without task, object size or object poses: not a synthetic bundle")
     size = [float(v) for v in obj["size"]]
     extra: dict = {}
-    if task == "pick_place" and "scale" in obj:
+    if task == "pick_place" and obj.get("shape") not in (None, "toy", "plush"):
+        extra["shape"] = str(obj["shape"])      # a rigid shape of the wide distribution, its true extent
+    elif task == "pick_place" and "scale" in obj:
         s = float(obj["scale"])                      # studio.synth.tasks.add_plush: body +-bx, head to bx + 1.2 hr
         bx, hr = 0.052 * s, 0.029 * s
         size[0] = 2 * bx + 1.2 * hr
         extra["object_offset"] = [0.6 * hr, 0.0]
     if task == "box_open":
         extra["box"] = {k: obj[k] for k in ("handle_in_lid", "hinge_in_box") if k in obj}
+    if float(obj.get("riser_m", 0.0) or 0.0) > 0:
+        extra["riser_m"] = float(obj["riser_m"])        # the wide distribution's box on a block
     return {"task": task, "table_height": float(gt["table_height"]),
             "T_world_object": np.asarray(gt["T_world_object"][0], float), "object_size": size, "extra": extra}
