@@ -130,6 +130,21 @@ def synth_bundle() -> Path:
     return synth_bundle_path()
 
 
+@pytest.fixture(scope="module")
+def planned_demo(synth_bundle):
+    """(bundle, extraction, plan JSON) of :func:`synth_bundle`, extracted and planned once per test module."""
+    from studio import export as E
+    from studio.io import open_bundle
+    from studio.pipeline import extract
+    from studio.plan import plan_extraction
+
+    b = open_bundle(synth_bundle)
+    ext = extract(b)
+    plan = E.plan_json(plan_extraction(b, ext), ext)
+    yield b, ext, plan
+    b.close()
+
+
 @pytest.fixture
 def synth_store(tmp_path, synth_bundle):
     """A session store with one session ``pick`` holding a copy of :func:`synth_bundle`."""

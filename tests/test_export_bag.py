@@ -16,25 +16,11 @@ TOPICS = {"/arm_controller/joint_trajectory", "/gripper_controller/joint_traject
           "/grasp_path", "/grasp_point", "/robot_description"}
 
 
-@pytest.fixture(scope="module")
-def demo(synth_bundle):
-    """The shared synthetic pick-and-place: bundle, extraction, plan JSON."""
-    from studio.io import open_bundle
-    from studio.pipeline import extract
-    from studio.plan import plan_extraction
-
-    b = open_bundle(synth_bundle)
-    ext = extract(b)
-    plan = E.plan_json(plan_extraction(b, ext), ext)
-    yield b, ext, plan
-    b.close()
-
-
-def test_mcap_reads_back_with_the_ros2_decoder(demo, tmp_path):
+def test_mcap_reads_back_with_the_ros2_decoder(planned_demo, tmp_path):
     from mcap.reader import make_reader
     from mcap_ros2.decoder import DecoderFactory
 
-    b, ext, plan = demo
+    b, ext, plan = planned_demo
     out = tmp_path / "demo-plan.mcap"
     info = E.write_export("mcap", out, plan, bundle=b, extraction=ext)
     assert info["joint_states"] == "simulated" and set(info["topics"]) == TOPICS
@@ -90,11 +76,11 @@ def test_mcap_reads_back_with_the_ros2_decoder(demo, tmp_path):
     assert len(paths["planned_ee_path"].points) == len(plan["ee_poses"])
 
 
-def test_rosbag2_reads_back_with_rosbags(demo, tmp_path):
+def test_rosbag2_reads_back_with_rosbags(planned_demo, tmp_path):
     from rosbags.highlevel import AnyReader
     from rosbags.typesys import Stores, get_typestore
 
-    b, ext, plan = demo
+    b, ext, plan = planned_demo
     out = tmp_path / "demo-rosbag2.zip"
     info = E.write_export("rosbag2", out, plan, bundle=b, extraction=ext)
     assert set(info["topics"]) == TOPICS
@@ -128,20 +114,20 @@ def test_rosbag2_reads_back_with_rosbags(demo, tmp_path):
     assert (other / "x.txt").read_text() == "keep"
 
 
-def test_bag_exports_need_the_demonstration(demo, tmp_path):
-    _b, _ext, plan = demo
+def test_bag_exports_need_the_demonstration(planned_demo, tmp_path):
+    _b, _ext, plan = planned_demo
     for fmt in ("mcap", "rosbag2", "rrd"):
         with pytest.raises(E.ExportError, match=f"the {fmt} export needs the bundle"):
             E.write_export(fmt, tmp_path / f"x.{fmt}", plan)
     assert not list(tmp_path.iterdir())
 
 
-def test_rerun_opens_the_mcap(demo, tmp_path):
+def test_rerun_opens_the_mcap(planned_demo, tmp_path):
     """rerun's own MCAP loader (``rerun.chunk.McapReader``, its ROS 2 decoders) turns the images, the depth and the
     joint states into rerun's image, depth and scalar archetypes."""
     import rerun as rr
 
-    b, ext, plan = demo
+    b, ext, plan = planned_demo
     out = tmp_path / "demo-plan.mcap"
     E.write_export("mcap", out, plan, bundle=b, extraction=ext)
     comps: dict[str, set] = {}

@@ -3,28 +3,14 @@ video, boxes, keypoints, paths and robot joints on one ``time`` timeline."""
 
 from __future__ import annotations
 
-import pytest
 
 from studio import export as E
 
 
-@pytest.fixture(scope="module")
-def demo(synth_bundle):
-    from studio.io import open_bundle
-    from studio.pipeline import extract
-    from studio.plan import plan_extraction
-
-    b = open_bundle(synth_bundle)
-    ext = extract(b)
-    plan = E.plan_json(plan_extraction(b, ext), ext)
-    yield b, ext, plan
-    b.close()
-
-
-def test_rrd_reads_back_with_rerun(demo, tmp_path):
+def test_rrd_reads_back_with_rerun(planned_demo, tmp_path):
     import rerun as rr
 
-    b, ext, plan = demo
+    b, ext, plan = planned_demo
     out = tmp_path / "demo-recording.rrd"
     info = E.write_export("rrd", out, plan, bundle=b, extraction=ext)
     assert info["joint_states"] == "simulated"
@@ -59,10 +45,10 @@ def test_rrd_reads_back_with_rerun(demo, tmp_path):
         assert "/world/camera/image/hand_keypoints" in ents
 
 
-def test_rrd_is_readable_by_the_group(demo, tmp_path):
+def test_rrd_is_readable_by_the_group(planned_demo, tmp_path):
     import stat
 
-    b, ext, plan = demo
+    b, ext, plan = planned_demo
     out = tmp_path / "r.rrd"
     E.write_export("rrd", out, plan, bundle=b, extraction=ext)
     assert stat.S_IMODE(out.stat().st_mode) == E.file_mode()
