@@ -272,19 +272,15 @@ def script_pick_place(sc: SceneSpec, model, data, n_frames: int, fps: float) -> 
 # box_open: a box whose hinged lid carries a large handle
 # --------------------------------------------------------------------------------------------------
 
-def add_box(sc: SceneSpec) -> None:
-    """A cardboard-like box; the lid hinges at the box's -x edge (axis -y) and has a bar handle at +x."""
-    rng, spec = sc.rng, sc.spec
-    red = rng.uniform([150, 30, 25], [210, 70, 55])
-    mat = add_material(spec, "box", textures.speckle(int(rng.integers(1 << 30)), red, amount=0.12), specular=0.1,
-                       shininess=0.2)
-    inner = add_material(spec, "box_inner", textures.speckle(int(rng.integers(1 << 30)), red * 0.55), specular=0.05)
-    hmat = add_material(spec, "handle", rgba=[0.85, 0.82, 0.75, 1], specular=0.5, shininess=0.6)
-    L, W, H = rng.uniform(0.2, 0.25), rng.uniform(0.15, 0.19), rng.uniform(0.09, 0.12)
-    t = 0.006
-    box = spec.worldbody.add_body(name="object", mocap=True)
+def add_lidded_box(spec: mujoco.MjSpec, L: float, W: float, H: float, hx: float, mat: str, inner: str,
+                   hmat: str, wall_m: float = 0.006, lid_m: float = 0.01, bar_h: float = 0.032) -> None:
+    """The mocap body ``object``: a box of outer size ``L`` x ``W`` x ``H`` (m, walls ``wall_m`` thick) whose
+    lid (``lid_m`` thick) hinges at its -x edge (joint ``lid_hinge``, axis -y), with a bar handle ``bar_h``
+    above the lid at ``hx`` m from the hinge. Visual-only geoms (the scene is posed kinematically)."""
+    t, lt = wall_m, lid_m
     nc = dict(contype=0, conaffinity=0, group=2)
     B = mujoco.mjtGeom.mjGEOM_BOX
+    box = spec.worldbody.add_body(name="object", mocap=True)
     box.add_geom(name="object_bottom", type=B, size=[L / 2, W / 2, t / 2], pos=[0, 0, t / 2], material=inner, **nc)
     for sx in (-1, 1):
         box.add_geom(name=f"object_wallx{sx}", type=B, size=[t / 2, W / 2, H / 2], pos=[sx * (L - t) / 2, 0, H / 2],
@@ -294,11 +290,8 @@ def add_box(sc: SceneSpec) -> None:
                      material=mat, **nc)
     lid = box.add_body(name="lid", pos=[-L / 2, 0, H])
     lid.add_joint(name="lid_hinge", type=mujoco.mjtJoint.mjJNT_HINGE, axis=[0, -1, 0], range=[0, 2.5])
-    lt = 0.01
     lid.add_geom(name="object_lid", type=B, size=[L / 2 + 0.004, W / 2 + 0.004, lt / 2], pos=[L / 2, 0, lt / 2],
                  material=mat, **nc)
-    hx = L - 0.035
-    bar_h = 0.032
     hl = min(0.11, W - 0.04)
     for sy in (-1, 1):
         lid.add_geom(name=f"object_post{sy}", type=mujoco.mjtGeom.mjGEOM_CYLINDER, size=[0.006, bar_h / 2, 0],
@@ -306,6 +299,20 @@ def add_box(sc: SceneSpec) -> None:
     lid.add_geom(name="object_handle", type=mujoco.mjtGeom.mjGEOM_CAPSULE, size=[0.0095, hl / 2, 0],
                  pos=[hx, 0, lt + bar_h], quat=quat(np.array([[1, 0, 0], [0, 0, -1], [0, 1, 0]])).tolist(),
                  material=hmat, **nc)
+
+
+def add_box(sc: SceneSpec) -> None:
+    """A cardboard-like box; the lid hinges at the box's -x edge (axis -y) and has a bar handle at +x."""
+    rng, spec = sc.rng, sc.spec
+    red = rng.uniform([150, 30, 25], [210, 70, 55])
+    mat = add_material(spec, "box", textures.speckle(int(rng.integers(1 << 30)), red, amount=0.12), specular=0.1,
+                       shininess=0.2)
+    inner = add_material(spec, "box_inner", textures.speckle(int(rng.integers(1 << 30)), red * 0.55), specular=0.05)
+    hmat = add_material(spec, "handle", rgba=[0.85, 0.82, 0.75, 1], specular=0.5, shininess=0.6)
+    L, W, H = rng.uniform(0.2, 0.25), rng.uniform(0.15, 0.19), rng.uniform(0.09, 0.12)
+    lt, bar_h = 0.01, 0.032                 # add_lidded_box's lid thickness and handle height
+    hx = L - 0.035
+    add_lidded_box(spec, L, W, H, hx, mat, inner, hmat)
     sc.object_bodies.append("object")
     sc.info["object"] = {"name": "red box with a handle", "size": [L, W, H], "handle_in_lid": [hx, 0, lt + bar_h],
                          "hinge_in_box": [-L / 2, 0, H]}

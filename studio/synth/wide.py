@@ -24,6 +24,7 @@ from studio.synth.distractors import add_distractors, add_idle_hand
 from studio.synth.mjutil import add_material, quat
 from studio.synth.scene import SceneSpec, base_scene
 from studio.synth.shapes import add_shape
+from studio.synth.tasks import add_lidded_box
 from studio.transforms import look_at, make_T, project, rot_z
 
 _LIGHT = {"dim": (0.25, 0.35, 0.06, 0.12), "normal": (0.55, 0.8, 0.15, 0.3), "bright": (0.95, 1.3, 0.35, 0.5)}
@@ -131,26 +132,8 @@ def _add_box(sc: SceneSpec, c: Conditions, lay: Layout) -> None:
         r = c.box_riser_m / 2
         spec.worldbody.add_geom(name="riser", type=B, size=[L / 2 + 0.03, W / 2 + 0.03, r],
                                 pos=[*lay.start, sc.table_height + r], quat=_yaw_quat(lay.yaw), material=wood, **nc)
-    box = spec.worldbody.add_body(name="object", mocap=True)
-    box.add_geom(name="object_bottom", type=B, size=[L / 2, W / 2, t / 2], pos=[0, 0, t / 2], material=inner, **nc)
-    for sx in (-1, 1):
-        box.add_geom(name=f"object_wallx{sx}", type=B, size=[t / 2, W / 2, H / 2], pos=[sx * (L - t) / 2, 0, H / 2],
-                     material=mat, **nc)
-    for sy in (-1, 1):
-        box.add_geom(name=f"object_wally{sy}", type=B, size=[L / 2, t / 2, H / 2], pos=[0, sy * (W - t) / 2, H / 2],
-                     material=mat, **nc)
-    lid = box.add_body(name="lid", pos=[-L / 2, 0, H])
-    lid.add_joint(name="lid_hinge", type=mujoco.mjtJoint.mjJNT_HINGE, axis=[0, -1, 0], range=[0, 2.5])
-    lid.add_geom(name="object_lid", type=B, size=[L / 2 + 0.004, W / 2 + 0.004, lt / 2], pos=[L / 2, 0, lt / 2],
-                 material=mat, **nc)
     hx = float(np.clip(c.handle_frac * L, 0.06, L - 0.025))
-    hl = min(0.11, W - 0.04)
-    for sy in (-1, 1):
-        lid.add_geom(name=f"object_post{sy}", type=mujoco.mjtGeom.mjGEOM_CYLINDER, size=[0.006, bar_h / 2, 0],
-                     pos=[hx, sy * hl / 2, lt + bar_h / 2], material=hmat, **nc)
-    lid.add_geom(name="object_handle", type=mujoco.mjtGeom.mjGEOM_CAPSULE, size=[0.0095, hl / 2, 0],
-                 pos=[hx, 0, lt + bar_h], quat=quat(np.array([[1, 0, 0], [0, 0, -1], [0, 1, 0]])).tolist(),
-                 material=hmat, **nc)
+    add_lidded_box(spec, L, W, H, hx, mat, inner, hmat, wall_m=t, lid_m=lt, bar_h=bar_h)
     sc.object_bodies.append("object")
     sc.info["object"] = {"name": f"{colour_word(red)} box with a handle", "size": [L, W, H],
                          "handle_in_lid": [hx, 0, lt + bar_h], "hinge_in_box": [-L / 2, 0, H], "riser_m": c.box_riser_m}
