@@ -453,6 +453,13 @@ def cmd_export_dataset(args) -> int:
     return 0
 
 
+
+def _add_demo_job_args(s: argparse.ArgumentParser) -> None:
+    """The settings every dataset command passes to each demo's job (extract -> plan -> simulate)."""
+    s.add_argument("--settings", default=None, help="perception settings JSON for every demo")
+    s.add_argument("--plan-settings", default=None, help="plan settings JSON (studio.plan.PlanSettings)")
+    s.add_argument("--robot", default=None, help="panda (default), ur5 or a URDF path")
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="studio", description="Turn one human RGB-D demonstration into a robot plan.")
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
@@ -580,9 +587,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--workers", type=int, default=1, help="demos at once on local Ray (its CPUs)")
     s.add_argument("--address", default=None, help="a running Ray cluster (ray start --head ...) instead of local Ray")
     s.add_argument("--max-calls", type=int, default=25, help="demos per Ray worker process before it is replaced")
-    s.add_argument("--settings", default=None, help="perception settings JSON for every demo")
-    s.add_argument("--plan-settings", default=None, help="plan settings JSON (studio.plan.PlanSettings)")
-    s.add_argument("--robot", default=None, help="panda (default), ur5 or a URDF path")
+    _add_demo_job_args(s)
     s.set_defaults(func=cmd_batch)
 
     s = sub.add_parser("generalize", help="one motion from several demonstrations of a task (DTW, GMM/BIC, GMR)",
@@ -599,9 +604,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--work", default=None, help="work folder (a 'studio batch --out' folder is reused; default "
                    "MODEL-work next to the model)")
     s.add_argument("--no-plan", action="store_true", help="fit only; do not plan and simulate the mean")
-    s.add_argument("--settings", default=None, help="perception settings JSON for every demo")
-    s.add_argument("--plan-settings", default=None, help="plan settings JSON (studio.plan.PlanSettings)")
-    s.add_argument("--robot", default=None, help="panda (default), ur5 or a URDF path")
+    _add_demo_job_args(s)
     s.set_defaults(func=cmd_generalize)
 
     s = sub.add_parser("export-dataset", help="every planned demonstration as one LeRobot v3 dataset",
@@ -616,9 +619,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--fps", type=float, default=30.0, help="frames per second of the episodes")
     s.add_argument("--no-video", action="store_true", help="state and action only")
     s.add_argument("--workers", type=int, default=1, help="local Ray workers for the batch")
-    s.add_argument("--settings", default=None, help="perception settings JSON for every demo")
-    s.add_argument("--plan-settings", default=None, help="plan settings JSON (studio.plan.PlanSettings)")
-    s.add_argument("--robot", default=None, help="panda (default), ur5 or a URDF path")
+    _add_demo_job_args(s)
     s.set_defaults(func=cmd_export_dataset)
 
     s = sub.add_parser("serve", help="serve the studio in the browser",
