@@ -54,6 +54,7 @@ from studio.perception.contact import (CameraPlane, ContactInputs, DepthBlobHand
                                        contacts_3d, filter_by_proximity, proximity_track)
 from studio.perception.geometry import robust_depth, table_plane
 from studio.perception.hands import HandDetection, detect_hands, hand_stream
+from studio.perception.hands.detect import NO_DEPTH_WARNING
 from studio.perception.objects import detect_objects
 from studio.perception.trajectory import build_trajectory
 from studio.perception.trajectory import lift as lift_hands
@@ -808,9 +809,9 @@ def extract(bundle: Bundle, settings: PerceptionSettings | None = None, annotati
     handpose = cache.get_or_run("handpose", _key(hands_in, st.handpose.model_dump()),
                                 lambda: _hand_poses(bundle, hands, st))
     timing["handpose_s"] = round(time.perf_counter() - t0, 4)
-    if handpose is not None and not bundle.has_depth:
+    if handpose is not None and not bundle.has_depth and NO_DEPTH_WARNING not in warnings:
         warnings.append("no depth: the hand's keypoints stay 2D (no 3D keypoints and no gripper pose from the "
-                        "hand); record with a depth camera for them")
+                        "hand); record with a depth camera for them")     # hands from a detector that did not say so
     t0 = time.perf_counter()
     hand_pts = [None if h is None else h.grasp_point_camera for h in hands]     # camera frame, m
     use_3d = st.contact.model == "3d" and bundle.has_depth and tongs is None

@@ -210,6 +210,10 @@ def test_rgb_only_video_bundle(tmp_path, clip):
     dets, warns = detect_hands(b)
     assert all(d is not None and d.keypoints is not None and d.grasp_point_camera is None for d in dets)
     assert len([x for x in warns if "no depth" in x]) == 1
+    from studio.pipeline import extract
+
+    ex = extract(b)          # the whole extraction says it once too (the hands' warning, not a second one)
+    assert len([x for x in ex.warnings if "depth" in x and "keypoints" in x]) == 1, ex.warnings
 
 
 @needs_models

@@ -16,6 +16,11 @@ from studio.perception.hands.settings import HandSettings
 __all__ = ["HandStream", "detect_hands", "hand_stream"]
 
 
+
+NO_DEPTH_WARNING = ("hands: the bundle has no depth, so hands get boxes and keypoints but no 3D grasp point, 3D "
+                    "keypoints or gripper pose (record depth aligned to colour for a 3D trajectory)")
+
+
 def _lift_keypoint_or_box(bundle, dets: list[HandDetection | None], frames: Sequence[int]) -> None:
     """Grasp points of imported / MediaPipe results: keypoints' finger roots (else box centre) lifted with depth."""
     if not bundle.has_depth:
@@ -161,6 +166,5 @@ def _learned_run(bundle, st: HandSettings, warnings: list[str]):
         warnings.append(f"hands: {e}; using the built-in detector meanwhile")
         return None
     if not bundle.has_depth:
-        warnings.append("hands: the bundle has no depth, so hands get boxes and keypoints but no 3D grasp point "
-                        "(record depth aligned to colour for a 3D trajectory)")
+        warnings.append(NO_DEPTH_WARNING)
     return run
