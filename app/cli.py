@@ -645,6 +645,8 @@ def build_parser() -> argparse.ArgumentParser:
                         "...) on the wide synthetic distribution's TEST seeds 2000-2199 (2/3 pick_place, 1/3 "
                         "box_open; 90 frames at 480x360, rendered once into ~/.cache/studio/synth); the tuning "
                         "seeds 1000-1199 are for tuning only (docs/synth.md)")
+    s.add_argument("--tuning", action="store_true", help="perception --wide: the TUNING seeds 1000.. instead of "
+                   "the test seeds (for tuning rules; report figures on the test seeds)")
     s.add_argument("--demos", type=int, default=None, help="perception --wide: number of test demonstrations "
                    "(default 60); dataset: demos in the one batch (default 250)")
     s.add_argument("--robust", type=int, default=20, help="robot: seeds run with a random grasp-point offset <= 3 cm")

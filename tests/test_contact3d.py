@@ -239,3 +239,43 @@ def test_timeline_cue_plot_shows_the_3d_cues_and_nothing_for_the_box_model():
     inp.proximity = None
     _, sig_boxes, _ = contacts_3d(inp, ContactSettings())
     assert cue_plot(120, 30.0, sig_boxes, 0.02, 0.035) is None
+
+
+def test_a_box_window_over_part_of_a_3d_touch_does_not_set_its_ends():
+    """A box-overlap window that covers only part of the touch measured in 3D (the object box lost or on the
+    sleeve for the rest) would cut the grasp short; the candidate's own refinement sets the ends then."""
+    from studio.perception.contact.aperture import metric_hand_size
+    from studio.perception.contact.boxes import rolling_median
+    from studio.perception.contact.decide import _as_points, _candidate, agrees
+
+    inp, st = _demo(), ContactSettings()
+    n = len(inp.hand_boxes)
+    states = touch_states(inp.proximity, inp.hand_boxes, inp.object_boxes, st)
+    cands = candidate_windows(states, st)
+    assert cands == [[40, 90]]
+    size = rolling_median(metric_hand_size(inp.hand_boxes, inp.hand_z, inp.focal_px), 3)
+    pts = _as_points(inp.hand_points, n)
+    used: set[int] = set()
+    part = _candidate(0, cands, [[20, 52, "size"]], used, inp, states, size, size, pts, st)
+    assert used == {0} and abs(part.start - 40) <= 2 and abs(part.end - 90) <= 2, (part.start, part.end)
+    same = _candidate(0, cands, [[41, 89, "size"]], set(), inp, states, size, size, pts, st)
+    assert (same.start, same.end) == (41, 89)        # an agreeing box window keeps its refined ends
+    assert agrees([40, 90], [45, 80]) and not agrees([40, 90], [20, 52]) and not agrees([40, 90], [91, 99])
+
+
+def test_window_ends_stay_where_depth_does_not_say_the_hand_is_apart():
+    from studio.perception.contact.decide import clip_to_touch
+
+    gap = np.full(40, np.nan)
+    gap[:10] = np.inf                         # boxes apart in the image
+    gap[10:18] = 0.09                         # the hand slowing 9 cm above a small object
+    gap[18:30] = 0.005                        # touching (the 3D candidate)
+    gap[30:34] = 0.06                         # withdrawn; 34.. unknown
+    # a box window that began while the hand slowed above the object and ended after it left: clipped
+    assert clip_to_touch(12, 33, (18, 29), gap, 0.035) == (18, 29)
+    assert clip_to_touch(5, 29, (18, 29), gap, 0.035) == (18, 29)          # through the apart-in-image frames
+    # unknown gaps (NaN: the hand covering the object) are no evidence of being apart: kept
+    assert clip_to_touch(18, 38, (18, 29), gap, 0.035) == (18, 29)         # 30-33 apart are still between
+    gap[30:34] = np.nan
+    assert clip_to_touch(18, 38, (18, 29), gap, 0.035) == (18, 38)
+    assert clip_to_touch(20, 27, (18, 29), gap, 0.035) == (20, 27)         # inside the candidate: unchanged

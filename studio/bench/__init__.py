@@ -15,7 +15,8 @@ def run_bench(what: str, args) -> None:
         from studio.bench.perception import bench_perception
 
         bench_perception(seeds=args.seeds, frames=args.frames if args.frames != 60 else 150, data=args.data,
-                         wide=getattr(args, "wide", False), demos=getattr(args, "demos", None) or 60)
+                         wide=getattr(args, "wide", False), demos=getattr(args, "demos", None) or 60,
+                         tuning=getattr(args, "tuning", False))
     elif what == "robot":
         from studio.bench.robot import bench_robot
 

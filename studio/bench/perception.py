@@ -162,13 +162,15 @@ def _summary(rows: list[dict]) -> dict:
 
 
 def bench_perception(seeds: int = 5, frames: int = 150, data: str | Path = "out/bench", tasks=TASKS,
-                     wide: bool = False, demos: int = 60) -> dict:
+                     wide: bool = False, demos: int = 60, tuning: bool = False) -> dict:
     """The figures above on the default seeds, or with ``wide`` the per-condition figures on ``demos`` wide
-    test demonstrations (:mod:`studio.bench.wide`; its rows go to ``data``/wide_perception.json)."""
+    test demonstrations (``tuning``: tuning demonstrations; :mod:`studio.bench.wide`; its rows go to
+    ``data``/wide_perception.json, or wide_perception_tuning.json)."""
     if wide:
         from studio.bench.wide import bench_wide
 
-        return bench_wide(demos, out_json=Path(data) / "wide_perception.json")
+        name = "wide_perception_tuning.json" if tuning else "wide_perception.json"
+        return bench_wide(demos, out_json=Path(data) / name, tuning=tuning)
     from rich.console import Console
     from rich.table import Table
 

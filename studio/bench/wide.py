@@ -2,7 +2,7 @@
 
 Renders (once; cached on disk) ``--demos`` TEST demonstrations of :mod:`studio.synth.conditions` (seeds
 2000.. of :data:`~studio.synth.conditions.TEST_SEEDS`: two thirds ``pick_place``, one third ``box_open``;
-the tuning seeds 1000-1199 are never used here), 90 frames at 480x360 and 30 fps each (3 s; the size keeps 60
+the tuning seeds 1000-1199 only with ``--tuning``, for tuning rules), 90 frames at 480x360 and 30 fps each (3 s; the size keeps 60
 demonstrations renderable in about an hour on two shared cores). Each is extracted
 with today's default settings and with the thesis' box-overlap contact model (``contact.model = boxes``),
 and compared with the ground truth. The expected contact windows are the ground truth's for a grasp and
@@ -35,16 +35,18 @@ def cache_dir() -> Path:
     return Path(os.environ.get("STUDIO_CACHE_DIR", "~/.cache/studio")).expanduser() / "synth"
 
 
-def demo_list(demos: int) -> list[tuple[str, int]]:
-    """(task, seed) of the first ``demos`` test demonstrations: 2/3 pick_place, 1/3 box_open."""
+def demo_list(demos: int, tuning: bool = False) -> list[tuple[str, int]]:
+    """(task, seed) of the first ``demos`` test demonstrations (``tuning``: tuning demonstrations, seeds
+    1000..): 2/3 pick_place, 1/3 box_open."""
     from studio.errors import SettingsError
-    from studio.synth.conditions import TEST_SEEDS
+    from studio.synth.conditions import TEST_SEEDS, TUNING_SEEDS
 
+    seeds = TUNING_SEEDS if tuning else TEST_SEEDS
     n_box = demos // 3
     n_pick = demos - n_box
-    if demos < 1 or n_pick > len(TEST_SEEDS):
-        raise SettingsError(f"--demos must be between 1 and {len(TEST_SEEDS)}, got {demos}")
-    first = TEST_SEEDS.start
+    if demos < 1 or n_pick > len(seeds):
+        raise SettingsError(f"--demos must be between 1 and {len(seeds)}, got {demos}")
+    first = seeds.start
     return [("pick_place", first + i) for i in range(n_pick)] + [("box_open", first + i) for i in range(n_box)]
 
 
@@ -212,17 +214,20 @@ def _extract_all(paths: list[Path], settings, advance) -> list[dict]:
     return rows
 
 
-def bench_wide(demos: int = 60, out_json: str | Path | None = None, methods: dict | None = None) -> dict:
-    """Render (cached), extract and judge ``demos`` wide test demonstrations; print the figures per condition."""
+def bench_wide(demos: int = 60, out_json: str | Path | None = None, methods: dict | None = None,
+               tuning: bool = False) -> dict:
+    """Render (cached), extract and judge ``demos`` wide test demonstrations (``tuning``: tuning ones, seeds
+    1000..); print the figures per condition."""
     import json
 
     from rich.console import Console
 
     from studio.settings import PerceptionSettings
 
-    jobs = demo_list(demos)
+    jobs = demo_list(demos, tuning)
+    split = "tuning" if tuning else "test"
     load0 = os.getloadavg()
-    with _progress(f"rendering {len(jobs)} wide test demonstrations (cached)", total=len(jobs)) as advance:
+    with _progress(f"rendering {len(jobs)} wide {split} demonstrations (cached)", total=len(jobs)) as advance:
         paths = ensure_rendered(jobs, on_done=lambda n: advance(n=n))
     load1 = os.getloadavg()
     results = {}
@@ -234,7 +239,7 @@ def bench_wide(demos: int = 60, out_json: str | Path | None = None, methods: dic
     load2 = os.getloadavg()
     con = Console(width=max(170, Console().width))
     for name, r in results.items():
-        con.print(condition_table(r["conditions"], f"{name}: {len(jobs)} wide test demonstrations "
+        con.print(condition_table(r["conditions"], f"{name}: {len(jobs)} wide {split} demonstrations "
                                   f"({FRAMES} frames, {WIDTH}x{HEIGHT}, seeds {jobs[0][1]}..), worst condition first"))
         fails = [f"{row['task']} seed {row['seed']} [{', '.join(row['conditions'])}]: {f}"
                  for row in r["rows"] for f in row["failures"]]

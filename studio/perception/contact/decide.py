@@ -209,6 +209,37 @@ def _box_only(i: int, w: list, inp: ContactInputs, states, aperture, points, set
     return Contact(s, e, kind_of(c, settings), "boxes", confidence(c, how, settings), c)
 
 
+AGREE_IOU = 0.5     # a box window whose frames share less than this with the 3D candidate's (over their union)
+                    # saw another contact, or part of it: the image overlap is not where the hand touched in 3D
+
+
+def agrees(candidate: Sequence[int], box_window: Sequence[int]) -> bool:
+    """Whether a box-model window describes the same contact as a 3D candidate (inclusive frames): their
+    intersection over union is at least ``AGREE_IOU``. Then the box window's refined ends are kept; else the
+    refinement runs on the candidate (measured touching in 3D is the direct evidence, box overlap the
+    indirect one; a box window covering a third of a 40-frame touch would cut the grasp short)."""
+    inter = min(candidate[1], box_window[1]) - max(candidate[0], box_window[0]) + 1
+    union = max(candidate[1], box_window[1]) - min(candidate[0], box_window[0]) + 1
+    return inter > 0 and inter / union >= AGREE_IOU
+
+
+def clip_to_touch(ws: int, we: int, cand: Sequence[int], gap_m: np.ndarray, release_m: float) -> tuple[int, int]:
+    """Window ends ``ws``, ``we`` (inclusive frames) moved in so that, outside the 3D candidate ``cand``, the
+    window holds no frame where the hand was measured apart from the object (gap > ``release_m``, or the boxes
+    apart in the image): a contact cannot go on where depth says the hand is centimetres away. The box
+    refinement's ends (the hand's rest and closing, read from its box) often lead or trail the touch by
+    10 or more frames when the hand slows near a small object before reaching it."""
+    apart = np.nan_to_num(np.asarray(gap_m, float), nan=0.0, posinf=np.inf) > release_m
+    s, e = int(cand[0]), int(cand[1])
+    for k in range(ws, min(s, we + 1)):
+        if apart[k]:
+            ws = k + 1
+    for k in range(we, max(e, ws - 1), -1):
+        if apart[k]:
+            we = k - 1
+    return ws, we
+
+
 def _candidate(j: int, cands: list[list[int]], refined: list, used: set[int], inp: ContactInputs,
                states: np.ndarray, size, aperture, points, settings: ContactSettings) -> Contact:
     """Candidate ``j`` judged: its ends from the box model's overlapping windows (marked ``used``), else
@@ -216,8 +247,8 @@ def _candidate(j: int, cands: list[list[int]], refined: list, used: set[int], in
     s, e = cands[j]
     n = len(states)
     over = [i for i, r in enumerate(refined) if r[0] <= e and r[1] >= s]
-    if over:
-        used.update(over)
+    used.update(over)           # a box window over a candidate is this contact, whether its ends are taken or not
+    if over and agrees(cands[j], [min(refined[i][0] for i in over), max(refined[i][1] for i in over)]):
         ws, we, how = min(refined[i][0] for i in over), max(refined[i][1] for i in over), refined[over[0]][2]
     else:
         bounds = (cands[j - 1][1] + 1 if j else 0, cands[j + 1][0] - 1 if j + 1 < len(cands) else n - 1)
@@ -228,6 +259,7 @@ def _candidate(j: int, cands: list[list[int]], refined: list, used: set[int], in
         ws, we = (s if s2 is None else int(s2)), (e if e2 is None else int(e2))
         if we - ws + 1 < settings.min_window:
             ws, we = s, e
+    ws, we = clip_to_touch(ws, we, (s, e), inp.proximity.gap_m, settings.release_m)
     c = judge(min(s, ws), max(e, we), inp, states, aperture, points, settings)
     return Contact(int(ws), int(we), kind_of(c, settings), CUE_OF_REFINEMENT.get(how, how),
                    confidence(c, how, settings), c)
