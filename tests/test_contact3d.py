@@ -279,3 +279,16 @@ def test_window_ends_stay_where_depth_does_not_say_the_hand_is_apart():
     gap[30:34] = np.nan
     assert clip_to_touch(18, 38, (18, 29), gap, 0.035) == (18, 38)
     assert clip_to_touch(20, 27, (18, 29), gap, 0.035) == (20, 27)         # inside the candidate: unchanged
+
+
+def test_a_refinement_of_the_candidate_alone_keeps_the_frames_touching_beyond_doubt():
+    from studio.perception.contact.decide import hold_firm_touch
+
+    gap = np.full(60, 0.08)
+    gap[20:50] = 0.004                        # touching (1 cm is well above depth noise)
+    gap[48:50] = 0.015                        # lifting off: near, not beyond doubt
+    gap[35] = np.nan
+    # a refinement from the hand's box size that started 14 frames late and ended early is moved out
+    assert hold_firm_touch(34, 45, (20, 51), gap, 0.01) == (20, 47)
+    assert hold_firm_touch(18, 52, (20, 51), gap, 0.01) == (18, 52)       # never moved in
+    assert hold_firm_touch(30, 40, (0, 10), gap, 0.01) == (30, 40)        # no firm touch: unchanged

@@ -240,6 +240,22 @@ def clip_to_touch(ws: int, we: int, cand: Sequence[int], gap_m: np.ndarray, rele
     return ws, we
 
 
+FIRM = 0.5          # a gap under this share of touch_m (10 mm) is touching beyond doubt: depth noise is ~5 mm
+
+
+def hold_firm_touch(ws: int, we: int, cand: Sequence[int], gap_m: np.ndarray, firm_m: float) -> tuple[int, int]:
+    """Ends ``ws``, ``we`` (inclusive frames) that the box refinement set on the 3D candidate ``cand`` alone
+    (no box window agreed with it), moved out to the candidate's first and last frame where the measured gap
+    is at most ``firm_m``: the refinement reads the hand's closing from its box size, which lags or leads the
+    touch when the hand turns or its fingers are hidden (20 frames late on a low camera), while a gap of a
+    centimetre is a touch whatever the hand's shape."""
+    g = np.asarray(gap_m, float)[int(cand[0]):int(cand[1]) + 1]
+    firm = np.nonzero(np.isfinite(g) & (g <= firm_m))[0]
+    if not firm.size:
+        return ws, we
+    return min(ws, int(cand[0]) + int(firm[0])), max(we, int(cand[0]) + int(firm[-1]))
+
+
 def _candidate(j: int, cands: list[list[int]], refined: list, used: set[int], inp: ContactInputs,
                states: np.ndarray, size, aperture, points, settings: ContactSettings) -> Contact:
     """Candidate ``j`` judged: its ends from the box model's overlapping windows (marked ``used``), else
@@ -259,6 +275,7 @@ def _candidate(j: int, cands: list[list[int]], refined: list, used: set[int], in
         ws, we = (s if s2 is None else int(s2)), (e if e2 is None else int(e2))
         if we - ws + 1 < settings.min_window:
             ws, we = s, e
+        ws, we = hold_firm_touch(ws, we, (s, e), inp.proximity.gap_m, FIRM * settings.touch_m)
     ws, we = clip_to_touch(ws, we, (s, e), inp.proximity.gap_m, settings.release_m)
     c = judge(min(s, ws), max(e, we), inp, states, aperture, points, settings)
     return Contact(int(ws), int(we), kind_of(c, settings), CUE_OF_REFINEMENT.get(how, how),
