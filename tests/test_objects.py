@@ -35,7 +35,7 @@ def bundles(tmp_path_factory):
 
 def _ious(bundle, dets):
     gt = bundle.ground_truth()["object_box"]
-    return np.array([box_iou(g, d.box if d is not None else None) for g, d in zip(gt, dets) if g is not None])
+    return np.array([box_iou(g, d.box if d is not None else None) for g, d in zip(gt, dets, strict=True) if g is not None])
 
 
 def _with_prompt(src: Path, dst: Path, prompt: str) -> Path:
@@ -171,7 +171,7 @@ def test_imported_round_trip(tmp_path):
     n, w, h = 5, 64, 48
     boxes = [[1, 2, 30, 40], None, [5.5, 6, 20, 21], None, [0, 0, 64, 48]]
     scores = [0.9, None, 0.5, None, 1.0]
-    frames = [{"frame": i, "box": b, "score": s, "label": "toy"} for i, (b, s) in enumerate(zip(boxes, scores))
+    frames = [{"frame": i, "box": b, "score": s, "label": "toy"} for i, (b, s) in enumerate(zip(boxes, scores, strict=True))
               if b is not None]
     frames.append({"frame": 2, "box": [0, 0, 3, 3], "score": 0.1})        # lower score: ignored
     p1 = tmp_path / "a.json"
@@ -184,7 +184,7 @@ def test_imported_round_trip(tmp_path):
     for p in (p1, p2, p3):
         dets = load_object_results(p, n, w, h)
         assert len(dets) == n
-        for d, b in zip(dets, boxes):
+        for d, b in zip(dets, boxes, strict=True):
             if b is None:
                 assert d is None
             else:
@@ -287,3 +287,25 @@ def test_bad_keyframes_and_hand_boxes_warn(bundles):
     assert len(dets) == len(b)
     assert any("hand_boxes" in w for w in warnings) and any("999" in w for w in warnings)
     assert any("keyframe 3" in w for w in warnings)
+
+
+def test_a_depth_hole_of_the_object_colour_is_not_the_object(bundles, tmp_path):
+    """A patch of the object's colour without depth next to it (a table-coloured object on a bright or far
+    table leaves such holes) cannot be shown to stand above the table: it stays out of the object's box."""
+    src = open_bundle(bundles["pick_place"])
+    gt = src.ground_truth()["object_box"]
+    x0, y0, x1, y1 = (int(round(v)) for v in gt[0])
+    w = x1 - x0
+    green = np.median(src.color(0)[y0 + (y1 - y0) // 3:y1 - (y1 - y0) // 3, x0 + w // 3:x1 - w // 3].reshape(-1, 3), axis=0)
+    hole = (slice(y0, y0 + 12), slice(max(0, x0 - w // 2 - 12), max(12, x0 - w // 2)))
+    with BundleWriter(tmp_path / "hole", BundleMeta(**{**src.meta.__dict__})) as wr:
+        for i in range(20):
+            rgb, raw = src.color(i).copy(), src.depth_raw(i).copy()
+            rgb[hole] = green.astype(np.uint8)
+            raw[hole] = 0
+            wr.add(rgb, raw)
+        path = wr.close(ground_truth={**src.ground_truth(), "object_box": gt[:20]})
+    b = open_bundle(path)
+    dets, _ = detect_objects(b, ObjectSettings())
+    ious = _ious(b, dets)
+    assert np.min(ious) >= 0.8, ious.round(2)

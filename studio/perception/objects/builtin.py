@@ -24,6 +24,9 @@ from studio.perception.objects.regions import (
 from studio.perception.objects.result import ObjectDetection
 
 
+MIN_DEPTH_SHARE = 0.2   # a blob with fewer of its pixels measured in depth is a depth hole, not the object
+
+
 class _Builtin(_Measure):
     """Colour + depth clusters + gating, frame by frame (:mod:`studio.perception.objects`).
 
@@ -220,7 +223,7 @@ class _Builtin(_Measure):
             v = self._view(i, roi, self._scale_for(roi))
             if v is not None:
                 small = max(2, int(self.s.sliver_fraction * state.ref_area / v.s ** 2))
-                chosen = [c for c in _components(v, small) if self._in_gate(c, gate)]
+                chosen = [c for c in _components(v, small) if self._in_gate(c, gate) and self._has_depth(c)]
                 if corners is None and sum(c.farea for c in chosen) < self.s.min_area_px:
                     chosen = []
         if not chosen and tag_box is None:
@@ -278,6 +281,18 @@ class _Builtin(_Measure):
         m = self.s.gate_margin * float(np.max(half)) * 2 * (1 + 0.3 * min(gap - 1, 10)) + 8
         return np.array([c[0] - half[0] - m, c[1] - half[1] - m, c[0] + half[0] + m, c[1] + half[1] + m])
 
+    def _has_depth(self, c: _Component) -> bool:
+        """Whether at least ``MIN_DEPTH_SHARE`` of the blob's pixels have a depth reading (always true without
+        depth). A blob of the object's colour with no depth at all is a hole in the depth image (on a
+        table-coloured table, a bright or far one: its pixels cannot be shown to stand above the table), not
+        the object, whose edges without depth belong to blobs that mostly have it."""
+        v = c.view
+        if v.valid is None:
+            return True
+        sub = v.mask[c.y:c.y + c.h, c.x:c.x + c.w]
+        with_depth = cv2.countNonZero(cv2.bitwise_and(sub, v.valid[c.y:c.y + c.h, c.x:c.x + c.w]))
+        return with_depth >= MIN_DEPTH_SHARE * c.area
+
     @staticmethod
     def _in_gate(c: _Component, gate: np.ndarray) -> bool:
         cx, cy = c.fcentre
@@ -290,6 +305,8 @@ class _Builtin(_Measure):
         for c in comps:       # largest first
             if c.farea < need:
                 break
+            if not self._has_depth(c):
+                continue
             if self.s.exclude_hands and _inside_fraction(c.fbox, hb) > 0.6:
                 continue
             size, _ = self._metric_size(c)
