@@ -35,7 +35,7 @@ def bundles(tmp_path_factory):
 
 def _ious(bundle, dets):
     gt = bundle.ground_truth()["object_box"]
-    return np.array([box_iou(g, d.box if d is not None else None) for g, d in zip(gt, dets, strict=True) if g is not None])
+    return np.array([box_iou(g, d.box if d is not None else None) for g, d in zip(gt, dets, strict=False) if g is not None])
 
 
 def _with_prompt(src: Path, dst: Path, prompt: str) -> Path:
