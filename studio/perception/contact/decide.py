@@ -16,9 +16,12 @@ judged by what happened to the object and the hand (:mod:`.motion`, :mod:`.apert
   nor closed (a hand covering the object in the image on its way past it).
 
 Window ends: where the box model (:mod:`.boxes`, the thesis' overlap with its refinement by the hand's
-rest, closing and 3D arrival) finds a window overlapping the candidate, its ends are kept (they are
-within a frame or two on the tuning seeds; the rest anchors, aperture and hidden-hand logic are metric);
-else the same refinement runs on the candidate itself, else the candidate's own ends (the proximity cue).
+rest, closing and 3D arrival) finds a window that agrees with the candidate (:func:`agrees`: their frames'
+intersection over union >= ``AGREE_IOU``), its ends are kept (they are within a frame or two on the
+default seeds; the rest anchors, aperture and hidden-hand logic are metric); else the same refinement runs
+on the candidate itself and keeps the frames where the gap is a centimetre or less
+(:func:`hold_firm_touch`), else the candidate's own ends (the proximity cue). Either way no end stays
+where depth measures the hand apart from the object (:func:`clip_to_touch`).
 A box window that no candidate overlaps, where the gap was measured, is dropped: the hand stays apart from
 the object in 3D (boxes overlap in the image only).
 

@@ -36,8 +36,9 @@ parts, ``tag N`` names the object's own AprilTag.
    previous box is analysed (moved by the box's velocity, at least the object's usual size around its
    centre, widened by ``gate_margin``), at full resolution when it holds at most ``roi_full_res_px``
    pixels, else at ``work_scale`` with the box edges refined at full resolution in strips along them.
-   Every blob in the gate down to ``sliver_fraction`` of the object's usual area counts, and the box is
-   their union: when the hand hides part of the object, the box is its *visible* extent (the ground
+   Every blob in the gate down to ``sliver_fraction`` of the object's usual area counts, unless under
+   ``MIN_DEPTH_SHARE`` (20 %) of its pixels have depth (a hole in the depth image of the object's colour,
+   e.g. on a table-coloured table: nothing shows it stands above the table), and the box is their union: when the hand hides part of the object, the box is its *visible* extent (the ground
    truth's convention). When the gate is empty the whole frame is searched (at ``work_scale``) and a
    blob re-acquires the object only when it is large (``reacquire_fraction`` of the usual area) and of
    the right size. (A 3D-centroid gate was not needed: the 2D gate never jumped on the synthetic tasks.)
