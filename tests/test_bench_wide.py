@@ -32,6 +32,9 @@ def test_demo_list_uses_test_seeds_only():
     assert all(s in TEST_SEEDS and s not in TUNING_SEEDS for _, s in demos)
     with pytest.raises(SettingsError, match="--demos"):
         demo_list(0)
+    tuning = demo_list(30, tuning=True)          # --tuning: the tuning seeds, never a test seed
+    assert len(tuning) == 30 and all(s in TUNING_SEEDS and s not in TEST_SEEDS for _, s in tuning)
+    assert tuning[0] == ("pick_place", TUNING_SEEDS.start)
 
 
 def test_cache_path_names_task_seed_size(monkeypatch, tmp_path):
