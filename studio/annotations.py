@@ -335,6 +335,15 @@ class Annotations(BaseModel):
         return {"contact_windows": self.contact_windows, "box_overrides": self.box_overrides or {}}
 
 
+def box_override_frames(ann: dict | None) -> tuple[dict[int, Any], dict[int, Any]]:
+    """The user's box overrides of (pipeline) annotations per frame, ``(hand, object)``, each
+    ``{frame: [x0, y0, x1, y1]}`` (pixels): the JSON's string frame keys become ints, the boxes stay as
+    given (stage cache keys hash them). The one reader of ``box_overrides`` for :func:`studio.pipeline.extract`."""
+    over = (ann or {}).get("box_overrides", {}) or {}
+    return ({int(k): v for k, v in over.get("hand", {}).items()},
+            {int(k): v for k, v in over.get("object", {}).items()})
+
+
 def pipeline_annotations(ann: dict) -> dict:
     """The part of the (raw) annotations that :func:`studio.pipeline.extract` reads."""
     return {"contact_windows": ann.get("contact_windows"), "box_overrides": ann.get("box_overrides") or {}}

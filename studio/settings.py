@@ -33,8 +33,8 @@ class PerceptionSettings(BaseModel):
     trajectory: TrajectorySettings = Field(default_factory=TrajectorySettings)
     tongs: TongsSettings = Field(default_factory=TongsSettings)
     tag_size: float | None = Field(None, gt=0.0, le=1.0, description="tag side in metres; None = meta.json's tag_size")
-    tags: bool | None = Field(None, description="detect AprilTags: None = when meta.json has a tag_size or the "
-                              "task is 'tongs'")
+    tags: bool | None = Field(None, description="detect AprilTags: None = when a tag has a size (the "
+                              "settings' or meta.json's tag_size / tag_sizes) or the task is 'tongs'")
 
 
 class Settings(BaseModel):

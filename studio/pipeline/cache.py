@@ -1,21 +1,30 @@
-"""The stage cache: results of the pipeline's pure stages by a key of their inputs."""
+"""The stage cache: results of the pipeline's pure stages by a key of exactly their inputs.
 
+Keys are :func:`studio.hashing.cache_key` digests (20 hex characters here, as in every stage cache written
+so far, so caches on disk stay valid); a bundle enters a key through :func:`bundle_fingerprint` (its meta
+and the first and last frame files' stats, not its pixels). Results live in memory (the newest
+``max_items``) and, with a folder, as pickles written atomically (a reader never sees half a file; a
+corrupt one is recomputed).
+"""
 
-import hashlib
-import json
+from __future__ import annotations
+
 import pickle
 import threading
 from pathlib import Path
 from typing import Any, Callable
 
+from studio.hashing import cache_key
+from studio.io.atomic import write_atomic
 from studio.io.bundle import Bundle
 
 
+KEY_LENGTH = 20     # hex characters of a stage key
+
+
 def _key(*parts: Any) -> str:
-    h = hashlib.sha256()
-    for p in parts:
-        h.update(json.dumps(p, sort_keys=True, default=str).encode())
-    return h.hexdigest()[:20]
+    """A stage's cache key: :func:`studio.hashing.cache_key` of ``parts``."""
+    return cache_key(*parts, length=KEY_LENGTH)
 
 
 def bundle_fingerprint(bundle: Bundle) -> dict:
@@ -68,10 +77,7 @@ class StageCache:
             while len(self.mem) > self.max_items:
                 self.mem.pop(next(iter(self.mem)))
         if self.folder is not None:
-            self.folder.mkdir(parents=True, exist_ok=True)
-            tmp = self.folder / f".{k}.{threading.get_ident()}.tmp"
-            tmp.write_bytes(pickle.dumps(value))
-            tmp.replace(self.folder / f"{k}.pkl")
+            write_atomic(self.folder / f"{k}.pkl", pickle.dumps(value), fsync=False)   # a cache: no fsync
 
     def get_or_run(self, stage: str, key: str, fn: Callable[[], Any]) -> Any:
         k = f"{stage}-{key}"

@@ -1,5 +1,11 @@
-"""The result of an extraction (:class:`Extraction`) and its JSON form."""
+"""The result of an extraction (:class:`Extraction`) and its JSON form (what ``studio extract`` writes and
+the session store keeps as ``extraction.json``; ``RESULT_VERSION`` is bumped when that form changes).
 
+Frames: boxes in pixels ``[x0, y0, x1, y1]``; the trajectory in world coordinates (m); tag poses
+``T_camera_tag`` (m); ``timing`` in seconds (see :mod:`studio.pipeline.timing`).
+"""
+
+from __future__ import annotations
 
 from dataclasses import dataclass, field
 from typing import Any

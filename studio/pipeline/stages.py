@@ -1,5 +1,12 @@
-"""The stages."""
+"""The pipeline's steps after the detectors, each a pure function of its inputs (cached by
+:func:`studio.pipeline.extract`): the hand's camera depth and 3D pose, the table plane, the 3D contact
+model's proximity track and the hand-object gaps; and :func:`preload`, which makes every frame a memory read.
 
+Frames: camera coordinates (m) for the hand's depth and grasp point, world (``T_world_camera``) for the
+table plane and the gaps; pixels [u, v] for boxes ``[x0, y0, x1, y1]``.
+"""
+
+from __future__ import annotations
 
 from concurrent.futures import ThreadPoolExecutor
 
@@ -29,51 +36,6 @@ def preload(bundle: Bundle, threads: int = 2, frame_cache: bool = True, wait: bo
         threads = 1
     with ThreadPoolExecutor(max_workers=threads) as ex:
         list(ex.map(lambda k: (bundle.color(k) if bundle._video is None else None, bundle.depth_raw(k)), range(n)))
-
-
-def _wants_tags(bundle: Bundle, st: PerceptionSettings) -> bool:
-    if st.tags is not None:
-        return st.tags
-    return bundle.meta.tag_size is not None or st.tag_size is not None or bundle.meta.task == "tongs"
-
-
-def _tag_settings(st: PerceptionSettings):
-    return st.tongs if st.tag_size is None else st.tongs.model_copy(update={"tag_size": st.tag_size})
-
-
-def _tag_detections(bundle: Bundle, st: PerceptionSettings, on_frame, on_tags=None,
-                    poses: bool = True) -> tuple[list[list], list[str]]:
-    """Tags per frame (ROI-tracked AprilTag detection, :class:`TagDetection` lists) and warnings; without
-    ``poses`` the tags have no final poses yet (:class:`studio.perception.tongs.TagPoser` gives them)."""
-    from studio.perception.tongs import detect_tag_sequence
-
-    return detect_tag_sequence(bundle, _tag_settings(st), on_frame=on_frame, on_tags=on_tags, poses=poses)
-
-
-def _tags_result(bundle: Bundle, st: PerceptionSettings, detected: tuple[list[list], list[str]]
-                 ) -> tuple[list[list[dict]], dict | None, list[str]]:
-    """The tag stage's result from :func:`_tag_detections`: tags as dicts, the tongs' state (when its tags
-    are seen) and the warnings of both."""
-    from studio.perception.tongs import tongs_state
-
-    tags, warn = detected[0], detected[1]
-    result = tongs_state(tags, _tag_settings(st), bundle.meta.T_world_camera, bundle.meta.fps)
-    warnings = warn + [w for w in result.warnings if w not in warn]
-    out = detected[2] if len(detected) > 2 else [_tag_dicts(frame) for frame in tags]
-    seen = result.valid.any()
-    return out, (result.to_json() if seen else None), warnings
-
-
-def _tag_dicts(frame: list) -> list[dict]:
-    """One frame's tags as :func:`extract` reports them (JSON-ready dicts, rounded)."""
-    return [{"id": t.id, "corners": np.round(t.corners, 3).tolist(),
-             "T_camera_tag": None if t.T_camera_tag is None else np.round(t.T_camera_tag, 6).tolist(),
-             "refined_with_depth": bool(t.refined_with_depth)} for t in frame]
-
-
-def _detect_tags(bundle: Bundle, st: PerceptionSettings, on_frame) -> tuple[list[list[dict]], dict | None, list[str]]:
-    """Tags per frame and the tongs' state when its tags are seen (:func:`_tags_result`)."""
-    return _tags_result(bundle, st, _tag_detections(bundle, st, on_frame))
 
 
 def _depth_crop(bundle: Bundle, k: int, x0: int, y0: int, x1: int, y1: int, step: int) -> np.ndarray | None:

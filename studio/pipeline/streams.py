@@ -1,16 +1,29 @@
-"""Streams between the processes."""
+"""Partial results streamed between the two processes of an extraction while the stages still run.
 
+- :class:`_LazyBoxes`: the hand boxes of a :class:`studio.perception.hands.HandStream` as the object tracker
+  reads them (``boxes[k]`` detects the hands up to frame ``k`` first; the worker prepares frames from the
+  end backwards).
+- :func:`_tags_in_worker` (in the worker) and :class:`_TagStream` (here): the worker writes each
+  ``_TAG_CHUNK`` frames' tags to one file in a fresh folder under /dev/shm as it finds them; the object
+  detector here reads them as they come. The tags' final poses are made by whichever process claims a chunk
+  first (an ``O_EXCL`` claim file): the worker from the last chunk backwards once it has found them all, this
+  process from the first forwards. The poses are the same whoever makes them. A worker that fails or dies
+  raises :class:`_TagsFailed` here, and the tag stage then runs in this process.
+"""
+
+from __future__ import annotations
 
 import os
 import pickle
 import time
 from pathlib import Path
+from concurrent.futures import Future
 from typing import Any, Callable
 
 import numpy as np
 
 from studio.pipeline.extraction import _box_list
-from studio.pipeline.stages import _tag_detections, _tag_dicts, _tag_settings
+from studio.pipeline.tags import _tag_detections, _tag_dicts, _tag_settings
 from studio.settings import PerceptionSettings
 
 
@@ -144,7 +157,8 @@ class _TagStream:
         import tempfile
 
         self.dir = tempfile.mkdtemp(prefix="studio-tags-", dir=_stream_root())
-        self.n, self.poser, self.on_frame, self.fut = n, poser, on_frame, None
+        self.n, self.poser, self.on_frame = n, poser, on_frame
+        self.fut: Future = Future()     # the worker's task (set by the caller once submitted)
         self.frames: dict[int, list] = {}
         self.dicts: dict[int, list[dict]] = {}
         self.mine: set[int] = set()         # chunks claimed by this process

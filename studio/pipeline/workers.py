@@ -1,15 +1,17 @@
-"""The worker process that uses the second core."""
+"""The worker process: the second core for :func:`studio.pipeline.extract`.
 
+The detectors are numpy/OpenCV code driven from Python: in threads they hold the GIL most of the time
+(measured: two threads are no faster than one), so the second core is used by one worker process (one per
+process, spawned once by :func:`start_workers`, ~1 s, then reused). It reads the frames from the bundle's
+decoded-frame cache (memory-mapped files, nothing is copied) and takes the tag stage or part of the hands'
+per-frame work (:mod:`studio.pipeline.scheduler`); results are the same as in one process.
+"""
+
+from __future__ import annotations
 
 import os
 import sys
 import threading
-
-# -- the worker process -----------------------------------------------------------------------------
-# The detectors are numpy/OpenCV code driven from Python: in threads they hold the GIL most of the time
-# (measured: two threads are no faster than one), so the second core is used by one worker process. It
-# reads the frames from the bundle's decoded-frame cache (memory-mapped files, nothing is copied) and
-# takes the tag stage and part of the hands' per-frame work; results are the same as in one process.
 
 _POOL = None
 _POOL_READY = threading.Event()
