@@ -23,6 +23,7 @@ Frames: world z up, metres; yaw in degrees about world z; times in seconds from 
 
 from __future__ import annotations
 
+import copy
 import hashlib
 import threading
 import time
@@ -162,18 +163,14 @@ class PlanStages:
         if self.on_done is not None:
             self.on_done(key, out, sim)
 
-    def _plan_job(self, key: str, ckey: str, bundle, extraction, inputs: dict) -> None:
+    def _plan_job(self, key: str, ckey: str, bundle, extraction, inputs: dict, annotations: dict) -> None:
         from pydantic import ValidationError
 
-        from studio.plan import PlanSettings, plan_extraction
+        from studio.service.planning import plan_for, plan_request
 
         t0 = time.perf_counter()
-        try:
-            kw = {"robot": inputs["robot"], "timeout_s": PLAN_TIMEOUT_S, "base_xy_yaw": inputs["base_xy_yaw"]}
-            if inputs["speed"] is not None:
-                kw["speed"] = inputs["speed"]
-            settings = PlanSettings(**kw)
-            plan = plan_extraction(bundle, extraction, settings, user_grasps=inputs["user_grasps"] or None)
+        try:   # the session planning service's path (REST's too), with the page's shorter search limit
+            plan = plan_for(bundle, extraction, plan_request(annotations, timeout_s=PLAN_TIMEOUT_S))
         except ValidationError as e:
             out = {"error": "invalid plan settings: " + "; ".join(x["msg"] for x in e.errors()), "_key": key}
             self._store(key, out, {"error": f"no plan: {out['error']}", "_key": key})
@@ -266,7 +263,8 @@ class PlanStages:
                 out = done[0]  # planned, its simulation skipped while a newer plan was shown
                 self._sim_worker.submit("simulate", lambda: self._sim_job(key, out, bundle, extraction))
             return done[0]
-        self._worker.submit("plan", lambda: self._plan_job(key, ckey, bundle, extraction, inputs))
+        ann = copy.deepcopy(annotations or {})
+        self._worker.submit("plan", lambda: self._plan_job(key, ckey, bundle, extraction, inputs, ann))
         return {"pending": True, "robot": inputs["robot"], "_key": key}
 
     def wait_plan(self, key: str | None, timeout: float) -> tuple[dict, dict] | None:

@@ -17,8 +17,9 @@ One concept per module:
 * bundle-level exports that need the demonstration: :mod:`~studio.export.simulation` (MuJoCo),
   :mod:`~studio.export.video` (H.264), :mod:`~studio.export.html` (viser replay), :mod:`~studio.export.bag`
   (MCAP / rosbag2), :mod:`~studio.export.rerun` (.rrd); :func:`write_export` dispatches;
-* session-level, cached: :mod:`~studio.export.session` (:func:`session_plan`, :func:`session_simulation`,
-  :func:`session_export`), reading the annotations through :mod:`~studio.export.annotations`.
+* session-level, cached: :mod:`studio.service.planning` (:func:`session_plan`, :func:`session_simulation`,
+  :func:`session_export`; also re-exported here and by :mod:`~studio.export.session`), reading the
+  annotations through :mod:`~studio.export.annotations`.
 """
 
 from studio.errors import StudioError
@@ -55,18 +56,6 @@ from studio.export.ros import (
     message_to_dict,
     serialize,
 )
-from studio.export.session import (
-    CACHE_KEEP,
-    CACHE_SUBDIR,
-    CachedResult,
-    ExportFile,
-    SessionInputs,
-    _state_errors,
-    session_export,
-    session_inputs,
-    session_plan,
-    session_simulation,
-)
 from studio.export.simulation import simulate_json
 from studio.export.tongs import tongs_arrays, tongs_result_from_json
 from studio.export.write import write_export
@@ -82,3 +71,17 @@ __all__ = [
     "tongs_result_from_json", "user_grasps", "write_export",
     "_num", "_plan_arrays", "_state_errors", "_video_to", "_write_atomic",
 ]
+
+
+_SESSION = {"CACHE_KEEP", "CACHE_SUBDIR", "CachedResult", "ExportFile", "SessionInputs", "_state_errors", "session_export",
+            "session_inputs", "session_plan", "session_simulation"}
+
+
+def __getattr__(name: str):
+    """The session-level names (:mod:`studio.service.planning`, which builds on this package) on first use:
+    importing them here at once would be an import circle."""
+    if name in _SESSION:
+        from studio.service import planning
+
+        return getattr(planning, name)
+    raise AttributeError(f"module 'studio.export' has no attribute {name!r}")
