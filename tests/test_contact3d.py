@@ -292,3 +292,22 @@ def test_a_refinement_of_the_candidate_alone_keeps_the_frames_touching_beyond_do
     assert hold_firm_touch(34, 45, (20, 51), gap, 0.01) == (20, 47)
     assert hold_firm_touch(18, 52, (20, 51), gap, 0.01) == (18, 52)       # never moved in
     assert hold_firm_touch(30, 40, (0, 10), gap, 0.01) == (30, 40)        # no firm touch: unchanged
+
+
+def test_a_hand_on_a_part_is_not_clipped_by_the_gap_to_the_body():
+    """The gap is measured to the object's mask, which leaves out a part of another colour (a handle): a hand
+    holding it reads centimetres from the body, so the end clip does not apply to a part's refinement."""
+    from studio.perception.contact.aperture import metric_hand_size
+    from studio.perception.contact.boxes import rolling_median
+    from studio.perception.contact.decide import _as_points, _candidate
+
+    inp, st = _demo(), ContactSettings()
+    n = len(inp.hand_boxes)
+    states = touch_states(inp.proximity, inp.hand_boxes, inp.object_boxes, st)
+    cands = candidate_windows(states, st)
+    size = rolling_median(metric_hand_size(inp.hand_boxes, inp.hand_z, inp.focal_px), 3)
+    pts = _as_points(inp.hand_points, n)
+    on_part = _candidate(0, cands, [[41, 97, "part"]], set(), inp, states, size, size, pts, st)
+    assert (on_part.start, on_part.end, on_part.cue) == (41, 97, "arrival")
+    closing = _candidate(0, cands, [[41, 97, "size"]], set(), inp, states, size, size, pts, st)
+    assert (closing.start, closing.end) == (41, cands[0][1])          # 8 cm apart after the candidate: clipped

@@ -226,10 +226,14 @@ def agrees(candidate: Sequence[int], box_window: Sequence[int]) -> bool:
     return inter > 0 and inter / union >= AGREE_IOU
 
 
+HELD_PART = ("part", "hidden")   # refinements of a hand on a part (a handle, a lid) the object's mask leaves out
+
+
 def clip_to_touch(ws: int, we: int, cand: Sequence[int], gap_m: np.ndarray, release_m: float) -> tuple[int, int]:
     """Window ends ``ws``, ``we`` (inclusive frames) moved in so that, outside the 3D candidate ``cand``, the
     window holds no frame where the hand was measured apart from the object (gap > ``release_m``, or the boxes
-    apart in the image): a contact cannot go on where depth says the hand is centimetres away. The box
+    apart in the image): a contact cannot go on where depth says the hand is centimetres away. Not for a
+    hand on a part (``HELD_PART``): its gap to the body reads 3-5 cm while it holds the handle. The box
     refinement's ends (the hand's rest and closing, read from its box) often lead or trail the touch by
     10 or more frames when the hand slows near a small object before reaching it."""
     apart = np.nan_to_num(np.asarray(gap_m, float), nan=0.0, posinf=np.inf) > release_m
@@ -279,7 +283,8 @@ def _candidate(j: int, cands: list[list[int]], refined: list, used: set[int], in
         if we - ws + 1 < settings.min_window:
             ws, we = s, e
         ws, we = hold_firm_touch(ws, we, (s, e), inp.proximity.gap_m, FIRM * settings.touch_m)
-    ws, we = clip_to_touch(ws, we, (s, e), inp.proximity.gap_m, settings.release_m)
+    if how not in HELD_PART:      # the gap is to the object's mask: a held handle or lid is not in it
+        ws, we = clip_to_touch(ws, we, (s, e), inp.proximity.gap_m, settings.release_m)
     c = judge(min(s, ws), max(e, we), inp, states, aperture, points, settings)
     return Contact(int(ws), int(we), kind_of(c, settings), CUE_OF_REFINEMENT.get(how, how),
                    confidence(c, how, settings), c)
