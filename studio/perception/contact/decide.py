@@ -282,7 +282,8 @@ def _candidate(j: int, cands: list[list[int]], refined: list, used: set[int], in
         ws, we = (s if s2 is None else int(s2)), (e if e2 is None else int(e2))
         if we - ws + 1 < settings.min_window:
             ws, we = s, e
-        ws, we = hold_firm_touch(ws, we, (s, e), inp.proximity.gap_m, FIRM * settings.touch_m)
+        if how not in HELD_PART:  # a hand reaching over a lid hovers a centimetre above the body
+            ws, we = hold_firm_touch(ws, we, (s, e), inp.proximity.gap_m, FIRM * settings.touch_m)
     if how not in HELD_PART:      # the gap is to the object's mask: a held handle or lid is not in it
         ws, we = clip_to_touch(ws, we, (s, e), inp.proximity.gap_m, settings.release_m)
     c = judge(min(s, ws), max(e, we), inp, states, aperture, points, settings)
