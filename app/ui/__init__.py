@@ -5,7 +5,10 @@ Layout::
     controller.py      edit -> session store -> pipeline worker (newest edit wins) -> views; stage/view hooks
     worker.py          LatestWorker: the UI thread's job queue (per key only the newest job runs)
     studio_page.py     StudioPage: composes the panels, session choice, undo/redo, status, playback
-    panel.py           the panel protocol (on_session / on_annotations / on_result / on_frame)
+    context.py         PageContext: what panels may use of the page (panels never import the page)
+    panel.py           the panel base (on_session / on_annotations / on_result / on_frame)
+    timebase.py        the one time axis: frames, seconds, the robot plan's time at each frame
+    batching.py        the one adapter over viser internals: an update's GUI part sent before its scene part
     video_panel.py     the frame with boxes, ground truth, tags, reprojection; playback controls
     boxes_panel.py     typed box fixes (annotations.box_overrides)
     timeline_panel.py  contact plot, tongs plot, quality flags, warnings

@@ -7,6 +7,14 @@ the page only after the frame has been drawn and is painted with the frame after
 arrives. Sent GUI-first, the text enters the page as soon as it arrives and is painted with the very
 frame that draws the scene changes (they arrive a moment later, before that frame starts): the panels'
 numbers and the 3D view change together, one frame earlier.
+
+This is the page's one adapter over viser internals (viser has no public hook to order a batch), kept in
+this module only and written against the pinned ``viser==1.1.1``: the websocket server's instance method
+``queue_message`` (shadowed on the instance inside a block, restored after), its broadcast buffer's
+``message_counter`` / ``generator_cursors`` (to wait until a batch was taken) and the message class names
+in ``_GUI_ONLY``. :func:`missing_internals` lists what of that a viser lacks; ``tests/test_ui_imports.py``
+fails when an upgrade changes them, and :func:`gui_first` then falls back to one plain ``server.atomic()``
+batch (correct, one frame slower), never to an error.
 """
 
 from __future__ import annotations
@@ -37,6 +45,40 @@ def is_gui_only(message: Any) -> bool:
         return False
 
 
+def _websock(server) -> Any:
+    """The viser websocket server behind ``server`` (the one private attribute this module reads)."""
+    return getattr(server, "_websock_server", None)
+
+
+def missing_internals(server) -> list[str]:
+    """The viser internals :func:`gui_first` relies on that ``server`` does not have (empty: all there)."""
+    import viser._messages as vm
+
+    out = []
+    ws = _websock(server)
+    if ws is None:
+        return ["ViserServer._websock_server"]
+    if not callable(getattr(type(ws), "queue_message", None)):
+        out.append("WebsockServer.queue_message")
+    buf = getattr(ws, "_broadcast_buffer", None)
+    if buf is None or not hasattr(buf, "message_counter") or not hasattr(buf, "generator_cursors"):
+        out.append("WebsockServer._broadcast_buffer.message_counter/generator_cursors")
+    out += [f"viser._messages.{n}" for n in sorted(_GUI_ONLY) if not hasattr(vm, n)]
+    if not hasattr(vm, "_CreateGuiComponentMessage"):
+        out.append("viser._messages._CreateGuiComponentMessage")
+    return out
+
+
+_checked: dict[int, bool] = {}
+
+
+def _usable(server) -> bool:
+    key = id(server)
+    if key not in _checked:
+        _checked[key] = not missing_internals(server)
+    return _checked[key]
+
+
 def split_gui_scene(messages: list) -> tuple[list, list]:
     """(GUI-only messages, the others), each in its original order."""
     gui = [m for m in messages if is_gui_only(m)]
@@ -64,8 +106,12 @@ def _wait_taken(ws, timeout_s: float = 0.03) -> None:
 def gui_first(server) -> Iterator[None]:
     """Hold every broadcast message queued inside the block; on exit send the GUI-only ones as one atomic
     batch, flush, then the scene ones as another (see the module docstring). Re-entrant: an inner block
-    joins the outer one."""
-    ws = server._websock_server
+    joins the outer one. Without the internals it needs (:func:`missing_internals`): one atomic batch."""
+    if not _usable(server):
+        with server.atomic():
+            yield
+        return
+    ws = _websock(server)
     with _lock:
         if getattr(ws, "_studio_held", None) is not None:   # nested: the outer block sends
             yield

@@ -45,8 +45,8 @@ def fmt_box(box) -> str:
 
 
 class BoxesPanel(Panel):
-    def __init__(self, page):
-        super().__init__(page)
+    def __init__(self, ctx):
+        super().__init__(ctx)
         gui = self.gui
         self.folder = gui.add_folder("Fix a box", expand_by_default=False)
         with self.folder:
@@ -60,7 +60,7 @@ class BoxesPanel(Panel):
             self.info = gui.add_markdown("")
         self.set_button.on_click(lambda _e: self._set())
         self.clear_button.on_click(lambda _e: self._clear())
-        self.draw_button.on_click(lambda e: self.page.worker.submit("draw-box", lambda: self._draw_clicked(e.client)))
+        self.draw_button.on_click(lambda e: self.ctx.worker.submit("draw-box", lambda: self._draw_clicked(e.client)))
         self._lock = threading.Lock()
         self._drawing = None  # (client id, callback) while waiting for a rectangle
         self.last_drawn: list[float] | None = None  # the last drawn box, as mapped (before rounding)
@@ -69,7 +69,7 @@ class BoxesPanel(Panel):
     def _client_left(self, client) -> None:
         d = self._drawing
         if d is not None and d[0] == client.client_id:
-            self.page.worker.submit("draw-box-left", self.cancel_drawing)
+            self.ctx.worker.submit("draw-box-left", self.cancel_drawing)
 
     # -- drawing a box in the 3D view -------------------------------------------------------
     @property
@@ -102,7 +102,7 @@ class BoxesPanel(Panel):
             client.camera.fov = fov
 
         def on_rect(event) -> None:
-            self.page.worker.submit("draw-box-rect", lambda: self._rect_arrived(event, on_rect))
+            self.ctx.worker.submit("draw-box-rect", lambda: self._rect_arrived(event, on_rect))
 
         with self._lock:
             self._drawing = (client.client_id, on_rect)
@@ -111,7 +111,7 @@ class BoxesPanel(Panel):
         kind = self.kind.value
         self.controller.show_message(
             f"**Drag a box over the {kind}** in the 3D view: it now looks through the recording camera "
-            f"(frame {int(self.page.frame)}). Click *{CANCEL_LABEL}* to stop; *Reset view* (3D view) "
+            f"(frame {int(self.ctx.frame)}). Click *{CANCEL_LABEL}* to stop; *Reset view* (3D view) "
             "gives the orbit view back.")
 
     def cancel_drawing(self, message: str | None = None) -> None:
@@ -159,7 +159,7 @@ class BoxesPanel(Panel):
         if self.session is None:
             self.controller.show_message("**Box not set:** open a session first.")
             return
-        f, kind = int(self.page.frame), self.kind.value
+        f, kind = int(self.ctx.frame), self.kind.value
         try:
             box = parse_box(self.text.value)
         except ValueError as e:
@@ -171,7 +171,7 @@ class BoxesPanel(Panel):
         s = self.session
         if s is None:
             return
-        f, kind = int(self.page.frame), self.kind.value
+        f, kind = int(self.ctx.frame), self.kind.value
         if str(f) not in (s.ann.get("box_overrides") or {}).get(kind, {}):
             self.controller.show_message(f"Frame {f} has no {kind} box of yours to clear.")
             return
@@ -197,7 +197,7 @@ class BoxesPanel(Panel):
         self.info.content = ("| on this frame | drawn | yours | your frames |\n|---|---|---|---|\n" + "\n".join(rows))
 
     def on_annotations(self, ann, shown) -> None:
-        self.on_frame(self.page.frame)
+        self.on_frame(self.ctx.frame)
 
     def on_result(self, result) -> None:
-        self.on_frame(self.page.frame)
+        self.on_frame(self.ctx.frame)

@@ -53,8 +53,8 @@ def table_tilt_deg(bundle, frames: int = 2) -> tuple[float, float] | None:
 
 
 class CameraPanel(Panel):
-    def __init__(self, page):
-        super().__init__(page)
+    def __init__(self, ctx):
+        super().__init__(ctx)
         gui = self.gui
         self.folder = gui.add_folder("Camera calibration", expand_by_default=False)
         with self.folder:

@@ -213,8 +213,8 @@ class GraspPanel(Panel):
     ``shown_source`` (grasp source of the plan on screen), ``shown_plan_version`` (annotations version of
     the result whose plan is on screen), ``pose`` (the gizmo's 4x4), ``candidates`` (of the window)."""
 
-    def __init__(self, page):
-        super().__init__(page)
+    def __init__(self, ctx):
+        super().__init__(ctx)
         gui = self.gui
         self.folder = gui.add_folder("Grasp", expand_by_default=True)
         with self.folder:
@@ -238,7 +238,7 @@ class GraspPanel(Panel):
         self.presets.on_click(lambda e: self._on_preset(e.target.value))
         self.snap_button.on_click(lambda _e: self.snap())
         self.reset_button.on_click(lambda _e: self.reset())
-        self.show_candidates.on_update(lambda _e: self.page.worker.submit("grasp-view", self.refresh))
+        self.show_candidates.on_update(lambda _e: self.ctx.worker.submit("grasp-view", self.refresh))
         self.window = 0
         self.pose: np.ndarray | None = None
         self.contact: np.ndarray | None = None
@@ -370,7 +370,7 @@ class GraspPanel(Panel):
         return head + f"plan grasps from **{used}**{score}{why} · plan of v{r.version}"
 
     def _draw_candidates(self, plan) -> None:
-        per = self.page.plan_stages.candidates((plan or {}).get("_candidates_key"))
+        per = self.ctx.grasp_candidates((plan or {}).get("_candidates_key"))
         if per is None:
             if self._cand_key is None:
                 self.cand_info.content = "grasp candidates: computing…" if plan else ""
@@ -454,7 +454,7 @@ class GraspPanel(Panel):
         if self.window_choice.value in opts:
             self.window = opts.index(self.window_choice.value)
             self._cand_key = None
-            self.page.worker.submit("grasp-view", self.refresh)
+            self.ctx.worker.submit("grasp-view", self.refresh)
 
     def _on_gizmo(self, event) -> None:
         phase = getattr(event, "phase", "end")

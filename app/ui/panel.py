@@ -8,8 +8,9 @@ A panel builds its widgets in ``__init__`` and is then told, always on the page'
 * :meth:`Panel.on_result` a new pipeline result (:class:`app.ui.controller.Result`) is ready;
 * :meth:`Panel.on_frame` the shown frame changed (or must be redrawn), inside one ``server.atomic()``.
 
-Widget callbacks run on viser's threads: they only call ``self.controller.edit(...)`` or ``self.page``
-methods that queue work.
+A panel is built with a :class:`app.ui.context.PageContext` (``self.ctx``), not with the page class:
+widget callbacks run on viser's threads and only call ``self.controller.edit(...)`` or context methods
+that queue work.
 """
 
 from __future__ import annotations
@@ -17,8 +18,8 @@ from __future__ import annotations
 from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
+    from app.ui.context import PageContext
     from app.ui.controller import Result, Session
-    from app.ui.studio_page import StudioPage
 
 
 def user_event(event: Any) -> bool:
@@ -27,12 +28,12 @@ def user_event(event: Any) -> bool:
 
 
 class Panel:
-    def __init__(self, page: "StudioPage"):
-        self.page = page
-        self.server = page.server
-        self.gui = page.server.gui
-        self.scene = page.server.scene
-        self.controller = page.controller
+    def __init__(self, ctx: "PageContext"):
+        self.ctx = ctx
+        self.server = ctx.server
+        self.gui = ctx.server.gui
+        self.scene = ctx.server.scene
+        self.controller = ctx.controller
 
     @property
     def session(self) -> "Session | None":

@@ -357,8 +357,8 @@ def verdict_markdown(v: dict | None, error: str | None = None) -> str:
 
 
 class PlanPanel(Panel):
-    def __init__(self, page):
-        super().__init__(page)
+    def __init__(self, ctx):
+        super().__init__(ctx)
         gui = self.gui
         self.folder = gui.add_folder("Plan", expand_by_default=True)
         with self.folder:
@@ -388,11 +388,11 @@ class PlanPanel(Panel):
         self.base.on_update(self._on_base)
         self.default_base.on_click(lambda _e: self._edit_placement(base=None, label="default robot base"))
         self.speed.on_update(self._on_speed)
-        self.time.on_update(lambda _e: self.page.worker.submit("robot-pose", self._pose))
-        self.source.on_update(lambda _e: self.page.worker.submit("robot-pose", self._pose))
+        self.time.on_update(lambda _e: self.ctx.worker.submit("robot-pose", self._pose))
+        self.source.on_update(lambda _e: self.ctx.worker.submit("robot-pose", self._pose))
         self.play.on_click(lambda _e: self.toggle_play())
         self.show_robot.on_update(lambda _e: self._robot_visible())
-        self.detailed.on_update(lambda _e: self.page.worker.submit("robot-detail", self._reload_robot))
+        self.detailed.on_update(lambda _e: self.ctx.worker.submit("robot-detail", self._reload_robot))
         self.plan: dict | None = None
         self.playback: dict | None = None
         self.pose_source: str | None = None  # what the robot in 3D was last posed from: 'simulation' / 'plan'
@@ -406,7 +406,7 @@ class PlanPanel(Panel):
         self._simobj: dict[str, object] = {}
         self._simobj_key = None
         self._playing = False
-        self._stopped = page._stopped
+        self._stopped = ctx.stopped
         self._player = threading.Thread(target=self._play_loop, name="studio-plan-player", daemon=True)
         self._player.start()
 
@@ -643,12 +643,12 @@ class PlanPanel(Panel):
             urdf.update_cfg(cfg)
             self._pose_object(k if source == "simulation" else None)
         self.pose_source = source
-        self.page.timings["robot_pose_ms"] = (time.perf_counter() - t0) * 1000
+        self.ctx.timings["robot_pose_ms"] = (time.perf_counter() - t0) * 1000
         if self._playing:
             self.played_at = time.monotonic()
             if self.first_played_at is None:
                 self.first_played_at = self.played_at
-                self.page.timings["play_start_ms"] = (self.played_at - self.play_started_at) * 1000
+                self.ctx.timings["play_start_ms"] = (self.played_at - self.play_started_at) * 1000
 
     def _remove_simobj(self) -> None:
         f = self._simobj.get("frame")

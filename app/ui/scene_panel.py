@@ -31,8 +31,8 @@ VIEW_AZIMUTH_DEG, VIEW_ELEVATION_DEG = 40.0, 50.0  # initial viewer camera, rela
 
 
 class ScenePanel(Panel):
-    def __init__(self, page):
-        super().__init__(page)
+    def __init__(self, ctx):
+        super().__init__(ctx)
         gui = self.gui
         self.scene.set_up_direction("+z")
         # No shadow maps: every frame would render the scene once more per shadow-casting light. In software
@@ -55,9 +55,9 @@ class ScenePanel(Panel):
         self.show_cloud.on_update(lambda _e: self._visible("cloud", self.show_cloud.value))
         self.show_traj.on_update(lambda _e: self._visible("trajectory", self.show_traj.value))
         self.show_truth.on_update(lambda _e: self._visible("truth", self.show_truth.value))
-        self.show_boxes.on_update(lambda _e: self.page.request_render())
-        self.show_tags.on_update(lambda _e: self.page.request_render())
-        self.reset_view.on_click(lambda _e: self.page.worker.submit("view", self.reset_viewer))
+        self.show_boxes.on_update(lambda _e: self.ctx.request_render())
+        self.show_tags.on_update(lambda _e: self.ctx.request_render())
+        self.reset_view.on_click(lambda _e: self.ctx.worker.submit("view", self.reset_viewer))
         self.nodes: dict[str, object] = {}
         self._camera_key = None
         self._cloud_key = None
@@ -72,7 +72,7 @@ class ScenePanel(Panel):
 
     # -- helpers -----------------------------------------------------------------------------
     def _reveal(self, visible: bool) -> None:
-        self.page.worker.submit("reveal-3d", lambda: setattr(self.root, "visible", bool(visible)))
+        self.ctx.worker.submit("reveal-3d", lambda: setattr(self.root, "visible", bool(visible)))
 
     def _visible(self, key: str, visible: bool) -> None:
         node = self.nodes.get(key)
@@ -216,7 +216,8 @@ class ScenePanel(Panel):
         rgb = b.color(frame)
         cam = self.nodes.get("camera")
         if cam is not None:
-            shown = self.page.video.image.image if self.page.video.image.image is not None else rgb
+            shown = self.ctx.shown_image()
+            shown = shown if shown is not None else rgb
             # (viser draws a frustum's image centred: an off-centre principal point is moved to the centre)
             cam.image = fit_image(centred_view(shown, b.meta.K, b.meta.width, b.meta.height), FRUSTUM_IMAGE_WIDTH)
         depth = b.depth(frame) if b.has_depth else None

@@ -51,8 +51,8 @@ def setting_value(perception: PerceptionSettings, path: tuple[str, str]) -> Any:
 
 
 class SettingsPanel(Panel):
-    def __init__(self, page):
-        super().__init__(page)
+    def __init__(self, ctx):
+        super().__init__(ctx)
         gui = self.gui
         defaults = PerceptionSettings()
         self.handles: dict[tuple[str, str], Any] = {}

@@ -55,7 +55,7 @@ class StudioPage:
         self.store = store
         self.controller = controller or Controller(store)
         self.worker = self.controller.ui
-        self._stopped = threading.Event()
+        self.stopped = threading.Event()   # set by close(): the panels' and the player's threads end
         self.frame = 0
         self.rendered_frame = -1
         self.shown_version = 0
@@ -140,12 +140,24 @@ class StudioPage:
     def toggle_play(self) -> None:
         self._set_playing(not self.playing)
 
+    def set_speed(self, speed: float) -> None:
+        """Playback speed: a factor of the demonstration's fps."""
+        self.speed = float(speed)
+
+    def shown_image(self):
+        """The video frame as the video panel shows it (RGB with overlays), or None."""
+        return self.video.image.image
+
+    def grasp_candidates(self, key: str | None):
+        """The plan stages' grasp candidates for the extraction key ``key`` (None until computed)."""
+        return self.plan_stages.candidates(key)
+
     def wait_idle(self, timeout: float = 30.0) -> bool:
         """Block until every queued save, pipeline run and render is done (True) or ``timeout`` s passed."""
         return self.controller.wait_idle(timeout)
 
     def close(self) -> None:
-        self._stopped.set()
+        self.stopped.set()
         self.playing = False
         self.plan_stages.close()
         self.controller.close()
@@ -285,17 +297,17 @@ class StudioPage:
     # -- playback ----------------------------------------------------------------------------
     def _play_loop(self) -> None:
         next_t = time.monotonic()
-        while not self._stopped.is_set():
+        while not self.stopped.is_set():
             s = self.controller.session
             if not self.playing or s is None or s.n_frames < 2:
-                self._stopped.wait(0.05)
+                self.stopped.wait(0.05)
                 next_t = time.monotonic()
                 continue
             period = 1.0 / (s.fps * self.speed)
             next_t += period
             delay = next_t - time.monotonic()
             if delay > 0:
-                self._stopped.wait(delay)
+                self.stopped.wait(delay)
             elif delay < -0.25:  # far behind (slow render, or a pause): do not race to catch up
                 next_t = time.monotonic()
             if not self.playing:

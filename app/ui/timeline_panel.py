@@ -31,8 +31,8 @@ def tongs_series(tongs) -> dict | None:
 
 
 class TimelinePanel(Panel):
-    def __init__(self, page):
-        super().__init__(page)
+    def __init__(self, ctx):
+        super().__init__(ctx)
         gui = self.gui
         self.folder = gui.add_folder("Timeline")
         with self.folder:
@@ -88,7 +88,7 @@ class TimelinePanel(Panel):
         r = self.result
         if r is not None and ann.get("contact_windows") != r.annotations.get("contact_windows"):
             self._draw_plot(r, ann)  # show the edited windows before the new result arrives
-            self.on_frame(self.page.frame)
+            self.on_frame(self.ctx.frame)
 
     def on_result(self, result) -> None:
         s = self.session

@@ -20,17 +20,15 @@ from app.ui import HAND_COLOR, OBJECT_COLOR, draw_contact_bar, in_windows
 from app.ui.controller import frame_value
 from app.ui.draw import ReprojectionLayer, draw_dashed_box, draw_hand_keypoints, draw_tags, overlay_boxes
 from app.ui.panel import Panel, user_event
+from app.ui.timebase import fmt_s
 
 SPEEDS = {"0.25x": 0.25, "0.5x": 0.5, "1x": 1.0, "2x": 2.0, "4x": 4.0}
-
-
-def fmt_s(frame: int, fps: float) -> str:
-    return f"{frame / fps:.2f} s"
+__all__ = ["VideoPanel", "SPEEDS", "fmt_s"]
 
 
 class VideoPanel(Panel):
-    def __init__(self, page):
-        super().__init__(page)
+    def __init__(self, ctx):
+        super().__init__(ctx)
         gui = self.gui
         self.folder = gui.add_folder("Video")
         with self.folder:
@@ -40,9 +38,9 @@ class VideoPanel(Panel):
                                                hint="frame shown in the video, the plots and the 3D view")
             self.frame_slider.on_update(self._on_frame_slider)
             self.play_button = gui.add_button("Play", icon=viser.Icon.PLAYER_PLAY, hint="play / pause")
-            self.play_button.on_click(lambda _e: self.page.toggle_play())
+            self.play_button.on_click(lambda _e: self.ctx.toggle_play())
             self.speed = gui.add_dropdown("Speed", tuple(SPEEDS), initial_value="1x")
-            self.speed.on_update(lambda _e: setattr(self.page, "speed", SPEEDS[self.speed.value]))
+            self.speed.on_update(lambda _e: self.ctx.set_speed(SPEEDS[self.speed.value]))
             self.show_detections = gui.add_checkbox("Detections", True, hint="detected hand and object boxes")
             self.show_truth = gui.add_checkbox("Ground truth", False, hint="true boxes, dashed (synthetic bundles)")
             self.show_tags = gui.add_checkbox("Tags", True, hint="AprilTag corners and ids (tongs bundles)")
@@ -50,7 +48,7 @@ class VideoPanel(Panel):
                 "Reprojection", True, hint="the table grid and the 3D trajectory drawn back through the camera: "
                                            "they slide off the table and the hand when the calibration is wrong")
             for h in (self.show_detections, self.show_truth, self.show_tags, self.show_reprojection):
-                h.on_update(lambda _e: self.page.request_render())
+                h.on_update(lambda _e: self.ctx.request_render())
         self.last_overlays: list[str] = []  # labels drawn on the last frame (tests read it)
         self._layer_cache: tuple | None = None
 
@@ -70,7 +68,7 @@ class VideoPanel(Panel):
 
     def _on_frame_slider(self, event) -> None:
         if user_event(event):
-            self.page.set_frame(int(self.frame_slider.value))
+            self.ctx.set_frame(int(self.frame_slider.value))
 
     def set_playing(self, playing: bool) -> None:
         self.play_button.label = "Pause" if playing else "Play"

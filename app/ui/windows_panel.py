@@ -13,14 +13,14 @@ import time
 import viser
 
 from app.ui.panel import Panel, user_event
-from app.ui.video_panel import fmt_s
+from app.ui.timebase import fmt_s
 
 ADD_LENGTH_S = 0.5  # a window added at the current frame lasts this long (clipped at the next window)
 
 
 class WindowsPanel(Panel):
-    def __init__(self, page):
-        super().__init__(page)
+    def __init__(self, ctx):
+        super().__init__(ctx)
         gui = self.gui
         self.folder = gui.add_folder("Contact windows")
         with self.folder:
@@ -117,7 +117,7 @@ class WindowsPanel(Panel):
         s = self.session
         if s is None:
             return
-        f = int(self.page.frame)
+        f = int(self.ctx.frame)
         windows = self.shown_windows()
         if any(a <= f <= b for a, b in windows):
             self.controller.show_message(f"Frame {f} is inside a window already; move to a free frame to add one.")
@@ -130,7 +130,7 @@ class WindowsPanel(Panel):
         s = self.session
         if s is None:
             return
-        f = int(self.page.frame)
+        f = int(self.ctx.frame)
         windows = self.shown_windows()
         keep = [w for w in windows if not (w[0] <= f <= w[1])]
         if len(keep) == len(windows):
