@@ -27,6 +27,12 @@ Routes::
                                                (flags, contact windows, plan validity, success) and ``stale``
                                                when edited since (studio.dataset.view)
     GET    /api/dataset/report                 the batch's report.html (404 with the command until it ran)
+    GET    /studio                             the 3D studio: viser's client + static/studio-page.js (keys,
+                                               ?session=ID&frame=N); adds ?websocket= for viser's port
+    GET    /api/page                           {"session", "frame", "playing", "keys": {action: key}}
+    POST   /api/page/keys/{action}             do what a key does (app/ui/keys.py: play, prev, next, prev10,
+                                               next10, window-start, window-end, undo, redo)
+    POST   /api/page/open                      {"session": id|null, "frame": N|null}: show it at that frame
     GET    /api/sessions/{id}/export/{format}  download: json | csv | ros | npz | mp4 | html | mcap | rosbag2
                                                | rrd (see studio.export.FORMATS; file name <id>-plan.json,
                                                ...); ros?gripper=1 adds the gripper's own trajectory,
@@ -55,6 +61,7 @@ from fastapi.staticfiles import StaticFiles
 from starlette.concurrency import run_in_threadpool
 
 import studio
+from app.ui.keys import UnknownKeyAction
 from studio.errors import BundleError, RecordingError, SettingsError, StudioError
 from studio.export import FORMATS, ExportNotAvailable, UnknownFormat
 from studio.pipeline import start_workers
@@ -77,8 +84,10 @@ class StudioView(Protocol):
 def _status(e: StudioError) -> int:
     if isinstance(e, InvalidSessionId):
         return 400
-    if isinstance(e, (SessionNotFound, UnknownFormat)):
+    if isinstance(e, (SessionNotFound, UnknownFormat, UnknownKeyAction)):
         return 404
+    if isinstance(e, PageUnavailable):
+        return 503
     if isinstance(e, ExportNotAvailable):
         return 409
     if isinstance(e, (SessionExists, NothingToUndo)):
@@ -294,7 +303,76 @@ def create_app(store: SessionStore, studio_view: StudioView | None = None, viser
                             headers={"X-Studio-Cached": "1" if out.cached else "0", "Cache-Control": "no-cache"})
 
     app.include_router(_dataset_routes(store))
+    app.include_router(page_routes(store, studio_view, viser_port))
     return app
+
+
+class PageUnavailable(StudioError):
+    """This server has no studio page to drive (an API-only app)."""
+
+
+def _page(view):
+    if view is None or not hasattr(view, "press"):
+        raise PageUnavailable("this server runs without the 3D studio page; start it with 'studio serve'")
+    return view
+
+
+def _frame_arg(value) -> int | None:
+    if value is None or value == "":
+        return None
+    try:
+        if isinstance(value, bool):
+            raise ValueError
+        f = int(str(value).strip())
+    except ValueError:
+        raise AnnotationError(f"frame must be a whole number of frames from 0, e.g. ?frame=40; got {value!r}") from None
+    if f < 0:
+        raise AnnotationError(f"frame must be 0 or more, e.g. ?frame=40; got {f}")
+    return f
+
+
+def page_routes(store: SessionStore, view, viser_port: int | None) -> APIRouter:
+    """The studio page's routes: ``/studio`` (viser's client with the page's script, app/ui/client_page.py)
+    and ``/api/page/...`` that the script calls (keys, ``?session=ID&frame=N``)."""
+    from fastapi.responses import HTMLResponse, RedirectResponse
+
+    from app.ui.client_page import studio_client_html, websocket_url
+    from app.ui.keys import ACTIONS
+
+    router = APIRouter()
+
+    @router.get("/studio", include_in_schema=False)
+    def studio_page(request: Request) -> Response:
+        if "websocket" not in request.query_params:
+            if viser_port is None:
+                raise PageUnavailable("this server runs without the 3D studio page; start it with 'studio serve'")
+            params = dict(request.query_params)
+            params["websocket"] = websocket_url(request.url.hostname or "127.0.0.1", viser_port)
+            return RedirectResponse(request.url.include_query_params(**params), status_code=307)
+        return HTMLResponse(studio_client_html(), headers={"Cache-Control": "no-cache"})
+
+    @router.get("/api/page")
+    def page_state() -> dict[str, Any]:
+        p = _page(view)
+        return {"session": p.session_id, "frame": int(p.frame), "playing": bool(p.playing), "keys": ACTIONS}
+
+    @router.post("/api/page/keys/{action}")
+    def page_key(action: str) -> dict[str, Any]:
+        p = _page(view)
+        p.press(action)
+        return {"action": action, "session": p.session_id, "frame": int(p.frame), "playing": bool(p.playing)}
+
+    @router.post("/api/page/open")
+    def page_open(body: dict[str, Any] = Body(...)) -> dict[str, Any]:
+        p = _page(view)
+        sid = body.get("session") if isinstance(body, dict) else None
+        if sid is not None:
+            store.info(validate_id(str(sid)))   # 404 naming the session before touching the page
+        frame = _frame_arg(body.get("frame") if isinstance(body, dict) else None)
+        p.open_at(sid, frame)
+        return {"session": sid or p.session_id, "frame": frame}
+
+    return router
 
 
 def _dataset_routes(store: SessionStore) -> APIRouter:

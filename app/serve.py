@@ -64,6 +64,17 @@ class Running:
     def viser_url(self) -> str:
         return f"http://{self.host}:{self.viser_port}/"
 
+    def studio_url(self, session: str | None = None, frame: int | None = None, **params) -> str:
+        """The 3D studio with the page's keys (``/studio``), optionally at ``?session=ID&frame=N``."""
+        from urllib.parse import urlencode
+
+        q = {"websocket": f"ws://{self.host}:{self.viser_port}", **params}
+        if session is not None:
+            q["session"] = session
+        if frame is not None:
+            q["frame"] = int(frame)
+        return f"{self.url}studio?{urlencode(q, safe=':/')}"
+
     def stop(self) -> None:
         """Shut down uvicorn, the page's threads and viser (idempotent)."""
         self.uvicorn_server.should_exit = True
@@ -137,7 +148,7 @@ def serve(sessions_dir: Path, host: str = "127.0.0.1", port: int = 8080, viser_p
     if run.viser_port != viser_port:
         print(f"note: viser port {viser_port} was taken; the studio uses {run.viser_port}")
     print(f"studio:   {run.url}  (sessions, REST API at {run.url}api/sessions)")
-    print(f"3D view:  {run.viser_url}")
+    print(f"3D view:  {run.url}studio  (with the keys; viser alone at {run.viser_url})")
     print("Ctrl-C to stop.", flush=True)
 
     def _term(_sig, _frame):

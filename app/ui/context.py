@@ -36,6 +36,7 @@ class PageContext(Protocol):
     controller: "Controller"
     worker: "LatestWorker"
     frame: int
+    playing: bool
     timings: dict[str, float]
     stopped: threading.Event
 

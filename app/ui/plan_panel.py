@@ -13,10 +13,12 @@
 * :class:`PlanPanel` shows the robot dropdown, the robot base (x, y in m, yaw in deg) and speed scaling (all
   annotation edits), the validity report and the simulation verdict as markdown, and in 3D (under
   ``/s/plan``) the planned end-effector path (green), the waypoints with problems (red, labelled with the
-  cause) and the robot (``/s/robot``, :class:`viser.extras.ViserUrdf`) at the "Robot time" slider's time.
+  cause) and the robot (``/s/robot``, :class:`viser.extras.ViserUrdf`) at the page's one timeline: the
+  shown demonstration frame is mapped to the plan's time (:mod:`app.ui.timebase`: the robot follows the
+  hand's frames inside contact windows, free motions are stretched between) and "Robot time" shows it.
   With "Show" = simulation the robot and the object (``/s/simobj``: the box, with its lid for
   ``box_open``) are posed from the MuJoCo record (:func:`playback_record`); with "plan", the robot from
-  the plan. "Play robot" animates it in real time.
+  the plan. "Play robot" plays the one timeline (the same as the video's Play).
 
 Frames: world z up, metres; yaw in degrees about world z; times in seconds from the plan's start.
 """
@@ -33,6 +35,7 @@ import viser
 import viser.transforms as vtf
 
 from app.ui.panel import Panel, user_event
+from app.ui.timebase import plan_anchors, robot_time_at
 from studio.errors import StudioError
 
 ROBOT_CHOICES = ("panda", "ur5")
@@ -371,13 +374,14 @@ class PlanPanel(Panel):
                                                hint="the robot base back at its default place at the table's edge")
             self.speed = gui.add_slider("Speed scaling", min=0.1, max=1.0, step=0.05, initial_value=0.6,
                                         hint="fraction of the robot's velocity and acceleration limits (re-plans)")
-            self.time = gui.add_slider("Robot time", min=0.0, max=1.0, step=0.02, initial_value=0.0,
-                                       hint="time (s) the robot (and the simulated object) in 3D is shown at")
+            self.time = gui.add_number("Robot time", initial_value=0.0, step=0.01, disabled=True,
+                                       hint="the plan's time (s) at the shown frame of the one timeline: the "
+                                            "robot follows the hand's frames inside contact windows")
             self.source = gui.add_dropdown("Show", ("simulation", "plan"), initial_value="simulation",
                                            hint="pose the robot and object from the MuJoCo run, or the robot from "
                                                 "the plan")
             self.play = gui.add_button("Play robot", icon=viser.Icon.PLAYER_PLAY,
-                                       hint="play the robot (and the simulated object) in real time")
+                                       hint="play the one timeline: video, plots and robot together")
             self.show_robot = gui.add_checkbox("Show robot", True)
             self.detailed = gui.add_checkbox("Detailed robot", False,
                                              hint="the robot's visual meshes (134k triangles for the Panda: slow "
@@ -388,7 +392,6 @@ class PlanPanel(Panel):
         self.base.on_update(self._on_base)
         self.default_base.on_click(lambda _e: self._edit_placement(base=None, label="default robot base"))
         self.speed.on_update(self._on_speed)
-        self.time.on_update(lambda _e: self.ctx.worker.submit("robot-pose", self._pose))
         self.source.on_update(lambda _e: self.ctx.worker.submit("robot-pose", self._pose))
         self.play.on_click(lambda _e: self.toggle_play())
         self.show_robot.on_update(lambda _e: self._robot_visible())
@@ -405,10 +408,7 @@ class PlanPanel(Panel):
         self._robot_model = None
         self._simobj: dict[str, object] = {}
         self._simobj_key = None
-        self._playing = False
-        self._stopped = ctx.stopped
-        self._player = threading.Thread(target=self._play_loop, name="studio-plan-player", daemon=True)
-        self._player.start()
+        self._anchors = plan_anchors(None, 0)   # (frames, robot times) of the shown plan (app/ui/timebase.py)
 
     # -- callbacks ---------------------------------------------------------------------------
     def _on_robot(self, event) -> None:
@@ -438,25 +438,21 @@ class PlanPanel(Panel):
         self._edit_placement(speed=round(float(self.speed.value), 3), label="robot speed", shown=True)
 
     def toggle_play(self) -> None:
-        """Start / pause the robot (and simulated object) playback on the robot-time slider."""
-        self._playing = not self._playing
-        self.play_started_at = time.monotonic() if self._playing else None
-        self.played_at = self.first_played_at = None
-        self.play.label = "Pause robot" if self._playing else "Play robot"
+        """Start / pause the page's one timeline (the robot moves with the video's frames)."""
+        if not self.ctx.playing:
+            self.play_started_at = time.monotonic()
+            self.played_at = self.first_played_at = None
+        self.ctx.toggle_play()
+
+    def set_playing(self, playing: bool) -> None:
+        """The page started or paused playback: the button says what a press does."""
+        self.play.label = "Pause robot" if playing else "Play robot"
+        if not playing:
+            self.play_started_at = None
 
     @property
     def playing(self) -> bool:
-        return self._playing
-
-    def _play_loop(self) -> None:
-        period = 0.05
-        while not self._stopped.is_set():
-            self._stopped.wait(period)
-            if not self._playing or not self.plan:
-                continue
-            t_end = float(self.time.max)
-            t = float(self.time.value) + period
-            self.time.value = 0.0 if t > t_end + 1e-9 else round(t, 3)  # fires on_update -> _pose
+        return bool(self.ctx.playing)
 
     def _robot_visible(self) -> None:
         if self._urdf is not None:
@@ -475,8 +471,8 @@ class PlanPanel(Panel):
     def on_session(self, session) -> None:
         self.plan = None
         self.playback = None
-        self._playing = False
-        self.play.label = "Play robot"
+        self._anchors = plan_anchors(None, 0)
+        self.time.value = 0.0
         self._remove_simobj()
         self.validity.content = "planning…" if session is not None else ""
         self.verdict.content = "simulating…" if session is not None else ""
@@ -529,13 +525,8 @@ class PlanPanel(Panel):
         if not new_plan and pb is self.playback:
             return  # same plan and record: the 3D is up to date
         self.plan, self.playback = plan, pb
-        times = np.asarray(plan["times"], float)
-        t_end = float(times[-1]) if len(times) else 1.0
-        if pb and pb.get("t"):
-            t_end = max(t_end, float(pb["t"][-1]))
-        self.time.max = float(max(t_end, 0.02))
-        if self.time.value > self.time.max:
-            self.time.value = 0.0
+        self._anchors = plan_anchors(plan, self.session.n_frames if self.session is not None else 0)
+        self.time.value = round(robot_time_at(self.ctx.frame, self._anchors), 2)
         if new_plan:
             ee = np.asarray(plan["ee_poses"], float)
             if len(ee) >= 2:
@@ -619,7 +610,7 @@ class PlanPanel(Panel):
         plan, urdf, model = self.plan, self._urdf, self._robot_model
         if plan is None or urdf is None or model is None or not plan.get("times"):
             return
-        t = float(self.time.value)
+        t = robot_time_at(self.ctx.frame, self._anchors)
         values: dict[str, float] = {}
         pb = self.playback
         if self.source.value == "simulation" and pb and pb.get("t"):
@@ -644,7 +635,7 @@ class PlanPanel(Panel):
             self._pose_object(k if source == "simulation" else None)
         self.pose_source = source
         self.ctx.timings["robot_pose_ms"] = (time.perf_counter() - t0) * 1000
-        if self._playing:
+        if self.play_started_at is not None and self.ctx.playing:
             self.played_at = time.monotonic()
             if self.first_played_at is None:
                 self.first_played_at = self.played_at
@@ -689,3 +680,12 @@ class PlanPanel(Panel):
         if "hinge" in self._simobj:
             a = float(pb["lid_angle"][k])
             self._simobj["hinge"].wxyz = tuple(vtf.SO3.from_y_radians(-a).wxyz)  # about -y: opens upward
+
+    def on_frame(self, frame: int) -> None:
+        """The one timeline moved: the robot (and simulated object) at the plan's time of ``frame``."""
+        if self.plan is None:
+            return
+        t = round(robot_time_at(frame, self._anchors), 2)
+        if float(self.time.value) != t:
+            self.time.value = t
+        self._pose()

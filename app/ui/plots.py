@@ -29,6 +29,7 @@ OVERLAP_COLOR = (35, 75, 140)
 SHADE = (255, 216, 216)
 FLAG_COLORS = {"no_hand": HAND_COLOR, "no_object": OBJECT_COLOR, "no_3d": (150, 60, 200), "jump": (30, 30, 30)}
 FLAG_LABELS = {"no_hand": "no hand", "no_object": "no object", "no_3d": "no 3D point", "jump": "jump"}
+ROBOT_COLOR = (40, 180, 60)   # the planned path's green (app/ui/plan_panel.py)
 SERIES_COLORS = [(20, 20, 20), (230, 90, 20), (30, 140, 200), (40, 160, 70)]
 
 
@@ -119,13 +120,15 @@ def _runs(mask: np.ndarray) -> list[list[int]]:
 def contact_plot(n_frames: int, fps: float, overlap: Sequence[float | None] | None, threshold: float,
                  overlap_windows: Sequence[Sequence[int]] | None, detected: Sequence[Sequence[int]],
                  used: Sequence[Sequence[int]], user_windows: bool, truth: Sequence[Sequence[int]] | None,
-                 flags: dict[str, np.ndarray] | None, width: int = WIDTH) -> Plot:
+                 flags: dict[str, np.ndarray] | None, width: int = WIDTH,
+                 robot: Sequence[Sequence[int]] | None = None) -> Plot:
     """The contact signal over time.
 
     Top: box ``overlap`` per frame (0..1, NaN gaps) with the ``threshold`` (dashed) and the windows the
     rolling median kept (``overlap_windows``, shaded). Below, one strip each: the windows in use
     (``used``: the user's when ``user_windows``, else the detected), the ``detected`` ones (after the
-    hand-shape refinement), the ground truth (``truth``, when known). At the bottom the quality
+    hand-shape refinement), the ground truth (``truth``, when known), and ``robot``: the frame spans the
+    robot's plan follows the hand on (:func:`app.ui.timebase.follow_spans`; None: no plan yet). At the bottom the quality
     ``flags`` (see :func:`app.ui.draw.quality_flags`) and a time axis in seconds.
     """
     n = max(1, int(n_frames))
@@ -134,6 +137,8 @@ def contact_plot(n_frames: int, fps: float, overlap: Sequence[float | None] | No
               ("detected", detected, CONTACT_COLOR, False)]
     if truth is not None:
         strips.append(("truth", truth, TRUTH_COLOR, True))
+    if robot is not None:
+        strips.append(("robot", robot, ROBOT_COLOR, True))
     flag_keys = [k for k in FLAG_LABELS if flags is not None and k in flags]
     top = 22
     height = top + plot_h + gap + len(strips) * (strip_h + gap) + len(flag_keys) * (flag_h + 3) + 34

@@ -28,6 +28,7 @@ from app.ui.boxes_panel import BoxesPanel
 from app.ui.camera_panel import CameraPanel
 from app.ui.controller import Controller, Result, Session
 from app.ui.grasp_panel import GraspPanel
+from app.ui.keys import press
 from app.ui.plan_panel import PlanPanel, PlanStages
 from app.ui.scene_panel import ScenePanel
 from app.ui.settings_panel import SettingsPanel
@@ -62,6 +63,7 @@ class StudioPage:
         self.playing = False
         self.speed = 1.0
         self.timings: dict[str, float] = {}
+        self._open_frame: tuple[str, int | None] | None = None   # (session, frame) asked for by open_at
 
         self._build_top()
         self.video = VideoPanel(self)
@@ -140,6 +142,21 @@ class StudioPage:
     def toggle_play(self) -> None:
         self._set_playing(not self.playing)
 
+    def press(self, action: str) -> None:
+        """Do what a key does (:mod:`app.ui.keys`: ``play``, ``next``, ``window-start``, ``undo``, ...)."""
+        press(self, action, self.windows.set_edge, self.controller.undo, self.controller.redo)
+
+    def open_at(self, session_id: str | None, frame: int | None) -> None:
+        """Show ``session_id`` (None: the shown one) at ``frame`` (None: its first), e.g. from
+        ``?session=ID&frame=N``; the frame is applied once the session is loaded (clamped to its frames)."""
+        if session_id is None or session_id == self.session_id:
+            if frame is not None:
+                self._set_playing(False)
+                self.set_frame(frame)
+            return
+        self._open_frame = (session_id, frame)
+        self.open_session(session_id)
+
     def set_speed(self, speed: float) -> None:
         """Playback speed: a factor of the demonstration's fps."""
         self.speed = float(speed)
@@ -173,6 +190,7 @@ class StudioPage:
     def _set_playing(self, playing: bool) -> None:
         self.playing = bool(playing) and self.n_frames > 1
         self.video.set_playing(self.playing)
+        self.plan_panel.set_playing(self.playing)
 
     # -- controller hooks (UI worker thread) -------------------------------------------------
     def _show_message(self, text: str | None) -> None:
@@ -195,6 +213,9 @@ class StudioPage:
         t0 = time.perf_counter()
         self._set_playing(False)
         self.frame, self.rendered_frame, self.shown_version = 0, -1, 0
+        want, self._open_frame = self._open_frame, None
+        if s is not None and want is not None and want[0] == s.id and want[1] is not None:
+            self.frame = int(np.clip(int(want[1]), 0, max(0, s.n_frames - 1)))
         self._refresh_session_list()
         for p in self.panels:
             p.on_session(s)
@@ -242,6 +263,7 @@ class StudioPage:
             with gui_first(self.server):
                 self.plan_panel.on_result(r)
                 self.grasp.on_result(r)
+                self.timeline.on_plan(r)
             self.timings["plan_views_ms"] = (time.perf_counter() - t0) * 1000
             if r.edit_at is not None and not (r.stages.get("plan") or {}).get("pending"):
                 r.timings.setdefault("edit_to_plan", round((time.monotonic() - r.edit_at) * 1000, 1))

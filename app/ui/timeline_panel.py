@@ -1,6 +1,8 @@
 """The timeline panel: the contact signal over time, the 3D contact cues with each window's deciding cue and
-confidence (:mod:`app.ui.cue_plot`), the tongs' opening width and d1..d3, quality flags, and the pipeline's
-warnings.
+confidence (:mod:`app.ui.cue_plot`), the tongs' opening width and d1..d3, quality flags, the "robot" strip
+(the frames the plan follows the hand on) and the pipeline's warnings. Every plot shares the page's one time
+axis (the demonstration's frames; :mod:`app.ui.timebase` maps the robot's plan onto it): its marker is the
+shown frame, the robot in 3D is at that frame's plan time.
 
 Plots are images (:mod:`app.ui.plots`): drawn once per result, then only the frame marker is added per
 frame. While a contact-window edit is being computed the "yours" strip already shows the edited windows.
@@ -14,6 +16,7 @@ from app.ui.cue_plot import cue_plot, cue_summary
 from app.ui.draw import quality_flags
 from app.ui.panel import Panel
 from app.ui.plots import FLAG_LABELS, contact_plot, tongs_plot
+from app.ui.timebase import follow_spans
 
 
 def tongs_series(tongs) -> dict | None:
@@ -78,11 +81,24 @@ class TimelinePanel(Panel):
         self.plot = contact_plot(s.n_frames, s.fps, ex.signals.get("overlap") if ex is not None else None, threshold,
                                  ex.signals.get("overlap_windows") if ex is not None else None,
                                  ex.detected_contact_windows if ex is not None else [], used, user is not None,
-                                 truth, flags)
+                                 truth, flags, robot=self._robot_spans(result))
         self.timings["plot_ms"] = (time.perf_counter() - t0) * 1000
         if flags is not None:
             parts = [f"{FLAG_LABELS[k]}: **{int(v.sum())}**" for k, v in flags.items()]
             self.flags_text.content = "Frames flagged · " + " · ".join(parts)
+
+    @staticmethod
+    def _robot_spans(result) -> list[tuple[int, int]] | None:
+        """The frames the plan follows the hand on (the "robot" strip), or None without a plan."""
+        plan = (result.stages.get("plan") if result is not None else None) or {}
+        if plan.get("pending") or plan.get("error") or "times" not in plan:
+            return None
+        return follow_spans(plan)
+
+    def on_plan(self, result) -> None:
+        """A plan arrived after its result was drawn: the robot strip follows it."""
+        self._draw_plot(result, result.annotations)
+        self.on_frame(self.ctx.frame)
 
     def on_annotations(self, ann, shown) -> None:
         r = self.result

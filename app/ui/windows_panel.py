@@ -18,6 +18,31 @@ from app.ui.timebase import fmt_s
 ADD_LENGTH_S = 0.5  # a window added at the current frame lasts this long (clipped at the next window)
 
 
+def set_window_edge(windows: list[list[int]], frame: int, edge: str) -> tuple[list[list[int]], int]:
+    """The windows with one window's start (``edge="start"``, key ``[``) or end (``"end"``, key ``]``) moved
+    to ``frame``, and that window's index.
+
+    The window moved (the *selected* window) is the one holding ``frame``; else for a start the next window
+    after the frame (it grows back to it), for an end the previous one (it grows on to it), so a window
+    never crosses a neighbour. Raises ``ValueError`` with the message to show when there is none.
+    """
+    ws = sorted([int(a), int(b)] for a, b in windows)
+    f = int(frame)
+    k = next((i for i, (a, b) in enumerate(ws) if a <= f <= b), None)
+    if k is None and edge == "start":
+        k = next((i for i, (a, _) in enumerate(ws) if a > f), None)
+        if k is None:
+            raise ValueError(f"no contact window starts after frame {f}; press ] to end the previous one there, "
+                             "or add a window")
+    elif k is None:
+        k = next((i for i in range(len(ws) - 1, -1, -1) if ws[i][1] < f), None)
+        if k is None:
+            raise ValueError(f"no contact window ends before frame {f}; press [ to start the next one there, "
+                             "or add a window")
+    ws[k][0 if edge == "start" else 1] = f
+    return ws, k
+
+
 class WindowsPanel(Panel):
     def __init__(self, ctx):
         super().__init__(ctx)
@@ -137,6 +162,20 @@ class WindowsPanel(Panel):
             self.controller.show_message(f"No window holds frame {f}; move into the window to delete it.")
             return
         self.controller.edit({"contact_windows": keep}, label=f"delete window at {f}")
+
+    def set_edge(self, edge: str) -> None:
+        """Keys ``[`` / ``]``: the selected window's start / end at the current frame (see
+        :func:`set_window_edge`); one undo step."""
+        s = self.session
+        if s is None:
+            return
+        f = int(self.ctx.frame)
+        try:
+            windows, k = set_window_edge(self.shown_windows(), f, edge)
+        except ValueError as e:
+            self.controller.show_message(str(e))
+            return
+        self.controller.edit({"contact_windows": windows}, label=f"window {k + 1} {edge} at frame {f}")
 
     # -- panel hooks -------------------------------------------------------------------------
     def on_session(self, session) -> None:

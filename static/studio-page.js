@@ -1,0 +1,80 @@
+// The studio page's script, added to viser's own client by the FastAPI app at /studio
+// (app/ui/client_page.py). viser has no key events; this script listens to the document and calls the
+// studio's documented routes; it patches nothing of viser.
+//
+//   keys (never while typing in an input, text area, select, editable element or on a focused slider):
+//     space play/pause · left/right one frame · shift+left/right ten frames · [ ] the selected contact
+//     window's start / end at this frame · ctrl+z undo · ctrl+shift+z (or ctrl+y) redo      -> POST /api/page/keys/{action}
+//   ?session=ID&frame=N: open that session at that frame                                   -> POST /api/page/open
+//
+// The actions are the ones of app/ui/keys.py (ACTIONS); tests/test_page_keys.py checks both lists agree.
+"use strict";
+(function () {
+  const ACTIONS = ["play", "prev", "next", "prev10", "next10", "window-start", "window-end", "undo", "redo"];
+
+  function typing(el) {
+    if (!el || el === document.body) return false;
+    const tag = (el.tagName || "").toUpperCase();
+    if (tag === "INPUT" || tag === "TEXTAREA" || tag === "SELECT" || el.isContentEditable) return true;
+    const role = el.getAttribute && el.getAttribute("role");
+    return role === "slider" || role === "textbox" || role === "combobox" || role === "spinbutton";
+  }
+
+  function actionFor(e) {
+    const mod = e.ctrlKey || e.metaKey;
+    if (mod && !e.altKey) {
+      const k = (e.key || "").toLowerCase();
+      if (k === "z") return e.shiftKey ? "redo" : "undo";
+      if (k === "y" && !e.shiftKey) return "redo";
+      return null;
+    }
+    if (e.altKey || mod) return null;
+    if (e.key === " " || e.code === "Space") return e.repeat ? "" : "play";
+    if (e.key === "ArrowLeft") return e.shiftKey ? "prev10" : "prev";
+    if (e.key === "ArrowRight") return e.shiftKey ? "next10" : "next";
+    if (e.key === "[") return e.repeat ? "" : "window-start";
+    if (e.key === "]") return e.repeat ? "" : "window-end";
+    return null;
+  }
+
+  let swallowSpaceUp = false;
+  let sent = 0;
+  function send(action) {
+    sent += 1;
+    document.documentElement.dataset.studioKeysSent = String(sent);
+    fetch(`/api/page/keys/${action}`, {method: "POST"}).then(async (r) => {
+      if (!r.ok) console.warn("studio key", action, (await r.json()).detail);
+    }).catch((err) => console.warn("studio key", action, err));
+  }
+
+  window.addEventListener("keydown", (e) => {
+    if (typing(e.target) || typing(document.activeElement)) return;
+    const action = actionFor(e);
+    if (action === null) return;
+    e.preventDefault();          // no page scroll on space, no button press, no camera move on arrows
+    e.stopPropagation();
+    if (e.key === " ") swallowSpaceUp = true;
+    if (action && ACTIONS.includes(action)) send(action);
+  }, true);
+  window.addEventListener("keyup", (e) => {
+    if (e.key === " " && swallowSpaceUp) {   // a focused button would be pressed on space's keyup
+      swallowSpaceUp = false;
+      e.preventDefault();
+      e.stopPropagation();
+    }
+  }, true);
+
+  const q = new URLSearchParams(window.location.search);
+  const session = q.get("session");
+  const frame = q.get("frame");
+  if (session !== null || frame !== null) {
+    const body = {session: session, frame: frame};
+    fetch("/api/page/open", {method: "POST", headers: {"content-type": "application/json"},
+                             body: JSON.stringify(body)})
+      .then(async (r) => {
+        document.documentElement.dataset.studioOpened = r.ok ? "ok" : "error";
+        if (!r.ok) console.warn("studio open", (await r.json()).detail);
+      });
+  }
+  document.documentElement.dataset.studioKeys = "ready";
+})();
