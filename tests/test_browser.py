@@ -263,7 +263,9 @@ def test_landing_page_upload(studio, browser, make_bundle, tmp_path):
     assert "fixedDpr=0.6" in page.get_attribute("#studio-link", "href")
     assert page.evaluate("() => softwareWebGL()") is True
     row.get_by_role("button", name="Open").click()
-    page.wait_for_url(f"http://127.0.0.1:{studio.viser_port}/?session=pick&fixedDpr=0.6", timeout=10000)
+    # the studio at /studio (viser's client with the page's keys) opens the session in this tab
+    page.wait_for_url(re.compile(rf"http://127\.0\.0\.1:{studio.port}/studio\?websocket=ws://127\.0\.0\.1:"
+                                 rf"{studio.viser_port}&session=pick&fixedDpr=0\.6"), timeout=10000)
     page.close()
 
 

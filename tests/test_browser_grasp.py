@@ -2,7 +2,8 @@
 
 Typing an offset from the contact point sets the window's user grasp: it is saved, re-planned and the
 panel says the plan grasps from ``user``; Undo restores the proposal. The "Side" preset turns the grasp
-horizontal. "Play robot" animates the robot and the object from the MuJoCo run within a second.
+horizontal. "Play robot" plays the one timeline: the robot and the object from the MuJoCo run move with the
+video's frames (each at its plan time), starting within a second.
 Screenshots: ``test-artifacts/studio_grasp_*.png``.
 """
 
@@ -240,7 +241,7 @@ def test_grasp_edit_replans_and_undo_restores(studio, browser):  # noqa: F811
     assert 0.005 < d @ T0[:3, 0] and np.linalg.norm(d - (d @ T0[:3, 0]) * T0[:3, 0]) < 0.005, d
     print(f"dragged {time.monotonic() - t0:.1f} s: moved {1000 * d @ T0[:3, 0]:.0f} mm along x")
 
-    # 6. playback of the MuJoCo run: the robot-time slider moves within a second of pressing Play
+    # 6. playback of the MuJoCo run on the one timeline: the robot moves within a second of pressing Play
     # (first the result of the drag's annotations: until it is shown, the plan stages may still be idle and the
     # previous plan's record on screen, which the new plan would then replace between Play and the check)
     assert ctl.wait_result(version=store.annotations("pick")["version"], timeout=60) is not None
@@ -250,6 +251,8 @@ def test_grasp_edit_replans_and_undo_restores(studio, browser):  # noqa: F811
           and run.page.plan_panel.plan.get("_key") == ctl.result.stages["plan"].get("_key"), 10,
           "the simulation record of the shown plan on screen")
     page.get_by_text("Plan", exact=True).first.evaluate("el => el.scrollIntoView({block: 'start'})")
+    run.page.set_frame(0)   # one timeline: "Play robot" plays the video's frames, the robot at each one's plan time
+    _wait(lambda: run.page.rendered_frame == 0, 20, "frame 0")
     t_play = time.monotonic()
     page.get_by_role("button", name="Play robot", exact=True).click(force=True, timeout=60000)
     t_clicked = time.monotonic()
@@ -264,7 +267,13 @@ def test_grasp_edit_replans_and_undo_restores(studio, browser):  # noqa: F811
         f"result v{ctl.result.version}")
     time.sleep(1.5)
     page.get_by_role("button", name="Pause robot", exact=True).click(force=True, timeout=60000)
-    assert run.page.plan_panel.time.value > 0.5
+    from app.ui.timebase import plan_anchors, robot_time_at
+
+    _wait(lambda: not run.page.playing and run.page.rendered_frame == run.page.frame, 20, "the pause")
+    f = run.page.frame
+    assert f > 5, f"playback moved only to frame {f}"
+    t_robot = round(robot_time_at(f, plan_anchors(pp.plan, run.page.n_frames)), 2)
+    assert pp.time.value > 0.3 and abs(pp.time.value - t_robot) < 1e-6, (pp.time.value, t_robot, f)
     _shot(page, "studio_grasp_playback.png", top="Plan")
     page.close()
     # ~60-90 s on an otherwise idle machine; other browser tests sharing the 2 cores make it up to twice as slow

@@ -19,10 +19,13 @@ def _plan(t_end=12.0):
 def test_the_robot_follows_the_frames_it_follows_and_free_motions_fill_the_rest():
     a = plan_anchors(_plan(), 90)
     assert robot_time_at(0, a) == 0.0 and robot_time_at(89, a) == 12.0
-    assert robot_time_at(20, a) == 2.0            # the first anchor at a frame wins (close, then follow)
+    assert robot_time_at(20, a) == 2.5            # the follow span's start: the gripper closed at its frame
     assert robot_time_at(50, a) == 6.5
-    assert np.isclose(robot_time_at(35, a), 2.0 + 15 / 30 * 4.5)   # linear inside the follow span
-    assert np.isclose(robot_time_at(10, a), 1.0)  # the approach stretched over frames 0..20
+    assert np.isclose(robot_time_at(35, a), 2.5 + 15 / 30 * 4.0)   # linear inside the follow span
+    assert np.isclose(robot_time_at(10, a), 1.25)  # the approach (and the close) stretched over frames 0..20
+    # a dwell at a frame of its own (no follow span there) anchors that frame
+    lone = {"times": [0.0, 10.0], "skills": [{"event": "close", "frame": 10, "time": 4.0}]}
+    assert robot_time_at(10, plan_anchors(lone, 21)) == 4.0
     ts = [robot_time_at(f, a) for f in range(90)]
     assert all(b >= x for x, b in zip(ts, ts[1:])), "robot time must not go back as the frame advances"
 

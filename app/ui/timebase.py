@@ -5,7 +5,9 @@ has its own clock (seconds from the plan's start, slower or faster than the huma
 and the free-space motions the human never made), so it is mapped onto the frames by its anchors:
 
 * every ``follow`` skill of the plan follows frames ``[f0, f1]`` of the demonstration during plan time
-  ``[t0, t1]``, and every gripper ``close`` / ``open`` dwell happens at a frame (``plan["skills"]``);
+  ``[t0, t1]`` (``plan["skills"]``): frame ``f0`` is the plan's time after the gripper closed, ``f1``
+  before it opens (the close / open dwells fall between frames); a dwell at a frame no follow span
+  starts or ends on anchors that frame at its time;
 * between anchors, and from frame 0 / to the last frame, robot time is linear in the frame (the approach
   before the first contact starts at plan time 0, the way home ends at the plan's end).
 
@@ -33,12 +35,17 @@ def plan_anchors(plan: dict | None, n_frames: int) -> tuple[np.ndarray, np.ndarr
         return np.zeros(0), np.zeros(0)
     t_end = float(np.asarray(plan["times"], float)[-1])
     pairs: list[tuple[float, float]] = []
-    for sk in plan.get("skills") or []:
+    skills = plan.get("skills") or []
+    for sk in skills:   # the spans followed first: their frames are the contact itself
         if sk.get("event") == "follow" and sk.get("frames") and isinstance(sk.get("time"), (list, tuple)):
             (f0, f1), (t0, t1) = sk["frames"], sk["time"]
             pairs += [(float(f0), float(t0)), (float(f1), float(t1))]
-        elif sk.get("frame") is not None and sk.get("time") is not None and not isinstance(sk["time"], (list, tuple)):
-            pairs.append((float(sk["frame"]), float(sk["time"])))
+    followed = {f for f, _ in pairs}
+    for sk in skills:   # a dwell (close / open) anchors its frame only where no follow span does
+        t = sk.get("time")
+        if sk.get("frame") is not None and t is not None and not isinstance(t, (list, tuple)) \
+                and float(sk["frame"]) not in followed:
+            pairs.append((float(sk["frame"]), float(t)))
     last = float(max(0, n_frames - 1))
     frames, times = [0.0], [0.0]
     for f, t in sorted(pairs):
