@@ -63,6 +63,22 @@ def test_link_opens_the_session_at_the_frame_and_the_keys_drive_the_page(studio,
     for key, frame in (("ArrowRight", 26), ("Shift+ArrowRight", 36), ("Shift+ArrowLeft", 26), ("ArrowLeft", 25)):
         page.keyboard.press(key)
         _frame_shown(run, frame, 30, f"{key} -> frame {frame} (at {run.page.frame})")
+    # key -> frame drawn on the server, over 10 presses (printed; figures in docs/page.md)
+    lat = []
+    for _ in range(10):
+        f = run.page.frame
+        t = time.monotonic()
+        page.keyboard.press("ArrowRight")
+        _frame_shown(run, f + 1, 30)
+        lat.append((time.monotonic() - t) * 1000)
+        time.sleep(0.1)
+    import os
+    import statistics
+
+    print(f"key -> frame drawn: median {statistics.median(lat):.0f} ms, max {max(lat):.0f} ms "
+          f"(load {os.getloadavg()[0]:.1f})")
+    run.page.set_frame(25)
+    _frame_shown(run, 25)
     page.keyboard.press(" ")
     _wait(lambda: run.page.playing, 20, "space to start playback")
     _wait(lambda: run.page.frame > 26, 30, "playback to move on")

@@ -20,7 +20,7 @@ from app.ui import HAND_COLOR, OBJECT_COLOR, draw_contact_bar, in_windows
 from app.ui.controller import frame_value
 from app.ui.draw import ReprojectionLayer, draw_dashed_box, draw_hand_keypoints, draw_tags, overlay_boxes
 from app.ui.panel import Panel, user_event
-from app.ui.timebase import fmt_s
+from app.ui.timebase import fmt_s, plan_anchors, robot_time_at
 
 SPEEDS = {"0.25x": 0.25, "0.5x": 0.5, "1x": 1.0, "2x": 2.0, "4x": 4.0}
 __all__ = ["VideoPanel", "SPEEDS", "fmt_s"]
@@ -51,6 +51,7 @@ class VideoPanel(Panel):
                 h.on_update(lambda _e: self.ctx.request_render())
         self.last_overlays: list[str] = []  # labels drawn on the last frame (tests read it)
         self._layer_cache: tuple | None = None
+        self._anchors: tuple | None = None   # (plan key, anchors) of the shown plan (app/ui/timebase.py)
 
     def _layer(self, s, r, b) -> ReprojectionLayer:
         """The reprojection overlay for the shown camera and result (cached: built once per change)."""
@@ -153,8 +154,19 @@ class VideoPanel(Panel):
         if r is not None and r.extraction is not None:
             phase = f" · {frame_value(r.extraction.phase, frame)}"
         self.image.image = img
-        self.status.content = (f"frame **{frame}** / {s.n_frames - 1} · {fmt_s(frame, s.fps)} · "
+        self.status.content = (f"frame **{frame}** / {s.n_frames - 1} · {fmt_s(frame, s.fps)}"
+                               + self._robot_time(r, s.n_frames, frame) + " · "
                                + ("<span style='color:#e61e28'>**in contact**</span>" if contact else "no contact")
                                + phase)
         if int(self.frame_slider.value) != frame:
             self.frame_slider.value = frame  # fires on_update without a client: ignored
+
+    def _robot_time(self, r, n_frames: int, frame: int) -> str:
+        """`` · robot 3.20 s``: the plan's time at ``frame`` on the one timeline ("" without a plan)."""
+        plan = (r.stages.get("plan") if r is not None else None) or {}
+        if plan.get("pending") or plan.get("error") or "times" not in plan:
+            return ""
+        key = (plan.get("_key"), n_frames)
+        if self._anchors is None or self._anchors[0] != key:
+            self._anchors = (key, plan_anchors(plan, n_frames))
+        return f" · robot {robot_time_at(frame, self._anchors[1]):.2f} s"
