@@ -101,10 +101,19 @@ def test_keys_step_play_and_undo_through_the_route(page_client, store):
     _wait(lambda: store.annotations("demo")["contact_windows"] == [[3, 10]], 10, "undo")
     key("redo")
     _wait(lambda: store.annotations("demo")["contact_windows"] == [[3, 14]], 10, "redo")
+    # [ then ] at once: the second sees the first's edit (computed on the save worker, in order)
+    ann = store.patch("demo", {"contact_windows": [[5, 10]]})
+    _wait(lambda: pg.session.ann["version"] == ann["version"], 10, "the page to see the windows")
+    pg.set_frame(2)
+    key("window-start")
+    pg.set_frame(13)
+    key("window-end")
+    _wait(lambda: store.annotations("demo")["contact_windows"] == [[2, 13]], 10, "[ and ] back to back")
+    assert store.history("demo")["undo"][-2:] == ["window 1 start at frame 2", "window 1 end at frame 13"]
     pg.set_frame(18)
     key("window-start")       # nothing starts after 18: a message on the page, no edit
     _wait(lambda: "no contact window starts after frame 18" in (pg.controller.message or ""), 10, "the message")
-    assert store.annotations("demo")["contact_windows"] == [[3, 14]]
+    assert store.annotations("demo")["contact_windows"] == [[2, 13]]
 
 
 def test_open_at_a_frame_and_bad_links(page_client, store):

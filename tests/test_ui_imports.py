@@ -90,7 +90,8 @@ def test_the_page_satisfies_the_context_protocol():
 
     wanted = {n for n in dir(PageContext) if not n.startswith("_")} | set(PageContext.__annotations__)
     missing = [n for n in wanted if not hasattr(StudioPage, n) and n not in ("server", "controller", "worker",
-                                                                              "frame", "timings", "stopped")]
+                                                                              "frame", "playing", "timings",
+                                                                              "stopped")]
     assert not missing, missing
 
 

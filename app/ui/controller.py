@@ -214,6 +214,30 @@ class Controller:
         key = f"save:{coalesce}" if coalesce else f"save:{t}"
         self.saver.submit(key, lambda: self._save(session.id, fields, label, coalesce, shown, t))
 
+    def edit_from(self, make: Callable[[dict], tuple[dict, str]]) -> None:
+        """Like :meth:`edit`, with the fields computed on the save worker from the session's stored
+        annotations, after every edit queued before: ``make(annotations) -> (fields, label)``; a
+        ``ValueError`` it raises is shown as the message and nothing is saved. For edits relative to the
+        current value (the ``[`` / ``]`` keys) that must see the edit made a moment before."""
+        session = self.session
+        if session is None:
+            return
+        t = time.monotonic()
+        self._last_edit_at = t
+
+        def job():
+            try:
+                fields, label = make(self.store.annotations(session.id))
+            except ValueError as e:
+                self.show_message(str(e))
+                return
+            except StudioError as e:
+                self.show_message(f"**Not saved:** {e}")
+                return
+            self._save(session.id, fields, label, None, False, t)
+
+        self.saver.submit(f"save:{t}", job)
+
     def undo(self) -> None:
         """Undo the newest edit of the shown session (queued)."""
         self._step(True)

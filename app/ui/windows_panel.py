@@ -165,17 +165,19 @@ class WindowsPanel(Panel):
 
     def set_edge(self, edge: str) -> None:
         """Keys ``[`` / ``]``: the selected window's start / end at the current frame (see
-        :func:`set_window_edge`); one undo step."""
-        s = self.session
-        if s is None:
+        :func:`set_window_edge`) of the windows as stored (the user's, else the detected); one undo step."""
+        if self.session is None:
             return
         f = int(self.ctx.frame)
-        try:
-            windows, k = set_window_edge(self.shown_windows(), f, edge)
-        except ValueError as e:
-            self.controller.show_message(str(e))
-            return
-        self.controller.edit({"contact_windows": windows}, label=f"window {k + 1} {edge} at frame {f}")
+        r = self.result
+        detected = [list(w) for w in r.extraction.detected_contact_windows] if r is not None and r.extraction else []
+
+        def make(ann: dict) -> tuple[dict, str]:   # on the save worker: sees the key pressed just before
+            user = ann.get("contact_windows")
+            windows, k = set_window_edge(user if user is not None else detected, f, edge)
+            return {"contact_windows": windows}, f"window {k + 1} {edge} at frame {f}"
+
+        self.controller.edit_from(make)
 
     # -- panel hooks -------------------------------------------------------------------------
     def on_session(self, session) -> None:
