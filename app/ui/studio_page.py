@@ -1,7 +1,12 @@
 """The viser studio page: the panels of :mod:`app.ui` around one :class:`app.ui.controller.Controller`.
 
 One :class:`StudioPage` drives one ``viser.ViserServer``; every connected browser sees the same (global)
-state: the shown session, the current frame, play/pause. Widget callbacks only record what was asked and
+state: the shown session, the current frame, play/pause (independent tabs are not built yet: docs/page.md).
+The page is the :class:`app.ui.context.PageContext` its panels are built with (they never import this
+module). It has one timeline, the demonstration's frames: the video, the plots and the robot (at each
+frame's plan time, :mod:`app.ui.timebase`) follow :attr:`frame`; :meth:`press` does what a key does
+(:mod:`app.ui.keys`, called from ``static/studio-page.js`` through ``/api/page/keys``) and :meth:`open_at`
+opens ``?session=ID&frame=N``. Widget callbacks only record what was asked and
 queue work (edits through the controller; frame renders on the UI worker, where for each kind of job only
 the newest runs), so they return at once and dragging a slider never queues up stale renders.
 
