@@ -6,6 +6,7 @@
 //     space play/pause · left/right one frame · shift+left/right ten frames · [ ] the selected contact
 //     window's start / end at this frame · ctrl+z undo · ctrl+shift+z (or ctrl+y) redo      -> POST /api/page/keys/{action}
 //   ?session=ID&frame=N: open that session at that frame                                   -> POST /api/page/open
+//   a refused link or key shows the server's one-line message in a small banner (#studio-page-message).
 //
 // The actions are the ones of app/ui/keys.py (ACTIONS); tests/test_page_keys.py checks both lists agree.
 "use strict";
@@ -37,14 +38,38 @@
     return null;
   }
 
+  // A refused link or key: its one-line message in a small banner of our own over the page (not a viser widget).
+  function showMessage(text) {
+    let box = document.getElementById("studio-page-message");
+    if (!box) {
+      box = document.createElement("div");
+      box.id = "studio-page-message";
+      box.setAttribute("role", "alert");
+      box.style.cssText = "position:fixed;top:12px;left:50%;transform:translateX(-50%);z-index:100000;" +
+        "max-width:60%;padding:8px 36px 8px 14px;border-radius:8px;background:#fff;color:#222;" +
+        "border:2px solid #c83c32;font:14px/1.4 system-ui,sans-serif;box-shadow:0 2px 10px rgba(0,0,0,.2)";
+      const close = document.createElement("button");
+      close.textContent = "×";
+      close.title = "dismiss";
+      close.style.cssText = "position:absolute;right:6px;top:4px;border:0;background:none;font-size:18px;cursor:pointer";
+      close.addEventListener("click", () => box.remove());
+      box.append(document.createElement("span"), close);
+      document.body.appendChild(box);
+    }
+    box.firstChild.textContent = text;
+  }
+  async function detail(r) {
+    try { return (await r.json()).detail || `HTTP ${r.status}`; } catch (e) { return `HTTP ${r.status}`; }
+  }
+
   let swallowSpaceUp = false;
   let sent = 0;
   function send(action) {
     sent += 1;
     document.documentElement.dataset.studioKeysSent = String(sent);
     fetch(`/api/page/keys/${action}`, {method: "POST"}).then(async (r) => {
-      if (!r.ok) console.warn("studio key", action, (await r.json()).detail);
-    }).catch((err) => console.warn("studio key", action, err));
+      if (!r.ok) showMessage(`Key not applied: ${await detail(r)}`);
+    }).catch(() => showMessage("Key not applied: the studio server cannot be reached."));
   }
 
   window.addEventListener("keydown", (e) => {
@@ -73,8 +98,13 @@
                              body: JSON.stringify(body)})
       .then(async (r) => {
         document.documentElement.dataset.studioOpened = r.ok ? "ok" : "error";
-        if (!r.ok) console.warn("studio open", (await r.json()).detail);
-      });
+        if (!r.ok) {
+          const msg = await detail(r);
+          const show = () => showMessage(`This link cannot be opened: ${msg}`);
+          if (document.body) show(); else window.addEventListener("DOMContentLoaded", show);
+        }
+      })
+      .catch(() => showMessage("This link cannot be opened: the studio server cannot be reached."));
   }
   document.documentElement.dataset.studioKeys = "ready";
 })();

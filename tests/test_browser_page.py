@@ -53,6 +53,12 @@ def test_link_opens_the_session_at_the_frame_and_the_keys_drive_the_page(studio,
     run, store = studio, studio.store
     assert run.page.session_id == "other"
     page = browser.new_page(viewport={"width": 1440, "height": 1000})
+    # a link to a session that does not exist: the one-line message on the page, the view unchanged
+    page.goto(run.studio_url("nope", frame=3))
+    page.wait_for_selector("#studio-page-message", timeout=30000)
+    msg = page.inner_text("#studio-page-message")
+    assert msg.startswith("This link cannot be opened:") and "nope" in msg and "Traceback" not in msg, msg
+    assert run.page.session_id == "other"
     page.goto(run.studio_url("pick", frame=25, fixedDpr=0.6))
     page.wait_for_function("() => document.documentElement.dataset.studioKeys === 'ready'", timeout=30000)
     _wait(lambda: run.page.session_id == "pick", 60, "?session=pick to open the session")
