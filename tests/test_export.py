@@ -325,7 +325,7 @@ def test_html_replay_opens_from_file_without_a_server(api, browser, tmp_path):
     while time.monotonic() < end:
         time.sleep(1.0)
         if any("Embedded data loaded" in m for m in logs):
-            first = page.screenshot(clip=clip)
+            first = page.screenshot(clip=clip, timeout=120_000)
             drawn = _drawn(first)
             if drawn > 0.08:      # table, points, paths and robot: measured 0.20 of this view
                 break
@@ -335,10 +335,10 @@ def test_html_replay_opens_from_file_without_a_server(api, browser, tmp_path):
         while moved < 0.003 and time.monotonic() < end:
             time.sleep(1.0)
             a = cv2.imdecode(np.frombuffer(first, np.uint8), cv2.IMREAD_COLOR).astype(int)
-            b = cv2.imdecode(np.frombuffer(page.screenshot(clip=clip), np.uint8), cv2.IMREAD_COLOR).astype(int)
+            b = cv2.imdecode(np.frombuffer(page.screenshot(clip=clip, timeout=120_000), np.uint8), cv2.IMREAD_COLOR).astype(int)
             moved = float(np.mean(np.abs(a - b).sum(axis=2) > 60))
     ARTIFACTS.mkdir(exist_ok=True)
-    page.screenshot(path=str(ARTIFACTS / "export_scene_html.png"))
+    page.screenshot(path=str(ARTIFACTS / "export_scene_html.png"), timeout=120_000)
     page.close()
     assert any("Embedded data loaded" in m for m in logs), logs[:10]
     assert drawn > 0.08, f"the 3D view shows almost nothing ({drawn:.3f} of the pixels drawn)"
