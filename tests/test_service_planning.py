@@ -72,6 +72,21 @@ def test_rest_and_the_page_give_the_same_plan(session):
     tail = rest.json["warnings"][len(rest.json["warnings"]) - len(page["warnings"]):]
     assert tail == page["warnings"]     # REST puts the extraction's warnings first
 
+    # the user's grasp of window 1 (top-down, 2 cm above the first contact point): both plan from it
+    ext = store.extraction(sid).json
+    s = ext["contact_windows"][0][0]
+    j = next(i for i, k in enumerate(ext["trajectory"]["frames"]) if k >= s)     # the first grasp point of it
+    p = np.asarray(ext["trajectory"]["world"][j], float)
+    T = np.diag([1.0, -1.0, -1.0, 1.0])
+    T[:3, 3] = p + [0.0, 0.0, 0.02]
+    store.patch(sid, {"grasp": {"windows": {"0": T.tolist()}}})
+    page_request = plan_request(store.annotations(sid), timeout_s=PLAN_TIMEOUT_S)
+    assert set(page_request.user_grasps) == {"0"}
+    rest = session_plan(store, sid, plan_settings=page_request.settings)
+    page = _page_plan(store, sid)
+    assert page["grasp"]["windows"][0]["source"] == "user" == rest.json["grasp"]["windows"][0]["source"]
+    assert _public(page) == _public(rest.json)
+
 
 def test_the_session_plan_keys_are_unchanged(session):
     """The export cache's plan key is the SHA-256 of the same parts as before the service (24 hex
