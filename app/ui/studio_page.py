@@ -1,7 +1,12 @@
 """The viser studio page: the panels of :mod:`app.ui` around one :class:`app.ui.controller.Controller`.
 
 One :class:`StudioPage` drives one ``viser.ViserServer``; every connected browser sees the same (global)
-state: the shown session, the current frame, play/pause. Widget callbacks only record what was asked and
+state: the shown session, the current frame, play/pause (independent tabs are not built yet: docs/page.md).
+The page is the :class:`app.ui.context.PageContext` its panels are built with (they never import this
+module). It has one timeline, the demonstration's frames: the video, the plots and the robot (at each
+frame's plan time, :mod:`app.ui.timebase`) follow :attr:`frame`; :meth:`press` does what a key does
+(:mod:`app.ui.keys`, called from ``static/studio-page.js`` through ``/api/page/keys``) and :meth:`open_at`
+opens ``?session=ID&frame=N``. Widget callbacks only record what was asked and
 queue work (edits through the controller; frame renders on the UI worker, where for each kind of job only
 the newest runs), so they return at once and dragging a slider never queues up stale renders.
 
@@ -28,6 +33,7 @@ from app.ui.boxes_panel import BoxesPanel
 from app.ui.camera_panel import CameraPanel
 from app.ui.controller import Controller, Result, Session
 from app.ui.grasp_panel import GraspPanel
+from app.ui.keys import press
 from app.ui.plan_panel import PlanPanel, PlanStages
 from app.ui.scene_panel import ScenePanel
 from app.ui.settings_panel import SettingsPanel
@@ -55,13 +61,14 @@ class StudioPage:
         self.store = store
         self.controller = controller or Controller(store)
         self.worker = self.controller.ui
-        self._stopped = threading.Event()
+        self.stopped = threading.Event()   # set by close(): the panels' and the player's threads end
         self.frame = 0
         self.rendered_frame = -1
         self.shown_version = 0
         self.playing = False
         self.speed = 1.0
         self.timings: dict[str, float] = {}
+        self._open_frame: tuple[str, int | None] | None = None   # (session, frame) asked for by open_at
 
         self._build_top()
         self.video = VideoPanel(self)
@@ -140,12 +147,39 @@ class StudioPage:
     def toggle_play(self) -> None:
         self._set_playing(not self.playing)
 
+    def press(self, action: str) -> None:
+        """Do what a key does (:mod:`app.ui.keys`: ``play``, ``next``, ``window-start``, ``undo``, ...)."""
+        press(self, action, self.windows.set_edge, self.controller.undo, self.controller.redo)
+
+    def open_at(self, session_id: str | None, frame: int | None) -> None:
+        """Show ``session_id`` (None: the shown one) at ``frame`` (None: its first), e.g. from
+        ``?session=ID&frame=N``; the frame is applied once the session is loaded (clamped to its frames)."""
+        if session_id is None or session_id == self.session_id:
+            if frame is not None:
+                self._set_playing(False)
+                self.set_frame(frame)
+            return
+        self._open_frame = (session_id, frame)
+        self.open_session(session_id)
+
+    def set_speed(self, speed: float) -> None:
+        """Playback speed: a factor of the demonstration's fps."""
+        self.speed = float(speed)
+
+    def shown_image(self):
+        """The video frame as the video panel shows it (RGB with overlays), or None."""
+        return self.video.image.image
+
+    def grasp_candidates(self, key: str | None):
+        """The plan stages' grasp candidates for the extraction key ``key`` (None until computed)."""
+        return self.plan_stages.candidates(key)
+
     def wait_idle(self, timeout: float = 30.0) -> bool:
         """Block until every queued save, pipeline run and render is done (True) or ``timeout`` s passed."""
         return self.controller.wait_idle(timeout)
 
     def close(self) -> None:
-        self._stopped.set()
+        self.stopped.set()
         self.playing = False
         self.plan_stages.close()
         self.controller.close()
@@ -161,6 +195,7 @@ class StudioPage:
     def _set_playing(self, playing: bool) -> None:
         self.playing = bool(playing) and self.n_frames > 1
         self.video.set_playing(self.playing)
+        self.plan_panel.set_playing(self.playing)
 
     # -- controller hooks (UI worker thread) -------------------------------------------------
     def _show_message(self, text: str | None) -> None:
@@ -183,6 +218,9 @@ class StudioPage:
         t0 = time.perf_counter()
         self._set_playing(False)
         self.frame, self.rendered_frame, self.shown_version = 0, -1, 0
+        want, self._open_frame = self._open_frame, None
+        if s is not None and want is not None and want[0] == s.id and want[1] is not None:
+            self.frame = int(np.clip(int(want[1]), 0, max(0, s.n_frames - 1)))
         self._refresh_session_list()
         for p in self.panels:
             p.on_session(s)
@@ -230,6 +268,7 @@ class StudioPage:
             with gui_first(self.server):
                 self.plan_panel.on_result(r)
                 self.grasp.on_result(r)
+                self.timeline.on_plan(r)
             self.timings["plan_views_ms"] = (time.perf_counter() - t0) * 1000
             if r.edit_at is not None and not (r.stages.get("plan") or {}).get("pending"):
                 r.timings.setdefault("edit_to_plan", round((time.monotonic() - r.edit_at) * 1000, 1))
@@ -285,17 +324,17 @@ class StudioPage:
     # -- playback ----------------------------------------------------------------------------
     def _play_loop(self) -> None:
         next_t = time.monotonic()
-        while not self._stopped.is_set():
+        while not self.stopped.is_set():
             s = self.controller.session
             if not self.playing or s is None or s.n_frames < 2:
-                self._stopped.wait(0.05)
+                self.stopped.wait(0.05)
                 next_t = time.monotonic()
                 continue
             period = 1.0 / (s.fps * self.speed)
             next_t += period
             delay = next_t - time.monotonic()
             if delay > 0:
-                self._stopped.wait(delay)
+                self.stopped.wait(delay)
             elif delay < -0.25:  # far behind (slow render, or a pause): do not race to catch up
                 next_t = time.monotonic()
             if not self.playing:
