@@ -854,7 +854,9 @@ def extract(bundle: Bundle, settings: PerceptionSettings | None = None, annotati
     t0 = time.perf_counter()
     # depth views convert only the patches read around the hand (bundle.depth converts whole frames)
     traj = build_trajectory(hands, bundle.depth_view, bundle.meta.K, T_world_camera, windows, st.trajectory,
-                            object_boxes=object_boxes)
+                            object_boxes=object_boxes, handpose=handpose)
+    if traj.hand_points is not None:        # where each frame's grasp point came from (keypoints / detector)
+        signals["grasp_point"] = traj.hand_points.summary()
     if tongs is not None:     # the tongs' tool-centre point is the grasp point
         from studio.perception.trajectory import phases as phase_labels
 
