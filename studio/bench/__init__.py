@@ -68,6 +68,10 @@ def _bench_hands(what: str, args) -> None:
 
         seeds = TEST_SEEDS if args.seeds == 5 else range(100, 100 + args.seeds)
         bench_handpose(seeds=seeds, frames=frames, data=args.data, source=args.keypoints, noise_px=args.noise_px)
+        from studio.bench.handpose import bench_trajectory
+
+        bench_trajectory(seeds=seeds, frames=frames, data=args.data,
+                         wide_demos=20 if getattr(args, "demos", None) is None else args.demos)
     else:
         from studio.bench.hands import bench_hands
 

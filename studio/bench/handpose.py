@@ -7,10 +7,18 @@ detector may not fire on), given in frames where at least half the landmarks are
 issue 11's box target; a hand hidden behind a lid gives no keypoints), or ``detector`` = the extraction's hand detector's own keypoints. Either way the
 depth is the bundle's noisy depth, so lifting, the measured/inferred decision and the gripper mapping
 are what is measured. Prints per bundle and the medians; seeds default to ones no setting was tuned on.
+
+Then the trajectory's grasp point (:mod:`studio.perception.trajectory.hand_point`): the whole extraction
+with the default settings (the ``auto`` hand detector) on the same bundles and on ``wide_demos`` test
+demonstrations of the wide distribution (seeds 2000.., :func:`studio.bench.wide.demo_list`; rendered into
+its cache when missing), each also with ``trajectory.hand_keypoints`` off (the detector's point: the figure
+before), sharing the detectors' results. Printed: grasp-point RMS inside the true contact windows per
+bundle, per task and per named condition, worst first, and where the points came from.
 """
 
 from __future__ import annotations
 
+import os
 import time
 from pathlib import Path
 
@@ -93,6 +101,94 @@ def bench_handpose(seeds=TEST_SEEDS, tasks=("pick_place", "box_open"), frames: i
           f"closing axis {_f(_med(rows, keys[5]), 1)} deg (max {_f(_max(rows, keys[5]), 1)}), "
           f"{_f(float(np.median([r['ms_per_frame'] for r in rows])), 1)} ms/frame")
     return rows
+
+
+SOURCE_SHORT = {"keypoints": "kp", "detector+offset": "det+off", "detector": "det", "none": "none"}
+
+
+def trajectory_row(path: Path, task: str) -> dict:
+    """One bundle's trajectory figures: RMS (m) inside the true windows with the keypoints' point and with the
+    detector's, the points' sources there, the wide conditions, CPU seconds."""
+    from studio.bench.wide import expected_windows
+    from studio.evaluate import evaluate
+    from studio.io import open_bundle
+    from studio.pipeline import StageCache, extract
+    from studio.settings import PerceptionSettings
+
+    b = open_bundle(path)
+    try:
+        gt = b.ground_truth()
+        truth = {**gt, "contact_windows": expected_windows(gt)}
+        cache, c0 = StageCache(), time.process_time()
+        on = extract(b, PerceptionSettings(), cache=cache, frame_cache=False)
+        cpu = time.process_time() - c0
+        off = extract(b, PerceptionSettings.model_validate({"trajectory": {"hand_keypoints": False}}), cache=cache,
+                      frame_cache=False)
+        src = (on.signals.get("grasp_point") or {}).get("source")
+        inside = [k for s, e in truth["contact_windows"] for k in range(s, e + 1)]
+        used = [src[k] for k in inside] if src else ["det"] * len(inside)
+        conds = (gt.get("conditions") or {}).get("names") or []
+        return {"task": task, "seed": gt.get("seed"), "bundle": path.name, "conditions": conds, "cpu_s": cpu,
+                "rms_m": evaluate(on.to_json(), truth)["trajectory_rms_m"],
+                "rms_detector_m": evaluate(off.to_json(), truth)["trajectory_rms_m"],
+                "sources": {SOURCE_SHORT.get(u, u): used.count(u) for u in dict.fromkeys(used)}}
+    finally:
+        b.close()
+
+
+def _group_line(name: str, rows: list[dict]) -> tuple[float, str]:
+    on = [r["rms_m"] for r in rows if r["rms_m"] is not None]
+    off = [r["rms_detector_m"] for r in rows if r["rms_detector_m"] is not None]
+    med = float(np.median(on)) if on else float("nan")
+    return med, (f"{name:<22} {len(rows):>5} {1000 * med:>9.1f} {_f(_rms(on), 1000, 9)} {_f(_max0(on), 1000, 8)}"
+                 f" {_f(float(np.median(off)) if off else None, 1000, 12)} {_f(_rms(off), 1000, 9)}")
+
+
+def print_trajectory(title: str, rows: list[dict], groups: dict[str, list[dict]]) -> None:
+    """Per bundle, then per group (task or condition) worst first (by the median bundle's RMS)."""
+    print(f"\n{title}: grasp-point RMS inside the true contact windows (mm)")
+    print(f"{'bundle':<40} {'keypoints':>9} {'detector':>9}  points used (kp = keypoints, det+off = detector + "
+          "carried offset, det = detector)")
+    for r in sorted(rows, key=lambda r: -(r["rms_m"] or 0.0)):
+        print(f"{r['bundle']:<40} {_f(r['rms_m'], 1000, 9)} {_f(r['rms_detector_m'], 1000, 9)}  {r['sources']}")
+    print(f"{'group':<22} {'demos':>5} {'median':>9} {'RMS':>9} {'worst':>8} {'det median':>12} {'det RMS':>9}")
+    lines = [_group_line("all", rows)] + sorted((_group_line(g, rs) for g, rs in groups.items()),
+                                                key=lambda t: -t[0] if np.isfinite(t[0]) else 0.0)
+    for _, line in lines:
+        print(line)
+    cpu = [r["cpu_s"] for r in rows]
+    print(f"extraction CPU s per bundle: median {np.median(cpu):.1f}, load average {os.getloadavg()[0]:.1f}")
+
+
+def bench_trajectory(seeds=TEST_SEEDS, tasks=("pick_place", "box_open"), frames: int = 150, data: str = "out/bench",
+                     wide_demos: int = 20) -> dict[str, list[dict]]:
+    """The trajectory part of the benchmark (module docstring); returns the rows per set."""
+    root = Path(data)
+    default = [trajectory_row(_bundle(t, s, frames, root), t) for t in tasks for s in seeds]
+    print_trajectory(f"default distribution, seeds {list(seeds)}", default,
+                     {t: [r for r in default if r["task"] == t] for t in tasks})
+    out = {"default": default}
+    if wide_demos > 0:
+        from studio.bench.wide import demo_list, ensure_rendered
+
+        jobs = demo_list(wide_demos)
+        paths = ensure_rendered(jobs)
+        wide = [trajectory_row(paths[j], j[0]) for j in jobs]
+        wide = [r for r in wide if r["rms_m"] is not None or r["rms_detector_m"] is not None]
+        names = sorted({c for r in wide for c in r["conditions"]} | {r["task"] for r in wide})
+        print_trajectory(f"wide distribution, {len(jobs)} test demos from seed {jobs[0][1]} (grasps only: a push "
+                         "or a pass has no true window)", wide,
+                         {c: [r for r in wide if c in r["conditions"] or c == r["task"]] for c in names})
+        out["wide"] = wide
+    return out
+
+
+def _rms(v):
+    return float(np.sqrt(np.mean(np.square(v)))) if v else None
+
+
+def _max0(v):
+    return float(np.max(v)) if v else None
 
 
 def _med(rows, key):

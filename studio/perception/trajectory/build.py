@@ -12,7 +12,8 @@ object lifted off) sharp, where a polynomial fit would spread it over its window
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+import copy
+from dataclasses import dataclass
 from typing import Sequence
 
 import numpy as np
@@ -190,9 +191,12 @@ def with_hand_points(hand_dets: Sequence, handpose, T_world_camera: np.ndarray, 
     if handpose is None or not settings.hand_keypoints or settings.point != "detector":
         return list(hand_dets), None
     hp = hand_points(hand_dets, handpose, T_world_camera, settings.keypoint_min_palm_measured,
-                     settings.keypoint_bridge_frames, windows)
-    out = [d if d is None or hp.source[k] == "none" else replace(d, grasp_point_camera=hp.camera[k].copy())
-           for k, d in enumerate(hand_dets)]
+                     settings.keypoint_bridge_frames, windows, settings.keypoint_min_measured)
+    out = list(hand_dets)
+    for k, d in enumerate(hand_dets):
+        if d is not None and hp.source[k] != "none":
+            out[k] = copy.copy(d)          # shallow: the box, mask and keypoints are shared, not changed
+            out[k].grasp_point_camera = hp.camera[k].copy()
     return out, hp
 
 

@@ -13,10 +13,13 @@ Trust (:func:`keypoint_trust`), for reasons of geometry, not thresholds fitted t
   normal, which sets "into the palm") and the MCP centroid. An inferred wrist or MCP is placed by bone
   lengths along its pixel's ray (11-34 mm off, docs/handpose.md) and moves the point by a fraction of
   the palm's length or flips its inward offset, so the wrist, index MCP and little MCP must be measured
-  and ``keypoint_min_palm_measured`` of the five. A palm that is covered (a lid opening in front of it,
-  the object held in front of the palm) loses its own readings first: the lifting rejects a reading that
-  disagrees with the bone lengths or the hand's depth (a reading in front of or behind the hand), so such
-  frames fail this test rather than giving a point on the cover.
+  and ``keypoint_min_palm_measured`` of the five.
+- most of the hand's keypoints must agree with their own depth (``keypoint_min_measured`` of the 21). A
+  surface in front of the palm (a lid opening towards the camera, the object held in front of it) gives
+  readings that agree with each other and with the palm's bone lengths, so the lifting takes them for
+  the hand; the fingers seen beside it then cannot reach the palm with their bone lengths and are
+  inferred. When most keypoints disagree with the palm, either the palm or the fingers read something
+  that is not the hand, and depth alone does not say which: the frame's point is not trusted.
 - a pinch point is the tips' midpoint: both tips placed, at least one by its own depth, the other at
   most from its bones (a tip inferred from the hand's depth alone is only a guess along its ray).
 
@@ -65,7 +68,8 @@ class HandPoints:
                 "reasons": reasons}
 
 
-def keypoint_trust(source: np.ndarray | None, grasp: str | None, min_palm_measured: int = 4) -> str | None:
+def keypoint_trust(source: np.ndarray | None, grasp: str | None, min_palm_measured: int = 4,
+                   min_measured: int = 11) -> str | None:
     """None when a frame's keypoint grasp point is trusted (module docstring), else the reason (one line).
     ``source``: the frame's (21,) :class:`KeypointSource` codes (None: no 3D keypoints); ``grasp``: the
     gripper's grasp type (None: no gripper pose)."""
@@ -74,6 +78,8 @@ def keypoint_trust(source: np.ndarray | None, grasp: str | None, min_palm_measur
     if grasp is None:
         return "no gripper pose from the keypoints"
     src = np.asarray(source)
+    if (n_measured := int((src == KeypointSource.MEASURED).sum())) < min_measured:
+        return f"most keypoints disagree with the palm's depth ({n_measured} of 21 measured: covered or off the hand)"
     if grasp == "pinch":
         tips = src[[4, 8]]
         if (tips == KeypointSource.MEASURED).any() and np.isin(tips, (KeypointSource.MEASURED,
@@ -116,7 +122,7 @@ def _stretch(k: int, cuts: list[int], n: int) -> tuple[int, int]:
 
 
 def hand_points(hand_dets: Sequence, handpose, T_world_camera: np.ndarray, min_palm_measured: int = 4,
-                bridge_frames: int = 15, windows: Sequence[Sequence[int]] = ()) -> HandPoints:
+                bridge_frames: int = 15, windows: Sequence[Sequence[int]] = (), min_measured: int = 11) -> HandPoints:
     """Per frame the grasp point in the camera frame and where it came from (module docstring).
     ``hand_dets``: detections (``grasp_point_camera`` (3,) m or None) or None; ``handpose``:
     :class:`~studio.perception.handpose.stage.HandPoses` of the same frames, or None (then every frame
@@ -133,7 +139,7 @@ def hand_points(hand_dets: Sequence, handpose, T_world_camera: np.ndarray, min_p
         pose = None if handpose is None else handpose.pose3d[k]
         g = None if handpose is None else handpose.gripper[k]
         reason = keypoint_trust(None if pose is None else pose.source, None if g is None else g.grasp,
-                                min_palm_measured)
+                                min_palm_measured, min_measured)
         if reason is None and not np.all(np.isfinite(g.point)):
             reason = "no gripper pose from the keypoints"
         if reason is None:

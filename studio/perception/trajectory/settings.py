@@ -25,6 +25,9 @@ class TrajectorySettings(BaseModel):
     keypoint_min_palm_measured: int = Field(4, ge=3, le=5, description="a palm grasp point is trusted when at least "
                                             "this many of the wrist and the four MCPs were placed by their own depth "
                                             "(the wrist, index MCP and little MCP always)")
+    keypoint_min_measured: int = Field(11, ge=1, le=21, description="... and when at least this many of the 21 "
+                                       "keypoints agree with their own depth (else the palm or the fingers read a "
+                                       "surface that is not the hand)")
     keypoint_bridge_frames: int = Field(15, ge=0, le=120, description="frames (either side) over which the offset "
                                         "between the keypoints' point and the detector's is carried into frames "
                                         "without trusted keypoints")
