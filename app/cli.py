@@ -646,7 +646,8 @@ def build_parser() -> argparse.ArgumentParser:
                         "box_open; 90 frames at 480x360, rendered once into ~/.cache/studio/synth); the tuning "
                         "seeds 1000-1199 are for tuning only (docs/synth.md)")
     s.add_argument("--demos", type=int, default=None, help="perception --wide: number of test demonstrations "
-                   "(default 60); dataset: demos in the one batch (default 250)")
+                   "(default 60); handpose: wide test demonstrations for the trajectory figure (default 20); "
+                   "dataset: demos in the one batch (default 250)")
     s.add_argument("--robust", type=int, default=20, help="robot: seeds run with a random grasp-point offset <= 3 cm")
     s.add_argument("--truth", action="store_true", help="robot: simulate the object from the ground truth")
     s.add_argument("--truth-perception", action="store_true", help="robot: plan from the ground truth's contact "
