@@ -275,6 +275,17 @@ def test_extraction_stores_the_hand_in_3d_and_writes_it(synth_bundle, tmp_path):
     assert out["handpose"]["sources"]["1"] == "measured"
     m = evaluate(out, gt)
     assert m["keypoint_px_error_median"] < 4 and m["grasp_point_rms_keypoints_m"] < 0.012
+    # the trajectory's grasp point comes from the trusted keypoints, and is nearer the truth than the
+    # imported path's own point (the finger roots' pixel lifted onto the back of the hand)
+    used = out["signals"]["grasp_point"]
+    inside = [k for s, e in gt["contact_windows"] for k in range(s, e + 1)]
+    assert sum(used["source"][k] == "keypoints" for k in inside) >= 0.8 * len(inside)
+    det_only = extract(b, parse_settings({"perception": {"hands": {"detector": "imported", "imported_path": str(
+        tmp_path / "hands.json")}, "trajectory": {"hand_keypoints": False}}}).perception, parallel=False,
+        frame_cache=False)
+    assert "grasp_point" not in det_only.signals
+    m_det = evaluate(json.loads(json.dumps(det_only.to_json())), gt)
+    assert m["trajectory_rms_m"] < 0.012 and m["trajectory_rms_m"] < m_det["trajectory_rms_m"]
     off = extract(b, parse_settings({"perception": {"hands": {"detector": "imported", "imported_path": str(
         tmp_path / "hands.json")}, "handpose": {"enabled": False}}}).perception, parallel=False, frame_cache=False)
     assert off.handpose is None and off.to_json()["handpose"] is None

@@ -156,3 +156,14 @@ def test_no_keypoints_leaves_the_detector_point(grasp):
     src = np.full(21, H)
     out = hand_points(dets, poses([[0.0, 0.0, 0.3], [0.0, 0.0, 0.3]], grasp, src), np.eye(4))
     assert out.source == ["detector", "detector"] and all(w is not None for w in out.why)
+
+
+def test_a_detector_point_inside_the_palm_stands_and_one_off_it_gives_way():
+    """Within ``agree_m`` (the palm's thickness) of the keypoints' point both lie in the palm: the detector's
+    stands (made for the grasp-point convention); 3 cm off, the keypoints' is taken."""
+    kp = [[0.0, 0.0, 0.5]] * 4
+    dets = [det([0.0, 0.0, 0.51]), det([0.0, 0.0, 0.51]), det([0.0, 0.0, 0.53]), det([0.0, 0.0, 0.53])]
+    out = hand_points(dets, poses(kp), np.eye(4), agree_m=0.02)
+    assert out.source == ["detector (agrees)"] * 2 + ["keypoints"] * 2
+    np.testing.assert_allclose(out.camera[:, 2], [0.51, 0.51, 0.5, 0.5])
+    assert hand_points(dets, poses(kp), np.eye(4), agree_m=0.0).source == ["keypoints"] * 4

@@ -12,7 +12,8 @@ Then the trajectory's grasp point (:mod:`studio.perception.trajectory.hand_point
 with the default settings (the ``auto`` hand detector) on the same bundles and on ``wide_demos`` test
 demonstrations of the wide distribution (seeds 2000.., :func:`studio.bench.wide.demo_list`; rendered into
 its cache when missing), each also with ``trajectory.hand_keypoints`` off (the detector's point: the figure
-before), sharing the detectors' results. Printed: grasp-point RMS inside the true contact windows per
+before) and with ``keypoint_agree_m`` 0 (the keypoints' point wherever trusted), sharing the detectors'
+results. Printed: grasp-point RMS inside the true contact windows per
 bundle, per task and per named condition, worst first, and where the points came from.
 """
 
@@ -103,7 +104,8 @@ def bench_handpose(seeds=TEST_SEEDS, tasks=("pick_place", "box_open"), frames: i
     return rows
 
 
-SOURCE_SHORT = {"keypoints": "kp", "detector+offset": "det+off", "detector": "det", "none": "none"}
+SOURCE_SHORT = {"keypoints": "kp", "detector (agrees)": "agree", "detector+offset": "det+off", "detector": "det",
+                "none": "none"}
 
 
 def trajectory_row(path: Path, task: str) -> dict:
@@ -124,6 +126,8 @@ def trajectory_row(path: Path, task: str) -> dict:
         cpu = time.process_time() - c0
         off = extract(b, PerceptionSettings.model_validate({"trajectory": {"hand_keypoints": False}}), cache=cache,
                       frame_cache=False)
+        kp_only = extract(b, PerceptionSettings.model_validate({"trajectory": {"keypoint_agree_m": 0.0}}),
+                          cache=cache, frame_cache=False)
         src = (on.signals.get("grasp_point") or {}).get("source")
         inside = [k for s, e in truth["contact_windows"] for k in range(s, e + 1)]
         used = [src[k] for k in inside] if src else ["det"] * len(inside)
@@ -131,27 +135,31 @@ def trajectory_row(path: Path, task: str) -> dict:
         return {"task": task, "seed": gt.get("seed"), "bundle": path.name, "conditions": conds, "cpu_s": cpu,
                 "rms_m": evaluate(on.to_json(), truth)["trajectory_rms_m"],
                 "rms_detector_m": evaluate(off.to_json(), truth)["trajectory_rms_m"],
+                "rms_keypoints_only_m": evaluate(kp_only.to_json(), truth)["trajectory_rms_m"],
                 "sources": {SOURCE_SHORT.get(u, u): used.count(u) for u in dict.fromkeys(used)}}
     finally:
         b.close()
 
 
 def _group_line(name: str, rows: list[dict]) -> tuple[float, str]:
-    on = [r["rms_m"] for r in rows if r["rms_m"] is not None]
-    off = [r["rms_detector_m"] for r in rows if r["rms_detector_m"] is not None]
+    on, off, kp = ([r[key] for r in rows if r[key] is not None]
+                   for key in ("rms_m", "rms_detector_m", "rms_keypoints_only_m"))
     med = float(np.median(on)) if on else float("nan")
     return med, (f"{name:<22} {len(rows):>5} {1000 * med:>9.1f} {_f(_rms(on), 1000, 9)} {_f(_max0(on), 1000, 8)}"
+                 f" {_f(float(np.median(kp)) if kp else None, 1000, 12)}"
                  f" {_f(float(np.median(off)) if off else None, 1000, 12)} {_f(_rms(off), 1000, 9)}")
 
 
 def print_trajectory(title: str, rows: list[dict], groups: dict[str, list[dict]]) -> None:
     """Per bundle, then per group (task or condition) worst first (by the median bundle's RMS)."""
     print(f"\n{title}: grasp-point RMS inside the true contact windows (mm)")
-    print(f"{'bundle':<40} {'keypoints':>9} {'detector':>9}  points used (kp = keypoints, det+off = detector + "
-          "carried offset, det = detector)")
+    print(f"{'bundle':<40} {'default':>9} {'kp only':>9} {'detector':>9}  points used by the default (kp = "
+          "keypoints, agree = detector agreeing with them, det+off = detector + carried offset, det = detector)")
     for r in sorted(rows, key=lambda r: -(r["rms_m"] or 0.0)):
-        print(f"{r['bundle']:<40} {_f(r['rms_m'], 1000, 9)} {_f(r['rms_detector_m'], 1000, 9)}  {r['sources']}")
-    print(f"{'group':<22} {'demos':>5} {'median':>9} {'RMS':>9} {'worst':>8} {'det median':>12} {'det RMS':>9}")
+        print(f"{r['bundle']:<40} {_f(r['rms_m'], 1000, 9)} {_f(r['rms_keypoints_only_m'], 1000, 9)} "
+              f"{_f(r['rms_detector_m'], 1000, 9)}  {r['sources']}")
+    print(f"{'group':<22} {'demos':>5} {'median':>9} {'RMS':>9} {'worst':>8} {'kp-only med':>12} {'det median':>12} "
+          f"{'det RMS':>9}")
     lines = [_group_line("all", rows)] + sorted((_group_line(g, rs) for g, rs in groups.items()),
                                                 key=lambda t: -t[0] if np.isfinite(t[0]) else 0.0)
     for _, line in lines:

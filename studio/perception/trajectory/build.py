@@ -191,7 +191,8 @@ def with_hand_points(hand_dets: Sequence, handpose, T_world_camera: np.ndarray, 
     if handpose is None or not settings.hand_keypoints or settings.point != "detector":
         return list(hand_dets), None
     hp = hand_points(hand_dets, handpose, T_world_camera, settings.keypoint_min_palm_measured,
-                     settings.keypoint_bridge_frames, windows, settings.keypoint_min_measured)
+                     settings.keypoint_bridge_frames, windows, settings.keypoint_min_measured,
+                     settings.keypoint_agree_m)
     out = list(hand_dets)
     for k, d in enumerate(hand_dets):
         if d is not None and hp.source[k] != "none":

@@ -23,6 +23,14 @@ Trust (:func:`keypoint_trust`), for reasons of geometry, not thresholds fitted t
 - a pinch point is the tips' midpoint: both tips placed, at least one by its own depth, the other at
   most from its bones (a tip inferred from the hand's depth alone is only a guess along its ray).
 
+Where the keypoints are trusted and the detector's point lies within ``agree_m`` of theirs (default
+20 mm: the palm's thickness, about twice a knuckle's depth under the skin), both are points inside the
+palm and the detector's stands (source ``detector (agrees)``): the built-in detector's point is made
+for the studio's grasp-point convention, while a learned model's MCPs sit at the knuckles, a few mm
+from that convention's joints (docs/handpose.md). Farther apart, the detector's point is not in the palm
+(its blob reached the forearm, a sleeve or the object, or its depth read something else) and the
+keypoints' point is taken. ``agree_m`` 0 always takes the keypoints'.
+
 Frames without a trusted point but with the detector's point get the detector's point moved by the
 offset (keypoint point - detector point) seen in the nearest trusted frames (median of up to
 :data:`OFFSET_FRAMES` on each side, interpolated in time between the two sides) within
@@ -46,7 +54,7 @@ PALM_POINTS = (0, 5, 9, 13, 17)        # wrist and the four MCPs: what the palm 
 PALM_REQUIRED = (0, 5, 17)             # the palm's normal and its back direction
 OFFSET_FRAMES = 3                      # trusted frames per side whose offsets are medianed
 
-SOURCES = ("keypoints", "detector+offset", "detector", "none")
+SOURCES = ("keypoints", "detector (agrees)", "detector+offset", "detector", "none")
 
 
 @dataclass
@@ -122,7 +130,8 @@ def _stretch(k: int, cuts: list[int], n: int) -> tuple[int, int]:
 
 
 def hand_points(hand_dets: Sequence, handpose, T_world_camera: np.ndarray, min_palm_measured: int = 4,
-                bridge_frames: int = 15, windows: Sequence[Sequence[int]] = (), min_measured: int = 11) -> HandPoints:
+                bridge_frames: int = 15, windows: Sequence[Sequence[int]] = (), min_measured: int = 11,
+                agree_m: float = 0.02) -> HandPoints:
     """Per frame the grasp point in the camera frame and where it came from (module docstring).
     ``hand_dets``: detections (``grasp_point_camera`` (3,) m or None) or None; ``handpose``:
     :class:`~studio.perception.handpose.stage.HandPoses` of the same frames, or None (then every frame
@@ -147,11 +156,16 @@ def hand_points(hand_dets: Sequence, handpose, T_world_camera: np.ndarray, min_p
         why.append(reason)
     has_det = np.all(np.isfinite(det), axis=1)
     offsets = {k: kp[k] - det[k] for k in range(n) if why[k] is None and has_det[k]}
+    agrees = {k for k, off in offsets.items() if float(np.linalg.norm(off)) <= agree_m}
+    offsets.update({k: np.zeros(3) for k in agrees})
     cuts = sorted({int(w[0]) for w in windows} | {int(w[1]) + 1 for w in windows})
     out = np.full((n, 3), np.nan)
     source: list[str] = []
     for k in range(n):
-        if why[k] is None:
+        if k in agrees:
+            out[k] = det[k]
+            source.append("detector (agrees)")
+        elif why[k] is None:
             out[k] = kp[k]
             source.append("keypoints")
         elif not has_det[k]:

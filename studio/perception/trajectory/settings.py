@@ -28,6 +28,9 @@ class TrajectorySettings(BaseModel):
     keypoint_min_measured: int = Field(11, ge=1, le=21, description="... and when at least this many of the 21 "
                                        "keypoints agree with their own depth (else the palm or the fingers read a "
                                        "surface that is not the hand)")
+    keypoint_agree_m: float = Field(0.02, ge=0.0, le=0.2, description="where the detector's point is within this "
+                                    "(m; the palm's thickness) of the trusted keypoints' point, both lie in the palm "
+                                    "and the detector's stands (0 = always the keypoints')")
     keypoint_bridge_frames: int = Field(15, ge=0, le=120, description="frames (either side) over which the offset "
                                         "between the keypoints' point and the detector's is carried into frames "
                                         "without trusted keypoints")
