@@ -68,7 +68,9 @@ def extract(bundle: Bundle, settings: PerceptionSettings | None = None, annotati
     user_windows = ann.get("contact_windows")
     windows = [list(map(int, w)) for w in user_windows] if user_windows is not None else detected
     with timed(timing, "trajectory"):
-        traj = _trajectory(run, det, windows)
+        traj = _trajectory(run, det, windows, handpose)
+    if traj.hand_points is not None:        # where each frame's grasp point came from (keypoints / detector)
+        signals["grasp_point"] = traj.hand_points.summary()
     warnings += _trajectory_warnings(windows, traj)
     with timed(timing, "table"):
         plane = run.cache.get_or_run("table", _key(run.fp), lambda: _table(bundle)) if bundle.has_depth else None
@@ -138,12 +140,12 @@ def _filter_by_gaps(run: Run, det: Detections, hands_in: str, detected: list, si
     return detected
 
 
-def _trajectory(run: Run, det: Detections, windows: list[list[int]]) -> Any:
+def _trajectory(run: Run, det: Detections, windows: list[list[int]], handpose: Any = None) -> Any:
     """The grasp-point trajectory (world, m) and its phases; a tongs bundle's is the tool-centre point."""
     b = run.bundle
     # depth views convert only the patches read around the hand (bundle.depth converts whole frames)
     traj = build_trajectory(det.hands, b.depth_view, b.meta.K, b.meta.T_world_camera, windows, run.st.trajectory,
-                            object_boxes=det.object_boxes)
+                            object_boxes=det.object_boxes, handpose=handpose)
     if det.tongs is not None:     # the tongs' tool-centre point is the grasp point
         from studio.perception.trajectory import phases as phase_labels
 
