@@ -120,6 +120,11 @@ def trajectory_row(path: Path, task: str) -> dict:
     b = open_bundle(path)
     try:
         gt = b.ground_truth()
+        if gt is None:
+            from studio.errors import StudioError
+
+            raise StudioError(f"{path}: no ground_truth.json; the handpose bench needs synthetic demonstrations "
+                              "(delete the folder to have it rendered again)")
         truth = {**gt, "contact_windows": expected_windows(gt)}
         cache, c0 = StageCache(), time.process_time()
         on = extract(b, PerceptionSettings(), cache=cache, frame_cache=False)

@@ -152,7 +152,7 @@ def hand_points(hand_dets: Sequence, handpose, T_world_camera: np.ndarray, min_p
         if reason is None and not np.all(np.isfinite(g.point)):
             reason = "no gripper pose from the keypoints"
         if reason is None:
-            kp[k] = T_cw[:3, :3] @ np.asarray(g.point, float) + T_cw[:3, 3]
+            kp[k] = T_cw[:3, :3] @ np.asarray(g.point, dtype=np.float64) + T_cw[:3, 3]
         why.append(reason)
     has_det = np.all(np.isfinite(det), axis=1)
     offsets = {k: kp[k] - det[k] for k in range(n) if why[k] is None and has_det[k]}
