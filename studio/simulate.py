@@ -19,7 +19,9 @@ def demo_object(bundle, extraction, use_truth: bool = False) -> tuple[np.ndarray
     """(T_world_object at the start, size [x, y, z], place position (3,) or None, extra scene info).
 
     From the ground truth when ``use_truth`` (synthetic bundles), else from the depth inside the object
-    box in the first and last frames where the hand does not cover it.
+    box in the first and last frames where the hand does not cover it. ``extra["object_path"]`` (N, 3)
+    world m is the demonstrated path of the object's origin (the truth's, else :func:`demo_object_path`),
+    so the verdict knows a slide along the table from a lift (:func:`simulate_plan` takes it out).
     """
     gt = bundle.ground_truth() if use_truth else None
     if gt is not None:
@@ -27,8 +29,9 @@ def demo_object(bundle, extraction, use_truth: bool = False) -> tuple[np.ndarray
         from studio.sim.verdict import demo_from_ground_truth
 
         args = scene_args_from_ground_truth(gt)
-        place = np.asarray(demo_from_ground_truth(gt)["place_position"], float)
-        return args["T_world_object"], args["object_size"], place, args["extra"]
+        demo = demo_from_ground_truth(gt)
+        place = np.asarray(demo["place_position"], float)
+        return args["T_world_object"], args["object_size"], place, {**args["extra"], "object_path": demo["object_path"]}
     from studio.perception.object3d import estimate_object, object_points
 
     def free_frames(order):
@@ -53,7 +56,22 @@ def demo_object(bundle, extraction, use_truth: bool = False) -> tuple[np.ndarray
     if est0 is None:
         raise StudioError("the object is never seen without the hand in front of it, so its size and pose are "
                           "unknown; fix its box on a frame before the grasp, or simulate with the ground truth")
-    return est0.T_world_object, est0.size, None if est1 is None else est1.T_world_object[:3, 3], {}
+    path = demo_object_path(extraction, est0.T_world_object)
+    return (est0.T_world_object, est0.size, None if est1 is None else est1.T_world_object[:3, 3],
+            {} if path is None else {"object_path": path.tolist()})
+
+
+def demo_object_path(extraction, T_world_object: np.ndarray) -> np.ndarray | None:
+    """The object's demonstrated path (N, 3) world m from the perceived grasp-point trajectory inside the
+    contact windows, moved so it starts at the object's origin ``T_world_object`` (the object moves rigidly
+    with the grasp point while held); None without a finite point in a window."""
+    traj = np.asarray(extraction.trajectory_world, float)
+    idx = [k for s, e in extraction.contact_windows for k in range(int(s), int(e) + 1) if 0 <= k < len(traj)]
+    pts = traj[idx] if idx else np.zeros((0, 3))
+    pts = pts[np.all(np.isfinite(pts), axis=1)]
+    if not len(pts):
+        return None
+    return pts - pts[0] + np.asarray(T_world_object, float)[:3, 3]
 
 
 def simulate_plan(plan, task: str, table_height: float, T_world_object: np.ndarray, object_size: list[float],
@@ -67,6 +85,8 @@ def simulate_plan(plan, task: str, table_height: float, T_world_object: np.ndarr
     from studio.sim.scene import build_sim_scene
     from studio.sim.verdict import judge
 
+    extra = dict(extra or {})
+    object_path = extra.pop("object_path", None)
     model = robot or load_robot(plan.robot if plan.robot in ("panda", "ur5") else plan.robot,
                                 T_world_robot=plan.T_world_robot)
     scene = build_sim_scene(model, task, table_height, T_world_object, object_size, extra)
@@ -74,6 +94,8 @@ def simulate_plan(plan, task: str, table_height: float, T_world_object: np.ndarr
     demo: dict[str, Any] = {}
     if place is not None:
         demo["place_position"] = np.asarray(place, float).tolist()
+    if object_path is not None and task != "box_open":
+        demo["object_path"] = np.asarray(object_path, float).reshape(-1, 3).tolist()
     verdict = judge(run, task, demo).to_json()
     verdict["sim"] = {"sim_seconds": round(run.sim_seconds, 3), "wall_seconds": round(run.wall_seconds, 3),
                       "real_time_factor": round(run.sim_seconds / max(run.wall_seconds, 1e-9), 1),

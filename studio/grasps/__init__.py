@@ -239,7 +239,8 @@ def propose_from_cloud(points_world: np.ndarray, pixels: np.ndarray, box, camera
     seg = segment_object(vox, vpix, box, np.asarray(camera_position, float), table,
                          cluster_tolerance=settings.cluster_tolerance_m, min_points=settings.min_cluster_points,
                          table_threshold=settings.table_threshold_m, plane_threshold=settings.plane_threshold_m,
-                         wall_max_fraction=settings.wall_max_fraction, seed=settings.seed)
+                         wall_max_fraction=settings.wall_max_fraction, seed=settings.seed,
+                         touched=contact_point_world)
     timing["segment"] = time.perf_counter() - t1
     table = seg.table
     warnings.extend(seg.warnings)
@@ -332,7 +333,7 @@ def propose_grasps(bundle, object_boxes: Sequence[Sequence[float] | None], hand_
         raise GraspError(f"contact_frame {contact_frame} is outside the demonstration's frames 0..{n - 1}")
     if top < 1:
         raise GraspError(f"top must be at least 1, got {top}")
-    for i, (ob, hb) in enumerate(zip(object_boxes, hand_boxes)):
+    for i, (ob, hb) in enumerate(zip(object_boxes, hand_boxes, strict=False)):
         _check_box(ob, f"object_boxes[{i}]")
         _check_box(hb, f"hand_boxes[{i}]")
     cp = None

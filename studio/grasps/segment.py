@@ -234,8 +234,13 @@ def principal_axes(points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarr
     return c, axes, proj.max(axis=0) - proj.min(axis=0)
 
 
+#: a cluster with a point this close to the demonstrated contact point is what the hand touched (m)
+TOUCH_RADIUS_M = 0.06
+
+
 def pick_cluster(labels: np.ndarray, k: int, pixels: np.ndarray, box, min_points: int,
-                 heights: np.ndarray | None = None, support_m: float = 0.03) -> int | None:
+                 heights: np.ndarray | None = None, support_m: float = 0.03, points: np.ndarray | None = None,
+                 touched: np.ndarray | None = None, touch_radius_m: float = TOUCH_RADIUS_M) -> int | None:
     """The object's cluster: the largest one near the box centre, standing on the table.
 
     Each cluster with at least ``min_points`` points scores (points inside ``box``) x exp(-2 r^2), r the
@@ -243,6 +248,11 @@ def pick_cluster(labels: np.ndarray, k: int, pixels: np.ndarray, box, min_points
     above the table, a cluster whose bottom (5th percentile) is more than ``support_m`` above the table
     (a hand or a tool hovering in front of the object) scores exp(-((bottom - support_m) / support_m)^2)
     times less. None when no cluster qualifies.
+
+    With ``points`` (N, 3) world m and ``touched`` (3,), the demonstrated contact point, a cluster with a
+    point within ``touch_radius_m`` of it is not penalised for hovering: the hand touched it, so it is the
+    object (the demonstrator's hand is cut out before), held up by something the depth lost (a box on a
+    riser whose sides went out with the vertical planes).
     """
     x0, y0, x1, y1 = (float(v) for v in box)
     cx, cy = (x0 + x1) / 2, (y0 + y1) / 2
@@ -257,7 +267,9 @@ def pick_cluster(labels: np.ndarray, k: int, pixels: np.ndarray, box, min_points
         inside = np.count_nonzero((uv[:, 0] >= x0) & (uv[:, 0] < x1) & (uv[:, 1] >= y0) & (uv[:, 1] < y1))
         r = np.hypot(np.nanmean(uv[:, 0]) - cx, np.nanmean(uv[:, 1]) - cy) / half
         score = inside * float(np.exp(-2.0 * r * r))
-        if heights is not None:
+        near = (touched is not None and points is not None and
+                float(np.min(np.linalg.norm(points[m] - touched, axis=1))) <= touch_radius_m)
+        if heights is not None and not near:
             bottom = float(np.percentile(heights[m], 5))
             if bottom > support_m:
                 score *= float(np.exp(-((bottom - support_m) / support_m) ** 2))
@@ -266,15 +278,53 @@ def pick_cluster(labels: np.ndarray, k: int, pixels: np.ndarray, box, min_points
     return best
 
 
+#: a cluster floating at most this far above the object's top, inside its outline, is part of it (m)
+ATTACH_GAP_M = 0.045
+#: how far past the object's outline (in its horizontal principal axes) an attached part may reach (m)
+ATTACH_MARGIN_M = 0.01
+
+
+def attached_parts(points: np.ndarray, labels: np.ndarray, k: int, lab: int, heights: np.ndarray,
+                   max_gap_m: float = ATTACH_GAP_M, margin_m: float = ATTACH_MARGIN_M) -> np.ndarray:
+    """Labels of the clusters that belong to the object's cluster ``lab`` although the depth does not join
+    them: a part that floats above it (its lowest point above the object's top, at most ``max_gap_m`` higher)
+    and lies inside its outline (every point within ``margin_m`` of the object's extent along its two
+    horizontal principal axes). Nothing floats, so such a part is held up by something the camera misses:
+    the thin posts of a lid's bar handle (~1 cm at 1 m is a few depth pixels, often lost to noise and
+    holes), a knob. The demonstrator's hand never counts: its pixels are left out before clustering.
+    ``points`` (N, 3) world m, ``heights`` (N,) above the table (m)."""
+    obj = labels == lab
+    P = points[obj, :2]
+    c = P.mean(axis=0)
+    _, _, vt = np.linalg.svd(P - c, full_matrices=False)
+    proj = (P - c) @ vt.T
+    lo, hi = proj.min(axis=0) - margin_m, proj.max(axis=0) + margin_m
+    top = float(np.percentile(heights[obj], 99))
+    out = []
+    for other in range(k):
+        m = labels == other
+        if other == lab or m.sum() < 3:
+            continue
+        bottom = float(heights[m].min())
+        if not (top - 0.005 < bottom <= top + max_gap_m):
+            continue
+        q = (points[m, :2] - c) @ vt.T
+        if np.all((q >= lo) & (q <= hi)):
+            out.append(other)
+    return np.asarray(out, int)
+
+
 def segment_object(points: np.ndarray, pixels: np.ndarray, box, viewpoint: np.ndarray, table: TablePlane | None,
                    cluster_tolerance: float = 0.012, min_points: int = 30, table_threshold: float = 0.01,
                    plane_threshold: float = 0.006, wall_max_fraction: float = 0.5, seed: int = 0,
-                   support_m: float = 0.03) -> Segmentation:
-    """Planes out, clusters found, the object's cluster kept (see :func:`remove_planes`, :func:`pick_cluster`).
+                   support_m: float = 0.03, touched: np.ndarray | None = None) -> Segmentation:
+    """Planes out, clusters found, the object's cluster kept (see :func:`remove_planes`, :func:`pick_cluster`)
+    with the parts floating just above it that the depth did not join to it (:func:`attached_parts`).
 
     ``points`` (N, 3) world, ``pixels`` (N, 2) their image positions, ``box`` the object's pixel box,
     ``viewpoint`` the camera position (world). The obstacles are the other clusters standing on the table
     (bottom within 2 ``support_m`` of it); ones hovering higher (a hand, a held tool) are left out.
+    ``touched``: the demonstrated contact point (world, m), if known (see :func:`pick_cluster`).
     """
     warnings: list[str] = []
     keep, planes, table = remove_planes(points, viewpoint, table, table_threshold, plane_threshold,
@@ -287,12 +337,15 @@ def segment_object(points: np.ndarray, pixels: np.ndarray, box, viewpoint: np.nd
         return Segmentation(None, points[rest], planes, warnings, 0, table)
     labels, k = euclidean_clusters(points[rest], cluster_tolerance)
     heights = points[rest] @ table.normal + table.d if table is not None else None
-    lab = pick_cluster(labels, k, pixels[rest], box, min_points, heights, support_m)
+    lab = pick_cluster(labels, k, pixels[rest], box, min_points, heights, support_m, points[rest],
+                       None if touched is None else np.asarray(touched, float).reshape(3))
     if lab is None:
         warnings.append(f"no cluster of at least {min_points} points near the object box's centre: the object "
                         "is too small or its depth is missing; redraw the box or lower the voxel size")
         return Segmentation(None, points[rest], planes, warnings, k, table)
     m = labels == lab
+    if heights is not None:
+        m |= np.isin(labels, attached_parts(points[rest], labels, k, lab, heights))
     obj = points[rest[m]]
     c, axes, ext = principal_axes(obj)
     info = ClusterInfo(points=obj, centroid=c, axes=axes, extents=ext, n_points=len(obj), label=int(lab))
@@ -302,6 +355,6 @@ def segment_object(points: np.ndarray, pixels: np.ndarray, box, viewpoint: np.nd
     if heights is not None:
         for other in range(k):
             mo = labels == other
-            if other != lab and np.percentile(heights[mo], 5) > 2 * support_m:
+            if not m[mo].any() and np.percentile(heights[mo], 5) > 2 * support_m:
                 obstacle &= ~mo
     return Segmentation(info, points[rest[obstacle]], planes, warnings, k, table)
