@@ -303,10 +303,18 @@ def _in_voxels(points: np.ndarray, centres: np.ndarray, voxel: float) -> np.ndar
     return np.isin(fp, fc)
 
 
-def _frame_table(depth: np.ndarray, K: np.ndarray, T_world_camera: np.ndarray, seed: int) -> TablePlane | None:
+def _frame_table(depth: np.ndarray, K: np.ndarray, T_world_camera: np.ndarray, seed: int,
+                 crop_points: np.ndarray | None = None) -> TablePlane | None:
+    """The table in a whole frame: the plane the object's crop (``crop_points`` (N, 3) world m) stands on,
+    its lowest points' z (5th percentile) bounding it (the floor, seen by a far camera, is lower)."""
     p = depth_to_points(depth, K, 12).reshape(-1, 3)      # every 12th pixel: ~2000 points over 640 x 480
     p = apply(T_world_camera, p[np.isfinite(p[:, 2])])
-    return find_table(p, threshold=0.008, min_fraction=0.15, seed=seed)
+    support = None
+    if crop_points is not None and len(crop_points):
+        z = np.asarray(crop_points, float).reshape(-1, 3)[:, 2]
+        z = z[np.isfinite(z)]
+        support = float(np.percentile(z, 5)) if len(z) else None
+    return find_table(p, threshold=0.008, min_fraction=0.15, seed=seed, support_z=support)
 
 
 def propose_grasps(bundle, object_boxes: Sequence[Sequence[float] | None], hand_boxes: Sequence[Sequence[float] | None],
@@ -360,7 +368,7 @@ def propose_grasps(bundle, object_boxes: Sequence[Sequence[float] | None], hand_
             "outside the image or empty; redraw the box around the object or check the depth"], frames=frames,
             timing={"crop": t_crop, "total": time.perf_counter() - t0})
     t1 = time.perf_counter()
-    table = _frame_table(depths[-1], meta.K, meta.T_world_camera, settings.seed)
+    table = _frame_table(depths[-1], meta.K, meta.T_world_camera, settings.seed, crop.points)
     t_table = time.perf_counter() - t1
     box = object_boxes[frames[-1]]
     cam = meta.T_world_camera[:3, 3]

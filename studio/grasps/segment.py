@@ -114,16 +114,13 @@ def fit_plane_constrained(points: np.ndarray, orientation: Literal["horizontal",
     return n, float(dd), inl
 
 
-def find_table(points: np.ndarray, threshold: float = 0.008, min_fraction: float = 0.1, planes: int = 3,
-               seed: int = 0) -> TablePlane | None:
-    """The table: the lowest horizontal plane holding at least ``min_fraction`` of ``points`` (N, 3, world).
-
-    Up to ``planes`` horizontal planes are peeled off; an object's top is higher than the table it stands
-    on, so the lowest well-supported one wins. None when no horizontal plane has the support.
-    """
+def horizontal_planes(points: np.ndarray, threshold: float = 0.008, min_fraction: float = 0.1, planes: int = 3,
+                      seed: int = 0) -> list[TablePlane]:
+    """Up to ``planes`` horizontal planes peeled off ``points`` (N, 3, world) by RANSAC, each holding at least
+    ``min_fraction`` of them, in the order found (the largest first)."""
     pts = points[np.all(np.isfinite(points), axis=1)]
     if len(pts) < 30:
-        return None
+        return []
     rng = np.random.default_rng(seed)
     remaining = pts
     found: list[TablePlane] = []
@@ -139,9 +136,49 @@ def find_table(points: np.ndarray, threshold: float = 0.008, min_fraction: float
         remaining = remaining[~mask]
         if len(remaining) < 30:
             break
+    return found
+
+
+def find_table(points: np.ndarray, threshold: float = 0.008, min_fraction: float = 0.1, planes: int = 3,
+               seed: int = 0, support_z: float | None = None) -> TablePlane | None:
+    """The table: the lowest horizontal plane holding at least ``min_fraction`` of ``points`` (N, 3, world).
+
+    Up to ``planes`` horizontal planes are peeled off; an object's top is higher than the table it stands
+    on, so the lowest well-supported one wins. With ``support_z`` (world z, m: the lowest of the object's
+    crop, where it stands), the highest plane not above it (within 2 cm) wins instead: a camera far from
+    the table also sees the floor, the lowest plane, which the object does not stand on. None when no
+    horizontal plane has the support.
+    """
+    found = horizontal_planes(points, threshold, min_fraction, planes, seed)
     if not found:
         return None
+    if support_z is not None:
+        under = [t for t in found if t.height <= support_z + 0.02]
+        if under:
+            return max(under, key=lambda t: t.height)
     return min(found, key=lambda t: t.height)
+
+
+#: the table's points reach this many noise deviations above it (see :func:`table_noise_threshold`)
+TABLE_NOISE_SIGMAS = 3.0
+#: ... but the table never takes more than this off the object's bottom (m)
+TABLE_THRESHOLD_MAX_M = 0.02
+
+
+def table_noise_threshold(h: np.ndarray, floor_m: float, sigmas: float = TABLE_NOISE_SIGMAS,
+                          cap_m: float = TABLE_THRESHOLD_MAX_M) -> float:
+    """Height (m) under which a point counts as table: ``floor_m``, or ``sigmas`` times the depth noise
+    measured on the table when that is larger (at most ``cap_m``). The noise is read from the points
+    below the plane (``h`` (N,) heights above it, m, within 5 cm under it): nothing real lies under the
+    table top, so they are the lower half of the table's own scatter (robust deviation 1.4826 x the median
+    of |h|), which reaches as far above it. A depth camera's noise grows with the square of the distance:
+    at 1.2 m and more, a fixed 7 mm left a rim of table around the object that joined its cluster and
+    tripled its extent (wide test demos; docs/robot.md)."""
+    below = -h[(h < 0) & (h > -0.05)]
+    if len(below) < 20:
+        return float(floor_m)
+    sigma = 1.4826 * float(np.median(below))
+    return float(np.clip(sigmas * sigma, floor_m, max(cap_m, floor_m)))
 
 
 def remove_planes(points: np.ndarray, viewpoint: np.ndarray, table: TablePlane | None,
@@ -168,10 +205,12 @@ def remove_planes(points: np.ndarray, viewpoint: np.ndarray, table: TablePlane |
         table = find_table(points, threshold=plane_threshold, seed=seed)
     if table is not None:
         h = points @ table.normal + table.d
-        on = h < table_threshold
+        thr = table_noise_threshold(h, table_threshold)
+        on = h < thr
         keep &= ~on
         planes.append(Plane("table", table.normal, table.d, float(on.mean()), True,
-                            f"the table (z = {table.height:.3f} m) and everything below it"))
+                            f"the table (z = {table.height:.3f} m), everything below it and up to "
+                            f"{1000 * thr:.0f} mm above it (its depth noise)"))
     for _ in range(2):
         idx = np.flatnonzero(keep)
         if len(idx) < min_plane_points:
