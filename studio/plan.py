@@ -254,13 +254,13 @@ def _plan_once(model, st: PlanSettings, trajectory_world, windows, fps, table_he
         k = p.get("segment")
         if isinstance(k, int) and 0 <= k < len(segments):
             p["segment"] = f"skill {getattr(segments[k], 'skill', 0) + 1} {segments[k].kind} ({getattr(segments[k], 'note', '')})"
-    for sp, seg in zip(rp.segments, segments):
+    for sp, seg in zip(rp.segments, segments, strict=False):
         if not sp.ok and not any(p.get("segment", "").startswith(f"skill {getattr(seg, 'skill', 0) + 1} {seg.kind}")
                                  for p in problems):
             problems.append({"kind": "segment", "frame": None, "index": -1, "segment": seg.kind, "cause": sp.message,
                              "fix": "see the message"})
     skills: list[dict] = []
-    for sp, seg in zip(rp.segments, segments):
+    for sp, seg in zip(rp.segments, segments, strict=False):
         if seg.kind == "dwell":
             skills.append({"skill": seg.skill + 1, "event": "close" if seg.gripper[-1] > 0.5 else "open",
                            "frame": seg.frames[0] if seg.frames else None, "time": round(sp.t0, 3)})
@@ -305,7 +305,7 @@ def plan_extraction(bundle, extraction, settings: PlanSettings | None = None, us
     if extraction.tongs and extraction.tongs.get("T_world_tcp"):
         tcp = [None if T is None else np.asarray(T) for T in extraction.tongs["T_world_tcp"]]
     st = settings or PlanSettings()
-    poses, info, warnings = choose_grasps(bundle, extraction, st, user_grasps)
+    poses, info, warnings = choose_grasps(bundle, extraction, st, user_grasps, pts)
     _seat(poses, info, pts, extraction.table_height, st)
     plan = plan_demo(extraction.trajectory_world, extraction.contact_windows, extraction.fps, extraction.table_height,
                      st, object_points=pts, tcp_poses=tcp, grasp={"windows": info}, grasp_poses=poses)
@@ -320,7 +320,7 @@ def _seat(poses: list, info: list[dict], object_points, table_height: float, st:
     from studio.grasps.depth import seat_grasp
 
     g = GripperGeometry.ur() if st.robot == "ur5" else GripperGeometry.panda()
-    for k, (T, inf) in enumerate(zip(poses, info)):
+    for k, (T, inf) in enumerate(zip(poses, info, strict=False)):
         if T is None or inf.get("source") != "proposal" or inf.get("hinge"):
             continue
         poses[k], lowered = seat_grasp(T, object_points, table_height, g)
@@ -332,16 +332,19 @@ HINGE_CANDIDATES = 10
 HANDLE_SCORE_RATIO = 0.75
 
 
-def hinge_window(path: np.ndarray, settings: RetargetSettings) -> bool:
+def hinge_window(path: np.ndarray, settings: RetargetSettings, object_points: np.ndarray | None = None) -> bool:
     """Whether a contact window's path (N, 3) world m turns about a hinge (see
-    :func:`studio.retarget.is_hinge_motion`); unknown points are skipped."""
-    from studio.retarget import fit_arc, hinge_subwindow, is_hinge_motion
+    :func:`studio.retarget.is_hinge_motion`), or, with the object's points (world m), is a level-ending turn
+    about the object's top edge (:func:`studio.retarget.lid_by_geometry`: a handle near its hinge), as the
+    retargeting decides; unknown points are skipped."""
+    from studio.retarget import fit_arc, hinge_subwindow, is_hinge_motion, lid_by_geometry
 
     pts = path[np.all(np.isfinite(path), axis=1)]
     if len(pts) < 5 or settings.articulated == "no":
         return False
-    return is_hinge_motion(fit_arc(pts), pts, settings) or (settings.articulated == "auto"
-                                                              and hinge_subwindow(pts, settings) is not None)
+    arc = fit_arc(pts)
+    return is_hinge_motion(arc, pts, settings) or (settings.articulated == "auto" and (
+        hinge_subwindow(pts, settings) is not None or lid_by_geometry(arc, pts, object_points, settings)))
 
 
 def handle_candidate(candidates: list) -> int:
@@ -441,8 +444,8 @@ def _hand_grasp(hand, res, settings: PlanSettings, gripper, s: int, e: int) -> t
     return T, info
 
 
-def choose_grasps(bundle, extraction, settings: PlanSettings, user_grasps: dict | None = None
-                  ) -> tuple[list[np.ndarray | None], list[dict], list[str]]:
+def choose_grasps(bundle, extraction, settings: PlanSettings, user_grasps: dict | None = None,
+                  object_points: np.ndarray | None = None) -> tuple[list[np.ndarray | None], list[dict], list[str]]:
     """Per contact window: the user's grasp (``user_grasps[str(window index)]`` = 4x4), else the grasp the
     demonstrator's hand shows (``settings.hand``, from its keypoints; not for a hinge motion, whose handle
     grasp comes from the object), else the best grasp proposal on the object's cloud near the demonstrated
@@ -460,7 +463,7 @@ def choose_grasps(bundle, extraction, settings: PlanSettings, user_grasps: dict 
             info.append({"window": [s, e], "source": "user", "why": "set in the studio"})
             continue
         seg = extraction.trajectory_world[s:e + 1]
-        hinge = hinge_window(seg, settings.retarget)
+        hinge = hinge_window(seg, settings.retarget, object_points)
         hand = _hand_window(extraction, s, e) if settings.hand and extraction.tongs is None and not hinge else None
         if hand is not None and settings.grasp != "proposals":
             T, why = _hand_grasp(hand, None, settings, gripper, s, e)
@@ -484,10 +487,17 @@ def choose_grasps(bundle, extraction, settings: PlanSettings, user_grasps: dict 
             poses.append(T)
             info.append(why)
         elif res is not None and res.candidates:
-            k = handle_candidate(res.candidates) if hinge else 0
+            body_why = None
+            if hinge:
+                k = handle_candidate(res.candidates)
+            else:
+                from studio.grasps.choice import across_body
+
+                k, body_why = across_body(res.candidates, None if res.cluster is None else res.cluster.points,
+                                          gripper.max_opening_m)
             best = res.candidates[k]
             why = ("the highest, narrowest well-ranked grasp (a handle) near the demonstrated contact of a hinge motion"
-                   if hinge else "best-ranked grasp on the object's points near the demonstrated contact")
+                   if hinge else body_why or "best-ranked grasp on the object's points near the demonstrated contact")
             poses.append(np.asarray(best.T_world_grasp, float))
             info.append({"window": [s, e], "source": "proposal", "why": why, **best.to_json(), "rank": k,
                          "alternatives": len(res.candidates) - 1, "hinge": bool(hinge)})

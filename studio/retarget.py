@@ -75,6 +75,10 @@ class RetargetSettings(BaseModel):
                                        "path's overshoot would press an opened lid against its stop)")
     refine_lid: bool = Field(True, description="put a lid's hinge at the box's top far edge (from the object's "
                              "points) instead of the centre of the circle fitted to the hand's path")
+    lid_arc_trust_rms_m: float = Field(0.0025, ge=0.0, le=0.05, description="a lid's path this close to its fitted "
+                                       "circle (RMS, m) keeps the circle's centre as the hinge: every point on the lid "
+                                       "turns about the hinge, so a clean arc locates it to millimetres, the object's "
+                                       "points only to 1-3 cm (a box on a riser, a handle above the lid)")
     hinge_edge_quantile: float = Field(0.98, ge=0.5, le=1.0, description="quantile of the object's points across the "
                                        "hinge axis taken as the box's far edge (the hinge)")
     lid_top_quantile: float = Field(0.9, ge=0.5, le=1.0, description="quantile of the object's point heights taken as "
@@ -187,14 +191,15 @@ def refine_lid_arc(arc: Arc, path: np.ndarray, p_handle: np.ndarray, object_poin
     The axis is made horizontal. With the object's points (world, m, before the contact) the hinge is put
     at the lid's underside (``lid_top_quantile`` of the points' heights less ``lid_thickness_m``) at its far edge from the handle
     ``p_handle`` across the axis (``hinge_edge_quantile``); the path's angles are then measured about that
-    line. Without points only the axis is levelled."""
+    line. Without points, or when the path lies within ``lid_arc_trust_rms_m`` of its circle, only the axis is
+    levelled."""
     axis = np.array([arc.axis[0], arc.axis[1], 0.0])
     if np.linalg.norm(axis) < 1e-6:
         return arc
     axis /= np.linalg.norm(axis)
     centre = arc.centre.copy()
     pts = None if object_points is None else np.asarray(object_points, float).reshape(-1, 3)
-    if pts is not None and len(pts) >= 50:
+    if pts is not None and len(pts) >= 50 and arc.rms > settings.lid_arc_trust_rms_m:
         d = np.cross(axis, [0.0, 0.0, 1.0])
         if (arc.centre - p_handle) @ d < 0:
             d = -d                                    # from the handle towards the hinge

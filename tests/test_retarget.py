@@ -155,6 +155,7 @@ def test_lid_hinge_from_the_box_points():
     box = np.column_stack([rng.uniform(-0.0, 0.22, 3000), rng.uniform(-0.08, 0.08, 3000), rng.uniform(0.75, 0.86, 3000)])
     arc = fit_arc(lid)
     arc.centre = arc.centre + [0.03, 0.0, -0.03]
+    arc.rms = 0.006                                      # a perceived path: not a clean circle
     r = refine_lid_arc(arc, lid, lid[0], box, RetargetSettings(lid_thickness_m=0.0))
     assert abs(r.centre[0] - 0.0) < 0.01 and abs(r.centre[2] - 0.85) < 0.012 and abs(r.axis[2]) < 1e-9
     assert np.degrees(r.sweep) == pytest.approx(105, abs=3)

@@ -274,7 +274,7 @@ def principal_axes(points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarr
 
 
 #: a cluster with a point this close to the demonstrated contact point is what the hand touched (m)
-TOUCH_RADIUS_M = 0.06
+TOUCH_RADIUS_M = 0.08
 
 
 def pick_cluster(labels: np.ndarray, k: int, pixels: np.ndarray, box, min_points: int,
@@ -289,14 +289,15 @@ def pick_cluster(labels: np.ndarray, k: int, pixels: np.ndarray, box, min_points
     times less. None when no cluster qualifies.
 
     With ``points`` (N, 3) world m and ``touched`` (3,), the demonstrated contact point, a cluster with a
-    point within ``touch_radius_m`` of it is not penalised for hovering: the hand touched it, so it is the
-    object (the demonstrator's hand is cut out before), held up by something the depth lost (a box on a
-    riser whose sides went out with the vertical planes).
+    point within ``touch_radius_m`` of it is preferred to any other and not penalised for hovering: the hand
+    touched it, so it is the object (the demonstrator's hand is cut out before), held up by something the
+    depth lost (a box on a riser whose sides went out with the vertical planes), and not the larger wall of
+    the box next to it (a lid seen at a grazing angle breaks into rows of points).
     """
     x0, y0, x1, y1 = (float(v) for v in box)
     cx, cy = (x0 + x1) / 2, (y0 + y1) / 2
     half = max(1.0, 0.5 * np.hypot(x1 - x0, y1 - y0))
-    best, best_score = None, 0.0
+    best, best_score, best_near = None, 0.0, False
     for lab in range(k):
         m = labels == lab
         cnt = int(m.sum())
@@ -312,8 +313,8 @@ def pick_cluster(labels: np.ndarray, k: int, pixels: np.ndarray, box, min_points
             bottom = float(np.percentile(heights[m], 5))
             if bottom > support_m:
                 score *= float(np.exp(-((bottom - support_m) / support_m) ** 2))
-        if score > best_score:
-            best, best_score = lab, score
+        if score > 0 and (near, score) > (best_near, best_score):
+            best, best_score, best_near = lab, score, near
     return best
 
 
