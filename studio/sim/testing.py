@@ -170,8 +170,12 @@ def _yaw_near(sc: SimScene, yaw: float, T_now: np.ndarray) -> float:
 
 
 def pick_place_plan(sc: SimScene, place_xy, lift: float = 0.12, release_at: float | None = None,
-                    grasp_depth: float | None = None) -> tuple[tuple[np.ndarray, np.ndarray, np.ndarray], dict]:
+                    grasp_depth: float | None = None, grasp_offset_xy=(0.0, 0.0), yaw: float | None = None
+                    ) -> tuple[tuple[np.ndarray, np.ndarray, np.ndarray], dict]:
     """A scripted top-down pick of the scene's object and a place at ``place_xy`` (world, m).
+
+    The gripper closes above the object's origin moved by ``grasp_offset_xy`` (world, m), its closing axis
+    along world ``yaw`` rad (default: the object's y axis, the nearer of the two half turns).
 
     The object is carried on a lifted arc (``lift`` m above its start height). ``release_at`` in (0, 1):
     open the gripper at that fraction of the carry instead of at the place (an early release).
@@ -184,10 +188,11 @@ def pick_place_plan(sc: SimScene, place_xy, lift: float = 0.12, release_at: floa
     yaw0 = float(np.arctan2(T_obj[1, 0], T_obj[0, 0]))
     ez = H - 0.02 if grasp_depth is None else H - grasp_depth
     ez = max(ez, 0.5 * H)
-    p_grasp = np.array([T_obj[0, 3], T_obj[1, 3], h + ez])
-    p_place = np.array([place_xy[0], place_xy[1], h + ez + 0.004])
+    off = np.asarray(grasp_offset_xy, float)
+    p_grasp = np.array([T_obj[0, 3] + off[0], T_obj[1, 3] + off[1], h + ez])
+    p_place = np.array([place_xy[0] + off[0], place_xy[1] + off[1], h + ez + 0.004])
     scr = Script(sc)
-    yaw = _yaw_near(sc, yaw0, scr.T)
+    yaw = _yaw_near(sc, yaw0 if yaw is None else float(yaw), scr.T)
     T_grasp = top_down(p_grasp, yaw)
     T_place = top_down(p_place, yaw)
     T_pre = T_grasp.copy()
@@ -219,8 +224,8 @@ def pick_place_plan(sc: SimScene, place_xy, lift: float = 0.12, release_at: floa
     scr.move(T_after, 1.0)
     # the demonstrated object path: the object origin under the grasp point along the carry
     us = np.linspace(0, 1, 60)
-    path = np.array([carry(u)[:3, 3] - [0, 0, ez] for u in us])
-    demo = {"object_path": path.tolist(), "place_position": [p_place[0], p_place[1], h],
+    path = np.array([carry(u)[:3, 3] - [off[0], off[1], ez] for u in us])
+    demo = {"object_path": path.tolist(), "place_position": [p_place[0] - off[0], p_place[1] - off[1], h],
             "grasp_time": t_grasp_end}
     if release_time is not None:
         demo["release_time"] = release_time
