@@ -1,0 +1,74 @@
+"""A lid's hinge from a clean demonstrated arc, not from object points that a riser and a handle bias.
+
+Wide box demos on risers (e.g. test demo 2018): the depth shows the riser's top rim round the box and the
+handle bar above the lid, so the box's "far top edge" and "top" read from the points move the hinge by
+2-3 cm; turning the handle about that wrong line pushed the box 2-15 cm. Every point on the lid turns about
+the hinge, so an arc that fits its circle to a few millimetres already has the hinge's line.
+"""
+
+from __future__ import annotations
+
+import os
+
+import numpy as np
+import pytest
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+from studio.retarget import RetargetSettings, retarget  # noqa: E402
+from studio.sim.testing import lid_demo  # noqa: E402
+from studio.transforms import make_T, rot_z  # noqa: E402
+
+H = 0.75
+BOX = (0.19, 0.125, 0.14)
+RISER = 0.12
+
+
+def _riser_demo():
+    T_box = make_T(rot_z(0.2), [0.02, -0.02, H])
+    d = lid_demo(BOX, T_box, H, riser_m=RISER)
+    L, W, Hb = BOX
+    T = make_T(rot_z(0.2), [0.02, -0.02, H + RISER])
+    rng = np.random.default_rng(4)
+    # what the depth adds: the handle bar 4.2 cm above the hinge line, the riser's top rim 2 cm round the box
+    hx = -L / 2 + (L - 0.035)
+    bar = np.column_stack([np.full(300, hx), rng.uniform(-0.04, 0.04, 300), np.full(300, Hb + 0.0515)])
+    rim = rng.uniform([-L / 2 - 0.03, -W / 2 - 0.03, 0.0], [L / 2 + 0.03, W / 2 + 0.03, 0.0], (3000, 3))
+    rim = rim[(np.abs(rim[:, 0]) > L / 2) | (np.abs(rim[:, 1]) > W / 2)]
+    extra = np.vstack([bar, rim]) @ T[:3, :3].T + T[:3, 3]
+    d["object_points"] = np.vstack([d["object_points"], extra])
+    d["hinge_world"] = T[:3, :3] @ np.array([-L / 2, 0.0, Hb]) + T[:3, 3]
+    d["axis_world"] = T[:3, :3] @ np.array([0.0, -1.0, 0.0])
+    return d
+
+
+def _hinge_error(arc, d) -> float:
+    e = arc.centre - d["hinge_world"]
+    return float(np.linalg.norm(e - (e @ d["axis_world"]) * d["axis_world"]))
+
+
+def test_a_clean_lid_arc_keeps_its_hinge_and_points_would_move_it():
+    d = _riser_demo()
+    ee = retarget(d["trajectory"], d["windows"], 30.0, H, RetargetSettings(), object_points=d["object_points"],
+                  grasps=[d["grasp"]])
+    assert ee.arcs[0] is not None and _hinge_error(ee.arcs[0], d) < 0.003
+    # the cause: the same points read as the box's far top edge put the hinge centimetres off
+    off = retarget(d["trajectory"], d["windows"], 30.0, H, RetargetSettings(lid_arc_trust_rms_m=0.0),
+                   object_points=d["object_points"], grasps=[d["grasp"]])
+    assert _hinge_error(off.arcs[0], d) > 0.01
+
+
+@pytest.mark.parametrize("trust", [True, False], ids=["fitted hinge", "hinge from points"])
+def test_the_box_on_a_riser_opens_without_being_pushed(trust):
+    from studio.plan import PlanSettings, plan_demo
+    from studio.simulate import simulate_plan
+
+    d = _riser_demo()
+    st = PlanSettings(retarget={"lid_arc_trust_rms_m": 0.0025 if trust else 0.0})
+    plan = plan_demo(d["trajectory"], d["windows"], 30.0, H, st, object_points=d["object_points"],
+                     grasp_poses=[d["grasp"]])
+    v = simulate_plan(plan, "box_open", H, d["T_world_object"], list(BOX), None, d["extra"])
+    if trust:
+        assert plan.valid and v["success"], (plan.validity["problems"][:2], v["reasons"])
+    else:       # what the wide riser boxes did before: the box dragged along by the handle
+        assert not v["success"] and v["box_pushed"], v["reasons"]
