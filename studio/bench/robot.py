@@ -147,11 +147,13 @@ def run_one(bundle_path: Path, offset: np.ndarray | None = None, use_truth: bool
     try:
         T0, size, place, extra = demo_object(b, ext, use_truth=use_truth)
     except Exception as e:     # the object was never seen clearly
-        return {"success": False, "reasons": [str(e)], "plan_ms": plan.timing["total_ms"], "plan_valid": plan.valid}
+        return {"success": False, "reasons": [str(e)], "plan_ms": plan.timing["total_ms"], "plan_valid": plan.valid,
+                "plan_problem": _first_problem(plan), "never_seen": True}
     v = simulate_plan(plan, b.meta.task, ext.table_height, T0, size, place, extra, video=video, keep_run=keep_run)
     v["plan_ms"] = plan.timing["total_ms"]
     v["plan_cpu_ms"] = plan.timing.get("cpu_ms")
     v["plan_valid"] = plan.valid
+    v["plan_problem"] = _first_problem(plan)
     v["windows"] = ext.contact_windows
     v["base"] = plan.validity.get("base", {}).get("base_xy_yaw")
     gt = None if truth_perception else b.ground_truth()
@@ -160,6 +162,14 @@ def run_one(bundle_path: Path, offset: np.ndarray | None = None, use_truth: bool
     if keep_run:
         v["_plan"] = plan
     return v
+
+
+def _first_problem(plan) -> str | None:
+    """The plan's first blocking problem as ``kind: cause`` (None for a valid plan)."""
+    for p in plan.validity.get("problems", []):
+        if p.get("kind") in ("unreachable", "collision", "segment", "empty"):
+            return f"{p['kind']}: {str(p.get('cause', ''))[:70]}"
+    return None if plan.valid else "invalid"
 
 
 def window_overlap(found: list[list[int]], truth: list[list[int]]) -> float:
@@ -249,17 +259,13 @@ def bench_robot(seeds: int = 5, robust: int = 20, frames: int = 150, data: str |
     for task in tasks:
         groups = [(f"{seeds} seeds", seeds, False, None), (f"{robust} seeds, offset <= 3 cm", robust, True, None)]
         groups += [(f"{seeds} seeds, moved {m}", seeds, False, MOVES[m]) for m in moves]
-        wide_b = wide_grasp_bundles(task, wide) if wide else {}
-        if wide_b:
-            groups.append((f"wide test grasps ({len(wide_b)})", len(wide_b), False, None))
         for label, n, jitter, move in groups:
             if n <= 0:
                 continue
             start = 0 if not jitter else 100
-            is_wide = label.startswith("wide")
-            bundles = wide_b if is_wide else _bundles(data, range(start, start + n), frames, task)
+            bundles = _bundles(data, range(start, start + n), frames, task)
             rows = []
-            for s in ([seed for _, seed in wide_b] if is_wide else range(start, start + n)):
+            for s in range(start, start + n):
                 off = None
                 if jitter:      # the same offset for a seed in every run (and both layers)
                     rng = np.random.default_rng([2026, s])
@@ -268,8 +274,6 @@ def bench_robot(seeds: int = 5, robust: int = 20, frames: int = 150, data: str |
                 r = run_one(bundles[(task, s)], off, use_truth, truth_perception=truth_perception, move=move,
                             base_search=base_search)
                 r["seed"] = s
-                if is_wide:
-                    r["conditions"] = _conditions(bundles[(task, s)])
                 rows.append(r)
                 if verbose:
                     print(f"{task} seed {s}{'' if move is None else ' ' + label.split(', ', 1)[1]}: "
@@ -295,7 +299,10 @@ def bench_robot(seeds: int = 5, robust: int = 20, frames: int = 150, data: str |
                                                                "reasons": r.get("reasons", []), "base": r.get("base"),
                                                                "conditions": r.get("conditions")}
                                                   for r in rows}}
-    Console(width=max(160, Console().width)).print(t)
+    if t.row_count:
+        Console(width=max(160, Console().width)).print(t)
+    if wide:
+        out["wide"] = bench_wide(wide, tasks, use_truth=use_truth, base_search=base_search, verbose=verbose)
     try:        # the figures next to the demonstrations, for the record
         import json
 
@@ -307,3 +314,89 @@ def bench_robot(seeds: int = 5, robust: int = 20, frames: int = 150, data: str |
     print("targets: 5/5 per task on seeds 0-4; >= 90% with offsets; planning a 10 s demonstration <= 250 ms; "
           "simulation >= 50x real time")
     return out
+
+
+#: what a failed wide demonstration is put down to, first match of its verdict's first reason
+FAILURE_NAMES = (("never grasped", "not grasped"), ("lid open only", "lid shut"), ("pushed", "box pushed"),
+                 ("dropped", "slipped"), ("lifted only", "not lifted"), ("from the demonstrated place", "placed off"),
+                 ("never released", "never released"), ("off the demonstrated path", "off the path"))
+
+
+def failure_name(v: dict, perceived: bool) -> str:
+    """One name for why a run failed (``ok`` when it did not): perception's window off the truth's, the plan
+    invalid and why, never seen, not grasped, slipped, not lifted, lid shut, box pushed, placed off; an
+    object wider than the gripper opens says so first (a physical limit, not a planning fault)."""
+    if v.get("success"):
+        return "ok"
+    if perceived and not v.get("windows"):
+        return "no contact window perceived"
+    if perceived and v.get("window_overlap") is not None and v["window_overlap"] < WINDOW_OVERLAP_MIN:
+        return f"perceived window off the truth's (overlap {v['window_overlap']:.2f})"
+    if v.get("never_seen"):
+        return "object never seen without the hand"
+    if not v.get("plan_valid", True):
+        return f"plan invalid ({v.get('plan_problem') or 'see validity'})"
+    reasons = v.get("reasons", [])
+    wide = "wider than the gripper: " if any("wider than the gripper" in r for r in reasons) else ""
+    first = " ".join(reasons[:2])
+    for key, name in FAILURE_NAMES:
+        if key in first:
+            return wide + name
+    return wide + (reasons[0][:50] if reasons else "failed")
+
+
+def wide_bundles(demos: int, tasks: tuple[str, ...] = TASKS) -> dict[tuple[str, int], Path]:
+    """The grasp demonstrations of ``tasks`` among the first ``demos`` wide test demonstrations already rendered
+    (:func:`wide_grasp_bundles` per task)."""
+    out: dict[tuple[str, int], Path] = {}
+    for task in tasks:
+        out.update(wide_grasp_bundles(task, demos))
+    return out
+
+
+def bench_wide(demos: int, tasks: tuple[str, ...] = TASKS, use_truth: bool = True, base_search: bool = True,
+               verbose: bool = True) -> dict:
+    """Both layers on the wide distribution's TEST grasp demonstrations (seeds 2000..; the tuning seeds
+    1000-1199 are never used here): ground-truth contact windows and trajectory (the robot's own failures),
+    then perception end to end; the simulated object is the ground truth's (``use_truth``). Prints success per
+    named condition, worst first, and every failure by name; returns the per-demo rows and the figures."""
+    from rich.console import Console
+    from rich.table import Table
+
+    bundles = wide_bundles(demos, tasks)
+    rows = []
+    for (task, seed), path in sorted(bundles.items()):
+        row = {"task": task, "seed": seed, "conditions": [task] + _conditions(path)}
+        for layer, truth_p in (("truth", True), ("perceived", False)):
+            try:
+                v = run_one(path, None, use_truth, truth_perception=truth_p, base_search=base_search)
+            except Exception as e:       # a broken demo is one named row, never a stop
+                v = {"success": False, "reasons": [f"error: {e}"[:80]]}
+            row[layer] = {"success": bool(v.get("success")), "failure": failure_name(v, not truth_p),
+                          "reasons": v.get("reasons", [])[:2], "plan_cpu_ms": v.get("plan_cpu_ms")}
+        rows.append(row)
+        if verbose:
+            print(f"{task} {seed}: truth {row['truth']['failure']}; perceived {row['perceived']['failure']} "
+                  f"[{', '.join(row['conditions'][1:])}]", flush=True)
+    names = sorted({c for r in rows for c in r["conditions"]})
+    per = {}
+    for c in names:
+        rs = [r for r in rows if c in r["conditions"]]
+        per[c] = {"demos": len(rs), "truth": sum(r["truth"]["success"] for r in rs),
+                  "perceived": sum(r["perceived"]["success"] for r in rs)}
+    t = Table(title=f"studio bench robot --wide-demos {demos}: wide TEST grasps, Panda, MuJoCo verdict (worst first)")
+    for col in ("condition", "demos", "ground-truth windows", "perceived end to end"):
+        t.add_column(col)
+    order = sorted(per, key=lambda c: (per[c]["perceived"] / per[c]["demos"], per[c]["truth"] / per[c]["demos"], c))
+    for c in order:
+        f = per[c]
+        t.add_row(c, str(f["demos"]), f"{f['truth']}/{f['demos']} ({100 * f['truth'] / f['demos']:.0f} %)",
+                  f"{f['perceived']}/{f['demos']} ({100 * f['perceived'] / f['demos']:.0f} %)")
+    con = Console(width=max(160, Console().width))
+    con.print(t)
+    for layer in ("truth", "perceived"):
+        causes = Counter(r[layer]["failure"] for r in rows if not r[layer]["success"])
+        con.print(f"failures, {'ground-truth windows' if layer == 'truth' else 'perceived end to end'}: "
+                  + ("; ".join(f"{k}: {n} ({', '.join(str(r['seed']) for r in rows if r[layer]['failure'] == k)})"
+                               for k, n in causes.most_common()) or "none"))
+    return {"rows": rows, "conditions": per}
