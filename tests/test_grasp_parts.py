@@ -80,16 +80,3 @@ def test_the_table_is_the_plane_the_object_stands_on_not_the_floor():
     crop = np.concatenate([cube, _plane(-0.06, 0.06, -0.06, 0.06, TABLE_Z)])   # the object and table round it
     got = find_table(frame, min_fraction=0.1, support_z=float(np.percentile(crop[:, 2], 5)))
     assert got is not None and abs(got.height - TABLE_Z) < 0.005
-
-
-def test_the_table_threshold_follows_its_depth_noise():
-    from studio.grasps.segment import table_noise_threshold
-
-    rng = np.random.default_rng(3)
-    quiet = rng.normal(0.0, 0.001, 4000)
-    noisy = rng.normal(0.0, 0.005, 4000)
-    assert table_noise_threshold(quiet, 0.007) == 0.007                    # the floor holds on clean depth
-    assert abs(table_noise_threshold(noisy, 0.007) - 0.015) < 0.002        # 3 sigma of 5 mm noise
-    obj = np.r_[noisy, rng.uniform(0.0, 0.08, 3000)]                       # an object's points do not change it
-    assert abs(table_noise_threshold(obj, 0.007) - 0.015) < 0.002
-    assert table_noise_threshold(rng.normal(0.0, 0.02, 4000), 0.007) == 0.02   # capped

@@ -159,28 +159,6 @@ def find_table(points: np.ndarray, threshold: float = 0.008, min_fraction: float
     return min(found, key=lambda t: t.height)
 
 
-#: the table's points reach this many noise deviations above it (see :func:`table_noise_threshold`)
-TABLE_NOISE_SIGMAS = 3.0
-#: ... but the table never takes more than this off the object's bottom (m)
-TABLE_THRESHOLD_MAX_M = 0.02
-
-
-def table_noise_threshold(h: np.ndarray, floor_m: float, sigmas: float = TABLE_NOISE_SIGMAS,
-                          cap_m: float = TABLE_THRESHOLD_MAX_M) -> float:
-    """Height (m) under which a point counts as table: ``floor_m``, or ``sigmas`` times the depth noise
-    measured on the table when that is larger (at most ``cap_m``). The noise is read from the points
-    below the plane (``h`` (N,) heights above it, m, within 5 cm under it): nothing real lies under the
-    table top, so they are the lower half of the table's own scatter (robust deviation 1.4826 x the median
-    of |h|), which reaches as far above it. A depth camera's noise grows with the square of the distance:
-    at 1.2 m and more, a fixed 7 mm left a rim of table around the object that joined its cluster and
-    tripled its extent (wide test demos; docs/robot.md)."""
-    below = -h[(h < 0) & (h > -0.05)]
-    if len(below) < 20:
-        return float(floor_m)
-    sigma = 1.4826 * float(np.median(below))
-    return float(np.clip(sigmas * sigma, floor_m, max(cap_m, floor_m)))
-
-
 def remove_planes(points: np.ndarray, viewpoint: np.ndarray, table: TablePlane | None,
                   table_threshold: float = 0.01, plane_threshold: float = 0.006, wall_max_fraction: float = 0.5,
                   behind_m: float = 0.03, min_plane_points: int = 40, seed: int = 0
@@ -205,12 +183,10 @@ def remove_planes(points: np.ndarray, viewpoint: np.ndarray, table: TablePlane |
         table = find_table(points, threshold=plane_threshold, seed=seed)
     if table is not None:
         h = points @ table.normal + table.d
-        thr = table_noise_threshold(h, table_threshold)
-        on = h < thr
+        on = h < table_threshold
         keep &= ~on
         planes.append(Plane("table", table.normal, table.d, float(on.mean()), True,
-                            f"the table (z = {table.height:.3f} m), everything below it and up to "
-                            f"{1000 * thr:.0f} mm above it (its depth noise)"))
+                            f"the table (z = {table.height:.3f} m) and everything below it"))
     for _ in range(2):
         idx = np.flatnonzero(keep)
         if len(idx) < min_plane_points:
