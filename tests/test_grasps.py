@@ -334,13 +334,15 @@ def test_sim_check_opens_the_lid_by_the_handle(bundles):
 
 
 def test_a_mug_is_grasped_across_its_body_not_at_its_rim():
-    """Wide test demo 2002 (a 6.5 cm mug held by its side, so the demonstrated contact is at the wall):
-    without the balance part the best proposal closes along the rim (4.7 cm across the wall's chord, the
-    mug's centroid 3 cm off the pads' plane) and the fingers miss in MuJoCo; balanced, it closes across the
-    whole mug near its axis. Needs the wide demo rendered by ``studio bench perception --wide``."""
+    """Wide test demo 2002 (a 6.5 cm mug held by its side, so the demonstrated contact is at the wall): the
+    best-ranked proposal closes along a chord near the wall (its closing line ~3 cm from the mug's axis), which
+    slips in MuJoCo (tests/test_grasp_choice.py); the plan's choice (:func:`studio.grasps.choice.across_body`)
+    takes a proposal whose closing line passes within 1.5 cm of the axis. Needs the wide demo rendered by
+    ``studio bench perception --wide``."""
     from studio.bench.robot import truth_extraction
     from studio.bench.wide import bundle_path
     from studio.grasps import propose_grasps
+    from studio.grasps.choice import across_body, line_distance
     from studio.io import open_bundle
 
     p = bundle_path("pick_place", 2002)
@@ -349,16 +351,10 @@ def test_a_mug_is_grasped_across_its_body_not_at_its_rim():
     b = open_bundle(p)
     ext = truth_extraction(b)
     s, _ = ext.contact_windows[0]
-    T_obj = np.asarray(b.ground_truth()["T_world_object"][0], float)
-
-    def best(weight: float):
-        res = propose_grasps(b, ext.object_boxes, ext.hand_boxes, s, ext.trajectory_world[s], GripperGeometry.panda(),
-                             GraspSettings(weight_balance=weight), top=5)
-        c = res.candidates[0]
-        return np.linalg.inv(T_obj) @ np.asarray(c.T_world_grasp), c.width
-
-    rim, w_rim = best(0.0)
-    assert np.hypot(*rim[:2, 3]) > 0.025                        # the cause: at the wall (r = 3.3 cm)
-    body, w_body = best(0.5)
-    assert np.hypot(*body[:2, 3]) < 0.02, body[:3, 3]           # within the mug, nearer its axis
-    assert w_body > w_rim
+    axis = np.asarray(b.ground_truth()["T_world_object"][0], float)[:2, 3]
+    res = propose_grasps(b, ext.object_boxes, ext.hand_boxes, s, ext.trajectory_world[s], GripperGeometry.panda(),
+                         top=5)
+    assert line_distance(res.candidates[0].T_world_grasp, axis) > 0.02          # the cause: a chord at the wall
+    k, why = across_body(res.candidates, res.cluster.points, GripperGeometry.panda().max_opening_m)
+    assert k > 0 and "across its body" in why
+    assert line_distance(res.candidates[k].T_world_grasp, axis) < 0.015
