@@ -74,9 +74,9 @@ class GraspSettings(BaseModel):
                                 "object on a table is held by friction against its weight, and a tilted squeeze "
                                 "pushes a curved object out of the pads)")
     weight_balance: float = Field(0.0, ge=0.0, le=10.0, description="weight of a balanced grasp: the object's "
-                                  "centroid near the plane of the closing and approach axes (no lever arm); 0.5 grasps a "
-                                  "mug held by its side across its body (docs/robot.md), off by default until the "
-                                  "studio's candidate picking is tested with it")
+                                  "centroid near the plane of the closing and approach axes (no lever arm); off by default: "
+                                  "the points' centroid leans towards the camera, and the plan picks among the "
+                                  "proposals by the object's axis instead (studio.grasps.choice)")
     balance_sigma_m: float = Field(0.03, gt=0.0, le=0.5, description="centroid offset (m) at which the balance "
                                    "part falls to 1/e")
     narrow_scale_m: float = Field(0.005, gt=0.0, le=0.1, description="extra width (over the narrowest nearby "
