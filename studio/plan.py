@@ -310,7 +310,26 @@ def plan_extraction(bundle, extraction, settings: PlanSettings | None = None, us
     plan = plan_demo(extraction.trajectory_world, extraction.contact_windows, extraction.fps, extraction.table_height,
                      st, object_points=pts, tcp_poses=tcp, grasp={"windows": info}, grasp_poses=poses)
     plan.warnings = warnings + plan.warnings
+    if not plan.valid and st.hand and any(inf.get("source") == "hand" for inf in info):
+        plan = _without_hand_pose(bundle, extraction, st, user_grasps, pts, tcp, plan)
     return plan
+
+
+def _without_hand_pose(bundle, extraction, st: PlanSettings, user_grasps, pts, tcp, plan: Plan) -> Plan:
+    """A plan whose grasp copied the demonstrator's hand and has blocking problems, planned again with the
+    grasp proposals (``hand`` off); the one with fewer blocking problems is kept, and says so. A human hand
+    reaches round an object from any side (a side grasp from the camera's side, away from the robot): the
+    arm may not, and the object's own geometry offers other grasps."""
+    poses, info, warnings = choose_grasps(bundle, extraction, st.model_copy(update={"hand": False}), user_grasps, pts)
+    _seat(poses, info, pts, extraction.table_height, st)
+    alt = plan_demo(extraction.trajectory_world, extraction.contact_windows, extraction.fps, extraction.table_height,
+                    st, object_points=pts, tcp_poses=tcp, grasp={"windows": info}, grasp_poses=poses)
+    if _blocking(alt) >= _blocking(plan):
+        return plan
+    alt.warnings = warnings + alt.warnings + [
+        f"the demonstrator's hand pose gave a plan with {_blocking(plan)} blocking problem(s) (out of the arm's "
+        "reach from its side); planned with the grasp proposals instead"]
+    return alt
 
 
 def _seat(poses: list, info: list[dict], object_points, table_height: float, st: PlanSettings) -> None:

@@ -1,4 +1,5 @@
-"""A lid's hinge from a clean demonstrated arc, not from object points that a riser and a handle bias.
+"""The robot on the wide distribution's scenes: a lid's hinge from a clean demonstrated arc (not from object
+points that a riser and a handle bias), and a hand pose out of the arm's reach replaced by the proposals.
 
 Wide box demos on risers (e.g. test demo 2018): the depth shows the riser's top rim round the box and the
 handle bar above the lid, so the box's "far top edge" and "top" read from the points move the hinge by
@@ -72,3 +73,33 @@ def test_the_box_on_a_riser_opens_without_being_pushed(trust):
         assert plan.valid and v["success"], (plan.validity["problems"][:2], v["reasons"])
     else:       # what the wide riser boxes did before: the box dragged along by the handle
         assert not v["success"] and v["box_pushed"], v["reasons"]
+
+
+def test_a_hand_pose_out_of_the_arms_reach_falls_back_to_the_proposals():
+    """Perceived wide demo 2002: the hand held the mug from the camera's side (approach along +y, away from the
+    robot at +y), no proposal within 30 deg of it, so the plan copied the hand's pose: its pre-grasp was out of
+    reach. Planned again with the proposals, the plan is valid and says why. Uses the wide demo's cached render
+    with the ground-truth windows and a side-on hand pose at the truth's grasp point."""
+    from types import SimpleNamespace
+
+    from studio.bench.robot import truth_extraction
+    from studio.bench.wide import bundle_path
+    from studio.io import open_bundle
+    from studio.perception.handpose.gripper import FINGERS, GripperPose
+    from studio.plan import PlanSettings, plan_extraction
+
+    p = bundle_path("pick_place", 2002)
+    if not (p / "ground_truth.json").is_file():
+        pytest.skip(f"{p} is not rendered (studio bench perception --wide renders it)")
+    b = open_bundle(p)
+    ext = truth_extraction(b)
+    s, _ = ext.contact_windows[0]
+    R = np.column_stack([[-1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, 1.0, 0.0]])   # approach +y, closing along z
+    pose = GripperPose(grasp="power", point=np.asarray(ext.trajectory_world[s], float), R=R,
+                       pinch_axis=np.array([0.0, 0.0, 1.0]), aperture_m=0.02, opening_m=0.02,
+                       flexion_deg={f: 60.0 for f in FINGERS})
+    ext.handpose = SimpleNamespace(gripper=[pose] * ext.n_frames)
+    plan = plan_extraction(b, ext, PlanSettings())
+    assert plan.valid, plan.validity["problems"][:2]
+    assert plan.grasp["windows"][0]["source"] == "proposal"
+    assert any("hand pose gave a plan with" in w for w in plan.warnings)
