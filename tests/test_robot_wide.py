@@ -103,3 +103,23 @@ def test_a_hand_pose_out_of_the_arms_reach_falls_back_to_the_proposals():
     assert plan.valid, plan.validity["problems"][:2]
     assert plan.grasp["windows"][0]["source"] == "proposal"
     assert any("hand pose gave a plan with" in w for w in plan.warnings)
+
+
+def test_every_wide_failure_gets_one_name():
+    from studio.bench.robot import failure_name
+
+    assert failure_name({"success": True}, True) == "ok"
+    assert failure_name({"success": False, "windows": []}, True) == "no contact window perceived"
+    assert failure_name({"success": False, "windows": [[1, 5]], "window_overlap": 0.3}, True).startswith(
+        "perceived window off the truth's (overlap 0.30)")
+    assert failure_name({"success": False, "plan_valid": False, "plan_problem": "unreachable: goal"}, False) == \
+        "plan invalid (unreachable: goal)"
+    assert failure_name({"success": False, "reasons": ["lid open only 12 deg at the end; needs 90 deg",
+                                                       "the box was pushed 4 cm"]}, False) == "lid shut"
+    assert failure_name({"success": False, "reasons": ["the box was pushed 4.1 cm (tolerance 2 cm)"]}, False) == \
+        "box pushed"
+    wide = ["lifted only 0.3 cm (needs 5 cm); dropped at t = 3 s: the object slipped out of the closed gripper",
+            "note: the object (13.0 cm across its narrow side) is wider than the gripper opens (8.0 cm)"]
+    assert failure_name({"success": False, "reasons": wide}, False) == "wider than the gripper: slipped"
+    assert failure_name({"success": False, "reasons": ["the object was never grasped: only one finger"]},
+                        False) == "not grasped"
