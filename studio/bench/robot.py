@@ -364,9 +364,9 @@ def bench_wide(demos: int, tasks: tuple[str, ...] = TASKS, use_truth: bool = Tru
     from rich.table import Table
 
     bundles = wide_bundles(demos, tasks)
-    rows = []
+    rows: list[dict] = []
     for (task, seed), path in sorted(bundles.items()):
-        row = {"task": task, "seed": seed, "conditions": [task] + _conditions(path)}
+        row: dict = {"task": task, "seed": seed, "conditions": [task] + _conditions(path)}
         for layer, truth_p in (("truth", True), ("perceived", False)):
             try:
                 v = run_one(path, None, use_truth, truth_perception=truth_p, base_search=base_search)
