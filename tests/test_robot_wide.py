@@ -110,8 +110,8 @@ def test_every_wide_failure_gets_one_name():
 
     assert failure_name({"success": True}, True) == "ok"
     assert failure_name({"success": False, "windows": []}, True) == "no contact window perceived"
-    assert failure_name({"success": False, "windows": [[1, 5]], "window_overlap": 0.3}, True).startswith(
-        "perceived window off the truth's (overlap 0.30)")
+    assert failure_name({"success": False, "windows": [[1, 5]], "window_overlap": 0.3}, True) == \
+        "perceived window off the truth's (overlap < 0.6)"
     assert failure_name({"success": False, "plan_valid": False, "plan_problem": "unreachable: goal"}, False) == \
         "plan invalid (unreachable: goal)"
     assert failure_name({"success": False, "reasons": ["lid open only 12 deg at the end; needs 90 deg",

@@ -331,7 +331,7 @@ def failure_name(v: dict, perceived: bool) -> str:
     if perceived and not v.get("windows"):
         return "no contact window perceived"
     if perceived and v.get("window_overlap") is not None and v["window_overlap"] < WINDOW_OVERLAP_MIN:
-        return f"perceived window off the truth's (overlap {v['window_overlap']:.2f})"
+        return "perceived window off the truth's (overlap < 0.6)"
     if v.get("never_seen"):
         return "object never seen without the hand"
     if not v.get("plan_valid", True):
@@ -373,7 +373,8 @@ def bench_wide(demos: int, tasks: tuple[str, ...] = TASKS, use_truth: bool = Tru
             except Exception as e:       # a broken demo is one named row, never a stop
                 v = {"success": False, "reasons": [f"error: {e}"[:80]]}
             row[layer] = {"success": bool(v.get("success")), "failure": failure_name(v, not truth_p),
-                          "reasons": v.get("reasons", [])[:2], "plan_cpu_ms": v.get("plan_cpu_ms")}
+                          "reasons": v.get("reasons", [])[:2], "plan_cpu_ms": v.get("plan_cpu_ms"),
+                          "window_overlap": v.get("window_overlap")}
         rows.append(row)
         if verbose:
             print(f"{task} {seed}: truth {row['truth']['failure']}; perceived {row['perceived']['failure']} "
