@@ -122,7 +122,7 @@ def crop_frames(depths: Sequence[np.ndarray], frames: Sequence[int], K: np.ndarr
                 step: int = 1) -> Crop:
     """Fuse the crops of several frames (``depths[i]`` is the depth of ``frames[i]``) into one cloud."""
     pts, pix, looked = [], [], 0
-    for d, f in zip(depths, frames):
+    for d, f in zip(depths, frames, strict=False):
         hb = hand_boxes[f] if f < len(hand_boxes) else None
         p, uv, n = crop_frame(d, K, T_world_camera, object_boxes[f], margin_px, exclude=hb, step=step)
         pts.append(p)
