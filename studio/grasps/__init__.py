@@ -74,9 +74,9 @@ class GraspSettings(BaseModel):
                                 "object on a table is held by friction against its weight, and a tilted squeeze "
                                 "pushes a curved object out of the pads)")
     weight_balance: float = Field(0.0, ge=0.0, le=10.0, description="weight of a balanced grasp: the object's "
-                                  "centroid near the plane of the closing and approach axes (no lever arm); 0.5 grasps a "
-                                  "mug held by its side across its body (docs/robot.md), off by default until the "
-                                  "studio's candidate picking is tested with it")
+                                  "centroid near the plane of the closing and approach axes (no lever arm); off by default: "
+                                  "the points' centroid leans towards the camera, and the plan picks among the "
+                                  "proposals by the object's axis instead (studio.grasps.choice)")
     balance_sigma_m: float = Field(0.03, gt=0.0, le=0.5, description="centroid offset (m) at which the balance "
                                    "part falls to 1/e")
     narrow_scale_m: float = Field(0.005, gt=0.0, le=0.1, description="extra width (over the narrowest nearby "
@@ -239,7 +239,8 @@ def propose_from_cloud(points_world: np.ndarray, pixels: np.ndarray, box, camera
     seg = segment_object(vox, vpix, box, np.asarray(camera_position, float), table,
                          cluster_tolerance=settings.cluster_tolerance_m, min_points=settings.min_cluster_points,
                          table_threshold=settings.table_threshold_m, plane_threshold=settings.plane_threshold_m,
-                         wall_max_fraction=settings.wall_max_fraction, seed=settings.seed)
+                         wall_max_fraction=settings.wall_max_fraction, seed=settings.seed,
+                         touched=contact_point_world)
     timing["segment"] = time.perf_counter() - t1
     table = seg.table
     warnings.extend(seg.warnings)
@@ -302,10 +303,18 @@ def _in_voxels(points: np.ndarray, centres: np.ndarray, voxel: float) -> np.ndar
     return np.isin(fp, fc)
 
 
-def _frame_table(depth: np.ndarray, K: np.ndarray, T_world_camera: np.ndarray, seed: int) -> TablePlane | None:
+def _frame_table(depth: np.ndarray, K: np.ndarray, T_world_camera: np.ndarray, seed: int,
+                 crop_points: np.ndarray | None = None) -> TablePlane | None:
+    """The table in a whole frame: the plane the object's crop (``crop_points`` (N, 3) world m) stands on,
+    its lowest points' z (5th percentile) bounding it (the floor, seen by a far camera, is lower)."""
     p = depth_to_points(depth, K, 12).reshape(-1, 3)      # every 12th pixel: ~2000 points over 640 x 480
     p = apply(T_world_camera, p[np.isfinite(p[:, 2])])
-    return find_table(p, threshold=0.008, min_fraction=0.15, seed=seed)
+    support = None
+    if crop_points is not None and len(crop_points):
+        z = np.asarray(crop_points, float).reshape(-1, 3)[:, 2]
+        z = z[np.isfinite(z)]
+        support = float(np.percentile(z, 5)) if len(z) else None
+    return find_table(p, threshold=0.008, min_fraction=0.15, seed=seed, support_z=support)
 
 
 def propose_grasps(bundle, object_boxes: Sequence[Sequence[float] | None], hand_boxes: Sequence[Sequence[float] | None],
@@ -332,7 +341,7 @@ def propose_grasps(bundle, object_boxes: Sequence[Sequence[float] | None], hand_
         raise GraspError(f"contact_frame {contact_frame} is outside the demonstration's frames 0..{n - 1}")
     if top < 1:
         raise GraspError(f"top must be at least 1, got {top}")
-    for i, (ob, hb) in enumerate(zip(object_boxes, hand_boxes)):
+    for i, (ob, hb) in enumerate(zip(object_boxes, hand_boxes, strict=False)):
         _check_box(ob, f"object_boxes[{i}]")
         _check_box(hb, f"hand_boxes[{i}]")
     cp = None
@@ -359,7 +368,7 @@ def propose_grasps(bundle, object_boxes: Sequence[Sequence[float] | None], hand_
             "outside the image or empty; redraw the box around the object or check the depth"], frames=frames,
             timing={"crop": t_crop, "total": time.perf_counter() - t0})
     t1 = time.perf_counter()
-    table = _frame_table(depths[-1], meta.K, meta.T_world_camera, settings.seed)
+    table = _frame_table(depths[-1], meta.K, meta.T_world_camera, settings.seed, crop.points)
     t_table = time.perf_counter() - t1
     box = object_boxes[frames[-1]]
     cam = meta.T_world_camera[:3, 3]
