@@ -103,15 +103,21 @@ def test_fetch_script_spots_a_corrupt_model(tmp_path):
     spec.loader.exec_module(fm)
     files = json.loads(fm.SPEC.read_text())
     assert set(fm.missing(files, tmp_path)) == set(files["files"])
-    if models_available():
+    if models_available() and models_available(variant="lite"):
         src = find_models()
-        for p in (src.palm, src.landmarks, src.licence):
+        for p in (src.palm, src.landmarks, src.licence, find_models(variant="lite").landmarks):
             shutil.copy(p, tmp_path / p.name)
         assert fm.missing(files, tmp_path) == []
+        assert find_models(tmp_path, variant="lite").landmarks.name == "hand_landmark_lite.tflite"
+        (tmp_path / "hand_landmark_lite.tflite").unlink()       # the full variant does not need the lite file
+        assert fm.missing(files, tmp_path) == ["hand_landmark_lite.tflite"]
+        assert models_available(tmp_path) and not models_available(tmp_path, variant="lite")
+        with pytest.raises(ModelFilesError, match=r"hand_landmark_lite.tflite is missing.*make install"):
+            find_models(tmp_path, variant="lite")
         data = bytearray((tmp_path / src.palm.name).read_bytes())
         data[1000] ^= 0xFF
         (tmp_path / src.palm.name).write_bytes(bytes(data))
-        assert fm.missing(files, tmp_path) == [src.palm.name]
+        assert fm.missing(files, tmp_path) == [src.palm.name, "hand_landmark_lite.tflite"]
         with pytest.raises(ModelFilesError, match="sha256"):
             find_models(tmp_path)
 

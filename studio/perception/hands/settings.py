@@ -28,6 +28,9 @@ class HandSettings(BaseModel):
                                                                     "ignored (MediaPipe's default 0.5)")
     min_presence: float = Field(0.5, ge=0.05, le=0.99, description="a hand is lost when the landmark model's "
                                                                   "presence score falls below this")
+    landmark_model: Literal["full", "lite"] = Field(
+        "full", description="MediaPipe's landmark model variant: 'full' (more accurate) or 'lite' (about half "
+                            "the CPU time per frame); both are installed by `make install`")
     redetect_every: int = Field(10, ge=1, le=1000, description="while hands are tracked, the palm detector "
                                                                "still runs every this many frames (to find "
                                                                "another hand or a better crop)")

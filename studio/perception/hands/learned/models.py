@@ -1,7 +1,8 @@
 """Locating and verifying the learned detector's model files (MediaPipe Hands, Apache-2.0).
 
-``tools/fetch_models.py`` (run by ``make install``) puts ``palm_detection_full.tflite``,
-``hand_landmark_full.tflite`` and the licence into ``$STUDIO_MODELS_DIR/mediapipe-hands`` (default: the
+``tools/fetch_models.py`` (run by ``make install``) puts ``palm_detection_full.tflite``, the two landmark
+models ``hand_landmark_full.tflite`` and ``hand_landmark_lite.tflite`` (``HandSettings.landmark_model``)
+and the licence into ``$STUDIO_MODELS_DIR/mediapipe-hands`` (default: the
 repository's git-ignored ``models/`` folder); their sha256 are kept in ``model_files.json`` beside this
 module. Nothing is downloaded at run time: missing or altered files raise :class:`ModelFilesError` naming
 the command that installs them.
@@ -34,8 +35,18 @@ class HandModelFiles:
     """Paths of the verified model files."""
 
     palm: Path          # palm_detection_full.tflite: 192x192 RGB -> 2016 anchors' boxes + 7 keypoints, scores
-    landmarks: Path     # hand_landmark_full.tflite: 224x224 RGB crop -> 21 landmarks, presence, handedness
+    landmarks: Path     # hand_landmark_{full,lite}.tflite: 224x224 RGB crop -> 21 landmarks, presence, handedness
     licence: Path
+
+
+_VARIANTS = ("full", "lite")
+
+
+def _needed(variant: str) -> list[str]:
+    """The files the detector with landmark model ``variant`` reads (the other variant's is not needed)."""
+    if variant not in _VARIANTS:
+        raise ValueError(f"landmark model variant must be one of {_VARIANTS}, got {variant!r}")
+    return ["palm_detection_full.tflite", f"hand_landmark_{variant}.tflite", "LICENSE"]
 
 
 def _spec() -> dict:
@@ -58,10 +69,12 @@ def _sha256(path: str, size: int, mtime_ns: int) -> str:
     return h.hexdigest()
 
 
-def _check(folder: Path) -> list[str]:
-    """Problems with the files in ``folder`` (empty when every file is present and verified)."""
+def _check(folder: Path, variant: str) -> list[str]:
+    """Problems with the files of ``variant`` in ``folder`` (empty when each is present and verified)."""
     problems = []
-    for name, f in _spec()["files"].items():
+    files = _spec()["files"]
+    for name in _needed(variant):
+        f = files[name]
         p = folder / name
         if not p.is_file():
             problems.append(f"{name} is missing")
@@ -72,16 +85,17 @@ def _check(folder: Path) -> list[str]:
     return problems
 
 
-def find_models(folder: str | os.PathLike | None = None) -> HandModelFiles:
-    """The verified model files in ``folder`` (default :func:`models_folder`); raises :class:`ModelFilesError`."""
+def find_models(folder: str | os.PathLike | None = None, variant: str = "full") -> HandModelFiles:
+    """The verified model files in ``folder`` (default :func:`models_folder`) with the ``variant`` ("full" or
+    "lite") landmark model; raises :class:`ModelFilesError`."""
     d = Path(folder) if folder is not None else models_folder()
-    problems = _check(d)
+    problems = _check(d, variant)
     if problems:
         raise ModelFilesError(f"learned hand detector: {'; '.join(problems)} in {d}; {_FIX}, or choose "
                               "HandSettings.detector 'builtin'")
-    return HandModelFiles(d / "palm_detection_full.tflite", d / "hand_landmark_full.tflite", d / "LICENSE")
+    return HandModelFiles(d / "palm_detection_full.tflite", d / f"hand_landmark_{variant}.tflite", d / "LICENSE")
 
 
-def models_available(folder: str | os.PathLike | None = None) -> bool:
+def models_available(folder: str | os.PathLike | None = None, variant: str = "full") -> bool:
     """True when :func:`find_models` would succeed (detector ``"auto"`` then uses the learned detector)."""
-    return not _check(Path(folder) if folder is not None else models_folder())
+    return not _check(Path(folder) if folder is not None else models_folder(), variant)

@@ -13,6 +13,7 @@ alone, boxes and keypoints, no 3D (one warning).
 
 from __future__ import annotations
 
+from concurrent.futures import Future, ThreadPoolExecutor
 from typing import Iterator, Sequence
 
 import cv2
@@ -58,7 +59,7 @@ class LearnedRun:
     def __init__(self, bundle, st: HandSettings):
         self.b, self.st = bundle, st
         self.W, self.H = bundle.meta.width, bundle.meta.height
-        self.tracker = HandTracker(find_models(), max_hands=st.max_hands, min_palm_score=st.min_palm_score,
+        self.tracker = HandTracker(find_models(variant=st.landmark_model), max_hands=st.max_hands, min_palm_score=st.min_palm_score,
                                    min_presence=st.min_presence, redetect_every=st.redetect_every)
         self.chooser = HandChooser(st.handedness)
         self.fallback_frames = 0
@@ -69,12 +70,23 @@ class LearnedRun:
 
     def detect(self, i: int, seed: HandDetection | None = None) -> HandDetection | None:
         """The manipulating hand in frame ``i`` (frames in increasing order; a jump restarts tracking)."""
+        rgb = self.frame(i)
+        return self.complete(i, rgb, self.tracker.models_step(rgb), seed)
+
+    def frame(self, i: int) -> np.ndarray:
+        """Frame ``i`` as the models see it (brightened when dark); restarts tracking after a jump."""
         if self._last_frame is not None and i != self._last_frame + 1:
             self.tracker.reset()
         self._last_frame = i
         rgb, dark = brighten(self.b.color(i))
         self.dark_frames += dark
-        hands = self.tracker.step(rgb, [seed.box] if seed is not None else [])
+        return rgb
+
+    def complete(self, i: int, rgb: np.ndarray, hands: list[TrackedHand],
+                 seed: HandDetection | None) -> HandDetection | None:
+        """:meth:`detect` after the models' part (``hands`` of :meth:`HandTracker.models_step` on ``rgb``):
+        the seed tried when they found none, the manipulating hand chosen, fused with ``seed``."""
+        hands = self.tracker.finish_step(rgb, hands, [seed.box] if seed is not None else [])
         pick = self.chooser.choose(i, hands)
         if pick is None:
             if seed is not None:
@@ -108,10 +120,39 @@ class LearnedRun:
         return out
 
 
+def _overlapped(run: LearnedRun, frames: Sequence[int], seeds) -> Iterator[HandDetection | None]:
+    """One detection per frame of ``frames``; ``seeds`` yields the other detector's detection of each frame
+    (None: the models alone). The models' part of frame ``i`` runs in a thread while this one computes
+    frame ``i``'s seed and, after frame ``i`` is yielded, while the caller works on it: on two cores the
+    wall time per frame is about the larger of the two, not their sum. Same results as :meth:`LearnedRun.detect`
+    frame after frame: the tracker is touched by one thread at a time (the models release the GIL)."""
+    if not frames:
+        return
+    with ThreadPoolExecutor(max_workers=1, thread_name_prefix="studio-hands-models") as ex:
+        rgb = run.frame(frames[0])
+        fut: Future = ex.submit(run.tracker.models_step, rgb)
+        try:
+            for k, i in enumerate(frames):
+                seed = next(seeds) if seeds is not None else None
+                hands = fut.result()
+                fut = None
+                det = run.complete(i, rgb, hands, seed)
+                if k + 1 < len(frames):
+                    rgb = run.frame(frames[k + 1])
+                    fut = ex.submit(run.tracker.models_step, rgb)
+                yield det
+        finally:
+            if fut is not None:       # closed early: the running step finishes before the tracker is dropped
+                fut.cancel()
+                try:
+                    fut.result()
+                except BaseException:   # noqa: BLE001 - cancelled or failed: nothing left to use
+                    pass
+
+
 def iter_learned(run: LearnedRun, frames: Sequence[int], on_frame) -> Iterator[HandDetection | None]:
     """The learned detector alone over ``frames``, one detection per frame (a generator)."""
-    for i in frames:
-        d = run.detect(i)
+    for d in _overlapped(run, frames, None):
         if on_frame is not None:
             on_frame()
         yield d
@@ -120,5 +161,7 @@ def iter_learned(run: LearnedRun, frames: Sequence[int], on_frame) -> Iterator[H
 def iter_auto(run: LearnedRun, frames: Sequence[int], builtin_iter) -> Iterator[HandDetection | None]:
     """Learned + built-in: ``builtin_iter`` yields the built-in detection of each of ``frames`` (it calls
     ``on_frame``); the learned hand is used when found, else the built-in one (and it seeds the crop)."""
-    for i, seed in zip(frames, builtin_iter, strict=True):
-        yield run.detect(i, seed)
+    it = iter(builtin_iter)
+    yield from _overlapped(run, frames, it)
+    if next(it, None) is not None:
+        raise ValueError("iter_auto: the built-in detector yielded more detections than frames")

@@ -107,7 +107,13 @@ class HandTracker:
 
     def step(self, rgb: np.ndarray, seed_boxes: Sequence[np.ndarray] = ()) -> list[TrackedHand]:
         """The hands of the next frame ``rgb`` (H, W, 3) uint8; ``seed_boxes`` ([x0, y0, x1, y1] px) are tried
-        only when the models find no hand."""
+        only when the models find no hand. Equals :meth:`models_step` then :meth:`finish_step`."""
+        return self.finish_step(rgb, self.models_step(rgb), seed_boxes)
+
+    def models_step(self, rgb: np.ndarray) -> list[TrackedHand]:
+        """The model part of :meth:`step` (tracked crops, the palm detector when due); the tracks are not
+        updated until :meth:`finish_step`. Touches only the tracker, so it may run in another thread while
+        the caller computes the seed boxes (the models release the GIL)."""
         self.stats.frames += 1
         self._since_palm += 1
         out: list[TrackedHand] = []
@@ -118,6 +124,12 @@ class HandTracker:
         out = self._dedupe(out)
         if not out or (len(out) < self.max_hands and self._since_palm >= self.redetect_every):
             out = self._from_palms(rgb, out)
+        return out
+
+    def finish_step(self, rgb: np.ndarray, out: list[TrackedHand],
+                    seed_boxes: Sequence[np.ndarray] = ()) -> list[TrackedHand]:
+        """The rest of :meth:`step`: ``seed_boxes`` tried when ``out`` (of :meth:`models_step`) is empty; the
+        next frame's crops made from the hands kept, which are returned."""
         self._seed_wait -= 1
         if not out and seed_boxes and self._seed_wait <= 0:
             out = self._from_seeds(rgb, seed_boxes)
