@@ -103,15 +103,15 @@ def test_fetch_script_spots_a_corrupt_model(tmp_path):
     spec.loader.exec_module(fm)
     files = json.loads(fm.SPEC.read_text())
     assert set(fm.missing(files, tmp_path)) == set(files["files"])
-    if models_available() and models_available(variant="lite"):
-        src = find_models()
+    if models_available(variant="full") and models_available(variant="lite"):
+        src = find_models(variant="full")
         for p in (src.palm, src.landmarks, src.licence, find_models(variant="lite").landmarks):
             shutil.copy(p, tmp_path / p.name)
         assert fm.missing(files, tmp_path) == []
         assert find_models(tmp_path, variant="lite").landmarks.name == "hand_landmark_lite.tflite"
         (tmp_path / "hand_landmark_lite.tflite").unlink()       # the full variant does not need the lite file
         assert fm.missing(files, tmp_path) == ["hand_landmark_lite.tflite"]
-        assert models_available(tmp_path) and not models_available(tmp_path, variant="lite")
+        assert models_available(tmp_path, variant="full") and not models_available(tmp_path, variant="lite")
         with pytest.raises(ModelFilesError, match=r"hand_landmark_lite.tflite is missing.*make install"):
             find_models(tmp_path, variant="lite")
         data = bytearray((tmp_path / src.palm.name).read_bytes())
@@ -310,3 +310,43 @@ def test_extraction_says_which_detector_made_each_hand_box(synth_bundle):
     assert len(made) == len(r["hand_boxes"]) and made[3] == "user"
     assert all((m is None) == (b is None) for m, b in zip(made, r["hand_boxes"], strict=True))
     assert set(made) - {None} <= {"fused", "learned", "builtin", "user"} and "fused" in made
+
+
+def _recolour_hand(im: np.ndarray, kp: np.ndarray, kind: str) -> np.ndarray:
+    """``im`` with the hand's skin (skin-hued pixels near the keypoints' hull; the forearm beyond the wrist
+    mostly stays bare, as with a real glove) recoloured: "blue" (a nitrile glove), "black" (a black glove)
+    or "dark" (a very dark skin tone: hue kept, value x0.35); the shading is kept."""
+    m = np.zeros(im.shape[:2], np.uint8)
+    cv2.fillConvexPoly(m, cv2.convexHull(kp.astype(np.int32)), 255)
+    m = cv2.dilate(m, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (21, 21))) > 0
+    hsv = cv2.cvtColor(im, cv2.COLOR_RGB2HSV).astype(np.float32)
+    mask = m & ((hsv[..., 0] < 25) | (hsv[..., 0] > 165)) & (hsv[..., 1] > 30) & (hsv[..., 2] > 40)
+    h, s, v = hsv[..., 0], hsv[..., 1], hsv[..., 2]
+    if kind == "blue":
+        h[mask], s[mask] = 110, 170
+    elif kind == "black":
+        s[mask], v[mask] = 20, v[mask] * 0.25
+    else:
+        v[mask], s[mask] = v[mask] * 0.35, np.minimum(s[mask] * 1.2, 255)
+    return cv2.cvtColor(hsv.clip(0, 255).astype(np.uint8), cv2.COLOR_HSV2RGB)
+
+
+@needs_models
+@pytest.mark.parametrize("kind", ["blue", "black", "dark"])
+def test_gloved_or_very_dark_hand(tmp_path, clip, kind):
+    """The real hand recoloured as a blue or black glove, or a very dark skin tone: the learned detector
+    (the default without depth) still finds it in every frame, on the hand (its keypoints within a few
+    pixels of the bare hand's); the colour-only built-in detector, which looks for skin, finds the bare
+    forearm or nothing, and says so when it finds nothing; never a crash."""
+    bare, _ = detect_hands(open_bundle(_bundle(tmp_path / "bare", clip[:12])), HandSettings(detector="learned"))
+    frames = [_recolour_hand(im, d.keypoints, kind) for im, d in zip(clip[:12], bare, strict=True)]
+    b = open_bundle(_bundle(tmp_path / kind, frames))
+    dets, warns = detect_hands(b)
+    assert all(d is not None and d.detector == "learned" for d in dets), kind
+    for d, ref in zip(dets, bare, strict=True):
+        assert np.median(np.linalg.norm(d.keypoints - ref.keypoints, axis=1)) < 6.0      # px at 640x360
+        assert np.all(d.keypoints >= d.box[:2]) and np.all(d.keypoints <= d.box[2:])
+    builtin, warns = detect_hands(b, HandSettings(detector="builtin"))
+    assert len(builtin) == 12
+    if all(d is None for d in builtin):
+        assert any("no hand found" in w for w in warns)

@@ -11,8 +11,11 @@ Figures (each printed with the load average):
   labels): detection rate, share of boxes holding all their keypoints, and a contact sheet JPEG of boxes and
   keypoints in the output folder;
 - ViSP RGB-D (``/work/shared/data/visp-rbt-rgbd``, 33 frames, no hand): frames with a hand (target 0);
-- speed: whole :func:`studio.pipeline.extract` frames/s at 640x480 (cached frames, worker process up, the
-  median of ``--repeats`` runs) per detector, and the learned models' ms per call (one thread).
+- speed: whole :func:`studio.pipeline.extract` at 640x480 (cached frames, worker process up, the median of
+  ``--repeats`` runs) per detector and landmark model, on the synthetic RGB-D demonstration and on the real
+  video scaled into 640x480 (a tracked hand): CPU ms/frame of both processes (what the load barely
+  changes) and wall frames/s with the load average before and after; each model's CPU and wall ms per
+  call with one and two interpreter threads.
 """
 
 from __future__ import annotations
@@ -218,44 +221,108 @@ def _bench_visp() -> None:
         b.close()
 
 
-def _bench_speed(frames: int, data: Path, repeats: int) -> None:
-    from studio.bench.perception import _timed, ensure_bundle
+def video_bundle_640(video: Path, folder: Path, frames: int = 300) -> Path:
+    """The first ``frames`` frames of a real video scaled (and letterboxed) into 640x480, colour only: the
+    speed target's image size with a real, tracked hand. Written into ``folder`` (a few hundred kB)."""
+    import av
+
+    folder.mkdir(parents=True, exist_ok=True)
+    if (folder / "meta.json").is_file():
+        return folder
+    with av.open(str(folder / "color.mp4"), "w") as o, av.open(str(video)) as c:
+        s = o.add_stream("libx264", rate=30)
+        s.width, s.height, s.pix_fmt, s.options = 640, 480, "yuv420p", {"crf": "18"}
+        for k, f in enumerate(c.decode(video=0)):
+            if k >= frames:
+                break
+            im = f.to_ndarray(format="rgb24")
+            r = cv2.resize(im, (640, int(round(im.shape[0] * 640 / im.shape[1]))), interpolation=cv2.INTER_AREA)
+            can = np.zeros((480, 640, 3), np.uint8)
+            y0 = (480 - r.shape[0]) // 2
+            can[y0:y0 + r.shape[0]] = r[:480]
+            for p in s.encode(av.VideoFrame.from_ndarray(can, format="rgb24")):
+                o.mux(p)
+        for p in s.encode():
+            o.mux(p)
+    (folder / "meta.json").write_text(json.dumps({
+        "fps": 30, "width": 640, "height": 480, "K": [[640.0, 0, 320], [0, 640.0, 240], [0, 0, 1]],
+        "depth_scale": 0.001, "T_world_camera": np.eye(4).tolist(), "object_prompt": "yellow toy duck"}))
+    return folder
+
+
+#: (bundle label, detector, landmark model) rows of the speed figure
+SPEED_ROWS = (("synthetic", "builtin", "lite"), ("synthetic", "auto", "lite"), ("synthetic", "auto", "full"),
+              ("real", "learned", "lite"), ("real", "learned", "full"))
+
+
+def _speed_row(path: Path, det: str, variant: str, repeats: int) -> tuple[float, float, float, float]:
+    """(wall s, CPU s of both processes, load before, load after) of the median ``extract()`` run."""
+    from studio.bench.perception import _timed
     from studio.io import open_bundle
+    from studio.pipeline import StageCache, extract
+    from studio.settings import PerceptionSettings
+
+    st = PerceptionSettings()
+    st = st.model_copy(update={"hands": st.hands.model_copy(update={"detector": det, "landmark_model": variant})})
+    runs = []
+    for _ in range(repeats):
+        b = open_bundle(path)
+        b.write_frame_cache()
+        l0 = os.getloadavg()[0]
+        wall, cpu = _timed(lambda b=b, st=st: extract(b, st, cache=StageCache()))
+        runs.append((wall, cpu, l0, os.getloadavg()[0]))
+        b.close()
+    return sorted(runs)[len(runs) // 2]
+
+
+def _bench_speed(frames: int, data: Path, repeats: int) -> None:
+    """Whole ``extract()`` at 640x480: CPU ms/frame (load-proof) and wall frames/s (with the load beside)."""
+    from studio.bench.perception import ensure_bundle
+    from studio.io import open_bundle
+    from studio.pipeline import start_workers
+
+    start_workers(wait=True)
+    paths = {"synthetic": ensure_bundle(data / f"pick_place_0_{frames}", "pick_place", 0, frames)}
+    video = DATA / "dex-retargeting-hand" / "human_hand_video.mp4"
+    if video.is_file():
+        paths["real"] = video_bundle_640(video, data / "dex-hand-640x480")
+    print(f"\nspeed: whole extract() at 640x480, cached frames, worker process up, median of {repeats} runs. "
+          "synthetic = pick_place seed 0 (RGB-D); real = the dex hand video scaled into 640x480 (300 frames, "
+          "RGB only, a tracked hand). CPU = both processes' CPU seconds per frame (the load does not inflate "
+          "it much); 'one core' = 1000 / CPU ms; wall frames/s only mean something at a load below 2")
+    for label, det, variant in SPEED_ROWS:
+        if label not in paths:
+            print(f"  {label}: data not found, skipped")
+            continue
+        n = len(open_bundle(paths[label]))
+        wall, cpu, l0, l1 = _speed_row(paths[label], det, variant, repeats)
+        print(f"  {label:<9} {det:<8} {variant:<4} CPU {1000 * cpu / n:5.1f} ms/frame ({n / cpu:4.0f} frames/s on one "
+              f"core), wall {n / wall:5.1f} frames/s at load {l0:.1f}-{l1:.1f}", flush=True)
+    _bench_models(open_bundle(paths["synthetic"]).color(frames // 2))
+
+
+def _bench_models(rgb: np.ndarray) -> None:
+    """Each model's CPU and wall ms per call, one interpreter thread and two."""
     from studio.perception.hands.learned.landmarks import crop, rect_from_box
     from studio.perception.hands.learned.models import find_models
     from studio.perception.hands.learned.palm import palm_input
     from studio.perception.hands.learned.runtime import TfliteModel
-    from studio.pipeline import StageCache, extract, start_workers
-    from studio.settings import PerceptionSettings
 
-    start_workers(wait=True)
-    path = ensure_bundle(data / f"pick_place_0_{frames}", "pick_place", 0, frames)
-    print(f"\nspeed: whole extract() at 640x480 ({path.name}, cached frames, worker process up; median of "
-          f"{repeats}), load {os.getloadavg()[0]:.1f}")
-    for det in ("builtin", "learned", "auto"):
-        st = PerceptionSettings()
-        st = st.model_copy(update={"hands": st.hands.model_copy(update={"detector": det})})
-        runs = []
-        for _ in range(repeats):
-            b = open_bundle(path)
-            b.write_frame_cache()
-            runs.append(_timed(lambda b=b, st=st: extract(b, st, cache=StageCache())))
-            b.close()
-        wall, cpu = sorted(runs)[len(runs) // 2]
-        print(f"  {det:<8} {frames / wall:6.1f} frames/s wall ({1000 * wall / frames:.1f} ms/frame), CPU "
-              f"{1000 * cpu / frames:.1f} ms/frame (both processes; {frames / cpu:.0f} frames/s on an idle core)",
-              flush=True)
-    files = find_models()
-    rgb = open_bundle(path).color(frames // 2)
-    for name, model, x in (("palm", TfliteModel(files.palm), palm_input(rgb)[0]),
-                           ("landmarks", TfliteModel(files.landmarks),
-                            crop(rgb, rect_from_box(np.array([200.0, 150.0, 360.0, 310.0]))))):
-        ts = []
-        for _ in range(40):
-            t0 = time.perf_counter()
-            model(x[None])
-            ts.append(time.perf_counter() - t0)
-        print(f"  {name} model: {1000 * statistics.median(ts[5:]):.1f} ms per call (median of 35, one thread)")
+    full, lite = find_models(variant="full"), find_models(variant="lite")
+    x_lm = crop(rgb, rect_from_box(np.array([200.0, 150.0, 360.0, 310.0])))
+    for name, path, x in (("palm", full.palm, palm_input(rgb)[0]), ("landmarks full", full.landmarks, x_lm),
+                          ("landmarks lite", lite.landmarks, x_lm)):
+        for threads in (1, 2):
+            model = TfliteModel(path, num_threads=threads)
+            ws, cs = [], []
+            for _ in range(40):
+                t0, c0 = time.perf_counter(), time.process_time()
+                model(x[None])
+                ws.append(time.perf_counter() - t0)
+                cs.append(time.process_time() - c0)
+            print(f"  {name:<14} {threads} thread(s): CPU {1000 * statistics.median(cs[5:]):5.1f} ms, wall "
+                  f"{1000 * statistics.median(ws[5:]):5.1f} ms per call (median of 35; load "
+                  f"{os.getloadavg()[0]:.1f})")
 
 
 def bench_hands(seeds: int = 5, frames: int = 150, data: str | Path = "out/bench", out: str | Path = "out/bench",

@@ -29,8 +29,9 @@ class HandSettings(BaseModel):
     min_presence: float = Field(0.5, ge=0.05, le=0.99, description="a hand is lost when the landmark model's "
                                                                   "presence score falls below this")
     landmark_model: Literal["full", "lite"] = Field(
-        "full", description="MediaPipe's landmark model variant: 'full' (more accurate) or 'lite' (about half "
-                            "the CPU time per frame); both are installed by `make install`")
+        "lite", description="MediaPipe's landmark model variant: 'lite' (half the CPU time of 'full'; its "
+                            "landmarks ~2 % of the palm's length from full's on a real hand, docs/hands.md) "
+                            "or 'full'; both are installed by `make install`")
     redetect_every: int = Field(10, ge=1, le=1000, description="while hands are tracked, the palm detector "
                                                                "still runs every this many frames (to find "
                                                                "another hand or a better crop)")

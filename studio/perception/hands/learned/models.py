@@ -42,8 +42,13 @@ class HandModelFiles:
 _VARIANTS = ("full", "lite")
 
 
-def _needed(variant: str) -> list[str]:
-    """The files the detector with landmark model ``variant`` reads (the other variant's is not needed)."""
+def _needed(variant: str | None) -> list[str]:
+    """The files the detector with landmark model ``variant`` reads (the other variant's is not needed;
+    None: the default of ``HandSettings.landmark_model``)."""
+    if variant is None:
+        from studio.perception.hands.settings import HandSettings   # noqa: PLC0415
+
+        variant = str(HandSettings.model_fields["landmark_model"].default)
     if variant not in _VARIANTS:
         raise ValueError(f"landmark model variant must be one of {_VARIANTS}, got {variant!r}")
     return ["palm_detection_full.tflite", f"hand_landmark_{variant}.tflite", "LICENSE"]
@@ -69,7 +74,7 @@ def _sha256(path: str, size: int, mtime_ns: int) -> str:
     return h.hexdigest()
 
 
-def _check(folder: Path, variant: str) -> list[str]:
+def _check(folder: Path, variant: str | None) -> list[str]:
     """Problems with the files of ``variant`` in ``folder`` (empty when each is present and verified)."""
     problems = []
     files = _spec()["files"]
@@ -85,17 +90,18 @@ def _check(folder: Path, variant: str) -> list[str]:
     return problems
 
 
-def find_models(folder: str | os.PathLike | None = None, variant: str = "full") -> HandModelFiles:
+def find_models(folder: str | os.PathLike | None = None, variant: str | None = None) -> HandModelFiles:
     """The verified model files in ``folder`` (default :func:`models_folder`) with the ``variant`` ("full" or
-    "lite") landmark model; raises :class:`ModelFilesError`."""
+    "lite"; default: the settings' default) landmark model; raises :class:`ModelFilesError`."""
     d = Path(folder) if folder is not None else models_folder()
     problems = _check(d, variant)
     if problems:
         raise ModelFilesError(f"learned hand detector: {'; '.join(problems)} in {d}; {_FIX}, or choose "
                               "HandSettings.detector 'builtin'")
-    return HandModelFiles(d / "palm_detection_full.tflite", d / f"hand_landmark_{variant}.tflite", d / "LICENSE")
+    palm, landmarks, licence = _needed(variant)
+    return HandModelFiles(d / palm, d / landmarks, d / licence)
 
 
-def models_available(folder: str | os.PathLike | None = None, variant: str = "full") -> bool:
+def models_available(folder: str | os.PathLike | None = None, variant: str | None = None) -> bool:
     """True when :func:`find_models` would succeed (detector ``"auto"`` then uses the learned detector)."""
     return not _check(Path(folder) if folder is not None else models_folder(), variant)
