@@ -62,14 +62,17 @@ def half_in_view(gt: dict, k: int) -> bool:
 def synthetic_scores(bundle, dets) -> dict:
     """IoU >= 0.5 rate and median IoU over the frames where the hand is half in view; detector counts."""
     gt = bundle.ground_truth()
-    ious = [_iou(None if d is None else d.box, gt["hand_box"][k]) for k, d in enumerate(dets)
-            if gt["hand_box"][k] is not None and half_in_view(gt, k)]
+    keep = [k for k in range(len(dets)) if gt["hand_box"][k] is not None and half_in_view(gt, k)]
+    ious = [_iou(None if dets[k] is None else dets[k].box, gt["hand_box"][k]) for k in keep]
+    vis = gt.get("hand_keypoints_visible") or [None] * len(dets)
+    # misses where fewer than 11 landmarks are visible (inside the image but covered, e.g. by the lid)
+    hidden = sum(1 for k, v in zip(keep, ious, strict=True) if v < 0.5 and vis[k] is not None and sum(vis[k]) < 11)
     src: dict[str, int] = {}
     for d in dets:
         key = "none" if d is None else str(d.detector)
         src[key] = src.get(key, 0) + 1
     a = np.array(ious)
-    return {"n": len(a), "rate": float(np.mean(a >= 0.5)) if len(a) else float("nan"),
+    return {"n": len(a), "hidden_misses": hidden, "rate": float(np.mean(a >= 0.5)) if len(a) else float("nan"),
             "iou_med": float(np.median(a)) if len(a) else float("nan"), "sources": src}
 
 
@@ -81,7 +84,9 @@ def _bench_synthetic(seeds: int, frames: int, data: Path) -> None:
     paths = ensure_bundles(data, seeds, frames)
     print(f"\nsynthetic, seeds 0-{seeds - 1}, {frames} frames 640x480: hand box IoU >= 0.5 where the hand is "
           "half in view")
-    print(f"{'task':<11} {'detector':<8} {'frames':>6} {'rate':>6} {'IoU med':>8}  boxes made by")
+    print("(hidden: misses where fewer than 11 of the 21 landmarks are visible, i.e. the hand is covered, e.g. "
+          "by the lid)")
+    print(f"{'task':<11} {'detector':<8} {'frames':>6} {'rate':>6} {'IoU med':>8} {'hidden':>6}  boxes made by")
     for task in TASKS:
         for det in DETECTORS:
             rows = []
@@ -97,7 +102,8 @@ def _bench_synthetic(seeds: int, frames: int, data: Path) -> None:
                 for k, v in r["sources"].items():
                     src[k] = src.get(k, 0) + v
             med = statistics.median(r["iou_med"] for r in rows)
-            print(f"{task:<11} {det:<8} {n:>6} {rate:>6.3f} {med:>8.2f}  "
+            hidden = sum(r["hidden_misses"] for r in rows)
+            print(f"{task:<11} {det:<8} {n:>6} {rate:>6.3f} {med:>8.2f} {hidden:>6}  "
                   + ", ".join(f"{k} {v}" for k, v in sorted(src.items())), flush=True)
 
 
