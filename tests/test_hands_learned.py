@@ -350,3 +350,39 @@ def test_gloved_or_very_dark_hand(tmp_path, clip, kind):
     assert len(builtin) == 12
     if all(d is None for d in builtin):
         assert any("no hand found" in w for w in warns)
+
+
+#: MediaPipe's expected landmarks for tests/data/hands/hands.jpg (see the PROVENANCE.md beside it), px
+HANDS_JPG = Path(__file__).parent / "data" / "hands" / "hands.jpg"
+HANDS_JPG_LANDMARKS = np.array([
+    [[580, 34], [504, 50], [459, 94], [429, 146], [397, 182], [507, 167], [479, 245], [469, 292], [464, 330],
+     [545, 180], [534, 265], [533, 319], [536, 360], [581, 172], [587, 252], [593, 304], [599, 346], [615, 168],
+     [628, 223], [638, 258], [648, 288]],
+    [[138, 343], [211, 330], [257, 286], [289, 237], [322, 203], [219, 216], [238, 138], [249, 90], [253, 51],
+     [177, 204], [184, 115], [187, 60], [185, 19], [138, 208], [131, 127], [124, 77], [117, 36], [106, 222],
+     [92, 159], [79, 124], [68, 93]]], float)
+
+
+@needs_models
+@pytest.mark.parametrize("variant", ["full", "lite"])
+def test_mediapipes_own_test_image_two_hands(tmp_path, variant):
+    """MediaPipe's test image (two hands, Apache-2.0): both hands found, each within MediaPipe's own
+    tolerance (12 px) of its expected landmarks, with both models; the pipeline keeps one and warns."""
+    from studio.perception.hands.learned.tracker import HandTracker
+
+    im = cv2.cvtColor(cv2.imread(str(HANDS_JPG)), cv2.COLOR_BGR2RGB)
+    hands = HandTracker(find_models(variant=variant), max_hands=2).step(im)
+    assert len(hands) == 2
+    matched = set()
+    for h in hands:
+        err = [np.linalg.norm(h.landmarks.keypoints - e, axis=1) for e in HANDS_JPG_LANDMARKS]
+        j = int(np.argmin([e.mean() for e in err]))
+        matched.add(j)
+        assert err[j].max() < 12.0 and np.median(err[j]) < 7.0, (variant, j, err[j])
+    assert matched == {0, 1}
+    dets, warns = detect_hands(open_bundle(_bundle(tmp_path / "img", [im])),
+                               HandSettings(detector="learned", landmark_model=variant))
+    d = dets[0]
+    assert d is not None and any("more than one hand" in w for w in warns)
+    ref = min(HANDS_JPG_LANDMARKS, key=lambda e: np.linalg.norm(d.keypoints - e, axis=1).mean())
+    assert np.all(ref >= d.box[:2] - 1) and np.all(ref <= d.box[2:] + 1)      # its box holds the true hand
