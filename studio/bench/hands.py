@@ -67,12 +67,14 @@ def synthetic_scores(bundle, dets) -> dict:
     vis = gt.get("hand_keypoints_visible") or [None] * len(dets)
     # misses where fewer than 11 landmarks are visible (inside the image but covered, e.g. by the lid)
     hidden = sum(1 for k, v in zip(keep, ious, strict=True) if v < 0.5 and vis[k] is not None and sum(vis[k]) < 11)
+    seen = [v for k, v in zip(keep, ious, strict=True) if vis[k] is None or sum(vis[k]) >= 11]
     src: dict[str, int] = {}
     for d in dets:
         key = "none" if d is None else str(d.detector)
         src[key] = src.get(key, 0) + 1
     a = np.array(ious)
-    return {"n": len(a), "hidden_misses": hidden, "rate": float(np.mean(a >= 0.5)) if len(a) else float("nan"),
+    return {"n": len(a), "hidden_misses": hidden, "n_seen": len(seen),
+            "rate_seen": float(np.mean(np.array(seen) >= 0.5)) if seen else float("nan"), "rate": float(np.mean(a >= 0.5)) if len(a) else float("nan"),
             "iou_med": float(np.median(a)) if len(a) else float("nan"), "sources": src}
 
 
@@ -85,8 +87,9 @@ def _bench_synthetic(seeds: int, frames: int, data: Path) -> None:
     print(f"\nsynthetic, seeds 0-{seeds - 1}, {frames} frames 640x480: hand box IoU >= 0.5 where the hand is "
           "half in view")
     print("(hidden: misses where fewer than 11 of the 21 landmarks are visible, i.e. the hand is covered, e.g. "
-          "by the lid)")
-    print(f"{'task':<11} {'detector':<8} {'frames':>6} {'rate':>6} {'IoU med':>8} {'hidden':>6}  boxes made by")
+          "by the lid, or by itself; seen / rate: the frames with >= 11 landmarks visible and the rate there)")
+    print(f"{'task':<11} {'detector':<8} {'frames':>6} {'rate':>6} {'IoU med':>8} {'hidden':>6} {'seen':>6} "
+          f"{'rate':>6}  boxes made by")
     for task in TASKS:
         for det in DETECTORS:
             rows = []
@@ -103,7 +106,9 @@ def _bench_synthetic(seeds: int, frames: int, data: Path) -> None:
                     src[k] = src.get(k, 0) + v
             med = statistics.median(r["iou_med"] for r in rows)
             hidden = sum(r["hidden_misses"] for r in rows)
-            print(f"{task:<11} {det:<8} {n:>6} {rate:>6.3f} {med:>8.2f} {hidden:>6}  "
+            n_seen = sum(r["n_seen"] for r in rows)
+            rate_seen = sum(r["rate_seen"] * r["n_seen"] for r in rows if r["n_seen"]) / max(n_seen, 1)
+            print(f"{task:<11} {det:<8} {n:>6} {rate:>6.3f} {med:>8.2f} {hidden:>6} {n_seen:>6} {rate_seen:>6.3f}  "
                   + ", ".join(f"{k} {v}" for k, v in sorted(src.items())), flush=True)
 
 

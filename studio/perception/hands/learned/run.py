@@ -7,7 +7,9 @@ each detection says which detector made it, and ``fallback_frames`` counts them)
 ``detector="fused"``: the keypoints and handedness of the models, the box and grasp point of the built-in
 detector (the extent of the hand's skin pixels above the table, and its 3D point inside the palm): the
 landmarks are joints, whose padded extent misses the skin around them, while the skin/depth blob alone
-cannot tell a hand from a forearm or a skin-coloured object (the models can). Without depth: the models
+cannot tell a hand from a forearm or a skin-coloured object (the models can). Where both find a hand and
+the boxes are apart, the one continuing the previous frame's box is kept (at a start: the built-in one,
+which depth supports). Without depth: the models
 alone, boxes and keypoints, no 3D (one warning).
 """
 
@@ -64,6 +66,8 @@ class LearnedRun:
         self.chooser = HandChooser(st.handedness)
         self.fallback_frames = 0
         self.fused_frames = 0
+        self.disagree_frames = 0          # both found a hand, apart: the built-in one kept
+        self._prev_box: np.ndarray | None = None      # the box given for the previous frame
         self.dark_frames = 0
         self.warnings: list[str] = []
         self._last_frame: int | None = None
@@ -77,6 +81,7 @@ class LearnedRun:
         """Frame ``i`` as the models see it (brightened when dark); restarts tracking after a jump."""
         if self._last_frame is not None and i != self._last_frame + 1:
             self.tracker.reset()
+            self._prev_box = None
         self._last_frame = i
         rgb, dark = brighten(self.b.color(i))
         self.dark_frames += dark
@@ -91,12 +96,18 @@ class LearnedRun:
         if pick is None:
             if seed is not None:
                 self.fallback_frames += 1
+            self._prev_box = None if seed is None else seed.box
             return seed
         det = self._detection(pick)
-        if det is not None and seed is not None and _iou(det.box, seed.box) > _FUSE_IOU:
-            det.box, det.mask, det.grasp_point_camera = seed.box, seed.mask, seed.grasp_point_camera
-            det.detector = "fused"
-            self.fused_frames += 1
+        if det is not None and seed is not None:
+            if _iou(det.box, seed.box) > _FUSE_IOU:
+                det.box, det.mask, det.grasp_point_camera = seed.box, seed.mask, seed.grasp_point_camera
+                det.detector = "fused"
+                self.fused_frames += 1
+            elif self._prev_box is None or _iou(seed.box, self._prev_box) > _iou(det.box, self._prev_box):
+                det = seed       # they disagree: the one continuing the last hand; at a start, depth's
+                self.disagree_frames += 1
+        self._prev_box = None if det is None else det.box
         return det
 
     def _detection(self, h: TrackedHand) -> HandDetection | None:
