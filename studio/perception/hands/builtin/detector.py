@@ -334,11 +334,7 @@ class _Builtin:
                 area_m2 = None
             comps.append(dict(k=int(k), box=np.array([x, y, x + w, y + h], float), area=int(area), z=zc, mpp=mpp,
                               area_m2=area_m2))
-        for c in comps:      # cut by the image border: part of a hand, not held to a whole hand's area
-            b = c["box"]
-            c["partial"] = bool(b[0] <= 0 or b[1] <= 0 or b[2] >= self.w or b[3] >= self.h)
-        plausible = [c for c in comps if c["area_m2"] is None or st.min_area_m2 <= c["area_m2"] <= st.max_area_m2
-                     or (c["partial"] and c["area_m2"] < st.min_area_m2)]
+        plausible = [c for c in comps if c["area_m2"] is None or st.min_area_m2 <= c["area_m2"] <= st.max_area_m2]
         if z is None:
             plausible = [c for c in comps if c["area"] * _S * _S >= 4 * st.min_blob_px]
         p.comps, p.plausible, p.lab = comps, plausible, lab
@@ -379,10 +375,6 @@ class _Builtin:
         if not plausible:
             return None
         chosen = None
-        # a blob smaller than a whole hand at the image border is the tracked hand leaving (or entering) the
-        # view only when it continues the last detection; untracked, the whole-hand area prior holds
-        whole = [c for c in plausible if not (c.get("partial") and c["area_m2"] is not None
-                                                and c["area_m2"] < st.min_area_m2)]
         if self.last is not None:
             gap = max(1, abs(i - self.last["frame"]))
             if gap <= 10:
@@ -390,7 +382,7 @@ class _Builtin:
                 mpp = self.last["mpp"] or (1.0 / 300.0)
                 gate_px = st.track_gate_m * gap / mpp
                 near = []
-                for c in (plausible if gap <= 2 else whole):     # a partial blob continues only a recent track
+                for c in plausible:
                     b = c["box"]
                     dx = max(0.0, max(lb[0] - b[2], b[0] - lb[2]))
                     dy = max(0.0, max(lb[1] - b[3], b[1] - lb[3]))
@@ -400,9 +392,7 @@ class _Builtin:
                     chosen = max(near, key=lambda c: c["area"])
         tracked = chosen is not None
         if chosen is None:
-            if not whole:
-                return None
-            chosen = max(whole, key=lambda c: c["area_m2"] if c["area_m2"] is not None else c["area"])
+            chosen = max(plausible, key=lambda c: c["area_m2"] if c["area_m2"] is not None else c["area"])
         if p.guess is not None and chosen is p.guess:
             hp = p.hand
         elif p.lab is not None:
