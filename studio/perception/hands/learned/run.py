@@ -7,12 +7,15 @@ each detection says which detector made it, and ``fallback_frames`` counts them)
 ``detector="fused"``: the keypoints and handedness of the models, the box and grasp point of the built-in
 detector (the extent of the hand's skin pixels above the table, and its 3D point inside the palm): the
 landmarks are joints, whose padded extent misses the skin around them, while the skin/depth blob alone
-cannot tell a hand from a forearm or a skin-coloured object (the models can). Without depth: the models
+cannot tell a hand from a forearm or a skin-coloured object (the models can). Where both find a hand and
+the boxes are apart, the one continuing the previous frame's box is kept (at a start: the built-in one,
+which depth supports). Without depth: the models
 alone, boxes and keypoints, no 3D (one warning).
 """
 
 from __future__ import annotations
 
+from concurrent.futures import Future, ThreadPoolExecutor
 from typing import Iterator, Sequence
 
 import cv2
@@ -58,33 +61,53 @@ class LearnedRun:
     def __init__(self, bundle, st: HandSettings):
         self.b, self.st = bundle, st
         self.W, self.H = bundle.meta.width, bundle.meta.height
-        self.tracker = HandTracker(find_models(), max_hands=st.max_hands, min_palm_score=st.min_palm_score,
+        self.tracker = HandTracker(find_models(variant=st.landmark_model), max_hands=st.max_hands, min_palm_score=st.min_palm_score,
                                    min_presence=st.min_presence, redetect_every=st.redetect_every)
         self.chooser = HandChooser(st.handedness)
         self.fallback_frames = 0
         self.fused_frames = 0
+        self.disagree_frames = 0          # both found a hand, apart: the built-in one kept
+        self._prev_box: np.ndarray | None = None      # the box given for the previous frame
         self.dark_frames = 0
         self.warnings: list[str] = []
         self._last_frame: int | None = None
 
     def detect(self, i: int, seed: HandDetection | None = None) -> HandDetection | None:
         """The manipulating hand in frame ``i`` (frames in increasing order; a jump restarts tracking)."""
+        rgb = self.frame(i)
+        return self.complete(i, rgb, self.tracker.models_step(rgb), seed)
+
+    def frame(self, i: int) -> np.ndarray:
+        """Frame ``i`` as the models see it (brightened when dark); restarts tracking after a jump."""
         if self._last_frame is not None and i != self._last_frame + 1:
             self.tracker.reset()
+            self._prev_box = None
         self._last_frame = i
         rgb, dark = brighten(self.b.color(i))
         self.dark_frames += dark
-        hands = self.tracker.step(rgb, [seed.box] if seed is not None else [])
+        return rgb
+
+    def complete(self, i: int, rgb: np.ndarray, hands: list[TrackedHand],
+                 seed: HandDetection | None) -> HandDetection | None:
+        """:meth:`detect` after the models' part (``hands`` of :meth:`HandTracker.models_step` on ``rgb``):
+        the seed tried when they found none, the manipulating hand chosen, fused with ``seed``."""
+        hands = self.tracker.finish_step(rgb, hands, [seed.box] if seed is not None else [])
         pick = self.chooser.choose(i, hands)
         if pick is None:
             if seed is not None:
                 self.fallback_frames += 1
+            self._prev_box = None if seed is None else seed.box
             return seed
         det = self._detection(pick)
-        if det is not None and seed is not None and _iou(det.box, seed.box) > _FUSE_IOU:
-            det.box, det.mask, det.grasp_point_camera = seed.box, seed.mask, seed.grasp_point_camera
-            det.detector = "fused"
-            self.fused_frames += 1
+        if det is not None and seed is not None:
+            if _iou(det.box, seed.box) > _FUSE_IOU:
+                det.box, det.mask, det.grasp_point_camera = seed.box, seed.mask, seed.grasp_point_camera
+                det.detector = "fused"
+                self.fused_frames += 1
+            elif self._prev_box is None or _iou(seed.box, self._prev_box) > _iou(det.box, self._prev_box):
+                det = seed       # they disagree: the one continuing the last hand; at a start, depth's
+                self.disagree_frames += 1
+        self._prev_box = None if det is None else det.box
         return det
 
     def _detection(self, h: TrackedHand) -> HandDetection | None:
@@ -108,10 +131,39 @@ class LearnedRun:
         return out
 
 
+def _overlapped(run: LearnedRun, frames: Sequence[int], seeds) -> Iterator[HandDetection | None]:
+    """One detection per frame of ``frames``; ``seeds`` yields the other detector's detection of each frame
+    (None: the models alone). The models' part of frame ``i`` runs in a thread while this one computes
+    frame ``i``'s seed and, after frame ``i`` is yielded, while the caller works on it: on two cores the
+    wall time per frame is about the larger of the two, not their sum. Same results as :meth:`LearnedRun.detect`
+    frame after frame: the tracker is touched by one thread at a time (the models release the GIL)."""
+    if not frames:
+        return
+    with ThreadPoolExecutor(max_workers=1, thread_name_prefix="studio-hands-models") as ex:
+        rgb = run.frame(frames[0])
+        fut: Future = ex.submit(run.tracker.models_step, rgb)
+        try:
+            for k, i in enumerate(frames):
+                seed = next(seeds) if seeds is not None else None
+                hands = fut.result()
+                fut = None
+                det = run.complete(i, rgb, hands, seed)
+                if k + 1 < len(frames):
+                    rgb = run.frame(frames[k + 1])
+                    fut = ex.submit(run.tracker.models_step, rgb)
+                yield det
+        finally:
+            if fut is not None:       # closed early: the running step finishes before the tracker is dropped
+                fut.cancel()
+                try:
+                    fut.result()
+                except BaseException:   # noqa: BLE001 - cancelled or failed: nothing left to use
+                    pass
+
+
 def iter_learned(run: LearnedRun, frames: Sequence[int], on_frame) -> Iterator[HandDetection | None]:
     """The learned detector alone over ``frames``, one detection per frame (a generator)."""
-    for i in frames:
-        d = run.detect(i)
+    for d in _overlapped(run, frames, None):
         if on_frame is not None:
             on_frame()
         yield d
@@ -120,5 +172,7 @@ def iter_learned(run: LearnedRun, frames: Sequence[int], on_frame) -> Iterator[H
 def iter_auto(run: LearnedRun, frames: Sequence[int], builtin_iter) -> Iterator[HandDetection | None]:
     """Learned + built-in: ``builtin_iter`` yields the built-in detection of each of ``frames`` (it calls
     ``on_frame``); the learned hand is used when found, else the built-in one (and it seeds the crop)."""
-    for i, seed in zip(frames, builtin_iter, strict=True):
-        yield run.detect(i, seed)
+    it = iter(builtin_iter)
+    yield from _overlapped(run, frames, it)
+    if next(it, None) is not None:
+        raise ValueError("iter_auto: the built-in detector yielded more detections than frames")
