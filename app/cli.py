@@ -400,29 +400,40 @@ def cmd_generalize(args) -> int:
     from app.progress import progress_bar
     from studio.dataset.generalize import GeneralizeSettings, generalize
     from studio.dataset.model_plan import load_paths, plan_model
+    from studio.errors import StudioError
 
-    work = Path(args.work) if args.work else Path(args.out).with_name(Path(args.out).stem + "-work")
+    if not args.out and not args.view:
+        raise StudioError("generalize needs --out MODEL.json (write the model) or --view (show it in the browser)")
+    model_path = Path(args.out or Path(args.dataset).resolve().with_name(Path(args.dataset).resolve().name + "-model.json"))
+    work = Path(args.work) if args.work else model_path.with_name(model_path.stem + "-work")
     settings = _batch_settings(args)
     with progress_bar("reading demos", total=None) as advance:
         paths, task, skipped = load_paths(args.dataset, work, args.task, tuple(args.exclude or ()), settings,
-                                          on_demo=lambda _i: advance())
+                                          on_demo=lambda _i: advance(), frame=args.frame)
     for line in skipped:
         print(f"left out {line}", file=sys.stderr)
-    gst = GeneralizeSettings(align=args.align, max_components=args.max_components, aperture=args.aperture)
+    gst = GeneralizeSettings(align=args.align, max_components=args.max_components, aperture=args.aperture,
+                             frame=args.frame)
     model = generalize(paths, gst, task=task)
     out = model.to_json()
-    print(f"{task}: {len(paths)} demo(s) aligned by {args.align} onto {model.reference}; BIC chose "
-          f"{model.n_components} Gaussian(s) (of {min(model.bic)}..{max(model.bic)})")
-    if model.outliers:
-        print(f"far from the others: {', '.join(model.outliers)} (exclude with --exclude ID)")
-    if not args.no_plan:
-        with progress_bar("planning and simulating the mean", total=None):
-            out["robot"] = plan_model(model, args.dataset, work, settings)
-        r = out["robot"]
-        print(f"the GMR mean planned: valid {r['plan_valid']}, simulated success {r['success']}"
-              + "".join(f"; {w}" for w in r["warnings"][:4]))
-    _write_json_atomic(Path(args.out), out)
-    print(f"wrote {args.out}")
+    print(f"{task}: {len(paths)} demo(s) aligned by {args.align} onto {model.reference} in the {args.frame} frame; "
+          f"BIC chose {model.n_components} Gaussian(s) (of {min(model.bic)}..{max(model.bic)})")
+    for i in model.outliers:
+        print(f"far from the others: {i} (RMS DTW distance to the mean {model.distances[i] * 100:.1f} cm, median "
+              f"{float(np.median(list(model.distances.values()))) * 100:.1f} cm; exclude with --exclude {i})")
+    if args.out:
+        if not (args.no_plan or args.view):
+            with progress_bar("planning and simulating the mean", total=None):
+                out["robot"] = plan_model(model, args.dataset, work, settings)
+            r = out["robot"]
+            print(f"the GMR mean planned: valid {r['plan_valid']}, simulated success {r['success']}"
+                  + "".join(f"; {w}" for w in r["warnings"][:4]))
+        _write_json_atomic(Path(args.out), out)
+        print(f"wrote {args.out}")
+    if args.view:
+        from app.generalize.serve import serve_generalize
+
+        serve_generalize(paths, gst, task, host=args.host, port=args.viser_port)
     return 0
 
 
@@ -595,9 +606,15 @@ def build_parser() -> argparse.ArgumentParser:
                                    "initialisation and BIC model selection, regress the mean path and covariance "
                                    "with GMR, and plan and simulate the mean like one demonstration.")
     s.add_argument("dataset", help="dataset folder (as for 'studio batch')")
-    s.add_argument("--out", required=True, help="model JSON to write")
+    s.add_argument("--out", default=None, help="model JSON to write")
     s.add_argument("--task", default=None, help="the task to generalise (needed when the dataset mixes tasks)")
     s.add_argument("--align", default="dtw", choices=["dtw", "phases"], help="time alignment")
+    s.add_argument("--frame", default="world", choices=["world", "object"],
+                   help="fit the paths in the world, or relative to the object at the grasp and the target after it")
+    s.add_argument("--view", action="store_true", help="show the demos, the GMR mean, its covariance tube and the "
+                   "Gaussians in the browser (viser); untick demos to refit; Ctrl-C to stop")
+    s.add_argument("--host", default="127.0.0.1", help="--view: address to serve on")
+    s.add_argument("--viser-port", type=int, default=8090, help="--view: port of the 3D view")
     s.add_argument("--exclude", action="append", metavar="ID", help="leave out this demo (repeatable)")
     s.add_argument("--max-components", type=int, default=12, help="most Gaussians BIC may choose")
     s.add_argument("--aperture", action="store_true", help="also model the tongs' opening width")

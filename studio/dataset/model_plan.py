@@ -1,7 +1,8 @@
 """From a dataset to a motion model and back to the robot: the demos' paths for
 :func:`studio.dataset.generalize.generalize`, and the GMR mean planned and simulated like one demonstration.
 
-Paths come from each demo's extraction in the work folder (``WORK/demos/<id>/extraction.json``, the layout
+In the object frame (``frame="object"``) each demo also gets its object's position at the grasp and the
+target's after the release, estimated from its depth. Paths come from each demo's extraction in the work folder (``WORK/demos/<id>/extraction.json``, the layout
 of ``studio batch``; reused when that demo's finished batch row has the inputs' current key, else extracted
 now with the session's corrections). The GMR mean replaces the reference demo's grasp-point path (tongs:
 the TCP's position, its orientation kept) on the reference's frames, with the reference's contact windows,
@@ -35,10 +36,21 @@ def _extraction_json(demo: Demo, settings: dict, work: Path) -> dict:
     return json.loads((folder / "extraction.json").read_text())
 
 
+def _anchors(demo: Demo, settings: dict, work: Path) -> tuple[np.ndarray, np.ndarray]:
+    """The demo's object position at the grasp and target after the release (:mod:`studio.dataset.object_frame`);
+    the extraction comes from the stage cache."""
+    from studio.dataset.object_frame import object_anchors
+
+    folder = work / "demos" / demo.id
+    with opened_demo(demo, settings, folder) as (bundle, ann, st):
+        return object_anchors(bundle, extract_demo(bundle, ann, st, folder), demo.id)
+
+
 def load_paths(dataset: str | Path, work: str | Path, task: str | None = None, exclude: tuple[str, ...] = (),
-               settings: dict | None = None, on_demo: Callable[[str], None] | None = None
+               settings: dict | None = None, on_demo: Callable[[str], None] | None = None, frame: str = "world"
                ) -> tuple[list[DemoPath], str | None, list[str]]:
-    """(paths of the task's usable demos, the task, one line per demo left out and why)."""
+    """(paths of the task's usable demos, the task, one line per demo left out and why); with
+    ``frame="object"`` each path carries its object and target positions (from the depth)."""
     ds = scan_dataset(dataset)
     demos = [d for d in ds.select(task) if d.id not in exclude]
     task = task or (demos[0].task if demos else None)
@@ -61,7 +73,14 @@ def load_paths(dataset: str | Path, work: str | Path, task: str | None = None, e
             tongs = ext.get("tongs") or {}
             ap = tongs.get("opening_width") if isinstance(tongs, dict) else None
             ap_arr = None if ap is None else np.array([np.nan if a is None else a for a in ap], float)
-            out.append(DemoPath(d.id, path, ext["contact_windows"], float(ext["fps"]), ap_arr))
+            dp = DemoPath(d.id, path, ext["contact_windows"], float(ext["fps"]), ap_arr)
+            if frame == "object":
+                try:
+                    dp.object_xyz, dp.target_xyz = _anchors(d, settings or {}, Path(work))
+                except StudioError as e:
+                    skipped.append(f"{d.id}: {e}")
+                    continue
+            out.append(dp)
     return out, task, skipped
 
 
@@ -77,7 +96,7 @@ def plan_model(model: MotionModel, dataset: str | Path, work: str | Path, settin
         traj = np.full((ext.n_frames, 3), np.nan)
         k0 = model.first_frame
         n = min(len(model.mean), ext.n_frames - k0)
-        traj[k0:k0 + n] = model.mean[:n]
+        traj[k0:k0 + n] = model.world_mean()[:n]        # the object frame's mean in the reference's scene
         tongs = ext.tongs
         if tongs and tongs.get("T_world_tcp"):
             tcp = []

@@ -51,6 +51,41 @@ def synthetic_demos(n: int, noise_m: float = 0.005, seed: int = 0, fps: float = 
     return demos, phases
 
 
+OBJECT_XYZ = np.array([0.45, -0.05, 0.74])   # where the object stands on the table (0.74 m) in the plain path
+TARGET_XYZ = np.array([0.62, 0.22, 0.74])    # where it is placed
+
+
+def shifted_demos(n: int, shift_m: float = 0.08, noise_m: float = 0.003, seed: int = 0
+                  ) -> tuple[list[DemoPath], list[np.ndarray]]:
+    """:func:`synthetic_demos` with each demo's object and target moved on the table by up to ``shift_m`` (per
+    axis, x and y): the reach follows the object, the placing the target, in between the path blends (the
+    object frame's origin curve), so the demos are one motion in the object's frame and scattered in the
+    world. Each demo carries its ``object_xyz`` / ``target_xyz``; truth of a demo: :func:`shifted_truth`."""
+    demos, phases = synthetic_demos(n, noise_m, seed)
+    rng = np.random.default_rng(seed + 7919)
+    out = []
+    for d in demos:
+        do, dp = (np.r_[rng.uniform(-shift_m, shift_m, 2), 0.0] for _ in range(2))
+        o, t = OBJECT_XYZ + do, TARGET_XYZ + dp
+        out.append(DemoPath(d.id, d.path + _offset(len(d.path), d.windows, do, dp), d.windows, d.fps,
+                            object_xyz=o, target_xyz=t))
+    return out, phases
+
+
+def _offset(n: int, windows, do: np.ndarray, dp: np.ndarray, first: int = 0) -> np.ndarray:
+    from studio.dataset.object_frame import origin_curve
+
+    return origin_curve(n, windows, do, dp, first)
+
+
+def shifted_truth(phase: np.ndarray, windows, object_xyz: np.ndarray, target_xyz: np.ndarray, first: int = 0
+                  ) -> np.ndarray:
+    """The noise-free path at ``phase`` (of frames ``first..``) with the object at ``object_xyz`` and the target
+    at ``target_xyz`` (``windows``: the contact windows in those frames)."""
+    return truth_at(phase) + _offset(len(phase), windows, np.asarray(object_xyz, float) - OBJECT_XYZ,
+                                     np.asarray(target_xyz, float) - TARGET_XYZ, first)
+
+
 def gmr_error(n: int = 5, noise_m: float = 0.005, seed: int = 0, **settings) -> dict:
     """Fit :func:`studio.dataset.generalize.generalize` on ``n`` noisy synthetic demos: the RMS (m) of the
     GMR mean against the noise-free path on the reference's clock, the Gaussians BIC chose, the RMS of the
