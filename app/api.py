@@ -27,6 +27,7 @@ Routes::
                                                (flags, contact windows, plan validity, success) and ``stale``
                                                when edited since (studio.dataset.view)
     GET    /api/dataset/report                 the batch's report.html (404 with the command until it ran)
+    GET    /api/dataset/generalize?task=T&frame=object|world   the task's generalisation view (303 to it)
     GET    /api/sessions/{id}/export/{format}  download: json | csv | ros | npz | mp4 | html | mcap | rosbag2
                                                | rrd (see studio.export.FORMATS; file name <id>-plan.json,
                                                ...); ros?gripper=1 adds the gripper's own trajectory,
@@ -294,6 +295,10 @@ def create_app(store: SessionStore, studio_view: StudioView | None = None, viser
                             headers={"X-Studio-Cached": "1" if out.cached else "0", "Cache-Control": "no-cache"})
 
     app.include_router(_dataset_routes(store))
+    from app.generalize.routes import GeneralizeViews, generalize_routes
+
+    app.state.generalize = GeneralizeViews(store)     # GET /api/dataset/generalize: the 3D generalisation view
+    app.include_router(generalize_routes(app.state.generalize))
     return app
 
 

@@ -433,7 +433,8 @@ def cmd_generalize(args) -> int:
     if args.view:
         from app.generalize.serve import serve_generalize
 
-        serve_generalize(paths, gst, task, host=args.host, port=args.viser_port)
+        serve_generalize(paths, gst, task, host=args.host, port=args.viser_port,
+                         notes=[f"left out {line}" for line in skipped])
     return 0
 
 

@@ -70,6 +70,7 @@ class Running:
         if self.thread.is_alive() and threading.current_thread() is not self.thread:
             self.thread.join(10.0)
         self.page.close()
+        self.app.state.generalize.close()       # the generalisation view's fitting thread and viser server
         self.viser_server.stop()
 
 

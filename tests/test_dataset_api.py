@@ -63,3 +63,28 @@ def test_batch_of_a_store_ignores_its_batch_folder(store, tmp_path):
     ids = [d.id for d in scan_dataset(store.root).demos]
     assert "_batch" not in ids and {"pick-a", "pick-b"} <= set(ids)
     shutil.rmtree(tmp_path, ignore_errors=True)
+
+
+@pytest.mark.slow
+def test_the_landing_page_opens_a_task_in_the_generalisation_view(store):
+    """The dataset view links each task's 3D generalisation view; the route starts it on its own viser
+    server (reused on a second request) with the store's sessions, fitted in the object frame."""
+    import urllib.request
+
+    c = TestClient(create_app(store))
+    assert "/api/dataset/generalize?task=" in c.get("/").text
+    views = c.app.state.generalize
+    try:
+        r = c.get("/api/dataset/generalize", params={"task": "pick_place"}, follow_redirects=False)
+        assert r.status_code == 303, r.text
+        port = int(r.headers["location"].rsplit(":", 1)[1].strip("/"))
+        with urllib.request.urlopen(f"http://127.0.0.1:{port}/", timeout=10) as page:
+            assert page.status == 200
+        _server, view = views._running
+        assert view.wait_idle(120), view.error
+        assert view.model.ids == ["pick-a", "pick-b"] and view.model.frame == "object"
+        again = c.get("/api/dataset/generalize", params={"task": "pick_place"}, follow_redirects=False)
+        assert again.headers["location"] == r.headers["location"]
+    finally:
+        views.close()
+    assert views._running is None

@@ -36,8 +36,8 @@ class GeneralizeView:
     ``fits`` (fits drawn), ``cancelled`` (fits stopped for a newer one), ``error`` (the last fit's problem)."""
 
     def __init__(self, server: viser.ViserServer, demos: list[DemoPath], settings: GeneralizeSettings | None = None,
-                 task: str | None = None):
-        self.server, self.demos, self.task = server, demos, task
+                 task: str | None = None, notes: list[str] | None = None):
+        self.server, self.demos, self.task, self.notes = server, demos, task, list(notes or [])
         self.settings = settings or GeneralizeSettings()
         self.included = {d.id: True for d in demos}
         self.model: MotionModel | None = None
@@ -71,6 +71,8 @@ class GeneralizeView:
                 cb.on_update(lambda _e, i=d.id, c=cb: self.set_included(i, bool(c.value)))
                 self.checkboxes[d.id] = cb
         self.table = gui.add_markdown("")
+        if self.notes:
+            gui.add_markdown("\n".join(f"- {n}" for n in self.notes))
 
     def set_included(self, demo_id: str, on: bool) -> None:
         """Include or exclude a demo and refit (returns at once)."""
