@@ -49,17 +49,36 @@ def _batch(data: Path, out: Path, workers: int, ids: list[str] | None = None) ->
     return {"res": res, "wall_s": time.perf_counter() - t0}
 
 
-def _memory(out: Path) -> tuple[float, float, float]:
+def _memory(out: Path) -> dict:
+    """Resident memory of the Ray workers after each demo (``OUT/run.json``, in the order the demos finished):
+    per worker process its first and last figure and the slope of a line through them all (MB per demo)."""
     import json
 
-    runs = json.loads((out / "run.json").read_text())["demos"]
-    rss = [r["rss_mb"] for r in runs.values() if r.get("rss_mb")]
-    k = max(1, len(rss) // 10)
-    return float(np.median(rss[:k])), float(np.median(rss[-k:])), float(max(rss))
+    runs = sorted((r for r in json.loads((out / "run.json").read_text())["demos"].values()
+                   if r.get("rss_mb") and not r.get("cached")), key=lambda r: r.get("finished", 0))
+    by_pid: dict = {}
+    for r in runs:
+        by_pid.setdefault(r["pid"], []).append(float(r["rss_mb"]))
+    workers = {}
+    for pid, rss in by_pid.items():
+        slope = float(np.polyfit(np.arange(len(rss)), rss, 1)[0]) if len(rss) >= 3 else float("nan")
+        tail = rss[len(rss) // 2:]
+        tslope = float(np.polyfit(np.arange(len(tail)), tail, 1)[0]) if len(tail) >= 3 else float("nan")
+        workers[pid] = {"demos": len(rss), "first_mb": rss[0], "last_mb": rss[-1], "peak_mb": max(rss),
+                        "mb_per_demo": slope, "mb_per_demo_second_half": tslope}
+    return workers
+
+
+def _print_memory(out: Path) -> None:
+    for pid, w in _memory(out).items():
+        print(f"  worker pid {pid}: {w['demos']} demos, RSS after its first {w['first_mb']:.0f} MB, after its last "
+              f"{w['last_mb']:.0f} MB, peak {w['peak_mb']:.0f} MB; growth {w['mb_per_demo']:+.1f} MB/demo over all, "
+              f"{w['mb_per_demo_second_half']:+.1f} MB/demo over its second half")
 
 
 def bench_dataset(n: int = 250, k: int = 16, data: str = "out/bench", seeds: int = 5) -> None:
-    """Print the GMR figures, then the batch figures (see the module docstring)."""
+    """Print the GMR figures, then the batch figures (see the module docstring); ``k`` = 0 skips the
+    throughput runs (meaningless on a loaded machine)."""
     from studio.dataset.synthetic import render_dataset
 
     bench_gmr(seeds)
@@ -70,15 +89,16 @@ def bench_dataset(n: int = 250, k: int = 16, data: str = "out/bench", seeds: int
     ids = sorted(p.name for p in folder.iterdir() if not p.name.startswith("."))[:n]
     work = Path(data) / "dataset-batch"
     per = {}
-    for w in (1, 2):
+    for w in (1, 2) if k > 0 else ():
         r = _batch(folder, work / f"w{w}", w, ids[:k])
         per[w] = r["res"].run["jobs"] / r["res"].run["jobs_s"]
         print(f"{k} demos, {w} worker(s): {r['res'].run['jobs_s']:.1f} s, {per[w]:.3f} demos/s; load {_load()}")
-    print(f"throughput 2 workers / 1 worker: {per[2] / per[1]:.2f}x (target >= 1.7x)")
+    if per:
+        print(f"throughput 2 workers / 1 worker: {per[2] / per[1]:.2f}x (target >= 1.7x)")
     r = _batch(folder, work / "all", 2, ids)
     c = r["res"].summary["counts"]
-    first, last, peak = _memory(work / "all")
     print(f"{n} demos, 2 workers: {r['wall_s']:.0f} s ({r['res'].run['demos_per_s']:.3f} demos/s); in the summary "
           f"{c['demos']}, processed {c['ok']}, errors {c['errors']}, simulated successfully {c['success']}; "
-          f"worker RSS after a demo: first tenth {first:.0f} MB, last tenth {last:.0f} MB, peak {peak:.0f} MB; "
           f"load {_load()}")
+    print("memory of the Ray workers (RSS after each demo, psutil):")
+    _print_memory(work / "all")

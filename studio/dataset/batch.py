@@ -211,7 +211,8 @@ def run_job(demo: Demo, settings: dict, out: str | Path, key: str) -> dict:
 
     Never raises for anything the demo causes: bad input becomes ``error``; an unexpected exception too
     (its last traceback line, the full one in ``OUT/demos/<id>/error.txt``). ``row["run"]`` holds this
-    run's figures (``seconds``, ``rss_mb`` of the process after the job, ``pid``, Ray ``node``, ``cached``).
+    run's figures (``seconds``, ``rss_mb`` of the process after the job, ``pid``, Ray ``node``, ``cached``,
+    ``finished``: Unix time).
     """
     import psutil
 
@@ -236,6 +237,7 @@ def run_job(demo: Demo, settings: dict, out: str | Path, key: str) -> dict:
     row["key"] = key
     _write(folder / "row.json", row)
     row["run"] = {"seconds": round(time.perf_counter() - t0, 3), "pid": os.getpid(), "cached": False,
+                  "finished": round(time.time(), 3),
                   "rss_mb": round(psutil.Process().memory_info().rss / 2**20, 1), "node": _ray_node()}
     return row
 
