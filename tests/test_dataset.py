@@ -308,3 +308,18 @@ def test_an_address_without_a_cluster_is_one_line_not_a_hang():
     s.close()                       # nothing listens there now
     with pytest.raises(StudioError, match=f"no Ray cluster answers at 127.0.0.1:{port}.*ray start --head"):
         start_ray(1, f"127.0.0.1:{port}")
+
+
+@pytest.mark.slow
+def test_a_batch_job_leaves_no_memoised_entries_behind(tmp_path):
+    """A worker runs many demos, none of which can reuse another's memo entries: a job clears them, so the
+    worker's memory does not grow up to the memos' caps (docs/dataset.md, worker memory)."""
+    from studio.dataset.batch import job_key, run_job
+    from studio.memo import _ALL
+
+    shutil.copytree(small_demo("pick_place", 1), tmp_path / "ds" / "pick-1")
+    demo = scan_dataset(tmp_path / "ds").demos[0]
+    row = run_job(demo, {}, tmp_path / "out", job_key(demo, {}))
+    assert row["ok"] and row["plan_valid"] is not None, row
+    assert row["run"]["rss_mb"] > 0 and row["run"]["finished"] > 0
+    assert {type(m).__name__: len(m) for m in _ALL if len(m)} == {}

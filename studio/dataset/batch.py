@@ -236,10 +236,24 @@ def run_job(demo: Demo, settings: dict, out: str | Path, key: str) -> dict:
                               "please report it")
     row["key"] = key
     _write(folder / "row.json", row)
+    _forget_demo()
     row["run"] = {"seconds": round(time.perf_counter() - t0, 3), "pid": os.getpid(), "cached": False,
                   "finished": round(time.time(), 3),
                   "rss_mb": round(psutil.Process().memory_info().rss / 2**20, 1), "node": _ray_node()}
     return row
+
+
+def _forget_demo() -> None:
+    """Drop what the pipeline memoised for the demo just done (:mod:`studio.memo`: grasp proposals, base
+    searches, hinge fits, ... kept for the studio's re-plans after an edit). In a batch every demo has
+    inputs of its own, so no later demo can hit them, and they made a worker grow by ~7 MB a demo up to the
+    memos' caps (docs/dataset.md); the one shared entry, the loaded robot, costs ~50 ms to load again."""
+    import gc
+
+    from studio.memo import clear_all
+
+    clear_all()
+    gc.collect()
 
 
 def _ray_node() -> str | None:
