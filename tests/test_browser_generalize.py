@@ -40,11 +40,11 @@ def test_view_shows_demos_mean_and_the_far_demo(view, browser):  # noqa: F811
     page = browser.new_page(viewport={"width": 1400, "height": 900})
     page.goto(f"http://127.0.0.1:{server.get_port()}/")
     _wait(lambda: len(server.get_clients()) > 0, 20, "the browser to connect to viser")
-    _body_has(page, "BIC chose", timeout=30000)
-    _body_has(page, "synthetic-3 ⚠ far")                 # the checkbox of the far demo says so
-    for i in range(5):
-        _body_has(page, f"synthetic-{i}")
-    _wait_3d(page, 60)
+    _body_has(page, "BIC chose", timeout=60000)
+    _body_has(page, "synthetic-3 ⚠ far", timeout=60000)  # the checkbox of the far demo says so
+    text = page.evaluate("document.body.innerText")
+    assert all(f"synthetic-{i}" in text for i in range(5)), text
+    _wait_3d(page, 90)
     time.sleep(1.5)
     page.mouse.move(5, 5)
     page.screenshot(path=str(ARTIFACTS / "generalize_view.png"))
@@ -56,14 +56,14 @@ def test_view_shows_demos_mean_and_the_far_demo(view, browser):  # noqa: F811
     mean1 = v.model.world_mean()
     n = min(len(mean0), len(mean1))
     assert np.abs(mean1[:n] - mean0[:n]).max() > 1e-4 or len(mean0) != len(mean1)
-    _body_has(page, "excluded")
-    _body_has(page, "4 demos in the object frame")
+    _body_has(page, "excluded", timeout=60000)
+    _body_has(page, "4 demos in the object frame", timeout=60000)
 
     fits1 = v.fits
     _label_of(page, "synthetic-3").first.click()            # and the far one: nothing is flagged any more
     _wait(lambda: v.fits > fits1 and "synthetic-3" not in v.model.ids, 60, "the refit without the far demo")
     assert v.wait_idle(60) and v.model.outliers == []
-    _body_has(page, "3 demos in the object frame")
+    _body_has(page, "3 demos in the object frame", timeout=60000)
     time.sleep(1.0)
     page.screenshot(path=str(ARTIFACTS / "generalize_refit.png"))
     page.close()

@@ -247,13 +247,20 @@ def _forget_demo() -> None:
     """Drop what the pipeline memoised for the demo just done (:mod:`studio.memo`: grasp proposals, base
     searches, hinge fits, ... kept for the studio's re-plans after an edit). In a batch every demo has
     inputs of its own, so no later demo can hit them, and they made a worker grow by ~7 MB a demo up to the
-    memos' caps (docs/dataset.md); the one shared entry, the loaded robot, costs ~50 ms to load again."""
+    memos' caps (docs/dataset.md); the one shared entry, the loaded robot, costs ~50 ms to load again.
+    Then glibc is asked to return freed heap pages to the system (``malloc_trim``), so the worker's RSS
+    measures what it holds, not what its allocator kept from the last demo's arrays."""
+    import ctypes
     import gc
 
     from studio.memo import clear_all
 
     clear_all()
     gc.collect()
+    try:
+        ctypes.CDLL("libc.so.6").malloc_trim(0)
+    except (OSError, AttributeError):     # not glibc (macOS, musl): nothing to trim
+        pass
 
 
 def _ray_node() -> str | None:
