@@ -124,3 +124,17 @@ def test_rendered_demos_object_positions_from_depth_and_a_tighter_object_frame(t
     world = generalize(paths, GeneralizeSettings(frame="world", max_components=6))
     obj = generalize(paths, GeneralizeSettings(frame="object", max_components=6))
     assert _sigma_mm(obj) < 0.7 * _sigma_mm(world)
+
+
+def test_generalize_cli_needs_out_or_view(tmp_path):
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    env = {**os.environ, "PYTHONPATH": str(root)}
+    r = subprocess.run([sys.executable, "-m", "app.cli", "generalize", str(tmp_path)], capture_output=True, text=True,
+                       cwd=root, env=env, timeout=120)
+    assert r.returncode == 2 and "needs --out MODEL.json" in r.stderr and "--view" in r.stderr, r.stderr
+    assert "Traceback" not in r.stderr

@@ -180,7 +180,7 @@ class GeneralizeView:
         if not self._camera_set:          # once: later fits keep the user's view
             c = mean.mean(axis=0)
             self.server.initial_camera.look_at = c
-            self.server.initial_camera.position = c + np.array([0.05, -0.42, 0.30])
+            self.server.initial_camera.position = c + np.array([0.10, -0.60, 0.42])
             self.server.scene.add_grid("/gen/grid", width=0.8, height=0.8, cell_size=0.05, section_size=0.25,
                                        position=(c[0], c[1], float(np.min(mean[:, 2])) - 0.02))
             self._camera_set = True
