@@ -20,17 +20,15 @@ from app.ui import HAND_COLOR, OBJECT_COLOR, draw_contact_bar, in_windows
 from app.ui.controller import frame_value
 from app.ui.draw import ReprojectionLayer, draw_dashed_box, draw_hand_keypoints, draw_tags, overlay_boxes
 from app.ui.panel import Panel, user_event
+from app.ui.timebase import fmt_s, plan_anchors, robot_time_at
 
 SPEEDS = {"0.25x": 0.25, "0.5x": 0.5, "1x": 1.0, "2x": 2.0, "4x": 4.0}
-
-
-def fmt_s(frame: int, fps: float) -> str:
-    return f"{frame / fps:.2f} s"
+__all__ = ["VideoPanel", "SPEEDS", "fmt_s"]
 
 
 class VideoPanel(Panel):
-    def __init__(self, page):
-        super().__init__(page)
+    def __init__(self, ctx):
+        super().__init__(ctx)
         gui = self.gui
         self.folder = gui.add_folder("Video")
         with self.folder:
@@ -40,9 +38,9 @@ class VideoPanel(Panel):
                                                hint="frame shown in the video, the plots and the 3D view")
             self.frame_slider.on_update(self._on_frame_slider)
             self.play_button = gui.add_button("Play", icon=viser.Icon.PLAYER_PLAY, hint="play / pause")
-            self.play_button.on_click(lambda _e: self.page.toggle_play())
+            self.play_button.on_click(lambda _e: self.ctx.toggle_play())
             self.speed = gui.add_dropdown("Speed", tuple(SPEEDS), initial_value="1x")
-            self.speed.on_update(lambda _e: setattr(self.page, "speed", SPEEDS[self.speed.value]))
+            self.speed.on_update(lambda _e: self.ctx.set_speed(SPEEDS[self.speed.value]))
             self.show_detections = gui.add_checkbox("Detections", True, hint="detected hand and object boxes")
             self.show_truth = gui.add_checkbox("Ground truth", False, hint="true boxes, dashed (synthetic bundles)")
             self.show_tags = gui.add_checkbox("Tags", True, hint="AprilTag corners and ids (tongs bundles)")
@@ -50,9 +48,10 @@ class VideoPanel(Panel):
                 "Reprojection", True, hint="the table grid and the 3D trajectory drawn back through the camera: "
                                            "they slide off the table and the hand when the calibration is wrong")
             for h in (self.show_detections, self.show_truth, self.show_tags, self.show_reprojection):
-                h.on_update(lambda _e: self.page.request_render())
+                h.on_update(lambda _e: self.ctx.request_render())
         self.last_overlays: list[str] = []  # labels drawn on the last frame (tests read it)
         self._layer_cache: tuple | None = None
+        self._anchors: tuple | None = None   # (plan key, anchors) of the shown plan (app/ui/timebase.py)
 
     def _layer(self, s, r, b) -> ReprojectionLayer:
         """The reprojection overlay for the shown camera and result (cached: built once per change)."""
@@ -70,7 +69,7 @@ class VideoPanel(Panel):
 
     def _on_frame_slider(self, event) -> None:
         if user_event(event):
-            self.page.set_frame(int(self.frame_slider.value))
+            self.ctx.set_frame(int(self.frame_slider.value))
 
     def set_playing(self, playing: bool) -> None:
         self.play_button.label = "Pause" if playing else "Play"
@@ -155,8 +154,19 @@ class VideoPanel(Panel):
         if r is not None and r.extraction is not None:
             phase = f" · {frame_value(r.extraction.phase, frame)}"
         self.image.image = img
-        self.status.content = (f"frame **{frame}** / {s.n_frames - 1} · {fmt_s(frame, s.fps)} · "
+        self.status.content = (f"frame **{frame}** / {s.n_frames - 1} · {fmt_s(frame, s.fps)}"
+                               + self._robot_time(r, s.n_frames, frame) + " · "
                                + ("<span style='color:#e61e28'>**in contact**</span>" if contact else "no contact")
                                + phase)
         if int(self.frame_slider.value) != frame:
             self.frame_slider.value = frame  # fires on_update without a client: ignored
+
+    def _robot_time(self, r, n_frames: int, frame: int) -> str:
+        """`` · robot 3.20 s``: the plan's time at ``frame`` on the one timeline ("" without a plan)."""
+        plan = (r.stages.get("plan") if r is not None else None) or {}
+        if plan.get("pending") or plan.get("error") or "times" not in plan:
+            return ""
+        key = (plan.get("_key"), n_frames)
+        if self._anchors is None or self._anchors[0] != key:
+            self._anchors = (key, plan_anchors(plan, n_frames))
+        return f" · robot {robot_time_at(frame, self._anchors[1]):.2f} s"
