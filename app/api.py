@@ -27,6 +27,7 @@ Routes::
                                                (flags, contact windows, plan validity, success) and ``stale``
                                                when edited since (studio.dataset.view)
     GET    /api/dataset/report                 the batch's report.html (404 with the command until it ran)
+    GET    /api/dataset/generalize?task=T&frame=object|world   the task's generalisation view (303 to it)
     GET    /studio                             the 3D studio: viser's client + static/studio-page.js (keys,
                                                ?session=ID&frame=N); adds ?websocket= for viser's port
     GET    /api/page                           {"session", "frame", "playing", "keys": {action: key}}
@@ -304,6 +305,10 @@ def create_app(store: SessionStore, studio_view: StudioView | None = None, viser
 
     app.include_router(_dataset_routes(store))
     app.include_router(page_routes(store, studio_view, viser_port))
+    from app.generalize.routes import GeneralizeViews, generalize_routes
+
+    app.state.generalize = GeneralizeViews(store)     # GET /api/dataset/generalize: the 3D generalisation view
+    app.include_router(generalize_routes(app.state.generalize))
     return app
 
 

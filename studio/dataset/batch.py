@@ -211,7 +211,8 @@ def run_job(demo: Demo, settings: dict, out: str | Path, key: str) -> dict:
 
     Never raises for anything the demo causes: bad input becomes ``error``; an unexpected exception too
     (its last traceback line, the full one in ``OUT/demos/<id>/error.txt``). ``row["run"]`` holds this
-    run's figures (``seconds``, ``rss_mb`` of the process after the job, ``pid``, Ray ``node``, ``cached``).
+    run's figures (``seconds``, ``rss_mb`` of the process after the job, ``pid``, Ray ``node``, ``cached``,
+    ``finished``: Unix time).
     """
     import psutil
 
@@ -235,9 +236,31 @@ def run_job(demo: Demo, settings: dict, out: str | Path, key: str) -> dict:
                               "please report it")
     row["key"] = key
     _write(folder / "row.json", row)
+    _forget_demo()
     row["run"] = {"seconds": round(time.perf_counter() - t0, 3), "pid": os.getpid(), "cached": False,
+                  "finished": round(time.time(), 3),
                   "rss_mb": round(psutil.Process().memory_info().rss / 2**20, 1), "node": _ray_node()}
     return row
+
+
+def _forget_demo() -> None:
+    """Drop what the pipeline memoised for the demo just done (:mod:`studio.memo`: grasp proposals, base
+    searches, hinge fits, ... kept for the studio's re-plans after an edit). In a batch every demo has
+    inputs of its own, so no later demo can hit them, and they made a worker grow by ~7 MB a demo up to the
+    memos' caps (docs/dataset.md); the one shared entry, the loaded robot, costs ~50 ms to load again.
+    Then glibc is asked to return freed heap pages to the system (``malloc_trim``), so the worker's RSS
+    measures what it holds, not what its allocator kept from the last demo's arrays."""
+    import ctypes
+    import gc
+
+    from studio.memo import clear_all
+
+    clear_all()
+    gc.collect()
+    try:
+        ctypes.CDLL("libc.so.6").malloc_trim(0)
+    except (OSError, AttributeError):     # not glibc (macOS, musl): nothing to trim
+        pass
 
 
 def _ray_node() -> str | None:
