@@ -15,7 +15,6 @@ alone, boxes and keypoints, no 3D (one warning).
 
 from __future__ import annotations
 
-from concurrent.futures import Future, ThreadPoolExecutor
 from typing import Iterator, Sequence
 
 import cv2
@@ -133,32 +132,13 @@ class LearnedRun:
 
 def _overlapped(run: LearnedRun, frames: Sequence[int], seeds) -> Iterator[HandDetection | None]:
     """One detection per frame of ``frames``; ``seeds`` yields the other detector's detection of each frame
-    (None: the models alone). The models' part of frame ``i`` runs in a thread while this one computes
-    frame ``i``'s seed and, after frame ``i`` is yielded, while the caller works on it: on two cores the
-    wall time per frame is about the larger of the two, not their sum. Same results as :meth:`LearnedRun.detect`
-    frame after frame: the tracker is touched by one thread at a time (the models release the GIL)."""
-    if not frames:
-        return
-    with ThreadPoolExecutor(max_workers=1, thread_name_prefix="studio-hands-models") as ex:
-        rgb = run.frame(frames[0])
-        fut: Future = ex.submit(run.tracker.models_step, rgb)
-        try:
-            for k, i in enumerate(frames):
-                seed = next(seeds) if seeds is not None else None
-                hands = fut.result()
-                fut = None
-                det = run.complete(i, rgb, hands, seed)
-                if k + 1 < len(frames):
-                    rgb = run.frame(frames[k + 1])
-                    fut = ex.submit(run.tracker.models_step, rgb)
-                yield det
-        finally:
-            if fut is not None:       # closed early: the running step finishes before the tracker is dropped
-                fut.cancel()
-                try:
-                    fut.result()
-                except BaseException:   # noqa: BLE001 - cancelled or failed: nothing left to use
-                    pass
+    (None: the models alone). Frame after frame in this thread: running the models' part of the next frame
+    in a thread beside the built-in detector (tried in session 6: the wall time per frame near the larger of
+    the two on two cores) changed the keypoints when the worker process shares the built-in detector's
+    frames (``tests/test_pipeline.py::test_fast_paths_give_the_same_extraction``, from the frame where the
+    worker's share starts; cause not found yet), so it is off until that equivalence holds."""
+    for i in frames:
+        yield run.detect(i, next(seeds) if seeds is not None else None)
 
 
 def iter_learned(run: LearnedRun, frames: Sequence[int], on_frame) -> Iterator[HandDetection | None]:
