@@ -35,7 +35,7 @@ Routes::
                                                next10, window-start, window-end, undo, redo)
     POST   /api/page/open                      {"session": id|null, "frame": N|null}: show it at that frame
     GET    /api/sessions/{id}/export/{format}  download: json | csv | ros | npz | mp4 | html | mcap | rosbag2
-                                               | rrd (see studio.export.FORMATS; file name <id>-plan.json,
+                                               | rrd (see studio.exports.FORMATS; file name <id>-plan.json,
                                                ...); ros?gripper=1 adds the gripper's own trajectory,
                                                ros?ros=1 writes ROS 1 field names; 404 lists the formats,
                                                409 when it does not apply (npz without tongs, empty plan)
@@ -64,7 +64,7 @@ from starlette.concurrency import run_in_threadpool
 import studio
 from app.ui.keys import UnknownKeyAction
 from studio.errors import BundleError, RecordingError, SettingsError, StudioError
-from studio.export import FORMATS, ExportNotAvailable, UnknownFormat
+from studio.exports import FORMATS, ExportNotAvailable, UnknownFormat
 from studio.pipeline import start_workers
 from studio.session import (AnnotationError, InvalidSessionId, NothingToUndo, SessionExists, SessionNotFound,
                             SessionStore, UploadError, UploadLimits, UploadTooLarge, VersionConflict, validate_id)
@@ -281,21 +281,21 @@ def create_app(store: SessionStore, studio_view: StudioView | None = None, viser
 
     @app.post("/api/sessions/{session_id}/plan")
     def plan(session_id: str) -> Response:
-        from studio.export import plan_json_text, session_plan
+        from studio.exports import plan_json_text, session_plan
 
         r = session_plan(store, validate_id(session_id))
         return Response(plan_json_text(r.json), media_type="application/json", headers=_headers(r))
 
     @app.post("/api/sessions/{session_id}/simulate")
     def simulate(session_id: str) -> JSONResponse:
-        from studio.export import session_simulation
+        from studio.exports import session_simulation
 
         r = session_simulation(store, validate_id(session_id))
         return JSONResponse(r.json, headers=_headers(r))
 
     @app.get("/api/sessions/{session_id}/export/{fmt}")
     def export(session_id: str, fmt: str, gripper: bool = False, ros: int = 2) -> FileResponse:
-        from studio.export import check_format, session_export
+        from studio.exports import check_format, session_export
 
         f = check_format(fmt)
         store.info(validate_id(session_id))  # 404 for an unknown session before any work

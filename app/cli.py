@@ -174,7 +174,7 @@ def cmd_evaluate(args) -> int:
 
 
 def _plan_settings(args):
-    from studio.plan import PlanSettings
+    from studio.planning.plan import PlanSettings
 
     data = {}
     if getattr(args, "plan_settings", None):
@@ -201,7 +201,7 @@ def _plan_settings(args):
 def _extract_and_plan(args):
     from studio.io import open_bundle
     from studio.pipeline import extract
-    from studio.plan import plan_extraction
+    from studio.planning.plan import plan_extraction
 
     bundle = open_bundle(args.bundle)
     ext = extract(bundle, _perception_settings(args))
@@ -210,7 +210,7 @@ def _extract_and_plan(args):
 
 
 def cmd_plan(args) -> int:
-    from studio.export import plan_json
+    from studio.exports import plan_json
 
     bundle, ext, plan = _extract_and_plan(args)
     out = plan_json(plan, ext)
@@ -226,7 +226,7 @@ def cmd_plan(args) -> int:
 
 
 def cmd_simulate(args) -> int:
-    from studio.simulate import demo_object, simulate_plan
+    from studio.sim.demo import demo_object, simulate_plan
 
     bundle, ext, plan = _extract_and_plan(args)
     task = args.task or bundle.meta.task
@@ -282,11 +282,11 @@ def cmd_grasps(args) -> int:
 
 def cmd_export(args) -> int:
     from app.progress import progress_bar
-    from studio.export import check_format, write_export
-    from studio.export.write import PLAN_ONLY
+    from studio.exports import check_format, write_export
+    from studio.exports.write import PLAN_ONLY
     from studio.io import open_bundle
     from studio.pipeline import extract
-    from studio.plan import plan_extraction
+    from studio.planning.plan import plan_extraction
 
     fmt = check_format(args.format)
     bundle = open_bundle(args.bundle)
@@ -300,7 +300,7 @@ def cmd_export(args) -> int:
         if args.plan:
             plan = _read_json(args.plan, "the plan", "write it with 'studio plan --out'")
         else:
-            from studio.export import plan_json
+            from studio.exports import plan_json
 
             with progress_bar("planning", total=None):
                 plan = plan_json(plan_extraction(bundle, ext, _plan_settings(args)), ext)
@@ -354,7 +354,7 @@ def _batch_settings(args) -> dict:
         out["settings"] = _read_json(args.settings, "the settings", "see studio/settings.py")
     plan = {}
     if getattr(args, "plan_settings", None):
-        plan = _read_json(args.plan_settings, "the plan settings", "see studio.plan.PlanSettings")
+        plan = _read_json(args.plan_settings, "the plan settings", "see studio.planning.plan.PlanSettings")
     if getattr(args, "robot", None):
         plan["robot"] = args.robot
     if plan:
@@ -469,7 +469,7 @@ def cmd_export_dataset(args) -> int:
 def _add_demo_job_args(s: argparse.ArgumentParser) -> None:
     """The settings every dataset command passes to each demo's job (extract -> plan -> simulate)."""
     s.add_argument("--settings", default=None, help="perception settings JSON for every demo")
-    s.add_argument("--plan-settings", default=None, help="plan settings JSON (studio.plan.PlanSettings)")
+    s.add_argument("--plan-settings", default=None, help="plan settings JSON (studio.planning.plan.PlanSettings)")
     s.add_argument("--robot", default=None, help="panda (default), ur5 or a URDF path")
 
 def build_parser() -> argparse.ArgumentParser:
@@ -542,7 +542,7 @@ def build_parser() -> argparse.ArgumentParser:
         s.add_argument("--ee-frame", default=None, help="end-effector frame of a URDF robot")
         s.add_argument("--speed", type=float, default=None, help="speed scaling in (0, 1]")
         s.add_argument("--settings", default=None, help="perception settings JSON")
-        s.add_argument("--plan-settings", default=None, help="plan settings JSON (studio.plan.PlanSettings)")
+        s.add_argument("--plan-settings", default=None, help="plan settings JSON (studio.planning.plan.PlanSettings)")
         s.add_argument("--tag-size", **_TAG_SIZE_ARG)
         if name == "plan":
             s.add_argument("--out", default=None, help="plan JSON to write")
@@ -580,7 +580,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--ee-frame", default=None, help="end-effector frame of a URDF robot")
     s.add_argument("--speed", type=float, default=None, help="speed scaling in (0, 1]")
     s.add_argument("--settings", default=None, help="perception settings JSON")
-    s.add_argument("--plan-settings", default=None, help="plan settings JSON (studio.plan.PlanSettings)")
+    s.add_argument("--plan-settings", default=None, help="plan settings JSON (studio.planning.plan.PlanSettings)")
     s.add_argument("--tag-size", **_TAG_SIZE_ARG)
     s.add_argument("--task", default=None, help="mp4: pick_place, box_open or tongs (default: meta.json's task)")
     s.add_argument("--gripper", action="store_true", help="ros: add the gripper's own JointTrajectory (its actuated "

@@ -1,10 +1,10 @@
 """03 - plan the robot motion and simulate it in MuJoCo.
 
-``studio.plan`` retargets the demonstration (pre-grasp, approach, follow, release), solves IK (placo),
+``studio.planning.plan`` retargets the demonstration (pre-grasp, approach, follow, release), solves IK (placo),
 plans the free-space motions (OMPL) and times them; its validity report lists each problem with the frame,
-the cause and the fix. ``studio.simulate`` executes the plan on the object estimated from the depth and
+the cause and the fix. ``studio.sim.demo`` executes the plan on the object estimated from the depth and
 judges it (lifted? placed where the human put it?). Plan settings are a dict of
-:class:`studio.plan.PlanSettings` fields: the robot, its base on the table (x m, y m, yaw deg), the speed.
+:class:`studio.planning.plan.PlanSettings` fields: the robot, its base on the table (x m, y m, yaw deg), the speed.
 
     python examples/03_plan_and_simulate.py [BUNDLE]
 """

@@ -1,7 +1,7 @@
 """04 - export the plan: CSV (time s, joint positions rad, gripper 0..1), a ROS JointTrajectory YAML and a
 standalone 3D replay (one HTML file that opens from disk without a server).
 
-``studio.export`` writes each file atomically and returns what it wrote. The plan can also come back from
+``studio.exports`` writes each file atomically and returns what it wrote. The plan can also come back from
 its JSON (``studio export --plan plan.json``): exports work from the plan alone where they can.
 
     python examples/04_export.py [BUNDLE] [--out FOLDER]

@@ -10,50 +10,29 @@ The front door (everything a script needs)::
     studio.export(plan, "csv", "plan.csv")
 
 Pipeline packages, in the order data flows: ``io`` (bundles, recordings) -> ``synth`` (synthetic
-demonstrations with ground truth) -> perception -> retargeting -> planning -> simulation -> session.
+demonstrations with ground truth) -> ``perception`` -> ``pipeline`` (the cached extraction) ->
+``planning`` (retargeting, the plan) with ``robot`` and ``grasps`` -> ``sim`` (MuJoCo) -> ``exports``
+(files other tools read) -> ``service`` (sessions, the one planning path of the server and the CLI).
 
-Names are imported on first use (``import studio`` loads no numpy, OpenCV or MuJoCo). ``plan``,
-``simulate`` and ``export`` are also the names of modules (:mod:`studio.plan`, ...): whichever way they
-are reached, ``studio.plan`` is that module made callable as the front-door function, so
-``studio.plan(bundle, ext)`` and ``from studio.plan import PlanSettings`` both work in any import order.
+Names are imported on first use (``import studio`` loads no numpy, OpenCV or MuJoCo). The front-door
+functions live in :mod:`studio.front`; no module shares their names (the plan is made by
+:mod:`studio.planning`, simulated by :mod:`studio.sim`, exported by :mod:`studio.exports`).
 """
 
 from __future__ import annotations
 
 import importlib
-import sys
-import types
-
 
 __version__ = "0.1.0"
 __all__ = ["open_bundle", "Settings", "extract", "plan", "simulate", "export", "StudioError", "__version__"]
 
 _LAZY = {"open_bundle": ("studio.io", "open_bundle"), "Settings": ("studio.settings", "Settings"),
-         "StudioError": ("studio.errors", "StudioError"), "extract": ("studio.front", "extract")}
-_CALLABLE_MODULES = ("plan", "simulate", "export")   # modules of these names act as the front-door function
-
-
-class _CallableModule(types.ModuleType):
-    """A module whose call runs the front-door function of its name (:mod:`studio.front`)."""
-
-    def __call__(self, *args: object, **kwargs: object) -> object:
-        from studio import front
-
-        return getattr(front, self.__name__.rsplit(".", 1)[1])(*args, **kwargs)
-
-
-class _Package(types.ModuleType):
-    """The ``studio`` package: every sub-module of a front-door name is made callable when it is bound."""
-
-    def __setattr__(self, name: str, value: object) -> None:
-        if name in _CALLABLE_MODULES and type(value) is types.ModuleType:
-            value.__class__ = _CallableModule
-        super().__setattr__(name, value)
+         "StudioError": ("studio.errors", "StudioError"), "extract": ("studio.front", "extract"),
+         "plan": ("studio.front", "plan"), "simulate": ("studio.front", "simulate"),
+         "export": ("studio.front", "export")}
 
 
 def __getattr__(name: str) -> object:
-    if name in _CALLABLE_MODULES:
-        return importlib.import_module(f"studio.{name}")   # binds (callable) through _Package.__setattr__
     if name in _LAZY:
         module, attr = _LAZY[name]
         value = getattr(importlib.import_module(module), attr)
@@ -64,6 +43,3 @@ def __getattr__(name: str) -> object:
 
 def __dir__() -> list[str]:
     return sorted(set(globals()) | set(__all__))
-
-
-sys.modules[__name__].__class__ = _Package

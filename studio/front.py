@@ -14,7 +14,7 @@ from typing import TYPE_CHECKING, Any, Callable
 if TYPE_CHECKING:   # imported lazily at call time: `import studio` stays fast
     from studio.io.bundle import Bundle
     from studio.pipeline import Extraction
-    from studio.plan import Plan, PlanSettings
+    from studio.planning.plan import Plan, PlanSettings
     from studio.settings import PerceptionSettings, Settings
 
 
@@ -43,7 +43,7 @@ def _plan_settings(settings: "PlanSettings | dict | None") -> "PlanSettings":
     from pydantic import ValidationError
 
     from studio.errors import SettingsError
-    from studio.plan import PlanSettings
+    from studio.planning.plan import PlanSettings
 
     if isinstance(settings, PlanSettings):
         return settings
@@ -51,16 +51,16 @@ def _plan_settings(settings: "PlanSettings | dict | None") -> "PlanSettings":
         return PlanSettings.model_validate(settings or {})
     except ValidationError as e:
         what = "; ".join(f"{'.'.join(str(x) for x in er['loc'])}: {er['msg']}" for er in e.errors())
-        raise SettingsError(f"invalid plan settings ({what}); see studio.plan.PlanSettings for the fields") from None
+        raise SettingsError(f"invalid plan settings ({what}); see studio.planning.plan.PlanSettings for the fields") from None
 
 
 def plan(bundle: "Bundle | str | Path", extraction: "Extraction", settings: "PlanSettings | dict | None" = None,
          user_grasps: dict | None = None) -> "Plan":
     """The robot plan of an extraction: retargeting, IK, free-space motions, timing and the validity
-    report (:func:`studio.plan.plan_extraction`). ``settings``: :class:`studio.plan.PlanSettings` or a
+    report (:func:`studio.planning.plan.plan_extraction`). ``settings``: :class:`studio.planning.plan.PlanSettings` or a
     dict of its fields (``robot``, ``base_xy_yaw`` [x m, y m, yaw deg], ``speed`` in (0, 1], ...).
     ``user_grasps``: ``{"<window index>": 4x4 T_world_grasp}`` (world, m)."""
-    from studio.plan import plan_extraction
+    from studio.planning.plan import plan_extraction
 
     return plan_extraction(_bundle(bundle), extraction, _plan_settings(settings), user_grasps)
 
@@ -68,7 +68,7 @@ def plan(bundle: "Bundle | str | Path", extraction: "Extraction", settings: "Pla
 def _plan_json(p: "Plan | dict", extraction: "Extraction | None" = None) -> dict[str, Any]:
     if isinstance(p, dict):
         return p
-    from studio.export import plan_json
+    from studio.exports import plan_json
 
     return plan_json(p, extraction)
 
@@ -79,7 +79,7 @@ def simulate(bundle: "Bundle | str | Path", extraction: "Extraction", plan: "Pla
     ``studio simulate --json`` (``success``, ``reasons``, lift height m, place error m, ...). ``task``:
     None = the bundle's; ``video``: also write an mp4 there; ``use_truth``: the synthetic ground truth's
     object instead of the estimate."""
-    from studio.export import simulate_json
+    from studio.exports import simulate_json
 
     return simulate_json(_bundle(bundle), extraction, _plan_json(plan, extraction), task, video=video,
                          use_truth=use_truth)
@@ -91,7 +91,7 @@ def export(plan: "Plan | dict | None", fmt: str, out: str | Path, bundle: "Bundl
     """Write the plan as ``fmt`` (``json``, ``csv``, ``ros``, ``npz``, ``mp4``, ``html``, ``mcap``, ``rosbag2``, ``rrd``; see ``studio
     export``) to ``out`` atomically; returns what was written (``path``, ``bytes``, ...). ``npz`` needs
     only the (tongs) extraction; ``mp4`` the bundle and extraction."""
-    from studio.export import write_export
+    from studio.exports import write_export
 
     p = None if plan is None else _plan_json(plan, extraction)
     b = None if bundle is None else _bundle(bundle)

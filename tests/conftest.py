@@ -133,10 +133,10 @@ def synth_bundle() -> Path:
 @pytest.fixture(scope="module")
 def planned_demo(synth_bundle):
     """(bundle, extraction, plan JSON) of :func:`synth_bundle`, extracted and planned once per test module."""
-    from studio import export as E
+    from studio import exports as E
     from studio.io import open_bundle
     from studio.pipeline import extract
-    from studio.plan import plan_extraction
+    from studio.planning.plan import plan_extraction
 
     b = open_bundle(synth_bundle)
     ext = extract(b)

@@ -50,8 +50,8 @@ def test_readers_agree_on_a_legacy_session():
     """The export (REST) and the page read the same plan inputs from one unmigrated dict."""
     from app.ui.grasp_panel import placement, user_grasps
     from app.ui.plan_panel import plan_inputs
-    from studio.export import plan_settings_from_annotations
-    from studio.export import user_grasps as export_grasps
+    from studio.exports import plan_settings_from_annotations
+    from studio.exports import user_grasps as export_grasps
 
     old = {"robot": "ur5", "grasp": {"1": T, "base_xy_yaw": [0.1, -0.4, 45.0], "speed": 0.4}}
     st = plan_settings_from_annotations(old)

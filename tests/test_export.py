@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 import yaml
 
-from studio import export as E
+from studio import exports as E
 
 CHROMIUM = Path("/usr/bin/chromium")
 ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
@@ -133,7 +133,7 @@ def test_plan_inputs_from_annotations():
     st = E.plan_settings_from_annotations({"robot": "ur5", "grasp": {"base_xy_yaw": [0.1, -0.5, 90], "speed": 0.4}})
     assert st.robot == "ur5" and st.base_xy_yaw == [0.1, -0.5, 90] and st.speed == 0.4
     assert E.plan_settings_from_annotations({"speed": 0.8}).speed == 0.8                 # top level wins
-    assert E.plan_settings_from_annotations({}).model_dump() == __import__("studio.plan").plan.PlanSettings().model_dump()
+    assert E.plan_settings_from_annotations({}).model_dump() == __import__("studio.planning.plan").plan.PlanSettings().model_dump()
     with pytest.raises(E.ExportError, match="speed in \\(0, 1\\]"):
         E.plan_settings_from_annotations({"grasp": {"speed": 3}})
 
@@ -242,7 +242,7 @@ def test_simulate_and_mp4(api):
     path = ARTIFACTS / "export_simulation.mp4"
     ARTIFACTS.mkdir(exist_ok=True)
     path.write_bytes(r.content)
-    from studio.export.video import probe
+    from studio.exports.video import probe
 
     info = probe(path)                    # FFmpeg (PyAV) reads the codec: H.264 in yuv420p, what browsers play
     assert (info.codec, info.pix_fmt) == ("h264", "yuv420p") and info.width % 2 == 0 and info.height % 2 == 0

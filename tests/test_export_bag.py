@@ -9,7 +9,7 @@ import zipfile
 import numpy as np
 import pytest
 
-from studio import export as E
+from studio import exports as E
 
 TOPICS = {"/arm_controller/joint_trajectory", "/gripper_controller/joint_trajectory", "/joint_states", "/tf",
           "/tf_static", "/camera/color/image_raw/compressed", "/camera/depth/image_raw", "/camera/color/camera_info",
@@ -100,7 +100,7 @@ def test_rosbag2_reads_back_with_rosbags(planned_demo, tmp_path):
     # a folder too, when the name does not end in .zip; a folder that is not a bag is not replaced
     folder = tmp_path / "bag"
     E.write_export("rosbag2", folder, plan, bundle=b, extraction=ext)
-    from studio.export.files import process_umask
+    from studio.exports.files import process_umask
 
     assert (folder / "metadata.yaml").is_file()
     assert stat.S_IMODE(folder.stat().st_mode) == 0o777 & ~process_umask()       # 0755 under umask 022

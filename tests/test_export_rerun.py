@@ -4,7 +4,7 @@ video, boxes, keypoints, paths and robot joints on one ``time`` timeline."""
 from __future__ import annotations
 
 
-from studio import export as E
+from studio import exports as E
 
 
 def test_rrd_reads_back_with_rerun(planned_demo, tmp_path):

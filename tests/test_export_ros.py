@@ -10,7 +10,7 @@ import yaml
 from rosbags.typesys import Stores, get_typestore
 from test_export import toy_plan
 
-from studio import export as E
+from studio import exports as E
 
 STORES = {2: get_typestore(Stores.ROS2_HUMBLE), 1: get_typestore(Stores.ROS1_NOETIC)}
 _NUM = {"float64": np.float64, "float32": np.float32, "int32": np.int32, "uint32": np.uint32, "uint8": np.uint8}
@@ -74,7 +74,7 @@ def test_ur5_gripper_and_the_actuated_joints():
     plan["robot"] = "ur5"
     plan["joint_names"] = [f"j{i}" for i in range(7)]
     assert E.gripper_trajectory_msg(plan).joint_names == ["ur5_finger_joint1"]
-    from studio.export.ros import actuated_gripper_joints
+    from studio.exports.ros import actuated_gripper_joints
 
     names, o, c = actuated_gripper_joints("panda")
     assert names == ["panda_finger_joint1"] and o[0] == pytest.approx(0.04) and c[0] == 0.0
@@ -85,7 +85,7 @@ def test_cli_ros1_with_gripper(synth_bundle, tmp_path, capsys):
 
     from app.cli import main
 
-    from studio.export.files import process_umask
+    from studio.exports.files import process_umask
 
     plan = toy_plan()
     plan["skills"] = [{"name": "follow"}]          # a plan with motion (toy_plan has no skills)

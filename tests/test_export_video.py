@@ -10,8 +10,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from studio.export import ExportError, file_mode
-from studio.export.video import H264Writer, even_size, probe, to_browser_mp4
+from studio.exports import ExportError, file_mode
+from studio.exports.video import H264Writer, even_size, probe, to_browser_mp4
 
 CHROMIUM = Path("/usr/bin/chromium")
 ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
@@ -62,7 +62,7 @@ def test_mp4_export_is_0644_under_umask_022(tmp_path):
     """The simulation video goes through the same atomic write as every export: the process umask decides."""
     import os
 
-    from studio.export.files import _video_to
+    from studio.exports.files import _video_to
 
     old = os.umask(0o022)
     try:

@@ -39,20 +39,21 @@ def test_import_studio_is_light():
     assert out.strip() == "[]"
 
 
-@pytest.mark.parametrize("first", ["import studio.plan", "from studio.plan import PlanSettings", "import studio"])
-def test_plan_simulate_export_are_callable_modules_in_any_import_order(first):
-    """``studio.plan`` is the module (``studio.plan.PlanSettings``) and the front-door function at once,
-    whichever import came first."""
-    out = _run(f"{first}\nimport studio, studio.export\n"
-               "print(callable(studio.plan), callable(studio.simulate), callable(studio.export), "
-               "studio.plan.PlanSettings.__name__, hasattr(studio.export, 'write_export'))")
-    assert out.split() == ["True", "True", "True", "PlanSettings", "True"]
+@pytest.mark.parametrize("first", ["import studio.planning.plan", "from studio.planning.plan import PlanSettings",
+                                   "import studio.exports, studio.sim.demo", "import studio"])
+def test_front_door_functions_whatever_was_imported_first(first):
+    """``studio.plan``/``simulate``/``export`` are the front-door functions in any import order: no module
+    shares their names (the modules are ``studio.planning``, ``studio.sim.demo``, ``studio.exports``)."""
+    out = _run(f"{first}\nimport types, studio, studio.exports, studio.planning, studio.sim.demo\n"
+               "print(*(type(getattr(studio, n)).__name__ for n in ('plan', 'simulate', 'export')), "
+               "studio.planning.PlanSettings.__name__, hasattr(studio.exports, 'write_export'))")
+    assert out.split() == ["function", "function", "function", "PlanSettings", "True"]
 
 
 def test_front_door_bad_plan_settings_name_the_field(synth_bundle):
     import studio
 
-    with pytest.raises(studio.StudioError, match=r"invalid plan settings \(speed: .*\); see studio.plan.PlanSettings"):
+    with pytest.raises(studio.StudioError, match=r"invalid plan settings \(speed: .*\); see studio.planning.plan.PlanSettings"):
         studio.plan(synth_bundle, None, {"speed": 3.0})
 
 

@@ -174,8 +174,8 @@ def test_window_gripper_averages_the_first_frames_and_keeps_a_symmetric_gripper_
 
 
 def test_the_planner_uses_the_hand_orientation_when_no_grasp_is_set():
-    from studio.plan import PlanSettings, choose_grasps
-    from studio.retarget import RetargetSettings, retarget
+    from studio.planning.plan import PlanSettings, choose_grasps
+    from studio.planning.retarget import RetargetSettings, retarget
 
     g = hand_to_gripper(hand_points(pinch=True) @ rot_z(0.7).T + [0.1, 0.0, 0.8], "right")
     n = 30
@@ -201,7 +201,7 @@ def test_the_planner_uses_the_hand_orientation_when_no_grasp_is_set():
 
 def test_a_proposal_near_the_hand_orientation_gives_the_position():
     from studio.grasps import GripperGeometry
-    from studio.plan import PlanSettings, _hand_grasp
+    from studio.planning.plan import PlanSettings, _hand_grasp
 
     g = hand_to_gripper(hand_points(pinch=True), "right")
     near = make_T(g.R @ rot_z(0.2), [0.3, 0.0, 0.1])

@@ -5,10 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from studio.plan import PlanSettings, plan_demo
+from studio.planning.plan import PlanSettings, plan_demo
 from studio.robot.models import default_T_world_robot, load_robot
 from studio.robot.placement import BaseSearchSettings, base_xy_yaw, candidate_bases, search_base
-from studio.retarget import RetargetSettings, retarget
+from studio.planning.retarget import RetargetSettings, retarget
 
 H = 0.75
 FPS = 30.0

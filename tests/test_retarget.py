@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from studio.retarget import RetargetSettings, fit_arc, is_hinge_motion, retarget, rodrigues, top_down_rotation
+from studio.planning.retarget import RetargetSettings, fit_arc, is_hinge_motion, retarget, rodrigues, top_down_rotation
 from studio.transforms import make_T
 
 
@@ -97,7 +97,7 @@ def test_bad_input_gives_warnings():
 def test_arc_axis_turns_the_first_point_onto_the_path():
     """The fitted axis is right-handed: turning the first point about it by the angles reproduces the path
     (the sign was random before, so the gripper turned against the lid)."""
-    from studio.retarget import fit_arc
+    from studio.planning.retarget import fit_arc
 
     for path in (_lid_path(), _lid_path()[::-1] + 0.0):
         arc = fit_arc(path)
@@ -148,7 +148,7 @@ def test_lid_window_with_reach_frames_and_a_late_start():
 
 def test_lid_hinge_from_the_box_points():
     """A perceived arc with its centre 4 cm off: the hinge goes to the box's far top edge instead."""
-    from studio.retarget import fit_arc, refine_lid_arc
+    from studio.planning.retarget import fit_arc, refine_lid_arc
 
     lid = _lid_path()                                    # hinge at x = 0, z = 0.85, handle starting at x = 0.2
     rng = np.random.default_rng(1)
@@ -209,7 +209,7 @@ def test_a_handle_near_its_hinge_is_a_lid_by_the_boxs_geometry_and_a_carry_is_no
     """A handle 9 cm from the hinge of an 8 cm high box, the hand 3.5 cm above the bar: opened 108 deg the
     hand ends lower than it started, so the rise test misses the lid; the fitted centre on the box's top
     far edge says it is one. A carry over the same box's points is not."""
-    from studio.retarget import is_hinge_motion, lid_by_geometry
+    from studio.planning.retarget import is_hinge_motion, lid_by_geometry
     from studio.sim.testing import lid_demo
 
     H = 0.75

@@ -358,7 +358,7 @@ def test_plan_moves_the_default_base_closer_when_a_skill_pose_is_out_of_reach(pa
     """With the base search off, a carry just beyond the default base's reach is planned from a base
     BASE_NUDGE_M closer (and says so); with it on (the default) a base that reaches it is found; a base
     the user set is never moved."""
-    from studio.plan import BASE_NUDGE_M, PlanSettings, plan_demo
+    from studio.planning.plan import BASE_NUDGE_M, PlanSettings, plan_demo
 
     near = panda.with_base(panda.T_world_robot @ make_T(np.eye(3), [BASE_NUDGE_M, 0.0, 0.0]))
     x = 0.05

@@ -16,7 +16,7 @@ import pytest
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
-from studio.retarget import RetargetSettings, retarget  # noqa: E402
+from studio.planning.retarget import RetargetSettings, retarget  # noqa: E402
 from studio.sim.testing import lid_demo  # noqa: E402
 from studio.transforms import make_T, rot_z  # noqa: E402
 
@@ -61,8 +61,8 @@ def test_a_clean_lid_arc_keeps_its_hinge_and_points_would_move_it():
 
 @pytest.mark.parametrize("trust", [True, False], ids=["fitted hinge", "hinge from points"])
 def test_the_box_on_a_riser_opens_without_being_pushed(trust):
-    from studio.plan import PlanSettings, plan_demo
-    from studio.simulate import simulate_plan
+    from studio.planning.plan import PlanSettings, plan_demo
+    from studio.sim.demo import simulate_plan
 
     d = _riser_demo()
     st = PlanSettings(retarget={"lid_arc_trust_rms_m": 0.0025 if trust else 0.0})
@@ -86,7 +86,7 @@ def test_a_hand_pose_out_of_the_arms_reach_falls_back_to_the_proposals():
     from studio.bench.wide import bundle_path
     from studio.io import open_bundle
     from studio.perception.handpose.gripper import FINGERS, GripperPose
-    from studio.plan import PlanSettings, plan_extraction
+    from studio.planning.plan import PlanSettings, plan_extraction
 
     p = bundle_path("pick_place", 2002)
     if not (p / "ground_truth.json").is_file():

@@ -91,8 +91,8 @@ def test_rest_and_the_page_give_the_same_plan(session):
 def test_the_session_plan_keys_are_unchanged(session):
     """The export cache's plan key is the SHA-256 of the same parts as before the service (24 hex
     characters): plans cached by earlier versions are found again."""
-    from studio.export.formats import EXPORT_VERSION
-    from studio.plan import PLAN_VERSION
+    from studio.exports.formats import EXPORT_VERSION
+    from studio.planning.plan import PLAN_VERSION
     from studio.service.planning import session_inputs
 
     store, sid = session

@@ -211,8 +211,8 @@ def test_studio_planner_opens_the_lid_from_a_demonstration():
     """The whole robot side on a demonstrated lid opening: retarget (hinge from the box's points, grasp at
     the handle, release and withdrawal), plan (IK, OMPL, timing) and MuJoCo: the lid ends open past 90 deg
     and the box stays put."""
-    from studio.plan import PlanSettings, plan_demo
-    from studio.simulate import simulate_plan
+    from studio.planning.plan import PlanSettings, plan_demo
+    from studio.sim.demo import simulate_plan
 
     T_obj = make_T(np.eye(3), [0.0, -0.05, H])
     L, W, Hb = BOX

@@ -18,7 +18,7 @@ Edits (each one annotation edit through the controller: saved, one undo step, re
 Annotation format (``annotations["grasp"]``, a JSON object or null)::
 
     {"windows": {"<window index>": 4x4 T_world_grasp}}     world, metres; the end-effector frame of
-                                                           studio.retarget (z approach, y closing)
+                                                           studio.planning.retarget (z approach, y closing)
 
 The robot base and speed scaling are the top-level annotations ``base_xy_yaw`` and ``speed`` (sessions of
 an earlier version kept them in ``annotations["grasp"]``: :func:`studio.annotations.migrate` moves them).
@@ -138,7 +138,7 @@ def grasp_in_use(plan: dict | None, window: int, ann: dict | None, contact: np.n
             k = int(np.clip(np.searchsorted(times, float(closes[0]["time"])), 0, len(times) - 1))
             return np.asarray(plan["ee_poses"][k], float), info.get("source", "offset"), info
     if contact is not None:
-        from studio.retarget import top_down_rotation
+        from studio.planning.retarget import top_down_rotation
 
         T = np.eye(4)
         T[:3, :3] = top_down_rotation(np.array([0.0, 1.0, 0.0]))
@@ -151,7 +151,7 @@ def preset_pose(T_world_grasp: np.ndarray, preset: str, base_xy: np.ndarray | No
     """``T_world_grasp`` with its orientation replaced, position kept. ``preset``: 'top-down' (approach
     straight down, closing along the current closing axis' heading) or 'side' (horizontal approach from
     the robot base at ``base_xy`` (world m) towards the grasp; along +x without a base)."""
-    from studio.retarget import side_rotation, top_down_rotation
+    from studio.planning.retarget import side_rotation, top_down_rotation
 
     T = np.asarray(T_world_grasp, float).copy()
     if preset == "top-down":

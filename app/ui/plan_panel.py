@@ -1,7 +1,7 @@
 """Planning and simulation in the studio: two controller stages and the "Plan" panel.
 
-* :class:`PlanStages` gives the controller two stages, ``plan`` (:func:`studio.plan.plan_extraction`) and
-  ``simulate`` (:func:`studio.simulate.demo_object` + :func:`studio.simulate.simulate_plan` on the estimated
+* :class:`PlanStages` gives the controller two stages, ``plan`` (:func:`studio.planning.plan.plan_extraction`) and
+  ``simulate`` (:func:`studio.sim.demo.demo_object` + :func:`studio.sim.demo.simulate_plan` on the estimated
   object, never the ground truth). The plan's settings come from the annotations (:func:`plan_inputs`):
   the robot (``annotations["robot"]``), the user's grasp per contact window, the robot base pose and the
   speed scaling (see :mod:`app.ui.grasp_panel` for where those live). Both stages cache their outputs by a
@@ -194,7 +194,7 @@ class PlanStages:
         self._sim_worker.submit("simulate", lambda: self._sim_job(key, out, bundle, extraction))
 
     def _sim_job(self, key: str, out: dict, bundle, extraction) -> None:
-        from studio.simulate import demo_object, simulate_plan
+        from studio.sim.demo import demo_object, simulate_plan
 
         # let the plan reach the browser first: the simulation's stepping loop holds the GIL and a CPU
         # core for a second or so, which slowed the plan's drawing and sending by hundreds of ms

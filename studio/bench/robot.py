@@ -127,8 +127,8 @@ def run_one(bundle_path: Path, offset: np.ndarray | None = None, use_truth: bool
     ``move``: the demonstration moved on the table first (:data:`MOVES`); ``base_search`` False plans
     from the fixed default base (the comparison)."""
     from studio.io import open_bundle
-    from studio.plan import PlanSettings, plan_extraction
-    from studio.simulate import demo_object, simulate_plan
+    from studio.planning.plan import PlanSettings, plan_extraction
+    from studio.sim.demo import demo_object, simulate_plan
 
     b0 = open_bundle(bundle_path)
     T_move = None if move is None or not any(move) else move_T(move)

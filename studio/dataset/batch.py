@@ -73,7 +73,7 @@ def job_key(demo: Demo, settings: dict) -> str:
     """A hash of everything the demo's job depends on (raises StudioError/BundleError for a broken demo)."""
     from studio.io import open_bundle
     from studio.pipeline import RESULT_VERSION, bundle_fingerprint
-    from studio.plan import PLAN_VERSION
+    from studio.planning.plan import PLAN_VERSION
 
     if demo.problem:
         raise StudioError(demo.problem)
@@ -159,8 +159,8 @@ def extract_demo(bundle, ann: dict, st, folder: Path):
 
 def plan_settings_of(ann: dict, settings: dict):
     """The session's plan settings (robot, base, speed), else the batch's ``settings["plan"]``."""
-    from studio.export import plan_settings_from_annotations
-    from studio.plan import PlanSettings
+    from studio.exports import plan_settings_from_annotations
+    from studio.planning.plan import PlanSettings
 
     return plan_settings_from_annotations(ann) if ann else PlanSettings.model_validate(settings.get("plan") or {})
 
@@ -169,8 +169,8 @@ def plan_and_simulate(bundle, ext, ann: dict, settings: dict, task: str | None, 
                       row: dict) -> dict:
     """Plan ``ext`` (retargeting, IK, OMPL, timing) and simulate it; write plan.json and verdict.json in
     ``folder``; fill ``row``'s plan_valid, success, flags and warnings. Returns the verdict."""
-    from studio.export import plan_json, simulate_json, user_grasps
-    from studio.plan import plan_extraction
+    from studio.exports import plan_json, simulate_json, user_grasps
+    from studio.planning.plan import plan_extraction
     from studio.session import json_safe
 
     plan = plan_json(plan_extraction(bundle, ext, plan_settings_of(ann, settings), user_grasps(ann)), ext)

@@ -240,7 +240,7 @@ def _episode_stats(e: Episode, fps: float) -> dict:
 def _sim_video(demo, settings: dict, folder: Path, plan: dict) -> Path:
     """The MuJoCo execution of ``plan`` as ``folder/sim.mp4`` (reused when newer than plan.json)."""
     from studio.dataset.batch import extract_demo, opened_demo
-    from studio.export import simulate_json
+    from studio.exports import simulate_json
 
     path = folder / "sim.mp4"
     if path.exists() and path.stat().st_mtime >= (folder / "plan.json").stat().st_mtime:

@@ -17,7 +17,7 @@ chosen grasps still succeed 29/30. Proposal time per object (medians of 3 runs, 
 CPU / 127 ms wall toy, 78 / 178 ms box, 41 / 97 ms cube (load average ~11 on 2 cores).
 
 Frames and units: world z up, metres; pixel boxes ``[x0, y0, x1, y1]``; ``T_world_grasp`` is the
-end-effector frame of :mod:`studio.retarget` (z = approach, y = closing axis, x = y cross z, origin at
+end-effector frame of :mod:`studio.planning.retarget` (z = approach, y = closing axis, x = y cross z, origin at
 the grasp centre between the finger pads; see :mod:`studio.grasps.candidates`).
 
 Bad data (an empty box, only table in it, an object wider than the gripper opens, no depth) gives a

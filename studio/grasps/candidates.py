@@ -1,7 +1,7 @@
 """Parallel-jaw grasp candidates on the object's cluster: sampling, collision checks, antipodal ranking.
 
 Frames (world z up, metres): a grasp is ``T_world_grasp``, the end-effector frame of
-:mod:`studio.retarget` and :mod:`studio.robot.models`: origin at the grasp centre between the finger
+:mod:`studio.planning.retarget` and :mod:`studio.robot.models`: origin at the grasp centre between the finger
 pads (the tool-centre point), z = approach direction (out of the hand, into the object), y = the
 fingers' closing axis, x = y cross z (across the pads). In that frame a point is ``(u, v, w)`` = (x, y, z).
 

@@ -223,7 +223,7 @@ def search_base(model: RobotModel, segments, table_height: float, default_T: np.
                 settings: BaseSearchSettings | None = None, object_points: np.ndarray | None = None,
                 obstacles: list | None = None, extra: list[Candidate] | None = None) -> Placement:
     """Score the default base ``default_T`` (4x4), the ``extra`` candidates and every
-    :func:`candidate_bases` candidate on the retargeted ``segments`` (``studio.retarget.Segment``-like)
+    :func:`candidate_bases` candidate on the retargeted ``segments`` (``studio.planning.retarget.Segment``-like)
     and rank them (see the module docstring)."""
     st = settings or BaseSearchSettings()
     skills = _skill_poses(segments, st.max_poses)

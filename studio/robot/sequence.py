@@ -1,6 +1,6 @@
 """A whole robot plan from a sequence of end-effector segments: IK, free-space planning, timing, checks.
 
-Segments are duck-typed like :class:`studio.retarget.Segment`: ``kind`` ('free', 'approach', 'retreat',
+Segments are duck-typed like :class:`studio.planning.retarget.Segment`: ``kind`` ('free', 'approach', 'retreat',
 'follow', 'dwell'), ``poses`` (K, 4, 4) ``T_world_ee`` (world, m), ``gripper`` (K,) 0 open .. 1 closed,
 ``speed`` (scaling in (0, 1]), optional ``times`` (K,) s (the demonstration's timing of a 'follow'),
 ``frames`` (K,) demonstration frames (-1 = none).

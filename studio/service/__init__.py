@@ -7,7 +7,7 @@
 - :mod:`~studio.service.planning`: the plan, simulation and exports of a session, cached by their inputs;
   REST, the page and the CLI plan through it (:func:`plan_request`, :func:`plan_for`).
 
-``studio.session`` (the store's old path) and ``studio.export.session`` re-export these.
+``studio.session`` (the store's old path) and ``studio.exports.session`` re-export these.
 Nothing here imports ``app``.
 """
 

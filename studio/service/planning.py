@@ -3,7 +3,7 @@
 
 - :func:`plan_request` reads what a plan depends on from a session's annotations (one reader:
   :class:`studio.annotations.Annotations`), :func:`plan_for` plans an extraction for it (the one call of
-  :func:`studio.plan.plan_extraction`). The page keeps its own in-memory cache and a shorter search
+  :func:`studio.planning.plan.plan_extraction`). The page keeps its own in-memory cache and a shorter search
   ``timeout_s`` (an override of the request); REST and the CLI use the defaults of ``studio plan``.
 - Session-level results, cached: the plan, the simulation and every export format of a session are kept in
   ``<session>/cache/export/`` keyed by a hash of exactly their inputs (the extraction's key, the robot, the
@@ -23,12 +23,12 @@ from pathlib import Path
 from typing import Any
 
 from studio.errors import StudioError
-from studio.export.annotations import plan_settings_from_annotations, user_grasps
-from studio.export.files import _video_to, _write_atomic
-from studio.export.formats import EXPORT_VERSION, ExportNotAvailable, check_format, export_filename
-from studio.export.plan_files import plan_json, plan_json_text, require_motion
-from studio.export.simulation import simulate_json
-from studio.export.write import write_export
+from studio.exports.annotations import plan_settings_from_annotations, user_grasps
+from studio.exports.files import _video_to, _write_atomic
+from studio.exports.formats import EXPORT_VERSION, ExportNotAvailable, check_format, export_filename
+from studio.exports.plan_files import plan_json, plan_json_text, require_motion
+from studio.exports.simulation import simulate_json
+from studio.exports.write import write_export
 from studio.hashing import cache_key
 
 CACHE_SUBDIR = "export"
@@ -52,19 +52,19 @@ def _hash(*parts: Any) -> str:
 # -- the plan of a session's annotations: the one path REST, the page and the CLI plan through ------------
 @dataclass(frozen=True)
 class PlanRequest:
-    """What a plan depends on besides the bundle and its extraction: the :class:`studio.plan.PlanSettings`
+    """What a plan depends on besides the bundle and its extraction: the :class:`studio.planning.plan.PlanSettings`
     (robot, robot base ``base_xy_yaw`` [x m, y m, yaw deg], ``speed``, search limits) and the user's grasp
     per contact window (``{"<window index>": 4x4 T_world_grasp}``, world, m; None = the proposals)."""
 
-    settings: Any  # studio.plan.PlanSettings
+    settings: Any  # studio.planning.plan.PlanSettings
     user_grasps: dict[str, list] | None
 
 
 def plan_request(annotations: dict | None, **overrides: Any) -> PlanRequest:
     """The plan request of a session's annotations (:func:`plan_settings_from_annotations`,
     :func:`user_grasps`); ``overrides``: settings fields the caller sets itself (the page's shorter
-    ``timeout_s``). Bad values raise :class:`studio.export.ExportError` naming the fix."""
-    from studio.plan import PlanSettings
+    ``timeout_s``). Bad values raise :class:`studio.exports.ExportError` naming the fix."""
+    from studio.planning.plan import PlanSettings
 
     ann = annotations or {}
     st = plan_settings_from_annotations(ann)
@@ -74,10 +74,10 @@ def plan_request(annotations: dict | None, **overrides: Any) -> PlanRequest:
 
 
 def plan_for(bundle, extraction, request: PlanRequest):
-    """The :class:`studio.plan.Plan` of ``extraction`` (of ``bundle``, camera override applied) for
-    ``request``: the one call of :func:`studio.plan.plan_extraction` for sessions (REST through
+    """The :class:`studio.planning.plan.Plan` of ``extraction`` (of ``bundle``, camera override applied) for
+    ``request``: the one call of :func:`studio.planning.plan.plan_extraction` for sessions (REST through
     :func:`session_plan`, the page through ``app.ui.plan_panel.PlanStages``)."""
-    from studio.plan import plan_extraction
+    from studio.planning.plan import plan_extraction
 
     return plan_extraction(bundle, extraction, request.settings, request.user_grasps)
 
@@ -88,14 +88,14 @@ class SessionInputs:
 
     annotations: dict
     extraction_key: str
-    plan_settings: Any  # studio.plan.PlanSettings
+    plan_settings: Any  # studio.planning.plan.PlanSettings
     user_grasps: dict | None
     plan_key: str
 
 
 def session_inputs(store, session_id: str, plan_settings=None) -> SessionInputs:
     """The session's current plan inputs and their key (opens the bundle lazily: no frames decoded)."""
-    from studio.plan import PLAN_VERSION
+    from studio.planning.plan import PLAN_VERSION
     from studio.service.ids import with_camera
 
     ann = store.annotations(session_id)

@@ -1,6 +1,6 @@
 """From the hand's 21 keypoints (3D) to a parallel gripper: grasp point, orientation, opening.
 
-Gripper frame (as the Panda's ``panda_hand_tcp`` and :mod:`studio.retarget`'s end-effector frame):
+Gripper frame (as the Panda's ``panda_hand_tcp`` and :mod:`studio.planning.retarget`'s end-effector frame):
 z = approach (out of the gripper, between the fingers, from the palm towards the object), y = closing
 axis (from the thumb's finger to the index's), x = y cross z; ``R_world_gripper`` maps gripper axes to
 world and is right-handed.

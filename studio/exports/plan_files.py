@@ -12,7 +12,7 @@ from typing import Any
 
 import numpy as np
 
-from studio.export.formats import ExportError, ExportNotAvailable
+from studio.exports.formats import ExportError, ExportNotAvailable
 
 
 # -- numbers as text ---------------------------------------------------------------------------------
@@ -61,8 +61,8 @@ def _plan_arrays(plan: dict) -> tuple[list[str], np.ndarray, np.ndarray, np.ndar
 
 
 def plan_from_json(plan: dict):
-    """A :class:`studio.plan.Plan` from its JSON (e.g. a cached one) for :func:`studio.simulate.simulate_plan`."""
-    from studio.plan import Plan
+    """A :class:`studio.planning.plan.Plan` from its JSON (e.g. a cached one) for :func:`studio.sim.demo.simulate_plan`."""
+    from studio.planning.plan import Plan
 
     names, t, q, g = _plan_arrays(plan)
     T = plan.get("T_world_robot")

@@ -10,7 +10,7 @@ import tempfile
 from pathlib import Path
 from typing import Any, Callable
 
-from studio.export.formats import ExportError
+from studio.exports.formats import ExportError
 from studio.io.atomic import atomic_path, file_mode, process_umask
 
 __all__ = ["atomic_path", "file_mode", "process_umask", "safe_name"]
@@ -34,8 +34,8 @@ def _write_atomic(path: Path, data: bytes | str) -> Path:
 
 def _video_to(path: Path, make: Callable[[Path], Any]) -> Any:
     """Run ``make(raw_path)`` (the simulator writes an mp4 there), re-encode it for browsers
-    (:func:`studio.export.video.to_browser_mp4`: H.264, yuv420p) and move it into place atomically."""
-    from studio.export.video import to_browser_mp4
+    (:func:`studio.exports.video.to_browser_mp4`: H.264, yuv420p) and move it into place atomically."""
+    from studio.exports.video import to_browser_mp4
 
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)

@@ -10,22 +10,22 @@ to world coordinates.
 
 One concept per module:
 
-* :mod:`~studio.export.formats` the formats and errors; :mod:`~studio.export.files` atomic writes (0644
+* :mod:`~studio.exports.formats` the formats and errors; :mod:`~studio.exports.files` atomic writes (0644
   through the umask) and safe names;
-* pure functions on the plan JSON (what ``studio plan --out`` writes): :mod:`~studio.export.plan_files`
-  (JSON, CSV), :mod:`~studio.export.ros` (JointTrajectory messages and YAML), :mod:`~studio.export.tongs`;
-* bundle-level exports that need the demonstration: :mod:`~studio.export.simulation` (MuJoCo),
-  :mod:`~studio.export.video` (H.264), :mod:`~studio.export.html` (viser replay), :mod:`~studio.export.bag`
-  (MCAP / rosbag2), :mod:`~studio.export.rerun` (.rrd); :func:`write_export` dispatches;
+* pure functions on the plan JSON (what ``studio plan --out`` writes): :mod:`~studio.exports.plan_files`
+  (JSON, CSV), :mod:`~studio.exports.ros` (JointTrajectory messages and YAML), :mod:`~studio.exports.tongs`;
+* bundle-level exports that need the demonstration: :mod:`~studio.exports.simulation` (MuJoCo),
+  :mod:`~studio.exports.video` (H.264), :mod:`~studio.exports.html` (viser replay), :mod:`~studio.exports.bag`
+  (MCAP / rosbag2), :mod:`~studio.exports.rerun` (.rrd); :func:`write_export` dispatches;
 * session-level, cached: :mod:`studio.service.planning` (:func:`session_plan`, :func:`session_simulation`,
-  :func:`session_export`; also re-exported here and by :mod:`~studio.export.session`), reading the
-  annotations through :mod:`~studio.export.annotations`.
+  :func:`session_export`; also re-exported here and by :mod:`~studio.exports.session`), reading the
+  annotations through :mod:`~studio.exports.annotations`.
 """
 
 from studio.errors import StudioError
-from studio.export.annotations import plan_settings_from_annotations, user_grasps
-from studio.export.files import _video_to, _write_atomic, atomic_path, file_mode, safe_name
-from studio.export.formats import (
+from studio.exports.annotations import plan_settings_from_annotations, user_grasps
+from studio.exports.files import _video_to, _write_atomic, atomic_path, file_mode, safe_name
+from studio.exports.formats import (
     EXPORT_VERSION,
     FORMATS,
     ExportError,
@@ -35,8 +35,8 @@ from studio.export.formats import (
     check_format,
     export_filename,
 )
-from studio.export.html import demo_point_cloud, scene_html, scene_html_for_demo, side_view
-from studio.export.plan_files import (
+from studio.exports.html import demo_point_cloud, scene_html, scene_html_for_demo, side_view
+from studio.exports.plan_files import (
     _num,
     _plan_arrays,
     plan_csv,
@@ -46,7 +46,7 @@ from studio.export.plan_files import (
     read_plan_csv,
     require_motion,
 )
-from studio.export.ros import (
+from studio.exports.ros import (
     gripper_joint_positions,
     gripper_trajectory_msg,
     joint_trajectory,
@@ -56,9 +56,9 @@ from studio.export.ros import (
     message_to_dict,
     serialize,
 )
-from studio.export.simulation import simulate_json
-from studio.export.tongs import tongs_arrays, tongs_result_from_json
-from studio.export.write import write_export
+from studio.exports.simulation import simulate_json
+from studio.exports.tongs import tongs_arrays, tongs_result_from_json
+from studio.exports.write import write_export
 
 __all__ = [
     "CACHE_KEEP", "CACHE_SUBDIR", "EXPORT_VERSION", "FORMATS", "CachedResult", "ExportError", "ExportFile",
@@ -84,4 +84,4 @@ def __getattr__(name: str):
         from studio.service import planning
 
         return getattr(planning, name)
-    raise AttributeError(f"module 'studio.export' has no attribute {name!r}")
+    raise AttributeError(f"module 'studio.exports' has no attribute {name!r}")

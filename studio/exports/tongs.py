@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from studio.export.formats import ExportNotAvailable
+from studio.exports.formats import ExportNotAvailable
 
 
 def tongs_result_from_json(d: dict, smoothing_window: int = 5):

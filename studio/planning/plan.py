@@ -18,7 +18,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from studio.errors import StudioError
 from studio.memo import Memo
-from studio.retarget import EEPlan, RetargetSettings, retarget
+from studio.planning.retarget import EEPlan, RetargetSettings, retarget
 from studio.robot.placement import BaseSearchSettings
 
 PLAN_VERSION = 1
@@ -353,10 +353,10 @@ HANDLE_SCORE_RATIO = 0.75
 
 def hinge_window(path: np.ndarray, settings: RetargetSettings, object_points: np.ndarray | None = None) -> bool:
     """Whether a contact window's path (N, 3) world m turns about a hinge (see
-    :func:`studio.retarget.is_hinge_motion`), or, with the object's points (world m), is a level-ending turn
-    about the object's top edge (:func:`studio.retarget.lid_by_geometry`: a handle near its hinge), as the
+    :func:`studio.planning.retarget.is_hinge_motion`), or, with the object's points (world m), is a level-ending turn
+    about the object's top edge (:func:`studio.planning.retarget.lid_by_geometry`: a handle near its hinge), as the
     retargeting decides; unknown points are skipped."""
-    from studio.retarget import fit_arc, hinge_subwindow, is_hinge_motion, lid_by_geometry
+    from studio.planning.retarget import fit_arc, hinge_subwindow, is_hinge_motion, lid_by_geometry
 
     pts = path[np.all(np.isfinite(path), axis=1)]
     if len(pts) < 5 or settings.articulated == "no":

@@ -15,7 +15,7 @@ from typing import Any
 
 import numpy as np
 
-from studio.export.formats import ExportError
+from studio.exports.formats import ExportError
 
 CODEC = "libx264"
 PIX_FMT = "yuv420p"

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from studio.export.plan_files import _plan_arrays
+from studio.exports.plan_files import _plan_arrays
 
 RATE_HZ = 50.0   # joint states / TF per second: smooth in a viewer, ~50x fewer messages than MuJoCo's 2 ms steps
 

@@ -24,8 +24,8 @@ from typing import Any
 
 import numpy as np
 
-from studio.export.formats import ExportError, ExportNotAvailable
-from studio.export.plan_files import _num, _plan_arrays
+from studio.exports.formats import ExportError, ExportNotAvailable
+from studio.exports.plan_files import _num, _plan_arrays
 
 JOINT_TRAJECTORY = "trajectory_msgs/msg/JointTrajectory"
 #: Topics a robot usually listens on (``ros2_control``'s joint_trajectory_controller); written into the YAML

@@ -5,9 +5,9 @@ Topics (ROS 2 Humble types, CDR), all on one clock that starts at ``start_ns`` (
 k / fps s, the plan's time t at t s: the robot replays while the video plays):
 
 * ``/arm_controller/joint_trajectory`` ``trajectory_msgs/JointTrajectory``: the planned arm motion, once at the
-  start; ``/gripper_controller/joint_trajectory`` the gripper's actuated joint (:mod:`studio.export.ros`);
+  start; ``/gripper_controller/joint_trajectory`` the gripper's actuated joint (:mod:`studio.exports.ros`);
 * ``/joint_states`` ``sensor_msgs/JointState``: MuJoCo's simulated (measured) arm and finger joints at
-  :data:`~studio.export.robot_state.RATE_HZ`; ``/tf`` ``tf2_msgs/TFMessage``: every URDF joint's
+  :data:`~studio.exports.robot_state.RATE_HZ`; ``/tf`` ``tf2_msgs/TFMessage``: every URDF joint's
   ``T_parent_child`` at those joints; ``/tf_static``: ``world`` -> the robot's root link (``T_world_robot``) and
   ``world`` -> ``camera_color_optical_frame`` (``T_world_camera``);
 * ``/robot_description`` ``std_msgs/String``: the robot's URDF (Foxglove's 3D panel draws the robot from it and TF;
@@ -29,11 +29,11 @@ from typing import Any
 
 import numpy as np
 
-from studio.export import ros_messages as M
-from studio.export.files import atomic_path
-from studio.export.formats import ExportError
-from studio.export.robot_state import LinkFrames, RobotStates, planned_states, simulated_states
-from studio.export.ros import ARM_TOPIC, GRIPPER_TOPIC, gripper_trajectory_msg, joint_trajectory_msg, typestore
+from studio.exports import ros_messages as M
+from studio.exports.files import atomic_path
+from studio.exports.formats import ExportError
+from studio.exports.robot_state import LinkFrames, RobotStates, planned_states, simulated_states
+from studio.exports.ros import ARM_TOPIC, GRIPPER_TOPIC, gripper_trajectory_msg, joint_trajectory_msg, typestore
 
 COLOR_TOPIC = "/camera/color/image_raw/compressed"
 DEPTH_TOPIC = "/camera/depth/image_raw"
@@ -103,7 +103,7 @@ def simulated_or_planned_states(plan: dict, bundle, extraction, task: str | None
                                 ) -> tuple[RobotStates, dict[str, Any]]:
     """The robot's joint states from MuJoCo's simulation of the plan, or (when the scene cannot be simulated,
     e.g. no table plane) the plan's own joints, said in ``facts["note"]``; ``facts`` also holds the verdict."""
-    from studio.export.simulation import simulated_run
+    from studio.exports.simulation import simulated_run
 
     facts: dict[str, Any] = {}
     try:

@@ -63,8 +63,8 @@ def check_format(fmt: str) -> ExportFormat:
 
 def export_filename(stem: str, fmt: str) -> str:
     """Download file name: ``<stem>-plan.json``, ``<stem>-simulation.mp4``, ... with ``stem`` made safe
-    (:func:`studio.export.files.safe_name`)."""
-    from studio.export.files import safe_name
+    (:func:`studio.exports.files.safe_name`)."""
+    from studio.exports.files import safe_name
 
     return f"{safe_name(stem)}-{check_format(fmt).suffix}"
 

@@ -5,11 +5,11 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any, Callable
 
-from studio.export.files import _video_to, _write_atomic, atomic_path
-from studio.export.formats import ExportError, check_format
-from studio.export.plan_files import _plan_arrays, plan_csv, plan_json_text, require_motion
-from studio.export.ros import joint_trajectory_yaml
-from studio.export.tongs import tongs_arrays
+from studio.exports.files import _video_to, _write_atomic, atomic_path
+from studio.exports.formats import ExportError, check_format
+from studio.exports.plan_files import _plan_arrays, plan_csv, plan_json_text, require_motion
+from studio.exports.ros import joint_trajectory_yaml
+from studio.exports.tongs import tongs_arrays
 
 #: formats that need only the plan JSON (no bundle, no extraction)
 PLAN_ONLY = ("json", "csv", "ros")
@@ -71,23 +71,23 @@ def _write_motion(fmt: str, out: Path, plan: dict, bundle, extraction, task: str
         _write_atomic(out, joint_trajectory_yaml(plan, include_gripper=include_gripper, ros=ros))
         info["ros"] = ros
     elif fmt == "mp4":
-        from studio.export.simulation import simulate_json
+        from studio.exports.simulation import simulate_json
 
         _need_demo(fmt, bundle, extraction)
         info["verdict"] = _video_to(out, lambda p: simulate_json(bundle, extraction, plan, task, video=p))
     elif fmt == "html":
-        from studio.export.html import scene_html, scene_html_for_demo
+        from studio.exports.html import scene_html, scene_html_for_demo
 
         html = scene_html(plan, on_step=on_step) if bundle is None else \
             scene_html_for_demo(bundle, extraction, plan, on_step=on_step)
         _write_atomic(out, html)
     elif fmt in ("mcap", "rosbag2"):
-        from studio.export.bag import write_bag
+        from studio.exports.bag import write_bag
 
         _need_demo(fmt, bundle, extraction)
         info.update(write_bag(fmt, out, plan, bundle, extraction, task=task, on_step=on_step))
     elif fmt == "rrd":
         _need_demo(fmt, bundle, extraction)
-        from studio.export.rerun import write_rrd
+        from studio.exports.rerun import write_rrd
 
         info.update(write_rrd(out, plan, bundle, extraction, task=task, on_step=on_step))

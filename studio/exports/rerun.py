@@ -5,7 +5,7 @@ as in the MCAP export) and the demonstration's frames also on ``frame``.
 Entities (world frame, z up, m; the camera's image in pixels [u, v]):
 
 * ``world/camera``: ``T_world_camera`` and the pinhole K; ``world/camera/image``: the demonstration as an H.264
-  video asset (:mod:`studio.export.video`) with a frame reference per frame; ``.../hand_box`` and
+  video asset (:mod:`studio.exports.video`) with a frame reference per frame; ``.../hand_box`` and
   ``.../object_box`` (Boxes2D), ``.../hand_keypoints`` (Points2D, 21 MediaPipe landmarks);
 * ``world/grasp_path`` the demonstrated grasp-point path and ``world/plan/ee_path`` the planned end-effector path
   (LineStrips3D), ``world/grasp_point`` the grasp point per frame (Points3D);
@@ -22,8 +22,8 @@ from typing import Any
 
 import numpy as np
 
-from studio.export.files import atomic_path
-from studio.export.robot_state import LinkFrames, RobotStates
+from studio.exports.files import atomic_path
+from studio.exports.robot_state import LinkFrames, RobotStates
 
 HAND, OBJECT, PATH, PLAN = (230, 120, 30), (40, 120, 230), (240, 140, 20), (40, 180, 60)
 
@@ -31,7 +31,7 @@ HAND, OBJECT, PATH, PLAN = (230, 120, 30), (40, 120, 230), (240, 140, 20), (40, 
 def _demo(rec, bundle, extraction, on_frame: Callable[[], None] | None) -> None:
     import rerun as rr
 
-    from studio.export.video import H264Writer
+    from studio.exports.video import H264Writer
 
     meta = bundle.meta
     rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
@@ -112,7 +112,7 @@ def write_rrd(out: Path, plan: dict, bundle, extraction, task: str | None = None
     """Write the rerun recording to ``out`` (atomically); returns facts (the joint states' source, entities)."""
     import rerun as rr
 
-    from studio.export.bag import simulated_or_planned_states
+    from studio.exports.bag import simulated_or_planned_states
 
     states, facts = simulated_or_planned_states(plan, bundle, extraction, task)
     with atomic_path(Path(out), ".rrd") as tmp:

@@ -5,8 +5,8 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-from studio.export.formats import ExportError, ExportNotAvailable
-from studio.export.plan_files import plan_from_json
+from studio.exports.formats import ExportError, ExportNotAvailable
+from studio.exports.plan_files import plan_from_json
 
 
 def simulate_json(bundle, extraction, plan: dict, task: str | None = None, video: str | Path | None = None,
@@ -14,7 +14,7 @@ def simulate_json(bundle, extraction, plan: dict, task: str | None = None, video
     """Simulate the plan JSON in MuJoCo on the demonstration's estimated object (``use_truth``: the synthetic
     ground truth's) and judge it: the verdict of ``studio simulate --json`` (plus ``task_assumed`` when the
     bundle names no task and pick-and-place was assumed). ``video``: also write an mp4 there."""
-    from studio.simulate import demo_object, simulate_plan
+    from studio.sim.demo import demo_object, simulate_plan
 
     p = plan_from_json(plan)
     t = task or bundle.meta.task
@@ -38,7 +38,7 @@ def simulate_json(bundle, extraction, plan: dict, task: str | None = None, video
 def simulated_run(bundle, extraction, plan: dict, task: str | None = None):
     """(the :class:`studio.sim.execute.SimRun` of the plan, the verdict JSON): :func:`simulate_json`'s scene and
     task, keeping MuJoCo's per-step record (measured arm joints, finger joints; 2 ms steps) for the bag exports."""
-    from studio.simulate import demo_object, simulate_plan
+    from studio.sim.demo import demo_object, simulate_plan
 
     p = plan_from_json(plan)
     t = task or bundle.meta.task or "pick_place"

@@ -77,7 +77,7 @@ def demo_object_path(extraction, T_world_object: np.ndarray) -> np.ndarray | Non
 def simulate_plan(plan, task: str, table_height: float, T_world_object: np.ndarray, object_size: list[float],
                   place: np.ndarray | None = None, extra: dict | None = None, video: str | Path | None = None,
                   robot=None, keep_run: bool = False) -> dict[str, Any]:
-    """Run ``plan`` (a :class:`studio.plan.Plan`) in MuJoCo and judge it; returns the verdict JSON plus
+    """Run ``plan`` (a :class:`studio.planning.plan.Plan`) in MuJoCo and judge it; returns the verdict JSON plus
     ``sim`` figures (simulated seconds, wall seconds, real-time factor); ``keep_run`` adds the
     :class:`studio.sim.execute.SimRun` under ``_run`` (not JSON)."""
     from studio.robot.models import load_robot

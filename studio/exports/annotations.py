@@ -7,11 +7,11 @@ from typing import Any
 
 import numpy as np
 
-from studio.export.formats import ExportError
+from studio.exports.formats import ExportError
 
 
 def user_grasps(ann: dict) -> dict[str, list] | None:
-    """The user's grasps in the annotations, in :func:`studio.plan.plan_extraction`'s form ``{"<window
+    """The user's grasps in the annotations, in :func:`studio.planning.plan.plan_extraction`'s form ``{"<window
     index>": 4x4 T_world_grasp}`` (world, m): ``annotations["grasp"]["windows"]`` (earlier forms migrated by
     :class:`studio.annotations.Annotations`). None when there is none; a malformed pose raises
     :class:`ExportError`."""
@@ -33,14 +33,14 @@ def user_grasps(ann: dict) -> dict[str, list] | None:
 
 
 def plan_settings_from_annotations(ann: dict):
-    """The :class:`studio.plan.PlanSettings` of a session's annotations (:class:`studio.annotations.Annotations`):
+    """The :class:`studio.planning.plan.PlanSettings` of a session's annotations (:class:`studio.annotations.Annotations`):
     ``robot``, the robot base ``base_xy_yaw`` ([x, y] m on the table top, yaw deg) and the ``speed``
     scaling; the defaults otherwise (those of ``studio plan``). Bad values raise :class:`ExportError` naming
     the fix."""
     from pydantic import ValidationError
 
     from studio.annotations import Annotations
-    from studio.plan import PlanSettings
+    from studio.planning.plan import PlanSettings
 
     a = Annotations.load(ann)
     kw: dict[str, Any] = {"robot": a.robot or "panda"}

@@ -9,7 +9,7 @@ from typing import Callable
 
 import numpy as np
 
-from studio.export.plan_files import _plan_arrays
+from studio.exports.plan_files import _plan_arrays
 
 
 def demo_point_cloud(bundle, frame: int = 0, stride: int = 4, max_points: int = 40_000
