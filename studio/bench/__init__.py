@@ -73,6 +73,10 @@ def _bench_hands(what: str, args) -> None:
 
         bench_trajectory(seeds=seeds, frames=frames, data=args.data,
                          wide_demos=20 if getattr(args, "demos", None) is None else args.demos)
+    elif getattr(args, "wide", False):       # the hand detector alone on the wide demos (docs/hands.md)
+        from studio.bench.hands import bench_hands_wide
+
+        bench_hands_wide(demos=getattr(args, "demos", None) or 60, tuning=getattr(args, "tuning", False))
     else:
         from studio.bench.hands import bench_hands
 

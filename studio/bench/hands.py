@@ -347,3 +347,116 @@ def bench_hands(seeds: int = 5, frames: int = 150, data: str | Path = "out/bench
     _bench_synthetic(seeds, frames, data)
     _bench_speed(frames, data, repeats)
     print(f"\nload average after: {os.getloadavg()[0]:.1f}")
+
+
+# --------------------------------------------------------------------------------------------------
+# the hand detector alone on the wide distribution (``studio bench hands --wide``)
+# --------------------------------------------------------------------------------------------------
+
+def idle_hand_pixel(gt: dict) -> np.ndarray | None:
+    """[u, v] pixels of the idle hand's resting place (its ``scene.idle_hand.xy`` on the table), or None."""
+    idle = (gt.get("scene") or {}).get("idle_hand")
+    if not idle:
+        return None
+    p_world = np.array([idle["xy"][0], idle["xy"][1], gt["table_height"], 1.0])
+    T_camera_world = np.linalg.inv(np.asarray(gt["T_world_camera"], float))
+    p = (T_camera_world @ p_world)[:3]
+    if p[2] <= 0:
+        return None
+    uv = np.asarray(gt["K"], float) @ (p / p[2])
+    return uv[:2]
+
+
+def wide_scores(bundle, dets) -> dict:
+    """:func:`synthetic_scores` plus, where an idle hand lies on the table, how many detections box it
+    (the box holds its resting pixel and not the true hand's box centre) instead of the manipulating hand."""
+    gt = bundle.ground_truth()
+    out = synthetic_scores(bundle, dets)
+    uv = idle_hand_pixel(gt)
+    on_idle = 0
+    if uv is not None:
+        for d, t in zip(dets, gt["hand_box"], strict=True):
+            if d is None:
+                continue
+            holds_idle = d.box[0] <= uv[0] <= d.box[2] and d.box[1] <= uv[1] <= d.box[3]
+            if holds_idle and _iou(d.box, t) < 0.5:
+                on_idle += 1
+    out["on_idle"] = on_idle if uv is not None else None
+    return out
+
+
+def _wide_row(path: Path, detector: str, patch: dict | None = None) -> dict:
+    from studio.io import open_bundle
+    from studio.perception.hands import HandSettings, detect_hands
+    from studio.synth.conditions import Conditions
+
+    b = open_bundle(path)
+    try:
+        c0, t0 = time.process_time(), time.perf_counter()
+        st = HandSettings(**{"detector": detector, "keep_masks": False, **(patch or {})})
+        dets, warns = detect_hands(b, st)
+        cpu = time.process_time() - c0
+        row = wide_scores(b, dets)
+        gt = b.ground_truth()
+        row.update(task=gt["task"], seed=gt["seed"], conditions=Conditions.from_json(gt["conditions"]).names(),
+                   cpu_s=cpu, wall_s=time.perf_counter() - t0, warnings=warns)
+    finally:
+        b.close()
+    return row
+
+
+def bench_hands_wide(demos: int = 60, tuning: bool = False, detector: str = "auto",
+                     seeds: list[tuple[str, int]] | None = None, out_json: str | Path | None = None,
+                     patch: dict | None = None) -> list[dict]:
+    """The hand detector alone on the wide demonstrations of ``studio bench perception --wide`` (the same
+    cached renders, 90 frames 480x360; ``tuning``: seeds 1000.., else the test seeds 2000..; ``seeds``:
+    these (task, seed) instead): per demonstration the share of frames with hand box IoU >= 0.5 where the
+    hand is half in view, the median IoU, the boxes on the idle hand; then per condition (the median of the
+    demonstrations' medians, and the frame-weighted rate), worst first. ``patch``: HandSettings fields
+    to change (for trying a rule on tuning seeds)."""
+    from studio.bench.wide import demo_list, ensure_rendered
+
+    jobs = seeds if seeds is not None else demo_list(demos, tuning)
+    paths = ensure_rendered(jobs)
+    split = "given" if seeds is not None else ("tuning" if tuning else "test")
+    print(f"studio bench hands --wide: detector {detector} {patch or ''}, {len(jobs)} wide {split} demonstrations; load average "
+          f"{os.getloadavg()[0]:.1f} (2 cores)")
+    print(f"{'task':<10} {'seed':>5} {'frames':>6} {'rate':>6} {'IoU med':>7} {'on idle':>7} {'CPU s':>6}  boxes made by;"
+          " conditions")
+    rows = []
+    for job in jobs:
+        r = _wide_row(paths[job], detector, patch)
+        rows.append(r)
+        idle = "-" if r["on_idle"] is None else str(r["on_idle"])
+        print(f"{r['task']:<10} {r['seed']:>5} {r['n']:>6} {r['rate']:>6.3f} {r['iou_med']:>7.2f} {idle:>7} "
+              f"{r['cpu_s']:>6.1f}  " + ", ".join(f"{k} {v}" for k, v in sorted(r["sources"].items()))
+              + "; " + " ".join(r["conditions"]), flush=True)
+    print_wide_conditions(rows)
+    if out_json is not None:
+        Path(out_json).parent.mkdir(parents=True, exist_ok=True)
+        Path(out_json).write_text(json.dumps(rows, indent=1, default=float))
+    print(f"load average after: {os.getloadavg()[0]:.1f}")
+    return rows
+
+
+def wide_conditions(rows: list[dict]) -> list[dict]:
+    """Per condition (and ``all``): demos, frame-weighted IoU >= 0.5 rate, median of the demos' median IoU,
+    demos whose median IoU is below 0.5; worst (lowest median IoU) first after ``all``."""
+    names = ["all"] + sorted({n for r in rows for n in r["conditions"]})
+    out = []
+    for name in names:
+        rs = [r for r in rows if name == "all" or name in r["conditions"]]
+        n = sum(r["n"] for r in rs)
+        out.append({"condition": name, "demos": len(rs),
+                    "rate": sum(r["rate"] * r["n"] for r in rs if r["n"]) / max(n, 1),
+                    "iou_med": float(np.median([r["iou_med"] for r in rs if r["n"]])) if n else float("nan"),
+                    "bad_demos": sum(r["iou_med"] < 0.5 for r in rs if r["n"])})
+    head, rest = out[0], out[1:]
+    rest.sort(key=lambda c: (c["iou_med"], c["rate"]))
+    return [head] + rest
+
+
+def print_wide_conditions(rows: list[dict]) -> None:
+    print(f"\n{'condition':<18} {'demos':>5} {'rate':>6} {'IoU med':>7} {'demos IoU<0.5':>13}")
+    for c in wide_conditions(rows):
+        print(f"{c['condition']:<18} {c['demos']:>5} {c['rate']:>6.3f} {c['iou_med']:>7.2f} {c['bad_demos']:>13}")

@@ -88,6 +88,9 @@ class HandSettings(BaseModel):
                                                           "frames (odd; 1 = off)")
     reject_static: bool = Field(True, description="with a still camera, ignore skin-coloured things whose depth never "
                                                   "changes (the video's median depth): objects, not hands")
+    static_share: float = Field(0.85, ge=0.3, le=1.0, description="a pixel is static background where it shows "
+                                                                  "the video's median depth in at least this share "
+                                                                  "of the sampled frames (and does now)")
     static_depth_m: float = Field(0.012, ge=0.001, le=0.2, description="a pixel within this of the median depth "
                                                                        "is static (m)")
     keep_masks: bool = Field(True, description="return each frame's full-size hand mask (H*W bytes per frame; "

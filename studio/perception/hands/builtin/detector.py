@@ -179,7 +179,7 @@ class _Builtin:
                 moved = [np.nanmean(np.abs(zk - zbg) > 0.03) for zk in zs]
                 # static: at the median depth in (nearly) every sampled frame, not only in most of them
                 # (a hand resting at the start and the end of a demonstration is not static)
-                always = np.mean(np.abs(zs - zbg) < st.static_depth_m, axis=0) >= 0.85
+                always = np.mean(np.abs(zs - zbg) < st.static_depth_m, axis=0) >= st.static_share
             if np.nanmedian(moved) < 0.2:        # a still camera: the median depth is the static scene
                 self.z_bg = np.where(always, zbg, np.nan).astype(np.float32)
         self.model = self._learn_skin(idx, hsvs)

@@ -8,8 +8,11 @@ each detection says which detector made it, and ``fallback_frames`` counts them)
 detector (the extent of the hand's skin pixels above the table, and its 3D point inside the palm): the
 landmarks are joints, whose padded extent misses the skin around them, while the skin/depth blob alone
 cannot tell a hand from a forearm or a skin-coloured object (the models can). Where both find a hand and
-the boxes are apart, the one continuing the previous frame's box is kept (at a start: the built-in one,
-which depth supports). Without depth: the models
+the boxes are apart: the built-in one when the models' hand is a resting one (still, see
+:class:`~studio.perception.hands.learned.tracker.HandChooser`; the blob never is: static depth is not
+foreground), the models' one when the blob lies on another hand they track (the one passed over as not
+manipulating), else the one continuing the previous frame's box (at a start: the built-in one, which
+depth supports). Without depth: the models
 alone, boxes and keypoints, no 3D (one warning).
 """
 
@@ -22,7 +25,7 @@ import numpy as np
 
 from studio.perception.hands.detection import HandDetection, box_from_keypoints
 from studio.perception.hands.learned.models import find_models
-from studio.perception.hands.learned.tracker import HandChooser, HandTracker, TrackedHand
+from studio.perception.hands.learned.tracker import HandChooser, HandTracker, TrackedHand, _kp_box
 from studio.perception.hands.settings import HandSettings
 
 __all__ = ["LearnedRun", "iter_learned", "iter_auto"]
@@ -66,6 +69,7 @@ class LearnedRun:
         self.fallback_frames = 0
         self.fused_frames = 0
         self.disagree_frames = 0          # both found a hand, apart: the built-in one kept
+        self.blob_on_other_frames = 0     # ... the built-in blob on a hand the chooser passed over: the models' kept
         self._prev_box: np.ndarray | None = None      # the box given for the previous frame
         self.dark_frames = 0
         self.warnings: list[str] = []
@@ -103,10 +107,24 @@ class LearnedRun:
                 det.box, det.mask, det.grasp_point_camera = seed.box, seed.mask, seed.grasp_point_camera
                 det.detector = "fused"
                 self.fused_frames += 1
-            elif self._prev_box is None or _iou(seed.box, self._prev_box) > _iou(det.box, self._prev_box):
-                det = seed       # they disagree: the one continuing the last hand; at a start, depth's
-                self.disagree_frames += 1
+            else:
+                det = self._disagree(det, pick, hands, seed)
         self._prev_box = None if det is None else det.box
+        return det
+
+    def _disagree(self, det: HandDetection, pick: TrackedHand, hands: list[TrackedHand],
+                  seed: HandDetection) -> HandDetection:
+        """Both detectors found a hand, boxes apart: which one is the manipulating hand. The built-in blob
+        when the models' hand is a resting one (still: the blob is never static depth); the models' hand
+        when the blob lies on another hand they track (the one the chooser passed over); else the one
+        continuing the previous frame's box, at a start the built-in one (depth supports it)."""
+        others = [h for h in hands if h.id != pick.id]
+        if not pick.still and any(_iou(seed.box, _kp_box(h.landmarks.keypoints)) > _FUSE_IOU for h in others):
+            self.blob_on_other_frames += 1
+            return det
+        if pick.still or self._prev_box is None or _iou(seed.box, self._prev_box) > _iou(det.box, self._prev_box):
+            self.disagree_frames += 1
+            return seed
         return det
 
     def _detection(self, h: TrackedHand) -> HandDetection | None:
@@ -127,6 +145,9 @@ class LearnedRun:
         w = self.chooser.warning()
         if w:
             out.append(w)
+        if self.blob_on_other_frames:
+            out.append(f"hands: in {self.blob_on_other_frames} of {n_frames} frames the built-in skin/depth blob lay "
+                       "on the hand passed over as not manipulating; the models' hand was kept there")
         return out
 
 

@@ -9,8 +9,15 @@ hand, boxes from another detector (the built-in depth/skin blob, in RGB-D) seed 
 tried at four rotations (the hand's direction is unknown), the best presence kept; after a seeding that
 found nothing, the next one waits ``seed_every`` frames (the other detector's box is used meanwhile).
 
-Which hand manipulates (:class:`HandChooser`): the one of the ``handedness`` setting when set, else the one
-chosen before while it stays tracked, else the one whose wrist moved most since it was first seen.
+When the models track some hands but not all that the other detector sees, a seed box that overlaps no
+tracked hand is tried as well (while fewer than ``max_hands`` are tracked): the models may hold on to a
+resting hand and never see the one that moves.
+
+Which hand manipulates (:class:`HandChooser`): the one of the ``handedness`` setting when set; among those,
+a hand that moves beats a still one (a track is still while its wrist stays within half a palm length,
+wrist to middle-finger root, of where it was first seen: a hand resting on the table jitters by a few
+per cent of that, a reaching hand travels several palm lengths), then the one chosen before while it stays
+tracked, else the one whose wrist moved furthest from where it was first seen.
 """
 
 from __future__ import annotations
@@ -40,6 +47,21 @@ class TrackedHand:
     rect: HandRect
     source: str
     travel_px: float = 0.0
+    moved_px: float = 0.0            # the wrist's largest distance from where the track was first seen (px)
+
+    @property
+    def palm_px(self) -> float:
+        """Palm length in pixels: wrist (landmark 0) to the middle finger's root (landmark 9)."""
+        kp = self.landmarks.keypoints
+        return float(np.hypot(*(kp[9] - kp[0])))
+
+    @property
+    def still(self) -> bool:
+        """The wrist has stayed within :data:`STILL_PALMS` palm lengths of where the track was first seen."""
+        return self.moved_px < STILL_PALMS * max(self.palm_px, 1.0)
+
+
+STILL_PALMS = 0.5     # a track whose wrist stayed this many palm lengths from its first place is a resting hand
 
 
 @dataclass
@@ -48,6 +70,8 @@ class _Track:
     rect: HandRect
     last: Landmarks
     travel_px: float = 0.0
+    start: np.ndarray | None = None       # the wrist's first pixel
+    moved_px: float = 0.0
 
 
 def _kp_box(kp: np.ndarray) -> np.ndarray:
@@ -131,16 +155,24 @@ class HandTracker:
         """The rest of :meth:`step`: ``seed_boxes`` tried when ``out`` (of :meth:`models_step`) is empty; the
         next frame's crops made from the hands kept, which are returned."""
         self._seed_wait -= 1
-        if not out and seed_boxes and self._seed_wait <= 0:
-            out = self._from_seeds(rgb, seed_boxes)
-            if not out:                  # the models do not see this hand: try again only every seed_every frames
+        free = [b for b in seed_boxes if not any(_iou(np.asarray(b, float), _kp_box(h.landmarks.keypoints)) > 0.1
+                                                 for h in out)]
+        if free and len(out) < self.max_hands and self._seed_wait <= 0:
+            found = self._from_seeds(rgb, free)
+            if found:
+                out = self._dedupe(out + found)
+            else:                        # the models do not see this hand: try again only every seed_every frames
                 self._seed_wait = self.seed_every
-        self.tracks = [_Track(h.id, rect_from_landmarks(h.landmarks.keypoints), h.landmarks, h.travel_px) for h in out]
+        starts = {tr.id: tr.start for tr in self.tracks}
+        self.tracks = [_Track(h.id, rect_from_landmarks(h.landmarks.keypoints), h.landmarks, h.travel_px,
+                              starts.get(h.id, h.landmarks.keypoints[0].copy()), h.moved_px) for h in out]
         return out
 
     def _update(self, tr: _Track, lm: Landmarks, rect: HandRect, source: str) -> TrackedHand:
         tr.travel_px += float(np.hypot(*(lm.keypoints[0] - tr.last.keypoints[0])))
-        return TrackedHand(tr.id, lm, rect, source, tr.travel_px)
+        if tr.start is not None:
+            tr.moved_px = max(tr.moved_px, float(np.hypot(*(lm.keypoints[0] - tr.start))))
+        return TrackedHand(tr.id, lm, rect, source, tr.travel_px, tr.moved_px)
 
     def _new(self, lm: Landmarks, rect: HandRect, source: str) -> TrackedHand:
         self._next_id += 1
@@ -188,12 +220,15 @@ def _inside(p: np.ndarray, box: np.ndarray) -> bool:
 
 @dataclass
 class HandChooser:
-    """Picks the manipulating hand among a frame's hands; counts frames with more than one hand."""
+    """Picks the manipulating hand among a frame's hands (rule in the module docstring); counts frames with
+    more than one hand and the frames where a moving hand was preferred to a still one (``still_passed``)."""
 
     handedness: str = "any"
     chosen: int | None = None
     multi_frames: int = 0
     first_multi: int | None = None
+    still_passed: int = 0
+    first_still_passed: int | None = None
     _seen: set = field(default_factory=set)
 
     def choose(self, frame: int, hands: list[TrackedHand]) -> TrackedHand | None:
@@ -206,9 +241,14 @@ class HandChooser:
         if self.handedness in ("left", "right"):
             same = [h for h in hands if h.landmarks.handedness == self.handedness]
             pool = same or hands
+        moving = [h for h in pool if not h.still]
+        if moving and len(moving) < len(pool):
+            self.still_passed += 1
+            self.first_still_passed = frame if self.first_still_passed is None else self.first_still_passed
+            pool = moving
         pick = next((h for h in pool if h.id == self.chosen), None)
         if pick is None:
-            pick = max(pool, key=lambda h: (h.travel_px, h.landmarks.presence))
+            pick = max(pool, key=lambda h: (h.moved_px, h.landmarks.presence))
         self.chosen = pick.id
         return pick
 
@@ -216,6 +256,9 @@ class HandChooser:
         if not self.multi_frames:
             return None
         how = (f"the {self.handedness} hand" if self.handedness != "any" else
-               "the one tracked before, else the one that moved most")
+               "the one that moves, else the one tracked before")
+        still = ("" if not self.still_passed else
+                 f"; in {self.still_passed} of them (first at frame {self.first_still_passed}) a hand that stayed "
+                 f"within {STILL_PALMS:g} palm lengths of where it was first seen was passed over as a resting hand")
         return (f"hands: {self.multi_frames} frames show more than one hand (first at frame {self.first_multi}); "
-                f"{how} was kept; set hands.handedness to 'left' or 'right' to choose, or fix boxes by hand")
+                f"{how} was kept{still}; set hands.handedness to 'left' or 'right' to choose, or fix boxes by hand")
