@@ -61,7 +61,8 @@ def test_handedness_setting_wins_over_motion():
 def _run_stub() -> LearnedRun:
     run = object.__new__(LearnedRun)
     run._prev_box = np.array([280.0, 40.0, 330.0, 110.0])
-    run.disagree_frames = run.blob_on_other_frames = 0
+    run.disagree_frames = run.blob_on_other_frames = run.blob_still_frames = 0
+    run._blob_moved = 100.0
     return run
 
 
@@ -111,3 +112,29 @@ def test_tracker_seeds_a_hand_it_misses_beside_one_it_tracks(monkeypatch):
     both = T.step(frame, [mirrored])
     assert len(both) == 2 and {h.source for h in both} == {"tracked", "seed"}
     assert sorted(h.landmarks.handedness for h in both) == ["left", "right"]
+
+
+def test_a_still_blob_loses_to_the_models_moving_hand():
+    """A skin-coloured object the built-in detector boxes, waiting to be pushed: while the models' hand
+    moves and the blob has not, the models' hand is kept, though the blob's box continued the last frame's."""
+    run = _run_stub()
+    real = _hand(2, (300, 100), 80.0)
+    learned = _det(_kp_box(real.landmarks.keypoints))
+    toy = _det([200.0, 130.0, 270.0, 200.0])
+    run._prev_box = toy.box
+    run._blob_moved = 0.4 * STILL_PALMS * real.palm_px
+    assert run._disagree(learned, real, [real], toy) is learned and run.blob_still_frames == 1
+    run._blob_moved = 3.0 * real.palm_px           # once it moves too: the one continuing the last box
+    assert run._disagree(learned, real, [real], toy) is toy
+
+
+def test_blob_motion_is_measured_from_where_it_was_first_seen():
+    run = _run_stub()
+    run._blob_prev = run._blob_start = None
+    for x in (0.0, 2.0, 4.0, 30.0):
+        run._follow_blob(_det([100.0 + x, 100.0, 150.0 + x, 150.0]))
+    assert run._blob_moved == pytest.approx(30.0)
+    run._follow_blob(_det([400.0, 300.0, 420.0, 320.0]))        # no overlap: another blob
+    assert run._blob_moved == 0.0
+    run._follow_blob(None)
+    assert run._blob_start is None

@@ -25,7 +25,7 @@ import numpy as np
 
 from studio.perception.hands.detection import HandDetection, box_from_keypoints
 from studio.perception.hands.learned.models import find_models
-from studio.perception.hands.learned.tracker import HandChooser, HandTracker, TrackedHand, _kp_box
+from studio.perception.hands.learned.tracker import STILL_PALMS, HandChooser, HandTracker, TrackedHand, _kp_box
 from studio.perception.hands.settings import HandSettings
 
 __all__ = ["LearnedRun", "iter_learned", "iter_auto"]
@@ -70,6 +70,10 @@ class LearnedRun:
         self.fused_frames = 0
         self.disagree_frames = 0          # both found a hand, apart: the built-in one kept
         self.blob_on_other_frames = 0     # ... the built-in blob on a hand the chooser passed over: the models' kept
+        self.blob_still_frames = 0        # ... the models' hand moving, the blob still: the models' kept
+        self._blob_prev: np.ndarray | None = None     # the built-in box of the previous frame
+        self._blob_start: np.ndarray | None = None    # its centre where that blob was first seen (px)
+        self._blob_moved = 0.0
         self._prev_box: np.ndarray | None = None      # the box given for the previous frame
         self.dark_frames = 0
         self.warnings: list[str] = []
@@ -84,7 +88,7 @@ class LearnedRun:
         """Frame ``i`` as the models see it (brightened when dark); restarts tracking after a jump."""
         if self._last_frame is not None and i != self._last_frame + 1:
             self.tracker.reset()
-            self._prev_box = None
+            self._prev_box = self._blob_prev = self._blob_start = None
         self._last_frame = i
         rgb, dark = brighten(self.b.color(i))
         self.dark_frames += dark
@@ -95,6 +99,7 @@ class LearnedRun:
         """:meth:`detect` after the models' part (``hands`` of :meth:`HandTracker.models_step` on ``rgb``):
         the seed tried when they found none, the manipulating hand chosen, fused with ``seed``."""
         hands = self.tracker.finish_step(rgb, hands, [seed.box] if seed is not None else [])
+        self._follow_blob(seed)
         pick = self.chooser.choose(i, hands)
         if pick is None:
             if seed is not None:
@@ -112,15 +117,33 @@ class LearnedRun:
         self._prev_box = None if det is None else det.box
         return det
 
+    def _follow_blob(self, seed: HandDetection | None) -> None:
+        """How far the built-in blob's box centre has moved (px) since the blob was first seen (a box that
+        does not overlap the previous frame's starts a new blob)."""
+        if seed is None:
+            self._blob_prev = self._blob_start = None
+            return
+        c = (seed.box[:2] + seed.box[2:]) / 2
+        if self._blob_prev is None or self._blob_start is None or _iou(seed.box, self._blob_prev) <= 0.0:
+            self._blob_start, self._blob_moved = c, 0.0
+        else:
+            self._blob_moved = max(self._blob_moved, float(np.hypot(*(c - self._blob_start))))
+        self._blob_prev = seed.box
+
     def _disagree(self, det: HandDetection, pick: TrackedHand, hands: list[TrackedHand],
                   seed: HandDetection) -> HandDetection:
         """Both detectors found a hand, boxes apart: which one is the manipulating hand. The built-in blob
         when the models' hand is a resting one (still: the blob is never static depth); the models' hand
-        when the blob lies on another hand they track (the one the chooser passed over); else the one
-        continuing the previous frame's box, at a start the built-in one (depth supports it)."""
+        when it moves and the blob lies on another hand they track (the one the chooser passed over) or has
+        itself stayed within half the models' palm length of where it was first seen (a skin-coloured
+        object waiting to be moved); else the one continuing the previous frame's box, at a start the
+        built-in one (depth supports it)."""
         others = [h for h in hands if h.id != pick.id]
         if not pick.still and any(_iou(seed.box, _kp_box(h.landmarks.keypoints)) > _FUSE_IOU for h in others):
             self.blob_on_other_frames += 1
+            return det
+        if not pick.still and self._blob_moved < STILL_PALMS * max(pick.palm_px, 1.0):
+            self.blob_still_frames += 1
             return det
         if pick.still or self._prev_box is None or _iou(seed.box, self._prev_box) > _iou(det.box, self._prev_box):
             self.disagree_frames += 1
@@ -145,6 +168,10 @@ class LearnedRun:
         w = self.chooser.warning()
         if w:
             out.append(w)
+        if self.blob_still_frames:
+            out.append(f"hands: in {self.blob_still_frames} of {n_frames} frames the built-in skin/depth blob stayed "
+                       "where it was first seen while the models' hand moved (a skin-coloured object?); the models' "
+                       "hand was kept there")
         if self.blob_on_other_frames:
             out.append(f"hands: in {self.blob_on_other_frames} of {n_frames} frames the built-in skin/depth blob lay "
                        "on the hand passed over as not manipulating; the models' hand was kept there")
