@@ -78,6 +78,9 @@ def test_disagreeing_blob_on_the_passed_over_hand_is_dropped():
     blob_on_idle = _det(_kp_box(idle.landmarks.keypoints) + [-2, -2, 2, 2])
     assert run._disagree(learned, real, [idle, real], blob_on_idle) is learned
     assert run.blob_on_other_frames == 1
+    other = _hand(1, (50, 200), 90.0)                   # a second moving hand: no reason to drop the blob
+    run._prev_box = blob_on_idle.box
+    assert run._disagree(learned, real, [other, real], blob_on_idle) is blob_on_idle
 
 
 def test_disagreeing_blob_wins_over_a_resting_models_hand():

@@ -1,7 +1,7 @@
 """The learned detector over a video: tracker + chooser -> one :class:`HandDetection` per frame.
 
 ``detector="learned"``: the models alone. ``detector="auto"`` (:func:`iter_auto`): with depth, the built-in
-detector runs alongside in frame order; its box seeds the landmark crop when the models find no hand, and
+detector runs alongside in frame order; its box seeds the landmark crop where the models track no hand, and
 where they still find none its own detection is used (``detector="builtin"`` on it; not a warning:
 each detection says which detector made it, and ``fallback_frames`` counts them). Where both find the hand (boxes overlapping, IoU > ``_FUSE_IOU``) the detection is
 ``detector="fused"``: the keypoints and handedness of the models, the box and grasp point of the built-in
@@ -10,10 +10,10 @@ landmarks are joints, whose padded extent misses the skin around them, while the
 cannot tell a hand from a forearm or a skin-coloured object (the models can). Where both find a hand and
 the boxes are apart: the built-in one when the models' hand is a resting one (still, see
 :class:`~studio.perception.hands.learned.tracker.HandChooser`; the blob never is: static depth is not
-foreground), the models' one when the blob lies on another hand they track (the one passed over as not
-manipulating), else the one continuing the previous frame's box (at a start: the built-in one, which
-depth supports). Without depth: the models
-alone, boxes and keypoints, no 3D (one warning).
+foreground), the models' one when it moves and the blob lies on a resting hand they track (the one
+passed over as not manipulating) or has itself not moved (a skin-coloured object waiting to be moved),
+else the one continuing the previous frame's box (at a start: the built-in one, which depth supports).
+Without depth: the models alone, boxes and keypoints, no 3D (one warning).
 """
 
 from __future__ import annotations
@@ -134,12 +134,13 @@ class LearnedRun:
                   seed: HandDetection) -> HandDetection:
         """Both detectors found a hand, boxes apart: which one is the manipulating hand. The built-in blob
         when the models' hand is a resting one (still: the blob is never static depth); the models' hand
-        when it moves and the blob lies on another hand they track (the one the chooser passed over) or has
+        when it moves and the blob lies on a resting hand they track (the one the chooser passed over) or has
         itself stayed within half the models' palm length of where it was first seen (a skin-coloured
         object waiting to be moved); else the one continuing the previous frame's box, at a start the
         built-in one (depth supports it)."""
         others = [h for h in hands if h.id != pick.id]
-        if not pick.still and any(_iou(seed.box, _kp_box(h.landmarks.keypoints)) > _FUSE_IOU for h in others):
+        if not pick.still and any(h.still and _iou(seed.box, _kp_box(h.landmarks.keypoints)) > _FUSE_IOU
+                                  for h in others):
             self.blob_on_other_frames += 1
             return det
         if not pick.still and self._blob_moved < STILL_PALMS * max(pick.palm_px, 1.0):
