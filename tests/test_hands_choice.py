@@ -14,21 +14,21 @@ from studio.perception.hands.detection import HandDetection
 from studio.perception.hands.learned.landmarks import HandRect, Landmarks
 from studio.perception.hands.learned.models import find_models, models_available
 from studio.perception.hands.learned.run import LearnedRun
-from studio.perception.hands.learned.tracker import STILL_PALMS, HandChooser, HandTracker, TrackedHand, _kp_box
+from studio.perception.hands.learned.tracker import STILL_MIN_FRAMES, STILL_PALMS, HandChooser, HandTracker, TrackedHand, _kp_box
 
 VIDEO = Path("/work/shared/data/dex-retargeting-hand/human_hand_video.mp4")
 needs_models = pytest.mark.skipif(not models_available(), reason="hand models not installed: run `make install`")
 
 
 def _hand(id_: int, wrist: tuple[float, float], moved_px: float, handedness: str = "right",
-          presence: float = 0.9, palm_px: float = 40.0) -> TrackedHand:
+          presence: float = 0.9, palm_px: float = 40.0, age: int = 30) -> TrackedHand:
     """A fake tracked hand: wrist at ``wrist``, the middle finger's root ``palm_px`` above it."""
     kp = np.tile(np.asarray(wrist, float), (21, 1))
     kp[9] = kp[0] + [0.0, -palm_px]
     kp[1:9] += np.linspace(-15, 15, 8)[:, None] * [1.0, 0.0] + [0.0, -palm_px / 2]
     kp[10:] += np.linspace(-15, 15, 11)[:, None] * [1.0, 0.0] + [0.0, -1.5 * palm_px]
     lm = Landmarks(kp, np.zeros(21), np.zeros((21, 3)), presence, handedness, 0.9)
-    return TrackedHand(id_, lm, HandRect(wrist[0], wrist[1], 80.0, 0.0), "tracked", moved_px, moved_px)
+    return TrackedHand(id_, lm, HandRect(wrist[0], wrist[1], 80.0, 0.0), "tracked", moved_px, moved_px, age)
 
 
 def test_still_hand_is_the_one_within_half_a_palm():
@@ -36,6 +36,7 @@ def test_still_hand_is_the_one_within_half_a_palm():
     assert _hand(1, (100, 100), moved_px=0.9 * limit).still
     assert not _hand(1, (100, 100), moved_px=1.1 * limit).still
     assert _hand(1, (100, 100), moved_px=1.1 * limit, palm_px=80.0).still      # nearer the camera: a larger palm
+    assert not _hand(1, (100, 100), moved_px=0.0, age=STILL_MIN_FRAMES - 1).still    # too new to judge
 
 
 def test_a_moving_hand_beats_the_resting_one_chosen_first():
@@ -78,9 +79,11 @@ def test_disagreeing_blob_on_the_passed_over_hand_is_dropped():
     blob_on_idle = _det(_kp_box(idle.landmarks.keypoints) + [-2, -2, 2, 2])
     assert run._disagree(learned, real, [idle, real], blob_on_idle) is learned
     assert run.blob_on_other_frames == 1
-    other = _hand(1, (50, 200), 90.0)                   # a second moving hand: no reason to drop the blob
     run._prev_box = blob_on_idle.box
+    other = _hand(1, (50, 200), 90.0)                   # a second moving hand: no reason to drop the blob
     assert run._disagree(learned, real, [other, real], blob_on_idle) is blob_on_idle
+    seeded = _hand(1, (50, 200), 0.0, age=0)            # nor a track just seeded on the blob (not judged yet)
+    assert run._disagree(learned, real, [seeded, real], blob_on_idle) is blob_on_idle
 
 
 def test_disagreeing_blob_wins_over_a_resting_models_hand():

@@ -14,9 +14,9 @@ tracked hand is tried as well (while fewer than ``max_hands`` are tracked): the 
 resting hand and never see the one that moves.
 
 Which hand manipulates (:class:`HandChooser`): the one of the ``handedness`` setting when set; among those,
-a hand that moves beats a still one (a track is still while its wrist stays within half a palm length,
-wrist to middle-finger root, of where it was first seen: a hand resting on the table jitters by a few
-per cent of that, a reaching hand travels several palm lengths), then the one chosen before while it stays
+a hand that moves beats a still one (a track is still once tracked for a third of a second while its
+wrist stays within half a palm length, wrist to middle-finger root, of where it was first seen: a hand
+resting on the table jitters by a few per cent of that, a reaching hand travels several palm lengths), then the one chosen before while it stays
 tracked, else the one whose wrist moved furthest from where it was first seen.
 """
 
@@ -48,6 +48,7 @@ class TrackedHand:
     source: str
     travel_px: float = 0.0
     moved_px: float = 0.0            # the wrist's largest distance from where the track was first seen (px)
+    age: int = 0                     # frames tracked before this one
 
     @property
     def palm_px(self) -> float:
@@ -57,11 +58,13 @@ class TrackedHand:
 
     @property
     def still(self) -> bool:
-        """The wrist has stayed within :data:`STILL_PALMS` palm lengths of where the track was first seen."""
-        return self.moved_px < STILL_PALMS * max(self.palm_px, 1.0)
+        """Tracked for at least :data:`STILL_MIN_FRAMES` frames, and the wrist has stayed within
+        :data:`STILL_PALMS` palm lengths of where the track was first seen (a new track is not judged yet)."""
+        return self.age >= STILL_MIN_FRAMES and self.moved_px < STILL_PALMS * max(self.palm_px, 1.0)
 
 
 STILL_PALMS = 0.5     # a track whose wrist stayed this many palm lengths from its first place is a resting hand
+STILL_MIN_FRAMES = 10     # ... once tracked this long (1/3 s at 30 fps: a reaching hand moves a palm in less)
 
 
 @dataclass
@@ -72,6 +75,7 @@ class _Track:
     travel_px: float = 0.0
     start: np.ndarray | None = None       # the wrist's first pixel
     moved_px: float = 0.0
+    age: int = 0
 
 
 def _kp_box(kp: np.ndarray) -> np.ndarray:
@@ -165,14 +169,14 @@ class HandTracker:
                 self._seed_wait = self.seed_every
         starts = {tr.id: tr.start for tr in self.tracks}
         self.tracks = [_Track(h.id, rect_from_landmarks(h.landmarks.keypoints), h.landmarks, h.travel_px,
-                              starts.get(h.id, h.landmarks.keypoints[0].copy()), h.moved_px) for h in out]
+                              starts.get(h.id, h.landmarks.keypoints[0].copy()), h.moved_px, h.age + 1) for h in out]
         return out
 
     def _update(self, tr: _Track, lm: Landmarks, rect: HandRect, source: str) -> TrackedHand:
         tr.travel_px += float(np.hypot(*(lm.keypoints[0] - tr.last.keypoints[0])))
         if tr.start is not None:
             tr.moved_px = max(tr.moved_px, float(np.hypot(*(lm.keypoints[0] - tr.start))))
-        return TrackedHand(tr.id, lm, rect, source, tr.travel_px, tr.moved_px)
+        return TrackedHand(tr.id, lm, rect, source, tr.travel_px, tr.moved_px, tr.age)
 
     def _new(self, lm: Landmarks, rect: HandRect, source: str) -> TrackedHand:
         self._next_id += 1
