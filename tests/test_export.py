@@ -14,6 +14,7 @@ import pytest
 import yaml
 
 from studio import exports as E
+from studio.planning import PlanSettings
 
 CHROMIUM = Path("/usr/bin/chromium")
 ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
@@ -133,7 +134,7 @@ def test_plan_inputs_from_annotations():
     st = E.plan_settings_from_annotations({"robot": "ur5", "grasp": {"base_xy_yaw": [0.1, -0.5, 90], "speed": 0.4}})
     assert st.robot == "ur5" and st.base_xy_yaw == [0.1, -0.5, 90] and st.speed == 0.4
     assert E.plan_settings_from_annotations({"speed": 0.8}).speed == 0.8                 # top level wins
-    assert E.plan_settings_from_annotations({}).model_dump() == __import__("studio.planning.plan").plan.PlanSettings().model_dump()
+    assert E.plan_settings_from_annotations({}).model_dump() == PlanSettings().model_dump()
     with pytest.raises(E.ExportError, match="speed in \\(0, 1\\]"):
         E.plan_settings_from_annotations({"grasp": {"speed": 3}})
 
