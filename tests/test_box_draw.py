@@ -22,8 +22,9 @@ def _rot(axis, angle):
     return np.eye(3) + math.sin(angle) * Kx + (1 - math.cos(angle)) * Kx @ Kx
 
 
-def _screen_of_camera_point(P_cam, fov_y, aspect, R_camera_view=np.eye(3)):
+def _screen_of_camera_point(P_cam, fov_y, aspect, R_camera_view=None):
     """Independent forward model: the viewer's pinhole (centred, vertical fov) seeing camera point P_cam."""
+    R_camera_view = np.eye(3) if R_camera_view is None else R_camera_view
     P_view = R_camera_view.T @ P_cam
     h = math.tan(fov_y / 2)
     x, y = P_view[0] / P_view[2], P_view[1] / P_view[2]

@@ -169,7 +169,7 @@ def bench_tags_real(data_dir: Path | str | None = None, print_table: bool = True
     found_dt = {name: [] for name in dets}
     for name, det in dets.items():
         for fname, gray, K, s in dt:
-            ids, ms = _timed(lambda g=gray, k=K, sz=s: {d.id for d in det.detect(g, k, sz)})
+            ids, ms = _timed(lambda g=gray, k=K, sz=s, det=det: {d.id for d in det.detect(g, k, sz)})
             found_dt[name].append((fname, ids, ms))
     union = [set().union(*(found_dt[n][i][1] for n in dets)) & dt_ids_allowed(dt[i][0]) for i in range(len(dt))]
     for name in dets:

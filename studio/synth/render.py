@@ -187,7 +187,7 @@ def generate(task: str, out: str | os.PathLike, seed: int = 0, frames: int = 150
     t_render = 0.0
     writer = BundleWriter(out, meta, frame_cache=frame_cache)
     try:
-        for k, st in enumerate(states):
+        for st in states:
             apply_state(model, data, st)
             t0 = time.perf_counter()
             renderer.update_scene(data, camera="cam")

@@ -47,8 +47,9 @@ def _geoms_of(model: mujoco.MjModel, prefix: str) -> np.ndarray:
     return np.array([g for g in range(model.ngeom) if (model.geom(g).name or "").startswith(prefix)], dtype=int)
 
 
-def _add_tag(sc: SceneSpec, body, tag_id: int, size: float, pos, R=np.eye(3)) -> None:
+def _add_tag(sc: SceneSpec, body, tag_id: int, size: float, pos, R=None) -> None:
     """A printed AprilTag (with a white 1-bit margin) on ``body``; tag frame: z out of the face, y = image up."""
+    R = np.eye(3) if R is None else R
     name = f"tag{tag_id}"
     margin = size / 8
     mat = add_material(sc.spec, f"{name}_mat", textures.apriltag_image(tag_id), specular=0.05, shininess=0.05)
@@ -87,7 +88,7 @@ def _close_to_contact(model, data, base: FrameState, hand, obj_geoms, fingers) -
     for f in fingers:
         fg = _geoms_of(model, f"{hand.body}_{f}_g")
 
-        def dist(c: float) -> float:
+        def dist(c: float, f: str = f, fg=fg) -> float:
             st = FrameState(dict(base.mocap), {**base.joints, **hand.finger_angles({f: c})})
             apply_state(model, data, st)
             return min_distance(model, data, fg, obj_geoms, distmax=0.05)
