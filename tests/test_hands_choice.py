@@ -144,3 +144,15 @@ def test_blob_motion_is_measured_from_where_it_was_first_seen():
     assert run._blob_moved == 0.0
     run._follow_blob(None)
     assert run._blob_start is None
+
+
+def test_a_new_models_hand_is_not_taken_for_a_moving_one():
+    """At a start the manipulating hand rests too (its blob has not moved): a models' hand tracked for a
+    few frames only, which has not moved either, does not beat the blob (the start rule: the built-in)."""
+    run = _run_stub()
+    run._prev_box = None
+    young = _hand(1, (50, 200), 2.0, age=3)
+    assert not young.still and not young.moving
+    blob = _det([0.0, 60.0, 80.0, 110.0])
+    run._blob_moved = 0.0
+    assert run._disagree(_det(_kp_box(young.landmarks.keypoints)), young, [young], blob) is blob

@@ -139,11 +139,11 @@ class LearnedRun:
         object waiting to be moved); else the one continuing the previous frame's box, at a start the
         built-in one (depth supports it)."""
         others = [h for h in hands if h.id != pick.id]
-        if not pick.still and any(h.still and _iou(seed.box, _kp_box(h.landmarks.keypoints)) > _FUSE_IOU
-                                  for h in others):
+        if pick.moving and any(h.still and _iou(seed.box, _kp_box(h.landmarks.keypoints)) > _FUSE_IOU
+                               for h in others):
             self.blob_on_other_frames += 1
             return det
-        if not pick.still and self._blob_moved < STILL_PALMS * max(pick.palm_px, 1.0):
+        if pick.moving and self._blob_moved < STILL_PALMS * max(pick.palm_px, 1.0):
             self.blob_still_frames += 1
             return det
         if pick.still or self._prev_box is None or _iou(seed.box, self._prev_box) > _iou(det.box, self._prev_box):

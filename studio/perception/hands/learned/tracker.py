@@ -62,6 +62,12 @@ class TrackedHand:
         :data:`STILL_PALMS` palm lengths of where the track was first seen (a new track is not judged yet)."""
         return self.age >= STILL_MIN_FRAMES and self.moved_px < STILL_PALMS * max(self.palm_px, 1.0)
 
+    @property
+    def moving(self) -> bool:
+        """The wrist has gone :data:`STILL_PALMS` palm lengths or more from where the track was first seen
+        (a new track is neither still nor moving)."""
+        return self.moved_px >= STILL_PALMS * max(self.palm_px, 1.0)
+
 
 STILL_PALMS = 0.5     # a track whose wrist stayed this many palm lengths from its first place is a resting hand
 STILL_MIN_FRAMES = 10     # ... once tracked this long (1/3 s at 30 fps: a reaching hand moves a palm in less)
