@@ -199,13 +199,15 @@ def _plan_settings(args):
 
 
 def _extract_and_plan(args):
+    """Extract the bundle and plan it through the session service's one planning call (REST's and the page's:
+    :func:`studio.service.planning.plan_for`), with the settings of the command line and no user grasps."""
     from studio.io import open_bundle
     from studio.pipeline import extract
-    from studio.planning.plan import plan_extraction
+    from studio.service.planning import PlanRequest, plan_for
 
     bundle = open_bundle(args.bundle)
     ext = extract(bundle, _perception_settings(args))
-    plan = plan_extraction(bundle, ext, _plan_settings(args))
+    plan = plan_for(bundle, ext, PlanRequest(_plan_settings(args), None))
     return bundle, ext, plan
 
 
@@ -226,18 +228,11 @@ def cmd_plan(args) -> int:
 
 
 def cmd_simulate(args) -> int:
-    from studio.sim.demo import demo_object, simulate_plan
+    from studio.service.simulation import require_task, simulate_for
 
     bundle, ext, plan = _extract_and_plan(args)
-    task = args.task or bundle.meta.task
-    if task not in ("pick_place", "box_open", "tongs"):
-        from studio.errors import StudioError
-
-        raise StudioError("the bundle's meta.json names no task: pass --task pick_place|box_open|tongs")
-    T0, size, place, extra = demo_object(bundle, ext, use_truth=args.truth)
-    verdict = simulate_plan(plan, task, ext.table_height, T0, size, place, extra, video=args.video)
-    verdict["plan_valid"] = plan.valid
-    verdict["plan_problems"] = plan.validity["problems"][:10]
+    task = require_task(args.task or bundle.meta.task)   # the CLI assumes no task
+    verdict = simulate_for(bundle, ext, plan, task=task, use_truth=args.truth, video=args.video)
     if args.json:
         _print_json(verdict)
     else:

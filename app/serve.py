@@ -37,13 +37,21 @@ def ensure_sample(store: SessionStore, frames: int = 150, on_frame=None) -> str 
     return SAMPLE_ID
 
 
+PAGE_WAIT_S = 60.0  # s :attr:`Running.page` waits for a browser tab to connect
+
+
 @dataclass
 class Running:
-    """A started studio: the store, the viser server and page, and uvicorn in its thread."""
+    """A started studio: the store, the viser server and its tabs' pages, and uvicorn in its thread.
+
+    ``pages``: :class:`app.ui.tabs.TabPages`, one :class:`app.ui.studio_page.StudioPage` per browser tab (add
+    a controller stage to every tab with ``pages.page_hooks``); :meth:`page_for` finds a tab's page by the
+    token its page script shows (``document.documentElement.dataset.studioTab``).
+    """
 
     store: SessionStore
     viser_server: object
-    page: object
+    pages: object
     app: object
     uvicorn_server: object
     thread: threading.Thread
@@ -52,8 +60,21 @@ class Running:
     viser_port: int
 
     @property
+    def page(self):
+        """The page of the most recently connected tab (waits up to :data:`PAGE_WAIT_S` for one); for one
+        tab at a time. With several tabs use :meth:`page_for`."""
+        p = self.pages.newest(PAGE_WAIT_S)
+        if p is None:
+            raise ServeError(f"no browser tab connected to the studio within {PAGE_WAIT_S:.0f} s; open {self.url}studio")
+        return p
+
+    def page_for(self, token: str):
+        """The page of the tab whose token is ``token``."""
+        return self.pages.page_for(token)
+
+    @property
     def controller(self):
-        """The page's :class:`app.ui.controller.Controller` (pipeline stages and views hook in here)."""
+        """The newest tab's :class:`app.ui.controller.Controller`."""
         return self.page.controller
 
     @property
@@ -80,7 +101,7 @@ class Running:
         self.uvicorn_server.should_exit = True
         if self.thread.is_alive() and threading.current_thread() is not self.thread:
             self.thread.join(10.0)
-        self.page.close()
+        self.pages.close()
         self.app.state.generalize.close()       # the generalisation view's fitting thread and viser server
         self.viser_server.stop()
 
@@ -100,8 +121,8 @@ def start(sessions_dir: Path, host: str = "127.0.0.1", port: int = 8080, viser_p
           limits=None, sample_frames: int = 150) -> Running:
     """Start viser and the FastAPI app; return once both accept connections.
 
-    ``limits``: :class:`studio.session.UploadLimits` for uploads (default sizes when None). The page's
-    :class:`app.ui.controller.Controller` is ``running.page.controller``: add pipeline stages and views there.
+    ``limits``: :class:`studio.session.UploadLimits` for uploads (default sizes when None). Each browser tab
+    gets its own page (``running.pages``); ``session_id`` is the session a tab opens when its link names none.
 
     Raises :class:`ServeError` when ``port`` is taken (uvicorn exits silently on a busy port; its thread is
     watched). viser moves to the next free port by itself: read :attr:`Running.viser_port`.
@@ -110,7 +131,7 @@ def start(sessions_dir: Path, host: str = "127.0.0.1", port: int = 8080, viser_p
     import viser
 
     from app.api import create_app
-    from app.ui.studio_page import StudioPage
+    from app.ui.tabs import TabPages
 
     if not _port_free(host, port):
         raise ServeError(f"port {port} on {host} is in use (another 'studio serve'?); stop it or pass --port")
@@ -123,8 +144,8 @@ def start(sessions_dir: Path, host: str = "127.0.0.1", port: int = 8080, viser_p
     with contextlib.redirect_stdout(io.StringIO()):  # viser prints its own URL banner; we print ours
         server = viser.ViserServer(host=host, port=viser_port, label="studio", verbose=False)
     real_viser_port = int(server.get_port())
-    page = StudioPage(server, store, session_id=session_id)
-    app = create_app(store, page, viser_port=real_viser_port, limits=limits)
+    pages = TabPages(server, store, session_id=session_id)
+    app = create_app(store, pages, viser_port=real_viser_port, limits=limits)
     config = uvicorn.Config(app, host=host, port=port, log_level="warning", access_log=False, lifespan="off")
     userver = uvicorn.Server(config)
     thread = threading.Thread(target=userver.run, name="studio-uvicorn", daemon=True)
@@ -132,13 +153,13 @@ def start(sessions_dir: Path, host: str = "127.0.0.1", port: int = 8080, viser_p
     end = time.monotonic() + startup_timeout
     while not userver.started:
         if not thread.is_alive() or time.monotonic() > end:
-            page.close()
+            pages.close()
             server.stop()
             userver.should_exit = True
             raise ServeError(f"the web server could not start on {host}:{port} (port in use or not allowed); "
                              "pass another --port")
         time.sleep(0.02)
-    return Running(store=store, viser_server=server, page=page, app=app, uvicorn_server=userver, thread=thread,
+    return Running(store=store, viser_server=server, pages=pages, app=app, uvicorn_server=userver, thread=thread,
                    host=host, port=port, viser_port=real_viser_port)
 
 

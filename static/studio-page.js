@@ -6,6 +6,10 @@
 //     space play/pause · left/right one frame · shift+left/right ten frames · [ ] the selected contact
 //     window's start / end at this frame · ctrl+z undo · ctrl+shift+z (or ctrl+y) redo      -> POST /api/page/keys/{action}
 //   ?session=ID&frame=N: open that session at that frame                                   -> POST /api/page/open
+//   each tab is its own page (app/ui/tabs.py): the server puts the tab's token into the tab's own GUI
+//   (<span data-studio-tab=TOKEN>); every call names it (?tab= / {"tab": ...}), so keys and links drive this
+//   tab only. Once the token is there the script asks for this tab's link (also without ?session=: then the
+//   tab opens its first session) and sets data-studio-tab on <html> (tests find the tab's page by it).
 //   a refused link or key shows the server's one-line message in a small banner (#studio-page-message).
 //
 // The actions are the ones of app/ui/keys.py (ACTIONS); tests/test_page_keys.py checks both lists agree.
@@ -62,14 +66,33 @@
     try { return (await r.json()).detail || `HTTP ${r.status}`; } catch (e) { return `HTTP ${r.status}`; }
   }
 
+  // The tab's token, once the server has put it into this tab's GUI (a promise: keys pressed before wait).
+  let tab = null;
+  const tabReady = new Promise((resolve) => {
+    function look() {
+      const el = document.querySelector("[data-studio-tab]");
+      if (!el) return false;
+      tab = el.getAttribute("data-studio-tab");
+      document.documentElement.dataset.studioTab = tab;
+      resolve(tab);
+      return true;
+    }
+    function watch() {
+      if (look()) return;
+      const obs = new MutationObserver(() => { if (look()) obs.disconnect(); });
+      obs.observe(document.body, {childList: true, subtree: true});
+    }
+    if (document.body) watch(); else window.addEventListener("DOMContentLoaded", watch);
+  });
+
   let swallowSpaceUp = false;
   let sent = 0;
   function send(action) {
     sent += 1;
     document.documentElement.dataset.studioKeysSent = String(sent);
-    fetch(`/api/page/keys/${action}`, {method: "POST"}).then(async (r) => {
-      if (!r.ok) showMessage(`Key not applied: ${await detail(r)}`);
-    }).catch(() => showMessage("Key not applied: the studio server cannot be reached."));
+    tabReady.then((t) => fetch(`/api/page/keys/${action}?tab=${encodeURIComponent(t)}`, {method: "POST"}))
+      .then(async (r) => { if (!r.ok) showMessage(`Key not applied: ${await detail(r)}`); })
+      .catch(() => showMessage("Key not applied: the studio server cannot be reached."));
   }
 
   window.addEventListener("keydown", (e) => {
@@ -92,19 +115,12 @@
   const q = new URLSearchParams(window.location.search);
   const session = q.get("session");
   const frame = q.get("frame");
-  if (session !== null || frame !== null) {
-    const body = {session: session, frame: frame};
-    fetch("/api/page/open", {method: "POST", headers: {"content-type": "application/json"},
-                             body: JSON.stringify(body)})
-      .then(async (r) => {
-        document.documentElement.dataset.studioOpened = r.ok ? "ok" : "error";
-        if (!r.ok) {
-          const msg = await detail(r);
-          const show = () => showMessage(`This link cannot be opened: ${msg}`);
-          if (document.body) show(); else window.addEventListener("DOMContentLoaded", show);
-        }
-      })
-      .catch(() => showMessage("This link cannot be opened: the studio server cannot be reached."));
-  }
+  tabReady.then((t) => fetch("/api/page/open", {method: "POST", headers: {"content-type": "application/json"},
+                                                body: JSON.stringify({tab: t, session: session, frame: frame})}))
+    .then(async (r) => {
+      document.documentElement.dataset.studioOpened = r.ok ? "ok" : "error";
+      if (!r.ok) showMessage(`This link cannot be opened: ${await detail(r)}`);
+    })
+    .catch(() => showMessage("This link cannot be opened: the studio server cannot be reached."));
   document.documentElement.dataset.studioKeys = "ready";
 })();

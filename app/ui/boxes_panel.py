@@ -64,7 +64,8 @@ class BoxesPanel(Panel):
         self._lock = threading.Lock()
         self._drawing = None  # (client id, callback) while waiting for a rectangle
         self.last_drawn: list[float] | None = None  # the last drawn box, as mapped (before rounding)
-        self.server.on_client_disconnect(self._client_left)
+        if self.ctx.client is None:   # a tab's own page closes with its tab
+            self.server.on_client_disconnect(self._client_left)
 
     def _client_left(self, client) -> None:
         d = self._drawing

@@ -25,14 +25,18 @@ if TYPE_CHECKING:
 class PageContext(Protocol):
     """The page as its panels see it.
 
-    ``server``: the viser server the panels draw on (``server.gui``, ``server.scene``, ``atomic()``);
+    ``server``: what the panels draw on (``server.gui``, ``server.scene``, ``atomic()``, ``flush()``): a
+    browser tab's ``viser.ClientHandle`` (one page per tab) or the whole ``viser.ViserServer``; ``client``:
+    that tab's handle, None for a whole-server page (server-wide hooks such as ``on_client_connect`` and
+    ``initial_camera`` exist only then);
     ``controller``: edits, the session and the newest result; ``worker``: the UI worker thread (per key
     only the newest job runs); ``frame``: the demonstration frame on the one timeline (index, 0-based);
     ``timings``: measured ms, read by tests and benchmarks; ``stopped``: set when the page closes (panel
     threads end on it).
     """
 
-    server: "viser.ViserServer"
+    server: "viser.ViserServer | viser.ClientHandle"
+    client: "viser.ClientHandle | None"
     controller: "Controller"
     worker: "LatestWorker"
     frame: int

@@ -1,12 +1,13 @@
 """Planning and simulation in the studio: two controller stages and the "Plan" panel.
 
-* :class:`PlanStages` gives the controller two stages, ``plan`` (:func:`studio.planning.plan.plan_extraction`) and
-  ``simulate`` (:func:`studio.sim.demo.demo_object` + :func:`studio.sim.demo.simulate_plan` on the estimated
-  object, never the ground truth). The plan's settings come from the annotations (:func:`plan_inputs`):
+* :class:`PlanStages` gives the controller two stages, ``plan`` and ``simulate``, both through the session
+  service (:func:`studio.service.planning.plan_for`, :func:`studio.service.simulation.simulate_for`: the one
+  path REST and the CLI use too; the simulation on the estimated object, never the ground truth). The plan's settings come from the annotations (:func:`plan_inputs`):
   the robot (``annotations["robot"]``), the user's grasp per contact window, the robot base pose and the
   speed scaling (see :mod:`app.ui.grasp_panel` for where those live). Both stages cache their outputs by a
   hash of their inputs, so an edit that does not change them costs nothing.
-  Planning, and then simulating, run on two threads of their own (newest request only): a plan is drawn as
+  Planning, and then simulating, run on two threads (:class:`PlanWorkers`, newest request per page; shared
+  by the tabs of a server): a plan is drawn as
   soon as it is ready, without waiting for its simulation, and a slow simulation never holds up the next
   plan. The grasp candidates of each contact window (for the grasp panel) are computed once per
   extraction on the simulation thread.
@@ -126,6 +127,22 @@ def playback_record(run, hz: float = PLAYBACK_HZ) -> dict:
     return out
 
 
+class PlanWorkers:
+    """The two threads pages plan and simulate on (newest job per key): one pair shared by every tab of a
+    server (:class:`app.ui.tabs.TabPages`), so tabs queue behind one another on the 2 cores instead of racing,
+    and the per-thread solvers (the IK solver's placo robot, ~80 MB of native memory) exist once, not per tab."""
+
+    def __init__(self):
+        from app.ui.worker import LatestWorker
+
+        self.plan = LatestWorker(name="studio-plan")
+        self.sim = LatestWorker(name="studio-simulate")
+
+    def stop(self, timeout: float = 60.0) -> None:
+        self.plan.stop(timeout)
+        self.sim.stop(timeout)
+
+
 class PlanStages:
     """The ``plan`` and ``simulate`` stages of one controller (the bundle is the controller's shown session).
 
@@ -135,17 +152,19 @@ class PlanStages:
     pending); when its simulation finishes, again with the verdict (``sim["_playback"]``: the record for
     the robot-time slider). :meth:`candidates` gives the grasp candidates of an extraction."""
 
-    def __init__(self, controller, on_done=None):
-        from app.ui.worker import LatestWorker
-
+    def __init__(self, controller, on_done=None, workers: "PlanWorkers | None" = None):
         self.controller = controller
         self.on_done = on_done
+        self._owned = workers is None         # own threads, stopped by close(); else shared by the tabs
+        workers = workers or PlanWorkers()
+        self._workers = workers
+        self._k = f"{id(self):x}:"             # this page's job keys on the (shared) workers
         self._cache: dict[str, tuple[dict, dict]] = {}  # key -> (plan output, simulate output); newest few
         self._cands: dict[str, list] = {}                # candidates key -> per window list of GraspCandidate
         self._lock = threading.Lock()
         self._done = threading.Condition(self._lock)     # notified whenever a plan or simulation is stored
-        self._worker = LatestWorker(name="studio-plan")
-        self._sim_worker = LatestWorker(name="studio-simulate")
+        self._worker = workers.plan
+        self._sim_worker = workers.sim
         self._sim_stop = threading.Event()
 
     def _bundle(self):
@@ -190,11 +209,11 @@ class PlanStages:
         out.update({"_plan": plan, "_key": key, "_candidates_key": ckey, "_inputs": inputs,
                     "_seconds": round(time.perf_counter() - t0, 3)})
         self._store(key, out, {"pending": True, "_key": key})
-        self._sim_worker.submit("candidates", lambda: self._candidates_job(ckey, bundle, extraction, inputs["robot"]))
-        self._sim_worker.submit("simulate", lambda: self._sim_job(key, out, bundle, extraction))
+        self._sim_worker.submit(self._k + "candidates", lambda: self._candidates_job(ckey, bundle, extraction, inputs["robot"]))
+        self._sim_worker.submit(self._k + "simulate", lambda: self._sim_job(key, out, bundle, extraction))
 
     def _sim_job(self, key: str, out: dict, bundle, extraction) -> None:
-        from studio.sim.demo import demo_object, simulate_plan
+        from studio.service.simulation import simulate_for
 
         # let the plan reach the browser first: the simulation's stepping loop holds the GIL and a CPU
         # core for a second or so, which slowed the plan's drawing and sending by hundreds of ms
@@ -208,10 +227,8 @@ class PlanStages:
         if r is not None and (r.stages.get("plan") or {}).get("_key") not in (key, None):
             return  # a newer plan is shown: simulate that one (this one is simulated if it is shown again)
         t1 = time.perf_counter()
-        try:
-            T0, size, place, extra = demo_object(bundle, extraction, use_truth=False)
-            sim = simulate_plan(out["_plan"], bundle.meta.task or "pick_place", extraction.table_height, T0, size,
-                                place, extra, keep_run=True)
+        try:   # the session service's simulation (REST's and the CLI's too), keeping MuJoCo's record
+            sim = simulate_for(bundle, extraction, out["_plan"], keep_run=True)
             sim["_playback"] = playback_record(sim.pop("_run"))
         except StudioError as e:
             sim = {"error": str(e)}
@@ -264,10 +281,10 @@ class PlanStages:
         if done is not None:
             if done[1].get("pending") and not done[0].get("error") and "_plan" in done[0]:
                 out = done[0]  # planned, its simulation skipped while a newer plan was shown
-                self._sim_worker.submit("simulate", lambda: self._sim_job(key, out, bundle, extraction))
+                self._sim_worker.submit(self._k + "simulate", lambda: self._sim_job(key, out, bundle, extraction))
             return done[0]
         ann = copy.deepcopy(annotations or {})
-        self._worker.submit("plan", lambda: self._plan_job(key, ckey, bundle, extraction, inputs, ann))
+        self._worker.submit(self._k + "plan", lambda: self._plan_job(key, ckey, bundle, extraction, inputs, ann))
         return {"pending": True, "robot": inputs["robot"], "_key": key}
 
     def wait_plan(self, key: str | None, timeout: float) -> tuple[dict, dict] | None:
@@ -294,15 +311,24 @@ class PlanStages:
         return done[1] if done is not None else {"pending": True, "_key": p.get("_key")}
 
     def wait_idle(self, timeout: float = 30.0) -> bool:
+        """Block until this page's plans, simulations and candidates are done (True) or ``timeout`` s passed."""
         end = time.monotonic() + timeout
-        return self._worker.wait_idle(timeout) and self._sim_worker.wait_idle(max(0.01, end - time.monotonic())) \
-            and self._worker.wait_idle(max(0.01, end - time.monotonic()))
+        k = self._k
+        return self._worker.wait_idle(timeout, k) and self._sim_worker.wait_idle(max(0.01, end - time.monotonic()), k) \
+            and self._worker.wait_idle(max(0.01, end - time.monotonic()), k)
 
     def close(self, timeout: float = 60.0) -> None:
-        """Drop queued plans and wait for the running ones (MuJoCo and OMPL must not run at interpreter exit)."""
+        """Drop this page's queued plans and wait for its running ones (MuJoCo and OMPL must not run at
+        interpreter exit); threads of its own are stopped, shared ones go on for the other tabs."""
         self._sim_stop.set()
-        self._worker.stop(timeout)
-        self._sim_worker.stop(timeout)
+        if self._owned:
+            self._workers.stop(timeout)
+            return
+        for w in (self._worker, self._sim_worker):
+            w.drop(self._k)
+        end = time.monotonic() + timeout
+        for w in (self._worker, self._sim_worker):
+            w.wait_idle(max(0.01, end - time.monotonic()), self._k)
 
     def install(self) -> None:
         self.controller.stages.append(self.plan)

@@ -67,8 +67,11 @@ class ScenePanel(Panel):
         # last browser leaves.
         self.root = self.scene.add_frame("/s", show_axes=False, visible=False)
         self.scene.add_frame("/s/world", axes_length=0.1, axes_radius=0.003)
-        self.server.on_client_connect(lambda _c: threading.Timer(REVEAL_DELAY_S, self._reveal, (True,)).start())
-        self.server.on_client_disconnect(lambda _c: self._reveal(False) if not self.server.get_clients() else None)
+        if self.ctx.client is not None:   # a tab's own page: its browser is connecting now
+            threading.Timer(REVEAL_DELAY_S, self._reveal, (True,)).start()
+        else:
+            self.server.on_client_connect(lambda _c: threading.Timer(REVEAL_DELAY_S, self._reveal, (True,)).start())
+            self.server.on_client_disconnect(lambda _c: self._reveal(False) if not self.server.get_clients() else None)
 
     # -- helpers -----------------------------------------------------------------------------
     def _reveal(self, visible: bool) -> None:
@@ -116,9 +119,13 @@ class ScenePanel(Panel):
         az = np.arctan2(d[1], d[0]) + np.radians(VIEW_AZIMUTH_DEG) if horiz > 1e-6 else 0.0
         el = np.radians(VIEW_ELEVATION_DEG)
         eye = center + dist * np.array([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)])
-        self.server.initial_camera.position = tuple(eye)
-        self.server.initial_camera.look_at = tuple(center)
-        for client in self.server.get_clients().values():
+        if self.ctx.client is not None:
+            clients = [self.ctx.client]
+        else:   # the whole server's page: browsers connecting later start there too
+            self.server.initial_camera.position = tuple(eye)
+            self.server.initial_camera.look_at = tuple(center)
+            clients = list(self.server.get_clients().values())
+        for client in clients:
             client.camera.position = tuple(eye)
             client.camera.look_at = tuple(center)
 

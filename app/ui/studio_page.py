@@ -1,8 +1,8 @@
 """The viser studio page: the panels of :mod:`app.ui` around one :class:`app.ui.controller.Controller`.
 
-One :class:`StudioPage` drives one ``viser.ViserServer``; every connected browser sees the same (global)
-state: the shown session, the current frame, play/pause (independent tabs are not built yet: docs/page.md).
-The page is the :class:`app.ui.context.PageContext` its panels are built with (they never import this
+One :class:`StudioPage` draws on one target: a browser tab's ``viser.ClientHandle`` (``studio serve``: one
+page per tab, built by :class:`app.ui.tabs.TabPages`, with its own session, frame, playback and threads),
+or a whole ``viser.ViserServer`` (every browser then sees one shared page; tests and embedding). The page is the :class:`app.ui.context.PageContext` its panels are built with (they never import this
 module). It has one timeline, the demonstration's frames: the video, the plots and the robot (at each
 frame's plan time, :mod:`app.ui.timebase`) follow :attr:`frame`; :meth:`press` does what a key does
 (:mod:`app.ui.keys`, called from ``static/studio-page.js`` through ``/api/page/keys``) and :meth:`open_at`
@@ -34,7 +34,7 @@ from app.ui.camera_panel import CameraPanel
 from app.ui.controller import Controller, Result, Session
 from app.ui.grasp_panel import GraspPanel
 from app.ui.keys import press
-from app.ui.plan_panel import PlanPanel, PlanStages
+from app.ui.plan_panel import PlanPanel, PlanStages, PlanWorkers
 from app.ui.scene_panel import ScenePanel
 from app.ui.settings_panel import SettingsPanel
 from app.ui.timeline_panel import TimelinePanel
@@ -44,6 +44,8 @@ from studio.session import SessionStore
 
 PLAN_WAIT_S = 0.08  # s a result waits for its re-plan, to be drawn with it in one update (a frame ~0.13 s)
 PANEL_WIDTH = 520  # px: the control panel (docked right) holds the video and the plots, so make it wide
+OPEN_WAIT_S = 3.0  # s a tab's page waits for its link (?session=ID&frame=N, from the page's script) before it
+                   # opens its first session itself (a browser on viser's own port sends no link)
 __all__ = ["StudioPage", "SPEEDS", "PANEL_WIDTH"]
 
 
@@ -55,10 +57,13 @@ class StudioPage:
     ``playing``, ``speed``, ``timings`` (ms), ``controller``.
     """
 
-    def __init__(self, server: viser.ViserServer, store: SessionStore, session_id: str | None = None,
-                 controller: Controller | None = None):
+    def __init__(self, server: viser.ViserServer | viser.ClientHandle, store: SessionStore,
+                 session_id: str | None = None, controller: Controller | None = None, tab: str | None = None,
+                 plan_workers: PlanWorkers | None = None):
         self.server = server
+        self.tab = tab
         self.store = store
+        self._default_session = session_id
         self.controller = controller or Controller(store)
         self.worker = self.controller.ui
         self.stopped = threading.Event()   # set by close(): the panels' and the player's threads end
@@ -69,6 +74,7 @@ class StudioPage:
         self.speed = 1.0
         self.timings: dict[str, float] = {}
         self._open_frame: tuple[str, int | None] | None = None   # (session, frame) asked for by open_at
+        self._asked_open = False   # a session was asked for (a link, the dropdown, the API, the default)
 
         self._build_top()
         self.video = VideoPanel(self)
@@ -80,7 +86,7 @@ class StudioPage:
         self.scene3d = ScenePanel(self)
         self.plan_panel = PlanPanel(self)
         self.grasp = GraspPanel(self)
-        self.plan_stages = PlanStages(self.controller, on_done=self._on_plan_done)
+        self.plan_stages = PlanStages(self.controller, on_done=self._on_plan_done, workers=plan_workers)
         self.plan_stages.install()
         with self.server.gui.add_folder("Bundle", expand_by_default=False):
             self.facts = self.server.gui.add_markdown("")
@@ -95,8 +101,20 @@ class StudioPage:
         c.session_list_views.append(self._refresh_session_list)
         self._player = threading.Thread(target=self._play_loop, name="studio-player", daemon=True)
         self._player.start()
-        ids = store.ids()
-        pick = session_id if session_id in ids else (ids[0] if ids else None)
+        self._open_timer: threading.Timer | None = None
+        if tab is None:
+            self._open_default()
+        else:   # a tab: its script names the link to open first (open_at); else the default after a moment
+            self._open_timer = threading.Timer(OPEN_WAIT_S, self._open_default)
+            self._open_timer.daemon = True
+            self._open_timer.start()
+
+    def _open_default(self) -> None:
+        """Open the first session (the one asked for at start, else the store's first) unless one was asked."""
+        if self._asked_open or self.stopped.is_set():
+            return
+        ids = self.store.ids()
+        pick = self._default_session if self._default_session in ids else (ids[0] if ids else None)
         if pick is None:
             self.worker.submit("open", self._show_empty)
         else:
@@ -105,6 +123,10 @@ class StudioPage:
     # -- construction ------------------------------------------------------------------------
     def _build_top(self) -> None:
         gui = self.server.gui
+        if self.tab is not None:    # the tab's token for the page's script (app/ui/tabs.py)
+            from app.ui.tabs import token_html
+
+            self.tab_marker = gui.add_html(token_html(self.tab))
         gui.configure_theme(control_width="large", show_share_button=False, brand_color=(200, 60, 50))
         gui.main_panel.dock_right()
         gui.main_panel.set_width(PANEL_WIDTH)
@@ -117,6 +139,11 @@ class StudioPage:
         self.status = gui.add_markdown("")
 
     # -- public ------------------------------------------------------------------------------
+    @property
+    def client(self) -> "viser.ClientHandle | None":
+        """The browser tab this page draws on (None: the page is the whole server's)."""
+        return self.server if isinstance(self.server, viser.ClientHandle) else None
+
     @property
     def session_id(self) -> str | None:
         s = self.controller.session
@@ -133,6 +160,7 @@ class StudioPage:
 
     def open_session(self, session_id: str) -> None:
         """Show session ``session_id`` (loaded on the worker thread)."""
+        self._asked_open = True
         self.controller.open(session_id)
 
     def set_frame(self, frame: int) -> None:
@@ -179,7 +207,10 @@ class StudioPage:
         return self.controller.wait_idle(timeout)
 
     def close(self) -> None:
+        """Stop the page's threads and release its session (a tab closed, or the server stops)."""
         self.stopped.set()
+        if self._open_timer is not None:
+            self._open_timer.cancel()
         self.playing = False
         self.plan_stages.close()
         self.controller.close()
@@ -218,9 +249,11 @@ class StudioPage:
         t0 = time.perf_counter()
         self._set_playing(False)
         self.frame, self.rendered_frame, self.shown_version = 0, -1, 0
-        want, self._open_frame = self._open_frame, None
-        if s is not None and want is not None and want[0] == s.id and want[1] is not None:
-            self.frame = int(np.clip(int(want[1]), 0, max(0, s.n_frames - 1)))
+        want = self._open_frame
+        if s is not None and want is not None and want[0] == s.id:   # (another session loading meanwhile
+            self._open_frame = None                                  # keeps the link's frame for its own)
+            if want[1] is not None:
+                self.frame = int(np.clip(int(want[1]), 0, max(0, s.n_frames - 1)))
         self._refresh_session_list()
         for p in self.panels:
             p.on_session(s)

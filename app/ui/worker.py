@@ -15,6 +15,7 @@ class LatestWorker:
         self._jobs: dict[str, Callable[[], Any]] = {}
         self._cv = threading.Condition()
         self._busy = False
+        self._running: str | None = None   # the key of the job running now
         self._stopped = False
         self._thread = threading.Thread(target=self._run, name=name, daemon=True)
         self._thread.start()
@@ -39,16 +40,30 @@ class LatestWorker:
         with self._cv:
             return key in self._jobs
 
-    def wait_idle(self, timeout: float = 10.0) -> bool:
-        """Block until no job is pending or running (True), or ``timeout`` s passed (False)."""
+    def wait_idle(self, timeout: float = 10.0, prefix: str | None = None) -> bool:
+        """Block until no job is pending or running (True), or ``timeout`` s passed (False). With ``prefix``:
+        only jobs whose key starts with it count (one user of a worker shared by several)."""
         end = time.monotonic() + timeout
         with self._cv:
-            while self._jobs or self._busy:
+            while self._has_work(prefix):
                 left = end - time.monotonic()
                 if left <= 0:
                     return False
                 self._cv.wait(left)
         return True
+
+    def _has_work(self, prefix: str | None) -> bool:
+        if prefix is None:
+            return bool(self._jobs) or self._busy
+        running = self._busy and self._running is not None and self._running.startswith(prefix)
+        return running or any(k.startswith(prefix) for k in self._jobs)
+
+    def drop(self, prefix: str) -> None:
+        """Forget the pending jobs whose key starts with ``prefix`` (a running one finishes)."""
+        with self._cv:
+            for k in [k for k in self._jobs if k.startswith(prefix)]:
+                del self._jobs[k]
+            self._cv.notify_all()
 
     def stop(self, timeout: float = 5.0) -> None:
         with self._cv:
@@ -67,12 +82,12 @@ class LatestWorker:
                     return
                 key = next(iter(self._jobs))
                 fn = self._jobs.pop(key)
-                self._busy = True
+                self._busy, self._running = True, key
             try:
                 fn()
             except Exception:  # a failing job must not kill the worker
                 print(f"studio ui: job {key!r} failed:\n{traceback.format_exc()}")
             finally:
                 with self._cv:
-                    self._busy = False
+                    self._busy, self._running = False, None
                     self._cv.notify_all()

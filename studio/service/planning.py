@@ -1,5 +1,6 @@
-"""The one planning and export service of a session: REST (``app/api.py``), the page
-(``app.ui.plan_panel.PlanStages``) and the CLI plan here.
+"""The one planning and export service of a session: REST (``app/routes/results.py``), the page
+(``app.ui.plan_panel.PlanStages``) and the CLI (``studio plan`` / ``simulate``) plan here, and simulate
+through :func:`studio.service.simulation.simulate_for`.
 
 - :func:`plan_request` reads what a plan depends on from a session's annotations (one reader:
   :class:`studio.annotations.Annotations`), :func:`plan_for` plans an extraction for it (the one call of
@@ -27,9 +28,9 @@ from studio.exports.annotations import plan_settings_from_annotations, user_gras
 from studio.exports.files import _video_to, _write_atomic
 from studio.exports.formats import EXPORT_VERSION, ExportNotAvailable, check_format, export_filename
 from studio.exports.plan_files import plan_json, plan_json_text, require_motion
-from studio.exports.simulation import simulate_json
 from studio.exports.write import write_export
 from studio.hashing import cache_key
+from studio.service.simulation import simulate_for
 
 CACHE_SUBDIR = "export"
 CACHE_KEEP = 6  # newest files kept per kind in a session's export cache
@@ -219,7 +220,8 @@ def _sim_key(plan_key: str, task: str | None) -> str:
 
 
 def session_simulation(store, session_id: str, video: bool = False, plan_settings=None) -> CachedResult:
-    """The MuJoCo verdict of the session's plan (:func:`simulate_json`, on the estimated object), cached as
+    """The MuJoCo verdict of the session's plan (:func:`studio.service.simulation.simulate_for`, on the
+    estimated object), cached as
     ``cache/export/simulate-<key>.json``; with ``video`` also ``simulate-<key>.mp4`` (``result.path``)."""
     inputs = session_inputs(store, session_id, plan_settings)
     work = _Work(store, session_id, inputs)
@@ -236,11 +238,11 @@ def session_simulation(store, session_id: str, video: bool = False, plan_setting
             t0 = time.perf_counter()
             with _state_errors():
                 if video:
-                    verdict = _video_to(vpath, lambda p: simulate_json(work.bundle, work.extraction, plan.json,
-                                                                       video=p))
+                    verdict = _video_to(vpath, lambda p: simulate_for(work.bundle, work.extraction, plan.json,
+                                                                      video=p))
                     verdict["video"] = vpath.name
                 else:
-                    verdict = simulate_json(work.bundle, work.extraction, plan.json)
+                    verdict = simulate_for(work.bundle, work.extraction, plan.json)
             from studio.service.ids import json_safe
 
             verdict = json_safe(verdict)
