@@ -53,9 +53,8 @@ def studio(tmp_path_factory, synth_bundle):
     # the box-overlap contact model: the threshold edit below must be able to remove every window (the 3D
     # model, the default, does not depend on the box threshold; tests/test_contact3d.py covers it)
     store.patch("pick", {"settings": {"perception": {"contact": {"model": "boxes"}}}})
+    store.extraction("pick")     # the stage cache filled: a tab's page opens from it
     run = start(root / "sessions", port=_free_port(), viser_port=_free_port(), sample=False)
-    assert run.controller.wait_result(timeout=90) is not None, "the first extraction did not finish"
-    assert run.page.wait_idle(30)
     yield run
     run.stop()
 
@@ -96,6 +95,13 @@ def _wait_3d(page, timeout: float = 60.0) -> None:
         close.first.click()
 
 
+def tab_page(run, page, timeout: float = 60.0):
+    """The server-side page (:class:`app.ui.studio_page.StudioPage`) of the browser tab ``page``: each tab
+    has its own (app/ui/tabs.py), found by the token it put into the tab's GUI."""
+    page.wait_for_selector("[data-studio-tab]", state="attached", timeout=timeout * 1000)
+    return run.page_for(page.get_attribute("[data-studio-tab]", "data-studio-tab"))
+
+
 def _row(page, label: str):
     """The control row whose label is exactly ``label``."""
     return page.locator("div.mantine-Flex-root", has=page.locator("label", has_text=re.compile(f"^{re.escape(label)}$")))
@@ -132,12 +138,14 @@ def _shot(page, name: str, top: str | None = None) -> None:
 
 
 def test_studio_edits_in_the_browser(studio, browser):
-    run, store, ctl = studio, studio.store, studio.controller
+    run, store = studio, studio.store
     page = browser.new_page(viewport={"width": 1440, "height": 1000})
     t0 = time.monotonic()
-    page.goto(run.viser_url)
+    page.goto(run.viser_url)     # viser's own port: no page script, the tab opens its first session itself
     _wait(lambda: len(run.viser_server.get_clients()) > 0, 20, "the browser to connect to viser")
     TIMINGS["connected_s"] = time.monotonic() - t0
+    pg = tab_page(run, page)
+    ctl = pg.controller
     page.wait_for_selector("img[src^='blob:']", timeout=20000)  # the video frame in the panel
     TIMINGS["video_frame_s"] = time.monotonic() - t0
     _body_has(page, "up to date")
@@ -179,7 +187,7 @@ def test_studio_edits_in_the_browser(studio, browser):
 
     # 2. contact windows: add one at frame 10, then drag its end thumb -> user windows ("yours")
     _set_number(page, "Frame", "10")
-    _wait(lambda: run.page.rendered_frame == 10, 10, "frame 10")
+    _wait(lambda: pg.rendered_frame == 10, 10, "frame 10")
     page.get_by_role("button", name="Add window at frame").click()
     _wait(lambda: store.annotations("pick")["contact_windows"] is not None, 10, "the added window")
     (s0, e0), = store.annotations("pick")["contact_windows"]
@@ -187,7 +195,7 @@ def test_studio_edits_in_the_browser(studio, browser):
     _body_has(page, f"frames {s0}–{e0}")
     thumbs = page.locator(".multi-slider .multi-slider-thumb")
     _wait(lambda: thumbs.count() >= 2, 10, "the window's slider")
-    assert run.page.wait_idle(20)
+    assert pg.wait_idle(20)
     v = store.annotations("pick")["version"]
     bb = thumbs.nth(1).bounding_box()
     track = page.locator(".multi-slider .multi-slider-track").first.bounding_box()
@@ -197,7 +205,7 @@ def test_studio_edits_in_the_browser(studio, browser):
     page.mouse.up()
     _wait(lambda: store.annotations("pick")["version"] > v, 10, "the moved window to be saved")
     time.sleep(0.3)
-    assert run.page.wait_idle(20)
+    assert pg.wait_idle(20)
     (s, e), = store.annotations("pick")["contact_windows"]
     assert s == 10 and 30 <= e <= 42 and ctl.result.windows == [[s, e]], (s, e)
     assert store.history("pick")["undo"][-1] == "move window 1"
@@ -207,17 +215,17 @@ def test_studio_edits_in_the_browser(studio, browser):
 
     # 3. a box fix on frame 30: typed, set, drawn as "hand (yours)"
     _set_number(page, "Frame", "30")
-    _wait(lambda: run.page.rendered_frame == 30, 10, "frame 30")
+    _wait(lambda: pg.rendered_frame == 30, 10, "frame 30")
     _open_folder(page, "Fix a box")
     box = _row(page, "x0 y0 x1 y1").locator("input").first
     box.fill("200 120 330 260")
-    _wait(lambda: run.page.boxes.text.value == "200 120 330 260", 10, "the typed box to reach the server")
+    _wait(lambda: pg.boxes.text.value == "200 120 330 260", 10, "the typed box to reach the server")
     page.get_by_role("button", name="Set box on this frame").click()
     _wait(lambda: (store.annotations("pick")["box_overrides"].get("hand") or {}).get("30") is not None, 10,
           "the box override to be saved")
     _wait(lambda: ctl.result.extraction.hand_boxes[30] == [200.0, 120.0, 330.0, 260.0]
-          and "hand (yours)" in run.page.video.last_overlays, 20, "the box to be drawn")
-    assert run.page.wait_idle(20)
+          and "hand (yours)" in pg.video.last_overlays, 20, "the box to be drawn")
+    assert pg.wait_idle(20)
     _body_has(page, "200 120 330 260")
     _shot(page, "studio_box_fix.png", top="Video")
 
@@ -225,7 +233,7 @@ def test_studio_edits_in_the_browser(studio, browser):
     page.get_by_role("button", name="Undo").click()
     _wait(lambda: not (store.annotations("pick")["box_overrides"].get("hand") or {}), 10, "the undo")
     _wait(lambda: ctl.result.version == store.annotations("pick")["version"]
-          and "hand (yours)" not in run.page.video.last_overlays, 20, "the undone box to disappear")
+          and "hand (yours)" not in pg.video.last_overlays, 20, "the undone box to disappear")
     assert ctl.result.extraction.hand_boxes[30] != [200.0, 120.0, 330.0, 260.0]
     _body_has(page, "redo: hand box on frame 30")
     _shot(page, "studio_undo.png", top="Video")

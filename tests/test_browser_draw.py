@@ -12,7 +12,7 @@ import numpy as np
 
 from app.ui.box_draw import pixel_to_screen, screen_rect_to_pixel_box
 from test_browser import (ARTIFACTS, _body_has, _wait_3d, _open_folder, _set_number, _wait, browser,  # noqa: F401
-                          pytestmark, studio)
+                          pytestmark, studio, tab_page)
 
 FRAME = 20
 TARGET = (250.0, 150.0, 390.0, 300.0)  # the pixel box the drag aims at
@@ -31,18 +31,20 @@ def _at_camera(client, T) -> bool:
 
 
 def test_draw_a_box_with_the_mouse(studio, browser):  # noqa: F811
-    run, ctl, store = studio, studio.controller, studio.store
-    sid = ctl.session.id
-    assert run.page.wait_idle(30)
+    run, store = studio, studio.store
     page = browser.new_page(viewport={"width": 1440, "height": 1000})
     page.goto(run.viser_url)
     _wait(lambda: len(run.viser_server.get_clients()) > 0, 20, "the browser to connect to viser")
+    pg = tab_page(run, page)      # the tab's own page: its scene is the tab's (client.scene)
+    ctl = pg.controller
+    assert ctl.wait_result(timeout=90) is not None and pg.wait_idle(30)
+    sid = ctl.session.id
     _body_has(page, "up to date", timeout=30000)
     _wait_3d(page, 60)
     _set_number(page, "Frame", str(FRAME))
-    _wait(lambda: run.page.rendered_frame == FRAME, 10, "frame 20")
+    _wait(lambda: pg.rendered_frame == FRAME, 10, "frame 20")
     _open_folder(page, "Fix a box")
-    boxes = run.page.boxes
+    boxes = pg.boxes
     client, = run.viser_server.get_clients().values()
     meta = ctl.session.view_bundle.meta
     T, K = np.asarray(meta.T_world_camera), np.asarray(meta.K)
@@ -54,7 +56,7 @@ def test_draw_a_box_with_the_mouse(studio, browser):  # noqa: F811
     page.get_by_role("button", name="Cancel drawing").click()
     _wait(lambda: not boxes.drawing, 10, "the cancel")
     _body_has(page, "Drawing cancelled")
-    assert not run.viser_server.scene._scene_pointer_cb  # the rect-select callback is gone
+    assert not pg.server.scene._scene_pointer_cb  # the rect-select callback is gone
 
     # 2. draw: the view moves to the recording camera ...
     v0 = store.annotations(sid)["version"]
@@ -77,7 +79,7 @@ def test_draw_a_box_with_the_mouse(studio, browser):  # noqa: F811
         b = (int(cb["x"] + s1 * cb["width"]), int(cb["y"] + t1 * cb["height"]))
         return cv2.resize(shot[a[1]:b[1], a[0]:b[0]], (160, 120), interpolation=cv2.INTER_AREA)
 
-    frame = cv2.cvtColor(np.asarray(run.page.video.image.image), cv2.COLOR_RGB2GRAY).astype(np.float32)
+    frame = cv2.cvtColor(np.asarray(pg.video.image.image), cv2.COLOR_RGB2GRAY).astype(np.float32)
     ref = cv2.resize(frame, (160, 120), interpolation=cv2.INTER_AREA)
 
     def ncc(a, b):
@@ -111,13 +113,13 @@ def test_draw_a_box_with_the_mouse(studio, browser):  # noqa: F811
     assert np.abs(np.subtract(got, TARGET)).max() <= 4.0, (got, TARGET)
     assert store.history(sid)["undo"][-1] == f"hand box on frame {FRAME}"  # the typed path's edit label
     assert store.annotations(sid)["version"] > v0
-    assert not boxes.drawing and not run.viser_server.scene._scene_pointer_cb
+    assert not boxes.drawing and not pg.server.scene._scene_pointer_cb
     assert boxes.text.value == " ".join(f"{v:.0f}" for v in got)
     # the re-run used it
     _wait(lambda: ctl.result is not None and ctl.result.version == store.annotations(sid)["version"]
-          and ctl.result.extraction.hand_boxes[FRAME] == got and "hand (yours)" in run.page.video.last_overlays,
+          and ctl.result.extraction.hand_boxes[FRAME] == got and "hand (yours)" in pg.video.last_overlays,
           30, "the re-run with the drawn box")
-    assert run.page.wait_idle(20)
+    assert pg.wait_idle(20)
     _body_has(page, " ".join(f"{v:.0f}" for v in got))
     _body_has(page, "Draw box in 3D view")
     page.mouse.move(5, 5)

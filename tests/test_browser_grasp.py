@@ -16,7 +16,7 @@ import pytest
 
 from app.ui.grasp_panel import GIZMO_SCALE
 
-from test_browser import ARTIFACTS, _body_has, _wait_3d, _row, _wait, browser, studio  # noqa: F401
+from test_browser import ARTIFACTS, _body_has, _wait_3d, _row, _wait, browser, studio, tab_page  # noqa: F401
 from test_browser import CHROMIUM
 
 
@@ -146,18 +146,21 @@ def test_playback_record_resamples_the_mujoco_run():
 @pytest.mark.browser
 @pytest.mark.skipif(not CHROMIUM.exists(), reason="needs Debian's chromium at /usr/bin/chromium")
 def test_grasp_edit_replans_and_undo_restores(studio, browser):  # noqa: F811
-    run, store, ctl = studio, studio.store, studio.controller
+    run, store = studio, studio.store
     t0 = time.monotonic()
-    assert run.page.wait_idle(30) and run.page.plan_stages.wait_idle(60)
+    page = browser.new_page(viewport={"width": 1440, "height": 1000})
+    page.goto(run.viser_url)
+    _wait(lambda: len(run.viser_server.get_clients()) > 0, 20, "the browser to connect to viser")
+    pg = tab_page(run, page)
+    ctl = pg.controller
+    assert ctl.wait_result(timeout=90) is not None
+    assert pg.wait_idle(30) and pg.plan_stages.wait_idle(60)
     _wait(lambda: _plan_source(ctl) is not None, 60, "the first plan")
     print(f"planned {time.monotonic() - t0:.1f} s")
     before = _plan_source(ctl)
     assert before in ("proposal", "offset", "hand"), before     # "hand": the learned keypoints
-    page = browser.new_page(viewport={"width": 1440, "height": 1000})
-    page.goto(run.viser_url)
-    _wait(lambda: len(run.viser_server.get_clients()) > 0, 20, "the browser to connect to viser")
     _body_has(page, f"plan grasps from {before}", timeout=30000)
-    grasp = run.page.grasp
+    grasp = pg.grasp
     _wait(lambda: len(grasp.candidates) > 0, 30, "the grasp candidates")
     assert "grasp candidates" in grasp.cand_info.content
     print(f"opened {time.monotonic() - t0:.1f} s")
@@ -209,7 +212,7 @@ def test_grasp_edit_replans_and_undo_restores(studio, browser):  # noqa: F811
 
     # 4. click a grasp candidate in 3D (the gizmo, drawn on top of everything, is hidden so it cannot take
     #    the click): that candidate becomes the user grasp
-    assert run.page.plan_stages.wait_idle(60) and run.page.wait_idle(30)
+    assert pg.plan_stages.wait_idle(60) and pg.wait_idle(30)
     grasp.gizmo.visible = False
     k = len(grasp.candidates) - 1
     target = grasp.candidates[k].T_world_grasp.copy()
@@ -224,7 +227,7 @@ def test_grasp_edit_replans_and_undo_restores(studio, browser):  # noqa: F811
     print(f"candidate {time.monotonic() - t0:.1f} s")
 
     # 5. drag the gizmo's translation arrow along the grasp's x axis: saved on release as the user grasp
-    assert run.page.plan_stages.wait_idle(60) and run.page.wait_idle(30)
+    assert pg.plan_stages.wait_idle(60) and pg.wait_idle(30)
     T0 = grasp.pose.copy()
     time.sleep(0.5)
     a = _screen_point(run, page, T0[:3, 3] + 0.75 * GIZMO_SCALE * T0[:3, 0])
@@ -245,40 +248,40 @@ def test_grasp_edit_replans_and_undo_restores(studio, browser):  # noqa: F811
     # (first the result of the drag's annotations: until it is shown, the plan stages may still be idle and the
     # previous plan's record on screen, which the new plan would then replace between Play and the check)
     assert ctl.wait_result(version=store.annotations("pick")["version"], timeout=60) is not None
-    assert run.page.plan_stages.wait_idle(60)
+    assert pg.plan_stages.wait_idle(60)
     _wait(lambda: (ctl.result.stages.get("simulate") or {}).get("_playback") is not None, 30, "the simulation")
-    _wait(lambda: run.page.plan_panel.playback is not None and run.page.plan_panel.plan is not None
-          and run.page.plan_panel.plan.get("_key") == ctl.result.stages["plan"].get("_key"), 10,
+    _wait(lambda: pg.plan_panel.playback is not None and pg.plan_panel.plan is not None
+          and pg.plan_panel.plan.get("_key") == ctl.result.stages["plan"].get("_key"), 10,
           "the simulation record of the shown plan on screen")
     page.get_by_text("Plan", exact=True).first.evaluate("el => el.scrollIntoView({block: 'start'})")
-    run.page.set_frame(0)   # one timeline: "Play robot" plays the video's frames, the robot at each one's plan time
-    _wait(lambda: run.page.rendered_frame == 0, 20, "frame 0")
+    pg.set_frame(0)   # one timeline: "Play robot" plays the video's frames, the robot at each one's plan time
+    _wait(lambda: pg.rendered_frame == 0, 20, "frame 0")
     t_play = time.monotonic()
     page.get_by_role("button", name="Play robot", exact=True).click(force=True, timeout=60000)
     t_clicked = time.monotonic()
     try:
-        _wait(lambda: run.page.plan_panel.first_played_at is not None, 20, "the playback to start")
+        _wait(lambda: pg.plan_panel.first_played_at is not None, 20, "the playback to start")
     except AssertionError:
-        pp = run.page.plan_panel
+        pp = pg.plan_panel
         raise AssertionError(f"no pose while playing: press reached the server: {pp.play_started_at is not None}, "
-                             f"playing {run.page.playing}, frame {run.page.frame}, drawn {run.page.rendered_frame}, "
-                             f"UI jobs pending {run.page.worker.pending_any()}") from None
-    pp = run.page.plan_panel
+                             f"playing {pg.playing}, frame {pg.frame}, drawn {pg.rendered_frame}, "
+                             f"UI jobs pending {pg.worker.pending_any()}") from None
+    pp = pg.plan_panel
     started = pp.first_played_at - pp.play_started_at  # from the press reaching the server to the first pose drawn
     print(f"click {t_clicked - t_play:.2f} s, press reached the server {pp.play_started_at - t_play:.2f} s after "
           f"the click began, first pose {started:.3f} s later")
     assert started < 1.0, f"playback started {started:.2f} s after Play reached the server"
-    assert run.page.plan_panel.pose_source == "simulation", (
+    assert pg.plan_panel.pose_source == "simulation", (
         f"posed from {pp.pose_source}: record {'missing' if pp.playback is None else 'present'}, "
         f"result v{ctl.result.version}")
     time.sleep(1.5)
     page.get_by_role("button", name="Pause robot", exact=True).click(force=True, timeout=60000)
     from app.ui.timebase import plan_anchors, robot_time_at
 
-    _wait(lambda: not run.page.playing and run.page.rendered_frame == run.page.frame, 20, "the pause")
-    f = run.page.frame
+    _wait(lambda: not pg.playing and pg.rendered_frame == pg.frame, 20, "the pause")
+    f = pg.frame
     assert f > 0, f"playback did not move the frame (at {f})"
-    t_robot = round(robot_time_at(f, plan_anchors(pp.plan, run.page.n_frames)), 2)
+    t_robot = round(robot_time_at(f, plan_anchors(pp.plan, pg.n_frames)), 2)
     assert pp.time.value > 0 and abs(pp.time.value - t_robot) < 1e-6, (pp.time.value, t_robot, f)
     _shot(page, "studio_grasp_playback.png", top="Plan")
     page.close()

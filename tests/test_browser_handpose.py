@@ -13,7 +13,7 @@ import time
 import numpy as np
 import pytest
 
-from tests.test_browser import ARGS, ARTIFACTS, CHROMIUM, _free_port, _wait
+from tests.test_browser import ARGS, ARTIFACTS, CHROMIUM, _free_port, _wait, tab_page
 
 pytestmark = [pytest.mark.browser,
               pytest.mark.skipif(not CHROMIUM.exists(), reason="needs Debian's chromium at /usr/bin/chromium")]
@@ -42,9 +42,8 @@ def studio_kp(tmp_path_factory, synth_bundle):
     _keypoint_file(root / "hands.json", open_bundle(synth_bundle).ground_truth())
     store.patch("pick", {"settings": {"perception": {"hands": {"detector": "imported",
                                                                 "imported_path": str(root / "hands.json")}}}})
+    store.extraction("pick")     # the stage cache filled: the tab's page opens from it
     run = start(root / "sessions", port=_free_port(), viser_port=_free_port(), sample=False)
-    assert run.controller.wait_result(timeout=90) is not None, "the first extraction did not finish"
-    assert run.page.wait_idle(30)
     yield run
     run.stop()
 
@@ -53,15 +52,6 @@ def test_keypoints_and_detector_drawn_on_the_video(studio_kp):
     from playwright.sync_api import sync_playwright
 
     run = studio_kp
-    ex = run.controller.result.extraction
-    assert ex.handpose is not None
-    w = ex.contact_windows[0]
-    frame = (w[0] + w[1]) // 2
-    run.page.set_frame(frame)
-    _wait(lambda: run.page.wait_idle(1) and "hand keypoints" in run.page.video.last_overlays, 20, "keypoints drawn")
-    assert "hand (imported)" in run.page.video.last_overlays
-    src = ex.handpose.pose3d[frame].source
-    assert (src == 1).sum() >= 10            # most of a hand in view is measured in depth
     ARTIFACTS.mkdir(exist_ok=True)
     with sync_playwright() as p:
         browser = p.chromium.launch(executable_path=str(CHROMIUM), args=ARGS)
@@ -69,8 +59,19 @@ def test_keypoints_and_detector_drawn_on_the_video(studio_kp):
             page = browser.new_page(viewport={"width": 1440, "height": 1000})
             page.goto(run.viser_url)
             _wait(lambda: len(run.viser_server.get_clients()) > 0, 20, "the browser to connect to viser")
+            pg = tab_page(run, page)
+            r = pg.controller.wait_result(timeout=90)
+            assert r is not None, "the tab's first extraction did not finish"
+            ex = r.extraction
+            assert ex.handpose is not None
+            w = ex.contact_windows[0]
+            frame = (w[0] + w[1]) // 2
+            pg.set_frame(frame)
+            _wait(lambda: pg.wait_idle(1) and "hand keypoints" in pg.video.last_overlays, 20, "keypoints drawn")
+            assert "hand (imported)" in pg.video.last_overlays
+            src = ex.handpose.pose3d[frame].source
+            assert (src == 1).sum() >= 10            # most of a hand in view is measured in depth
             page.wait_for_selector("img[src^='blob:']", timeout=20000)
-            run.page.set_frame(frame)
             time.sleep(1.0)
             page.mouse.move(5, 5)
             page.screenshot(path=str(ARTIFACTS / "studio_hand_keypoints.png"))

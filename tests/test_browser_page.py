@@ -12,7 +12,7 @@ import zipfile
 import numpy as np
 import pytest
 
-from tests.test_browser import ARGS, ARTIFACTS, CHROMIUM, _free_port, _row, _shot, _wait
+from tests.test_browser import ARGS, ARTIFACTS, CHROMIUM, _free_port, _row, _shot, _wait, tab_page
 
 pytestmark = [pytest.mark.browser,
               pytest.mark.skipif(not CHROMIUM.exists(), reason="needs Debian's chromium at /usr/bin/chromium")]
@@ -27,8 +27,9 @@ def studio(tmp_path_factory, synth_bundle):
     store = SessionStore(root / "sessions")
     store.create_from_bundle_folder("pick", synth_bundle)
     store.create_from_bundle_folder("other", synth_bundle)
+    for sid in ("pick", "other"):
+        store.extraction(sid)    # the stage caches filled: a tab's page opens from them
     run = start(root / "sessions", port=_free_port(), viser_port=_free_port(), sample=False, session_id="other")
-    assert run.controller.wait_result(timeout=90) is not None, "the first extraction did not finish"
     yield run
     run.stop()
 
@@ -44,38 +45,40 @@ def browser():
         b.close()
 
 
-def _frame_shown(run, f: int, timeout: float = 30.0, what: str = "") -> None:
-    _wait(lambda: run.page.frame == f and run.page.rendered_frame == f, timeout,
-          what or f"frame {f} shown (at {run.page.frame}, drawn {run.page.rendered_frame})")
+def _frame_shown(pg, f: int, timeout: float = 30.0, what: str = "") -> None:
+    """Wait until the tab's page ``pg`` shows frame ``f`` (asked for and drawn)."""
+    _wait(lambda: pg.frame == f and pg.rendered_frame == f, timeout,
+          what or f"frame {f} shown (at {pg.frame}, drawn {pg.rendered_frame})")
 
 
 def test_link_opens_the_session_at_the_frame_and_the_keys_drive_the_page(studio, browser):
     run, store = studio, studio.store
-    assert run.page.session_id == "other"
     page = browser.new_page(viewport={"width": 1440, "height": 1000})
-    # a link to a session that does not exist: the one-line message on the page, the view unchanged
+    # a link to a session that does not exist: the one-line message on the page, which shows its first session
     page.goto(run.studio_url("nope", frame=3))
     page.wait_for_selector("#studio-page-message", timeout=30000)
     msg = page.inner_text("#studio-page-message")
     assert msg.startswith("This link cannot be opened:") and "nope" in msg and "Traceback" not in msg, msg
-    assert run.page.session_id == "other"
+    pg = tab_page(run, page)
+    _wait(lambda: pg.session_id == "other", 60, "the tab to show the server's first session")
     page.goto(run.studio_url("pick", frame=25, fixedDpr=0.6))
     page.wait_for_function("() => document.documentElement.dataset.studioKeys === 'ready'", timeout=30000)
-    _wait(lambda: run.page.session_id == "pick", 60, "?session=pick to open the session")
-    _frame_shown(run, 25, 60)
+    pg = tab_page(run, page)      # the reloaded tab is a new page
+    _wait(lambda: pg.session_id == "pick", 60, "?session=pick to open the session")
+    _frame_shown(pg, 25, 60)
     page.wait_for_selector("img[src^='blob:']", timeout=60000)
     assert "session=pick" in page.url and "frame=25" in page.url   # viser kept the link's parameters
 
     for key, frame in (("ArrowRight", 26), ("Shift+ArrowRight", 36), ("Shift+ArrowLeft", 26), ("ArrowLeft", 25)):
         page.keyboard.press(key)
-        _frame_shown(run, frame, 30, f"{key} -> frame {frame} (at {run.page.frame})")
+        _frame_shown(pg, frame, 30, f"{key} -> frame {frame} (at {pg.frame})")
     # key -> frame drawn on the server, over 10 presses (printed; figures in docs/page.md)
     lat = []
     for _ in range(10):
-        f = run.page.frame
+        f = pg.frame
         t = time.monotonic()
         page.keyboard.press("ArrowRight")
-        _frame_shown(run, f + 1, 30)
+        _frame_shown(pg, f + 1, 30)
         lat.append((time.monotonic() - t) * 1000)
         time.sleep(0.1)
     import os
@@ -83,17 +86,17 @@ def test_link_opens_the_session_at_the_frame_and_the_keys_drive_the_page(studio,
 
     print(f"key -> frame drawn: median {statistics.median(lat):.0f} ms, max {max(lat):.0f} ms "
           f"(load {os.getloadavg()[0]:.1f})")
-    run.page.set_frame(25)
-    _frame_shown(run, 25)
+    pg.set_frame(25)
+    _frame_shown(pg, 25)
     page.keyboard.press(" ")
-    _wait(lambda: run.page.playing, 20, "space to start playback")
-    _wait(lambda: run.page.frame > 26, 30, "playback to move on")
+    _wait(lambda: pg.playing, 20, "space to start playback")
+    _wait(lambda: pg.frame > 26, 30, "playback to move on")
     page.keyboard.press(" ")
-    _wait(lambda: not run.page.playing, 20, "space to pause")
+    _wait(lambda: not pg.playing, 20, "space to pause")
 
     # typing in a number box is typing, not a key of the page
-    run.page.set_frame(25)
-    _frame_shown(run, 25)
+    pg.set_frame(25)
+    _frame_shown(pg, 25)
     box = _row(page, "Frame").locator("input.mantine-NumberInput-input").last
     box.click()
     sent = page.evaluate("() => document.documentElement.dataset.studioKeysSent || '0'")
@@ -101,19 +104,19 @@ def test_link_opens_the_session_at_the_frame_and_the_keys_drive_the_page(studio,
     box.press(" ")
     time.sleep(0.5)
     assert page.evaluate("() => document.documentElement.dataset.studioKeysSent || '0'") == sent
-    assert run.page.frame == 25 and not run.page.playing
+    assert pg.frame == 25 and not pg.playing
     box.evaluate("el => el.blur()")
 
     # [ and ] on the selected window; ctrl+z / ctrl+shift+z
     ann = store.patch("pick", {"contact_windows": [[30, 45]]})
-    _wait(lambda: run.page.session.ann["version"] == ann["version"], 20, "the page to see the windows")
+    _wait(lambda: pg.session.ann["version"] == ann["version"], 20, "the page to see the windows")
     page.keyboard.press("[")
     _wait(lambda: store.annotations("pick")["contact_windows"] == [[25, 45]], 20, "[ to start the window at 25")
     page.keyboard.press("Shift+ArrowRight")
     page.keyboard.press("Shift+ArrowRight")
-    _frame_shown(run, 45)
+    _frame_shown(pg, 45)
     page.keyboard.press("ArrowRight")
-    _frame_shown(run, 46)
+    _frame_shown(pg, 46)
     page.keyboard.press("]")
     _wait(lambda: store.annotations("pick")["contact_windows"] == [[25, 46]], 20, "] to end the window at 46")
     page.keyboard.press("Control+z")
@@ -129,23 +132,32 @@ def test_one_timeline_poses_the_robot_at_each_frames_plan_time(studio, browser):
     from app.ui.plots import ROBOT_COLOR
     from app.ui.timebase import follow_spans, plan_anchors, robot_time_at
 
+    from app.ui.plan_panel import PLAN_TIMEOUT_S
+    from studio.service import plan_request, session_plan
+
     run = studio
-    pp = run.page.plan_panel
-    _wait(lambda: pp.plan is not None and follow_spans(pp.plan), 240, "a plan with a follow span")
-    assert run.page.plan_stages.wait_idle(120) and run.page.wait_idle(60)
-    plan = pp.plan
-    spans = follow_spans(plan)
-    assert spans, plan.get("skills")
-    anchors = plan_anchors(plan, run.page.n_frames)
+    # the session's plan as the page plans it (the one planning service, the page's search limit): where
+    # to link to
+    ahead = session_plan(run.store, "pick", plan_request(run.store.annotations("pick"), timeout_s=PLAN_TIMEOUT_S)
+                         .settings).json
+    spans = follow_spans(ahead)
+    assert spans, ahead.get("skills")
     page = browser.new_page(viewport={"width": 1440, "height": 1000})
-    page.goto(run.studio_url(run.page.session_id, frame=spans[0][0]))
-    _frame_shown(run, spans[0][0], 60)
+    page.goto(run.studio_url("pick", frame=spans[0][0]))
+    pg = tab_page(run, page)
+    _frame_shown(pg, spans[0][0], 60)
+    pp = pg.plan_panel
+    _wait(lambda: pp.plan is not None and follow_spans(pp.plan), 240, "the tab's plan with a follow span")
+    assert pg.plan_stages.wait_idle(120) and pg.wait_idle(60)
+    plan = pp.plan
+    assert follow_spans(plan) == spans        # the page planned what the service planned
+    anchors = plan_anchors(plan, pg.n_frames)
     page.wait_for_selector("img[src^='blob:']", timeout=60000)
     f0, f1 = spans[0]
     fmid = (f0 + f1) // 2
     for f in (f0, fmid, f1):
-        run.page.set_frame(f)
-        _frame_shown(run, f)
+        pg.set_frame(f)
+        _frame_shown(pg, f)
         _wait(lambda f=f: abs(float(pp.time.value) - round(robot_time_at(f, anchors), 2)) < 1e-6, 10,
               f"robot time of frame {f}")
     follow = next(s for s in plan["skills"] if s.get("event") == "follow")
@@ -153,16 +165,16 @@ def test_one_timeline_poses_the_robot_at_each_frames_plan_time(studio, browser):
     assert abs(robot_time_at(f1, anchors) - follow["time"][1]) < 1e-6
     # the robot moves with the keys too, and the page shows the robot time beside the video's frame
     page.keyboard.press("Shift+ArrowRight")
-    _frame_shown(run, min(f1 + 10, run.page.n_frames - 1))
-    t = round(robot_time_at(run.page.frame, anchors), 2)
+    _frame_shown(pg, min(f1 + 10, pg.n_frames - 1))
+    t = round(robot_time_at(pg.frame, anchors), 2)
     box = _row(page, "Robot time").locator("input.mantine-NumberInput-input").last
     page.wait_for_function("([el, t]) => Math.abs(parseFloat(el.value) - t) < 0.011", arg=[box.element_handle(), t],
                            timeout=30000)
     # the timeline plot carries the robot's strip: the follow span in the planned path's green
-    img = run.page.timeline.plot.image
+    img = pg.timeline.plot.image
     green = np.all(np.abs(img.astype(int) - np.array(ROBOT_COLOR)) < 8, axis=-1)
     xs = np.nonzero(green.any(axis=0))[0]
-    p = run.page.timeline.plot
+    p = pg.timeline.plot
     lo, hi = p.x0 + (f0 - 0.5) * p.dx, p.x0 + (f1 + 0.5) * p.dx   # a strip's bar spans its frames' cells
     assert len(xs) and abs(xs.min() - lo) <= 2 and abs(xs.max() - hi) <= 2, (xs.min(), xs.max(), lo, hi)
     _shot(page, "page_timeline.png", top="Timeline")

@@ -10,7 +10,7 @@ import threading
 
 import pytest
 
-from tests.test_browser import ARGS, ARTIFACTS, CHROMIUM, _free_port, _wait
+from tests.test_browser import ARGS, ARTIFACTS, CHROMIUM, _free_port, _wait, tab_page
 
 pytestmark = [pytest.mark.browser,
               pytest.mark.skipif(not CHROMIUM.exists(), reason="needs Debian's chromium at /usr/bin/chromium")]
@@ -25,12 +25,6 @@ def rss_mb() -> float:
 def page_threads() -> int:
     """Threads of studio pages alive in this process (the pages' UI, save, compute, plan, player threads)."""
     return sum(t.name.startswith("studio-") and t.name != "studio-uvicorn" for t in threading.enumerate())
-
-
-def tab_page(run, page, timeout: float = 60.0):
-    """The server-side page of the browser tab ``page`` (found by the token its page put into its GUI)."""
-    page.wait_for_selector("[data-studio-tab]", state="attached", timeout=timeout * 1000)
-    return run.page_for(page.get_attribute("[data-studio-tab]", "data-studio-tab"))
 
 
 def shown(p, session: str, frame: int) -> bool:
@@ -101,6 +95,8 @@ def test_two_tabs_are_two_pages(studio, browser):
     _wait(lambda: not pa.playing, 20, "tab A to pause")
 
     # a third tab on tab A's session: a correction saved in A is in C (live, and after a reload)
+    assert pa.wait_idle(60) and pb.wait_idle(60) and pa.plan_stages.wait_idle(120) and pb.plan_stages.wait_idle(120)
+    rss2 = rss_mb()
     c = browser.new_page(viewport={"width": 1200, "height": 900})
     c.goto(run.studio_url("pick", frame=5, fixedDpr=0.6))
     pc = tab_page(run, c)
@@ -120,11 +116,12 @@ def test_two_tabs_are_two_pages(studio, browser):
         ann.get("contact_windows")
     _wait(lambda: pc.stopped.is_set(), 30, "the page of tab C before its reload to close")
 
-    # memory: one page per tab (printed; docs/page.md)
-    assert pa.wait_idle(60) and pb.wait_idle(60) and pc2.wait_idle(60)
-    per_tab = (rss_mb() - rss0) / 3
-    print(f"\nresident memory: {rss0:.0f} MB with no tab, {rss_mb():.0f} MB with 3 tabs "
-          f"({per_tab:.0f} MB a tab); {page_threads() - threads0} page threads")
+    # memory: one page per tab (printed; docs/page.md): the first two tabs also load the planner, MuJoCo and
+    # the robot models once; the third tab (on a session already shown) is what one more tab costs
+    assert pc2.wait_idle(60) and pc2.plan_stages.wait_idle(120) and pc2.wait_idle(60)
+    rss3 = rss_mb()
+    print(f"\nresident memory: {rss0:.0f} MB with no tab, {rss2:.0f} MB with 2 tabs, {rss3:.0f} MB with 3: "
+          f"the third tab {rss3 - rss2:.0f} MB; {page_threads() - threads0} page threads")
 
     # closing tabs closes their pages: threads end, the registry forgets them
     for page in (b, c):

@@ -170,9 +170,12 @@ class TabPages:
     # -- what the API reads of "the page" --------------------------------------------------------
     @property
     def current_session(self) -> str | None:
-        """The newest tab's session (``/api/info``), None without a tab."""
+        """The newest tab's session (``/api/info``); without a tab, the session a new tab opens first."""
         p = self.newest()
-        return p.session_id if p is not None else None
+        if p is not None:
+            return p.session_id
+        ids = self.store.ids()
+        return self.session_id if self.session_id in ids else (ids[0] if ids else None)
 
     def open_session(self, session_id: str, token: str | None = None) -> int:
         """Show ``session_id`` in the tab with ``token``, or in every open tab; returns how many tabs."""
