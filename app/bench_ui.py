@@ -3,10 +3,9 @@
 Measured on a 300-frame (10 s at 30 fps) synthetic pick-and-place, after one extraction has filled the
 session's stage cache (as it is after the first opening):
 
-* ``open_s``: from asking the studio to show the demonstration (``POST /api/sessions/{id}/open``, what the
-  landing page's Open button does) and loading the page (at the address the landing page gives this
-  browser: with software WebGL, ``fixedDpr=0.6``), to the page connected with its controls and the
-  video frame of that demonstration showing. Target <= 3 s.
+* ``open_s``: from loading the landing page's link to the demonstration in a new tab (``/studio?session=ID``,
+  what its Open button does; with software WebGL, ``fixedDpr=0.6``), to the tab connected with its own page
+  (built for it, app/ui/tabs.py), its controls and the video frame of that demonstration showing. Target <= 3 s.
 * ``first_3d_s``: from loading the page to the first 3D frame drawn (SwiftShader renders WebGL on the CPU).
 * ``edit_to_screen_ms``: from typing a new threshold into its number box (the input event) to the page
   showing the result of that edit (the status line naming the new result's version), all timed in the
@@ -233,7 +232,6 @@ def _p95(xs: list[float]) -> float:
 
 def bench_ui(frames: int = 300, runs: int = 5, edits: int = 20, verbose: bool = True, trace: bool = False) -> dict:
     """Run the measurements described in the module docstring; return the figures (seconds / ms)."""
-    import httpx
     from playwright.sync_api import sync_playwright
 
     from app.serve import start
@@ -258,9 +256,7 @@ def bench_ui(frames: int = 300, runs: int = 5, edits: int = 20, verbose: bool = 
         out["first_extraction_s"] = round(time.perf_counter() - t, 2)
         say(f"first extraction (detectors on {frames} frames): {out['first_extraction_s']} s")
         run = start(root / "sessions", port=_free_port(), viser_port=_free_port(), sample=False, session_id="small")
-        ctl = run.controller
         try:
-            assert ctl.wait_result(timeout=120) is not None
             with sync_playwright() as p:
                 browser = p.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
                 # the studio's address as the landing page gives it to this browser (software WebGL: the 3D
@@ -274,16 +270,13 @@ def bench_ui(frames: int = 300, runs: int = 5, edits: int = 20, verbose: bool = 
                 say(f"studio address from the landing page: {studio_url}")
                 # -- opening -----------------------------------------------------------------
                 opens, first3d, connects = [], [], []
-                for k in range(runs):
-                    httpx.post(f"{run.url}api/sessions/small/open", timeout=30)
-                    _wait(lambda: ctl.session is not None and ctl.session.id == "small", 30, "the small session")
-                    run.page.wait_idle(60)
+                for k in range(runs):   # each run a new tab: its own page, opening the demo from its link
                     page = browser.new_page(viewport={"width": 1440, "height": 1000})
                     page.add_init_script(TIMING_INIT_JS)
+                    opened = run.pages.opened
                     t = time.monotonic()
-                    httpx.post(f"{run.url}api/sessions/demo/open", timeout=30)
                     page.goto(studio_url)
-                    _wait(lambda: len(run.viser_server.get_clients()) > 0, 30, "the browser to connect")
+                    _wait(lambda: run.pages.opened > opened, 30, "the tab's page")
                     connects.append(time.monotonic() - t)
                     page.wait_for_function(READY_JS, arg=frames - 1, timeout=60000, polling=20)
                     opens.append(time.monotonic() - t)
@@ -308,8 +301,10 @@ def bench_ui(frames: int = 300, runs: int = 5, edits: int = 20, verbose: bool = 
                 out["open_runs_s"] = [round(x, 2) for x in opens]
                 out["first_3d_s"] = round(statistics.median(first3d), 2)
                 out["first_3d_runs_s"] = [round(x, 2) for x in first3d]
-                # -- edits -------------------------------------------------------------------
-                assert ctl.wait_result(timeout=120) is not None and run.page.wait_idle(60)
+                # -- edits (in the last tab) ----------------------------------------------------
+                pg = run.page_for(page.get_attribute("[data-studio-tab]", "data-studio-tab"))
+                ctl = pg.controller
+                assert ctl.wait_result(timeout=120) is not None and pg.wait_idle(60)
                 page.get_by_text("Detection settings", exact=True).first.click()
                 time.sleep(0.5)
                 row = page.locator("div.mantine-Flex-root",
@@ -334,7 +329,7 @@ def bench_ui(frames: int = 300, runs: int = 5, edits: int = 20, verbose: bool = 
                     lat_3d.append(with_3d if with_3d is not None else painted)
                     r = ctl.result
                     server.append({k2: r.timings.get(k2) for k2 in ("pipeline", "extract", "edit_to_view")})
-                    run.page.wait_idle(10)
+                    pg.wait_idle(10)
                     time.sleep(0.15)
                 out.update(_latency_figures("edit_to_screen", "edit_to_dom", lat, lat_dom, lat_3d))
                 out["server_pipeline_ms_median"] = round(statistics.median(s["pipeline"] or 0 for s in server), 1)
@@ -347,7 +342,7 @@ def bench_ui(frames: int = 300, runs: int = 5, edits: int = 20, verbose: bool = 
                     f"{out['edit_to_screen_with_3d_ms_p95']} ms (server: pipeline {out['server_pipeline_ms_median']} ms, edit -> views "
                     f"{out['server_edit_to_view_ms_median']} ms)")
                 t_grasp = time.monotonic()
-                out.update(_bench_grasp(page, run, store, edits, say))
+                out.update(_bench_grasp(page, pg, store, edits, say))
                 if tracer is not None:
                     out["messages_per_grasp_edit"] = tracer.summary(t_grasp, time.monotonic(), edits)
                     tracer.stop()
@@ -375,22 +370,23 @@ SLIDER_MOVED_JS = """() => {
 }"""
 
 
-def _bench_grasp(page, run, store, edits: int, say) -> dict:
-    """Grasp edit -> new plan on screen, and the start of the simulation playback (see the module doc)."""
-    ctl, out = run.controller, {}
+def _bench_grasp(page, pg, store, edits: int, say) -> dict:
+    """Grasp edit -> new plan on screen in the tab whose page is ``pg``, and the start of the simulation
+    playback (see the module doc)."""
+    ctl, out = pg.controller, {}
     # back to the detected contact windows of the default threshold (the threshold edits above end where
     # the demonstration may have no contact at all)
-    new = run.store.patch("demo", {"settings": {"perception": {"contact": {"threshold": None}}}},
+    new = store.patch("demo", {"settings": {"perception": {"contact": {"threshold": None}}}},
                           label="bench: threshold back")
     if ctl.wait_result(version=new["version"], timeout=60) is None:
         r = ctl.result
         raise TimeoutError(f"no result for v{new['version']} after 60 s (shown: v{r.version if r else None}, "
                            f"busy {ctl.busy}, UI jobs pending {ctl.ui.pending_any()})")
-    assert run.page.plan_stages.wait_idle(120) and run.page.wait_idle(60)
-    _wait(lambda: run.page.grasp.pose is not None and run.page.grasp.contact is not None, 60, "the grasp gizmo")
+    assert pg.plan_stages.wait_idle(120) and pg.wait_idle(60)
+    _wait(lambda: pg.grasp.pose is not None and pg.grasp.contact is not None, 60, "the grasp gizmo")
     row = page.locator("div.mantine-Flex-root", has=page.locator("label", has_text="Offset from contact"))
     box = row.locator("input.mantine-NumberInput-input").nth(2)
-    z0 = float(run.page.grasp.pose[2, 3] - run.page.grasp.contact[2])
+    z0 = float(pg.grasp.pose[2, 3] - pg.grasp.contact[2])
     lat, lat_dom, lat_3d, server, arrive = [], [], [], [], []
     for k in range(edits):
         z = z0 + 0.004 * (1 + k % 5) + 0.0005 * (k // 5)  # new values: a cached plan would not count
@@ -406,16 +402,16 @@ def _bench_grasp(page, run, store, edits: int, say) -> dict:
         except Exception:
             raise TimeoutError(f"the page never showed the plan of v{v} (annotations at "
                                f"v{store.annotations('demo')['version']}); the grasp panel says: "
-                               f"{run.page.grasp.info.content!r}") from None
+                               f"{pg.grasp.info.content!r}") from None
         lat.append(painted)
         lat_dom.append(dom)
         lat_3d.append(with_3d if with_3d is not None else painted)
         r = ctl.result
         server.append(r.timings.get("edit_to_plan") or 0.0)
-        if run.page.grasp.edit_at is not None:
-            arrive.append((run.page.grasp.edit_at - t) * 1000)
-        run.page.plan_stages.wait_idle(30)
-        run.page.wait_idle(10)
+        if pg.grasp.edit_at is not None:
+            arrive.append((pg.grasp.edit_at - t) * 1000)
+        pg.plan_stages.wait_idle(30)
+        pg.wait_idle(10)
         time.sleep(0.15)
     out.update(_latency_figures("grasp_edit_to_plan", "grasp_edit_to_dom", lat, lat_dom, lat_3d))
     out["server_edit_to_plan_ms_median"] = round(statistics.median(server), 1)
@@ -426,7 +422,7 @@ def _bench_grasp(page, run, store, edits: int, say) -> dict:
         f"{out['grasp_edit_to_plan_with_3d_ms_median']} ms, p95 {out['grasp_edit_to_plan_with_3d_ms_p95']} ms (typing reaches the server after {out['typed_to_server_ms_median']} ms; "
         f"server: edit -> plan drawn median {out['server_edit_to_plan_ms_median']} ms, p95 "
         f"{out['server_edit_to_plan_ms_p95']} ms)")
-    pp = run.page.plan_panel
+    pp = pg.plan_panel
     _wait(lambda: pp.playback is not None, 60, "the simulation record")
     starts, server_starts = [], []
     for k in range(3):

@@ -70,16 +70,39 @@ def _number(d: dict, key: str, problems: list[str], kind=float) -> Any:
     return kind(v)
 
 
+REQUIRED = ("fps", "width", "height", "K", "depth_scale", "T_world_camera", "object_prompt")
+KNOWN = {*REQUIRED, "task", "distortion", "tag_size", "tag_sizes"}
+
+
 def parse_meta(d: Any) -> tuple[BundleMeta | None, list[str]]:
-    """Validate a ``meta.json`` dictionary. Returns (meta or None, problems)."""
-    problems: list[str] = []
+    """Validate a ``meta.json`` dictionary. Returns (meta or None, problems): every problem found, each
+    naming the field and the fix (one pass of checks per concern: numbers, K, T_world_camera, the rest)."""
     if not isinstance(d, dict):
         return None, ["meta.json: must hold a JSON object {\"fps\": ..., \"K\": ..., ...}"]
-    for key in ("fps", "width", "height", "K", "depth_scale", "T_world_camera", "object_prompt"):
-        if key not in d:
-            problems.append(f"meta.json: '{key}' is missing; add it (see README, 'Demonstration bundle')")
+    problems = [f"meta.json: '{key}' is missing; add it (see README, 'Demonstration bundle')"
+                for key in REQUIRED if key not in d]
     if problems:
         return None, problems
+    fps, width, height, depth_scale = _scalars(d, problems)
+    K = _intrinsics(d["K"], problems)
+    T = _extrinsics(d["T_world_camera"], problems)
+    prompt = d.get("object_prompt")
+    if not isinstance(prompt, str) or not prompt.strip():
+        problems.append("meta.json: 'object_prompt' must be a non-empty text such as \"green stuffed toy\"")
+    distortion, tag_size, tag_sizes, task = _optional(d, problems)
+    if problems:
+        return None, problems
+    meta = BundleMeta(
+        fps=fps, width=width, height=height, K=K, depth_scale=depth_scale, T_world_camera=T,
+        object_prompt=prompt.strip(), task=task, distortion=distortion,
+        tag_size=float(tag_size) if tag_size is not None else None,
+        extra={k: v for k, v in d.items() if k not in KNOWN}, tag_sizes=tag_sizes,
+    )
+    return meta, []
+
+
+def _scalars(d: dict, problems: list[str]) -> tuple:
+    """(fps, width px, height px, depth_scale m per unit), each None when it is bad (the problem added)."""
     fps = _number(d, "fps", problems)
     if fps is not None and not (fps > 0 and np.isfinite(fps)):
         problems.append(f"meta.json: 'fps' must be > 0, got {fps}; set the camera's frame rate, e.g. 30")
@@ -91,8 +114,13 @@ def parse_meta(d: Any) -> tuple[BundleMeta | None, list[str]]:
     depth_scale = _number(d, "depth_scale", problems)
     if depth_scale is not None and not (depth_scale > 0 and np.isfinite(depth_scale)):
         problems.append(f"meta.json: 'depth_scale' must be > 0 metres per unit, got {depth_scale}; use 0.001 for millimetres")
+    return fps, width, height, depth_scale
+
+
+def _intrinsics(value: Any, problems: list[str]) -> np.ndarray:
+    """``K`` (3x3, pixels) as an array; a problem added when it is not a pinhole matrix."""
     try:
-        K = np.asarray(d["K"], dtype=float)
+        K = np.asarray(value, dtype=float)
     except (TypeError, ValueError):
         K = np.zeros(0)
     if K.shape != (3, 3) or not np.all(np.isfinite(K)):
@@ -101,8 +129,13 @@ def parse_meta(d: Any) -> tuple[BundleMeta | None, list[str]]:
         problems.append(f"meta.json: 'K' focal lengths must be positive, got fx={K[0, 0]}, fy={K[1, 1]}; check the calibration")
     elif not np.allclose(K[2], [0, 0, 1]):
         problems.append("meta.json: 'K' last row must be [0, 0, 1]")
+    return K
+
+
+def _extrinsics(value: Any, problems: list[str]) -> np.ndarray:
+    """``T_world_camera`` (4x4, m) as an array; a problem added when it is not a rigid transform."""
     try:
-        T = np.asarray(d["T_world_camera"], dtype=float)
+        T = np.asarray(value, dtype=float)
     except (TypeError, ValueError):
         T = np.zeros(0)
     if T.shape != (4, 4):
@@ -112,9 +145,11 @@ def parse_meta(d: Any) -> tuple[BundleMeta | None, list[str]]:
             "meta.json: 'T_world_camera' is not a rigid transform (rotation not orthonormal with det +1, "
             "or last row not [0,0,0,1]); re-export the extrinsic calibration"
         )
-    prompt = d.get("object_prompt")
-    if not isinstance(prompt, str) or not prompt.strip():
-        problems.append("meta.json: 'object_prompt' must be a non-empty text such as \"green stuffed toy\"")
+    return T
+
+
+def _optional(d: dict, problems: list[str]) -> tuple:
+    """(distortion, tag_size m, tag_sizes {id: m}, task) of the optional fields, problems added."""
     distortion = d.get("distortion")
     if distortion is not None:
         try:
@@ -128,17 +163,7 @@ def parse_meta(d: Any) -> tuple[BundleMeta | None, list[str]]:
     task = d.get("task")
     if task is not None and not isinstance(task, str):
         problems.append("meta.json: 'task' must be a text such as \"pick_place\"")
-    if problems:
-        return None, problems
-    known = {"fps", "width", "height", "K", "depth_scale", "T_world_camera", "object_prompt", "task", "distortion", "tag_size",
-             "tag_sizes"}
-    meta = BundleMeta(
-        fps=fps, width=width, height=height, K=K, depth_scale=depth_scale, T_world_camera=T,
-        object_prompt=prompt.strip(), task=task, distortion=distortion,
-        tag_size=float(tag_size) if tag_size is not None else None,
-        extra={k: v for k, v in d.items() if k not in known}, tag_sizes=tag_sizes,
-    )
-    return meta, []
+    return distortion, tag_size, tag_sizes, task
 
 
 def _parse_tag_sizes(v: Any, problems: list[str]) -> dict[int, float] | None:
