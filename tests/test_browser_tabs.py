@@ -66,6 +66,9 @@ def test_two_tabs_are_two_pages(studio, browser):
     b.goto(run.studio_url("other", frame=40, fixedDpr=0.6))
     pa, pb = tab_page(run, a), tab_page(run, b)
     assert pa is not pb and pa.controller is not pb.controller and pa.server is not pb.server
+    from app.ui.batching import missing_internals
+
+    assert missing_internals(pa.server) == []   # a tab's updates are sent GUI first too (app/ui/batching.py)
     _wait(lambda: shown(pa, "pick", 10), 90, f"tab A at pick/10 (at {pa.session_id}/{pa.frame})")
     _wait(lambda: shown(pb, "other", 40), 90, f"tab B at other/40 (at {pb.session_id}/{pb.frame})")
     assert run.pages.wait_count(2, 10)

@@ -9,10 +9,11 @@ frame that draws the scene changes (they arrive a moment later, before that fram
 numbers and the 3D view change together, one frame earlier.
 
 This is the page's one adapter over viser internals (viser has no public hook to order a batch), kept in
-this module only and written against the pinned ``viser==1.1.1``: the websocket server's instance method
-``queue_message`` (shadowed on the instance inside a block, restored after), its broadcast buffer's
-``message_counter`` / ``generator_cursors`` (to wait until a batch was taken) and the message class names
-in ``_GUI_ONLY``. :func:`missing_internals` lists what of that a viser lacks; ``tests/test_ui_imports.py``
+this module only and written against the pinned ``viser==1.1.1``: the instance method ``queue_message`` of
+the websocket server (a page of the whole server) or of a tab's websocket connection (a tab's own page,
+``ClientHandle._websock_connection``), shadowed on the instance inside a block and restored after; its
+message buffer's ``message_counter`` / ``generator_cursors`` (to wait until a batch was taken) and the
+message class names in ``_GUI_ONLY``. :func:`missing_internals` lists what of that a viser lacks; ``tests/test_ui_imports.py``
 fails when an upgrade changes them, and :func:`gui_first` then falls back to one plain ``server.atomic()``
 batch (correct, one frame slower), never to an error.
 """
@@ -28,7 +29,13 @@ _GUI_ONLY = {"GuiUpdateMessage", "GuiRemoveMessage", "GuiModalMessage", "GuiClos
              "GuiPanelRemoveMessage", "GuiSetPanelCollapsedMessage", "GuiSetPanelHeightMessage",
              "GuiSetPanelPositionMessage", "GuiSetPanelWidthMessage", "SetGuiPanelLabelMessage",
              "NotificationShowMessage", "NotificationUpdateMessage", "RemoveNotificationMessage"}
-_lock = threading.RLock()   # one held block at a time (the UI worker; playback poses wait, in order)
+_locks: dict[int, threading.RLock] = {}   # per message handler: one held block at a time (the UI worker;
+_locks_guard = threading.Lock()           # playback poses wait, in order); tabs do not wait for one another
+
+
+def _lock_of(ws) -> threading.RLock:
+    with _locks_guard:
+        return _locks.setdefault(id(ws), threading.RLock())
 
 
 def is_gui_only(message: Any) -> bool:
@@ -46,8 +53,17 @@ def is_gui_only(message: Any) -> bool:
 
 
 def _websock(server) -> Any:
-    """The viser websocket server behind ``server`` (the one private attribute this module reads)."""
-    return getattr(server, "_websock_server", None)
+    """The viser message handler behind ``server``: a ``ViserServer``'s websocket server, or a browser tab's
+    (``ClientHandle``) websocket connection (read from the instance dict: a handle's compatibility shim
+    answers unknown names with warnings)."""
+    d = getattr(server, "__dict__", None) or {}
+    return d.get("_websock_server") or d.get("_websock_connection")
+
+
+def _buffer(ws) -> Any:
+    """The message buffer ``ws`` queues into: the broadcast buffer of a server, the client's own of a tab."""
+    get = getattr(ws, "get_message_buffer", None)
+    return get() if callable(get) else None
 
 
 def missing_internals(server) -> list[str]:
@@ -60,9 +76,9 @@ def missing_internals(server) -> list[str]:
         return ["ViserServer._websock_server"]
     if not callable(getattr(type(ws), "queue_message", None)):
         out.append("WebsockServer.queue_message")
-    buf = getattr(ws, "_broadcast_buffer", None)
+    buf = _buffer(ws)
     if buf is None or not hasattr(buf, "message_counter") or not hasattr(buf, "generator_cursors"):
-        out.append("WebsockServer._broadcast_buffer.message_counter/generator_cursors")
+        out.append("WebsockServer.get_message_buffer().message_counter/generator_cursors")
     out += [f"viser._messages.{n}" for n in sorted(_GUI_ONLY) if not hasattr(vm, n)]
     if not hasattr(vm, "_CreateGuiComponentMessage"):
         out.append("viser._messages._CreateGuiComponentMessage")
@@ -90,7 +106,7 @@ def _wait_taken(ws, timeout_s: float = 0.03) -> None:
     """Wait (at most ``timeout_s``) until every connected browser's sender has taken the messages queued so
     far into a window: messages queued after that go out in a websocket frame of their own (viser sends
     whatever is queued when its sender wakes, up to 128 messages)."""
-    buf = getattr(ws, "_broadcast_buffer", None)
+    buf = _buffer(ws)
     if buf is None or not hasattr(buf, "generator_cursors"):
         return
     upto = buf.message_counter - 1
@@ -112,7 +128,7 @@ def gui_first(server) -> Iterator[None]:
             yield
         return
     ws = _websock(server)
-    with _lock:
+    with _lock_of(ws):
         if getattr(ws, "_studio_held", None) is not None:   # nested: the outer block sends
             yield
             return

@@ -18,7 +18,7 @@ TASKS = ("pick_place", "box_open", "tongs")
 
 def simulate_for(bundle, extraction, plan, task: str | None = None, use_truth: bool = False,
                  video: str | Path | None = None, keep_run: bool = False) -> dict[str, Any]:
-    """Simulate ``plan`` (a :class:`studio.planning.plan.Plan`, or its JSON) of ``extraction`` (of ``bundle``,
+    """Simulate ``plan`` (a :class:`studio.planning.plan.Plan`, or its JSON: simulated as the JSON has it) of ``extraction`` (of ``bundle``,
     camera override applied) in MuJoCo and judge it: the verdict JSON of ``studio simulate --json`` with
     ``plan_valid`` and the first ten ``plan_problems`` (plus ``task_assumed`` when neither ``task`` nor the
     bundle names one and pick-and-place was assumed). ``video``: also write an mp4 there; ``keep_run``: the
@@ -30,7 +30,9 @@ def simulate_for(bundle, extraction, plan, task: str | None = None, use_truth: b
     from studio.exports.plan_files import plan_from_json
     from studio.sim.demo import demo_object, simulate_plan
 
-    p = plan_from_json(plan) if isinstance(plan, dict) else plan
+    # always the plan as its JSON has it (positions to 1e-6 rad): a plan simulated from REST's cached JSON, the
+    # page's Plan and the CLI's run the very same numbers, so the three verdicts agree to the last digit
+    p = plan_from_json(plan if isinstance(plan, dict) else plan.to_json())
     t = task or bundle.meta.task
     assumed = t is None
     t = t or "pick_place"
