@@ -16,10 +16,10 @@ pytestmark = [pytest.mark.browser,
               pytest.mark.skipif(not CHROMIUM.exists(), reason="needs Debian's chromium at /usr/bin/chromium")]
 
 
-def rss_mb() -> float:
-    """This process's resident memory (MB, /proc/self/status VmRSS)."""
+def rss_mb(kind: str = "VmRSS") -> float:
+    """This process's resident memory (MB, /proc/self/status: VmRSS, or RssAnon / RssFile)."""
     text = open("/proc/self/status").read()
-    return int(re.search(r"VmRSS:\s+(\d+) kB", text).group(1)) / 1024
+    return int(re.search(kind + r":\s+(\d+) kB", text).group(1)) / 1024
 
 
 def page_threads() -> int:
@@ -99,7 +99,7 @@ def test_two_tabs_are_two_pages(studio, browser):
 
     # a third tab on tab A's session: a correction saved in A is in C (live, and after a reload)
     assert pa.wait_idle(60) and pb.wait_idle(60) and pa.plan_stages.wait_idle(120) and pb.plan_stages.wait_idle(120)
-    rss2 = rss_mb()
+    rss2, anon2 = rss_mb(), rss_mb("RssAnon")
     c = browser.new_page(viewport={"width": 1200, "height": 900})
     c.goto(run.studio_url("pick", frame=5, fixedDpr=0.6))
     pc = tab_page(run, c)
@@ -122,9 +122,10 @@ def test_two_tabs_are_two_pages(studio, browser):
     # memory: one page per tab (printed; docs/page.md): the first two tabs also load the planner, MuJoCo and
     # the robot models once; the third tab (on a session already shown) is what one more tab costs
     assert pc2.wait_idle(60) and pc2.plan_stages.wait_idle(120) and pc2.wait_idle(60)
-    rss3 = rss_mb()
+    rss3, anon3 = rss_mb(), rss_mb("RssAnon")
     print(f"\nresident memory: {rss0:.0f} MB with no tab, {rss2:.0f} MB with 2 tabs, {rss3:.0f} MB with 3: "
-          f"the third tab {rss3 - rss2:.0f} MB; {page_threads() - threads0} page threads")
+          f"the third tab {rss3 - rss2:.0f} MB ({anon3 - anon2:.0f} MB of it anonymous, the rest mapped files); "
+          f"{page_threads() - threads0} page threads")
 
     # closing tabs closes their pages: threads end, the registry forgets them
     for page in (b, c):

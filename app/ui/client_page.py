@@ -20,6 +20,12 @@ from studio.errors import StudioError
 
 SHIM_SRC = "/static/studio-page.js"
 SHIM_TAG = f'<script src="{SHIM_SRC}"></script>'
+TOKEN_ATTR = "data-studio-tab"   # the attribute naming a tab's token in its GUI (app/ui/tabs.py), read by the script
+
+
+def token_html(token: str) -> str:
+    """The invisible element of a tab's own GUI that names the tab's token for the page's script."""
+    return f'<span {TOKEN_ATTR}="{token}" style="display:none"></span>'
 
 
 class ClientPageError(StudioError):

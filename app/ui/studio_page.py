@@ -124,7 +124,7 @@ class StudioPage:
     def _build_top(self) -> None:
         gui = self.server.gui
         if self.tab is not None:    # the tab's token for the page's script (app/ui/tabs.py)
-            from app.ui.tabs import token_html
+            from app.ui.client_page import token_html
 
             self.tab_marker = gui.add_html(token_html(self.tab))
         gui.configure_theme(control_width="large", show_share_button=False, brand_color=(200, 60, 50))

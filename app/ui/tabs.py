@@ -7,7 +7,7 @@ threads, and nothing of a tab outlives it. What tabs share is the data: the sess
 session sees the edits another tab saved there, live through the store's events).
 
 Which tab is which: viser does not tell the server a client's URL, so each page puts a random token into
-its own GUI (an invisible ``<span data-studio-tab=...>``, :data:`TOKEN_ATTR`). The page's script
+its own GUI (an invisible ``<span data-studio-tab=...>``, :func:`app.ui.client_page.token_html`). The page's script
 (``static/studio-page.js``) reads it from the DOM and names it in every call (``?tab=`` on the keys,
 ``{"tab": ...}`` on ``/api/page/open``), and :meth:`TabPages.page_for` finds the page. A token is a
 capability of one tab (unguessable, 16 random bytes), dropped with the tab.
@@ -27,7 +27,6 @@ from typing import Any, Callable
 
 from studio.errors import StudioError
 
-TOKEN_ATTR = "data-studio-tab"
 BUILD_WAIT_S = 60.0   # s a route naming a tab waits for the tab's page to be built (its token is sent first)
 
 
@@ -37,11 +36,6 @@ class TabNotFound(StudioError):
 
 class NoTab(StudioError):
     """A page route without a tab, and not exactly one tab open."""
-
-
-def token_html(token: str) -> str:
-    """The invisible element of a tab's GUI that names its token for the page's script."""
-    return f'<span {TOKEN_ATTR}="{token}" style="display:none"></span>'
 
 
 class TabPages:
