@@ -64,30 +64,7 @@ def safe_unzip(archive: str | os.PathLike | BinaryIO, dest: Path, limits: Upload
         raise UploadError(f"the upload is not a readable zip archive ({e}); zip the bundle folder, or upload a "
                           ".bag / .mcap recording") from None
     with zf:
-        infos = zf.infolist()
-        if len(infos) > limits.max_entries:
-            raise UploadTooLarge(f"the archive holds {len(infos)} entries, more than the limit {limits.max_entries}")
-        plan: list[tuple[zipfile.ZipInfo, list[str]]] = []
-        seen: set[str] = set()
-        declared = 0
-        for info in infos:
-            parts = _entry_parts(info.filename)
-            mode = info.external_attr >> 16
-            if stat.S_ISLNK(mode):
-                raise UploadError(f"archive entry {info.filename!r}: symbolic links are not allowed; zip real files")
-            if info.flag_bits & 0x1:
-                raise UploadError(f"archive entry {info.filename!r}: is encrypted; upload an archive without a password")
-            if not parts or parts[0] == "__MACOSX" or parts[-1] == ".DS_Store":
-                continue
-            key = "/".join(parts)
-            if key in seen:
-                raise UploadError(f"archive entry {info.filename!r}: appears twice; the archive is ambiguous")
-            seen.add(key)
-            declared += max(0, int(info.file_size))
-            plan.append((info, parts))
-        if declared > limits.max_unpacked_bytes:
-            raise UploadTooLarge(f"the archive unpacks to {declared} bytes, more than the limit "
-                                 f"{limits.max_unpacked_bytes}")
+        plan = _entries(zf.infolist(), limits)
         dest.mkdir(parents=True, exist_ok=True)
         root = dest.resolve()
         written = 0
@@ -95,33 +72,69 @@ def safe_unzip(archive: str | os.PathLike | BinaryIO, dest: Path, limits: Upload
             target = root.joinpath(*parts)
             if root not in target.parents:
                 raise UploadError(f"archive entry {info.filename!r}: would land outside the session folder; refused")
-            try:
-                if info.is_dir():
-                    target.mkdir(parents=True, exist_ok=True)
-                    continue
-                target.parent.mkdir(parents=True, exist_ok=True)
-                with zf.open(info) as src, open(target, "xb") as out:
-                    while True:
-                        chunk = src.read(1 << 20)
-                        if not chunk:
-                            break
-                        written += len(chunk)
-                        if written > limits.max_unpacked_bytes:
-                            raise UploadTooLarge(f"the archive unpacks to more than the limit "
-                                                 f"{limits.max_unpacked_bytes} bytes")
-                        out.write(chunk)
-            except FileExistsError:
-                raise UploadError(f"archive entry {info.filename!r}: clashes with another entry (a file and a folder "
-                                  "of the same name)") from None
-            except (zipfile.BadZipFile, zlib.error, EOFError) as e:
-                raise UploadError(f"archive entry {info.filename!r}: cannot be decompressed ({e}); the archive is "
-                                  "corrupt") from None
-            except NotImplementedError as e:
-                raise UploadError(f"archive entry {info.filename!r}: {e}; re-zip with the standard 'deflate' "
-                                  "compression") from None
-            except OSError as e:  # a name too long for the file system, a full disk, ...
-                raise UploadError(f"archive entry {info.filename!r}: cannot be written ({e.strerror or e})") from None
+            written = _unpack_entry(zf, info, target, written, limits)
         return written
+
+
+def _entries(infos: list[zipfile.ZipInfo], limits: UploadLimits) -> list[tuple[zipfile.ZipInfo, list[str]]]:
+    """The entries to unpack with their path parts (macOS litter skipped), after every check that needs no
+    unpacking: the entry count, links, encryption, duplicates and the declared unpacked size."""
+    if len(infos) > limits.max_entries:
+        raise UploadTooLarge(f"the archive holds {len(infos)} entries, more than the limit {limits.max_entries}")
+    plan: list[tuple[zipfile.ZipInfo, list[str]]] = []
+    seen: set[str] = set()
+    declared = 0
+    for info in infos:
+        parts = _entry_parts(info.filename)
+        mode = info.external_attr >> 16
+        if stat.S_ISLNK(mode):
+            raise UploadError(f"archive entry {info.filename!r}: symbolic links are not allowed; zip real files")
+        if info.flag_bits & 0x1:
+            raise UploadError(f"archive entry {info.filename!r}: is encrypted; upload an archive without a password")
+        if not parts or parts[0] == "__MACOSX" or parts[-1] == ".DS_Store":
+            continue
+        key = "/".join(parts)
+        if key in seen:
+            raise UploadError(f"archive entry {info.filename!r}: appears twice; the archive is ambiguous")
+        seen.add(key)
+        declared += max(0, int(info.file_size))
+        plan.append((info, parts))
+    if declared > limits.max_unpacked_bytes:
+        raise UploadTooLarge(f"the archive unpacks to {declared} bytes, more than the limit "
+                             f"{limits.max_unpacked_bytes}")
+    return plan
+
+
+def _unpack_entry(zf: zipfile.ZipFile, info: zipfile.ZipInfo, target: Path, written: int,
+                  limits: UploadLimits) -> int:
+    """Unpack one entry to ``target`` (a new file, or a folder); returns the bytes written so far in all,
+    counting the actually decompressed bytes against ``limits.max_unpacked_bytes`` (zip bombs)."""
+    try:
+        if info.is_dir():
+            target.mkdir(parents=True, exist_ok=True)
+            return written
+        target.parent.mkdir(parents=True, exist_ok=True)
+        with zf.open(info) as src, open(target, "xb") as out:
+            while True:
+                chunk = src.read(1 << 20)
+                if not chunk:
+                    return written
+                written += len(chunk)
+                if written > limits.max_unpacked_bytes:
+                    raise UploadTooLarge(f"the archive unpacks to more than the limit "
+                                         f"{limits.max_unpacked_bytes} bytes")
+                out.write(chunk)
+    except FileExistsError:
+        raise UploadError(f"archive entry {info.filename!r}: clashes with another entry (a file and a folder "
+                          "of the same name)") from None
+    except (zipfile.BadZipFile, zlib.error, EOFError) as e:
+        raise UploadError(f"archive entry {info.filename!r}: cannot be decompressed ({e}); the archive is "
+                          "corrupt") from None
+    except NotImplementedError as e:
+        raise UploadError(f"archive entry {info.filename!r}: {e}; re-zip with the standard 'deflate' "
+                          "compression") from None
+    except OSError as e:  # a name too long for the file system, a full disk, ...
+        raise UploadError(f"archive entry {info.filename!r}: cannot be written ({e.strerror or e})") from None
 
 
 def _find_bundle_root(folder: Path) -> Path:
