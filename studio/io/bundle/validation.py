@@ -8,6 +8,7 @@ from __future__ import annotations
 import json
 import os
 from pathlib import Path
+from typing import Any
 
 import cv2
 import numpy as np
@@ -48,17 +49,7 @@ def open_bundle(path: str | os.PathLike, deep: bool = False) -> Bundle:
     problem found.
     """
     root = Path(path)
-    if not root.exists():
-        raise BundleError(f"{root}: no such folder; give the path of a bundle folder (see 'studio synth' to make one)")
-    if not root.is_dir():
-        raise BundleError(f"{root}: is a file, not a bundle folder; import recordings with 'studio import'")
-    meta_path = root / "meta.json"
-    if not meta_path.exists():
-        raise BundleError(f"{root}/meta.json: missing; every bundle needs one (see README, 'Demonstration bundle')")
-    try:
-        raw = json.loads(meta_path.read_text())
-    except (OSError, UnicodeDecodeError, ValueError) as e:
-        raise BundleError(f"meta.json: not valid JSON ({e}); fix the file") from None
+    raw = _read_meta_json(root)
     meta, problems = parse_meta(raw)
     color_files = _list_frames(root / "color", problems, "color")
     video = root / "color.mp4" if (root / "color.mp4").is_file() else None
@@ -73,19 +64,7 @@ def open_bundle(path: str | os.PathLike, deep: bool = False) -> Bundle:
                             "depth must be aligned one-to-one with colour")
         raise BundleError(problems)
     shape = (meta.height, meta.width)
-    n_color = len(color_files)
-    if video is not None and not color_files:
-        cap = cv2.VideoCapture(str(video))
-        if not cap.isOpened():
-            problems.append("color.mp4: cannot be opened; re-encode it as H.264 or MJPEG, or export PNG frames")
-        else:
-            n_color = int(cap.get(cv2.CAP_PROP_FRAME_COUNT))
-            w, h = int(cap.get(cv2.CAP_PROP_FRAME_WIDTH)), int(cap.get(cv2.CAP_PROP_FRAME_HEIGHT))
-            if (h, w) != shape:
-                problems.append(f"color.mp4: size {w}x{h} differs from meta.json's {shape[1]}x{shape[0]}")
-            if n_color <= 0:
-                problems.append("color.mp4: holds no frames")
-        cap.release()
+    n_color = _video_frames(video, shape, problems) if video is not None and not color_files else len(color_files)
     if depth_files and n_color and len(depth_files) != n_color:
         problems.append(
             f"depth/ has {len(depth_files)} frames but colour has {n_color}; depth must be aligned one-to-one with colour"
@@ -101,3 +80,37 @@ def open_bundle(path: str | os.PathLike, deep: bool = False) -> Bundle:
     b = Bundle(root, meta, color_files or None, video if not color_files else None, depth_files)
     b.open_frame_cache()     # frames decoded before (by any process) are memory reads
     return b
+
+
+def _read_meta_json(root: Path) -> Any:
+    """The parsed ``meta.json`` of the bundle folder ``root``; a :class:`BundleError` naming the fix when the
+    folder or the file is missing or the JSON does not parse."""
+    if not root.exists():
+        raise BundleError(f"{root}: no such folder; give the path of a bundle folder (see 'studio synth' to make one)")
+    if not root.is_dir():
+        raise BundleError(f"{root}: is a file, not a bundle folder; import recordings with 'studio import'")
+    meta_path = root / "meta.json"
+    if not meta_path.exists():
+        raise BundleError(f"{root}/meta.json: missing; every bundle needs one (see README, 'Demonstration bundle')")
+    try:
+        return json.loads(meta_path.read_text())
+    except (OSError, UnicodeDecodeError, ValueError) as e:
+        raise BundleError(f"meta.json: not valid JSON ({e}); fix the file") from None
+
+
+def _video_frames(video: Path, shape: tuple[int, int], problems: list[str]) -> int:
+    """The frame count of ``color.mp4`` (0 when it cannot be opened); its size checked against ``shape``
+    (height, width px), problems added."""
+    n = 0
+    cap = cv2.VideoCapture(str(video))
+    if not cap.isOpened():
+        problems.append("color.mp4: cannot be opened; re-encode it as H.264 or MJPEG, or export PNG frames")
+    else:
+        n = int(cap.get(cv2.CAP_PROP_FRAME_COUNT))
+        w, h = int(cap.get(cv2.CAP_PROP_FRAME_WIDTH)), int(cap.get(cv2.CAP_PROP_FRAME_HEIGHT))
+        if (h, w) != shape:
+            problems.append(f"color.mp4: size {w}x{h} differs from meta.json's {shape[1]}x{shape[0]}")
+        if n <= 0:
+            problems.append("color.mp4: holds no frames")
+    cap.release()
+    return n
