@@ -100,10 +100,15 @@ def test_two_tabs_are_two_pages(studio, browser):
     # a third tab on tab A's session: a correction saved in A is in C (live, and after a reload)
     assert pa.wait_idle(60) and pb.wait_idle(60) and pa.plan_stages.wait_idle(120) and pb.plan_stages.wait_idle(120)
     rss2, anon2 = rss_mb(), rss_mb("RssAnon")
+    reused = run.pages.plan_workers.reused
     c = browser.new_page(viewport={"width": 1200, "height": 900})
     c.goto(run.studio_url("pick", frame=5, fixedDpr=0.6))
     pc = tab_page(run, c)
     _wait(lambda: shown(pc, "pick", 5), 90, f"tab C at pick/5 (at {pc.session_id}/{pc.frame})")
+    # tab A planned and simulated this session's inputs already: tab C takes that work, computes nothing
+    _wait(lambda: pc.plan_panel.plan is not None and pc.plan_panel.playback is not None, 120, "tab C's plan")
+    assert run.pages.plan_workers.reused >= reused + 2, "tab C planned or simulated again"
+    assert pc.plan_panel.plan is pa.plan_panel.plan
     v0 = run.store.annotations("pick")["version"]
     a.keyboard.press("]")   # the selected window ends at tab A's frame: one saved edit of the session
     _wait(lambda: run.store.annotations("pick")["version"] > v0, 30, "tab A's edit to be saved")

@@ -52,6 +52,8 @@ SIM_DELAY_S = 0.3     # a plan's simulation starts this long after the plan was 
 
 
 def _extraction_key(extraction, bundle, robot: str) -> str:
+    """What the plan and the grasp candidates depend on of the extraction and the bundle (its folder and the
+    camera, override included): the same for every tab showing the session, so tabs share the work."""
     h = hashlib.sha256()
     h.update(robot.encode())
     h.update(repr(extraction.table_height).encode())
@@ -60,7 +62,8 @@ def _extraction_key(extraction, bundle, robot: str) -> str:
     h.update(repr(extraction.object_boxes).encode())
     h.update(repr(extraction.hand_boxes).encode())
     h.update(repr(getattr(bundle.meta, "T_world_camera", None)).encode())
-    h.update(str(id(bundle)).encode())
+    h.update(repr(getattr(bundle.meta, "K", None)).encode())
+    h.update(str(getattr(bundle, "root", id(bundle))).encode())
     return h.hexdigest()
 
 
@@ -134,9 +137,15 @@ class PlanWorkers:
 
     def __init__(self):
         from app.ui.worker import LatestWorker
+        from studio.memo import Memo
 
         self.plan = LatestWorker(name="studio-plan")
         self.sim = LatestWorker(name="studio-simulate")
+        # finished work by its inputs' key, for every page on these threads: a second tab on a session (or a
+        # reload) shows the plan, verdict and grasp candidates the first computed instead of computing them
+        # again (the keys hold the session, the extraction's content, the camera and the plan inputs)
+        self.plans, self.sims, self.candidates = Memo(8), Memo(8), Memo(4)
+        self.reused = 0   # plans, simulations and candidate sets taken from another page
 
     def stop(self, timeout: float = 60.0) -> None:
         self.plan.stop(timeout)
@@ -190,6 +199,14 @@ class PlanStages:
 
         from studio.service.planning import plan_for, plan_request
 
+        out = self._workers.plans.get(key)
+        if out is not None:      # another tab planned these inputs
+            self._workers.reused += 1
+            self._store(key, out, {"pending": True, "_key": key})
+            self._sim_worker.submit(self._k + "candidates",
+                                    lambda: self._candidates_job(ckey, bundle, extraction, inputs["robot"]))
+            self._sim_worker.submit(self._k + "simulate", lambda: self._sim_job(key, out, bundle, extraction))
+            return
         t0 = time.perf_counter()
         try:   # the session planning service's path (REST's too), with the page's shorter search limit
             plan = plan_for(bundle, extraction, plan_request(annotations, timeout_s=PLAN_TIMEOUT_S))
@@ -208,6 +225,7 @@ class PlanStages:
         out = plan.to_json()
         out.update({"_plan": plan, "_key": key, "_candidates_key": ckey, "_inputs": inputs,
                     "_seconds": round(time.perf_counter() - t0, 3)})
+        self._workers.plans.put(key, out)
         self._store(key, out, {"pending": True, "_key": key})
         self._sim_worker.submit(self._k + "candidates", lambda: self._candidates_job(ckey, bundle, extraction, inputs["robot"]))
         self._sim_worker.submit(self._k + "simulate", lambda: self._sim_job(key, out, bundle, extraction))
@@ -226,6 +244,11 @@ class PlanStages:
         r = self.controller.result
         if r is not None and (r.stages.get("plan") or {}).get("_key") not in (key, None):
             return  # a newer plan is shown: simulate that one (this one is simulated if it is shown again)
+        shared = self._workers.sims.get(key)
+        if shared is not None:   # another tab simulated this plan
+            self._workers.reused += 1
+            self._store(key, out, shared)
+            return
         t1 = time.perf_counter()
         try:   # the session service's simulation (REST's and the CLI's too), keeping MuJoCo's record
             sim = simulate_for(bundle, extraction, out["_plan"], keep_run=True)
@@ -236,6 +259,7 @@ class PlanStages:
             print(f"studio: simulation failed:\n{traceback.format_exc()}")
             sim = {"error": f"internal error in the simulation: {e!r}"}
         sim.update({"_key": key, "_seconds": round(time.perf_counter() - t1, 3)})
+        self._workers.sims.put(key, sim)
         self._store(key, out, sim)
 
     def _candidates_job(self, ckey: str, bundle, extraction, robot: str) -> None:
@@ -244,6 +268,11 @@ class PlanStages:
         with self._lock:
             if ckey in self._cands:
                 return
+        shared = self._workers.candidates.get(ckey)
+        if shared is not None:   # another tab computed them
+            self._workers.reused += 1
+            self._candidates_done(ckey, shared)
+            return
         gripper = GripperGeometry.ur() if robot.startswith("ur") else GripperGeometry.panda()
         per_window = []
         for s, e in extraction.contact_windows:
@@ -256,6 +285,10 @@ class PlanStages:
                 per_window.append({"candidates": list(res.candidates), "warnings": list(res.warnings)})
             except Exception as exc:
                 per_window.append({"candidates": [], "warnings": [f"grasp proposals failed: {exc}"]})
+        self._workers.candidates.put(ckey, per_window)
+        self._candidates_done(ckey, per_window)
+
+    def _candidates_done(self, ckey: str, per_window: list) -> None:
         with self._lock:
             self._cands[ckey] = per_window
             while len(self._cands) > 4:

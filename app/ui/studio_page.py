@@ -2,8 +2,8 @@
 
 One :class:`StudioPage` draws on one target: a browser tab's ``viser.ClientHandle`` (``studio serve``: one
 page per tab, built by :class:`app.ui.tabs.TabPages`, with its own session, frame, playback and threads),
-or a whole ``viser.ViserServer`` (every browser then sees one shared page; tests and embedding). The page is the :class:`app.ui.context.PageContext` its panels are built with (they never import this
-module). It has one timeline, the demonstration's frames: the video, the plots and the robot (at each
+or a whole ``viser.ViserServer`` (every browser then sees one shared page; tests and embedding). The page
+is the :class:`app.ui.context.PageContext` its panels are built with (they never import this module). It has one timeline, the demonstration's frames: the video, the plots and the robot (at each
 frame's plan time, :mod:`app.ui.timebase`) follow :attr:`frame`; :meth:`press` does what a key does
 (:mod:`app.ui.keys`, called from ``static/studio-page.js`` through ``/api/page/keys``) and :meth:`open_at`
 opens ``?session=ID&frame=N``. Widget callbacks only record what was asked and
