@@ -77,6 +77,32 @@ def _listing(streams: Sequence[Stream]) -> str:
     return ", ".join(s.describe() for s in streams)
 
 
+def _auto_color(images: list[Stream], msgs: list[str]) -> Stream:
+    """The colour topic when no ``--color-topic`` is given: the one colour (else greyscale) image topic, a
+    raw stream winning over its compressed copy; the reason added to ``msgs``. A :class:`RecordingError`
+    naming the candidates and the flag when there is none or more than one."""
+    cands = [s for s in images if s.kind == "color"] or [s for s in images if s.kind == "gray"]
+    if not cands:
+        others = _listing(images) or "none"
+        raise RecordingError(
+            f"no colour image topic ({COLOR_SUPPORTED}) in the recording; image topics: {others}"
+        )
+    raw_topics = {s.topic for s in cands if s.msgtype == IMAGE}
+    dedup = [s for s in cands if not (s.msgtype == COMPRESSED and s.topic.rsplit("/", 1)[0] in raw_topics)]
+    reason = "the only colour image topic"
+    if len(dedup) < len(cands):
+        cands, reason = dedup, "the raw stream, not its compressed copy"
+    if len(cands) > 1:
+        raise RecordingError(
+            f"several colour image topics: {_listing(cands)}; choose one with --color-topic TOPIC"
+        )
+    color = cands[0]
+    if color.kind == "gray":
+        reason = "the only image topic, greyscale (written as grey RGB)"
+    msgs.append(f"colour topic: {color.describe()}, chosen automatically ({reason})")
+    return color
+
+
 def choose_topics(streams: dict[str, Stream], color_topic: str | None = None, depth_topic: str | None = None,
                   info_topic: str | None = None) -> TopicChoice:
     """Choose the colour, depth and CameraInfo topics; explicit topics win, otherwise only unambiguous picks.
@@ -104,25 +130,7 @@ def choose_topics(streams: dict[str, Stream], color_topic: str | None = None, de
         color = given(color_topic, "--color-topic", ("color", "gray"), "a colour image topic")
         msgs.append(f"colour topic: {color.describe()} (given)")
     else:
-        cands = [s for s in images if s.kind == "color"] or [s for s in images if s.kind == "gray"]
-        if not cands:
-            others = _listing(images) or "none"
-            raise RecordingError(
-                f"no colour image topic ({COLOR_SUPPORTED}) in the recording; image topics: {others}"
-            )
-        raw_topics = {s.topic for s in cands if s.msgtype == IMAGE}
-        dedup = [s for s in cands if not (s.msgtype == COMPRESSED and s.topic.rsplit("/", 1)[0] in raw_topics)]
-        reason = "the only colour image topic"
-        if len(dedup) < len(cands):
-            cands, reason = dedup, "the raw stream, not its compressed copy"
-        if len(cands) > 1:
-            raise RecordingError(
-                f"several colour image topics: {_listing(cands)}; choose one with --color-topic TOPIC"
-            )
-        color = cands[0]
-        if color.kind == "gray":
-            reason = "the only image topic, greyscale (written as grey RGB)"
-        msgs.append(f"colour topic: {color.describe()}, chosen automatically ({reason})")
+        color = _auto_color(images, msgs)
 
     # depth
     depth: Stream | None
