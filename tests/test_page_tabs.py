@@ -66,6 +66,8 @@ def _connect(tabs, cid: int):
 def test_each_tab_has_its_page_and_keys_go_to_it(tabs, store):
     from app.api import create_app
 
+    r = TestClient(create_app(store, tabs)).post("/api/page/keys/next")
+    assert r.status_code == 409 and "no studio tab is open" in r.json()["detail"]
     a, b = _connect(tabs, 1), _connect(tabs, 2)
     assert a is not b and a.tab != b.tab and len(a.tab) == 32
     api = TestClient(create_app(store, tabs))

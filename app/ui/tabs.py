@@ -134,10 +134,12 @@ class TabPages:
                     raise TabNotFound(f"no open studio tab {str(token)[:12]!r}… (closed or reloaded); reload the "
                                       "page")
                 return self._pages[cid]
-            if len(self._order) == 1:
+            n = len(self._order)
+            if n == 1:
                 return self._pages[self._order[0]]
-        raise NoTab(f"{len(self._order)} studio tabs are open: name one with ?tab= (the page's script sends its "
-                    "token), or open one tab at /studio")
+        if n == 0:
+            raise NoTab("no studio tab is open; open /studio in a browser")
+        raise NoTab(f"{n} studio tabs are open: name one with ?tab= (the page's script sends its token)")
 
     def newest(self, timeout: float = 0.0):
         """The most recently connected tab's page, waiting up to ``timeout`` s for one (None: no tab)."""
