@@ -5,6 +5,8 @@ Layout::
     controller.py      edit -> session store -> pipeline worker (newest edit wins) -> views; stage/view hooks
     worker.py          LatestWorker: the UI thread's job queue (per key only the newest job runs)
     studio_page.py     StudioPage: composes the panels, session choice, undo/redo, status, playback
+    tabs.py            TabPages: one StudioPage per browser tab (viser client), found by the tab's token
+    client_page.py     /studio: viser's built client plus the page's script; the tab token's element
     context.py         PageContext: what panels may use of the page (panels never import the page)
     panel.py           the panel base (on_session / on_annotations / on_result / on_frame)
     timebase.py        the one time axis: frames, seconds, the robot plan's time at each frame
