@@ -263,7 +263,7 @@ def bench_ui(frames: int = 300, runs: int = 5, edits: int = 20, verbose: bool = 
                 # view at a lower resolution, see static/index.html)
                 lp = browser.new_page()
                 lp.goto(run.url)
-                lp.wait_for_function("() => viserUrl !== null", timeout=30000)
+                lp.wait_for_function("() => viserWs !== null", timeout=30000)   # (static/index.html)
                 studio_url = lp.evaluate("() => studioUrl('demo')")
                 out["studio_url_query"] = studio_url.split("?", 1)[1] if "?" in studio_url else ""
                 lp.close()
