@@ -232,6 +232,8 @@ def _p95(xs: list[float]) -> float:
 
 def bench_ui(frames: int = 300, runs: int = 5, edits: int = 20, verbose: bool = True, trace: bool = False) -> dict:
     """Run the measurements described in the module docstring; return the figures (seconds / ms)."""
+    from urllib.parse import urljoin
+
     from playwright.sync_api import sync_playwright
 
     from app.serve import start
@@ -264,7 +266,7 @@ def bench_ui(frames: int = 300, runs: int = 5, edits: int = 20, verbose: bool = 
                 lp = browser.new_page()
                 lp.goto(run.url)
                 lp.wait_for_function("() => viserWs !== null", timeout=30000)   # (static/index.html)
-                studio_url = lp.evaluate("() => studioUrl('demo')")
+                studio_url = urljoin(run.url, lp.evaluate("() => studioUrl('demo')"))   # (a relative link)
                 out["studio_url_query"] = studio_url.split("?", 1)[1] if "?" in studio_url else ""
                 lp.close()
                 say(f"studio address from the landing page: {studio_url}")
@@ -376,7 +378,7 @@ def _bench_grasp(page, pg, store, edits: int, say) -> dict:
     ctl, out = pg.controller, {}
     # back to the detected contact windows of the default threshold (the threshold edits above end where
     # the demonstration may have no contact at all)
-    new = store.patch("demo", {"settings": {"perception": {"contact": {"threshold": None}}}},
+    new = pg.store.patch("demo", {"settings": {"perception": {"contact": {"threshold": None}}}},
                           label="bench: threshold back")
     if ctl.wait_result(version=new["version"], timeout=60) is None:
         r = ctl.result
