@@ -181,14 +181,30 @@ class StudioPage:
 
     def open_at(self, session_id: str | None, frame: int | None) -> None:
         """Show ``session_id`` (None: the shown one) at ``frame`` (None: its first), e.g. from
-        ``?session=ID&frame=N``; the frame is applied once the session is loaded (clamped to its frames)."""
-        if session_id is None or session_id == self.session_id:
-            if frame is not None:
-                self._set_playing(False)
-                self.set_frame(frame)
-            return
-        self._open_frame = (session_id, frame)
-        self.open_session(session_id)
+        ``?session=ID&frame=N``; the frame is applied once the session is loaded (clamped to its frames).
+        A tab's first call (its script's, also for a link without a session) opens the first session when the
+        link names none. Decided on the UI worker, after any open queued before (the default one after
+        :data:`OPEN_WAIT_S`, say), so a session being loaded is not loaded twice nor its frame lost."""
+        first = not self._asked_open
+        self._asked_open = True          # the default open (a tab's timer) is not wanted any more
+
+        def job() -> None:
+            sid = session_id
+            if sid is None and first and self.session_id is None:
+                ids = self.store.ids()
+                sid = self._default_session if self._default_session in ids else (ids[0] if ids else None)
+                if sid is None:
+                    self._show_empty()
+                    return
+            if sid is None or sid == self.session_id:
+                if frame is not None:
+                    self._set_playing(False)
+                    self.set_frame(frame)
+                return
+            self._open_frame = (sid, frame)
+            self.open_session(sid)
+
+        self.worker.submit(f"open-at:{time.monotonic()}", job)
 
     def set_speed(self, speed: float) -> None:
         """Playback speed: a factor of the demonstration's fps."""
