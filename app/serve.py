@@ -15,9 +15,17 @@ import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from studio.errors import StudioError
 from studio.session import SessionStore
+
+if TYPE_CHECKING:
+    import fastapi
+    import uvicorn
+    import viser
+
+    from app.ui.tabs import TabPages
 
 SAMPLE_ID = "sample-pick-place"
 
@@ -50,10 +58,10 @@ class Running:
     """
 
     store: SessionStore
-    viser_server: object
-    pages: object
-    app: object
-    uvicorn_server: object
+    viser_server: viser.ViserServer
+    pages: TabPages
+    app: fastapi.FastAPI
+    uvicorn_server: uvicorn.Server
     thread: threading.Thread
     host: str
     port: int

@@ -610,7 +610,8 @@ class PlanPanel(Panel):
                 return
             except RuntimeError:
                 pass  # removed meanwhile (a session change): add it again
-        self._path = self.scene.add_line_segments("/s/plan/path", seg, colors=cols, line_width=3.0)
+        self._path = self.scene.add_line_segments("/s/plan/path", seg, colors=cols, thickness=3.0,
+                                                  thickness_units="screen")
 
     def _draw_problems(self, plan, result) -> None:
         for h in getattr(self, "_problem_handles", []):
