@@ -665,6 +665,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "seeds 1000-1199 are for tuning only (docs/synth.md)")
     s.add_argument("--tuning", action="store_true", help="perception --wide: the TUNING seeds 1000.. instead of "
                    "the test seeds (for tuning rules; report figures on the test seeds)")
+    s.add_argument("--oracle-hand", action="store_true", help="perception --wide: a diagnostic with the render's "
+                   "true hand box and grasp point instead of the hand detector's (judges the object and contact "
+                   "stages alone; not the product's figure)")
     s.add_argument("--demos", type=int, default=None, help="perception --wide: number of test demonstrations "
                    "(default 60); handpose: wide test demonstrations for the trajectory figure (default 20); "
                    "dataset: demos in the one batch (default 250)")

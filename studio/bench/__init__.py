@@ -16,7 +16,7 @@ def run_bench(what: str, args) -> None:
 
         bench_perception(seeds=args.seeds, frames=args.frames if args.frames != 60 else 150, data=args.data,
                          wide=getattr(args, "wide", False), demos=getattr(args, "demos", None) or 60,
-                         tuning=getattr(args, "tuning", False))
+                         tuning=getattr(args, "tuning", False), oracle_hand=getattr(args, "oracle_hand", False))
     elif what == "robot":
         from studio.bench.robot import bench_robot
 

@@ -162,15 +162,16 @@ def _summary(rows: list[dict]) -> dict:
 
 
 def bench_perception(seeds: int = 5, frames: int = 150, data: str | Path = "out/bench", tasks=TASKS,
-                     wide: bool = False, demos: int = 60, tuning: bool = False) -> dict:
+                     wide: bool = False, demos: int = 60, tuning: bool = False, oracle_hand: bool = False) -> dict:
     """The figures above on the default seeds, or with ``wide`` the per-condition figures on ``demos`` wide
-    test demonstrations (``tuning``: tuning demonstrations; :mod:`studio.bench.wide`; its rows go to
-    ``data``/wide_perception.json, or wide_perception_tuning.json)."""
+    test demonstrations (``tuning``: tuning demonstrations; ``oracle_hand``: with the render's true hand, a
+    diagnostic; :mod:`studio.bench.wide`; its rows go to ``data``/wide_perception.json, or
+    wide_perception_tuning.json, ``_oracle_hand`` added for the diagnostic)."""
     if wide:
         from studio.bench.wide import bench_wide
 
-        name = "wide_perception_tuning.json" if tuning else "wide_perception.json"
-        return bench_wide(demos, out_json=Path(data) / name, tuning=tuning)
+        name = ("wide_perception_tuning" if tuning else "wide_perception") + ("_oracle_hand" if oracle_hand else "")
+        return bench_wide(demos, out_json=Path(data) / f"{name}.json", tuning=tuning, oracle_hand=oracle_hand)
     from rich.console import Console
     from rich.table import Table
 

@@ -20,6 +20,7 @@ count, size and :data:`WIDE_VERSION`; rendering runs in a pool of 2 processes.
 
 from __future__ import annotations
 
+import importlib
 import os
 import sys
 from contextlib import contextmanager
@@ -194,18 +195,68 @@ def _progress(label: str, total: int):
 
 
 METHODS = {"studio (default)": {}, "boxes (the overlap rule, before the 3D model)": {"contact": {"model": "boxes"}}}
+ORACLE_NOTE = ("ORACLE HAND (a diagnostic, not the product's figure): the hand box and grasp point of every frame are "
+               "the render's ground truth, so the figures judge the object and contact stages alone")
 
 
-def _extract_all(paths: list[Path], settings, advance) -> list[dict]:
+def oracle_hand_annotations(gt: dict) -> dict:
+    """The user-edit annotations that replace the detected hand by the true one: the true hand box (pixels,
+    its visible pixels, forearm excluded) in every frame where the hand is seen (the box overrides a user
+    would draw; the object detector then reads these boxes too)."""
+    return {"box_overrides": {"hand": {k: list(map(float, b)) for k, b in enumerate(gt["hand_box"]) if b}}}
+
+
+@contextmanager
+def oracle_grasp_points(gt: dict):
+    """Within it, no hand where the render sees none, and the pipeline's hands carry the true grasp point
+    (camera frame, m: ``grasp_point_world`` through the inverse of ``T_world_camera``) instead of the one a
+    user's box override gets (its centre's depth), so the contact model's 3D speed and co-motion read the
+    true hand. A diagnostic: it patches
+    :func:`studio.pipeline.extract.detect` for this process while it lasts."""
+    import numpy as np
+
+    from studio.transforms import invert
+
+    ex = importlib.import_module("studio.pipeline.extract")     # the module (the package re-exports its function)
+
+    T_camera_world = invert(np.asarray(gt["T_world_camera"], float))
+    original = getattr(ex, "detect")  # noqa: B009
+
+    def detect(run, hand_over, obj_over, parallel=True):
+        det = original(run, hand_over, obj_over, parallel)
+        for k, h in enumerate(det.hands):
+            if not gt["hand_box"][k]:           # the hand is not seen: no hand (not the idle one)
+                det.hands[k], det.hand_boxes[k] = None, None
+                continue
+            p = gt["grasp_point_world"][k]
+            if h is not None and p is not None:
+                h.grasp_point_camera = T_camera_world[:3, :3] @ np.asarray(p, float) + T_camera_world[:3, 3]
+        return det
+
+    setattr(ex, "detect", detect)       # noqa: B010 - the module's global, looked up at each call
+    try:
+        yield
+    finally:
+        setattr(ex, "detect", original)  # noqa: B010
+
+
+def _extract_all(paths: list[Path], settings, advance, oracle_hand: bool = False) -> list[dict]:
+    """Extract and :func:`judge` every bundle (``oracle_hand``: with the true hand, a diagnostic)."""
     from studio.io import open_bundle
-    from studio.pipeline import extract
+
+    ex = importlib.import_module("studio.pipeline.extract")
 
     rows = []
     for p in paths:
         b = open_bundle(p)
         try:
-            res = extract(b, settings, frame_cache=False).to_json()
-            row = judge(res, b.ground_truth())
+            gt = b.ground_truth()
+            if oracle_hand:
+                with oracle_grasp_points(gt):
+                    res = ex.extract(b, settings, annotations=oracle_hand_annotations(gt), frame_cache=False).to_json()
+            else:
+                res = ex.extract(b, settings, frame_cache=False).to_json()
+            row = judge(res, gt)
         finally:
             b.close()
         row["bundle"] = p.name
@@ -215,9 +266,11 @@ def _extract_all(paths: list[Path], settings, advance) -> list[dict]:
 
 
 def bench_wide(demos: int = 60, out_json: str | Path | None = None, methods: dict | None = None,
-               tuning: bool = False) -> dict:
+               tuning: bool = False, oracle_hand: bool = False) -> dict:
     """Render (cached), extract and judge ``demos`` wide test demonstrations (``tuning``: tuning ones, seeds
-    1000..); print the figures per condition."""
+    1000..); print the figures per condition. ``oracle_hand``: with the render's true hand instead of the
+    hand detector's (:func:`oracle_hand_annotations`, :func:`oracle_grasp_points`): a diagnostic that
+    separates the object and contact stages from the hand detector, said so in every title."""
     import json
 
     from rich.console import Console
@@ -234,16 +287,19 @@ def bench_wide(demos: int = 60, out_json: str | Path | None = None, methods: dic
     for name, patch in (methods or METHODS).items():
         st = PerceptionSettings.model_validate(patch)
         with _progress(f"extracting: {name}", total=len(jobs)) as advance:
-            rows = _extract_all([paths[j] for j in jobs], st, advance)
+            rows = _extract_all([paths[j] for j in jobs], st, advance, oracle_hand)
         results[name] = {"rows": rows, "conditions": per_condition(rows)}
     load2 = os.getloadavg()
     con = Console(width=max(170, Console().width))
+    if oracle_hand:
+        con.print(f"[bold red]{ORACLE_NOTE}[/bold red]")
     for name, r in results.items():
-        con.print(condition_table(r["conditions"], f"{name}: {len(jobs)} wide {split} demonstrations "
+        label = f"{name}, ORACLE HAND (diagnostic)" if oracle_hand else name
+        con.print(condition_table(r["conditions"], f"{label}: {len(jobs)} wide {split} demonstrations "
                                   f"({FRAMES} frames, {WIDTH}x{HEIGHT}, seeds {jobs[0][1]}..), worst condition first"))
         fails = [f"{row['task']} seed {row['seed']} [{', '.join(row['conditions'])}]: {f}"
                  for row in r["rows"] for f in row["failures"]]
-        con.print(f"[bold]{name}: {len(fails)} failure(s)[/bold]")
+        con.print(f"[bold]{label}: {len(fails)} failure(s)[/bold]")
         for line in fails:
             con.print("  " + line, highlight=False, markup=False)
     print(f"targets over >= 60 test demos: no missed/extra windows on >= 95 %, start/end |error| median <= 1 and "
@@ -251,9 +307,12 @@ def bench_wide(demos: int = 60, out_json: str | Path | None = None, methods: dic
           "true contact windows of a grasp (lift or slide), none for a push or a pass. "
           f"Load average (1 min): {load0[0]:.1f} before rendering, {load1[0]:.1f} before extraction, "
           f"{load2[0]:.1f} after; {os.cpu_count()} cores")
+    if oracle_hand:
+        print(ORACLE_NOTE)
     if out_json is not None:
         Path(out_json).parent.mkdir(parents=True, exist_ok=True)
-        Path(out_json).write_text(json.dumps(results, indent=1, default=float))
+        Path(out_json).write_text(json.dumps({"oracle_hand": True, **results} if oracle_hand else results,
+                                             indent=1, default=float))
         print(f"wrote {out_json}")
     return results
 

@@ -41,7 +41,8 @@ import numpy as np
 from studio.perception.contact.aperture import closing_fraction, metric_hand_size
 from studio.perception.contact.boxes import (contact_windows as box_windows, overlap, refine_window,
                                              rolling_median, windows_from_flags)
-from studio.perception.contact.motion import comotion_ratio, moving_together, object_moved_m, object_rise_m
+from studio.perception.contact.motion import (comotion_ratio, moving_together, object_moved_m, object_rise_m,
+                                              push_alignment)
 from studio.perception.contact.proximity import ProximityTrack
 from studio.perception.contact.settings import ContactSettings
 
@@ -51,6 +52,8 @@ CUE_OF_REFINEMENT = {"enclosing": "aperture", "part": "arrival", "hidden": "hidd
                      "none": "boxes"}
 CLOSED_FRACTION = 0.15      # the hand's size shrinks by this share when fingers close on an object
 ENCLOSED = 0.25             # a hand on one side of an object touches it round at most a quarter turn (a push)
+PUSH_COS = 0.5              # a push moves the object away from the hand: within the contact's friction cone
+                            # (~45 deg for skin, mu ~1) plus 15 deg for the hand point's error; cos 60 deg
 
 
 @dataclass
@@ -146,6 +149,7 @@ def judge(s: int, e: int, inp: ContactInputs, states: np.ndarray, aperture: np.n
             "enclosure": float(np.median(enc)) if enc.size else float("nan"),
             "min_gap_m": float(g.min()) if g.size else float("nan"),
             "comotion": comotion_ratio(hand, tr.object_centre, s, e, settings.move_m),
+            "ahead": push_alignment(hand, tr.object_centre, tr.up, s, e, settings.move_m),
             "moved_m": object_moved_m(tr.object_centre, s, e),
             "rise_m": object_rise_m(tr.object_top_m, s, e),
             "closing": float("nan") if aperture is None else closing_fraction(aperture, s, e)}
@@ -161,8 +165,11 @@ def kind_of(c: dict, settings: ContactSettings) -> str:
     lifted = np.isfinite(c["rise_m"]) and c["rise_m"] >= settings.lift_m
     moved = np.isfinite(c["moved_m"]) and c["moved_m"] >= settings.move_m and \
         (not np.isfinite(c["comotion"]) or c["comotion"] >= settings.comotion_ratio)
-    enc = c.get("enclosure", float("nan"))
-    held = not np.isfinite(enc) or enc >= ENCLOSED
+    enc, ahead = c.get("enclosure", float("nan")), c.get("ahead", float("nan"))
+    # held round it, or taken where an open hand cannot push it (sideways, towards the hand, from above);
+    # with neither cue measured it counts as held (a window the user can remove)
+    held = (np.isfinite(enc) and enc >= ENCLOSED) or (np.isfinite(ahead) and ahead < PUSH_COS) or \
+        (not np.isfinite(enc) and not np.isfinite(ahead))
     closed = np.isfinite(c["closing"]) and c["closing"] >= CLOSED_FRACTION
     if lifted and touched:
         return "grasp"
@@ -263,6 +270,15 @@ def hold_firm_touch(ws: int, we: int, cand: Sequence[int], gap_m: np.ndarray, fi
     return min(ws, int(cand[0]) + int(firm[0])), max(we, int(cand[0]) + int(firm[-1]))
 
 
+def _part_hold(candidate: Sequence[int], span: Sequence[int], hows: Sequence[str]) -> bool:
+    """Whether the box model's windows over a 3D candidate (their ``span``, refined by ``hows``) hold a hand on a
+    part (``HELD_PART``: its rest on a handle, or a hand hidden by the lid it opens) round the whole
+    candidate. Then their ends stand even where they share under ``AGREE_IOU`` of their frames with it: the
+    candidate is where the gap to the object's mask was small, and a handle, or a lid turning up out of the
+    mask, is not in that mask (tuning box_open 1005: candidate [31, 46], the hold on the handle [29, 67])."""
+    return all(h in HELD_PART for h in hows) and span[0] <= candidate[0] and span[1] >= candidate[1]
+
+
 def _candidate(j: int, cands: list[list[int]], refined: list, used: set[int], inp: ContactInputs,
                states: np.ndarray, size, aperture, points, settings: ContactSettings) -> Contact:
     """Candidate ``j`` judged: its ends from the box model's overlapping windows (marked ``used``), else
@@ -271,8 +287,9 @@ def _candidate(j: int, cands: list[list[int]], refined: list, used: set[int], in
     n = len(states)
     over = [i for i, r in enumerate(refined) if r[0] <= e and r[1] >= s]
     used.update(over)           # a box window over a candidate is this contact, whether its ends are taken or not
-    if over and agrees(cands[j], [min(refined[i][0] for i in over), max(refined[i][1] for i in over)]):
-        ws, we, how = min(refined[i][0] for i in over), max(refined[i][1] for i in over), refined[over[0]][2]
+    span = [min(refined[i][0] for i in over), max(refined[i][1] for i in over)] if over else None
+    if span is not None and (agrees(cands[j], span) or _part_hold(cands[j], span, [refined[i][2] for i in over])):
+        ws, we, how = span[0], span[1], refined[over[0]][2]
     else:
         bounds = (cands[j - 1][1] + 1 if j else 0, cands[j + 1][0] - 1 if j + 1 < len(cands) else n - 1)
         s2, e2, how = refine_window(s, e, size, points, inp.hand_boxes, inp.object_boxes, settings,

@@ -11,7 +11,7 @@ import numpy as np
 
 from studio.perception.contact.boxes import hand_speed, rolling_median
 
-__all__ = ["hand_speed", "slowest_ratio", "comotion_ratio", "object_rise_m", "object_moved_m"]
+__all__ = ["hand_speed", "slowest_ratio", "comotion_ratio", "object_rise_m", "object_moved_m", "push_alignment"]
 
 
 def slowest_ratio(points: np.ndarray, s: int, e: int) -> float:
@@ -70,6 +70,35 @@ def object_rise_m(top: np.ndarray, s: int, e: int, pad: int = 10) -> float:
     if not before.size or not inside.size:
         return float("nan")
     return float(np.percentile(inside, 90) - np.median(before))
+
+
+HAND_OFFSET_FLOOR_M = 0.02   # a hand closer than this to the object's centre, along the table, is over it
+
+
+def push_alignment(hand: np.ndarray, obj: np.ndarray, up: np.ndarray | None, s: int, e: int, min_move_m: float,
+                   pad: int = 5) -> float:
+    """Whether the object moved away from the hand, as a push moves it: the cosine, in the table plane (``up``:
+    its unit normal, same frame as the points), between the object centre's net displacement over [s, e]
+    (from around s to around e, ``pad`` frames) and the direction from the hand (median of its first frames
+    in the window) to the object there. An open hand pushes an object only away from itself (within the
+    friction cone of its contact, about 45 degrees): a push reads near 1; an object taken sideways or towards
+    the hand, or a hand over the object (closer than ``HAND_OFFSET_FLOOR_M`` along the table: the offset is
+    divided by at least that), was held. NaN when unknown or when the object moved less than ``min_move_m``."""
+    if up is None:
+        return float("nan")
+    h0 = _median_near(hand, s, s + 2)
+    o0, oin, o1 = _median_near(obj, s - pad, s), _median_near(obj, s, s + 2), _median_near(obj, e, e + pad)
+    if h0 is None or o0 is None or o1 is None:
+        return float("nan")
+    n = np.asarray(up, float)
+    d = o1 - o0
+    d = d - (d @ n) * n
+    r = (o0 if oin is None else oin) - h0
+    r = r - (r @ n) * n
+    dn = float(np.linalg.norm(d))
+    if dn < min_move_m:
+        return float("nan")
+    return float(r @ d) / (max(float(np.linalg.norm(r)), HAND_OFFSET_FLOOR_M) * dn)
 
 
 def moving_together(hand: np.ndarray, obj: np.ndarray, ratio: float, min_move_m: float, half: int = 3) -> np.ndarray:

@@ -188,13 +188,15 @@ def enclosure(hand_pts: np.ndarray, obj_pts: np.ndarray, within_m: float) -> tup
 class ProximityTrack:
     """Per frame: ``gap_m`` (hand-object gap, m; NaN = unknown, inf = apart in the image),
     ``object_centre`` (median object surface point, camera frame, m; NaN rows = unknown) and
-    ``object_top_m`` (95th percentile of the object points' height above the table, m; NaN = unknown) and
-    ``enclosure`` (:func:`enclosure`, 0..1; NaN = unknown)."""
+    ``object_top_m`` (95th percentile of the object points' height above the table, m; NaN = unknown),
+    ``enclosure`` (:func:`enclosure`, 0..1; NaN = unknown) and ``up`` (the table's unit normal in the camera
+    frame, pointing up; None without a table plane)."""
 
     gap_m: np.ndarray
     object_centre: np.ndarray
     object_top_m: np.ndarray
     enclosure: np.ndarray | None = None
+    up: np.ndarray | None = None
 
 
 def proximity_track(depth_at: DepthAt, K: np.ndarray, hands: HandPointSource, hand_boxes: Sequence[Box | None],
@@ -237,4 +239,5 @@ def proximity_track(depth_at: DepthAt, K: np.ndarray, hands: HandPointSource, ha
         hp = hands(k, om)
         if hp is not None and obj is not None:
             gaps[k], enc[k] = enclosure(hp, obj, touch_within_m)
-    return ProximityTrack(gap_m=gaps, object_centre=centre, object_top_m=top, enclosure=enc)
+    up = None if plane is None else np.asarray(plane.normal, float) / float(np.linalg.norm(plane.normal))
+    return ProximityTrack(gap_m=gaps, object_centre=centre, object_top_m=top, enclosure=enc, up=up)
