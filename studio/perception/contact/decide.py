@@ -9,9 +9,11 @@ judged by what happened to the object and the hand (:mod:`.motion`, :mod:`.apert
 * **grasp** (a window): the object rose off the table while the hand touched it (lifted, or a lid
   opened), or it moved with the hand (co-motion) held round (a slide); also a touch in which the hand
   closed round an object that stayed;
-* **push** (no window, reported): the object moved with the hand along the table without rising, and the
-  hand touched it on one side only (its enclosure, :func:`.proximity.enclosure`, below ``ENCLOSED``): a
-  push is not a grasp the robot should copy as one; a hand round it sliding it is a grasp;
+* **push** (no window, reported): the object moved with the hand along the table without rising, away
+  from the hand (:func:`.motion.push_alignment` >= ``PUSH_COS``: an open hand can push an object only
+  away from itself), and the hand touched it on one side only (its enclosure,
+  :func:`.proximity.enclosure`, below ``ENCLOSED``): a push is not a grasp the robot should copy as one;
+  a hand round it, or one that took it sideways, towards itself or from above, slid it: a grasp;
 * **pass-over** (no window, reported): the object did not move and the hand neither touched it in 3D
   nor closed (a hand covering the object in the image on its way past it).
 
