@@ -1,12 +1,13 @@
 """Planning and simulation in the studio: two controller stages and the "Plan" panel.
 
-* :class:`PlanStages` gives the controller two stages, ``plan`` (:func:`studio.planning.plan.plan_extraction`) and
-  ``simulate`` (:func:`studio.sim.demo.demo_object` + :func:`studio.sim.demo.simulate_plan` on the estimated
-  object, never the ground truth). The plan's settings come from the annotations (:func:`plan_inputs`):
+* :class:`PlanStages` gives the controller two stages, ``plan`` and ``simulate``, both through the session
+  service (:func:`studio.service.planning.plan_for`, :func:`studio.service.simulation.simulate_for`: the one
+  path REST and the CLI use too; the simulation on the estimated object, never the ground truth). The plan's settings come from the annotations (:func:`plan_inputs`):
   the robot (``annotations["robot"]``), the user's grasp per contact window, the robot base pose and the
   speed scaling (see :mod:`app.ui.grasp_panel` for where those live). Both stages cache their outputs by a
   hash of their inputs, so an edit that does not change them costs nothing.
-  Planning, and then simulating, run on two threads of their own (newest request only): a plan is drawn as
+  Planning, and then simulating, run on two threads (:class:`PlanWorkers`, newest request per page; shared
+  by the tabs of a server): a plan is drawn as
   soon as it is ready, without waiting for its simulation, and a slow simulation never holds up the next
   plan. The grasp candidates of each contact window (for the grasp panel) are computed once per
   extraction on the simulation thread.
@@ -51,6 +52,8 @@ SIM_DELAY_S = 0.3     # a plan's simulation starts this long after the plan was 
 
 
 def _extraction_key(extraction, bundle, robot: str) -> str:
+    """What the plan and the grasp candidates depend on of the extraction and the bundle (its folder and the
+    camera, override included): the same for every tab showing the session, so tabs share the work."""
     h = hashlib.sha256()
     h.update(robot.encode())
     h.update(repr(extraction.table_height).encode())
@@ -59,7 +62,8 @@ def _extraction_key(extraction, bundle, robot: str) -> str:
     h.update(repr(extraction.object_boxes).encode())
     h.update(repr(extraction.hand_boxes).encode())
     h.update(repr(getattr(bundle.meta, "T_world_camera", None)).encode())
-    h.update(str(id(bundle)).encode())
+    h.update(repr(getattr(bundle.meta, "K", None)).encode())
+    h.update(str(getattr(bundle, "root", id(bundle))).encode())
     return h.hexdigest()
 
 
@@ -126,6 +130,28 @@ def playback_record(run, hz: float = PLAYBACK_HZ) -> dict:
     return out
 
 
+class PlanWorkers:
+    """The two threads pages plan and simulate on (newest job per key): one pair shared by every tab of a
+    server (:class:`app.ui.tabs.TabPages`), so tabs queue behind one another on the 2 cores instead of racing,
+    and the per-thread solvers (the IK solver's placo robot, ~80 MB of native memory) exist once, not per tab."""
+
+    def __init__(self):
+        from app.ui.worker import LatestWorker
+        from studio.memo import Memo
+
+        self.plan = LatestWorker(name="studio-plan")
+        self.sim = LatestWorker(name="studio-simulate")
+        # finished work by its inputs' key, for every page on these threads: a second tab on a session (or a
+        # reload) shows the plan, verdict and grasp candidates the first computed instead of computing them
+        # again (the keys hold the session, the extraction's content, the camera and the plan inputs)
+        self.plans, self.sims, self.candidates = Memo(8), Memo(8), Memo(4)
+        self.reused = 0   # plans, simulations and candidate sets taken from another page
+
+    def stop(self, timeout: float = 60.0) -> None:
+        self.plan.stop(timeout)
+        self.sim.stop(timeout)
+
+
 class PlanStages:
     """The ``plan`` and ``simulate`` stages of one controller (the bundle is the controller's shown session).
 
@@ -135,17 +161,19 @@ class PlanStages:
     pending); when its simulation finishes, again with the verdict (``sim["_playback"]``: the record for
     the robot-time slider). :meth:`candidates` gives the grasp candidates of an extraction."""
 
-    def __init__(self, controller, on_done=None):
-        from app.ui.worker import LatestWorker
-
+    def __init__(self, controller, on_done=None, workers: "PlanWorkers | None" = None):
         self.controller = controller
         self.on_done = on_done
+        self._owned = workers is None         # own threads, stopped by close(); else shared by the tabs
+        workers = workers or PlanWorkers()
+        self._workers = workers
+        self._k = f"{id(self):x}:"             # this page's job keys on the (shared) workers
         self._cache: dict[str, tuple[dict, dict]] = {}  # key -> (plan output, simulate output); newest few
         self._cands: dict[str, list] = {}                # candidates key -> per window list of GraspCandidate
         self._lock = threading.Lock()
         self._done = threading.Condition(self._lock)     # notified whenever a plan or simulation is stored
-        self._worker = LatestWorker(name="studio-plan")
-        self._sim_worker = LatestWorker(name="studio-simulate")
+        self._worker = workers.plan
+        self._sim_worker = workers.sim
         self._sim_stop = threading.Event()
 
     def _bundle(self):
@@ -171,6 +199,14 @@ class PlanStages:
 
         from studio.service.planning import plan_for, plan_request
 
+        out = self._workers.plans.get(key)
+        if out is not None:      # another tab planned these inputs
+            self._workers.reused += 1
+            self._store(key, out, {"pending": True, "_key": key})
+            self._sim_worker.submit(self._k + "candidates",
+                                    lambda: self._candidates_job(ckey, bundle, extraction, inputs["robot"]))
+            self._sim_worker.submit(self._k + "simulate", lambda: self._sim_job(key, out, bundle, extraction))
+            return
         t0 = time.perf_counter()
         try:   # the session planning service's path (REST's too), with the page's shorter search limit
             plan = plan_for(bundle, extraction, plan_request(annotations, timeout_s=PLAN_TIMEOUT_S))
@@ -189,12 +225,13 @@ class PlanStages:
         out = plan.to_json()
         out.update({"_plan": plan, "_key": key, "_candidates_key": ckey, "_inputs": inputs,
                     "_seconds": round(time.perf_counter() - t0, 3)})
+        self._workers.plans.put(key, out)
         self._store(key, out, {"pending": True, "_key": key})
-        self._sim_worker.submit("candidates", lambda: self._candidates_job(ckey, bundle, extraction, inputs["robot"]))
-        self._sim_worker.submit("simulate", lambda: self._sim_job(key, out, bundle, extraction))
+        self._sim_worker.submit(self._k + "candidates", lambda: self._candidates_job(ckey, bundle, extraction, inputs["robot"]))
+        self._sim_worker.submit(self._k + "simulate", lambda: self._sim_job(key, out, bundle, extraction))
 
     def _sim_job(self, key: str, out: dict, bundle, extraction) -> None:
-        from studio.sim.demo import demo_object, simulate_plan
+        from studio.service.simulation import simulate_for
 
         # let the plan reach the browser first: the simulation's stepping loop holds the GIL and a CPU
         # core for a second or so, which slowed the plan's drawing and sending by hundreds of ms
@@ -207,11 +244,14 @@ class PlanStages:
         r = self.controller.result
         if r is not None and (r.stages.get("plan") or {}).get("_key") not in (key, None):
             return  # a newer plan is shown: simulate that one (this one is simulated if it is shown again)
+        shared = self._workers.sims.get(key)
+        if shared is not None:   # another tab simulated this plan
+            self._workers.reused += 1
+            self._store(key, out, shared)
+            return
         t1 = time.perf_counter()
-        try:
-            T0, size, place, extra = demo_object(bundle, extraction, use_truth=False)
-            sim = simulate_plan(out["_plan"], bundle.meta.task or "pick_place", extraction.table_height, T0, size,
-                                place, extra, keep_run=True)
+        try:   # the session service's simulation (REST's and the CLI's too), keeping MuJoCo's record
+            sim = simulate_for(bundle, extraction, out["_plan"], keep_run=True)
             sim["_playback"] = playback_record(sim.pop("_run"))
         except StudioError as e:
             sim = {"error": str(e)}
@@ -219,6 +259,7 @@ class PlanStages:
             print(f"studio: simulation failed:\n{traceback.format_exc()}")
             sim = {"error": f"internal error in the simulation: {e!r}"}
         sim.update({"_key": key, "_seconds": round(time.perf_counter() - t1, 3)})
+        self._workers.sims.put(key, sim)
         self._store(key, out, sim)
 
     def _candidates_job(self, ckey: str, bundle, extraction, robot: str) -> None:
@@ -227,6 +268,11 @@ class PlanStages:
         with self._lock:
             if ckey in self._cands:
                 return
+        shared = self._workers.candidates.get(ckey)
+        if shared is not None:   # another tab computed them
+            self._workers.reused += 1
+            self._candidates_done(ckey, shared)
+            return
         gripper = GripperGeometry.ur() if robot.startswith("ur") else GripperGeometry.panda()
         per_window = []
         for s, e in extraction.contact_windows:
@@ -239,6 +285,10 @@ class PlanStages:
                 per_window.append({"candidates": list(res.candidates), "warnings": list(res.warnings)})
             except Exception as exc:
                 per_window.append({"candidates": [], "warnings": [f"grasp proposals failed: {exc}"]})
+        self._workers.candidates.put(ckey, per_window)
+        self._candidates_done(ckey, per_window)
+
+    def _candidates_done(self, ckey: str, per_window: list) -> None:
         with self._lock:
             self._cands[ckey] = per_window
             while len(self._cands) > 4:
@@ -264,10 +314,10 @@ class PlanStages:
         if done is not None:
             if done[1].get("pending") and not done[0].get("error") and "_plan" in done[0]:
                 out = done[0]  # planned, its simulation skipped while a newer plan was shown
-                self._sim_worker.submit("simulate", lambda: self._sim_job(key, out, bundle, extraction))
+                self._sim_worker.submit(self._k + "simulate", lambda: self._sim_job(key, out, bundle, extraction))
             return done[0]
         ann = copy.deepcopy(annotations or {})
-        self._worker.submit("plan", lambda: self._plan_job(key, ckey, bundle, extraction, inputs, ann))
+        self._worker.submit(self._k + "plan", lambda: self._plan_job(key, ckey, bundle, extraction, inputs, ann))
         return {"pending": True, "robot": inputs["robot"], "_key": key}
 
     def wait_plan(self, key: str | None, timeout: float) -> tuple[dict, dict] | None:
@@ -294,15 +344,24 @@ class PlanStages:
         return done[1] if done is not None else {"pending": True, "_key": p.get("_key")}
 
     def wait_idle(self, timeout: float = 30.0) -> bool:
+        """Block until this page's plans, simulations and candidates are done (True) or ``timeout`` s passed."""
         end = time.monotonic() + timeout
-        return self._worker.wait_idle(timeout) and self._sim_worker.wait_idle(max(0.01, end - time.monotonic())) \
-            and self._worker.wait_idle(max(0.01, end - time.monotonic()))
+        k = self._k
+        return self._worker.wait_idle(timeout, k) and self._sim_worker.wait_idle(max(0.01, end - time.monotonic()), k) \
+            and self._worker.wait_idle(max(0.01, end - time.monotonic()), k)
 
     def close(self, timeout: float = 60.0) -> None:
-        """Drop queued plans and wait for the running ones (MuJoCo and OMPL must not run at interpreter exit)."""
+        """Drop this page's queued plans and wait for its running ones (MuJoCo and OMPL must not run at
+        interpreter exit); threads of its own are stopped, shared ones go on for the other tabs."""
         self._sim_stop.set()
-        self._worker.stop(timeout)
-        self._sim_worker.stop(timeout)
+        if self._owned:
+            self._workers.stop(timeout)
+            return
+        for w in (self._worker, self._sim_worker):
+            w.drop(self._k)
+        end = time.monotonic() + timeout
+        for w in (self._worker, self._sim_worker):
+            w.wait_idle(max(0.01, end - time.monotonic()), self._k)
 
     def install(self) -> None:
         self.controller.stages.append(self.plan)
@@ -551,7 +610,8 @@ class PlanPanel(Panel):
                 return
             except RuntimeError:
                 pass  # removed meanwhile (a session change): add it again
-        self._path = self.scene.add_line_segments("/s/plan/path", seg, colors=cols, line_width=3.0)
+        self._path = self.scene.add_line_segments("/s/plan/path", seg, colors=cols, thickness=3.0,
+                                                  thickness_units="screen")
 
     def _draw_problems(self, plan, result) -> None:
         for h in getattr(self, "_problem_handles", []):
