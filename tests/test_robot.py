@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -233,6 +235,21 @@ def test_time_parameterisation_turns_back_at_rest(panda):
     assert np.max(np.abs(a) / panda.a_max) <= 1.0 and tr.duration < 5
 
 
+def test_time_parameterisation_brakes_in_time_near_the_end():
+    """A 27-waypoint IK path of a real batch demo (pick_place-156 of the 250-demo bench, a 40 cm approach):
+    the forward pass once ran into a state from which even its hardest acceleration ended below rest one grid
+    step before the end, the speed fell to the floor there and that step took 333,417 s (a 92-hour plan,
+    sampled at 50 Hz: 16.7 million states, 21 GB). Backward first, the forward pass stays braking-feasible."""
+    d = np.load(Path(__file__).parent / "data" / "robot" / "topp_collapse_path.npz")
+    path, v_max, a_max, scale = d["path"], d["v_max"], d["a_max"], float(d["scale"])
+    tr = time_parameterize_full(path, v_max, a_max, scale)
+    assert tr.duration < 3.0      # 0.94 s here; the path is 0.7 rad long at >= 1.3 rad/s of allowed speed
+    t, q = tr.sample(0.001)
+    v, a = _fd(t[:-1], q[:-1])
+    assert np.max(np.abs(v) / (scale * v_max)) <= 1.0 and np.max(np.abs(a) / (scale * a_max)) <= 1.0
+    np.testing.assert_allclose(q[-1], path[-1], atol=1e-12)
+
+
 def test_resample(panda):
     path = np.stack([panda.q_home, panda.q_home + 0.5, panda.q_home + [0.5, 0, 0, 0, 0, 0, 1.0]])
     t, q = time_parameterize(path, panda.v_max, panda.a_max, 0.5)
@@ -312,6 +329,20 @@ def test_plan_sequence_reports_an_unreachable_follow(panda, table):
     assert not plan.ok
     un = [p for p in plan.problems if p["kind"] == "unreachable"]
     assert un and un[0]["segment"] == 3 and un[0]["index"] == 100 and un[0]["frame"] == 130
+
+
+def test_plan_sequence_refuses_a_plan_of_hours(panda, table):
+    """A time law that failed must not be sampled into millions of states: beyond MAX_PLAN_S the sequence
+    stops with a message that says what to do."""
+    from types import SimpleNamespace
+
+    from studio.robot.sequence import MAX_PLAN_S
+
+    T = fk_world(panda, panda.q_home)[None]
+    seg = SimpleNamespace(kind="dwell", poses=T, gripper=np.array([0.0, 1.0]), speed=1.0,
+                          times=np.array([0.0, 2 * MAX_PLAN_S]), frames=[0])
+    with pytest.raises(RobotError, match="would last 7200 s .*raise the speed setting"):
+        plan_sequence(panda, [seg], table)
 
 
 def test_bench_planning_runs(capsys):

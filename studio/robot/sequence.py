@@ -37,6 +37,9 @@ DEFAULT_DWELL_S = 0.4
 #: while turning with a hinge (a segment whose note names the hinge), joints closer than this (rad) to a
 #: limit are moved away from it in the arm's null space (:func:`studio.robot.ik.away_from_limits`)
 TURN_LIMIT_BAND_RAD = 0.35
+#: the longest a whole plan may last (s): demonstrations last seconds to minutes and a follow segment lasts as
+#: long as its demonstration; beyond this a time law has failed (and sampling it would take gigabytes)
+MAX_PLAN_S = 3600.0
 KINDS = ("free", "approach", "retreat", "follow", "dwell")
 
 
@@ -299,6 +302,13 @@ def plan_sequence(model: RobotModel, segments: Sequence[object], checker: Collis
                                  list(seg_frames)))
         t_now += tr.duration
         q_cur = path[-1]
+
+    if t_now > MAX_PLAN_S:   # checked before sampling: at dt = 20 ms an hour is 180,000 states already
+        longest = int(np.argmax([p.t1 - p.t0 for p in plans]))
+        raise RobotError(f"the planned motion would last {t_now:.0f} s (segment {longest}, {plans[longest].kind}: "
+                         f"{plans[longest].t1 - plans[longest].t0:.0f} s), beyond the {MAX_PLAN_S:.0f} s a plan may "
+                         "take; raise the speed setting if it is very low, else this is a timing fault on this path: "
+                         "keep the bundle and report it")
 
     # one trajectory on a uniform time grid (the end time appended)
     t0 = time.perf_counter()

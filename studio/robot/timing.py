@@ -268,7 +268,22 @@ def _topp_piece(P: np.ndarray, ss: np.ndarray, v_max: np.ndarray, a_max: np.ndar
     x_floor = 1e-12  # never exactly at rest inside a piece (finite time per grid step)
 
     def passes(lim: np.ndarray) -> np.ndarray:
+        """Backward first (the controllable upper bound: the largest x at each grid point from which the arm
+        can still brake to rest at the end within the limits), then forward at the hardest acceleration that
+        stays under it. In this order the forward pass never overshoots into a state from which even its
+        hardest acceleration ends below rest (it did the other way round: one grid step then took 1e5 s)."""
         mvc = lim.tolist()
+        bwd = [0.0] * K
+        for kk in range(K - 1, 0, -1):  # brake: the largest x at kk-1 from which x at kk is reached
+            x = bwd[kk]
+            best = mvc[kk - 1]
+            for a, b in zip(al[kk - 1], be[kk - 1]):
+                c = 1.0 - two_du * b
+                if c > 0:
+                    best = min(best, (x + two_du * a) / c)
+            for a, b in zip(al[kk], be[kk]):
+                best = min(best, x + two_du * (a + b * x))
+            bwd[kk - 1] = max(x_floor, best)
         fwd = [0.0] * K
         for kk in range(K - 1):  # accelerate as hard as the limits at both ends of the interval allow
             x = fwd[kk]
@@ -277,20 +292,8 @@ def _topp_piece(P: np.ndarray, ss: np.ndarray, v_max: np.ndarray, a_max: np.ndar
                 c = 1.0 + two_du * b
                 if c > 0:
                     umax = min(umax, (a - b * x) / c)
-            fwd[kk + 1] = max(x_floor, min(mvc[kk + 1], x + two_du * umax))
-        bwd = [0.0] * K
-        for kk in range(K - 1, 0, -1):  # brake: the largest x at kk-1 from which x at kk is reached
-            x = min(bwd[kk], fwd[kk])
-            bwd[kk] = x
-            best = fwd[kk - 1]
-            for a, b in zip(al[kk - 1], be[kk - 1]):
-                c = 1.0 - two_du * b
-                if c > 0:
-                    best = min(best, (x + two_du * a) / c)
-            for a, b in zip(al[kk], be[kk]):
-                best = min(best, x + two_du * (a + b * x))
-            bwd[kk - 1] = max(x_floor, best)
-        xs = np.minimum(np.array(fwd), np.array(bwd))
+            fwd[kk + 1] = max(x_floor, min(bwd[kk + 1], x + two_du * umax))
+        xs = np.array(fwd)
         xs[0] = xs[-1] = 0.0
         return xs
 
