@@ -54,7 +54,7 @@ def test_a_clean_lid_arc_keeps_its_hinge_and_points_would_move_it():
                   grasps=[d["grasp"]])
     assert ee.arcs[0] is not None and _hinge_error(ee.arcs[0], d) < 0.003
     # the cause: the same points read as the box's far top edge put the hinge centimetres off
-    off = retarget(d["trajectory"], d["windows"], 30.0, H, RetargetSettings(lid_arc_trust_rms_m=0.0),
+    off = retarget(d["trajectory"], d["windows"], 30.0, H, RetargetSettings(lid_arc_trust_rms_m=0.0, robust_lid_arc=False),
                    object_points=d["object_points"], grasps=[d["grasp"]])
     assert _hinge_error(off.arcs[0], d) > 0.01
 
@@ -65,7 +65,7 @@ def test_the_box_on_a_riser_opens_without_being_pushed(trust):
     from studio.sim.demo import simulate_plan
 
     d = _riser_demo()
-    st = PlanSettings(retarget={"lid_arc_trust_rms_m": 0.0025 if trust else 0.0})
+    st = PlanSettings(retarget={"lid_arc_trust_rms_m": 0.0025 if trust else 0.0, "robust_lid_arc": trust})
     plan = plan_demo(d["trajectory"], d["windows"], 30.0, H, st, object_points=d["object_points"],
                      grasp_poses=[d["grasp"]])
     v = simulate_plan(plan, "box_open", H, d["T_world_object"], list(BOX), None, d["extra"])
@@ -123,3 +123,59 @@ def test_every_wide_failure_gets_one_name():
     assert failure_name({"success": False, "reasons": wide}, False) == "wider than the gripper: slipped"
     assert failure_name({"success": False, "reasons": ["the object was never grasped: only one finger"]},
                         False) == "not grasped"
+
+
+def _noisy(d, seed: int = 0, noise_m: float = 0.002, jumps: float = 0.15):
+    """The riser demo's contact path as perception gives it: 2 mm of noise everywhere and 15 % of the
+    frames with the grasp point jumped 2-4 cm (to the hand's edge, a depth hole)."""
+    rng = np.random.default_rng(seed)
+    traj = d["trajectory"].copy()
+    s, e = d["windows"][0]
+    n = e - s + 1
+    traj[s:e + 1] += rng.normal(0.0, noise_m, (n, 3))
+    jump = rng.random(n) < jumps
+    jump[:3] = False            # the grasp's start is where the handle was found
+    dirs = rng.normal(size=(int(jump.sum()), 3))
+    traj[s:e + 1][jump] += dirs / np.linalg.norm(dirs, axis=1, keepdims=True) * rng.uniform(0.02, 0.04, (len(dirs), 1))
+    return traj
+
+
+def test_a_noisy_lid_arc_takes_its_hinge_from_a_robust_circle():
+    """The least-squares circle of a path with jumps is centimetres off, and so is the hinge read from the
+    points (the riser's rim, the handle bar); the RANSAC circle through the frames on the lid's arc is not."""
+    from studio.planning.retarget import fit_arc
+
+    d = _riser_demo()
+    traj = _noisy(d)
+    s, e = d["windows"][0]
+    lsq = fit_arc(traj[s:e + 1])
+    assert lsq is not None and lsq.rms > 0.0025        # too noisy to trust its least-squares circle
+    assert _hinge_error(lsq, d) > 0.01
+    robust = retarget(traj, d["windows"], 30.0, H, RetargetSettings(), object_points=d["object_points"],
+                      grasps=[d["grasp"]])
+    points = retarget(traj, d["windows"], 30.0, H, RetargetSettings(robust_lid_arc=False),
+                      object_points=d["object_points"], grasps=[d["grasp"]])
+    assert _hinge_error(robust.arcs[0], d) < 0.006, _hinge_error(robust.arcs[0], d)
+    assert _hinge_error(points.arcs[0], d) > 0.01
+
+
+def test_a_path_on_no_circle_gives_no_robust_hinge():
+    """Scattered points (no arc) are not fitted: the hinge then comes from the object's points."""
+    from studio.planning.retarget import robust_hinge
+
+    rng = np.random.default_rng(3)
+    path = rng.uniform(-0.1, 0.1, (40, 3))
+    assert robust_hinge(path, np.array([0.0, 1.0, 0.0]), RetargetSettings()) is None
+
+
+def test_the_box_on_a_riser_opens_from_a_noisy_arc():
+    """MuJoCo: the noisy path's robust hinge opens the riser box without pushing it (perceived wide boxes 2009
+    and 2014 were pushed with the hinge read from the points)."""
+    from studio.planning.plan import PlanSettings, plan_demo
+    from studio.sim.demo import simulate_plan
+
+    d = _riser_demo()
+    plan = plan_demo(_noisy(d), d["windows"], 30.0, H, PlanSettings(), object_points=d["object_points"],
+                     grasp_poses=[d["grasp"]])
+    v = simulate_plan(plan, "box_open", H, d["T_world_object"], list(BOX), None, d["extra"])
+    assert plan.valid and v["success"], (plan.validity["problems"][:2], v["reasons"])

@@ -167,7 +167,7 @@ def run_one(bundle_path: Path, offset: np.ndarray | None = None, use_truth: bool
 def _first_problem(plan) -> str | None:
     """The plan's first blocking problem as ``kind: cause`` (None for a valid plan)."""
     for p in plan.validity.get("problems", []):
-        if p.get("kind") in ("unreachable", "collision", "segment", "empty"):
+        if p.get("kind") in ("gripper", "unreachable", "collision", "segment", "empty"):
             return f"{p['kind']}: {str(p.get('cause', ''))[:70]}"
     return None if plan.valid else "invalid"
 
@@ -334,6 +334,8 @@ def failure_name(v: dict, perceived: bool) -> str:
         return "perceived window off the truth's (overlap < 0.6)"
     if v.get("never_seen"):
         return "object never seen without the hand"
+    if str(v.get("plan_problem") or "").startswith("gripper"):
+        return "wider than the gripper (the plan says so)"
     if not v.get("plan_valid", True):
         return f"plan invalid ({v.get('plan_problem') or 'see validity'})"
     reasons = v.get("reasons", [])
@@ -366,7 +368,9 @@ def bench_wide(demos: int, tasks: tuple[str, ...] = TASKS, use_truth: bool = Tru
     bundles = wide_bundles(demos, tasks)
     rows: list[dict] = []
     for (task, seed), path in sorted(bundles.items()):
-        row: dict = {"task": task, "seed": seed, "conditions": [task] + _conditions(path)}
+        row: dict = {"task": task, "seed": seed, "conditions": [task] + _conditions(path),
+                     "narrowest_m": truth_narrowest_m(path, task)}
+        row["fits"] = row["narrowest_m"] is None or row["narrowest_m"] <= panda_opening_m()
         for layer, truth_p in (("truth", True), ("perceived", False)):
             try:
                 v = run_one(path, None, use_truth, truth_perception=truth_p, base_search=base_search)
@@ -395,9 +399,49 @@ def bench_wide(demos: int, tasks: tuple[str, ...] = TASKS, use_truth: bool = Tru
                   f"{f['perceived']}/{f['demos']} ({100 * f['perceived'] / f['demos']:.0f} %)")
     con = Console(width=max(160, Console().width))
     con.print(t)
+    con.print(fit_summary(rows))
     for layer in ("truth", "perceived"):
         causes = Counter(r[layer]["failure"] for r in rows if not r[layer]["success"])
         con.print(f"failures, {'ground-truth windows' if layer == 'truth' else 'perceived end to end'}: "
                   + ("; ".join(f"{k}: {n} ({', '.join(str(r['seed']) for r in rows if r[layer]['failure'] == k)})"
                                for k, n in causes.most_common()) or "none"))
-    return {"rows": rows, "conditions": per}
+    return {"rows": rows, "conditions": per, "fit_summary": fit_summary(rows)}
+
+
+def panda_opening_m() -> float:
+    """The Panda's opening between its finger pads (m), as the grasps and the plan use it."""
+    from studio.grasps import GripperGeometry
+
+    return float(GripperGeometry.panda().max_opening_m)
+
+
+def truth_narrowest_m(bundle_path: Path, task: str) -> float | None:
+    """The ground truth's narrowest horizontal section of a pick's object (m: the smaller footprint side of
+    its ``scene.object.size``, a mug's body without its handle), None for a box (its handle is grasped)."""
+    import json
+
+    if task != "pick_place":
+        return None
+    try:
+        size = json.loads((Path(bundle_path) / "ground_truth.json").read_text())["scene"]["object"]["size"]
+        return round(float(min(size[0], size[1])), 4)
+    except (OSError, ValueError, KeyError, TypeError, IndexError):
+        return None
+
+
+def fit_summary(rows: list[dict]) -> str:
+    """Success over all demonstrations and over those whose object fits the Panda's opening (the truth's
+    narrowest section), per task and layer; the ones beyond the gripper named with their widths."""
+    lines = []
+    for task in sorted({r["task"] for r in rows}):
+        rs = [r for r in rows if r["task"] == task]
+        fit = [r for r in rs if r.get("fits", True)]
+        parts = []
+        for layer, name in (("truth", "ground-truth windows"), ("perceived", "perceived")):
+            ok_all = sum(r[layer]["success"] for r in rs)
+            ok_fit = sum(r[layer]["success"] for r in fit)
+            parts.append(f"{name} {ok_all}/{len(rs)} of all, {ok_fit}/{len(fit)} of those that fit the gripper")
+        beyond = [f"{r['seed']} ({100 * r['narrowest_m']:.1f} cm)" for r in rs if not r.get("fits", True)]
+        lines.append(f"{task}: " + "; ".join(parts) + (f"; beyond the gripper's {100 * panda_opening_m():.0f} cm: "
+                                                       + ", ".join(beyond) if beyond else ""))
+    return "\n".join(lines)

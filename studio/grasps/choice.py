@@ -10,8 +10,11 @@ vertical axis squeezes it across its full body instead, with no lever arm about 
 :func:`body_centre` estimates that axis from the object's cluster: the centre of its footprint's
 bounding box in its horizontal principal axes (robust quantiles), which a one-sided view or a handle
 biases far less than the points' mean (the camera sees the near side densely). :func:`across_body`
-re-ranks the proposals by ``score * exp(-(d / sigma)^2)``, ``d`` the horizontal distance of the closing
-line from that centre, when the object's narrow horizontal extent fits the gripper's opening (less the
+re-ranks the proposals by ``score * exp(-(d / sigma)^2) * exp(-(s / SPAN_SIGMA_M)^2)``, ``d`` the
+horizontal distance of the closing line from that centre and ``s`` how much shorter the object's span
+between the pads (the candidate's ``width``) is than the footprint's narrow extent: a line through the
+axis may still hold a chord, across a top edge with a tilted approach (a 7.95 cm cube held 8 mm under its
+top edge, 6.1 cm between the pads, slipped at lift-off: tuning demo 1088), when the object's narrow horizontal extent fits the gripper's opening (less the
 sampler's width margin); an object wider than the gripper keeps the proposals' own order (a part of it
 is grasped: a bottle's neck, a mug's wall or handle).
 
@@ -26,6 +29,9 @@ import numpy as np
 
 #: horizontal distance (m) of the closing line from the object's axis at which the preference falls to 1/e
 BODY_SIGMA_M = 0.015
+#: how much (m) shorter than the body's narrow extent the span between the pads may be before the preference
+#: falls to 1/e (the extent is a robust quantile, so a square grasp spans 0-5 mm more or less than it)
+SPAN_SIGMA_M = 0.01
 #: footprint quantiles taken as the object's extent (depth noise and stray voxels at the extremes)
 FOOTPRINT_QUANTILES = (0.03, 0.97)
 
@@ -70,7 +76,9 @@ def across_body(candidates: Sequence, points: np.ndarray | None, max_opening_m: 
     centre, ext = fp
     if float(np.min(ext)) > max_opening_m - margin_m:
         return 0, None
+    narrow = float(np.min(ext))
     keyed = [float(c.score) * float(np.exp(-(line_distance(c.T_world_grasp, centre) / sigma_m) ** 2))
+             * float(np.exp(-(max(0.0, narrow - float(getattr(c, "width", narrow))) / SPAN_SIGMA_M) ** 2))
              for c in candidates]
     k = int(np.argmax(keyed))
     if k == 0:

@@ -130,7 +130,8 @@ def plan_demo(trajectory_world: np.ndarray, windows: list[list[int]], fps: float
 
 
 def _blocking(plan: Plan) -> int:
-    return sum(p["kind"] in ("unreachable", "collision", "segment", "empty") for p in plan.validity["problems"])
+    return sum(p["kind"] in ("unreachable", "collision", "segment", "empty", "gripper")
+               for p in plan.validity["problems"])
 
 
 def _plan_searched_base(model, st: PlanSettings, args: tuple) -> Plan:
@@ -295,12 +296,11 @@ def plan_extraction(bundle, extraction, settings: PlanSettings | None = None, us
     if extraction.table_height is None:
         raise StudioError("no table plane was found in the depth: planning needs the table height; check depth")
     pts = None
-    for k in range(extraction.n_frames):
-        ob, hb = extraction.object_boxes[k], extraction.hand_boxes[k]
-        if ob is not None and (hb is None or hb[0] > ob[2] or hb[2] < ob[0] or hb[1] > ob[3] or hb[3] < ob[1]):
-            pts = object_points(bundle.depth(k), bundle.meta.K, bundle.meta.T_world_camera, ob, extraction.table_height)
-            if pts is not None:
-                break
+    for k in _hand_free_frames(extraction):
+        pts = object_points(bundle.depth(k), bundle.meta.K, bundle.meta.T_world_camera, extraction.object_boxes[k],
+                            extraction.table_height)
+        if pts is not None:
+            break
     tcp = None
     if extraction.tongs and extraction.tongs.get("T_world_tcp"):
         tcp = [None if T is None else np.asarray(T) for T in extraction.tongs["T_world_tcp"]]
@@ -312,7 +312,59 @@ def plan_extraction(bundle, extraction, settings: PlanSettings | None = None, us
     plan.warnings = warnings + plan.warnings
     if not plan.valid and st.hand and any(inf.get("source") == "hand" for inf in info):
         plan = _without_hand_pose(bundle, extraction, st, user_grasps, pts, tcp, plan)
+    _gripper_fit(plan, st)
     return plan
+
+
+def _gripper_fit(plan: Plan, st: PlanSettings) -> None:
+    """An object wider than the gripper opens (its narrowest section, measured on the grasp proposals'
+    cluster: :mod:`studio.grasps.fit`) makes the plan invalid with a ``gripper`` problem first in its
+    validity report, naming both widths and the fixes (a physical limit: no plan of this robot lifts it);
+    one at the opening's limit gets a warning. Windows the user grasped, hinges and tongs are not judged."""
+    from studio.grasps import GripperGeometry
+    from studio.grasps.fit import gripper_fit_problem, tight_fit_warning
+
+    opening = (GripperGeometry.ur() if st.robot == "ur5" else GripperGeometry.panda()).max_opening_m
+    for inf in (plan.grasp or {}).get("windows", []):
+        width = inf.get("narrowest_m")
+        problem = gripper_fit_problem(width, opening, plan.robot, inf["window"])
+        if problem is not None:
+            plan.validity["problems"].insert(0, problem)
+            plan.validity["valid"] = False
+            plan.warnings.insert(0, f"{problem['cause']}; {problem['fix']}")
+        elif (tight := tight_fit_warning(width, opening, inf["window"])) is not None:
+            plan.warnings.append(tight)
+
+
+def _hand_free_frames(extraction):
+    """The frames (in order) whose object box the hand's box does not overlap."""
+    for k in range(extraction.n_frames):
+        ob, hb = extraction.object_boxes[k], extraction.hand_boxes[k]
+        if ob is not None and (hb is None or hb[0] > ob[2] or hb[2] < ob[0] or hb[1] > ob[3] or hb[3] < ob[1]):
+            yield k
+
+
+def _narrowest(bundle, extraction, res, contact, gripper) -> float | None:
+    """The object's narrowest horizontal section (m, :func:`studio.grasps.fit.narrowest_width`) on the grasp
+    proposals' cluster ``res`` (at the window's start, the hand beside it). One wider than the opening is
+    measured again on the first frame without the hand over the object, and the smaller kept: a hand merged
+    into the cluster widens it, and the plan must not call an object too wide that is not."""
+    from studio.grasps.fit import MEASURE_TOLERANCE_M, narrowest_width
+
+    found = None if res is None or res.cluster is None else narrowest_width(res.cluster.points)
+    if found is None or found[0] <= gripper.max_opening_m + MEASURE_TOLERANCE_M:
+        return None if found is None else found[0]
+    width = found[0]
+    for k in _hand_free_frames(extraction):
+        try:
+            free = _proposals(bundle, extraction, k, contact, gripper, 1)
+        except Exception:       # a failed proposal: keep the first measurement
+            break
+        again = None if free.cluster is None else narrowest_width(free.cluster.points)
+        if again is not None:
+            width = min(width, again[0])
+        break
+    return width
 
 
 def _without_hand_pose(bundle, extraction, st: PlanSettings, user_grasps, pts, tcp, plan: Plan) -> Plan:
@@ -348,6 +400,10 @@ def _seat(poses: list, info: list[dict], object_points, table_height: float, st:
 
 
 HINGE_CANDIDATES = 10
+#: proposals asked for a carry's grasp: the body re-ranking (:func:`studio.grasps.choice.across_body`) needs a
+#: grasp through the object's axis among them; the 5 best-ranked of a 5.2 cm mug were all 1.6-4.2 cm off it
+#: (a chord: it turned out of the pads), the 20 best held one 1 mm off (tuning demo 1028)
+BODY_CANDIDATES = 20
 HANDLE_SCORE_RATIO = 0.75
 
 
@@ -497,7 +553,7 @@ def choose_grasps(bundle, extraction, settings: PlanSettings, user_grasps: dict 
         ok = np.all(np.isfinite(seg), axis=1)
         contact = seg[int(np.argmax(ok))] if ok.any() else None
         try:
-            res = _proposals(bundle, extraction, s, contact, gripper, HINGE_CANDIDATES if hinge else 5)
+            res = _proposals(bundle, extraction, s, contact, gripper, HINGE_CANDIDATES if hinge else BODY_CANDIDATES)
         except Exception as exc:      # a failed proposal must not stop planning
             res = None
             warnings.append(f"window [{s}, {e}]: grasp proposals failed ({exc}); using the grasp offset")
@@ -525,4 +581,7 @@ def choose_grasps(bundle, extraction, settings: PlanSettings, user_grasps: dict 
             why = "; ".join(res.warnings) if res is not None and res.warnings else "no grasp found"
             info.append({"window": [s, e], "source": "offset", "why": f"no grasp proposal ({why})"})
             warnings.append(f"window [{s}, {e}]: no grasp proposal ({why}); using the grasp offset")
+        width = None if hinge else _narrowest(bundle, extraction, res, contact, gripper)
+        if width is not None:
+            info[-1]["narrowest_m"] = round(width, 4)
     return poses, info, warnings

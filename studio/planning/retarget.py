@@ -79,6 +79,15 @@ class RetargetSettings(BaseModel):
                                        "circle (RMS, m) keeps the circle's centre as the hinge: every point on the lid "
                                        "turns about the hinge, so a clean arc locates it to millimetres, the object's "
                                        "points only to 1-3 cm (a box on a riser, a handle above the lid)")
+    robust_lid_arc: bool = Field(True, description="a lid path farther than lid_arc_trust_rms_m from its "
+                                 "least-squares circle takes its hinge from a robust circle (robust_hinge) before "
+                                 "the object's points")
+    lid_arc_inlier_m: float = Field(0.006, gt=0.0, le=0.05, description="a noisy lid path's points within this "
+                                    "distance (m) of a robust circle (RANSAC, horizontal axis) are on the lid's arc; "
+                                    "frames where the grasp point jumped are not")
+    lid_arc_min_inliers: float = Field(0.6, ge=0.0, le=1.0, description="the robust circle gives the hinge when this "
+                                       "share of the path lies on it over at least arc_min_deg; else the hinge comes "
+                                       "from the object's points")
     hinge_edge_quantile: float = Field(0.98, ge=0.5, le=1.0, description="quantile of the object's points across the "
                                        "hinge axis taken as the box's far edge (the hinge)")
     lid_top_quantile: float = Field(0.9, ge=0.5, le=1.0, description="quantile of the object's point heights taken as "
@@ -199,7 +208,11 @@ def refine_lid_arc(arc: Arc, path: np.ndarray, p_handle: np.ndarray, object_poin
     axis /= np.linalg.norm(axis)
     centre = arc.centre.copy()
     pts = None if object_points is None else np.asarray(object_points, float).reshape(-1, 3)
-    if pts is not None and len(pts) >= 50 and arc.rms > settings.lid_arc_trust_rms_m:
+    robust = robust_hinge(path, axis, settings) \
+        if settings.robust_lid_arc and arc.rms > settings.lid_arc_trust_rms_m else None
+    if robust is not None:
+        centre = robust
+    elif pts is not None and len(pts) >= 50 and arc.rms > settings.lid_arc_trust_rms_m:
         d = np.cross(axis, [0.0, 0.0, 1.0])
         if (arc.centre - p_handle) @ d < 0:
             d = -d                                    # from the handle towards the hinge
@@ -218,6 +231,35 @@ def refine_lid_arc(arc: Arc, path: np.ndarray, p_handle: np.ndarray, object_poin
         axis, ang = -axis, -ang
     r = float(np.median(np.linalg.norm(v, axis=1)))
     return Arc(centre=centre, axis=axis, radius=r, angles=ang, rms=arc.rms)
+
+
+def robust_hinge(path: np.ndarray, axis: np.ndarray, settings: RetargetSettings) -> np.ndarray | None:
+    """The hinge (a point on it, world m) of a noisy lid path ``path`` (N, 3) turning about the horizontal
+    unit ``axis``: a RANSAC circle (:func:`studio.grasps.circle.ransac_circle`) in the vertical plane across
+    the axis, through the points within ``lid_arc_inlier_m`` of it. The least-squares circle of a perceived
+    path is pulled centimetres off by the few frames where the grasp point jumps (to the hand's edge, a
+    depth hole), and the object's points put the hinge at a riser's rim or under the handle bar (wide boxes
+    pushed: docs/robot.md); most of a perceived path still lies on the lid's circle. None when under
+    ``lid_arc_min_inliers`` of the path is on one circle, the inliers sweep less than ``arc_min_deg`` or
+    the radius is under ``hinge_min_radius_m``."""
+    from studio.grasps.circle import ransac_circle
+
+    P = np.asarray(path, float).reshape(-1, 3)
+    P = P[np.all(np.isfinite(P), axis=1)]
+    if len(P) < 8:
+        return None
+    e_u = np.cross(axis, [0.0, 0.0, 1.0])
+    e_u /= max(float(np.linalg.norm(e_u)), 1e-9)
+    uz = np.stack([(P - P[0]) @ e_u, P[:, 2] - P[0, 2]], axis=1)
+    circ = ransac_circle(uz, settings.lid_arc_inlier_m, iterations=300, max_radius=0.6)
+    if circ is None or circ.inlier_fraction < settings.lid_arc_min_inliers or circ.radius < settings.hinge_min_radius_m:
+        return None
+    rel = uz[circ.inliers] - circ.centre
+    ang = np.unwrap(np.arctan2(rel[:, 1], rel[:, 0]))
+    if np.degrees(float(np.ptp(ang))) < settings.arc_min_deg:
+        return None
+    along = float(np.mean((P - P[0]) @ axis))
+    return P[0] + circ.centre[0] * e_u + np.array([0.0, 0.0, circ.centre[1]]) + along * axis
 
 
 _HINGE_MEMO = Memo(64)
