@@ -312,7 +312,8 @@ def plan_extraction(bundle, extraction, settings: PlanSettings | None = None, us
     plan.warnings = warnings + plan.warnings
     if not plan.valid and st.hand and any(inf.get("source") == "hand" for inf in info):
         plan = _without_hand_pose(bundle, extraction, st, user_grasps, pts, tcp, plan)
-    _gripper_fit(plan, st)
+    if getattr(bundle.meta, "task", None) != "box_open":      # a box is opened by its handle, never held whole
+        _gripper_fit(plan, st)
     return plan
 
 

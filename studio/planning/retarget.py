@@ -85,9 +85,11 @@ class RetargetSettings(BaseModel):
     lid_arc_inlier_m: float = Field(0.006, gt=0.0, le=0.05, description="a noisy lid path's points within this "
                                     "distance (m) of a robust circle (RANSAC, horizontal axis) are on the lid's arc; "
                                     "frames where the grasp point jumped are not")
-    lid_arc_min_inliers: float = Field(0.6, ge=0.0, le=1.0, description="the robust circle gives the hinge when this "
+    lid_arc_min_inliers: float = Field(0.8, ge=0.0, le=1.0, description="the robust circle gives the hinge when this "
                                        "share of the path lies on it over at least arc_min_deg; else the hinge comes "
                                        "from the object's points")
+    lid_hinge_height_tol_m: float = Field(0.02, ge=0.0, le=0.2, description="a robust hinge farther than this "
+                                          "(m) in height from the lid's rim (object points) is not used")
     hinge_edge_quantile: float = Field(0.98, ge=0.5, le=1.0, description="quantile of the object's points across the "
                                        "hinge axis taken as the box's far edge (the hinge)")
     lid_top_quantile: float = Field(0.9, ge=0.5, le=1.0, description="quantile of the object's point heights taken as "
@@ -210,6 +212,12 @@ def refine_lid_arc(arc: Arc, path: np.ndarray, p_handle: np.ndarray, object_poin
     pts = None if object_points is None else np.asarray(object_points, float).reshape(-1, 3)
     robust = robust_hinge(path, axis, settings) \
         if settings.robust_lid_arc and arc.rms > settings.lid_arc_trust_rms_m else None
+    if robust is not None and pts is not None and len(pts) >= 50:
+        # the hinge is on the box's rim, under the lid's top: a circle through most of a path that drifts
+        # smoothly (perceived box 1001: 83 % of it within 6 mm of a circle 3.8 cm too low) is not the lid's
+        z_rim = float(np.quantile(pts[:, 2], settings.lid_top_quantile)) - settings.lid_thickness_m
+        if abs(float(robust[2]) - z_rim) > settings.lid_hinge_height_tol_m:
+            robust = None
     if robust is not None:
         centre = robust
     elif pts is not None and len(pts) >= 50 and arc.rms > settings.lid_arc_trust_rms_m:
