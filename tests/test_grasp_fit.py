@@ -77,3 +77,18 @@ def test_ransac_circle_ignores_the_handle():
     c = ransac_circle(np.vstack([ring, handle]) + [0.2, 0.1], 0.002)
     assert c is not None and np.linalg.norm(c.centre - [0.2, 0.1]) < 0.002 and abs(c.radius - 0.03) < 0.002
     assert 0.65 < c.inlier_fraction < 0.8
+
+
+def test_a_slide_of_a_wide_object_is_a_warning_not_a_problem():
+    """Dragged along the table a wide object needs no grasp round it (tuning demo 1043: a 12 cm cube slid)."""
+    from studio.planning.plan import Plan, PlanSettings, _gripper_fit
+
+    traj = np.column_stack([np.linspace(0.0, 0.2, 40), np.zeros(40), np.full(40, 0.80)])
+    plan = Plan(robot="panda", joint_names=[], times=np.zeros(1), positions=np.zeros((1, 7)), gripper=np.zeros(1),
+                ee_poses=np.zeros((1, 4, 4)), validity={"valid": True, "problems": []}, warnings=[], skills=[],
+                grasp={"windows": [{"window": [5, 30], "source": "proposal", "narrowest_m": 0.12}]})
+    _gripper_fit(plan, PlanSettings(), traj)
+    assert plan.valid and "slides it along the table" in plan.warnings[0]
+    traj[15:25, 2] += 0.1          # lifted: the problem again
+    _gripper_fit(plan, PlanSettings(), traj)
+    assert not plan.valid and plan.validity["problems"][0]["kind"] == "gripper"

@@ -313,15 +313,22 @@ def plan_extraction(bundle, extraction, settings: PlanSettings | None = None, us
     if not plan.valid and st.hand and any(inf.get("source") == "hand" for inf in info):
         plan = _without_hand_pose(bundle, extraction, st, user_grasps, pts, tcp, plan)
     if getattr(bundle.meta, "task", None) != "box_open":      # a box is opened by its handle, never held whole
-        _gripper_fit(plan, st)
+        _gripper_fit(plan, st, extraction.trajectory_world)
     return plan
 
 
-def _gripper_fit(plan: Plan, st: PlanSettings) -> None:
+#: a window whose demonstrated path rises less than this (m) above its start slides the object on the table
+SLIDE_RISE_M = 0.02
+
+
+def _gripper_fit(plan: Plan, st: PlanSettings, trajectory_world: np.ndarray | None = None) -> None:
     """An object wider than the gripper opens (its narrowest section, measured on the grasp proposals'
     cluster: :mod:`studio.grasps.fit`) makes the plan invalid with a ``gripper`` problem first in its
     validity report, naming both widths and the fixes (a physical limit: no plan of this robot lifts it);
-    one at the opening's limit gets a warning. Windows the user grasped, hinges and tongs are not judged."""
+    one at the opening's limit gets a warning. A slide along the table (the window's path in
+    ``trajectory_world`` (N, 3) rises less than :data:`SLIDE_RISE_M`) can be dragged without closing round
+    the object (a 12 cm cube slid to its place, tuning demo 1043): a warning, not a problem. Windows the user
+    grasped, hinges and tongs are not judged."""
     from studio.grasps import GripperGeometry
     from studio.grasps.fit import gripper_fit_problem, tight_fit_warning
 
@@ -329,6 +336,14 @@ def _gripper_fit(plan: Plan, st: PlanSettings) -> None:
     for inf in (plan.grasp or {}).get("windows", []):
         width = inf.get("narrowest_m")
         problem = gripper_fit_problem(width, opening, plan.robot, inf["window"])
+        if problem is not None and trajectory_world is not None:
+            s, e = inf["window"]
+            seg = np.asarray(trajectory_world, float)[s:e + 1]
+            seg = seg[np.all(np.isfinite(seg), axis=1)]
+            if len(seg) and float(np.max(seg[:, 2]) - seg[0, 2]) < SLIDE_RISE_M:
+                plan.warnings.append(f"{problem['cause']}; the demonstration slides it along the table, so the "
+                                     f"plan drags it: it cannot be lifted ({problem['fix']})")
+                continue
         if problem is not None:
             plan.validity["problems"].insert(0, problem)
             plan.validity["valid"] = False
