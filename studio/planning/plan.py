@@ -305,6 +305,10 @@ def plan_extraction(bundle, extraction, settings: PlanSettings | None = None, us
     if extraction.tongs and extraction.tongs.get("T_world_tcp"):
         tcp = [None if T is None else np.asarray(T) for T in extraction.tongs["T_world_tcp"]]
     st = settings or PlanSettings()
+    if getattr(bundle.meta, "task", None) == "pick_place" and st.retarget.articulated == "auto":
+        # the user declared a pick-and-place: nothing turns about a hinge (a slide's gently curving path fitted
+        # a circle and was followed as a lid, the grasp a "handle" at a bottle's neck: tuning slides 1006, 1012)
+        st = st.model_copy(update={"retarget": st.retarget.model_copy(update={"articulated": "no"})})
     poses, info, warnings = choose_grasps(bundle, extraction, st, user_grasps, pts)
     _seat(poses, info, pts, extraction.table_height, st)
     plan = plan_demo(extraction.trajectory_world, extraction.contact_windows, extraction.fps, extraction.table_height,
