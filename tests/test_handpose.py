@@ -206,13 +206,13 @@ def test_a_proposal_near_the_hand_orientation_gives_the_position():
     g = hand_to_gripper(hand_points(pinch=True), "right")
     near = make_T(g.R @ rot_z(0.2), [0.3, 0.0, 0.1])
     far = make_T(rot_z(1.5) @ g.R, [0.5, 0.0, 0.1])
-    cand = [SimpleNamespace(T_world_grasp=far, to_json=lambda: {"score": 1.0}),
-            SimpleNamespace(T_world_grasp=near, to_json=lambda: {"score": 0.5})]
+    cand = [SimpleNamespace(T_world_grasp=far, width=0.03, to_json=lambda: {"score": 1.0}),
+            SimpleNamespace(T_world_grasp=near, width=0.03, to_json=lambda: {"score": 0.5})]
     T, info = _hand_grasp(g, SimpleNamespace(candidates=cand), PlanSettings(), GripperGeometry.panda(), 0, 5)
     assert np.allclose(T, near) and info["rank"] == 1 and info["angle_to_hand_deg"] < 15
     # among grasps that agree with the hand, the better-ranked one wins (not the one nearest the hand)
     ok20 = make_T(g.R @ rot_z(np.radians(20)), [0.2, 0.0, 0.1])
-    both = [SimpleNamespace(T_world_grasp=ok20, to_json=lambda: {"score": 1.0}), cand[1]]
+    both = [SimpleNamespace(T_world_grasp=ok20, width=0.03, to_json=lambda: {"score": 1.0}), cand[1]]
     T3, info3 = _hand_grasp(g, SimpleNamespace(candidates=both), PlanSettings(), GripperGeometry.panda(), 0, 5)
     assert np.allclose(T3, ok20) and info3["rank"] == 0
     T2, info2 = _hand_grasp(g, SimpleNamespace(candidates=cand[:1]), PlanSettings(), GripperGeometry.panda(), 0, 5)
@@ -221,6 +221,11 @@ def test_a_proposal_near_the_hand_orientation_gives_the_position():
     power = hand_to_gripper(hand_points(curl=0.7), "right")
     _, info4 = _hand_grasp(power, None, PlanSettings(), GripperGeometry.panda(), 0, 5)
     assert power.grasp == "power" and info4["pre_close"] is None
+    # a pinch copied onto a proposal approaches at least 2 cm wider than the object there (the fingers pass
+    # round it, not onto it): a 6.4 cm toy under a 8 cm gripper means fully open
+    wide = [SimpleNamespace(T_world_grasp=near, width=0.064, to_json=lambda: {"score": 0.5})]
+    _, info5 = _hand_grasp(g, SimpleNamespace(candidates=wide), PlanSettings(), GripperGeometry.panda(), 0, 5)
+    assert info["pre_close"] > 0 and info5["pre_close"] == 0.0
 
 
 def test_synthetic_hand_round_trip_through_its_ground_truth(synth_bundle):

@@ -167,3 +167,19 @@ def test_a_detector_point_inside_the_palm_stands_and_one_off_it_gives_way():
     assert out.source == ["detector (agrees)"] * 2 + ["keypoints"] * 2
     np.testing.assert_allclose(out.camera[:, 2], [0.51, 0.51, 0.5, 0.5])
     assert hand_points(dets, poses(kp), np.eye(4), agree_m=0.0).source == ["keypoints"] * 4
+
+
+def test_a_window_is_held_one_way_a_frame_read_as_another_grasp_type_is_bridged():
+    """Pick_place seed 0 with the lite landmarks: the window's first two frames read as a power grasp (palm
+    point), the rest as a pinch (tips' midpoint, 6 cm away): the path must not step by the difference."""
+    n = 12
+    pts = [[0.0, 0.0, 0.5]] * 2 + [[0.06, 0.0, 0.5]] * 10      # palm point, then the pinch point
+    hp = poses(pts, grasp="pinch")
+    hp.gripper[0].grasp = hp.gripper[1].grasp = "power"
+    dets = [det([0.0, 0.0, 0.52]) for _ in range(n)]           # the detector's point: in the palm, 2 cm deeper
+    out = hand_points(dets, hp, np.eye(4), windows=[[0, 11]])
+    assert out.why[0] == "grasp type power in a window held as pinch" and out.source[:2] == ["detector+offset"] * 2
+    np.testing.assert_allclose(out.camera, [[0.06, 0.0, 0.5]] * n, atol=1e-9)   # one convention, no step
+    # outside a window nothing changes: the power frames keep their own point
+    free = hand_points(dets, hp, np.eye(4))
+    assert free.source[:2] == ["keypoints"] * 2

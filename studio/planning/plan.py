@@ -22,6 +22,10 @@ from studio.planning.retarget import EEPlan, RetargetSettings, retarget
 from studio.robot.placement import BaseSearchSettings
 
 PLAN_VERSION = 1
+#: how much wider than the object (m, between the pads) the gripper approaches when it copies a pinch's opening:
+#: the fingers must pass round the object, not land on it (pick_place seed 0: a 3.4 cm pinch opening over a
+#: 6.4 cm toy pressed it down and the toy turned out of the grip)
+APPROACH_CLEARANCE_M = 0.02
 
 
 class PlanSettings(BaseModel):
@@ -517,15 +521,19 @@ def _hand_grasp(hand, res, settings: PlanSettings, gripper, s: int, e: int) -> t
 
     # a pinch's tips sit across the object: the gripper approaches opened that wide (+2 cm); in a power grasp
     # the fingers wrap past the thumb (a 2 cm aperture round a 6 cm toy), so the gripper approaches open
-    pre_close = float(np.clip(1.0 - (hand.opening_m + 0.02) / gripper.max_opening_m, 0.0, 0.8)) \
+    pre_close = float(np.clip(1.0 - (hand.opening_m + APPROACH_CLEARANCE_M) / gripper.max_opening_m, 0.0, 0.8)) \
         if hand.grasp == "pinch" else None
-    info = {"window": [s, e], "source": "hand", "hand": {**hand.to_json(), "pre_close": pre_close},
+    info: dict[str, Any] = {"window": [s, e], "source": "hand", "hand": {**hand.to_json(), "pre_close": pre_close},
             "pre_close": pre_close}
     if res is not None and res.candidates:
         found = _agreeing_with_hand(res.candidates, hand.R, settings.hand_match_deg)
         if found is not None:
             k, ang = found
             best = res.candidates[k]
+            if pre_close is not None:   # the fingers must still pass round the object where the proposal closes
+                clear = 1.0 - (float(best.width) + APPROACH_CLEARANCE_M) / gripper.max_opening_m
+                pre_close = float(np.clip(min(pre_close, clear), 0.0, 0.8))
+                info["pre_close"] = info["hand"]["pre_close"] = pre_close
             info.update(why=f"orientation of the demonstrator's hand ({hand.grasp} grasp); the grasp proposal "
                         f"{ang:.0f} deg from it gives the position", **best.to_json(), rank=k,
                         angle_to_hand_deg=round(ang, 1))

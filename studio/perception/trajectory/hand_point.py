@@ -129,6 +129,29 @@ def _stretch(k: int, cuts: list[int], n: int) -> tuple[int, int]:
     return lo, hi
 
 
+def _one_grasp_type_per_window(handpose, windows: Sequence[Sequence[int]], why: list[str | None]) -> None:
+    """Inside a contact window the hand holds the object one way: frames whose grasp type is not the
+    window's commonest among its trusted frames are not trusted (``why`` set in place). A pinch point (between
+    the tips) and a palm point lie centimetres apart on the same hand, so a type read differently for a
+    frame or two would move the held object's path by that much (pick_place seed 0 with the lite landmark
+    model: power for the window's first two frames, then pinch: a 5.9 cm step the robot followed after it
+    had closed, and the toy turned out of the gripper); those frames get the detector's point moved by the
+    offset of the window's other frames instead."""
+    if handpose is None:
+        return
+    for w in windows:
+        s, e = int(w[0]), int(w[1])
+        types = [handpose.gripper[k].grasp for k in range(max(s, 0), min(e + 1, len(why)))
+                 if why[k] is None and handpose.gripper[k] is not None]
+        if not types:
+            continue
+        common = max(set(types), key=types.count)
+        for k in range(max(s, 0), min(e + 1, len(why))):
+            g = handpose.gripper[k]
+            if why[k] is None and g is not None and g.grasp != common:
+                why[k] = f"grasp type {g.grasp} in a window held as {common}"
+
+
 def hand_points(hand_dets: Sequence, handpose, T_world_camera: np.ndarray, min_palm_measured: int = 4,
                 bridge_frames: int = 15, windows: Sequence[Sequence[int]] = (), min_measured: int = 11,
                 agree_m: float = 0.02) -> HandPoints:
@@ -154,6 +177,7 @@ def hand_points(hand_dets: Sequence, handpose, T_world_camera: np.ndarray, min_p
         if reason is None:
             kp[k] = T_cw[:3, :3] @ np.asarray(g.point, dtype=np.float64) + T_cw[:3, 3]
         why.append(reason)
+    _one_grasp_type_per_window(handpose, windows, why)
     has_det = np.all(np.isfinite(det), axis=1)
     offsets = {k: kp[k] - det[k] for k in range(n) if why[k] is None and has_det[k]}
     agrees = {k for k, off in offsets.items() if float(np.linalg.norm(off)) <= agree_m}
