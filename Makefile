@@ -26,7 +26,7 @@ serve: install
 
 # ruff (pyflakes, bugbear, complexity) and mypy, configured in pyproject.toml; `make test` runs it first
 lint: install
-	$(VENV)/bin/ruff check studio app tests examples
+	$(VENV)/bin/ruff check studio app benchmarks tests examples
 	$(VENV)/bin/mypy
 
 test: install browser lint

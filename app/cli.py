@@ -330,10 +330,10 @@ def cmd_serve(args) -> int:
 
 def cmd_bench(args) -> int:
     if args.what == "ui":   # the browser benchmark lives with the app (headless Chromium)
-        from app.bench_ui import main as bench_ui_main
+        from benchmarks.ui import main as bench_ui_main
 
         return bench_ui_main(["--runs", str(args.repeats)])
-    from studio.bench import run_bench
+    from benchmarks import run_bench
 
     run_bench(args.what, args)
     return 0
@@ -675,7 +675,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--noise-px", type=float, default=3.0, help="handpose: pixel noise added to the true keypoints")
     s.add_argument("--throughput-demos", type=int, default=16, help="dataset: demos timed with 1 and 2 workers")
     s.add_argument("--moves", default=None, help="robot: also run the seeds with the demonstration moved on the "
-                   "table ('all' or comma-separated names of studio.bench.robot.MOVES)")
+                   "table ('all' or comma-separated names of benchmarks.robot.MOVES)")
     s.add_argument("--fixed-base", action="store_true", help="robot: plan from the fixed default base (no search)")
     s.add_argument("--tasks", default=None, help="robot: comma-separated tasks (default pick_place,box_open)")
     s.add_argument("--wide-demos", type=int, default=0, help="robot: also the grasps among the first N wide test "

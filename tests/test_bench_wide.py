@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from studio.bench.wide import bundle_path, demo_list, expected_windows, judge, per_condition
+from benchmarks.wide import bundle_path, demo_list, expected_windows, judge, per_condition
 from studio.errors import SettingsError
 from studio.synth.conditions import TEST_SEEDS, TUNING_SEEDS, Conditions
 

@@ -9,7 +9,7 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from studio.bench.wide import oracle_grasp_points, oracle_hand_annotations
+from benchmarks.wide import oracle_grasp_points, oracle_hand_annotations
 from studio.perception.hands.detection import HandDetection
 
 

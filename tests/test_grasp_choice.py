@@ -17,7 +17,7 @@ import pytest
 os.environ.setdefault("MUJOCO_GL", "egl")
 
 from studio.grasps.choice import across_body, body_centre, line_distance  # noqa: E402
-from studio.sim.testing import top_down  # noqa: E402
+from benchmarks.scripted import top_down  # noqa: E402
 from studio.transforms import make_T, rot_z  # noqa: E402
 
 H = 0.75
@@ -65,7 +65,7 @@ def test_across_the_body_is_chosen_when_it_fits_and_not_when_it_does_not():
 def _pick_mug(offset_obj_xy):
     from studio.robot.models import load_robot
     from studio.sim import build_sim_scene, execute
-    from studio.sim.testing import pick_place_plan
+    from benchmarks.scripted import pick_place_plan
     from studio.sim.verdict import judge
 
     sc = build_sim_scene(load_robot("panda"), "pick_place", H, make_T(rot_z(YAW), [0.05, 0.0, H]), MUG,

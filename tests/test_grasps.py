@@ -7,7 +7,7 @@ import pytest
 from pydantic import ValidationError
 
 from studio.grasps import GraspError, GraspResult, GraspSettings, GripperGeometry, propose_grasps, snap
-from studio.grasps.bench import grasp_errors, valid_grasp_reference
+from benchmarks.grasps import grasp_errors, valid_grasp_reference
 from studio.grasps.candidates import GraspCandidate, estimate_normals
 from studio.grasps.cloud import box_overlap_fraction, fusion_frames, voxel_downsample
 from studio.grasps.segment import euclidean_clusters, remove_planes, segment_object
@@ -273,7 +273,7 @@ def test_snap_moves_an_edit_to_the_nearest_candidate():
 # -- MuJoCo check of grasps on the true object --------------------------------------------------------
 
 def test_sim_check_lifts_the_toy_with_the_proposal_and_fails_bad_grasps(bundles):
-    from studio.grasps.bench import sim_check_seed
+    from benchmarks.grasps import sim_check_seed
     from studio.grasps.simcheck import GraspSim
 
     b = bundles["pick_place"]
@@ -339,8 +339,8 @@ def test_a_mug_is_grasped_across_its_body_not_at_its_rim():
     slips in MuJoCo (tests/test_grasp_choice.py); the plan's choice (:func:`studio.grasps.choice.across_body`)
     takes a proposal whose closing line passes within 1.5 cm of the axis. Needs the wide demo rendered by
     ``studio bench perception --wide``."""
-    from studio.bench.robot import truth_extraction
-    from studio.bench.wide import bundle_path
+    from benchmarks.robot import truth_extraction
+    from benchmarks.wide import bundle_path
     from studio.grasps import propose_grasps
     from studio.grasps.choice import across_body, line_distance
     from studio.io import open_bundle

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from studio.bench.hands import idle_hand_pixel, wide_conditions
+from benchmarks.hands import idle_hand_pixel, wide_conditions
 
 
 def _gt(idle_xy):

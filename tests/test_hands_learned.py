@@ -275,7 +275,7 @@ def test_very_dark_hand_gives_boxes_or_a_clear_warning(tmp_path, clip):
 
 @needs_models
 def test_no_hand_on_the_visp_sequence(tmp_path):
-    from studio.bench.hands import _visp_bundle
+    from benchmarks.hands import _visp_bundle
 
     p = _visp_bundle(tmp_path / "visp")
     if p is None:

@@ -210,7 +210,7 @@ def test_a_handle_near_its_hinge_is_a_lid_by_the_boxs_geometry_and_a_carry_is_no
     hand ends lower than it started, so the rise test misses the lid; the fitted centre on the box's top
     far edge says it is one. A carry over the same box's points is not."""
     from studio.planning.retarget import is_hinge_motion, lid_by_geometry
-    from studio.sim.testing import lid_demo
+    from benchmarks.scripted import lid_demo
 
     H = 0.75
     d = lid_demo((0.16, 0.12, 0.08), make_T(np.eye(3), [0.0, -0.05, H]), H, handle_in_lid_x=0.088)

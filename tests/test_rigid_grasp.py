@@ -1,7 +1,7 @@
 """Rigid objects of other shapes and sizes: the simulated scene holds them, and a seated grasp keeps them.
 
 Cubes, cylinders (a can, a mug with its handle, a bottle) and spheres of several sizes, picked top-down
-by a scripted Panda plan (:mod:`studio.sim.testing`) at the depth :func:`studio.grasps.depth.seat_grasp`
+by a scripted Panda plan (:mod:`benchmarks.scripted`) at the depth :func:`studio.grasps.depth.seat_grasp`
 chooses, must be lifted, carried and put down by the verdict of issue 4. A ball held just below its top
 (the depth that made a smooth object slip out) is squeezed out: the test shows the cause it guards.
 """
@@ -21,7 +21,7 @@ from studio.grasps.depth import seat_grasp, seated_height  # noqa: E402
 from studio.robot.models import load_robot  # noqa: E402
 from studio.sim import build_sim_scene, execute  # noqa: E402
 from studio.sim.scene import rigid_mass  # noqa: E402
-from studio.sim.testing import pick_place_plan  # noqa: E402
+from benchmarks.scripted import pick_place_plan  # noqa: E402
 from studio.sim.verdict import judge  # noqa: E402
 from studio.transforms import make_T, rot_z  # noqa: E402
 

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from studio.robot import RobotError, default_T_world_robot, load_robot
-from studio.robot.bench import demo_segments, top_down
+from benchmarks.planning import demo_segments, top_down
 from studio.robot.collision import make_checker
 from studio.robot.ik import fk_world, solve_path, solve_pose
 from studio.robot.planning import motion_step, motion_valid, plan_free
@@ -346,7 +346,7 @@ def test_plan_sequence_refuses_a_plan_of_hours(panda, table):
 
 
 def test_bench_planning_runs(capsys):
-    from studio.robot.bench import bench_planning
+    from benchmarks.planning import bench_planning
 
     out = bench_planning(repeats=1, reach=False)
     assert out["sequence_ms"]["ok"] and out["rrtconnect_wall_ms"]["solved"] == "5/5"
@@ -373,7 +373,7 @@ def test_plan_sequence_free_motion_with_its_own_obstacles(panda, table):
 
 
 def test_bench_window_overlap_names_perception_failures():
-    from studio.bench.robot import _cause, window_overlap
+    from benchmarks.robot import _cause, window_overlap
 
     assert window_overlap([[50, 110]], [[49, 112]]) > 0.9
     assert window_overlap([[32, 68]], [[49, 112]]) < 0.3          # ends early: most of the turn missed

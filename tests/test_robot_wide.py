@@ -17,7 +17,7 @@ import pytest
 os.environ.setdefault("MUJOCO_GL", "egl")
 
 from studio.planning.retarget import RetargetSettings, retarget  # noqa: E402
-from studio.sim.testing import lid_demo  # noqa: E402
+from benchmarks.scripted import lid_demo  # noqa: E402
 from studio.transforms import make_T, rot_z  # noqa: E402
 
 H = 0.75
@@ -82,8 +82,8 @@ def test_a_hand_pose_out_of_the_arms_reach_falls_back_to_the_proposals():
     with the ground-truth windows and a side-on hand pose at the truth's grasp point."""
     from types import SimpleNamespace
 
-    from studio.bench.robot import truth_extraction
-    from studio.bench.wide import bundle_path
+    from benchmarks.robot import truth_extraction
+    from benchmarks.wide import bundle_path
     from studio.io import open_bundle
     from studio.perception.handpose.gripper import FINGERS, GripperPose
     from studio.planning.plan import PlanSettings, plan_extraction
@@ -106,7 +106,7 @@ def test_a_hand_pose_out_of_the_arms_reach_falls_back_to_the_proposals():
 
 
 def test_every_wide_failure_gets_one_name():
-    from studio.bench.robot import failure_name
+    from benchmarks.robot import failure_name
 
     assert failure_name({"success": True}, True) == "ok"
     assert failure_name({"success": False, "windows": []}, True) == "no contact window perceived"

@@ -12,7 +12,7 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 from studio.errors import SettingsError  # noqa: E402
 from studio.robot.models import load_robot  # noqa: E402
 from studio.sim import build_sim_scene, execute  # noqa: E402
-from studio.sim.testing import lid_open_plan, pick_place_plan, push_plan  # noqa: E402
+from benchmarks.scripted import lid_open_plan, pick_place_plan, push_plan  # noqa: E402
 from studio.sim.verdict import judge  # noqa: E402
 from studio.transforms import make_T, rot_z  # noqa: E402
 

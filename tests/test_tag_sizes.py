@@ -81,7 +81,7 @@ def test_meta_json_tag_sizes(bundle_dir):
 def test_the_object_tag_takes_the_users_size_on_real_photos():
     """The issue-12 finding: tag 10 (the tongs' object tag) took 34 mm even with --tag-size. Here the
     dt-apriltags photos' tag 76 is made the object tag: it is posed with the size the user gave."""
-    from studio.bench.tags import dt_images
+    from benchmarks.tags import dt_images
 
     _need("dt-apriltags-test")
     name, gray, K, size = next(x for x in dt_images(DATA) if x[0] == "test_image_rotation_0.png")
@@ -110,7 +110,7 @@ def test_the_object_tag_takes_the_users_size_on_real_photos():
 
 @pytest.fixture(scope="module")
 def visp():
-    from studio.bench.tags import visp_sequence
+    from benchmarks.tags import visp_sequence
 
     _need("visp-rbt-rgbd")
     seq = visp_sequence(DATA)

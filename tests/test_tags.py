@@ -12,7 +12,7 @@ import cv2
 import numpy as np
 import pytest
 
-from studio.bench.tags import corner_match_errors, dt_ids_allowed, dt_images, umich_images, visp_errors, visp_sequence
+from benchmarks.tags import corner_match_errors, dt_ids_allowed, dt_images, umich_images, visp_errors, visp_sequence
 from studio.errors import StudioError
 from studio.perception.tags import (
     FAMILIES,
@@ -313,7 +313,7 @@ def visp():
 
 
 def _visp_errors(visp, detector: TagDetector, scale: int = 1, depth: bool = True) -> np.ndarray:
-    return visp_errors(visp, detector, scale, depth)[0]  # columns: see studio.bench.tags.visp_errors
+    return visp_errors(visp, detector, scale, depth)[0]  # columns: see benchmarks.tags.visp_errors
 
 
 def test_visp_ids_per_frame(visp):

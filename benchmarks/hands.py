@@ -79,7 +79,7 @@ def synthetic_scores(bundle, dets) -> dict:
 
 
 def _bench_synthetic(seeds: int, frames: int, data: Path) -> None:
-    from studio.bench.perception import ensure_bundles
+    from benchmarks.perception import ensure_bundles
     from studio.io import open_bundle
     from studio.perception.hands import HandSettings, detect_hands
 
@@ -194,7 +194,7 @@ def _bench_real_video(out: Path) -> None:
 
 def _visp_bundle(folder: Path) -> Path | None:
     """The ViSP sequence as a bundle (PNG colour, uint16 mm depth) in ``folder``; None when it is absent."""
-    from studio.bench.tags import visp_sequence
+    from benchmarks.tags import visp_sequence
 
     try:
         seq = visp_sequence(DATA)
@@ -268,7 +268,7 @@ SPEED_ROWS = (("synthetic", "builtin", "lite"), ("synthetic", "auto", "lite"), (
 
 def _speed_row(path: Path, det: str, variant: str, repeats: int) -> tuple[float, float, float, float]:
     """(wall s, CPU s of both processes, load before, load after) of the median ``extract()`` run."""
-    from studio.bench.perception import _timed
+    from benchmarks.perception import _timed
     from studio.io import open_bundle
     from studio.pipeline import StageCache, extract
     from studio.settings import PerceptionSettings
@@ -288,7 +288,7 @@ def _speed_row(path: Path, det: str, variant: str, repeats: int) -> tuple[float,
 
 def _bench_speed(frames: int, data: Path, repeats: int) -> None:
     """Whole ``extract()`` at 640x480: CPU ms/frame (load-proof) and wall frames/s (with the load beside)."""
-    from studio.bench.perception import ensure_bundle
+    from benchmarks.perception import ensure_bundle
     from studio.io import open_bundle
     from studio.pipeline import start_workers
 
@@ -414,7 +414,7 @@ def bench_hands_wide(demos: int = 60, tuning: bool = False, detector: str = "aut
     hand is half in view, the median IoU, the boxes on the idle hand; then per condition (the median of the
     demonstrations' medians, and the frame-weighted rate), worst first. ``patch``: HandSettings fields
     to change (for trying a rule on tuning seeds)."""
-    from studio.bench.wide import demo_list, ensure_rendered
+    from benchmarks.wide import demo_list, ensure_rendered
 
     jobs = seeds if seeds is not None else demo_list(demos, tuning)
     paths = ensure_rendered(jobs)

@@ -8,19 +8,19 @@ def run_bench(what: str, args) -> None:
     if getattr(args, "seeds", None) is None:
         args.seeds = 10 if what == "grasps" else 5
     if what == "synth":
-        from studio.bench.synth import bench_synth
+        from benchmarks.synth import bench_synth
 
         bench_synth(repeats=args.repeats, frames=args.frames)
     elif what == "perception":
-        from studio.bench.perception import bench_perception
+        from benchmarks.perception import bench_perception
 
         bench_perception(seeds=args.seeds, frames=args.frames if args.frames != 60 else 150, data=args.data,
                          wide=getattr(args, "wide", False), demos=getattr(args, "demos", None) or 60,
                          tuning=getattr(args, "tuning", False), oracle_hand=getattr(args, "oracle_hand", False))
     elif what == "robot":
-        from studio.bench.robot import bench_robot
+        from benchmarks.robot import bench_robot
 
-        from studio.bench.robot import MOVES, TASKS
+        from benchmarks.robot import MOVES, TASKS
 
         moves = getattr(args, "moves", None) or ""
         moves = tuple(MOVES) if moves == "all" else tuple(m.strip() for m in moves.split(",") if m.strip())
@@ -35,26 +35,26 @@ def run_bench(what: str, args) -> None:
                     moves=moves, base_search=not getattr(args, "fixed_base", False), tasks=tasks,
                     wide=int(getattr(args, "wide_demos", 0) or 0))
     elif what == "planning":
-        from studio.robot.bench import bench_planning
+        from benchmarks.planning import bench_planning
 
         bench_planning()
     elif what == "sim":
-        from studio.sim.bench import bench_sim
+        from benchmarks.sim import bench_sim
 
         bench_sim()
     elif what == "grasps":
-        from studio.grasps.bench import bench_grasps
+        from benchmarks.grasps import bench_grasps
 
         bench_grasps(range(args.seeds), args.data)
     elif what in ("handpose", "hands"):
         _bench_hands(what, args)
     elif what == "dataset":
-        from studio.bench.dataset import bench_dataset
+        from benchmarks.dataset import bench_dataset
 
         bench_dataset(n=getattr(args, "demos", None) or 250, k=getattr(args, "throughput_demos", 16), data=args.data,
                       seeds=args.seeds)
     elif what == "tags":
-        from studio.bench.tags import bench_tags_real
+        from benchmarks.tags import bench_tags_real
 
         bench_tags_real()
     else:  # argparse restricts the choices
@@ -65,19 +65,19 @@ def _bench_hands(what: str, args) -> None:
     """``studio bench handpose`` (3D keypoints, gripper) and ``studio bench hands`` (the 2D detectors)."""
     frames = args.frames if args.frames != 60 else 150
     if what == "handpose":
-        from studio.bench.handpose import TEST_SEEDS, bench_handpose
+        from benchmarks.handpose import TEST_SEEDS, bench_handpose
 
         seeds = TEST_SEEDS if args.seeds == 5 else range(100, 100 + args.seeds)
         bench_handpose(seeds=seeds, frames=frames, data=args.data, source=args.keypoints, noise_px=args.noise_px)
-        from studio.bench.handpose import bench_trajectory
+        from benchmarks.handpose import bench_trajectory
 
         bench_trajectory(seeds=seeds, frames=frames, data=args.data,
                          wide_demos=20 if getattr(args, "demos", None) is None else args.demos)
     elif getattr(args, "wide", False):       # the hand detector alone on the wide demos (docs/hands.md)
-        from studio.bench.hands import bench_hands_wide
+        from benchmarks.hands import bench_hands_wide
 
         bench_hands_wide(demos=getattr(args, "demos", None) or 60, tuning=getattr(args, "tuning", False))
     else:
-        from studio.bench.hands import bench_hands
+        from benchmarks.hands import bench_hands
 
         bench_hands(seeds=args.seeds, frames=frames, data=args.data, out=args.data, repeats=args.repeats)

@@ -1,4 +1,5 @@
-"""Test utilities: a damped least-squares IK on the MuJoCo model and scripted joint-space plans.
+"""Scripted plans for the simulator's benchmarks and tests: a damped least-squares IK on the MuJoCo model
+and scripted joint-space plans (outside the library: not the studio's planner).
 
 These are not the studio's planner (``studio.robot``): they exist so the simulator and the verdict can
 be checked on plans whose outcome is known (a top-down pick-and-place, an early release, a push, a lid

@@ -36,7 +36,7 @@ def bench_sim(repeats: int = 3, video: bool = True, quiet: bool = False) -> dict
     import mujoco
 
     from studio.sim.execute import execute
-    from studio.sim.testing import lid_open_plan, pick_place_plan
+    from benchmarks.scripted import lid_open_plan, pick_place_plan
     from studio.sim.verdict import judge
 
     pick, box = _scenes()

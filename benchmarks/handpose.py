@@ -10,7 +10,7 @@ are what is measured. Prints per bundle and the medians; seeds default to ones n
 
 Then the trajectory's grasp point (:mod:`studio.perception.trajectory.hand_point`): the whole extraction
 with the default settings (the ``auto`` hand detector) on the same bundles and on ``wide_demos`` test
-demonstrations of the wide distribution (seeds 2000.., :func:`studio.bench.wide.demo_list`; rendered into
+demonstrations of the wide distribution (seeds 2000.., :func:`benchmarks.wide.demo_list`; rendered into
 its cache when missing), each also with ``trajectory.hand_keypoints`` off (the detector's point: the figure
 before) and with ``keypoint_agree_m`` 0 (the keypoints' point wherever trusted), sharing the detectors'
 results. Printed: grasp-point RMS inside the true contact windows per
@@ -111,7 +111,7 @@ SOURCE_SHORT = {"keypoints": "kp", "detector (agrees)": "agree", "detector+offse
 def trajectory_row(path: Path, task: str) -> dict:
     """One bundle's trajectory figures: RMS (m) inside the true windows with the keypoints' point and with the
     detector's, the points' sources there, the wide conditions, CPU seconds."""
-    from studio.bench.wide import expected_windows
+    from benchmarks.wide import expected_windows
     from studio.evaluate import evaluate
     from studio.io import open_bundle
     from studio.pipeline import StageCache, extract
@@ -182,7 +182,7 @@ def bench_trajectory(seeds=TEST_SEEDS, tasks=("pick_place", "box_open"), frames:
                      {t: [r for r in default if r["task"] == t] for t in tasks})
     out = {"default": default}
     if wide_demos > 0:
-        from studio.bench.wide import demo_list, ensure_rendered
+        from benchmarks.wide import demo_list, ensure_rendered
 
         jobs = demo_list(wide_demos)
         paths = ensure_rendered(jobs)

@@ -22,7 +22,7 @@ started and warm before the runs. Three cases, each the median over the seeds (>
 The load average (``os.getloadavg``) before and after is printed with the table.
 
 ``--wide``: per-condition figures on the wide synthetic distribution's test seeds instead
-(:mod:`studio.bench.wide`).
+(:mod:`benchmarks.wide`).
 """
 
 from __future__ import annotations
@@ -165,10 +165,10 @@ def bench_perception(seeds: int = 5, frames: int = 150, data: str | Path = "out/
                      wide: bool = False, demos: int = 60, tuning: bool = False, oracle_hand: bool = False) -> dict:
     """The figures above on the default seeds, or with ``wide`` the per-condition figures on ``demos`` wide
     test demonstrations (``tuning``: tuning demonstrations; ``oracle_hand``: with the render's true hand, a
-    diagnostic; :mod:`studio.bench.wide`; its rows go to ``data``/wide_perception.json, or
+    diagnostic; :mod:`benchmarks.wide`; its rows go to ``data``/wide_perception.json, or
     wide_perception_tuning.json, ``_oracle_hand`` added for the diagnostic)."""
     if wide:
-        from studio.bench.wide import bench_wide
+        from benchmarks.wide import bench_wide
 
         name = ("wide_perception_tuning" if tuning else "wide_perception") + ("_oracle_hand" if oracle_hand else "")
         return bench_wide(demos, out_json=Path(data) / f"{name}.json", tuning=tuning, oracle_hand=oracle_hand)

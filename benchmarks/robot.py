@@ -205,12 +205,12 @@ def _cause(v: dict) -> str:
 
 
 def wide_grasp_bundles(task: str, demos: int) -> dict[tuple[str, int], Path]:
-    """The wide distribution's TEST demonstrations of ``task`` (:mod:`studio.bench.wide`, seeds 2000..)
+    """The wide distribution's TEST demonstrations of ``task`` (:mod:`benchmarks.wide`, seeds 2000..)
     among the first ``demos`` that are already rendered in its cache and are grasps (a push or a pass has
     nothing for the robot to do: no window is the right answer there, judged by ``bench perception``)."""
     import json
 
-    from studio.bench.wide import bundle_path, demo_list
+    from benchmarks.wide import bundle_path, demo_list
 
     out = {}
     for t, seed in demo_list(demos):
@@ -235,7 +235,7 @@ def _conditions(bundle_path: Path) -> list[str]:
 
 def _bundles(data: str | Path, seeds, frames: int, task: str) -> dict[tuple[str, int], Path]:
     """The benchmark demonstrations of ``task`` for ``seeds``, rendered when missing (~20 s each)."""
-    from studio.bench.perception import ensure_bundle
+    from benchmarks.perception import ensure_bundle
 
     return {(task, seed): ensure_bundle(Path(data) / f"{task}_{seed}_{frames}", task, seed, frames) for seed in seeds}
 

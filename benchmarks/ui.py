@@ -26,7 +26,7 @@ Playwright's ``wait_for_function``, is answered several frames after the text is
   the object posed from the MuJoCo run); ``playback_start_server_ms``: from the press reaching the server to
   the first pose sent. Target <= 1000 ms.
 
-Medians of several runs. ``python -m app.bench_ui [--runs N] [--edits N] [--trace] [--json FILE]`` (``--trace``: also the viser
+Medians of several runs. ``python -m benchmarks.ui [--runs N] [--edits N] [--trace] [--json FILE]`` (``--trace``: also the viser
 messages each edit makes the server send, per type: count and kB per edit); the CLI runs
 :func:`main` as ``studio bench ui``.
 """
